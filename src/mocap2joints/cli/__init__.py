@@ -1,0 +1,99 @@
+"""Command-line interface: ``mocap2joints SUBCOMMAND ...``.
+
+Each subcommand lives in its own module under :mod:`mocap2joints.cli` and exposes
+``HELP`` (one line), ``add_arguments(parser)`` and ``run(args) -> int``; the CLI only
+parses, makes one library call and writes.  Heavy libraries are imported inside
+``run`` so that ``--help`` is instant.
+
+Exit codes: 0 success, 1 partial failure (a batch with failed trials), 2 bad input
+(one-line message on stderr, no traceback unless ``--debug``), 3 internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from .. import __version__
+
+__all__ = ["main", "COMMANDS"]
+
+#: subcommand -> module (in the order shown by ``--help``)
+COMMANDS: dict[str, str] = {
+    "demo": "demo_cmd",
+    "synth": "synth_cmd",
+    "inspect": "inspect_cmd",
+    "model": "model_cmd",
+    "calibrate": "calibrate_cmd",
+    "convert": "convert_cmd",
+    "batch": "batch_cmd",
+    "prior": "prior_cmd",
+    "groundtruth": "groundtruth_cmd",
+    "calibrate-glove": "glove_cmd",
+    "estimate": "estimate_cmd",
+    "evaluate": "evaluate_cmd",
+}
+
+EXIT_OK, EXIT_PARTIAL, EXIT_BAD_INPUT, EXIT_INTERNAL = 0, 1, 2, 3
+
+
+def _available():
+    for name, modname in COMMANDS.items():
+        try:
+            mod = importlib.import_module(f".{modname}", __name__)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.endswith(modname):
+                continue  # subcommand not implemented in this build
+            raise
+        yield name, mod
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="mocap2joints",
+        description="Optical hand motion capture -> 15-DoF joint angles, synergy priors and "
+        "minimum-variance glove reconstruction.",
+    )
+    parser.add_argument("--version", action="version", version=f"mocap2joints {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks and debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, mod in _available():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks and debug logging")
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    debug = bool(getattr(args, "debug", False))
+    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    from ..errors import Mocap2JointsError
+
+    try:
+        return int(args._run(args) or 0)
+    except Mocap2JointsError as exc:
+        if debug:
+            raise
+        print(f"mocap2joints {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"mocap2joints {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # noqa: BLE001 - last-resort, one line unless --debug
+        if debug:
+            raise
+        print(f"mocap2joints {args.command}: internal error: {type(exc).__name__}: {exc} "
+              "(re-run with --debug for a traceback and please report it)", file=sys.stderr)
+        return EXIT_INTERNAL

@@ -1,0 +1,313 @@
+"""Typed, frozen, documented settings for every processing step.
+
+Each step of the pipeline takes one of these dataclasses; :class:`Settings` groups
+them so that a run can be described (and hashed for provenance / resumability) as a
+single object.  Lengths in metres, angles in radians, durations in seconds, unless a
+field name says otherwise (``*_mm``, ``*_deg``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Literal
+
+from .errors import ConfigError
+
+__all__ = [
+    "PalmConfig",
+    "GapConfig",
+    "FilterConfig",
+    "CalibrationConfig",
+    "IKConfig",
+    "StaticConfig",
+    "PriorConfig",
+    "EvaluationConfig",
+    "Settings",
+]
+
+
+def _check(cond: bool, msg: str) -> None:
+    if not cond:
+        raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class PalmConfig:
+    """How the palm (root) pose is obtained.
+
+    Attributes
+    ----------
+    method : {"kabsch", "joint"}
+        ``"kabsch"``: least-squares rigid registration of the measured palm markers
+        onto the model's palm markers, frame by frame, then finger IK with the palm
+        fixed.  ``"joint"``: start from that registration and estimate the palm pose
+        together with the joints from all markers (a free-flyer root).
+    max_rms_mm : float
+        A frame whose palm registration leaves an RMS residual above this [mm] is
+        flagged (``palm_ok = False``) and not solved.
+    min_area_mm2 : float
+        Palm triangles with an area below this [mm^2] are degenerate (flagged).
+    """
+
+    method: Literal["kabsch", "joint"] = "joint"
+    max_rms_mm: float = 5.0
+    min_area_mm2: float = 50.0
+
+    def __post_init__(self):
+        _check(self.method in ("kabsch", "joint"),
+               f"palm method must be 'kabsch' or 'joint', got {self.method!r}")
+        _check(self.max_rms_mm > 0, f"palm max_rms_mm must be > 0, got {self.max_rms_mm}")
+
+
+@dataclass(frozen=True)
+class GapConfig:
+    """Gap filling.
+
+    Attributes
+    ----------
+    max_gap_s : float
+        Longest gap that is filled [s] (default 0.05 s = 24 samples at 480 Hz);
+        longer gaps stay missing.  0 disables filling.
+    method : {"cubic", "linear"}
+        Interpolation per coordinate (``"cubic"``: a cubic spline through the
+        measured samples around the gap).
+    context_s : float
+        Measured samples used on each side of a gap for the spline [s].
+    """
+
+    max_gap_s: float = 0.05
+    method: Literal["cubic", "linear"] = "cubic"
+    context_s: float = 0.05
+
+    def __post_init__(self):
+        _check(self.max_gap_s >= 0, f"max_gap_s must be >= 0, got {self.max_gap_s}")
+        _check(self.method in ("cubic", "linear"),
+               f"gap method must be 'cubic' or 'linear', got {self.method!r}")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Marker pre-filter (zero-lag).
+
+    Attributes
+    ----------
+    kind : {"moving_average", "butterworth", "none"}
+        ``"moving_average"``: centred moving average (the paper's filter);
+        ``"butterworth"``: forward-backward (zero-phase) Butterworth low-pass;
+        ``"none"``: no filtering.
+    window_s : float
+        Moving-average window [s]; rounded to the nearest odd number of samples.
+    window_samples : int or None
+        Window in samples (odd); overrides ``window_s`` when set.
+    edge : {"shrink", "nan"}
+        Near the ends the window shrinks symmetrically (``"shrink"``: stays centred,
+        no lag) or the output is NaN (``"nan"``).
+    min_fraction : float
+        A moving-average output needs at least this fraction of the window measured.
+    cutoff_hz, order
+        Butterworth cut-off [Hz] and order.
+    """
+
+    kind: Literal["moving_average", "butterworth", "none"] = "moving_average"
+    window_s: float = 0.05
+    window_samples: int | None = None
+    edge: Literal["shrink", "nan"] = "shrink"
+    min_fraction: float = 0.5
+    cutoff_hz: float = 6.0
+    order: int = 4
+
+    def __post_init__(self):
+        _check(self.kind in ("moving_average", "butterworth", "none"),
+               f"filter kind must be moving_average, butterworth or none, got {self.kind!r}")
+        if self.window_samples is not None:
+            _check(self.window_samples >= 1 and self.window_samples % 2 == 1,
+                   f"window_samples must be a positive odd integer, got {self.window_samples}")
+        _check(self.window_s > 0, f"window_s must be > 0, got {self.window_s}")
+        _check(self.edge in ("shrink", "nan"), f"edge must be 'shrink' or 'nan', got {self.edge!r}")
+        _check(0 < self.min_fraction <= 1, f"min_fraction must be in (0, 1], got {self.min_fraction}")
+        _check(self.cutoff_hz > 0, f"cutoff_hz must be > 0, got {self.cutoff_hz}")
+
+    def window_for(self, rate_hz: float) -> int:
+        """Odd moving-average window in samples at ``rate_hz``."""
+        if self.window_samples is not None:
+            return self.window_samples
+        n = int(round(self.window_s * rate_hz))
+        return max(1, n + (1 - n % 2))
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    """Reference-pose calibration.
+
+    Attributes
+    ----------
+    window_s : float
+        The stillest window of this length in the reference trial is averaged [s].
+    max_motion_mm : float
+        Marker motion (sd within the window) above this [mm] rejects the trial as
+        not still.
+    max_flexion_deg : float
+        A finger whose flexion at the reference pose exceeds this [deg] rejects the
+        trial as not extended.
+    fit_lengths, fit_offsets, fit_markers : bool
+        Which parameter groups to estimate.
+    """
+
+    window_s: float = 1.0
+    max_motion_mm: float = 2.0
+    max_flexion_deg: float = 25.0
+    fit_lengths: bool = True
+    fit_offsets: bool = True
+    fit_markers: bool = True
+
+    def __post_init__(self):
+        _check(self.window_s > 0, f"calibration window_s must be > 0, got {self.window_s}")
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Levenberg-Marquardt inverse kinematics.
+
+    Objective per frame: ``min_q sum_k w_k ||p_k(q) - m_k||^2`` subject to joint
+    limits ``lower <= q <= upper`` (projected LM, limits enforced inside the step).
+
+    Attributes
+    ----------
+    max_iter : int
+        Iterations per frame.
+    tol_step : float
+        Converged when the largest joint step is below this [rad] ...
+    tol_cost : float
+        ... or the relative cost decrease is below this.
+    damping : float
+        Initial LM damping (relative to the Gauss-Newton matrix diagonal).
+    restarts : int
+        Cold restarts (from the model's neutral pose and a mid-range pose) for a
+        frame that does not converge from the warm start.
+    max_rms_mm : float
+        A frame is flagged as not converged when its RMS residual exceeds this [mm].
+    """
+
+    max_iter: int = 50
+    tol_step: float = 1e-10
+    tol_cost: float = 1e-14
+    damping: float = 1e-3
+    restarts: int = 2
+    max_rms_mm: float = 10.0
+
+    def __post_init__(self):
+        _check(self.max_iter >= 1, f"max_iter must be >= 1, got {self.max_iter}")
+        _check(self.damping >= 0, f"damping must be >= 0, got {self.damping}")
+
+
+@dataclass(frozen=True)
+class StaticConfig:
+    """Static posture of a grasp hold (paper: last 50 samples over the final 5 s).
+
+    Attributes
+    ----------
+    n_samples : int
+        Samples averaged, equally spaced over the final ``window_s``.
+    window_s : float
+        Length of the final window [s].
+    """
+
+    n_samples: int = 50
+    window_s: float = 5.0
+
+    def __post_init__(self):
+        _check(self.n_samples >= 1, f"n_samples must be >= 1, got {self.n_samples}")
+        _check(self.window_s > 0, f"static window_s must be > 0, got {self.window_s}")
+
+
+@dataclass(frozen=True)
+class PriorConfig:
+    """Prior fit.
+
+    Attributes
+    ----------
+    shrinkage : {None, "ledoit-wolf"}
+        ``None``: sample covariance with N-1 normalisation (error when singular);
+        ``"ledoit-wolf"``: Ledoit-Wolf shrinkage towards a scaled identity.
+    """
+
+    shrinkage: Literal["ledoit-wolf"] | None = None
+
+    def __post_init__(self):
+        _check(self.shrinkage in (None, "ledoit-wolf"),
+               f"shrinkage must be None or 'ledoit-wolf', got {self.shrinkage!r}")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Evaluation protocol (paper sections 4-5).
+
+    Attributes
+    ----------
+    alpha : float
+        Significance level of the normality, variance and comparison tests.
+    p_floor : float
+        p-values below this are reported as 0 (paper: 1e-4).
+    noise_deg : float
+        Standard deviation of the simulated glove noise [deg] (paper: 7).
+    glove_dofs : tuple of str
+        DoFs measured by the simulated selection glove H_s.
+    seed : int
+        Seed of the simulated noise.
+    """
+
+    alpha: float = 0.05
+    p_floor: float = 1e-4
+    noise_deg: float = 7.0
+    glove_dofs: tuple[str, ...] = ("TM", "IM", "MM", "RM", "LM")
+    seed: int = 0
+
+    def __post_init__(self):
+        _check(0 < self.alpha < 1, f"alpha must be in (0, 1), got {self.alpha}")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """All settings of a run."""
+
+    palm: PalmConfig = field(default_factory=PalmConfig)
+    gaps: GapConfig = field(default_factory=GapConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    ik: IKConfig = field(default_factory=IKConfig)
+    static: StaticConfig = field(default_factory=StaticConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-serialisable)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Settings:
+        """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
+        kinds = {f.name: f.default_factory for f in fields(cls)}  # type: ignore[misc]
+        unknown = set(data) - set(kinds)
+        if unknown:
+            raise ConfigError(f"unknown settings sections: {', '.join(sorted(unknown))} "
+                              f"(valid: {', '.join(kinds)})")
+        parts = {}
+        for name, factory in kinds.items():
+            sub = data.get(name, {})
+            klass = type(factory())
+            valid = {f.name for f in fields(klass)}
+            bad = set(sub) - valid
+            if bad:
+                raise ConfigError(f"unknown {name} settings: {', '.join(sorted(bad))} "
+                                  f"(valid: {', '.join(sorted(valid))})")
+            if "glove_dofs" in sub:
+                sub = {**sub, "glove_dofs": tuple(sub["glove_dofs"])}
+            parts[name] = klass(**sub)
+        return cls(**parts)
+
+    def digest(self) -> str:
+        """Stable SHA-256 of the settings (for provenance and resumability)."""
+        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()

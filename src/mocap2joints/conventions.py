@@ -1,0 +1,103 @@
+"""Project-wide conventions: DoF order, units and the palm frame.
+
+Canonical DoF order
+-------------------
+Every table, matrix and array in mocap2joints orders the 15 hand DoFs as::
+
+    TR TA TM TI IA IM IP MM MP RA RM RP LA LM LP
+
+(thumb rotation, abduction, metacarpal flexion, interphalangeal flexion; index
+abduction, MCP, PIP; middle MCP, PIP; ring abduction, MCP, PIP; little abduction,
+MCP, PIP).  The paper's tables list the thumb as ``TA TR``; we keep ``TR TA`` (the
+order of the kinematic chain) and reorder only when reproducing a paper table.
+
+Units
+-----
+Inside the code: lengths in metres [m], angles in radians [rad], time in seconds
+[s].  User-facing tables write angles in degrees and say so in their metadata;
+marker residuals are reported in millimetres [mm].
+
+Palm frame ``S_H``
+------------------
+The root link of the hand model.  For the bundled right-hand model: origin at the
+wrist joint centre, ``+x`` distal (towards the middle-finger MCP), ``+y`` radial
+(towards the thumb), ``+z`` dorsal (out of the back of the hand).  Flexion is a
+positive rotation about the local ``+y`` axis (the finger tip moves palmar, -z);
+abduction is positive away from the middle finger.  Transforms are named
+``T_<to>_<from>``: ``T_H_MC`` maps capture-system (``S_MC``) coordinates to the
+palm frame (``p_H = T_H_MC @ p_MC``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "DOF_NAMES",
+    "FINGERS",
+    "FINGER_DOFS",
+    "DEFAULT_GLOVE_DOFS",
+    "deg",
+    "rad",
+    "LENGTH_UNITS",
+    "length_scale",
+]
+
+DOF_NAMES: tuple[str, ...] = (
+    "TR", "TA", "TM", "TI",
+    "IA", "IM", "IP",
+    "MM", "MP",
+    "RA", "RM", "RP",
+    "LA", "LM", "LP",
+)  # fmt: skip
+
+FINGERS: tuple[str, ...] = ("thumb", "index", "middle", "ring", "little")
+
+FINGER_DOFS: dict[str, tuple[str, ...]] = {
+    "thumb": ("TR", "TA", "TM", "TI"),
+    "index": ("IA", "IM", "IP"),
+    "middle": ("MM", "MP"),
+    "ring": ("RA", "RM", "RP"),
+    "little": ("LA", "LM", "LP"),
+}
+
+#: The paper's simulated glove H_s measures the metacarpal flexions (SPEC section 6).
+DEFAULT_GLOVE_DOFS: tuple[str, ...] = ("TM", "IM", "MM", "RM", "LM")
+
+#: Length units accepted in files and on the command line -> metres per unit.
+LENGTH_UNITS: dict[str, float] = {
+    "m": 1.0,
+    "cm": 1e-2,
+    "mm": 1e-3,
+    "um": 1e-6,
+    "in": 0.0254,
+}
+
+
+def deg(x):
+    """Radians -> degrees (array-friendly)."""
+    return np.rad2deg(x)
+
+
+def rad(x):
+    """Degrees -> radians (array-friendly)."""
+    return np.deg2rad(x)
+
+
+def length_scale(unit: str) -> float:
+    """Metres per ``unit``.
+
+    Raises
+    ------
+    KeyError
+        For an unknown unit; callers turn this into a :class:`~mocap2joints.errors.UnitsError`
+        that names the file.
+    """
+    key = unit.strip().lower()
+    aliases = {"meter": "m", "meters": "m", "metre": "m", "metres": "m",
+               "millimeter": "mm", "millimeters": "mm", "millimetre": "mm",
+               "millimetres": "mm", "centimeter": "cm", "centimeters": "cm",
+               "centimetre": "cm", "centimetres": "cm", "µm": "um", "inch": "in",
+               "inches": "in"}  # fmt: skip
+    key = aliases.get(key, key)
+    return LENGTH_UNITS[key]

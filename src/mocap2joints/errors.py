@@ -1,0 +1,115 @@
+"""Exceptions raised by mocap2joints.
+
+Every error the library raises on bad input derives from :class:`Mocap2JointsError`.
+Messages are one line and say *what* was wrong, *where* (file, line, column,
+marker, frame) and *how* to fix it; the offending values are kept as attributes so
+that callers (the batch runner, the CLI) can report them without parsing text.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "Mocap2JointsError",
+    "ConfigError",
+    "ModelError",
+    "MarkerSetError",
+    "FileFormatError",
+    "UnitsError",
+    "MissingMarkersError",
+    "CalibrationError",
+    "IKError",
+    "DatasetError",
+    "EstimatorError",
+    "DimensionError",
+]
+
+
+class Mocap2JointsError(Exception):
+    """Root of all errors raised by mocap2joints on bad input or impossible requests."""
+
+
+class ConfigError(Mocap2JointsError, ValueError):
+    """A setting has an invalid value (message names the setting and the allowed range)."""
+
+
+class ModelError(Mocap2JointsError):
+    """A URDF cannot be used as a hand model."""
+
+
+class MarkerSetError(Mocap2JointsError):
+    """A marker set is malformed or does not fit the model."""
+
+    def __init__(self, message: str, *, markers: tuple[str, ...] = (), path: Path | None = None):
+        super().__init__(message)
+        self.markers = tuple(markers)
+        self.path = path
+
+
+class FileFormatError(Mocap2JointsError):
+    """A recording or table file cannot be parsed.
+
+    Attributes
+    ----------
+    path, line, column
+        Location of the problem (1-based line and column), ``None`` when unknown.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        path: str | Path | None = None,
+        line: int | None = None,
+        column: int | str | None = None,
+    ):
+        where = []
+        if path is not None:
+            where.append(str(path))
+        if line is not None:
+            where.append(f"line {line}")
+        if column is not None:
+            where.append(f"column {column}")
+        prefix = ": ".join([", ".join(where)]) + ": " if where else ""
+        super().__init__(prefix + message)
+        self.path = None if path is None else Path(path)
+        self.line = line
+        self.column = column
+
+
+class UnitsError(FileFormatError):
+    """Length units are unknown or missing (never guessed)."""
+
+
+class MissingMarkersError(Mocap2JointsError):
+    """Markers required by the marker set are absent from a recording."""
+
+    def __init__(self, message: str, *, missing: tuple[str, ...], path: Path | None = None):
+        super().__init__(message)
+        self.missing = tuple(missing)
+        self.path = path
+
+
+class CalibrationError(Mocap2JointsError):
+    """A reference trial cannot calibrate the model (not still, not extended, ...)."""
+
+
+class IKError(Mocap2JointsError):
+    """Inverse kinematics cannot be set up for the given model and data."""
+
+
+class DatasetError(Mocap2JointsError):
+    """A dataset manifest is invalid; ``problems`` lists every problem found."""
+
+    def __init__(self, message: str, *, problems: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.problems = tuple(problems)
+
+
+class EstimatorError(Mocap2JointsError):
+    """An estimator cannot be fitted or applied (singular or ill-conditioned matrices)."""
+
+
+class DimensionError(Mocap2JointsError, ValueError):
+    """Array shapes or names do not match (message names both sides)."""

@@ -1,0 +1,197 @@
+"""Marker sets are data: which marker sits on which link, where, with what weight.
+
+Schema (YAML)::
+
+    palm: [P1, P2, P3]            # >= 3 markers on the root (palm) link -> palm frame
+    markers:
+      P1: {link: palm, offset: [0.060, 0.022, 0.015]}   # offset [m] in the link frame
+      I1: {link: index_proximal, offset: [0.0458, 0, 0.008], weight: 1.0, label: RIPIP}
+
+``weight`` (default 1) scales the marker's squared residual in IK; ``label`` is the
+name in recordings when it differs from the marker name.  Validation against a model
+(unknown links, undetermined joints) lives in :mod:`mocap2joints.model`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .errors import MarkerSetError
+
+__all__ = ["MarkerSpec", "MarkerSet", "load_markerset"]
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One marker: parent link, offset [m] in that link's frame, IK weight, file label."""
+
+    name: str
+    link: str
+    offset: tuple[float, float, float]
+    weight: float = 1.0
+    label: str | None = None
+
+    @property
+    def file_label(self) -> str:
+        """Label expected in recordings."""
+        return self.label or self.name
+
+
+@dataclass(frozen=True)
+class MarkerSet:
+    """An ordered set of markers; ``palm`` names the markers defining the palm frame."""
+
+    palm: tuple[str, ...]
+    markers: tuple[MarkerSpec, ...]
+    source: str | None = None
+
+    def __post_init__(self):
+        names = [m.name for m in self.markers]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise MarkerSetError(f"{self._where()}duplicate marker names: {', '.join(dup)}",
+                                 markers=tuple(dup))
+        labels = [m.file_label for m in self.markers]
+        dupl = sorted({n for n in labels if labels.count(n) > 1})
+        if dupl:
+            raise MarkerSetError(f"{self._where()}two markers share the file label(s) "
+                                 f"{', '.join(dupl)}", markers=tuple(dupl))
+        unknown = [p for p in self.palm if p not in names]
+        if unknown:
+            raise MarkerSetError(f"{self._where()}palm markers not defined under 'markers': "
+                                 f"{', '.join(unknown)}", markers=tuple(unknown))
+        if len(self.palm) < 3:
+            raise MarkerSetError(f"{self._where()}the palm frame needs >= 3 markers, got "
+                                 f"{len(self.palm)} ({', '.join(self.palm)})", markers=self.palm)
+        pts = self.offsets[[names.index(p) for p in self.palm]]
+        links = {self[p].link for p in self.palm}
+        if len(links) != 1:
+            raise MarkerSetError(f"{self._where()}palm markers must all be on the root link, "
+                                 f"found links {', '.join(sorted(links))}", markers=self.palm)
+        centred = pts - pts.mean(axis=0)
+        sv = np.linalg.svd(centred, compute_uv=False)
+        if sv.size < 2 or sv[1] < 1e-3 * 1.0 or sv[1] < 1e-2 * sv[0]:
+            raise MarkerSetError(f"{self._where()}palm markers {', '.join(self.palm)} are "
+                                 "(nearly) collinear; they cannot define a frame",
+                                 markers=self.palm)
+        for m in self.markers:
+            if not (np.isfinite(m.weight) and m.weight >= 0):
+                raise MarkerSetError(f"{self._where()}marker {m.name}: weight must be >= 0, "
+                                     f"got {m.weight}", markers=(m.name,))
+
+    def _where(self) -> str:
+        return f"{self.source}: " if self.source else ""
+
+    # ----------------------------------------------------------------- views
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Marker names in set order."""
+        return tuple(m.name for m in self.markers)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """File labels in set order."""
+        return tuple(m.file_label for m in self.markers)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """Offsets (M, 3) [m]."""
+        return np.array([m.offset for m in self.markers], dtype=float).reshape(-1, 3)
+
+    @property
+    def weights(self) -> np.ndarray:
+        """IK weights (M,)."""
+        return np.array([m.weight for m in self.markers], dtype=float)
+
+    @property
+    def palm_indices(self) -> np.ndarray:
+        """Indices of the palm markers in set order."""
+        return np.array([self.names.index(p) for p in self.palm], dtype=int)
+
+    def __getitem__(self, name: str) -> MarkerSpec:
+        for m in self.markers:
+            if m.name == name:
+                return m
+        raise MarkerSetError(f"{self._where()}no marker {name!r} (have: {', '.join(self.names)})",
+                             markers=(name,))
+
+    def with_offsets(self, offsets: dict[str, np.ndarray]) -> MarkerSet:
+        """A copy with some marker offsets replaced (calibration)."""
+        new = tuple(
+            MarkerSpec(m.name, m.link, tuple(float(v) for v in offsets[m.name]), m.weight, m.label)
+            if m.name in offsets else m
+            for m in self.markers
+        )
+        return MarkerSet(self.palm, new, self.source)
+
+    def to_dict(self) -> dict:
+        """Plain dict in the YAML schema."""
+        out: dict = {"palm": list(self.palm), "markers": {}}
+        for m in self.markers:
+            d: dict = {"link": m.link, "offset": [round(float(v), 9) for v in m.offset]}
+            if m.weight != 1.0:
+                d["weight"] = float(m.weight)
+            if m.label:
+                d["label"] = m.label
+            out["markers"][m.name] = d
+        return out
+
+    def to_yaml(self) -> str:
+        """YAML text (flow style per marker, one line each)."""
+        d = self.to_dict()
+        lines = ["palm: [" + ", ".join(d["palm"]) + "]", "markers:"]
+        for name, spec in d["markers"].items():
+            lines.append(f"  {name}: " + yaml.safe_dump(spec, default_flow_style=True,
+                                                        sort_keys=False).strip())
+        return "\n".join(lines) + "\n"
+
+
+def load_markerset(path: str | Path | None = None) -> MarkerSet:
+    """Read a marker-set YAML file (default: the bundled 19-marker set).
+
+    Raises
+    ------
+    MarkerSetError
+        Naming the file, the marker and the field that is wrong.
+    """
+    if path is None:
+        from .resources import DEFAULT_MARKERSET, model_path
+
+        path = model_path(DEFAULT_MARKERSET)
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise MarkerSetError(f"cannot read marker set {path}: {exc.strerror}", path=path) from None
+    except yaml.YAMLError as exc:
+        raise MarkerSetError(f"{path}: not valid YAML ({exc})", path=path) from None
+    if not isinstance(data, dict) or "palm" not in data or "markers" not in data:
+        raise MarkerSetError(f"{path}: a marker set needs top-level 'palm' and 'markers' keys",
+                             path=path)
+    if not isinstance(data["markers"], dict):
+        raise MarkerSetError(f"{path}: 'markers' must map names to {{link, offset}}", path=path)
+    specs = []
+    for name, d in data["markers"].items():
+        if not isinstance(d, dict) or "link" not in d or "offset" not in d:
+            raise MarkerSetError(f"{path}: marker {name}: needs 'link' and 'offset'",
+                                 markers=(str(name),), path=path)
+        unknown = set(d) - {"link", "offset", "weight", "label"}
+        if unknown:
+            raise MarkerSetError(f"{path}: marker {name}: unknown keys {', '.join(sorted(unknown))} "
+                                 "(valid: link, offset, weight, label)", markers=(str(name),),
+                                 path=path)
+        try:
+            off = tuple(float(v) for v in d["offset"])
+        except (TypeError, ValueError):
+            off = ()
+        if len(off) != 3:
+            raise MarkerSetError(f"{path}: marker {name}: offset must be [x, y, z] in metres, "
+                                 f"got {d['offset']!r}", markers=(str(name),), path=path)
+        specs.append(MarkerSpec(str(name), str(d["link"]), off,  # type: ignore[arg-type]
+                                float(d.get("weight", 1.0)),
+                                None if d.get("label") is None else str(d["label"])))
+    return MarkerSet(tuple(str(p) for p in data["palm"]), tuple(specs), source=str(path))

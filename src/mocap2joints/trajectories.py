@@ -1,0 +1,154 @@
+"""Marker trajectories: a plain container, no I/O and no solvers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import DimensionError, MissingMarkersError
+
+__all__ = ["MarkerTrajectories"]
+
+
+@dataclass(frozen=True, eq=False)
+class MarkerTrajectories:
+    """Marker positions of one recording.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (T, M, 3)
+        Positions [m]; ``NaN`` marks a missing sample (all three coordinates).
+    names : tuple of str, length M
+        Marker names (labels as in the file, or marker-set names after :meth:`select`).
+    rate_hz : float
+        Sampling rate [Hz].
+    time : ndarray, shape (T,), optional
+        Sample times [s]; defaults to ``arange(T) / rate_hz``.
+    filled : ndarray of bool, shape (T, M), optional
+        ``True`` where a sample was filled (interpolated) rather than measured.
+    frame : str
+        Name of the frame the positions are expressed in (``"S_MC"`` for the capture
+        system, ``"S_H"`` after palm registration).
+    meta : dict
+        Free-form provenance (source file, format, units as found, ...).
+    """
+
+    positions: np.ndarray
+    names: tuple[str, ...]
+    rate_hz: float
+    time: np.ndarray | None = None
+    filled: np.ndarray | None = None
+    frame: str = "S_MC"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        pos = np.asarray(self.positions, dtype=float)
+        if pos.ndim != 3 or pos.shape[2] != 3:
+            raise DimensionError(f"marker positions must have shape (T, M, 3), got {pos.shape}")
+        names = tuple(str(n) for n in self.names)
+        if len(names) != pos.shape[1]:
+            raise DimensionError(f"{len(names)} marker names for {pos.shape[1]} markers")
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise DimensionError(f"duplicate marker names: {', '.join(dup)}")
+        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise DimensionError(f"sampling rate must be a positive number, got {self.rate_hz}")
+        # A sample is missing as a whole: any NaN coordinate -> all NaN.
+        bad = ~np.isfinite(pos).all(axis=2)
+        if bad.any():
+            pos = pos.copy()
+            pos[bad] = np.nan
+        t = (
+            np.arange(pos.shape[0]) / float(self.rate_hz)
+            if self.time is None
+            else np.asarray(self.time, dtype=float)
+        )
+        if t.shape != (pos.shape[0],):
+            raise DimensionError(f"time has shape {t.shape}, expected ({pos.shape[0]},)")
+        filled = (
+            np.zeros(pos.shape[:2], dtype=bool)
+            if self.filled is None
+            else np.asarray(self.filled, dtype=bool)
+        )
+        if filled.shape != pos.shape[:2]:
+            raise DimensionError(f"filled mask has shape {filled.shape}, expected {pos.shape[:2]}")
+        object.__setattr__(self, "positions", pos)
+        object.__setattr__(self, "names", names)
+        object.__setattr__(self, "rate_hz", float(self.rate_hz))
+        object.__setattr__(self, "time", t)
+        object.__setattr__(self, "filled", filled)
+        object.__setattr__(self, "meta", dict(self.meta))
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_frames(self) -> int:
+        """Number of samples T."""
+        return self.positions.shape[0]
+
+    @property
+    def n_markers(self) -> int:
+        """Number of markers M."""
+        return self.positions.shape[1]
+
+    @property
+    def missing(self) -> np.ndarray:
+        """Boolean mask (T, M), ``True`` where a sample is missing."""
+        return np.isnan(self.positions[:, :, 0])
+
+    def missing_fraction(self) -> dict[str, float]:
+        """Fraction of missing samples per marker (file order)."""
+        frac = self.missing.mean(axis=0) if self.n_frames else np.zeros(self.n_markers)
+        return {n: float(f) for n, f in zip(self.names, frac, strict=True)}
+
+    def index(self, name: str) -> int:
+        """Column of marker ``name``."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise MissingMarkersError(
+                f"marker {name!r} not in recording (has: {', '.join(self.names)})",
+                missing=(name,),
+            ) from None
+
+    def replace(self, **changes) -> MarkerTrajectories:
+        """A copy with some fields replaced (the container is immutable)."""
+        return replace(self, **changes)
+
+    def select(self, names, *, rename=None) -> MarkerTrajectories:
+        """Keep markers ``names`` (in that order), optionally renaming them.
+
+        Raises
+        ------
+        MissingMarkersError
+            Listing every requested marker that is absent.
+        """
+        names = tuple(names)
+        missing = tuple(n for n in names if n not in self.names)
+        if missing:
+            src = self.meta.get("source")
+            where = f" in {src}" if src else ""
+            raise MissingMarkersError(
+                f"recording{where} lacks required markers: {', '.join(missing)} "
+                f"(has: {', '.join(self.names)}); fix the labels or add 'label:' "
+                "entries to the marker set",
+                missing=missing,
+            )
+        idx = [self.names.index(n) for n in names]
+        new_names = tuple(rename[n] for n in names) if rename else names
+        return replace(
+            self,
+            positions=self.positions[:, idx, :],
+            names=new_names,
+            filled=self.filled[:, idx],
+        )
+
+    def slice_frames(self, start: int, stop: int) -> MarkerTrajectories:
+        """Samples ``start:stop``."""
+        return replace(
+            self,
+            positions=self.positions[start:stop],
+            time=self.time[start:stop],
+            filled=self.filled[start:stop],
+        )
