@@ -1,0 +1,281 @@
+"""Zero-lag, NaN-aware low-pass filters for marker trajectories.
+
+Two filters, both without delay:
+
+* :func:`moving_average` -- the centred moving average of the paper.  At sample
+  ``i`` it outputs the mean of the *measured* samples in ``[i - h, i + h]``
+  (``window = 2 h + 1``).  Its gain at frequency ``f`` is
+  ``|sin(pi f N / fs) / (N sin(pi f / fs))|`` and its phase is 0 (symmetric kernel).
+* :func:`butterworth` -- a Butterworth low-pass run forwards then backwards
+  (:func:`scipy.signal.sosfiltfilt`): phase 0, gain ``|H(f)|^2``.
+
+Missing data is never invented: wherever the input sample is ``NaN`` the output is
+``NaN``, and a measured sample whose window holds too few measured samples is
+``NaN`` too.  A trailing (causal) average would delay the signal by ``h`` samples;
+neither filter here does.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+import numpy as np
+from scipy import signal
+
+from .config import FilterConfig
+from .errors import ConfigError
+from .gaps import find_runs
+from .trajectories import MarkerTrajectories
+
+__all__ = ["moving_average", "butterworth", "smooth"]
+
+log = logging.getLogger(__name__)
+
+
+def _as_columns(x: np.ndarray, axis: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """Move ``axis`` first and flatten the rest: (T, K) float64 and the moved shape."""
+    a = np.moveaxis(np.asarray(x, dtype=np.float64), axis, 0)
+    return a.reshape(a.shape[0], int(np.prod(a.shape[1:], dtype=int))), a.shape
+
+
+def moving_average(
+    x: np.ndarray,
+    /,
+    *,
+    window: int,
+    axis: int = 0,
+    edge: Literal["shrink", "nan"] = "shrink",
+    min_fraction: float = 0.5,
+) -> np.ndarray:
+    """Centred (zero-lag), NaN-aware moving average.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., T, ...)
+        Signal; ``NaN`` = missing.
+    window : int
+        Window length ``N = 2 h + 1`` [samples], odd and >= 1.
+    axis : int
+        Time axis.
+    edge : {"shrink", "nan"}
+        ``"shrink"``: at sample ``i`` the half-width is ``min(h, i, T - 1 - i)``, so
+        the window shrinks symmetrically near the ends and stays centred (no lag;
+        linear signals are reproduced exactly).  ``"nan"``: output ``NaN`` where the
+        full window does not fit.
+    min_fraction : float
+        The output is ``NaN`` where fewer than ``min_fraction`` times the (possibly
+        shrunk) window length of samples are measured.
+
+    Returns
+    -------
+    ndarray, same shape as ``x``, float64
+        Mean of the measured samples in each window; ``NaN`` where the input is
+        ``NaN`` or too little of the window is measured.
+
+    Notes
+    -----
+    Computed from cumulative sums in O(T) per column.  To limit cancellation, each
+    column's mean is subtracted before summing and added back afterwards.
+
+    Next to a gap the window is one-sided (only measured samples are averaged), so
+    a sloped signal is biased there by up to about ``h / 2`` samples of its slope;
+    fill short gaps first (:func:`mocap2joints.gaps.fill_gaps`) to avoid this.
+    """
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)):
+        raise ConfigError(f"moving-average window must be an odd integer, got {window!r}")
+    if window < 1 or window % 2 == 0:
+        raise ConfigError(f"moving-average window must be a positive odd number of samples, "
+                          f"got {window}; use {max(1, window + 1 - window % 2)}")
+    if edge not in ("shrink", "nan"):
+        raise ConfigError(f"edge must be 'shrink' or 'nan', got {edge!r}")
+    if not 0 < min_fraction <= 1:
+        raise ConfigError(f"min_fraction must be in (0, 1], got {min_fraction}")
+    a, moved = _as_columns(x, axis)
+    n_t = a.shape[0]
+    if n_t == 0 or a.shape[1] == 0:
+        return np.moveaxis(a.reshape(moved), 0, axis).copy()
+    h = int(window) // 2
+    # Work on contiguous time series (K, T), a few columns at a time.
+    cols = np.ascontiguousarray(a.T)
+    out = np.empty_like(cols)
+    block = max(1, _BLOCK_VALUES // max(n_t, 1))
+    for j in range(0, cols.shape[0], block):
+        out[j:j + block] = _moving_average_rows(cols[j:j + block], h, edge, min_fraction)
+    return np.moveaxis(out.T.reshape(moved), 0, axis)
+
+
+_BLOCK_VALUES = 1 << 21  # columns are processed in blocks of about this many samples
+
+
+def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) -> np.ndarray:
+    """NaN-aware centred moving average along axis 1 of ``a`` (K, T), half-width h."""
+    k, n_t = a.shape
+    valid = np.isfinite(a)
+    count = valid.sum(axis=1)
+    zeroed = np.where(valid, a, 0.0)
+    offset = np.divide(zeroed.sum(axis=1), count, out=np.zeros(k), where=count > 0)[:, None]
+    cs = np.zeros((k, n_t + 1))
+    np.cumsum(np.where(valid, a - offset, 0.0), axis=1, out=cs[:, 1:])
+    cn = np.zeros((k, n_t + 1), dtype=np.int64)
+    np.cumsum(valid, axis=1, out=cn[:, 1:])
+
+    total = np.zeros((k, n_t))
+    n = np.zeros((k, n_t), dtype=np.int64)
+    need = np.full(n_t, min_fraction * (2 * h + 1))
+    fits = np.zeros(n_t, dtype=bool)
+    if n_t > 2 * h:  # full windows: plain slices
+        total[:, h:n_t - h] = cs[:, 2 * h + 1:] - cs[:, :n_t - 2 * h]
+        n[:, h:n_t - h] = cn[:, 2 * h + 1:] - cn[:, :n_t - 2 * h]
+        fits[h:n_t - h] = True
+    if edge == "shrink":  # near the ends: symmetric half-width min(h, i, T - 1 - i)
+        i = np.flatnonzero(~fits)
+        half = np.minimum(i, n_t - 1 - i)
+        total[:, i] = cs[:, i + half + 1] - cs[:, i - half]
+        n[:, i] = cn[:, i + half + 1] - cn[:, i - half]
+        need[i] = min_fraction * (2 * half + 1)
+        fits[i] = True
+    ok = valid & fits & (n >= need - 1e-9) & (n > 0)
+    out = np.full((k, n_t), np.nan)
+    np.divide(total, n, out=out, where=ok)
+    out += offset  # NaN stays NaN
+    return out
+
+
+def _butter_sos(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
+    if not (np.isfinite(rate_hz) and rate_hz > 0):
+        raise ConfigError(f"sampling rate must be > 0, got {rate_hz}")
+    if not 0 < cutoff_hz < rate_hz / 2:
+        raise ConfigError(f"Butterworth cutoff_hz must be in (0, {rate_hz / 2:g}) "
+                          f"(below Nyquist at {rate_hz:g} Hz), got {cutoff_hz}")
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
+        raise ConfigError(f"Butterworth order must be a positive integer, got {order!r}")
+    return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
+
+
+def _padlen(sos: np.ndarray) -> int:
+    """Default padding of :func:`scipy.signal.sosfiltfilt` [samples]."""
+    ntaps = 2 * len(sos) + 1
+    ntaps -= min(int((sos[:, 2] == 0).sum()), int((sos[:, 5] == 0).sum()))
+    return 3 * ntaps
+
+
+def _butterworth(a: np.ndarray, sos: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Filter columns of ``a`` (T, K) per measured segment; also count short segments."""
+    pad = _padlen(sos)
+    out = a.copy()
+    valid = np.isfinite(a)
+    whole = valid.all(axis=0)
+    if a.shape[0] > pad and whole.any():
+        out[:, whole] = signal.sosfiltfilt(sos, a[:, whole], axis=0)
+    n_short = 0
+    samples_short = 0
+    partial = np.flatnonzero(~whole | (a.shape[0] <= pad))
+    # Columns sharing a missing-data pattern (the x, y, z of one marker) are
+    # filtered together, segment by segment.
+    groups: dict[bytes, list[int]] = {}
+    for c in partial:
+        groups.setdefault(np.packbits(valid[:, c]).tobytes(), []).append(int(c))
+    for cols in groups.values():
+        _, start, stop = find_runs(valid[:, cols[:1]])
+        for s, e in zip(start, stop, strict=True):
+            if e - s > pad:
+                out[s:e, cols] = signal.sosfiltfilt(sos, a[s:e, cols], axis=0)
+            else:
+                n_short += len(cols)
+                samples_short += int(e - s) * len(cols)
+    return out, n_short, samples_short
+
+
+def butterworth(
+    x: np.ndarray,
+    /,
+    *,
+    rate_hz: float,
+    cutoff_hz: float,
+    order: int = 4,
+    axis: int = 0,
+) -> np.ndarray:
+    """Zero-phase (forward-backward) Butterworth low-pass, NaN-aware.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., T, ...)
+        Signal; ``NaN`` = missing.
+    rate_hz : float
+        Sampling rate [Hz].
+    cutoff_hz : float
+        Cut-off of the single-pass filter [Hz] (-3 dB; the forward-backward pass
+        squares the gain, so the overall gain there is -6 dB).
+    order : int
+        Order of the single-pass filter.
+    axis : int
+        Time axis.
+
+    Returns
+    -------
+    ndarray, same shape as ``x``, float64
+        Each contiguous run of measured samples is filtered on its own with
+        :func:`scipy.signal.sosfiltfilt` (default odd-extension padding).  Runs not
+        longer than that padding (``3 * (2 * n_sections + 1)`` samples, 27 for order
+        4) are returned unfiltered (logged).  ``NaN`` stays ``NaN``.
+    """
+    sos = _butter_sos(rate_hz, cutoff_hz, order)
+    a, moved = _as_columns(x, axis)
+    out, n_short, samples_short = _butterworth(a, sos)
+    if n_short:
+        log.info("butterworth: %d measured segments (%d samples) shorter than the padding "
+                 "(%d samples) left unfiltered", n_short, samples_short, _padlen(sos))
+    return np.moveaxis(out.reshape(moved), 0, axis)
+
+
+def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajectories:
+    """Apply the configured zero-lag filter to marker positions.
+
+    Parameters
+    ----------
+    traj : MarkerTrajectories
+        Positions (T, M, 3) [m]; ``NaN`` = missing.
+    config : FilterConfig
+        ``kind`` ``"moving_average"`` (window ``config.window_for(rate_hz)`` samples,
+        ``edge``, ``min_fraction``), ``"butterworth"`` (``cutoff_hz``, ``order``) or
+        ``"none"`` (identity).
+
+    Returns
+    -------
+    MarkerTrajectories
+        A copy with filtered positions; ``meta["filter"]`` describes the filter.
+        Samples that became missing (window too empty) lose their ``filled`` flag.
+    """
+    meta = dict(traj.meta)
+    if config.kind == "none":
+        meta["filter"] = {"kind": "none"}
+        return traj.replace(meta=meta)
+    if config.kind == "moving_average":
+        w = config.window_for(traj.rate_hz)
+        pos = moving_average(traj.positions, window=w, axis=0, edge=config.edge,
+                             min_fraction=config.min_fraction)
+        meta["filter"] = {
+            "kind": "moving_average",
+            "window_samples": int(w),
+            "window_s": w / traj.rate_hz,
+            "edge": config.edge,
+            "min_fraction": config.min_fraction,
+            "zero_lag": True,
+        }
+    else:
+        sos = _butter_sos(traj.rate_hz, config.cutoff_hz, config.order)
+        a, moved = _as_columns(traj.positions, 0)
+        out, n_short, samples_short = _butterworth(a, sos)
+        pos = out.reshape(moved)
+        meta["filter"] = {
+            "kind": "butterworth",
+            "cutoff_hz": config.cutoff_hz,
+            "order": config.order,
+            "zero_lag": True,
+            "padlen_samples": _padlen(sos),
+            "short_segments_unfiltered": n_short // 3,
+            "samples_unfiltered": samples_short // 3,
+        }
+    missing = np.isnan(pos[:, :, 0])
+    return traj.replace(positions=pos, filled=traj.filled & ~missing, meta=meta)

@@ -1,0 +1,305 @@
+"""Bounded gap filling of marker trajectories, with a report of what was filled.
+
+A *gap* is a run of missing samples of one marker.  Only gaps strictly inside the
+recording (a measured sample on both sides) and at most ``max_gap_s`` long are
+filled; longer gaps and gaps touching the start or the end stay ``NaN`` (nothing is
+extrapolated).  Each coordinate is interpolated as a function of the sample index
+(uniform sampling at ``rate_hz`` is assumed) by
+
+* ``"cubic"``: the not-a-knot cubic spline (:class:`scipy.interpolate.CubicSpline`)
+  through the *measured* samples lying within ``context_s`` before and after the gap
+  (samples filled by this call are never used as support, so the result does not
+  depend on the order in which gaps are visited).  When fewer than 2 measured
+  samples lie within the context on either side, the gap is filled linearly;
+* ``"linear"``: the straight line between the two samples bounding the gap.
+
+Both are linear maps of the support samples, ``fill = W @ support``, with ``W``
+depending only on the gap length and on which context samples are measured.  ``W``
+is computed once per layout and cached, and all gaps sharing a layout are filled by
+one batched product, so the cost is a small constant per gap, not per sample.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from .config import GapConfig
+from .trajectories import MarkerTrajectories
+
+__all__ = ["MarkerGapStats", "GapReport", "fill_gaps", "find_runs"]
+
+log = logging.getLogger(__name__)
+
+_DEFAULT = GapConfig()  # frozen: safe to share as a default
+
+
+@dataclass(frozen=True)
+class MarkerGapStats:
+    """Gap statistics of one marker.
+
+    Attributes
+    ----------
+    name : str
+        Marker name.
+    n_gaps : int
+        Runs of missing samples before filling (interior and at the ends).
+    n_filled_gaps : int
+        Runs that were filled.
+    samples_filled : int
+        Samples filled.
+    samples_unfilled : int
+        Samples still missing after filling.
+    longest_unfilled_gap_s : float
+        Longest run still missing after filling [s] (0 when none).
+    """
+
+    name: str
+    n_gaps: int
+    n_filled_gaps: int
+    samples_filled: int
+    samples_unfilled: int
+    longest_unfilled_gap_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-serialisable), without the name."""
+        return {
+            "n_gaps": self.n_gaps,
+            "n_filled_gaps": self.n_filled_gaps,
+            "samples_filled": self.samples_filled,
+            "samples_unfilled": self.samples_unfilled,
+            "longest_unfilled_gap_s": self.longest_unfilled_gap_s,
+        }
+
+
+@dataclass(frozen=True)
+class GapReport:
+    """What :func:`fill_gaps` did.
+
+    Attributes
+    ----------
+    markers : tuple of MarkerGapStats
+        One entry per marker, in the recording's order.
+    method : str
+        Interpolation method used.
+    max_gap_samples : int
+        Longest gap filled [samples], ``floor(max_gap_s * rate_hz + 1e-9)``.
+    context_samples : int
+        Context used on each side of a gap [samples].
+    rate_hz : float
+        Sampling rate [Hz].
+    """
+
+    markers: tuple[MarkerGapStats, ...]
+    method: str
+    max_gap_samples: int
+    context_samples: int
+    rate_hz: float
+
+    def __getitem__(self, name: str) -> MarkerGapStats:
+        """Statistics of marker ``name``."""
+        for m in self.markers:
+            if m.name == name:
+                return m
+        raise KeyError(f"no marker {name!r} in gap report "
+                       f"(has: {', '.join(m.name for m in self.markers)})")
+
+    @property
+    def n_gaps(self) -> int:
+        """Total runs of missing samples over all markers."""
+        return sum(m.n_gaps for m in self.markers)
+
+    @property
+    def n_filled_gaps(self) -> int:
+        """Total runs filled."""
+        return sum(m.n_filled_gaps for m in self.markers)
+
+    @property
+    def samples_filled(self) -> int:
+        """Total samples filled."""
+        return sum(m.samples_filled for m in self.markers)
+
+    @property
+    def samples_unfilled(self) -> int:
+        """Total samples still missing."""
+        return sum(m.samples_unfilled for m in self.markers)
+
+    @property
+    def longest_unfilled_gap_s(self) -> float:
+        """Longest run still missing over all markers [s]."""
+        return max((m.longest_unfilled_gap_s for m in self.markers), default=0.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (JSON-serialisable): settings, per-marker stats, totals."""
+        return {
+            "method": self.method,
+            "max_gap_samples": self.max_gap_samples,
+            "max_gap_s": self.max_gap_samples / self.rate_hz,
+            "context_samples": self.context_samples,
+            "rate_hz": self.rate_hz,
+            "markers": {m.name: m.to_dict() for m in self.markers},
+            "totals": {
+                "n_gaps": self.n_gaps,
+                "n_filled_gaps": self.n_filled_gaps,
+                "samples_filled": self.samples_filled,
+                "samples_unfilled": self.samples_unfilled,
+                "longest_unfilled_gap_s": self.longest_unfilled_gap_s,
+            },
+        }
+
+
+def find_runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs of ``True`` along axis 0 of a 2-D boolean mask.
+
+    Parameters
+    ----------
+    mask : ndarray of bool, shape (T, M)
+
+    Returns
+    -------
+    col, start, stop : ndarray of int, shape (R,)
+        Run ``r`` covers ``mask[start[r]:stop[r], col[r]]``; runs are sorted by
+        column, then by start.
+    """
+    mask = np.asarray(mask, dtype=bool)
+    n_t, n_m = mask.shape
+    padded = np.zeros((n_m, n_t + 2), dtype=np.int8)
+    padded[:, 1:-1] = mask.T
+    d = np.diff(padded, axis=1)
+    col, start = np.nonzero(d == 1)
+    _, stop = np.nonzero(d == -1)
+    return col, start, stop
+
+
+@lru_cache(maxsize=4096)
+def _weights(length: int, offsets: tuple[int, ...], cubic: bool) -> np.ndarray:
+    """Interpolation weights ``W`` (length, len(offsets)) for one gap layout.
+
+    ``offsets`` are the support samples' indices relative to the gap's first
+    sample (negative before the gap, ``>= length`` after it), increasing.
+    """
+    off = np.asarray(offsets, dtype=float)
+    n_left = int((off < 0).sum())
+    n_right = off.size - n_left
+    j = np.arange(length, dtype=float)
+    if cubic and n_left >= 2 and n_right >= 2:
+        w = CubicSpline(off, np.eye(off.size), bc_type="not-a-knot")(j)
+        return np.ascontiguousarray(w)
+    # Linear between the samples bounding the gap (offsets -1 and length).
+    w = np.zeros((length, off.size))
+    a = (j + 1.0) / (length + 1.0)
+    w[:, n_left - 1] = 1.0 - a
+    w[:, n_left] = a
+    return w
+
+
+def _seconds_to_samples(seconds: float, rate_hz: float) -> int:
+    return int(math.floor(seconds * rate_hz + 1e-9))
+
+
+def fill_gaps(
+    traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT
+) -> tuple[MarkerTrajectories, GapReport]:
+    """Fill short interior gaps of every marker.
+
+    Parameters
+    ----------
+    traj : MarkerTrajectories
+        Recording; positions (T, M, 3) [m], ``NaN`` = missing.
+    config : GapConfig
+        ``max_gap_s`` (longest gap filled [s], converted to
+        ``floor(max_gap_s * rate_hz + 1e-9)`` samples), ``method`` and ``context_s``
+        (support on each side [s], same conversion, at least 1 sample).
+
+    Returns
+    -------
+    filled : MarkerTrajectories
+        A copy with the filled samples set and ``filled[t, m] = True`` there (OR-ed
+        with the input mask); ``meta["gaps"]`` holds a summary of the report.
+    report : GapReport
+        Per-marker counts (gaps, filled gaps, filled samples, longest unfilled gap).
+    """
+    rate = traj.rate_hz
+    max_n = _seconds_to_samples(config.max_gap_s, rate)
+    ctx = max(1, _seconds_to_samples(config.context_s, rate))
+    cubic = config.method == "cubic"
+    n_t, n_m = traj.n_frames, traj.n_markers
+
+    missing = traj.missing
+    col, start, stop = find_runs(missing)
+    length = stop - start
+    fill = (start > 0) & (stop < n_t) & (length <= max_n)
+
+    pos = traj.positions.copy()
+    filled_mask = traj.filled.copy()
+
+    if fill.any():
+        # Context fully measured and inside the recording?  Neighbouring runs of
+        # the same marker bound the measured stretch around each run.
+        same_prev = np.r_[False, col[1:] == col[:-1]]
+        same_next = np.r_[col[:-1] == col[1:], False]
+        prev_stop = np.where(same_prev, np.r_[0, stop[:-1]], 0)
+        next_start = np.where(same_next, np.r_[start[1:], n_t], n_t)
+        n_sup = ctx if cubic else 1
+        regular = fill & (start - n_sup >= prev_stop) & (stop + n_sup <= next_start)
+        irregular = fill & ~regular
+
+        # Regular gaps: full support, layout depends on the length only.
+        offs = np.r_[np.arange(-n_sup, 0), np.arange(n_sup)]
+        for L in np.unique(length[regular]):
+            sel = np.flatnonzero(regular & (length == L))
+            L = int(L)
+            support = tuple(int(o) for o in np.r_[offs[:n_sup], offs[n_sup:] + L])
+            w = _weights(L, support, cubic)
+            rows = start[sel, None] + np.asarray(support)[None, :]
+            cols = col[sel, None]
+            vals = np.einsum("ln,gnc->glc", w, traj.positions[rows, cols])
+            out_rows = start[sel, None] + np.arange(L)[None, :]
+            pos[out_rows, cols] = vals
+            filled_mask[out_rows, cols] = True
+
+        # Irregular gaps (another gap or a recording end within the context).
+        for r in np.flatnonzero(irregular):
+            m, s, e, L = int(col[r]), int(start[r]), int(stop[r]), int(length[r])
+            # Only cubic gaps can be irregular: linear support is the two
+            # bounding samples, which are always measured.
+            lo, hi = max(0, s - ctx), min(n_t, e + ctx)
+            left = np.flatnonzero(~missing[lo:s, m]) + lo
+            right = np.flatnonzero(~missing[e:hi, m]) + e
+            idx = np.r_[left, right]
+            w = _weights(L, tuple(int(i) for i in idx - s), cubic)
+            pos[s:e, m] = w @ traj.positions[idx, m]
+            filled_mask[s:e, m] = True
+
+    stats = []
+    for m, name in enumerate(traj.names):
+        here = col == m
+        unfilled = here & ~fill
+        stats.append(MarkerGapStats(
+            name=name,
+            n_gaps=int(here.sum()),
+            n_filled_gaps=int((here & fill).sum()),
+            samples_filled=int(length[here & fill].sum()),
+            samples_unfilled=int(length[unfilled].sum()),
+            longest_unfilled_gap_s=float(length[unfilled].max(initial=0) / rate),
+        ))
+    report = GapReport(markers=tuple(stats), method=config.method, max_gap_samples=max_n,
+                       context_samples=ctx, rate_hz=rate)
+    log.debug("filled %d of %d gaps (%d samples) in %d markers x %d frames",
+              report.n_filled_gaps, report.n_gaps, report.samples_filled, n_m, n_t)
+    meta = dict(traj.meta)
+    meta["gaps"] = {
+        "method": config.method,
+        "max_gap_s": config.max_gap_s,
+        "max_gap_samples": max_n,
+        "context_samples": ctx,
+        "samples_filled": report.samples_filled,
+        "samples_unfilled": report.samples_unfilled,
+    }
+    return traj.replace(positions=pos, filled=filled_mask, meta=meta), report
