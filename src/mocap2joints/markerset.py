@@ -21,8 +21,9 @@ import numpy as np
 import yaml
 
 from .errors import MarkerSetError
+from .trajectories import MarkerTrajectories
 
-__all__ = ["MarkerSpec", "MarkerSet", "load_markerset"]
+__all__ = ["MarkerSpec", "MarkerSet", "load_markerset", "match_labels"]
 
 
 @dataclass(frozen=True)
@@ -195,3 +196,85 @@ def load_markerset(path: str | Path | None = None) -> MarkerSet:
                                 float(d.get("weight", 1.0)),
                                 None if d.get("label") is None else str(d["label"])))
     return MarkerSet(tuple(str(p) for p in data["palm"]), tuple(specs), source=str(path))
+
+
+def _strip_subject(label: str) -> str:
+    """``"Subject:RIPIP"`` -> ``"RIPIP"`` (Vicon prefixes labels with the subject name)."""
+    return label.rsplit(":", 1)[-1].strip()
+
+
+def match_labels(
+    markerset: MarkerSet, traj: MarkerTrajectories
+) -> tuple[MarkerTrajectories, tuple[str, ...]]:
+    """Select a recording's markers for a marker set, renamed and in marker-set order.
+
+    Each marker's :attr:`MarkerSpec.file_label` is looked up among ``traj.names``
+    exactly, then case-insensitively, then ignoring a ``Subject:`` prefix (exactly,
+    then case-insensitively).  Each file label is used at most once.
+
+    Parameters
+    ----------
+    markerset : MarkerSet
+        The marker set (its order and names are those of the result).
+    traj : MarkerTrajectories
+        A recording, labels as in the file.
+
+    Returns
+    -------
+    matched : MarkerTrajectories
+        Positions (T, len(markerset), 3) [m] named by marker-set names;
+        ``meta["file_labels"]`` maps each marker-set name to the file label used.
+    extras : tuple of str
+        File labels not used (e.g. arm or object markers), in file order, to report.
+
+    Raises
+    ------
+    MissingMarkersError
+        Listing every required marker absent from the recording and the file.
+    MarkerSetError
+        When a label matches several file labels at the same level (e.g. two subjects).
+    """
+    from pathlib import Path as _Path
+
+    from .errors import MissingMarkersError
+
+    names = tuple(traj.names)
+    used: set[str] = set()
+    chosen: dict[str, str] = {}
+    missing: list[str] = []
+    stages = (
+        lambda n, lab: n == lab,
+        lambda n, lab: n.lower() == lab.lower(),
+        lambda n, lab: _strip_subject(n) == _strip_subject(lab),
+        lambda n, lab: _strip_subject(n).lower() == _strip_subject(lab).lower(),
+    )
+    for spec in markerset.markers:
+        label = spec.file_label
+        for same in stages:
+            cands = [n for n in names if n not in used and same(n, label)]
+            if len(cands) > 1:
+                raise MarkerSetError(
+                    f"{traj.meta.get('source', 'recording')}: marker {spec.name} (label "
+                    f"{label!r}) matches several labels: {', '.join(cands)}; set an exact "
+                    "'label:' in the marker set", markers=(spec.name,))
+            if cands:
+                chosen[spec.name] = cands[0]
+                used.add(cands[0])
+                break
+        else:
+            missing.append(spec.name)
+    src = traj.meta.get("source")
+    if missing:
+        listed = ", ".join(
+            m if markerset[m].file_label == m else f"{m} (label {markerset[m].file_label!r})"
+            for m in missing)
+        raise MissingMarkersError(
+            f"{src or 'recording'}: {len(missing)} marker(s) required by the marker set are "
+            f"missing: {listed} (file has: {', '.join(names)}); fix the labels or add "
+            "'label:' entries to the marker set",
+            missing=tuple(missing), path=_Path(src) if src else None)
+    order = [chosen[m.name] for m in markerset.markers]
+    matched = traj.select(order, rename={chosen[m]: m for m in chosen})
+    matched = matched.replace(meta={**matched.meta, "file_labels": dict(chosen)})
+    extras = tuple(n for n in names if n not in used)
+    return matched, extras

@@ -1,0 +1,57 @@
+"""``mocap2joints inspect``: what a marker recording holds."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "show format, rate, frames, units, marker labels and missing fractions of a recording"
+
+#: Keys of the ``--json`` object, in this order.
+KEYS = ("format", "rate_hz", "n_frames", "units", "markers", "missing_fraction")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``inspect``."""
+    p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--input-units", default=None, metavar="U",
+                   help="length unit of the file's coordinates (m, cm, mm, um, in) when the "
+                   "file does not state it or states it wrongly")
+
+
+def summary(path, *, input_units: str | None = None) -> dict:
+    """The facts printed by ``inspect`` (keys :data:`KEYS`)."""
+    from ..io import read_markers
+
+    traj = read_markers(path, units=input_units)
+    return {
+        "format": traj.meta["format"],
+        "rate_hz": float(traj.rate_hz),
+        "n_frames": int(traj.n_frames),
+        "units": traj.meta.get("units"),
+        "markers": list(traj.names),
+        "missing_fraction": traj.missing_fraction(),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the summary (human-readable or JSON)."""
+    info = summary(args.file, input_units=args.input_units)
+    if args.json:
+        print(json.dumps({k: info[k] for k in KEYS}))
+        return 0
+    units = info["units"] if info["units"] is not None else "(not stated in the file)"
+    if args.input_units:
+        units += f"; read as {args.input_units}"
+    rows = [("file", str(args.file)), ("format", info["format"]),
+            ("rate_hz", f"{info['rate_hz']:g}"), ("n_frames", str(info["n_frames"])),
+            ("units", units), ("markers", str(len(info["markers"])))]
+    width = max(len(k) for k, _ in rows)
+    lines = [f"{k:<{width}}  {v}" for k, v in rows]
+    if info["markers"]:
+        wn = max(len(n) for n in info["markers"])
+        lines.append(f"  {'label':<{wn}}  missing")
+        lines += [f"  {n:<{wn}}  {100 * f:6.2f} %" for n, f in info["missing_fraction"].items()]
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,221 @@
+"""Wide CSV marker tables: one row per frame, three columns per marker.
+
+Layout::
+
+    # units: mm                      (optional comment lines "# key: value")
+    # rate_hz: 480
+    time,P1_x,P1_y,P1_z,P2_x,...     (or "P1 X", "P1 Y", "P1 Z"; suffix case-insensitive)
+    0.000000000,12.5,...
+
+Units come from the ``# units:`` comment or the ``units=`` argument; without either
+the file is rejected (:class:`~mocap2joints.errors.UnitsError`) -- never guessed.
+The rate comes from ``rate_hz=``, else a ``# rate_hz:`` comment, else the ``time``
+column, which must then be uniform: every time may deviate from the least-squares
+line ``t0 + i dt`` by at most the rounding of its written digits (half a unit of the
+last decimal) plus 0.1 % of ``dt``.  Empty cells, ``nan`` and ``null`` are missing.
+Columns that are neither ``time``, ``frame`` nor a marker coordinate are ignored
+(listed in ``meta["ignored_columns"]``).
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FileFormatError
+from ..trajectories import MarkerTrajectories
+from ._common import (
+    base_meta,
+    check_rate,
+    format_rows,
+    make_trajectories,
+    parse_float,
+    parse_numeric,
+    read_lines,
+    resolve_units,
+    writer_units,
+)
+from .atomic import atomic_write_text
+
+__all__ = ["read_csv_markers", "write_csv_markers"]
+
+_COORD = re.compile(r"^(?P<name>.+?)[ _](?P<axis>[xyzXYZ])$")
+_COMMENT = re.compile(r"^#\s*(?P<key>[A-Za-z_][\w ]*?)\s*[:=]\s*(?P<value>.*?)\s*$")
+_TIME = {"time", "time_s", "time [s]", "time(s)", "t"}
+_FRAME = {"frame", "frame#", "frame_number", "index"}
+
+#: Allowed non-uniformity of the time column beyond rounding, as a fraction of dt.
+TIME_JITTER = 1e-3
+
+
+def _split(line: str, sep: str) -> list[str]:
+    if '"' in line:
+        return next(csv.reader([line], delimiter=sep))
+    return line.split(sep)
+
+
+def _decimals(tokens: list[str]) -> int:
+    d = 0
+    for tok in tokens:
+        tok = tok.strip()
+        if "e" in tok.lower():
+            return 15
+        if "." in tok:
+            d = max(d, len(tok) - tok.index(".") - 1)
+    return d
+
+
+def read_csv_markers(
+    path: str | Path, /, *, units: str | None = None, rate_hz: float | None = None
+) -> MarkerTrajectories:
+    """Read a wide CSV marker table.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.csv`` file.
+    units : str, optional
+        Length unit of the coordinates, overriding a ``# units:`` comment.
+    rate_hz : float, optional
+        Sampling rate [Hz]; required when there is neither a ``time`` column nor a
+        ``# rate_hz:`` comment.
+
+    Returns
+    -------
+    MarkerTrajectories
+        Positions (T, M, 3) [m], names in column order.
+
+    Raises
+    ------
+    UnitsError
+        No units in the file and none given, or an unknown unit.
+    FileFormatError
+        Naming the file, line and column of a malformed header or cell, or a
+        non-uniform time column without ``rate_hz``.
+    """
+    path = Path(path)
+    rate_override = check_rate(rate_hz)
+    lines = read_lines(path)
+    comments: dict[str, tuple[str, int]] = {}
+    i = 0
+    while i < len(lines) and (not lines[i].strip() or lines[i].lstrip().startswith("#")):
+        mt = _COMMENT.match(lines[i].strip())
+        if mt:
+            comments[mt["key"].strip().lower()] = (mt["value"], i + 1)
+        i += 1
+    if i >= len(lines):
+        raise FileFormatError("no header row (time, NAME_x, NAME_y, NAME_z, ...)", path=path,
+                              line=i + 1)
+    hline = i + 1
+    head = lines[i]
+    sep = "," if "," in head else "\t" if "\t" in head else ";" if ";" in head else ","
+    hdr = [c.strip() for c in _split(head, sep)]
+    time_col = None
+    order: list[str] = []
+    axes: dict[str, dict[str, int]] = {}
+    ignored = []
+    for j, c in enumerate(hdr):
+        low = c.lower()
+        if low in _TIME and time_col is None:
+            time_col = j
+            continue
+        if low in _FRAME or not c:
+            continue
+        mt = _COORD.match(c)
+        if not mt:
+            ignored.append(c)
+            continue
+        name, axis = mt["name"].strip(), mt["axis"].lower()
+        if name not in axes:
+            axes[name] = {}
+            order.append(name)
+        if axis in axes[name]:
+            raise FileFormatError(f"column {c!r} repeats coordinate {axis} of marker {name!r}",
+                                  path=path, line=hline, column=j + 1)
+        axes[name][axis] = j
+    if not order:
+        raise FileFormatError("no marker columns found (expected NAME_x, NAME_y, NAME_z or "
+                              "'NAME X' ...)", path=path, line=hline)
+    for name in order:
+        lack = [a for a in "xyz" if a not in axes[name]]
+        if lack:
+            first = min(axes[name].values())
+            raise FileFormatError(f"marker {name!r} lacks its {', '.join(lack)} column(s)",
+                                  path=path, line=hline, column=first + 1)
+    units_found, units_line = comments.get("units", (None, None))
+    unit, scale = resolve_units(path, units_found or None, units, line=units_line)
+
+    rows = [(k + 1, _split(lines[k], sep)) for k in range(i + 1, len(lines))
+            if lines[k].strip() and not lines[k].lstrip().startswith("#")]
+    cols = [axes[n][a] for n in order for a in "xyz"]
+    use = ([time_col] if time_col is not None else []) + cols
+    data = parse_numeric(rows, n_fields=len(hdr), path=path, names=hdr, usecols=use,
+                         required=frozenset({time_col} if time_col is not None else ()))
+    off = 1 if time_col is not None else 0
+    pos = data[:, off:].reshape(len(rows), len(order), 3) * scale
+    t = data[:, 0] if time_col is not None else None
+    if t is not None and len(t) > 1 and np.any(np.diff(t) <= 0):
+        k = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise FileFormatError(f"time does not increase ({t[k - 1]} then {t[k]})", path=path,
+                              line=rows[k][0], column=time_col + 1)
+    if rate_override is not None:
+        rate = rate_override
+    elif "rate_hz" in comments:
+        value, line = comments["rate_hz"]
+        rate = parse_float(value, path=path, line=line, column=1, what="rate_hz")
+        if rate <= 0:
+            raise FileFormatError(f"rate_hz must be positive, got {rate}", path=path,
+                                  line=line, column=1)
+    elif t is None:
+        raise FileFormatError("no 'time' column and no '# rate_hz:' comment; pass rate_hz "
+                              "(--rate)", path=path, line=hline)
+    else:
+        rate = _uniform_rate(path, t, [rows[k][1][time_col] for k in range(len(rows))],
+                             rows, time_col)
+    meta = base_meta(path, "csv", units_found or None, unit, len(rows),
+                     "argument" if units is not None else "file")
+    meta.update(ignored_columns=ignored,
+                comments={k: v for k, (v, _) in comments.items()})
+    return make_trajectories(path, positions=pos, names=order, rate_hz=rate, time=t,
+                             meta=meta)
+
+
+def _uniform_rate(path, t: np.ndarray, tokens: list[str], rows, time_col: int) -> float:
+    """Rate [Hz] from a time column that must be uniform (see module docstring)."""
+    n = len(t)
+    if n < 2:
+        raise FileFormatError("one frame cannot give a sampling rate; pass rate_hz", path=path)
+    idx = np.arange(n, dtype=float)
+    dt, t0 = np.polyfit(idx, t, 1)
+    resid = np.abs(t - (t0 + dt * idx))
+    tol = 0.5 * 10.0 ** (-_decimals(tokens)) + TIME_JITTER * dt
+    if resid.max() > tol:
+        k = int(np.argmax(resid))
+        raise FileFormatError(f"time column is not uniform (sample {k} is {resid[k]:.3g} s "
+                              f"off the regular grid of dt = {dt:.6g} s); pass rate_hz or "
+                              "resample", path=path, line=rows[k][0], column=time_col + 1)
+    return float(1.0 / dt)
+
+
+def write_csv_markers(path: str | Path, traj: MarkerTrajectories, /, *,
+                      units: str = "mm") -> None:
+    """Write a wide CSV marker table (atomically).
+
+    Header comments ``# units:`` and ``# rate_hz:``, then ``time,NAME_x,NAME_y,NAME_z,...``;
+    coordinates with enough decimals for 1 nm (6 in mm), times with 9 decimals [s],
+    missing samples as empty cells.
+    """
+    scale, dec = writer_units(path, units)
+    t_n, m_n = traj.n_frames, traj.n_markers
+
+    def q(s: str) -> str:
+        return '"' + s.replace('"', '""') + '"' if any(ch in s for ch in ',"') else s
+
+    out = [f"# units: {units}", f"# rate_hz: {traj.rate_hz!r}",
+           ",".join(["time"] + [q(f"{n}_{a}") for n in traj.names for a in "xyz"])]
+    cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep=",")
+    out += [f"{traj.time[i]:.9f},{c}" for i, c in enumerate(cells)]
+    atomic_write_text(path, "\n".join(out) + "\n")

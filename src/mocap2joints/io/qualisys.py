@@ -1,0 +1,241 @@
+"""Qualisys Track Manager (QTM) TSV 3-D exports.
+
+Layout (tab separated)::
+
+    NO_OF_FRAMES      1000
+    NO_OF_CAMERAS     8
+    NO_OF_MARKERS     19
+    FREQUENCY         480
+    NO_OF_ANALOG      0
+    ANALOG_FREQUENCY  0
+    DESCRIPTION       --
+    TIME_STAMP        2021-03-04, 10:11:12.000   123.456
+    DATA_INCLUDED     3D
+    EVENT             start  1  0.000          (optional, repeated)
+    MARKER_NAMES      P1  P2  ...
+    TRAJECTORY_TYPES  Measured  Mixed  Gap-filled ...   (optional)
+    Frame  Time  P1 X  P1 Y  P1 Z  ...          (optional column header)
+    1      0.00000  x  y  z ...
+
+Coordinates are millimetres (the format defines them).  A missing sample is a
+``0.000 0.000 0.000`` triple, ``null`` or empty cells.  Without a column header the
+rows hold either ``Frame Time x y z ...`` or only ``x y z ...`` (older QTM).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FileFormatError, UnitsError
+from ..trajectories import MarkerTrajectories
+from ._common import (
+    base_meta,
+    check_rate,
+    format_rows,
+    make_trajectories,
+    parse_float,
+    parse_numeric,
+    read_lines,
+    resolve_units,
+    writer_units,
+)
+from .atomic import atomic_write_text
+
+__all__ = ["read_qualisys", "write_qualisys"]
+
+_KEY = re.compile(r"^[A-Z][A-Z0-9_]*$")
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def read_qualisys(
+    path: str | Path, /, *, units: str | None = None, rate_hz: float | None = None
+) -> MarkerTrajectories:
+    """Read a QTM TSV 3-D export.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.tsv`` file.
+    units : str, optional
+        Length unit of the coordinates (default: mm, as the format defines).
+    rate_hz : float, optional
+        Sampling rate [Hz], overriding ``FREQUENCY``.
+
+    Returns
+    -------
+    MarkerTrajectories
+        Positions (T, M, 3) [m]; ``meta`` adds ``trajectory_types`` (per marker),
+        ``events`` (name, frame, time) and the raw ``header``.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file, line and column of a malformed header or data cell.
+    """
+    path = Path(path)
+    rate_override = check_rate(rate_hz)
+    lines = read_lines(path)
+    header: dict[str, list[str]] = {}
+    where: dict[str, int] = {}
+    events: list[tuple[str, int, float]] = []
+    i = 0
+    while i < len(lines):
+        cells = lines[i].split("\t")
+        key = cells[0].strip()
+        if not lines[i].strip():
+            i += 1
+            continue
+        if key.lower() == "frame" or _is_number(key) or not _KEY.match(key):
+            break
+        vals = [c.strip() for c in cells[1:]]
+        if key == "EVENT":
+            if len(vals) < 3:
+                raise FileFormatError("EVENT line needs name, frame and time", path=path,
+                                      line=i + 1)
+            events.append((vals[0], int(parse_float(vals[1], path=path, line=i + 1, column=3,
+                                                     what="event frame")),
+                           parse_float(vals[2], path=path, line=i + 1, column=4,
+                                       what="event time")))
+        else:
+            header[key] = vals
+            where[key] = i + 1
+        i += 1
+    if "MARKER_NAMES" not in header:
+        raise FileFormatError("not a Qualisys TSV 3D export: no MARKER_NAMES line", path=path,
+                              line=i + 1)
+    names = [n for n in header["MARKER_NAMES"] if n]
+    for key in ("NO_OF_FRAMES", "NO_OF_MARKERS") + (() if rate_override else ("FREQUENCY",)):
+        if key not in header or not header[key] or not header[key][0]:
+            raise FileFormatError(f"header lacks {key}", path=path, line=where.get(key))
+
+    def num(key: str) -> float:
+        return parse_float(header[key][0], path=path, line=where[key], column=2, what=key)
+
+    n_frames_hdr, n_markers_hdr = int(num("NO_OF_FRAMES")), int(num("NO_OF_MARKERS"))
+    if n_markers_hdr != len(names):
+        raise FileFormatError(f"NO_OF_MARKERS says {n_markers_hdr} but MARKER_NAMES lists "
+                              f"{len(names)}", path=path, line=where["MARKER_NAMES"])
+    rate = rate_override if rate_override is not None else num("FREQUENCY")
+    if rate <= 0:
+        raise FileFormatError(f"FREQUENCY must be positive, got {rate}", path=path,
+                              line=where["FREQUENCY"], column=2)
+    data_included = header.get("DATA_INCLUDED", ["3D"])[0]
+    if data_included and data_included.upper() != "3D":
+        raise FileFormatError(f"DATA_INCLUDED is {data_included!r}; only 3D exports are "
+                              "marker trajectories", path=path, line=where["DATA_INCLUDED"],
+                              column=2)
+    unit, scale = resolve_units(path, "mm", units)
+
+    m = len(names)
+    col_names = [f"{n} {a}" for n in names for a in "XYZ"]
+    rows = [(j + 1, lines[j].split("\t")) for j in range(i, len(lines)) if lines[j].strip()]
+    frame_col: int | None
+    time_col: int | None
+    if rows and rows[0][1][0].strip().lower() == "frame":
+        hline, hcells = rows.pop(0)
+        hdr = [c.strip() for c in hcells]
+        lookup = {c: j for j, c in enumerate(hdr) if c}
+        frame_col, time_col = lookup.get("Frame"), lookup.get("Time")
+        cols = []
+        known = set(col_names) | {"Frame", "Time"}
+        stray = [j for j, c in enumerate(hdr) if c and c not in known]
+        for cname in col_names:
+            if cname not in lookup:
+                raise FileFormatError(f"column header lacks {cname!r} (MARKER_NAMES and the "
+                                      "column header disagree)", path=path, line=hline,
+                                      column=(stray[0] if stray else len(hdr)) + 1)
+            cols.append(lookup[cname])
+        n_fields = max(lookup.values()) + 1
+        all_names = list(hdr)
+    else:
+        first = [c for c in rows[0][1]] if rows else []
+        while first and not first[-1].strip():
+            first.pop()
+        if len(first) == 3 * m + 2:
+            frame_col, time_col, off = 0, 1, 2
+        elif len(first) == 3 * m or not rows:
+            frame_col, time_col, off = None, None, 0
+        else:
+            raise FileFormatError(f"data rows have {len(first)} values; expected {3 * m} "
+                                  f"or {3 * m + 2} for {m} markers", path=path,
+                                  line=rows[0][0])
+        cols = list(range(off, off + 3 * m))
+        n_fields = off + 3 * m
+        all_names = (["Frame", "Time"] if off else []) + col_names
+    required = frozenset(c for c in (frame_col, time_col) if c is not None)
+    data = parse_numeric(rows, n_fields=n_fields, path=path, names=all_names,
+                         required=required)
+    if len(rows) != n_frames_hdr:
+        raise FileFormatError(f"NO_OF_FRAMES says {n_frames_hdr} but the file holds "
+                              f"{len(rows)} data rows (truncated file?)", path=path,
+                              line=where["NO_OF_FRAMES"], column=2)
+    xyz = data[:, cols].reshape(len(rows), m, 3)
+    xyz[(xyz == 0.0).all(axis=2)] = np.nan
+    if time_col is not None:
+        t = data[:, time_col]
+    else:
+        t = np.arange(len(rows)) / rate
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        j = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise FileFormatError(f"Time does not increase ({t[j - 1]} then {t[j]})", path=path,
+                              line=rows[j][0], column=(time_col or 0) + 1)
+    meta = base_meta(path, "qualisys", "mm", unit, len(rows),
+                     "argument" if units is not None else "format")
+    types = [c for c in header.get("TRAJECTORY_TYPES", []) if c]
+    meta.update(
+        trajectory_types=dict(zip(names, types, strict=False)) if types else {},
+        events=events,
+        first_frame=int(data[0, frame_col]) if frame_col is not None and len(rows) else None,
+        header={k: " ".join(v) for k, v in header.items() if k != "MARKER_NAMES"},
+    )
+    return make_trajectories(path, positions=xyz * scale, names=names, rate_hz=rate, time=t,
+                             meta=meta)
+
+
+def write_qualisys(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm") -> None:
+    """Write a QTM-style TSV 3-D export (atomically).
+
+    Missing samples are written as ``0.000000 0.000000 0.000000`` (QTM's convention),
+    coordinates in mm with 6 decimals (1 nm), times with 9 decimals [s].
+    ``TRAJECTORY_TYPES`` is ``Measured``, ``Mixed`` (some samples filled) or
+    ``Gap-filled`` from ``traj.filled``.
+    """
+    if units.strip().lower() not in ("mm", "millimeter", "millimeters", "millimetre",
+                                     "millimetres"):
+        raise UnitsError(f"Qualisys TSV stores millimetres; cannot write units {units!r}",
+                         path=path)
+    scale, dec = writer_units(path, "mm")
+    t_n, m_n = traj.n_frames, traj.n_markers
+    kinds = []
+    for j in range(m_n):
+        f = traj.filled[~traj.missing[:, j], j]
+        kinds.append("Measured" if not f.any() else "Gap-filled" if f.all() else "Mixed")
+    out = [
+        f"NO_OF_FRAMES\t{t_n}",
+        "NO_OF_CAMERAS\t0",
+        f"NO_OF_MARKERS\t{m_n}",
+        f"FREQUENCY\t{traj.rate_hz!r}",
+        "NO_OF_ANALOG\t0",
+        "ANALOG_FREQUENCY\t0",
+        "DESCRIPTION\t--",
+        "TIME_STAMP\t--",
+        "DATA_INCLUDED\t3D",
+        "MARKER_NAMES\t" + "\t".join(traj.names),
+        "TRAJECTORY_TYPES\t" + "\t".join(kinds),
+        "\t".join(["Frame", "Time"] + [f"{n} {a}" for n in traj.names for a in "XYZ"]),
+    ]
+    zero = f"{0.0:.{dec}f}"
+    cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep="\t",
+                        missing=zero)
+    out += [f"{i + 1}\t{traj.time[i]:.9f}\t{c}" for i, c in enumerate(cells)]
+    atomic_write_text(path, "\n".join(out) + "\n")

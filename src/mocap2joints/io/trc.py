@@ -1,0 +1,163 @@
+"""TRC marker files (OpenSim / Cortex ``PathFileType 4 (X/Y/Z)``).
+
+Layout (tab separated)::
+
+    PathFileType  4  (X/Y/Z)  trial.trc
+    DataRate  CameraRate  NumFrames  NumMarkers  Units  OrigDataRate  OrigDataStartFrame  OrigNumFrames
+    480  480  1000  19  mm  480  1  1000
+    Frame#  Time  P1        P2 ...
+                  X1 Y1 Z1  X2 Y2 Z2 ...
+    <blank line>
+    1  0.000000  x y z  x y z ...
+
+Empty cells are missing samples.  Tolerated quirks: extra header lines before the
+``Frame#`` row, blank lines, trailing tabs, any first frame number.  ``NumFrames``
+or ``NumMarkers`` disagreeing with the data is an error naming the header line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import FileFormatError
+from ..trajectories import MarkerTrajectories
+from ._common import (
+    base_meta,
+    check_rate,
+    format_rows,
+    make_trajectories,
+    parse_float,
+    parse_numeric,
+    read_lines,
+    resolve_units,
+    writer_units,
+)
+from .atomic import atomic_write_text
+
+__all__ = ["read_trc", "write_trc"]
+
+_KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate",
+         "OrigDataStartFrame", "OrigNumFrames")
+
+
+def _find(lines: list[str], start: int, first_cell: str) -> int | None:
+    for i in range(start, len(lines)):
+        if lines[i].split("\t", 1)[0].strip().lower() == first_cell.lower():
+            return i
+    return None
+
+
+def read_trc(
+    path: str | Path, /, *, units: str | None = None, rate_hz: float | None = None
+) -> MarkerTrajectories:
+    """Read a TRC file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.trc`` file.
+    units : str, optional
+        Length unit of the coordinates, overriding the ``Units`` header field.
+    rate_hz : float, optional
+        Sampling rate [Hz], overriding ``DataRate`` (times stay those of the file).
+
+    Returns
+    -------
+    MarkerTrajectories
+        Positions (T, M, 3) [m], names in file order, times from the ``Time`` column.
+
+    Raises
+    ------
+    FileFormatError
+        Naming the file, line and column of a malformed header or data cell.
+    UnitsError
+        ``Units`` absent or unknown and no ``units`` given.
+    """
+    path = Path(path)
+    rate_override = check_rate(rate_hz)
+    lines = read_lines(path)
+    k = _find(lines, 0, "DataRate")
+    if k is None or k + 1 >= len(lines):
+        raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
+                              path=path, line=1)
+    keys = [c.strip() for c in lines[k].split("\t")]
+    vals = [c.strip() for c in lines[k + 1].split("\t")]
+    header = dict(zip(keys, vals, strict=False))
+    for key in ("DataRate", "NumFrames", "NumMarkers"):
+        if key not in keys:
+            raise FileFormatError(f"TRC header lacks {key!r}", path=path, line=k + 1)
+        if keys.index(key) >= len(vals) or not vals[keys.index(key)]:
+            raise FileFormatError(f"TRC header gives no value for {key!r}", path=path,
+                                  line=k + 2, column=keys.index(key) + 1)
+
+    def num(key: str) -> float:
+        return parse_float(header[key], path=path, line=k + 2, column=keys.index(key) + 1,
+                           what=key)
+
+    n_frames_hdr, n_markers_hdr = int(num("NumFrames")), int(num("NumMarkers"))
+    rate = rate_override if rate_override is not None else num("DataRate")
+    if rate <= 0:
+        raise FileFormatError(f"DataRate must be positive, got {rate}", path=path, line=k + 2,
+                              column=keys.index("DataRate") + 1)
+    found_units = header.get("Units") or None
+    unit, scale = resolve_units(path, found_units, units, line=k + 2,
+                                column=keys.index("Units") + 1 if "Units" in keys else None)
+
+    f = _find(lines, k + 2, "Frame#")
+    if f is None or f + 1 >= len(lines):
+        raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
+                              line=k + 3)
+    name_cells = lines[f].split("\t")
+    names = [c.strip() for c in name_cells[2:] if c.strip()]
+    if len(names) != n_markers_hdr:
+        raise FileFormatError(f"NumMarkers says {n_markers_hdr} but the Frame# row names "
+                              f"{len(names)} markers", path=path, line=f + 1)
+    coord = [c.strip() for c in lines[f + 1].split("\t")[2:] if c.strip()]
+    if len(coord) != 3 * len(names):
+        raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
+                              f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)
+    n_fields = 2 + 3 * len(names)
+    rows = [(i + 1, lines[i].split("\t")) for i in range(f + 2, len(lines)) if lines[i].strip()]
+    col_names = ["Frame#", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]
+    data = parse_numeric(rows, n_fields=n_fields, path=path, names=col_names,
+                         required=frozenset({0, 1}))
+    if len(rows) != n_frames_hdr:
+        raise FileFormatError(f"NumFrames says {n_frames_hdr} but the file holds {len(rows)} "
+                              "data rows (truncated file?)", path=path, line=k + 2,
+                              column=keys.index("NumFrames") + 1)
+    t = data[:, 1]
+    if len(t) > 1 and np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise FileFormatError(f"Time does not increase ({t[i - 1]} then {t[i]})", path=path,
+                              line=rows[i][0], column=2)
+    pos = data[:, 2:].reshape(len(rows), len(names), 3) * scale
+    meta = base_meta(path, "trc", found_units, unit, len(rows),
+                     "argument" if units is not None else "file")
+    meta.update(first_frame=int(data[0, 0]) if len(rows) else None,
+                header={key: header[key] for key in keys if key in header and key})
+    return make_trajectories(path, positions=pos, names=names, rate_hz=rate, time=t,
+                             meta=meta)
+
+
+def write_trc(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm") -> None:
+    """Write a TRC file (atomically), frames numbered from 1, missing samples as empty cells.
+
+    Coordinates are written with enough decimals for 1 nm resolution (6 in mm), times
+    with 9 decimals [s].
+    """
+    scale, dec = writer_units(path, units)
+    rate = repr(float(traj.rate_hz))
+    t_n, m_n = traj.n_frames, traj.n_markers
+    out = [
+        f"PathFileType\t4\t(X/Y/Z)\t{Path(path).name}",
+        "\t".join(_KEYS),
+        "\t".join([rate, rate, str(t_n), str(m_n), units, rate, "1", str(t_n)]),
+        "\t".join(["Frame#", "Time"] + [f"{n}\t\t" for n in traj.names]).rstrip("\t"),
+        "\t\t" + "\t".join(f"X{i}\tY{i}\tZ{i}" for i in range(1, m_n + 1)),
+        "",
+    ]
+    cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep="\t")
+    out += [f"{i + 1}\t{traj.time[i]:.9f}\t{c}" for i, c in enumerate(cells)]
+    atomic_write_text(path, "\n".join(out) + "\n")
