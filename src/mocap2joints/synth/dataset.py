@@ -1,0 +1,384 @@
+"""In-memory synthetic dataset: :func:`synthesize` and its containers.
+
+Nothing here touches the disk; :mod:`mocap2joints.synth.writer` writes a
+:class:`SynthDataset` in the layout described in :mod:`mocap2joints.synth`.
+Randomness: every component draws from its own generator seeded by
+``SeedSequence([seed, key...])`` (keys: subject, trial, purpose), so a trial does not
+change when the number of other trials changes.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+
+import numpy as np
+
+from ..conventions import DOF_NAMES
+from ..errors import ConfigError
+from ..handparams import HandParams, hand_params_to_urdf, load_hand_params
+from ..markerset import MarkerSet, load_markerset
+from ..trajectories import MarkerTrajectories
+from .glove_sim import GloveModel, make_glove
+from .hands import draw_reference_angles, forward_markers, scale_hand, scale_markerset
+from .postures import (
+    OBJECTS,
+    LatentPostureModel,
+    default_latent_model,
+    draw_within_limits,
+    tremor,
+)
+from .trials import (
+    Gap,
+    Outlier,
+    corrupt_markers,
+    palm_trajectory,
+    posture_timeline,
+    static_window_frames,
+)
+
+__all__ = ["SynthProfile", "PROFILES", "SynthSubject", "SynthTrial", "SynthDataset",
+           "synthesize"]
+
+#: Joint-limit margin for generated postures [rad] (tremor never reaches a limit).
+LIMIT_MARGIN = float(np.deg2rad(2.0))
+SIZE_FACTOR_RANGE = (0.92, 1.08)
+#: First object of the validation subject in :data:`OBJECTS` (partial overlap with S1).
+VALIDATION_OBJECT_OFFSET = 20
+
+
+@dataclass(frozen=True)
+class SynthProfile:
+    """Size and timing of a synthetic dataset.
+
+    Attributes
+    ----------
+    name : str
+        Profile name.
+    rate_hz : float
+        Marker (and glove) sampling rate [Hz].
+    n_grasps, n_validation : int
+        Grasp trials of S1, validation trials of S2.
+    pre_s, approach_s, hold_s : float
+        Open hand (still), min-jerk approach, static hold [s]; ``hold_s >= static_window_s``.
+    reference_s, reference_move_s : float
+        Reference-trial length and the palm's reach/turn time within it [s].
+    tremor_deg, reference_tremor_deg : float
+        Low-passed joint tremor sd in grasp / reference trials [deg].
+    noise_mm : float
+        Marker noise sd per coordinate [mm].
+    static_window_s, static_samples : float, int
+        The paper's static window: ``static_samples`` equally spaced over the final
+        ``static_window_s``.
+    """
+
+    name: str
+    rate_hz: float
+    n_grasps: int
+    n_validation: int
+    pre_s: float
+    approach_s: float
+    hold_s: float
+    reference_s: float = 2.0
+    reference_move_s: float = 0.8
+    tremor_deg: float = 0.3
+    reference_tremor_deg: float = 0.2
+    noise_mm: float = 0.5
+    static_window_s: float = 5.0
+    static_samples: int = 50
+
+    def __post_init__(self):
+        if not (np.isfinite(self.rate_hz) and self.rate_hz >= 30):
+            raise ConfigError(f"synth rate must be >= 30 Hz (tremor band), got {self.rate_hz}")
+        if self.n_grasps < 0 or self.n_validation < 0:
+            raise ConfigError("synth trial counts must be >= 0, got "
+                              f"{self.n_grasps} grasps, {self.n_validation} validation")
+        if self.hold_s < self.static_window_s:
+            raise ConfigError(f"synth hold_s ({self.hold_s} s) must be >= the static window "
+                              f"({self.static_window_s} s)")
+        if min(self.pre_s, self.approach_s) < 0 or self.approach_s + self.pre_s <= 0:
+            raise ConfigError("synth pre_s/approach_s must be >= 0 with a positive sum")
+
+    @property
+    def trial_s(self) -> float:
+        """Grasp-trial length [s]."""
+        return self.pre_s + self.approach_s + self.hold_s
+
+
+PROFILES: dict[str, SynthProfile] = {
+    "full": SynthProfile("full", 480.0, 30, 20, pre_s=0.5, approach_s=1.0, hold_s=6.0),
+    "sample": SynthProfile("sample", 48.0, 24, 18, pre_s=0.0, approach_s=0.6, hold_s=5.0),
+}
+
+
+@dataclass(frozen=True, eq=False)
+class SynthSubject:
+    """A synthetic subject's true hand.
+
+    Attributes
+    ----------
+    name : str
+        ``S1`` (prior subject) or ``S2`` (validation subject).
+    params : HandParams
+        True scaled hand; ``urdf`` is its generated URDF text.
+    markerset : MarkerSet
+        True marker set (offsets [m] in the true links).
+    size_factor : float
+        Overall scale; ``segment_factors`` / ``base_factors`` the per-segment / per-chain
+        factors (see :mod:`mocap2joints.synth.hands`).
+    q_ref : ndarray (n_dof,)
+        True reference ("offset") angles of the extended pose [rad].
+    glove : GloveModel or None
+        The simulated glove worn by this subject.
+    """
+
+    name: str
+    params: HandParams
+    urdf: str
+    markerset: MarkerSet
+    size_factor: float
+    segment_factors: dict[str, dict[str, float]]
+    base_factors: dict[str, float]
+    q_ref: np.ndarray
+    glove: GloveModel | None = None
+
+    @cached_property
+    def model(self):
+        """Pinocchio :class:`~mocap2joints.model.HandModel` of the true hand."""
+        from ..model import HandModel
+
+        return HandModel(self.urdf, self.markerset, source=f"synthetic subject {self.name}")
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Joint lower limits [rad], canonical order."""
+        return _limits(self.params)[0]
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Joint upper limits [rad], canonical order."""
+        return _limits(self.params)[1]
+
+
+def _limits(params: HandParams) -> tuple[np.ndarray, np.ndarray]:
+    joints = {j.name: j for c in params.chains for j in c.joints}
+    return (np.array([joints[d].lower for d in DOF_NAMES]),
+            np.array([joints[d].upper for d in DOF_NAMES]))
+
+
+@dataclass(frozen=True, eq=False)
+class SynthTrial:
+    """One synthetic trial with its truth.
+
+    Attributes
+    ----------
+    trial, subject, role : str
+        Id (unique), subject, ``reference`` | ``grasp`` | ``validation``.
+    object : str
+        Imagined object ("" for references).
+    fmt : str
+        File format to write (``c3d`` or ``trc``).
+    q : ndarray (T, n_dof)
+        True absolute joint angles [rad] (URDF zero = straight).
+    T_MC_H : ndarray (T, 4, 4)
+        True palm poses (palm frame -> capture frame) [m].
+    clean_H, clean : ndarray (T, M, 3)
+        Noise-free markers in S_H and in S_MC [m].
+    markers : MarkerTrajectories
+        Measured markers in S_MC (noise, NaN gaps, outliers) [m].
+    gaps, outliers : tuple
+        Injected gaps (frames) and outliers.
+    hold_start_s, hold_end_s : float
+        Static hold [s] (references: the still part after the palm's reach).
+    static_frames : ndarray (static_samples,) int
+        Frames of the paper's static window.
+    glove_clean, glove : ndarray (T, 5) or None
+        Noise-free and noisy glove readings [V].
+    """
+
+    trial: str
+    subject: str
+    role: str
+    object: str
+    fmt: str
+    q: np.ndarray
+    q_rel: np.ndarray
+    T_MC_H: np.ndarray
+    clean_H: np.ndarray
+    clean: np.ndarray
+    markers: MarkerTrajectories
+    gaps: tuple[Gap, ...]
+    outliers: tuple[Outlier, ...]
+    hold_start_s: float
+    hold_end_s: float
+    static_frames: np.ndarray
+    glove_clean: np.ndarray | None = None
+    glove: np.ndarray | None = None
+
+    @property
+    def time(self) -> np.ndarray:
+        """Sample times (T,) [s]."""
+        return self.markers.time
+
+    @property
+    def static_posture(self) -> np.ndarray:
+        """True static posture (n_dof,) [rad] relative to the reference pose."""
+        return self.q_rel[self.static_frames].mean(axis=0)
+
+    @property
+    def file(self) -> str:
+        """Path of the recording relative to the dataset folder."""
+        return f"trials/{self.trial}.{self.fmt}"
+
+
+@dataclass(frozen=True, eq=False)
+class SynthDataset:
+    """A whole synthetic dataset (see :func:`synthesize`)."""
+
+    seed: int
+    profile: SynthProfile
+    latent: LatentPostureModel
+    subjects: dict[str, SynthSubject]
+    trials: tuple[SynthTrial, ...]
+    prototypes: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 0)))
+
+    def trial(self, name: str) -> SynthTrial:
+        """Trial by id."""
+        for t in self.trials:
+            if t.trial == name:
+                return t
+        raise KeyError(f"no trial {name!r}")
+
+    def by_role(self, role: str) -> tuple[SynthTrial, ...]:
+        """Trials of one role, in order."""
+        return tuple(t for t in self.trials if t.role == role)
+
+    def static_postures(self, role: str) -> np.ndarray:
+        """True static postures (N, n_dof) [rad] of the trials of ``role``."""
+        return np.array([t.static_posture for t in self.by_role(role)]).reshape(-1, len(DOF_NAMES))
+
+
+def _rng(seed: int, *keys) -> np.random.Generator:
+    ints = [int(k) if isinstance(k, int) else zlib.crc32(str(k).encode()) for k in keys]
+    return np.random.default_rng(np.random.SeedSequence([int(seed), *ints]))
+
+
+def _make_subject(seed: int, name: str, nominal: HandParams, markerset: MarkerSet, *,
+                  glove: bool) -> SynthSubject:
+    rng = _rng(seed, "subject", name)
+    size = float(rng.uniform(*SIZE_FACTOR_RANGE))
+    params, seg_f, base_f = scale_hand(nominal, rng, size_factor=size)
+    params = replace(params, name=f"synthetic_subject_{name}")
+    ms = scale_markerset(markerset, nominal, params, size_factor=size)
+    ms = MarkerSet(ms.palm, ms.markers, source=f"synthetic subject {name} true markers")
+    q_ref = draw_reference_angles(rng)
+    g = make_glove(_rng(seed, "glove", name)) if glove else None
+    return SynthSubject(name, params, hand_params_to_urdf(params), ms, size, seg_f, base_f,
+                        q_ref, g)
+
+
+def _trial(seed: int, p: SynthProfile, subject: SynthSubject, trial: str, role: str,
+           obj: str, fmt: str, latent: LatentPostureModel, prototype: np.ndarray | None
+           ) -> SynthTrial:
+    rng = _rng(seed, "trial", trial)
+    rate = p.rate_hz
+    lo = subject.lower - subject.q_ref + LIMIT_MARGIN
+    hi = subject.upper - subject.q_ref - LIMIT_MARGIN
+    n_dof = len(DOF_NAMES)
+    if role == "reference":
+        n = int(round(p.reference_s * rate)) + 1
+        time = np.arange(n) / rate
+        x = tremor(rng, n, n_dof, rate_hz=rate, sd=np.deg2rad(p.reference_tremor_deg))
+        move_end, hold_start = p.reference_move_s, p.reference_move_s
+        n_long, n_out = 0, int(rng.integers(0, 2))
+    else:
+        n = int(round(p.trial_s * rate)) + 1
+        time = np.arange(n) / rate
+        open_mean = np.where([d[1] in "MP" or d == "TI" for d in DOF_NAMES], np.deg2rad(3.0), 0)
+        x_open = draw_within_limits(
+            lambda: open_mean + rng.standard_normal(n_dof) * np.deg2rad(3.0), lo, hi)
+        x_grasp = draw_within_limits(lambda: latent.draw(rng, prototype), lo, hi)
+        x = posture_timeline(x_open, x_grasp, time, start_s=p.pre_s, duration_s=p.approach_s)
+        x = x + tremor(rng, n, n_dof, rate_hz=rate, sd=np.deg2rad(p.tremor_deg))
+        move_end = hold_start = p.pre_s + p.approach_s
+        n_long, n_out = int(rng.integers(0, 3)), int(rng.integers(0, 4))
+    q = subject.q_ref + x
+    T_MC_H = palm_trajectory(rng, time, move_end_s=move_end)
+    clean_H = forward_markers(subject.params, subject.markerset, q)
+    clean = np.einsum("tij,tmj->tmi", T_MC_H[:, :3, :3], clean_H) + T_MC_H[:, None, :3, 3]
+    ms = subject.markerset
+    finger = np.array([i for i, m in enumerate(ms.markers) if m.name not in ms.palm], int)
+    frames = static_window_frames(n, rate, window_s=p.static_window_s, n_samples=p.static_samples)
+    long_end = int(frames[0]) if role != "reference" else 0
+    pos, gaps, outliers = corrupt_markers(
+        rng, clean, ms.labels, finger, rate_hz=rate, noise_sd=p.noise_mm * 1e-3,
+        n_short=int(rng.integers(1, 5)), n_long=n_long, long_end=long_end, n_outliers=n_out)
+    traj = MarkerTrajectories(pos, ms.labels, rate, time=time, frame="S_MC", meta={
+        "synthetic": True, "subject": subject.name, "trial": trial, "units": "m",
+        "source": f"mocap2joints synth (seed {seed})"})
+    g_clean = g = None
+    if subject.glove is not None:
+        g_clean, g = subject.glove.read(x, _rng(seed, "glove-noise", trial))
+    return SynthTrial(trial, subject.name, role, obj, fmt, q, x, T_MC_H, clean_H, clean, traj,
+                      gaps, outliers, float(hold_start), float(time[-1]), frames, g_clean, g)
+
+
+#: 1-based grasp / validation trial numbers written as TRC (the rest is C3D).
+TRC_GRASPS = (3, 13)
+TRC_VALIDATION = (3,)
+
+
+def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
+               rate_hz: float | None = None, n_grasps: int | None = None,
+               n_validation: int | None = None, markerset: MarkerSet | None = None,
+               latent: LatentPostureModel | None = None) -> SynthDataset:
+    """Generate a synthetic dataset in memory (SYNTHETIC data, see :mod:`mocap2joints.synth`).
+
+    Parameters
+    ----------
+    seed : int
+        Master seed; the same seed and settings give identical arrays.
+    profile : str or SynthProfile
+        ``"full"`` (480 Hz, 30 grasps, 20 validation) or ``"sample"`` (48 Hz, 24, 18).
+    rate_hz, n_grasps, n_validation : optional
+        Override the profile's rate [Hz] and trial counts.
+    markerset : MarkerSet, optional
+        Nominal marker set (default: bundled 19 markers); scaled per subject.
+    latent : LatentPostureModel, optional
+        Posture model (default: :func:`~mocap2joints.synth.postures.default_latent_model`).
+
+    Returns
+    -------
+    SynthDataset
+        Subjects ``S1`` (reference + grasps) and ``S2`` (reference + validation, glove).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown profile or invalid overrides.
+    """
+    if isinstance(profile, str):
+        if profile not in PROFILES:
+            raise ConfigError(f"unknown synth profile {profile!r} (valid: {', '.join(PROFILES)})")
+        profile = PROFILES[profile]
+    changes = {k: v for k, v in (("rate_hz", rate_hz), ("n_grasps", n_grasps),
+                                 ("n_validation", n_validation)) if v is not None}
+    prof = replace(profile, **changes) if changes else profile
+    nominal = load_hand_params()
+    ms = markerset if markerset is not None else load_markerset()
+    latent = latent or default_latent_model()
+    s1 = _make_subject(seed, "S1", nominal, ms, glove=False)
+    s2 = _make_subject(seed, "S2", nominal, ms, glove=True)
+    protos = _rng(seed, "objects").standard_normal((len(OBJECTS), len(latent.sd)))
+    trials = [_trial(seed, prof, s1, "S1_ref", "reference", "", "trc", latent, None)]
+    for i in range(prof.n_grasps):
+        k = i % len(OBJECTS)
+        trials.append(_trial(seed, prof, s1, f"S1_g{i + 1:03d}", "grasp", OBJECTS[k],
+                             "trc" if i + 1 in TRC_GRASPS else "c3d", latent, protos[k]))
+    trials.append(_trial(seed, prof, s2, "S2_ref", "reference", "", "trc", latent, None))
+    for i in range(prof.n_validation):
+        k = (VALIDATION_OBJECT_OFFSET + i) % len(OBJECTS)
+        trials.append(_trial(seed, prof, s2, f"S2_v{i + 1:03d}", "validation", OBJECTS[k],
+                             "trc" if i + 1 in TRC_VALIDATION else "c3d", latent, protos[k]))
+    return SynthDataset(int(seed), prof, latent, {"S1": s1, "S2": s2}, tuple(trials), protos)

@@ -1,0 +1,183 @@
+"""Synthetic subjects: scaled hands, their true marker sets and an independent FK.
+
+A subject's hand is the bundled parameter file scaled by an overall *size factor*
+``s`` and, per segment, a *length factor* ``f`` in ``[0.9, 1.1]`` (true length
+``L = s f L_0``).  Chain bases (the MCP centres of the fingers, the CMC of the
+thumb) are scaled by ``s`` times a per-chain metacarpal factor in ``[0.95, 1.05]``.
+The true marker set keeps every marker at the same *fraction* along its segment:
+the along-bone coordinate (link ``+x``) is scaled by the segment's total factor
+``s f``; the dorsal height and the lateral offset are skin properties and are kept.
+Palm markers scale with ``s`` in the palm plane (``x``, ``y``).
+
+:func:`forward_markers` is a vectorised NumPy forward kinematics written directly
+from the parameter-file semantics of :func:`mocap2joints.handparams.hand_params_to_urdf`
+(not from Pinocchio), so that tests can check generated markers against the
+Pinocchio :class:`~mocap2joints.model.HandModel` built from the written URDF.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..conventions import DOF_NAMES
+from ..handparams import HandParams, rpy_matrix
+from ..markerset import MarkerSet, MarkerSpec
+
+__all__ = ["SEGMENT_FACTOR_RANGE", "BASE_FACTOR_RANGE", "REFERENCE_RANGE_DEG", "scale_hand",
+           "scale_markerset", "link_segments", "forward_markers", "draw_reference_angles"]
+
+#: Per-segment length factor range (times the overall size factor).
+SEGMENT_FACTOR_RANGE = (0.9, 1.1)
+#: Per-chain base (metacarpal) factor range (times the overall size factor).
+BASE_FACTOR_RANGE = (0.95, 1.05)
+#: Half-range [deg] of the subject's true reference ("offset") angles per DoF group.
+REFERENCE_RANGE_DEG = {"thumb": 10.0, "flexion": 8.0, "abduction": 5.0}
+
+_ABDUCTIONS = ("IA", "RA", "LA")
+
+
+def scale_hand(params: HandParams, rng: np.random.Generator, *, size_factor: float
+               ) -> tuple[HandParams, dict[str, dict[str, float]], dict[str, float]]:
+    """A randomly scaled copy of a hand.
+
+    Parameters
+    ----------
+    params : HandParams
+        Nominal hand.
+    rng : numpy.random.Generator
+        Source of the per-segment and per-chain factors.
+    size_factor : float
+        Overall scale ``s`` (1 = nominal hand).
+
+    Returns
+    -------
+    params : HandParams
+        The scaled hand (same topology, joints and limits).
+    segment_factors : dict chain -> dict segment -> float
+        ``f`` of every segment (true length = ``s f L_0``).
+    base_factors : dict chain -> float
+        Per-chain base factor (true base = ``s b xyz_0``).
+    """
+    seg_f: dict[str, dict[str, float]] = {}
+    base_f: dict[str, float] = {}
+    out = params
+    for c in params.chains:
+        f = {s: float(rng.uniform(*SEGMENT_FACTOR_RANGE)) for s in c.segments()}
+        b = float(rng.uniform(*BASE_FACTOR_RANGE))
+        seg_f[c.name] = f
+        base_f[c.name] = b
+        lengths = {s: float(L * size_factor * f[s]) for s, L in c.lengths.items()}
+        base = tuple(float(v * size_factor * b) for v in c.base_xyz)
+        out = out.with_chain(replace(c, lengths=lengths, base_xyz=base))
+    return out, seg_f, base_f
+
+
+def link_segments(params: HandParams) -> dict[str, tuple[str, str]]:
+    """Link name -> (chain, segment) for every link that has a length."""
+    return {f"{c.name}_{s}": (c.name, s) for c in params.chains for s in c.segments()}
+
+
+def scale_markerset(markerset: MarkerSet, nominal: HandParams, true: HandParams, *,
+                    size_factor: float) -> MarkerSet:
+    """The subject's true marker set: same fractions along each segment.
+
+    Parameters
+    ----------
+    markerset : MarkerSet
+        Nominal marker set (offsets in the links of ``nominal``).
+    nominal, true : HandParams
+        Nominal and scaled hands (same topology).
+    size_factor : float
+        Overall scale, applied to palm markers in the palm plane.
+    """
+    segs = link_segments(nominal)
+    specs = []
+    for m in markerset.markers:
+        off = np.asarray(m.offset, float).copy()
+        if m.link == nominal.root:
+            off[:2] *= size_factor
+        elif m.link in segs:
+            chain, seg = segs[m.link]
+            off[0] *= true.chain(chain).lengths[seg] / nominal.chain(chain).lengths[seg]
+        specs.append(MarkerSpec(m.name, m.link, tuple(float(v) for v in off),  # type: ignore[arg-type]
+                                m.weight, m.label))
+    return MarkerSet(markerset.palm, tuple(specs), source=markerset.source)
+
+
+def _origin(xyz, rpy) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rpy_matrix(rpy)
+    T[:3, 3] = xyz
+    return T
+
+
+def _axis_rotations(axis, q: np.ndarray) -> np.ndarray:
+    """Homogeneous rotations (N, 4, 4) about a unit ``axis`` by angles ``q`` (N,) [rad]."""
+    k = np.asarray(axis, float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
+    R = np.eye(3) + s * K + (1 - c) * (K @ K)
+    T = np.zeros((len(q), 4, 4))
+    T[:, :3, :3] = R
+    T[:, 3, 3] = 1.0
+    return T
+
+
+def forward_markers(params: HandParams, markerset: MarkerSet, Q: np.ndarray,
+                    dof_names: tuple[str, ...] = DOF_NAMES) -> np.ndarray:
+    """Marker positions in the palm frame S_H for joint angles ``Q`` (NumPy FK).
+
+    Parameters
+    ----------
+    params : HandParams
+        The hand (joint ``k`` of a chain sits at the end of segment ``k-1``, see
+        :func:`~mocap2joints.handparams.hand_params_to_urdf`).
+    markerset : MarkerSet
+        Markers with offsets [m] in their link frames.
+    Q : ndarray (N, n_dof)
+        Absolute joint angles [rad] in ``dof_names`` order.
+    dof_names : tuple of str
+        Column names of ``Q``.
+
+    Returns
+    -------
+    ndarray (N, M, 3)
+        Marker positions [m] in the palm frame.
+    """
+    Q = np.atleast_2d(np.asarray(Q, float))
+    n = Q.shape[0]
+    col = {d: i for i, d in enumerate(dof_names)}
+    links: dict[str, np.ndarray] = {params.root: np.broadcast_to(np.eye(4), (n, 4, 4))}
+    for c in params.chains:
+        T = np.broadcast_to(np.eye(4), (n, 4, 4))
+        xyz, rpy = c.base_xyz, c.base_rpy
+        for j in c.joints:
+            origin = _origin(xyz, rpy) @ _origin((0.0, 0.0, 0.0), j.rpy)
+            T = T @ origin @ _axis_rotations(j.axis, Q[:, col[j.name]])
+            links[f"{c.name}_{j.segment}" if j.segment else f"{c.name}_{j.name}"] = T
+            xyz = (c.lengths[j.segment] if j.segment else 0.0, 0.0, 0.0)
+            rpy = (0.0, 0.0, 0.0)
+        for seg in c.fixed:
+            T = T @ _origin(xyz, (0.0, 0.0, 0.0))
+            links[f"{c.name}_{seg}"] = T
+            xyz = (c.lengths[seg], 0.0, 0.0)
+    out = np.empty((n, len(markerset.markers), 3))
+    for i, m in enumerate(markerset.markers):
+        T = links[m.link]
+        out[:, i] = T[:, :3, :3] @ np.asarray(m.offset, float) + T[:, :3, 3]
+    return out
+
+
+def draw_reference_angles(rng: np.random.Generator,
+                          dof_names: tuple[str, ...] = DOF_NAMES) -> np.ndarray:
+    """True reference ("offset") angles of a subject's extended pose [rad].
+
+    Uniform within ``REFERENCE_RANGE_DEG``: thumb DoFs (``T*``) +-10 deg, finger
+    abductions (``IA RA LA``) +-5 deg, finger flexions +-8 deg.
+    """
+    half = np.array([REFERENCE_RANGE_DEG["thumb"] if d.startswith("T") else
+                     REFERENCE_RANGE_DEG["abduction"] if d in _ABDUCTIONS else
+                     REFERENCE_RANGE_DEG["flexion"] for d in dof_names])
+    return np.deg2rad(rng.uniform(-half, half))
