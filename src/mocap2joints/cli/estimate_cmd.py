@@ -1,0 +1,73 @@
+"""``mocap2joints estimate``: reconstruct hand postures from glove readings."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "estimate full 15-DoF postures from glove readings with a prior (MVE, pdf-max, ...)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``estimate``."""
+    p.add_argument("readings", help="READINGS.csv: optional id column, one column per sensor")
+    p.add_argument("--prior", required=True, help="PRIOR.npz from `mocap2joints prior`")
+    p.add_argument("--H", dest="H", required=True,
+                   help="H.csv (sensor x DoF, maps rad -> readings) or selection:TM,IM,MM,RM,LM")
+    noise = p.add_mutually_exclusive_group()
+    noise.add_argument("--R", dest="R", default=None,
+                       help="R.csv noise covariance [readings^2] (mve only)")
+    noise.add_argument("--noise-sd", type=float, default=None,
+                       help="white noise sd of every reading, in readings units (mve only; "
+                            "R = sd^2 I)")
+    p.add_argument("--method", choices=("mve", "pdfmax", "conditional", "pinv"),
+                   default="mve", help="estimator (default mve)")
+    p.add_argument("--readings-units", choices=("deg", "rad"), default=None,
+                   help="for a selection H only: units of the readings (and of --R/--noise-sd); "
+                        "default rad. A calibrated H.csv defines its own reading units.")
+    p.add_argument("--regularisation", type=float, default=None,
+                   help="add this to the diagonal of H P_o H^T + R [readings^2] when it is "
+                        "ill-conditioned")
+    p.add_argument("--units", choices=("deg", "rad"), default="deg",
+                   help="angle units of the output table (default deg)")
+    p.add_argument("-o", "--output", required=True, help="estimates CSV to write")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read prior, H, R, readings -> fit + predict -> write estimates."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from ..errors import ConfigError, DimensionError
+    from ..estimators import make_estimator
+    from ..glove import parse_H_spec
+    from ..io.matrices import read_H, read_R, read_readings, write_estimates
+    from ..priors import load_prior
+
+    prior = load_prior(args.prior)
+    selection = args.H.strip().lower().startswith("selection:")
+    if selection:
+        H, sensors = parse_H_spec(args.H, prior.dofs)
+        offset = np.zeros(len(sensors))
+    else:
+        if args.readings_units is not None:
+            raise ConfigError("--readings-units applies to a selection H only; a calibrated "
+                              "H.csv maps radians to the glove's own reading units")
+        H, sensors, offset = read_H(args.H, dofs=prior.dofs)
+    scale = np.pi / 180 if (selection and args.readings_units == "deg") else 1.0
+    R = None
+    if args.R is not None:
+        R = read_R(args.R, sensors=sensors)[0] * scale**2
+    elif args.noise_sd is not None:
+        R = (args.noise_sd * scale) ** 2 * np.eye(len(sensors))
+    Y, ids, _ = read_readings(args.readings, sensors=sensors)
+    if Y.shape[0] == 0:
+        raise DimensionError(f"{args.readings}: no readings")
+    est = make_estimator(args.method, H, R, regularisation=args.regularisation).fit(prior)
+    X = est.predict((Y - offset) * scale)  # y = H x + offset (offset 0 unless in H.csv)
+    sd = getattr(est, "posterior_sd_", None)
+    write_estimates(Path(args.output), X, dofs=prior.dofs, ids=ids, sd=sd, units=args.units,
+                    method=args.method, comments=[f"prior: {Path(args.prior).name}",
+                                                  f"H: {args.H}"])
+    print(f"wrote {args.output}: {X.shape[0]} postures ({args.method}, {args.units})")
+    return 0

@@ -1,0 +1,66 @@
+"""``mocap2joints evaluate``: compare estimates with ground truth (paper sections 4-5)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "errors, statistical tests, tables and figures of estimates against ground truth"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``evaluate``."""
+    p.add_argument("--truth", required=True, help="GT.npz with X (15 x N) [rad], dofs, ids")
+    p.add_argument("--estimate", action="append", required=True, metavar="NAME=FILE",
+                   help="estimates CSV of a method (repeat; the first, or 'mve', is the "
+                        "reference of the comparisons)")
+    p.add_argument("--prior", default=None, help="PRIOR.npz: adds the Q-Q normality plot")
+    p.add_argument("--measured", default=None,
+                   help="comma-separated measured DoFs (starred), e.g. TM,IM,MM,RM,LM")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("-o", "--output", required=True, help="output directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read truth and estimates -> evaluate_methods -> write tables, figures, report.md."""
+    import logging
+    from pathlib import Path
+
+    from ..config import EvaluationConfig
+    from ..errors import ConfigError, Mocap2JointsError
+    from ..evaluation import evaluate_methods
+    from ..io.matrices import read_evaluation_inputs
+    from ..priors import load_prior
+    from ..report import write_evaluation_report
+
+    named = []
+    for item in args.estimate:
+        name, sep, path = item.partition("=")
+        if not sep or not name.strip() or not path.strip():
+            raise ConfigError(f"--estimate {item!r} is not NAME=FILE (e.g. mve=mve.csv)")
+        named.append((name.strip(), Path(path.strip())))
+    measured = tuple(s.strip() for s in (args.measured or "").split(",") if s.strip())
+    X, estimates, ids, dofs = read_evaluation_inputs(args.truth, named)
+    ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
+                          config=EvaluationConfig(alpha=args.alpha))
+    prior = load_prior(args.prior) if args.prior else None
+    model = None
+    if not args.no_figures:
+        try:
+            from ..model import load_model
+
+            model = load_model()
+            if tuple(model.dof_names) != tuple(dofs):
+                model = None
+        except (Mocap2JointsError, ImportError) as exc:
+            logging.getLogger(__name__).warning("no stick figures: bundled model not "
+                                                "loadable (%s)", exc)
+    report = write_evaluation_report(Path(args.output), ev, X_true=X, estimates=estimates,
+                                     prior=prior, model=model, figures=not args.no_figures,
+                                     sources={"truth": str(args.truth),
+                                              **{n: str(p) for n, p in named}})
+    s = ev.summary.set_index("method")
+    summary = "; ".join(f"{m} {s.at[m, 'mean_deg']:.2f}±{s.at[m, 'sd_deg']:.2f} deg"
+                        for m in ev.methods)
+    print(f"wrote {report}: pose error {summary}")
+    return 0

@@ -1,0 +1,380 @@
+"""Reconstruction errors and the paper's statistical comparisons (sections 4-5).
+
+Inputs are joint angles in radians; every table this module returns is in
+**degrees** (columns end in ``_deg`` / ``_deg2``).
+
+Errors (SPEC section 6)
+-----------------------
+* pose error ``e_i = (1/n) sum_j |x_ij - x_hat_ij|`` (mean absolute error over DoFs);
+* per DoF: mean, sample sd (``ddof = 1``) and max of ``|x_ij - x_hat_ij|`` over poses;
+* ``MSE = (1/N) sum_i ||x_i - x_hat_i||^2``.
+
+Comparison procedure (:func:`compare`)
+--------------------------------------
+Lilliefors' test of normality on each sample and Levene's test of equal variances
+(classic, mean-centred) at level ``alpha`` choose the test:
+
+* both normal, equal variances -> two-tailed Student t-test (``T_eq``, symbol ◊);
+* both normal, unequal variances -> Welch's t-test with Satterthwaite degrees of
+  freedom (``T_neq``, symbol ‡);
+* otherwise -> two-sided Mann-Whitney U test (``U``, no symbol).
+
+As in the paper the two error samples are treated as independent.  p-values below
+``p_floor`` are reported as 0; identical samples (e.g. a measured DoF with
+noise-free readings: both errors 0) are not tested and reported as ``–``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .config import EvaluationConfig
+from .conventions import DOF_NAMES
+from .errors import DimensionError
+
+__all__ = [
+    "pose_errors",
+    "dof_errors",
+    "mse",
+    "Comparison",
+    "compare",
+    "Evaluation",
+    "evaluate_methods",
+    "TEST_SYMBOLS",
+]
+
+log = logging.getLogger(__name__)
+
+#: Table symbols of the paper: ◊ T_eq, ‡ T_neq, none for U.
+TEST_SYMBOLS = {"T_eq": "◊", "T_neq": "‡", "U": "", "none": ""}
+NO_TEST = "–"
+
+
+def _pair(X_true, X_hat) -> tuple[np.ndarray, np.ndarray]:
+    A = np.atleast_2d(np.asarray(X_true, float))
+    B = np.atleast_2d(np.asarray(X_hat, float))
+    if A.shape != B.shape:
+        raise DimensionError(f"true postures {A.shape} and estimates {B.shape} differ in shape")
+    return A, B
+
+
+def pose_errors(X_true, X_hat, /) -> np.ndarray:
+    """Per-pose mean absolute error over DoFs.
+
+    Parameters
+    ----------
+    X_true, X_hat : array_like, shape (N, n)
+        True and estimated postures (rows) [any angle unit].
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        ``mean_j |X_true - X_hat|`` in the input unit.
+    """
+    A, B = _pair(X_true, X_hat)
+    return np.mean(np.abs(A - B), axis=1)
+
+
+def dof_errors(X_true, X_hat, /) -> dict[str, np.ndarray]:
+    """Per-DoF mean, sample sd (``ddof=1``) and max of absolute errors over poses.
+
+    Returns
+    -------
+    dict with ``"mean"``, ``"sd"``, ``"max"``: ndarray, shape (n,)
+        In the input unit.
+    """
+    A, B = _pair(X_true, X_hat)
+    E = np.abs(A - B)
+    sd = E.std(axis=0, ddof=1) if E.shape[0] > 1 else np.full(E.shape[1], np.nan)
+    return {"mean": E.mean(axis=0), "sd": sd, "max": E.max(axis=0)}
+
+
+def mse(X_true, X_hat, /) -> float:
+    """Mean over poses of the squared error norm ``||x - x_hat||^2`` [input unit^2]."""
+    A, B = _pair(X_true, X_hat)
+    return float(np.mean(np.sum((A - B) ** 2, axis=1)))
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Outcome of :func:`compare`.
+
+    Attributes
+    ----------
+    test : {"T_eq", "T_neq", "U", "none"}
+        ``"none"``: identical samples, no test.
+    statistic : float
+        t or U statistic (NaN for ``"none"``).
+    p : float
+        Two-sided p-value (NaN for ``"none"``).
+    p_reported : float
+        ``0`` when ``p < p_floor``, else ``p``.
+    normality_p : tuple of float
+        Lilliefors p-values of the two samples (NaN for a constant sample).
+    levene_p : float
+        Levene p-value (NaN when not computed).
+    significant : bool or None
+        ``p < alpha``; ``None`` for ``"none"``.
+    """
+
+    test: str
+    statistic: float
+    p: float
+    p_reported: float
+    normality_p: tuple[float, float]
+    levene_p: float
+    significant: bool | None
+
+    @property
+    def symbol(self) -> str:
+        """The paper's table symbol of the test."""
+        return TEST_SYMBOLS[self.test]
+
+    @property
+    def p_text(self) -> str:
+        """The p-value as in the paper's tables: ``–``, ``0`` or 4 decimals, then the symbol."""
+        if self.test == "none":
+            return NO_TEST
+        txt = "0" if self.p_reported == 0 else f"{self.p_reported:.4f}"
+        return f"{txt} {self.symbol}".strip()
+
+
+def _lilliefors_p(x: np.ndarray) -> float:
+    from statsmodels.stats.diagnostic import lilliefors
+
+    if np.ptp(x) == 0:
+        return float("nan")  # a constant sample is not normal; the test is undefined
+    return float(lilliefors(x, dist="norm", pvalmethod="table")[1])
+
+
+def compare(errors_a, errors_b, /, *, alpha: float = 0.05, p_floor: float = 1e-4,
+            levene_center: str = "mean", identical_atol: float = 1e-9) -> Comparison:
+    """Compare two error samples with the paper's test selection (module docstring).
+
+    Parameters
+    ----------
+    errors_a, errors_b : array_like, shape (N_a,), (N_b,)
+        Error samples (finite), at least 4 values each.
+    alpha : float
+        Level of the normality, variance and comparison tests.
+    p_floor : float
+        p-values below this are reported as 0 (paper: 1e-4).
+    levene_center : {"mean", "median"}
+        Centre of Levene's test (``"median"``: Brown-Forsythe).
+    identical_atol : float
+        Samples of equal length whose values differ by at most this (in the unit
+        of the errors; rounding level) are identical: no test, ``p_text`` ``–``.
+
+    Returns
+    -------
+    Comparison
+
+    Raises
+    ------
+    DimensionError
+        Fewer than 4 values or non-finite values.
+    """
+    a = np.asarray(errors_a, float).ravel()
+    b = np.asarray(errors_b, float).ravel()
+    for name, x in (("errors_a", a), ("errors_b", b)):
+        if x.size < 4:
+            raise DimensionError(f"{name} has {x.size} values; the tests need at least 4")
+        if not np.all(np.isfinite(x)):
+            raise DimensionError(f"{name} contains NaN/inf; drop failed estimates first")
+    nan = float("nan")
+    if a.shape == b.shape and np.allclose(a, b, rtol=0.0, atol=identical_atol):
+        return Comparison("none", nan, nan, nan, (nan, nan), nan, None)
+    pa, pb = _lilliefors_p(a), _lilliefors_p(b)
+    normal = bool(pa >= alpha and pb >= alpha)  # NaN (constant sample) -> not normal
+    lev = nan
+    if normal:
+        lev = float(stats.levene(a, b, center=levene_center).pvalue)
+        test = "T_eq" if lev >= alpha else "T_neq"
+        res = stats.ttest_ind(a, b, equal_var=(test == "T_eq"))
+    else:
+        test = "U"
+        res = stats.mannwhitneyu(a, b, alternative="two-sided")
+    p = float(res.pvalue)
+    return Comparison(test, float(res.statistic), p, 0.0 if p < p_floor else p, (pa, pb),
+                      lev, bool(p < alpha))
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """Tidy result tables of :func:`evaluate_methods` (all angles in degrees).
+
+    Attributes
+    ----------
+    per_dof : DataFrame
+        One row per (DoF, method): ``dof, measured, method, mean_deg, sd_deg,
+        max_deg``.
+    dof_tests : DataFrame
+        One row per (DoF, comparison): ``dof, measured, method_a, method_b, test,
+        symbol, statistic, p, p_reported, p_text, significant``.
+    summary : DataFrame
+        One row per method: ``method, mean_deg, sd_deg, max_deg, mse_deg2, n_poses``
+        (pose errors ``e_i``).
+    pose_tests : DataFrame
+        Comparisons of the pose errors, columns as ``dof_tests`` without the DoF.
+    pose_errors : DataFrame
+        Index ``id``, one column per method: ``e_i`` [deg].
+    methods, dofs, measured : tuple of str
+    reference : str
+        Method every other method is compared with.
+    n_excluded : int
+        Poses dropped because the truth or an estimate had NaN.
+    """
+
+    per_dof: pd.DataFrame
+    dof_tests: pd.DataFrame
+    summary: pd.DataFrame
+    pose_tests: pd.DataFrame
+    pose_errors: pd.DataFrame
+    methods: tuple[str, ...]
+    dofs: tuple[str, ...]
+    measured: tuple[str, ...]
+    reference: str
+    n_excluded: int = 0
+    meta: dict = field(default_factory=dict)
+
+    def paper_table(self) -> pd.DataFrame:
+        """Wide table shaped like the paper's Tables 1-3 (strings, degrees).
+
+        Rows: DoFs (measured ones starred).  Columns: ``"<method> mean±sd"`` per
+        method, ``"<method> max"`` per method, ``"p (<ref> vs <other>)"`` per
+        comparison.
+        """
+        rows = []
+        for dof in self.dofs:
+            label = f"{dof}*" if dof in self.measured else dof
+            row: dict[str, str] = {"DoF": label}
+            sub = self.per_dof[self.per_dof.dof == dof].set_index("method")
+            for m in self.methods:
+                row[f"{m} mean±sd"] = format_mean_sd(sub.at[m, "mean_deg"], sub.at[m, "sd_deg"])
+            for m in self.methods:
+                row[f"{m} max"] = f"{sub.at[m, 'max_deg']:.2f}"
+            for t in self.dof_tests[self.dof_tests.dof == dof].itertuples():
+                row[f"p ({t.method_a} vs {t.method_b})"] = t.p_text
+            rows.append(row)
+        return pd.DataFrame(rows)
+
+
+def _test_row(c: Comparison) -> dict:
+    return {"test": c.test, "symbol": c.symbol, "statistic": c.statistic, "p": c.p,
+            "p_reported": c.p_reported, "p_text": c.p_text, "significant": c.significant}
+
+
+def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
+                     dofs: Sequence[str] = DOF_NAMES, measured: Sequence[str] = (),
+                     reference: str | None = None, ids: Sequence | None = None,
+                     config: EvaluationConfig | None = None) -> Evaluation:
+    """Errors of several estimators against the truth, with the paper's tests.
+
+    Parameters
+    ----------
+    X_true : array_like, shape (N, n)
+        True postures as rows [rad].
+    estimates : mapping name -> array_like, shape (N, n)
+        Estimated postures [rad], rows matching ``X_true``.
+    dofs : sequence of str
+        Column names (length n).
+    measured : sequence of str
+        DoFs read by the glove (starred in the tables).
+    reference : str, optional
+        Method compared with every other one (default ``"mve"`` if present, else the
+        first).
+    ids : sequence, optional
+        Pose identifiers (index of ``pose_errors``).
+    config : EvaluationConfig, optional
+        ``alpha`` and ``p_floor``.
+
+    Returns
+    -------
+    Evaluation
+
+    Raises
+    ------
+    DimensionError
+        Shape or name mismatches, unknown measured DoFs, fewer than 4 usable poses.
+    """
+    cfg = config or EvaluationConfig()
+    dofs = tuple(dofs)
+    X = np.atleast_2d(np.asarray(X_true, float))
+    if X.ndim != 2 or X.shape[1] != len(dofs):
+        raise DimensionError(f"X_true has shape {X.shape}, expected (N, {len(dofs)})")
+    if not estimates:
+        raise DimensionError("no estimates to evaluate")
+    methods = tuple(estimates)
+    est = {}
+    for name in methods:
+        E = np.atleast_2d(np.asarray(estimates[name], float))
+        if E.shape != X.shape:
+            raise DimensionError(f"estimate {name!r} has shape {E.shape}, truth {X.shape}")
+        est[name] = E
+    bad = [d for d in measured if d not in dofs]
+    if bad:
+        raise DimensionError(f"measured DoFs {', '.join(bad)} unknown (valid: {' '.join(dofs)})")
+    ref = reference or ("mve" if "mve" in methods else methods[0])
+    if ref not in methods:
+        raise DimensionError(f"reference method {ref!r} not among {', '.join(methods)}")
+    ids_arr = np.arange(X.shape[0]) if ids is None else np.asarray(ids)
+    if ids_arr.shape != (X.shape[0],):
+        raise DimensionError(f"{ids_arr.size} ids for {X.shape[0]} poses")
+    ok = np.isfinite(X).all(axis=1)
+    for E in est.values():
+        ok &= np.isfinite(E).all(axis=1)
+    n_excl = int(np.sum(~ok))
+    if n_excl:
+        log.warning("evaluation: %d poses with NaN in the truth or an estimate are excluded",
+                    n_excl)
+    if ok.sum() < 4:
+        raise DimensionError(f"only {int(ok.sum())} usable poses; the tests need at least 4")
+    Xd = np.rad2deg(X[ok])
+    Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
+    abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
+    others = [m for m in methods if m != ref]
+
+    per_dof, dof_tests = [], []
+    for j, dof in enumerate(dofs):
+        meas = dof in measured
+        for m in methods:
+            e = abs_err[m][:, j]
+            per_dof.append({"dof": dof, "measured": meas, "method": m, "mean_deg": e.mean(),
+                            "sd_deg": e.std(ddof=1), "max_deg": e.max()})
+        for o in others:
+            c = compare(abs_err[ref][:, j], abs_err[o][:, j], alpha=cfg.alpha,
+                        p_floor=cfg.p_floor)
+            dof_tests.append({"dof": dof, "measured": meas, "method_a": ref, "method_b": o,
+                              **_test_row(c)})
+    pose = {m: abs_err[m].mean(axis=1) for m in methods}
+    summary = [{"method": m, "mean_deg": pose[m].mean(), "sd_deg": pose[m].std(ddof=1),
+                "max_deg": pose[m].max(), "mse_deg2": mse(Xd, Ed[m]),
+                "n_poses": int(ok.sum())} for m in methods]
+    pose_tests = [{"method_a": ref, "method_b": o,
+                   **_test_row(compare(pose[ref], pose[o], alpha=cfg.alpha,
+                                       p_floor=cfg.p_floor))} for o in others]
+    pe = pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id"))
+    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=pd.DataFrame(
+        dof_tests, columns=["dof", "measured", "method_a", "method_b", "test", "symbol",
+                            "statistic", "p", "p_reported", "p_text", "significant"]),
+        summary=pd.DataFrame(summary), pose_tests=pd.DataFrame(
+        pose_tests, columns=["method_a", "method_b", "test", "symbol", "statistic", "p",
+                             "p_reported", "p_text", "significant"]),
+        pose_errors=pe, methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
+        n_excluded=n_excl, meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
+                                 "sd": "sample sd (ddof=1)",
+                                 "tests": "Lilliefors + Levene(mean) -> T_eq / T_neq / U"})
+
+
+def format_mean_sd(mean: float, sd: float) -> str:
+    """``"12.12±9.98"`` (2 decimals)."""
+    if math.isnan(sd):
+        return f"{mean:.2f}"
+    return f"{mean:.2f}±{sd:.2f}"

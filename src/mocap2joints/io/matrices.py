@@ -1,0 +1,537 @@
+"""CSV files of the estimation stage: H, R, readings, estimates, postures, ground truth.
+
+All are plain CSV with optional leading ``#`` comment lines; ``# key: value``
+comments are metadata (``# units: deg``).
+
+============== =============================================================== =========
+file           layout                                                          units
+============== =============================================================== =========
+``H.csv``      ``sensor``, one column per DoF, optional ``offset``; row = sensor readings/rad
+``R.csv``      ``sensor`` then one column per sensor (same order as the rows)  readings^2
+READINGS.csv   optional ``id``, then one column per sensor; one row a reading  readings
+estimates      optional ``id``, one column per DoF, ``sd_<DoF>`` posterior sd ``# units``
+postures       optional ``id`` / ``trial``, one column per DoF, one row a pose ``# units``
+``GT.npz``     ``X`` (n, N) [rad], ``dofs``, ``ids``, ``Y`` (m, N), ``sensors``
+============== =============================================================== =========
+
+``H`` maps joint angles in **radians** to readings: ``y = H x + offset`` (the optional
+``offset`` column, in reading units, is 0 when absent; the paper has no offset).
+Columns may come in any order;
+readers return them in the requested order.  Missing or unexpected names raise
+:class:`~mocap2joints.errors.DimensionError` naming them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..conventions import DOF_NAMES
+from ..errors import DimensionError, FileFormatError, UnitsError
+from .atomic import atomic_write_text
+
+__all__ = [
+    "write_H", "read_H", "write_R", "read_R", "write_readings", "read_readings",
+    "Estimates", "write_estimates", "read_estimates", "write_postures", "read_postures",
+    "GroundTruth", "read_ground_truth", "write_ground_truth", "ANGLE_UNITS",
+]
+
+#: accepted angle unit spellings -> canonical
+ANGLE_UNITS = {"deg": "deg", "degree": "deg", "degrees": "deg", "rad": "rad",
+               "radian": "rad", "radians": "rad"}
+_ID_COLUMNS = ("id", "trial")
+#: non-angle columns of a postures table (the batch runner writes subject, object, n_used)
+_POSTURE_META_COLUMNS = ("id", "trial", "subject", "object", "role", "n_used")
+
+
+def angle_unit(unit: str, *, path=None) -> str:
+    """Canonical angle unit (``"deg"`` or ``"rad"``); :class:`UnitsError` otherwise."""
+    key = str(unit).strip().lower()
+    if key not in ANGLE_UNITS:
+        raise UnitsError(f"unknown angle unit {unit!r} (valid: deg, rad)", path=path)
+    return ANGLE_UNITS[key]
+
+
+@dataclass
+class _Table:
+    path: Path
+    meta: dict[str, str]
+    header: list[str]
+    rows: list[list[str]]
+    lines: list[int]  # 1-based file line of each row
+
+    def column(self, name: str, *, allow_nan: bool = False) -> np.ndarray:
+        j = self.header.index(name)
+        out = np.empty(len(self.rows))
+        for i, (row, line) in enumerate(zip(self.rows, self.lines, strict=True)):
+            cell = row[j].strip()
+            try:
+                v = float(cell) if cell else float("nan")
+            except ValueError:
+                raise FileFormatError(f"{cell!r} is not a number", path=self.path, line=line,
+                                      column=name) from None
+            if np.isnan(v) and not allow_nan:
+                raise FileFormatError("empty or NaN value", path=self.path, line=line,
+                                      column=name)
+            out[i] = v
+        return out
+
+    def text_column(self, name: str) -> np.ndarray:
+        j = self.header.index(name)
+        return np.array([row[j].strip() for row in self.rows], dtype=np.str_)
+
+
+def _read_table(path: str | Path) -> _Table:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise FileFormatError(f"cannot read: {exc.strerror}", path=path) from None
+    meta: dict[str, str] = {}
+    header: list[str] | None = None
+    rows, lines = [], []
+    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+        if not row or (len(row) == 1 and not row[0].strip()):
+            continue
+        if row[0].lstrip().startswith("#"):
+            key, sep, val = ",".join(row).lstrip()[1:].partition(":")
+            if sep and header is None:
+                meta[key.strip().lower()] = val.strip()
+            continue
+        if header is None:
+            header = [h.strip() for h in row]
+            dup = sorted({h for h in header if header.count(h) > 1})
+            if dup:
+                raise FileFormatError(f"duplicate columns {', '.join(dup)}", path=path,
+                                      line=lineno)
+            continue
+        if len(row) != len(header):
+            raise FileFormatError(f"{len(row)} fields, header has {len(header)}", path=path,
+                                  line=lineno)
+        rows.append(row)
+        lines.append(lineno)
+    if header is None:
+        raise FileFormatError("no header line", path=path)
+    return _Table(path, meta, header, rows, lines)
+
+
+def _check_names(found: Sequence[str], expected: Sequence[str], *, what: str, path) -> None:
+    missing = [n for n in expected if n not in found]
+    extra = [n for n in found if n not in expected]
+    if missing or extra:
+        parts = []
+        if missing:
+            parts.append(f"missing {', '.join(missing)}")
+        if extra:
+            parts.append(f"unexpected {', '.join(extra)}")
+        raise DimensionError(f"{path}: {what} columns do not match ({'; '.join(parts)}; "
+                             f"expected {' '.join(expected)})")
+
+
+def _csv_text(header: Sequence[str], rows, comments: Sequence[str] = ()) -> str:
+    buf = io.StringIO()
+    for c in comments:
+        buf.write(f"# {c}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+# --------------------------------------------------------------------------- H and R
+def write_H(path: str | Path, H, /, *, sensors: Sequence[str],
+            dofs: Sequence[str] = DOF_NAMES, offset=None, comments: Sequence[str] = ()) -> None:
+    """Write ``H`` (m, n) [readings/rad] and an optional ``offset`` (m,) as ``H.csv``."""
+    H = np.asarray(H, float)
+    if H.shape != (len(sensors), len(dofs)):
+        raise DimensionError(f"H has shape {H.shape}, expected ({len(sensors)} sensors, "
+                             f"{len(dofs)} DoFs)")
+    header, M = ["sensor", *dofs], H
+    if offset is not None:
+        b = np.asarray(offset, float).reshape(-1)
+        if b.shape != (len(sensors),):
+            raise DimensionError(f"offset has {b.size} values for {len(sensors)} sensors")
+        header, M = [*header, "offset"], np.column_stack([H, b])
+    rows = [[s, *map(_num, r)] for s, r in zip(sensors, M, strict=True)]
+    model = "y = H x + offset" if offset is not None else "y = H x"
+    atomic_write_text(path, _csv_text(header, rows, [
+        f"H maps joint angles [rad] to glove readings: {model}", *comments]))
+
+
+def read_H(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES
+           ) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
+    """Read ``H.csv``.
+
+    Returns
+    -------
+    H : ndarray, shape (m, n)
+        Columns in the order ``dofs`` [readings/rad].
+    sensors : tuple of str
+        Row names, file order.
+    offset : ndarray, shape (m,)
+        The ``offset`` column [readings] (zeros when absent).  Estimators take
+        ``y - offset`` as their readings.
+    """
+    t = _read_table(path)
+    if not t.header or t.header[0] != "sensor":
+        raise FileFormatError(f"first column must be 'sensor', got {t.header[:1]}", path=t.path,
+                              line=1)
+    _check_names([h for h in t.header[1:] if h != "offset"], dofs, what="H DoF", path=t.path)
+    if not t.rows:
+        raise FileFormatError("no sensor rows", path=t.path)
+    sensors = tuple(t.text_column("sensor"))
+    H = np.column_stack([t.column(d) for d in dofs])
+    offset = t.column("offset") if "offset" in t.header else np.zeros(len(sensors))
+    return H, sensors, offset
+
+
+def write_R(path: str | Path, R, /, *, sensors: Sequence[str]) -> None:
+    """Write the noise covariance ``R`` (m, m) [readings^2] as ``R.csv`` (atomic)."""
+    R = np.asarray(R, float)
+    if R.shape != (len(sensors), len(sensors)):
+        raise DimensionError(f"R has shape {R.shape}, expected {len(sensors)} x {len(sensors)}")
+    rows = [[s, *map(_num, r)] for s, r in zip(sensors, R, strict=True)]
+    atomic_write_text(path, _csv_text(["sensor", *sensors], rows,
+                                      ["R: noise covariance of the readings [readings^2]"]))
+
+
+def read_R(path: str | Path, /, *, sensors: Sequence[str] | None = None
+           ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Read ``R.csv``; rows and columns must name the same sensors (and ``sensors``).
+
+    Returns
+    -------
+    R : ndarray, shape (m, m)
+        In the order ``sensors`` (file order when not given).
+    sensors : tuple of str
+    """
+    t = _read_table(path)
+    if not t.header or t.header[0] != "sensor":
+        raise FileFormatError("first column must be 'sensor'", path=t.path)
+    rows = list(t.text_column("sensor"))
+    cols = t.header[1:]
+    _check_names(rows, cols, what="R row names vs", path=t.path)
+    order = tuple(sensors) if sensors is not None else tuple(cols)
+    _check_names(cols, order, what="R sensor", path=t.path)
+    M = np.column_stack([t.column(c) for c in cols])  # rows file order, cols file order
+    ri = [rows.index(s) for s in order]
+    ci = [cols.index(s) for s in order]
+    return M[np.ix_(ri, ci)], order
+
+
+# --------------------------------------------------------------------------- readings
+def write_readings(path: str | Path, Y, /, *, sensors: Sequence[str], ids=None,
+                   comments: Sequence[str] = ()) -> None:
+    """Write readings ``Y`` (N, m), one row per reading (atomic)."""
+    Y = np.atleast_2d(np.asarray(Y, float))
+    if Y.shape[1] != len(sensors):
+        raise DimensionError(f"Y has {Y.shape[1]} columns, {len(sensors)} sensors")
+    header = (["id"] if ids is not None else []) + list(sensors)
+    lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(Y))]
+    rows = [[*a, *map(_num, r)] for a, r in zip(lead, Y, strict=True)]
+    atomic_write_text(path, _csv_text(header, rows, comments))
+
+
+def read_readings(path: str | Path, /, *, sensors: Sequence[str]
+                  ) -> tuple[np.ndarray, np.ndarray | None, dict[str, str]]:
+    """Read ``READINGS.csv``: optional ``id`` column and exactly the ``sensors``.
+
+    Returns
+    -------
+    Y : ndarray, shape (N, m)
+        Sensor order ``sensors``; empty cells are NaN (their estimates are NaN).
+    ids : ndarray of str or None
+    meta : dict
+        ``# key: value`` comments (e.g. ``units``).
+    """
+    t = _read_table(path)
+    cols = [h for h in t.header if h != "id"]
+    _check_names(cols, sensors, what="readings sensor", path=t.path)
+    Y = np.column_stack([t.column(s, allow_nan=True) for s in sensors]) if t.rows else \
+        np.zeros((0, len(sensors)))
+    ids = t.text_column("id") if "id" in t.header else None
+    return Y, ids, t.meta
+
+
+# -------------------------------------------------------------------------- estimates
+@dataclass(frozen=True, eq=False)
+class Estimates:
+    """Contents of an estimates CSV.
+
+    Attributes
+    ----------
+    X : ndarray, shape (N, n)
+        Estimated postures [rad] (converted from the file's units).
+    dofs : tuple of str
+    ids : ndarray of str or None
+    sd : ndarray, shape (N, n), or None
+        Posterior standard deviations [rad].
+    units : str
+        Units of the file (``deg`` / ``rad``).
+    meta : dict
+    """
+
+    X: np.ndarray
+    dofs: tuple[str, ...]
+    ids: np.ndarray | None
+    sd: np.ndarray | None
+    units: str
+    meta: dict = field(default_factory=dict)
+
+
+def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, ids=None,
+                    sd=None, units: str = "deg", method: str | None = None,
+                    comments: Sequence[str] = ()) -> None:
+    """Write estimated postures (atomic).
+
+    Parameters
+    ----------
+    X : array_like, shape (N, n)
+        [rad]; written in ``units``.
+    sd : array_like, shape (n,) or (N, n), optional
+        Posterior sd [rad], written as ``sd_<DoF>`` columns in ``units``.
+    units : {"deg", "rad"}
+    """
+    u = angle_unit(units)
+    X = np.atleast_2d(np.asarray(X, float))
+    if X.shape[1] != len(dofs):
+        raise DimensionError(f"X has {X.shape[1]} columns, {len(dofs)} DoFs")
+    conv = np.rad2deg if u == "deg" else (lambda a: a)
+    blocks = [conv(X)]
+    header = (["id"] if ids is not None else []) + list(dofs)
+    if sd is not None:
+        S = np.broadcast_to(np.asarray(sd, float), X.shape)
+        blocks.append(conv(S))
+        header += [f"sd_{d}" for d in dofs]
+    V = np.hstack(blocks)
+    lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(V))]
+    rows = [[*a, *map(_num, r)] for a, r in zip(lead, V, strict=True)]
+    notes = [f"units: {u}"] + ([f"method: {method}"] if method else []) + [
+        "one row per reading; columns = joint angles"
+        + ("; sd_<DoF> = posterior standard deviation" if sd is not None else ""),
+        *comments]
+    atomic_write_text(path, _csv_text(header, rows, notes))
+
+
+def read_estimates(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES) -> Estimates:
+    """Read an estimates CSV written by :func:`write_estimates` (needs ``# units``)."""
+    t = _read_table(path)
+    if "units" not in t.meta:
+        raise UnitsError("no '# units: deg|rad' comment header; angle units are never "
+                         "guessed", path=t.path)
+    u = angle_unit(t.meta["units"], path=t.path)
+    cols = [h for h in t.header if h != "id" and not h.startswith("sd_")]
+    _check_names(cols, dofs, what="estimate DoF", path=t.path)
+    conv = np.deg2rad if u == "deg" else (lambda a: a)
+    X = conv(np.column_stack([t.column(d, allow_nan=True) for d in dofs]))
+    sd = None
+    if any(h.startswith("sd_") for h in t.header):
+        _check_names([h for h in t.header if h.startswith("sd_")], [f"sd_{d}" for d in dofs],
+                     what="posterior sd", path=t.path)
+        sd = conv(np.column_stack([t.column(f"sd_{d}", allow_nan=True) for d in dofs]))
+    ids = t.text_column("id") if "id" in t.header else None
+    return Estimates(X=X, dofs=tuple(dofs), ids=ids, sd=sd, units=u, meta=t.meta)
+
+
+# --------------------------------------------------------------------------- postures
+def write_postures(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, ids=None,
+                   units: str = "deg") -> None:
+    """Write static postures (N, n) [rad] as a table in ``units`` (atomic)."""
+    u = angle_unit(units)
+    X = np.atleast_2d(np.asarray(X, float))
+    if X.shape[1] != len(dofs):
+        raise DimensionError(f"X has {X.shape[1]} columns, {len(dofs)} DoFs")
+    V = np.rad2deg(X) if u == "deg" else X
+    header = (["id"] if ids is not None else []) + list(dofs)
+    lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(V))]
+    rows = [[*a, *map(_num, r)] for a, r in zip(lead, V, strict=True)]
+    atomic_write_text(path, _csv_text(header, rows, [f"units: {u}"]))
+
+
+def read_postures(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES,
+                  units: str | None = None) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """Read a postures table (a file, or a directory holding ``postures.csv``).
+
+    Columns: one per DoF, plus optional ``id``, ``trial``, ``subject``, ``object``,
+    ``role``, ``n_used`` (ignored except for the ids); any other column is an error.
+
+    Parameters
+    ----------
+    units : {"deg", "rad"}, optional
+        Units of the table.  Default: the ``# units:`` comment, else degrees.  A
+        value contradicting the comment is an error.
+
+    Returns
+    -------
+    X : ndarray, shape (N, n)
+        [rad]; empty cells are NaN (the prior excludes such rows).
+    ids : ndarray of str or None
+        ``id`` column (else ``trial``).
+    meta : dict
+        Comment metadata plus ``units`` and ``path``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "postures.csv"
+    t = _read_table(path)
+    declared = angle_unit(t.meta["units"], path=path) if "units" in t.meta else None
+    u = angle_unit(units, path=path) if units is not None else (declared or "deg")
+    if declared is not None and declared != u:
+        raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
+                         path=path)
+    cols = [h for h in t.header if h not in _POSTURE_META_COLUMNS]
+    _check_names(cols, dofs, what="posture DoF", path=path)
+    X = np.column_stack([t.column(d, allow_nan=True) for d in dofs]) if t.rows else \
+        np.zeros((0, len(dofs)))
+    ids = next((t.text_column(c) for c in _ID_COLUMNS if c in t.header), None)
+    return (np.deg2rad(X) if u == "deg" else X), ids, {**t.meta, "units": u,
+                                                        "path": str(path)}
+
+
+# ------------------------------------------------------------------------ ground truth
+@dataclass(frozen=True, eq=False)
+class GroundTruth:
+    """Contents of ``GT.npz``.
+
+    Attributes
+    ----------
+    X : ndarray, shape (n, N)
+        Ground-truth postures as columns [rad] (paper orientation).
+    dofs : tuple of str
+    ids : ndarray of str, shape (N,)
+    Y : ndarray, shape (m, N), or None
+        Paired glove readings [reading units].
+    sensors : tuple of str or None
+    R : ndarray, shape (m, m), or None
+        Glove noise covariance [reading units^2].
+    """
+
+    X: np.ndarray
+    dofs: tuple[str, ...]
+    ids: np.ndarray
+    Y: np.ndarray | None = None
+    sensors: tuple[str, ...] | None = None
+    R: np.ndarray | None = None
+
+
+def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
+    """Write ``GT.npz`` (atomic, no pickles)."""
+    from .atomic import atomic_path
+
+    arrays = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
+              "ids": np.asarray(gt.ids).astype(np.str_)}
+    if gt.Y is not None:
+        arrays["Y"] = gt.Y
+        arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)
+    if gt.R is not None:
+        arrays["R"] = gt.R
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def read_ground_truth(path: str | Path, /) -> GroundTruth:
+    """Read ``GT.npz`` (``X`` (n, N) rad, ``dofs``, ``ids``; optional ``Y``, ``sensors``, ``R``)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise FileFormatError(f"cannot read ground truth: {exc}", path=path) from None
+    missing = [k for k in ("X", "dofs") if k not in data]
+    if missing:
+        raise FileFormatError(f"missing arrays {', '.join(missing)} (expected X (n x N) "
+                              "[rad], dofs, ids, Y (m x N), sensors)", path=path)
+    X = np.asarray(data["X"], float)
+    dofs = tuple(str(d) for d in data["dofs"])
+    if X.ndim != 2 or X.shape[0] != len(dofs):
+        raise DimensionError(f"{path}: X has shape {X.shape}, expected ({len(dofs)} DoFs, N "
+                             "postures) with one posture per column")
+    N = X.shape[1]
+    ids = data["ids"].astype(np.str_) if "ids" in data else np.arange(N).astype(np.str_)
+    if ids.shape != (N,):
+        raise DimensionError(f"{path}: {ids.size} ids for {N} postures")
+    Y = sensors = None
+    if "Y" in data:
+        Y = np.atleast_2d(np.asarray(data["Y"], float))
+        sensors = tuple(str(s) for s in data.get("sensors", np.array(
+            [f"s{i + 1}" for i in range(Y.shape[0])])))
+        if Y.shape != (len(sensors), N):
+            raise DimensionError(f"{path}: Y has shape {Y.shape}, expected ({len(sensors)} "
+                                 f"sensors, {N} postures)")
+    R = None
+    if "R" in data and Y is not None:
+        R = np.asarray(data["R"], float)
+        if R.shape != (Y.shape[0], Y.shape[0]):
+            raise DimensionError(f"{path}: R has shape {R.shape}, expected {Y.shape[0]} x "
+                                 f"{Y.shape[0]} for the sensors of Y")
+    return GroundTruth(X=X, dofs=dofs, ids=ids, Y=Y, sensors=sensors, R=R)
+
+
+def read_evaluation_inputs(truth: str | Path, estimates: Sequence[tuple[str, str | Path]], /
+                           ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray,
+                                      tuple[str, ...]]:
+    """Read ``GT.npz`` and estimates CSVs and align their rows by ``id``.
+
+    Estimates with an ``id`` column are matched to the ground truth's ``ids``: every
+    file must hold the same set of ids, all present in the truth (a subset of the
+    truth is fine, e.g. without the glove-calibration postures).  Files without ids
+    must have one row per ground-truth posture, in its order.
+
+    Returns
+    -------
+    X_true : ndarray, shape (N, n)
+        Postures as **rows** [rad].
+    estimates : dict name -> ndarray, shape (N, n)
+        [rad], rows aligned with ``X_true``.
+    ids : ndarray of str, shape (N,)
+    dofs : tuple of str
+
+    Raises
+    ------
+    DimensionError
+        Unknown, duplicate or mismatching ids, or wrong row counts (named).
+    """
+    gt = read_ground_truth(truth)
+    Xt = gt.X.T
+    gt_ids = [str(i) for i in gt.ids]
+    pos = {i: k for k, i in enumerate(gt_ids)}
+    if len(pos) != len(gt_ids):
+        raise DimensionError(f"{truth}: duplicate ids in the ground truth")
+    rows: np.ndarray | None = None
+    out: dict[str, np.ndarray] = {}
+    for name, path in estimates:
+        if name in out:
+            raise DimensionError(f"estimate name {name!r} given twice")
+        e = read_estimates(path, dofs=gt.dofs)
+        if e.ids is None:
+            if e.X.shape[0] != len(gt_ids):
+                raise DimensionError(f"{path}: {e.X.shape[0]} rows without ids, the ground "
+                                     f"truth has {len(gt_ids)} postures")
+            r, X = np.arange(len(gt_ids)), e.X
+        else:
+            ids = [str(i) for i in e.ids]
+            unknown = [i for i in ids if i not in pos]
+            if unknown:
+                raise DimensionError(f"{path}: ids not in the ground truth: "
+                                     f"{', '.join(unknown[:5])}")
+            if len(set(ids)) != len(ids):
+                raise DimensionError(f"{path}: duplicate ids")
+            order = np.argsort([pos[i] for i in ids], kind="stable")
+            r, X = np.array([pos[ids[k]] for k in order]), e.X[order]
+        if rows is not None and not np.array_equal(rows, r):
+            raise DimensionError(f"{path}: covers other postures than the first estimate "
+                                 "file; estimate the same readings with every method")
+        rows = r
+        out[name] = X
+    if rows is None:
+        raise DimensionError("no estimates given")
+    return Xt[rows], out, np.asarray(gt_ids)[rows], gt.dofs

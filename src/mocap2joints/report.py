@@ -1,0 +1,349 @@
+"""Markdown tables and matplotlib figures (Agg backend) for evaluation reports.
+
+Everything here consumes results (:class:`~mocap2joints.evaluation.Evaluation`,
+:class:`~mocap2joints.priors.Prior`, a :class:`~mocap2joints.model.HandModel`) and
+writes files; nothing is computed that the tables do not already contain, except
+forward kinematics for the stick figures.  Angles are shown in degrees, lengths in
+millimetres.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .io.atomic import atomic_path, atomic_write_text
+
+__all__ = [
+    "dataframe_to_markdown",
+    "tables_to_markdown",
+    "plot_dof_errors",
+    "plot_qq",
+    "hand_chains",
+    "plot_hands",
+    "write_report",
+    "write_evaluation_report",
+]
+
+
+def _pyplot():
+    import matplotlib
+
+    if matplotlib.get_backend().lower() != "agg":
+        matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    plt = _pyplot()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+    plt.close(fig)
+    return path
+
+
+# -------------------------------------------------------------------------- markdown
+def _cell(v) -> str:
+    if isinstance(v, float | np.floating):
+        return "" if np.isnan(v) else f"{v:.4g}"
+    return str(v).replace("|", "\\|")
+
+
+def dataframe_to_markdown(df: pd.DataFrame, /, *, bold: pd.DataFrame | None = None) -> str:
+    """A pipe table of ``df`` (index not shown; floats with 4 significant digits).
+
+    Parameters
+    ----------
+    bold : DataFrame of bool, optional
+        Same shape as ``df``; ``True`` cells are written in bold.
+    """
+    cols = [str(c) for c in df.columns]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for i, row in enumerate(df.itertuples(index=False)):
+        cells = [_cell(v) for v in row]
+        if bold is not None:
+            cells = [f"**{c}**" if bool(bold.iat[i, j]) and c else c for j, c in enumerate(cells)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def tables_to_markdown(evaluation, /, *, title: str | None = None) -> str:
+    """Markdown of an evaluation: the paper-style per-DoF table and the pose summary.
+
+    Non-significant p-values are bold (as in the paper); ``*`` marks measured DoFs;
+    ◊ = two-tailed t-test (T_eq), ‡ = Welch t-test (T_neq), no symbol = Mann-Whitney
+    U, ``–`` = identical samples (not tested).
+    """
+    ev = evaluation
+    out = [f"### {title}\n"] if title else []
+    table = ev.paper_table()
+    bold = pd.DataFrame(False, index=table.index, columns=table.columns)
+    for col in [c for c in table.columns if c.startswith("p (")]:
+        a_b = col[3:-1].split(" vs ")
+        sub = ev.dof_tests[(ev.dof_tests.method_a == a_b[0]) & (ev.dof_tests.method_b == a_b[1])]
+        bold[col] = (sub.significant == False).to_numpy()  # noqa: E712 (None -> False)
+    out.append("Absolute estimation errors per DoF [deg] (mean ± sd and max over "
+               f"{int(ev.summary.n_poses.iloc[0])} poses).\n\n")
+    out.append(dataframe_to_markdown(table, bold=bold))
+    out.append("\n`*` measured DoF; p-values: ◊ T_eq (two-tailed t-test), ‡ T_neq (Welch), "
+               "no symbol U (Mann-Whitney); **bold** = no significant difference at "
+               f"{ev.meta.get('alpha', 0.05):g}; p < {ev.meta.get('p_floor', 1e-4):g} "
+               "shown as 0; – identical samples.\n")
+    s = ev.summary
+    pose = pd.DataFrame({
+        "method": s.method,
+        "pose error mean±sd [deg]": [f"{m:.2f}±{d:.2f}" for m, d in zip(s.mean_deg, s.sd_deg,
+                                                                         strict=True)],
+        "max [deg]": [f"{v:.2f}" for v in s.max_deg],
+        "MSE [deg²]": [f"{v:.0f}" for v in s.mse_deg2],
+    })
+    out.append("\nPose errors (mean absolute error over DoFs per pose).\n\n")
+    out.append(dataframe_to_markdown(pose))
+    if len(ev.pose_tests):
+        t = ev.pose_tests
+        tests = pd.DataFrame({"comparison": [f"{a} vs {b}" for a, b in zip(t.method_a,
+                                                                           t.method_b,
+                                                                           strict=True)],
+                              "test": t.test, "statistic": t.statistic, "p": t.p_text})
+        out.append("\n" + dataframe_to_markdown(tests))
+    if ev.n_excluded:
+        out.append(f"\n{ev.n_excluded} poses with missing values were excluded.\n")
+    return "".join(out)
+
+
+# --------------------------------------------------------------------------- figures
+def plot_dof_errors(evaluation, path: str | Path, /, *, title: str | None = None) -> Path:
+    """Grouped bars of the mean ± sd absolute error per DoF, methods side by side [deg]."""
+    plt = _pyplot()
+    ev = evaluation
+    dofs = list(ev.dofs)
+    x = np.arange(len(dofs))
+    k = len(ev.methods)
+    width = 0.8 / k
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(dofs) * max(k, 2) / 2 + 2), 3.6))
+    for i, m in enumerate(ev.methods):
+        sub = ev.per_dof[ev.per_dof.method == m].set_index("dof").loc[dofs]
+        ax.bar(x + (i - (k - 1) / 2) * width, sub.mean_deg, width, yerr=sub.sd_deg,
+               capsize=2, label=m)
+    ax.set_xticks(x, [f"{d}*" if d in ev.measured else d for d in dofs])
+    ax.set_ylabel("absolute error [deg]")
+    ax.set_ylim(bottom=0)
+    ax.legend(frameon=False)
+    ax.set_title(title or "Absolute estimation error per DoF (mean ± sd); * measured")
+    return _save(fig, Path(path))
+
+
+def plot_qq(prior, path: str | Path, /, *, title: str | None = None) -> Path:
+    """Q-Q plot of ordered squared Mahalanobis distances vs chi-square(n) quantiles."""
+    plt = _pyplot()
+    d = np.sort(np.asarray(prior.mahalanobis, float))
+    q = np.asarray(prior.chi2_quantiles, float)
+    fig, ax = plt.subplots(figsize=(4.4, 4.2))
+    ax.plot(q, d, "o", ms=3.5, label="postures")
+    hi = float(max(q.max(initial=1.0), d.max(initial=1.0)))
+    ax.plot([0, hi], [0, hi], "k--", lw=1, label="45° line")
+    ax.set_xlabel(f"chi-square({prior.n_dof}) quantile")
+    ax.set_ylabel("ordered squared Mahalanobis distance")
+    r2 = prior.adjusted_r2
+    r2_txt = "n/a" if np.isnan(r2) else f"{r2:.2f}"
+    ax.set_title(title or f"Prior normality (N = {prior.n_postures}): adjusted R² = {r2_txt}")
+    ax.legend(frameon=False, loc="upper left")
+    return _save(fig, Path(path))
+
+
+def hand_chains(model, q, /) -> dict[str, np.ndarray]:
+    """Polylines of the stick figure at angles ``q`` [rad].
+
+    Links are grouped into chains by the name prefix before ``_`` (``index_IA``,
+    ``index_proximal``, ... -> ``index``); each chain starts at the root link's
+    origin and passes through its links' origins in model order, ending at the
+    marker on the chain's last link farthest from that link's origin (the nail
+    marker, when there is one).
+
+    Returns
+    -------
+    dict chain -> ndarray, shape (k, 3)
+        Points in the root (palm) frame [m].
+    """
+    T = model.link_transforms(np.asarray(q, float))
+    root = model.root_link
+    chains: dict[str, list[str]] = {}
+    for name in T:
+        if name == root or "_" not in name:
+            continue
+        chains.setdefault(name.split("_", 1)[0], []).append(name)
+    markers = model.marker_positions(q) if model.n_markers else np.zeros((0, 3))
+    links = [m.link for m in model.markerset.markers]
+    out = {}
+    for chain, names in chains.items():
+        pts = [T[root][:3, 3]] + [T[n][:3, 3] for n in names]
+        last = names[-1]
+        on_last = [i for i, lk in enumerate(links) if lk == last]
+        if on_last:
+            far = max(on_last, key=lambda i: np.linalg.norm(markers[i] - T[last][:3, 3]))
+            pts.append(markers[far])
+        P = np.array(pts)
+        keep = np.r_[True, np.linalg.norm(np.diff(P, axis=0), axis=1) > 1e-9]
+        out[chain] = P[keep]
+    return out
+
+
+def plot_hands(model, X_true, estimates: Mapping[str, np.ndarray], path: str | Path, /, *,
+               poses: Sequence[int] = (0,), labels: Sequence[str] | None = None) -> Path:
+    """Stick figures: true (black) vs reconstructed (colour) hands, one panel per pose/method.
+
+    Parameters
+    ----------
+    model : HandModel
+    X_true : array_like, shape (N, n)
+        [rad], DoF order of ``model``.
+    estimates : mapping name -> array_like, shape (N, n)
+    poses : sequence of int
+        Rows to draw (one figure row each).
+    labels : sequence of str, optional
+        Row titles (e.g. pose ids).
+    """
+    plt = _pyplot()
+    X_true = np.atleast_2d(np.asarray(X_true, float))
+    names = list(estimates)
+    fig = plt.figure(figsize=(3.2 * len(names), 3.0 * len(poses)))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for r, i in enumerate(poses):
+        true = hand_chains(model, X_true[i])
+        for c, name in enumerate(names):
+            ax = fig.add_subplot(len(poses), len(names), r * len(names) + c + 1,
+                                 projection="3d")
+            est = hand_chains(model, np.asarray(estimates[name], float)[i])
+            for k, P in true.items():
+                ax.plot(*(1e3 * P.T), "-o", color="k", ms=2, lw=1.6,
+                        label="true" if k == next(iter(true)) else None)
+            for k, P in est.items():
+                ax.plot(*(1e3 * P.T), "--o", color=colours[c % len(colours)], ms=2, lw=1.4,
+                        label=name if k == next(iter(est)) else None)
+            ax.view_init(elev=25, azim=-60)
+            ax.set_box_aspect((1, 1, 1))
+            P = 1e3 * np.vstack([*true.values(), *est.values()])
+            mid, half = 0.5 * (P.max(0) + P.min(0)), 0.5 * float(np.ptp(P, axis=0).max()) + 5
+            ax.set_xlim(mid[0] - half, mid[0] + half)
+            ax.set_ylim(mid[1] - half, mid[1] + half)
+            ax.set_zlim(mid[2] - half, mid[2] + half)
+            ax.tick_params(labelsize=6)
+            lab = labels[r] if labels is not None else f"pose {i}"
+            ax.set_title(f"{lab}: {name}", fontsize=8)
+            if r == 0:
+                ax.legend(fontsize=6, frameon=False, loc="upper left")
+    fig.suptitle("true (black) vs estimated (dashed); palm frame [mm]", fontsize=9)
+    return _save(fig, Path(path))
+
+
+# ---------------------------------------------------------------------------- report
+def write_report(out_dir: str | Path, sections: Sequence[tuple[str, str, Sequence]], /, *,
+                 title: str = "mocap2joints report", intro: str = "") -> Path:
+    """Write ``out_dir/report.md`` from ``(title, markdown, figures)`` sections.
+
+    Parameters
+    ----------
+    out_dir : path-like
+    sections : sequence of (str, str, sequence of path-like)
+        Section heading, Markdown body, figure files (linked relative to ``out_dir``).
+    title, intro : str
+        Document heading and first paragraph.
+
+    Returns
+    -------
+    Path
+        The report file.
+    """
+    out_dir = Path(out_dir)
+    parts = [f"# {title}\n\n"]
+    if intro:
+        parts.append(intro.rstrip() + "\n\n")
+    for heading, body, figures in sections:
+        parts.append(f"## {heading}\n\n")
+        if body:
+            parts.append(body.rstrip() + "\n\n")
+        for fig in figures:
+            rel = Path(os.path.relpath(Path(fig).resolve(), out_dir.resolve())).as_posix()
+            parts.append(f"![{Path(fig).stem}]({rel})\n\n")
+    path = out_dir / "report.md"
+    atomic_write_text(path, "".join(parts))
+    return path
+
+
+def _pick_poses(errors: pd.Series, k: int = 3) -> list[int]:
+    """Row positions of the best, median and worst pose of ``errors``."""
+    order = np.argsort(errors.to_numpy(), kind="stable")
+    picks = [order[0], order[len(order) // 2], order[-1]][:k]
+    return list(dict.fromkeys(int(i) for i in picks))
+
+
+def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
+                            estimates: Mapping[str, np.ndarray] | None = None, prior=None,
+                            model=None, figures: bool = True,
+                            sources: Mapping[str, str] | None = None) -> Path:
+    """Write an evaluation's tables (CSV + Markdown), figures and ``report.md``.
+
+    Files in ``out_dir``: ``per_dof.csv``, ``dof_tests.csv``, ``pose_summary.csv``,
+    ``pose_tests.csv``, ``pose_errors.csv`` (all degrees), ``tables.md``,
+    ``dof_errors.png``, ``prior_qq.png`` (with ``prior``), ``hands.png`` (with
+    ``model``, ``X_true`` and ``estimates``: best, median and worst pose of the
+    reference method), ``report.md``.
+
+    Parameters
+    ----------
+    X_true : array_like, shape (N, n), optional
+        Rows aligned with ``evaluation.pose_errors`` [rad] (for the stick figures).
+    estimates : mapping name -> array_like (N, n), optional
+    prior : Prior, optional
+    model : HandModel, optional
+    sources : mapping, optional
+        Input files, listed in the report.
+
+    Returns
+    -------
+    Path
+        ``out_dir/report.md``.
+    """
+    ev = evaluation
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    note = "# angles in degrees (errors are absolute joint-angle errors)\n"
+    for name, df, index in (("per_dof", ev.per_dof, False), ("dof_tests", ev.dof_tests, False),
+                            ("pose_summary", ev.summary, False),
+                            ("pose_tests", ev.pose_tests, False),
+                            ("pose_errors", ev.pose_errors, True)):
+        atomic_write_text(out / f"{name}.csv", note + df.to_csv(index=index))
+    md = tables_to_markdown(ev)
+    atomic_write_text(out / "tables.md", md)
+    sections: list[tuple[str, str, list[Path]]] = []
+    intro = ""
+    if sources:
+        intro = "Inputs: " + ", ".join(f"{k} = `{v}`" for k, v in sources.items()) + "."
+    figs: list[Path] = []
+    if figures:
+        figs.append(plot_dof_errors(ev, out / "dof_errors.png"))
+    sections.append(("Reconstruction errors", md, figs))
+    if prior is not None:
+        body = (f"{prior.n_postures} postures, {prior.n_dof} DoFs; the first three synergies "
+                f"explain {100 * float(np.sum(prior.explained_variance_ratio[:3])):.1f}% of "
+                f"the variance; adjusted R² of the Q-Q plot: {prior.adjusted_r2:.3f}.")
+        sections.append(("Prior normality", body,
+                         [plot_qq(prior, out / "prior_qq.png")] if figures else []))
+    if figures and model is not None and X_true is not None and estimates:
+        rows = _pick_poses(ev.pose_errors[ev.reference])
+        ids = [str(ev.pose_errors.index[i]) for i in rows]
+        hands = plot_hands(model, X_true, estimates, out / "hands.png", poses=rows,
+                           labels=[f"id {i}" for i in ids])
+        sections.append(("Reconstructed hands",
+                         f"Best, median and worst pose of `{ev.reference}` (ids "
+                         f"{', '.join(ids)}): true hand in black, estimates dashed.",
+                         [hands]))
+    return write_report(out, sections, title="Hand pose reconstruction: evaluation",
+                        intro=intro)
