@@ -1,0 +1,812 @@
+"""Reference-pose calibration: segment lengths, marker offsets and offset angles.
+
+Input is a static reference trial (fingers extended, flexion about 0) in the capture
+frame ``S_MC`` whose marker names equal ``model.marker_names``.
+
+Procedure
+---------
+1. **Stillest window.**  Windows of ``CalibrationConfig.window_s`` slide over the
+   trial; the one with the smallest mean marker sd (``sd_k = sqrt(sum_xyz var)``,
+   NaN-aware) is kept and its markers are averaged.  A marker whose sd exceeds
+   ``max_motion_mm`` rejects the trial (:class:`~mocap2joints.errors.CalibrationError`
+   naming the markers, their fingers and the sd).  The averaged palm markers are
+   registered onto the model's palm markers (:func:`~mocap2joints.frames.register_palm`).
+2. **Parameters** (generic: any URDF + marker set).
+
+   * ``length`` — for every joint (revolute or fixed) whose parent is not the root
+     link and whose origin translation ``t_j`` is not zero: ``L_j = |t_j|`` [m], the
+     length of the parent segment; the direction ``u_j = t_j / L_j`` is kept.
+     Joints hanging off the root (finger bases) are not scaled.
+   * ``marker_offset`` — each non-palm marker offset is written in a per-link basis
+     ``(u, v1, v2)``: ``u`` the bone (the direction of the link's single child joint
+     translation; for a terminal link the direction of the incoming translation; else
+     ``x``), ``v1, v2`` perpendicular.  **Design choice** (the brief's "lengths along
+     the bone, marker offsets perpendicular"): on a link with a bone length ``L`` the
+     along-bone coordinate is tied to it, ``a = f L`` with the nominal fraction ``f``
+     (markers keep their place relative to the joints when a segment is longer);
+     only the two perpendicular coordinates are marker parameters.  A single extended
+     pose cannot separate a free along-bone offset from the segment length (both move
+     the distal markers along the bone), so without the tie neither could be
+     recovered.  On links without a bone length (terminal links, e.g. the distal
+     phalanx) the along-bone coordinate is a free parameter.
+   * ``offset_angle`` — the joint angles at the reference pose, ``q_ref`` [rad].
+3. **Identifiability** (numerical).  At the initial pose (angles-only IK with the
+   nominal model) the Jacobian ``J`` of the weighted marker residuals w.r.t. all
+   candidate parameters is formed.  Columns are visited in priority order: offset
+   angles, lengths, free along-bone offsets, perpendicular offsets (each proximal to
+   distal).  A column is *identifiable* when its component orthogonal to the span of
+   the identifiable columns before it has a relative norm above :data:`IDENT_TOL`
+   (0.01 for angles and lengths, 0.3 for marker offsets; a Gram-Schmidt /
+   column-pivoted QR with a fixed pivot order); otherwise it lies
+   (numerically) in their span: the parameter is fixed at the model's value and
+   reported with the parameters it is coupled with.  Typically a marker's
+   perpendicular offset competes with the joint angles proximal to it (both move the
+   marker across the bone); the priority gives the angles precedence.  Outcome for
+   the bundled 19-marker set: all 15 angles and 10 lengths identifiable; fixed are
+   the perpendicular offsets of the nail markers, the dorsal height of the markers
+   over the PIP joints (relative residual ~0.22 against MCP/PIP flexion) and a few
+   thumb coordinates.  With the tip/mid set the thumb's TI is not identifiable at a
+   straight pose (only the nail marker follows TM, and TM and TI move it alike).
+4. **Fit.**  ``scipy.optimize.least_squares`` (trust-region reflective, joint limits
+   as bounds, analytic Jacobian) minimises over the free parameters ``theta``::
+
+       sum_k w_k ||p_k(theta) - m_k||^2 / SIGMA_DATA^2 + sum_i (theta_i - theta_i0)^2 / s_i^2
+
+   with ``p_k`` the model markers in the palm frame (Pinocchio forward kinematics of
+   :class:`~mocap2joints.model.HandModel`, the length changes added as the rigid
+   translations they are), ``m_k`` the averaged registered markers, ``w_k`` the
+   marker weights (palm markers excluded: they define the frame) and a weak prior
+   towards the nominal values ``theta_i0`` with the sds ``s_i`` of
+   :data:`PRIOR_SD` (angles 0.5 rad, lengths 20 % of nominal but >= 2 mm, marker
+   coordinates 10 mm; data sd :data:`SIGMA_DATA` = 0.1 mm, so the prior moves a
+   well-determined parameter by well under 0.1 % of its deviation from nominal; it
+   only steadies weakly determined combinations).
+5. **Uncertainty.**  ``Cov = (A^T W A / s^2 + diag(1 / s_i^2, 0))^-1`` where ``A``
+   holds the Jacobian columns of the free parameters and of the palm registration
+   error (a small rigid motion common to all markers, palm markers included: a
+   nuisance that dominates the angle errors), and ``s^2`` the larger of the residual
+   variance ``RSS / (n_rows - n_free - 6)`` and the variance of a window-mean marker
+   coordinate estimated from ten block means (``sd_source`` says which; one pose
+   leaves few residual degrees of freedom, so the scatter is the steadier estimate).
+6. **Extension check.**  A finger whose flexion DoFs exceed ``max_flexion_deg`` at
+   the fitted reference pose rejects the trial (error naming fingers and angles
+   [deg]).  Flexion DoFs: TM TI, IM IP, MM MP, RM RP, LM LP for the bundled model;
+   for other URDFs the joints of a chain (the first joint below the root starts a
+   chain) whose axis is parallel (within 20 deg) to the chain's last joint axis.
+
+Output: a new :class:`HandModel` (URDF edited with yourdfpy — joint origin
+translations ``u_j L_j`` — and a marker set with the fitted offsets) and
+``zero_offsets = q_ref`` [rad]: the pipeline reports angles as ``q - zero_offsets``
+(the subject's reference pose is zero).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import yourdfpy
+from scipy.optimize import least_squares
+
+from .config import CalibrationConfig, PalmConfig
+from .conventions import DOF_NAMES, FINGER_DOFS
+from .errors import CalibrationError
+from .frames import register_palm
+from .model import HandModel
+from .trajectories import MarkerTrajectories
+
+__all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIOR_SD",
+           "SIGMA_DATA", "FLEXION_DOFS"]
+
+log = logging.getLogger(__name__)
+
+#: Relative residual norm (component of a Jacobian column orthogonal to the span of
+#: the higher-priority identifiable columns, over its norm) at or below which a
+#: parameter is not identifiable: per kind.  Angles and lengths: near-exact
+#: dependence only.  Marker offsets: they must be clearly separable (a coordinate
+#: with relative residual r is determined r times less precisely than a marker;
+#: below 0.3 it would soak up the noise that otherwise averages into angles/lengths).
+IDENT_TOL: dict[str, float] = {"offset_angle": 0.01, "length": 0.01, "marker_offset": 0.3}
+#: Assumed sd of an averaged reference marker [m]: weights the data against the prior
+#: (the reported parameter sds use the estimated noise instead).
+SIGMA_DATA = 1e-4
+#: Prior sds: offset angles [rad], lengths [fraction of nominal, floor in m], marker
+#: offset coordinates [m].
+PRIOR_SD: dict[str, float] = {"offset_angle": 0.5, "length_rel": 0.2, "length_min": 2e-3,
+                              "marker_offset": 0.010}
+#: Flexion DoFs of the bundled model (the extension check).
+FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
+
+_EPS_LEN = 1e-9  # [m] a translation shorter than this is zero
+_DEFAULT_CONFIG = CalibrationConfig()
+
+
+# --------------------------------------------------------------------------- geometry
+class _Geometry:
+    """Parameterised marker kinematics of a :class:`HandModel` (lengths, offsets, angles).
+
+    Parameter vector ``theta = [q (n_dof), L (n_len), c (n_coef)]``: angles [rad] in the
+    model's DoF order, lengths [m], free marker-offset coordinates [m] in the per-link
+    basis.  Marker positions are in the root (palm) frame.
+    """
+
+    def __init__(self, model: HandModel, *, tie_along: bool):
+        self.model = model
+        robot = _load_urdf(model.urdf_text, model.source)
+        joints = list(robot.robot.joints)
+        root = model.root_link
+        by_child = {j.child: j for j in joints}
+        self.links = [root] + [j.child for j in joints]
+        li = {name: i for i, name in enumerate(self.links)}
+        origin = {j.name: (np.eye(4) if j.origin is None else np.asarray(j.origin, float))
+                  for j in joints}
+
+        def path(link: str) -> list:
+            out = []
+            while link in by_child:
+                j = by_child[link]
+                out.append(j)
+                link = j.parent
+            return out[::-1]
+
+        paths = {k: path(k) for k in self.links}
+        # lengths
+        self.len_joint, self.len_parent, self.len_u, self.L0, self.len_segment = [], [], [], [], []
+        for j in joints:
+            t = origin[j.name][:3, 3]
+            if j.parent != root and np.linalg.norm(t) > _EPS_LEN:
+                self.len_joint.append(j.name)
+                self.len_parent.append(li[j.parent])
+                self.len_u.append(t / np.linalg.norm(t))
+                self.L0.append(float(np.linalg.norm(t)))
+                self.len_segment.append(j.parent)
+        self.len_u = np.array(self.len_u).reshape(-1, 3)
+        self.L0 = np.array(self.L0, float)
+        lidx = {n: i for i, n in enumerate(self.len_joint)}
+        nL = len(self.len_joint)
+        self.A_link_len = np.zeros((len(self.links), nL), bool)
+        for k in self.links:
+            for j in paths[k]:
+                if j.name in lidx:
+                    self.A_link_len[li[k], lidx[j.name]] = True
+        # angles
+        n = model.n_dof
+        jmap = {j.name: j for j in joints}
+        self.dof_child = np.array([li[jmap[d].child] for d in model.dof_names], int)
+        ax = np.array([np.asarray(jmap[d].axis, float) for d in model.dof_names]).reshape(-1, 3)
+        self.dof_axis = ax / np.linalg.norm(ax, axis=1, keepdims=True)
+        # chains: the first joint below the root starts a chain
+        self.link_chain = {root: None}
+        for k in self.links[1:]:
+            self.link_chain[k] = paths[k][0].child
+        self.dof_chain = [self.link_chain[jmap[d].child] for d in model.dof_names]
+        # markers
+        ms = model.markerset
+        M = model.n_markers
+        self.m_link = np.array([li[m.link] for m in ms.markers], int)
+        self.A_m_dof = np.zeros((M, n), bool)
+        self.A_m_len = self.A_link_len[self.m_link]
+        dof_of = {d: i for i, d in enumerate(model.dof_names)}
+        for m, spec in enumerate(ms.markers):
+            for j in paths[spec.link]:
+                if j.name in dof_of:
+                    self.A_m_dof[m, dof_of[j.name]] = True
+        palm = set(ms.palm)
+        kids: dict[str, list] = {}
+        for j in joints:
+            if np.linalg.norm(origin[j.name][:3, 3]) > _EPS_LEN:
+                kids.setdefault(j.parent, []).append(j)
+        self.basis = np.zeros((M, 3, 3))
+        self.coef0 = np.zeros((M, 3))
+        self.tie = np.full(M, -1, int)
+        self.frac = np.zeros(M)
+        self.coef_index: list[tuple[int, int]] = []  # free coordinates (marker, axis)
+        self.coef_label: list[str] = []
+        for m, spec in enumerate(ms.markers):
+            link = spec.link
+            ch = kids.get(link, [])
+            tie = -1
+            if link == root:
+                u = np.array([1.0, 0, 0])
+            elif len(ch) == 1 and ch[0].name in lidx:
+                t = origin[ch[0].name][:3, 3]
+                u = t / np.linalg.norm(t)
+                tie = lidx[ch[0].name] if tie_along else -1
+            else:
+                inc = origin[by_child[link].name]
+                t = inc[:3, :3].T @ inc[:3, 3]
+                u = t / np.linalg.norm(t) if np.linalg.norm(t) > _EPS_LEN else np.array([1.0, 0, 0])
+            B = _basis(u)
+            self.basis[m] = B
+            c = B.T @ np.asarray(spec.offset, float)
+            self.coef0[m] = c
+            if spec.name in palm:
+                continue
+            if tie >= 0:
+                self.tie[m] = tie
+                self.frac[m] = c[0] / self.L0[tie]
+            for d in range(3):
+                if d == 0 and tie >= 0:
+                    continue
+                self.coef_index.append((m, d))
+                self.coef_label.append(f"{spec.name}.{_axis_label(B[:, d], d)}")
+        self.n, self.nL, self.nC = n, nL, len(self.coef_index)
+
+    @property
+    def size(self) -> int:
+        """Number of parameters."""
+        return self.n + self.nL + self.nC
+
+    def nominal(self, q: np.ndarray | None = None) -> np.ndarray:
+        """Nominal parameter vector (angles ``q``, default the model's neutral pose)."""
+        q = self.model.neutral() if q is None else q
+        c = np.array([self.coef0[m, d] for m, d in self.coef_index])
+        return np.concatenate([q, self.L0, c])
+
+    def offsets(self, theta: np.ndarray) -> np.ndarray:
+        """Marker offsets (M, 3) [m] in their link frames."""
+        L = theta[self.n:self.n + self.nL]
+        C = self.coef0.copy()
+        for (m, d), v in zip(self.coef_index, theta[self.n + self.nL:], strict=True):
+            C[m, d] = v
+        tied = self.tie >= 0
+        C[tied, 0] = self.frac[tied] * L[self.tie[tied]]
+        return np.einsum("mij,mj->mi", self.basis, C)
+
+    def evaluate(self, theta: np.ndarray, *, jac: bool = False):
+        """Marker positions (M, 3) [m] in the palm frame; with ``jac`` also (3M, size)."""
+        n, nL = self.n, self.nL
+        q, L = theta[:n], theta[n:n + nL]
+        T = self.model.link_transforms(q)
+        Tl = np.stack([T[k] for k in self.links])
+        R, o = Tl[:, :3, :3], Tl[:, :3, 3].copy()
+        step = np.einsum("lij,lj->li", R[self.len_parent], self.len_u) if nL else np.zeros((0, 3))
+        o += self.A_link_len.astype(float) @ (step * (L - self.L0)[:, None])
+        local = self.offsets(theta)
+        Rm = R[self.m_link]
+        P = o[self.m_link] + np.einsum("mij,mj->mi", Rm, local)
+        if not jac:
+            return P
+        M = len(P)
+        J = np.zeros((M, 3, self.size))
+        w = np.einsum("dij,dj->di", R[self.dof_child], self.dof_axis)
+        jo = o[self.dof_child]
+        for i in range(n):
+            J[:, :, i] = self.A_m_dof[:, i, None] * np.cross(w[i], P - jo[i])
+        for k in range(nL):
+            J[:, :, n + k] = self.A_m_len[:, k, None] * step[k]
+        for m in np.flatnonzero(self.tie >= 0):
+            J[m, :, n + self.tie[m]] += self.frac[m] * Rm[m] @ self.basis[m, :, 0]
+        for c, (m, d) in enumerate(self.coef_index):
+            J[m, :, n + nL + c] = Rm[m] @ self.basis[m, :, d]
+        return P, J.reshape(3 * M, -1)
+
+    def urdf_text(self, L: np.ndarray) -> str:
+        """The model's URDF with joint origin translations ``u_j L_j`` (yourdfpy)."""
+        robot = _load_urdf(self.model.urdf_text, self.model.source)
+        want = dict(zip(self.len_joint, range(self.nL), strict=True))
+        for j in robot.robot.joints:
+            if j.name in want:
+                k = want[j.name]
+                origin = np.array(j.origin, float)
+                origin[:3, 3] = np.round(self.len_u[k] * L[k], 12) + 0.0
+                j.origin = origin
+        from lxml import etree
+
+        text = etree.tostring(robot.write_xml(), pretty_print=True, xml_declaration=True,
+                              encoding="utf-8").decode()
+        return text if text.endswith("\n") else text + "\n"
+
+
+def _load_urdf(text: str, source: str) -> yourdfpy.URDF:
+    buf = io.BytesIO(text.encode())
+    buf.name = "<string>"  # type: ignore[attr-defined]
+    try:
+        return yourdfpy.URDF.load(buf, build_scene_graph=False, load_meshes=False)
+    except Exception as exc:  # yourdfpy raises assorted exception types
+        raise CalibrationError(f"{source}: yourdfpy cannot parse the URDF: {exc}") from None
+
+
+def _basis(u: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (columns ``u, v1, v2``), ``v1`` from the axis least aligned with u."""
+    u = u / np.linalg.norm(u)
+    a = np.eye(3)[int(np.argmin(np.abs(u) + 1e-9 * np.arange(3)))]
+    v1 = a - (a @ u) * u
+    v1 /= np.linalg.norm(v1)
+    return np.column_stack([u, v1, np.cross(u, v1)])
+
+
+def _axis_label(b: np.ndarray, d: int) -> str:
+    k = int(np.argmax(np.abs(b)))
+    if abs(b[k]) > 1 - 1e-9:
+        return ("-" if b[k] < 0 else "") + "xyz"[k]
+    return ("along", "perp1", "perp2")[d]
+
+
+# --------------------------------------------------------------------------- window
+def _stillest_window(pos: np.ndarray, n: int):
+    """Start index of the stillest ``n``-sample window (n <= T) and marker sds (M,) there [m]."""
+    valid = np.isfinite(pos[..., 0])
+    with _quiet():
+        ref = np.nan_to_num(np.nanmean(pos, axis=0))  # (M, 3) keeps the sums small
+    x = np.where(valid[..., None], pos - ref, 0.0)
+    z = np.zeros((1,) + x.shape[1:])
+    c0 = np.concatenate([np.zeros((1, pos.shape[1])), np.cumsum(valid, 0)])
+    c1 = np.concatenate([z, np.cumsum(x, 0)])
+    c2 = np.concatenate([z, np.cumsum(x * x, 0)])
+    cnt = c0[n:] - c0[:-n]
+    s1 = c1[n:] - c1[:-n]
+    s2 = c2[n:] - c2[:-n]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = (s2 / cnt[..., None] - (s1 / cnt[..., None]) ** 2).clip(min=0).sum(-1)
+    sd = np.where(cnt >= 2, np.sqrt(var), np.nan)
+    seen = valid.any(0)
+    covered = (cnt[:, seen] >= max(2, n // 2)).all(1)
+    with np.errstate(invalid="ignore"):
+        score = np.where(np.isfinite(sd[:, seen]), sd[:, seen], 0).sum(1) / np.maximum(
+            np.isfinite(sd[:, seen]).sum(1), 1)
+    score = np.where(covered, score, np.inf) if covered.any() else score
+    i0 = int(np.argmin(score))
+    return i0, sd[i0]
+
+
+def _mean_sd(window: np.ndarray, blocks: int = 10) -> np.ndarray:
+    """Standard error (M,) [m] per coordinate of the window mean, from ten block means."""
+    parts = [b for b in np.array_split(window, blocks) if len(b)]
+    with _quiet():
+        means = np.stack([np.nanmean(b, axis=0) for b in parts])  # (B, M, 3)
+        var = np.nanvar(means, axis=0, ddof=1) / len(parts)
+        return np.sqrt(np.nanmean(var, axis=-1))
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Silence numpy's all-NaN slice warnings (all-NaN slices are handled explicitly)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+# --------------------------------------------------------------------------- identifiability
+def _identify(J: np.ndarray, order: list[int], names: list[str], tol: np.ndarray):
+    """Greedy Gram-Schmidt in ``order``: (identifiable bool (P,), rel residual (P,), coupling)."""
+    P = J.shape[1]
+    ok = np.zeros(P, bool)
+    rel = np.zeros(P)
+    coupled: dict[int, list[str]] = {}
+    Q = np.zeros((J.shape[0], 0))
+    for j in order:
+        c = J[:, j]
+        nc = np.linalg.norm(c)
+        if nc < 1e-12:
+            coupled[j] = []
+            continue
+        r = c - Q @ (Q.T @ c)
+        r -= Q @ (Q.T @ r)
+        rel[j] = np.linalg.norm(r) / nc
+        if rel[j] > tol[j]:
+            ok[j] = True
+            Q = np.column_stack([Q, r / np.linalg.norm(r)])
+        else:
+            acc = np.flatnonzero(ok)
+            coef = np.linalg.lstsq(J[:, acc], c, rcond=None)[0]
+            contrib = np.abs(coef) * np.linalg.norm(J[:, acc], axis=0)
+            top = acc[np.argsort(-contrib)][: 3]
+            coupled[j] = [names[k] for k in top if contrib[list(acc).index(k)] > 0.1 * nc]
+    return ok, rel, coupled
+
+
+# --------------------------------------------------------------------------- result
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    """Result of :func:`calibrate`.
+
+    Attributes
+    ----------
+    model : HandModel
+        The calibrated model (new URDF lengths, fitted marker offsets).
+    zero_offsets : ndarray (n_dof,)
+        Joint angles at the reference pose [rad], DoF order.  The pipeline outputs
+        ``q - zero_offsets`` (the reference pose is zero).
+    parameters : list of dict
+        One entry per parameter: ``name, kind`` (length | marker_offset |
+        offset_angle), ``unit, nominal, fitted, sd, identifiable, fixed, reason``
+        and ``rel_residual`` (identifiability measure), plus kind-specific keys.
+    residuals_mm : ndarray (M,)
+        Marker residual norms at the fit [mm] (palm markers: registration residual;
+        NaN for markers not measured).
+    window : tuple of float
+        ``(t0, t1)`` of the averaged window [s].
+    reference_markers : ndarray (M, 3)
+        Averaged reference markers in the palm frame S_H [m] (NaN: not measured).
+    motion_mm : ndarray (M,)
+        Marker sd within the window [mm].
+    noise_sd_mm : float
+        sd of an averaged marker coordinate used for the parameter sds [mm].
+    sd_source : str
+        ``"residual"`` (residual variance) or ``"window scatter"``.
+    nominal_model : HandModel
+        The model calibration started from.
+    config : CalibrationConfig
+        Settings used.
+    """
+
+    model: HandModel
+    zero_offsets: np.ndarray
+    parameters: list[dict[str, Any]]
+    residuals_mm: np.ndarray
+    window: tuple[float, float]
+    reference_markers: np.ndarray
+    motion_mm: np.ndarray
+    noise_sd_mm: float
+    sd_source: str
+    nominal_model: HandModel
+    config: CalibrationConfig = field(default_factory=CalibrationConfig)
+    palm_rms_mm: float = float("nan")
+    n_frames: int = 0
+
+    @property
+    def dof_names(self) -> tuple[str, ...]:
+        """DoF order of :attr:`zero_offsets`."""
+        return self.model.dof_names
+
+    @property
+    def not_identifiable(self) -> list[str]:
+        """Names of the parameters found not identifiable (kept at the model's values)."""
+        return [p["name"] for p in self.parameters if not p["identifiable"]]
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready summary (this is ``calibration.json``)."""
+        names = self.model.marker_names
+        res = {n: _num(v) for n, v in zip(names, self.residuals_mm, strict=True)}
+        fit = [r for n, r in zip(names, self.residuals_mm, strict=True)
+               if n not in self.model.markerset.palm and np.isfinite(r)]
+        return {
+            "format": "mocap2joints-calibration",
+            "version": 1,
+            "units": {"length": "m", "marker_offset": "m", "offset_angle": "rad",
+                      "zero_offsets": "rad and deg (keys 'rad', 'deg')", "residuals": "mm",
+                      "time": "s"},
+            "model": {"nominal_source": self.nominal_model.source,
+                      "nominal_digest": self.nominal_model.digest,
+                      "calibrated_digest": self.model.digest},
+            "window": {"t0_s": self.window[0], "t1_s": self.window[1], "n_frames": self.n_frames},
+            "zero_offsets": {
+                "dof_names": list(self.dof_names),
+                "rad": {d: float(v) for d, v in zip(self.dof_names, self.zero_offsets, strict=True)},
+                "deg": {d: float(np.rad2deg(v))
+                        for d, v in zip(self.dof_names, self.zero_offsets, strict=True)},
+                "note": "joint angles at the reference pose; pipeline output angles are "
+                        "q - zero_offsets",
+            },
+            "parameters": self.parameters,
+            "fixed": {p["name"]: p["reason"] for p in self.parameters if p["fixed"]},
+            "not_identifiable": self.not_identifiable,
+            "residuals_mm": res,
+            "residual_rms_mm": _num(np.sqrt(np.mean(np.square(fit)))) if fit else None,
+            "residual_max_mm": _num(np.max(fit)) if fit else None,
+            "n_fitted": sum(not p["fixed"] and "tied_to" not in p for p in self.parameters),
+            "n_fixed": sum(p["fixed"] and "tied_to" not in p for p in self.parameters),
+            "motion_sd_mm": {n: _num(v) for n, v in zip(names, self.motion_mm, strict=True)},
+            "palm_rms_mm": _num(self.palm_rms_mm),
+            "noise": {"sd_mm": _num(self.noise_sd_mm), "source": self.sd_source},
+            "settings": {"calibration": asdict(self.config), "identifiability_tol": dict(IDENT_TOL),
+                         "sigma_data_m": SIGMA_DATA, "prior_sd": dict(PRIOR_SD),
+                         "prior_sd_units": {"offset_angle": "rad", "length_rel": "1",
+                                            "length_min": "m", "marker_offset": "m"}},
+        }
+
+
+def _num(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+# --------------------------------------------------------------------------- calibrate
+def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
+              config: CalibrationConfig = _DEFAULT_CONFIG) -> CalibrationResult:
+    """Calibrate ``model`` on a static reference trial (see the module docstring).
+
+    Parameters
+    ----------
+    model : HandModel
+        Nominal model (the starting point and the prior's centre).
+    reference : MarkerTrajectories
+        Reference trial in S_MC [m], ``names == model.marker_names``; fingers extended.
+    config : CalibrationConfig
+        Window length, stillness / extension thresholds, parameter groups.
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    CalibrationError
+        Trial not still, not extended, palm not registrable, markers missing.
+    """
+    ms = model.markerset
+    if tuple(reference.names) != model.marker_names:
+        raise CalibrationError(
+            f"reference trial markers {', '.join(reference.names)} do not match the marker set "
+            f"{', '.join(model.marker_names)}; select/rename them first (markerset.match_labels)")
+    geom = _Geometry(model, tie_along=config.fit_lengths)
+    chains = _chain_labels(model, geom)
+    n_win = max(2, int(round(config.window_s * reference.rate_hz)))
+    if n_win > reference.n_frames:
+        log.warning("reference trial (%d samples) is shorter than the %.3g s window; "
+                    "using all of it", reference.n_frames, config.window_s)
+        n_win = reference.n_frames
+    i0, sd = _stillest_window(reference.positions, n_win)
+    win = reference.positions[i0:i0 + n_win]
+    t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
+    motion_mm = sd * 1e3
+    moving = [k for k in range(model.n_markers) if motion_mm[k] > config.max_motion_mm]
+    if moving:
+        what = ", ".join(f"{model.marker_names[k]} ({chains['marker'][k]}) {motion_mm[k]:.1f} mm"
+                         for k in moving)
+        raise CalibrationError(
+            f"reference trial is not still: in its stillest {config.window_s:g} s window "
+            f"(t = {t0:.3f}-{t1:.3f} s) marker sd exceeds max_motion_mm = "
+            f"{config.max_motion_mm:g} mm for {what}; record a still reference pose")
+    with _quiet():
+        avg = np.nanmean(win, axis=0)
+    counts = np.isfinite(win[..., 0]).sum(0)
+    measured = counts >= max(2, n_win // 2)
+    avg[~measured] = np.nan
+    palm_missing = [p for p in ms.palm if not measured[model.marker_names.index(p)]]
+    if palm_missing:
+        raise CalibrationError(f"palm markers {', '.join(palm_missing)} are missing in the "
+                               f"reference window t = {t0:.3f}-{t1:.3f} s; the palm frame "
+                               "cannot be registered")
+    lost = [model.marker_names[k] for k in np.flatnonzero(~measured)]
+    if lost:
+        log.warning("markers %s missing in the reference window: their parameters are fixed",
+                    ", ".join(lost))
+    one = MarkerTrajectories(avg[None], model.marker_names, reference.rate_hz)
+    reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=PalmConfig(),
+                        weights=ms.weights[ms.palm_indices])
+    if not reg.ok[0]:
+        raise CalibrationError(f"the averaged reference palm markers cannot be registered "
+                               f"({reg.reason[0]}, rms {reg.rms_mm[0]:.2f} mm); check the palm "
+                               "markers of the reference trial")
+    target = reg.markers.positions[0]
+    palm_mask = np.zeros(model.n_markers, bool)
+    palm_mask[ms.palm_indices] = True
+    use = measured & ~palm_mask & (ms.weights > 0)
+    sw = np.sqrt(ms.weights)
+
+    # --- parameter bookkeeping
+    names, kinds = _param_names(model, geom)
+    theta_nom = geom.nominal()
+    prior = np.concatenate([np.full(geom.n, PRIOR_SD["offset_angle"]),
+                            np.maximum(PRIOR_SD["length_rel"] * geom.L0, PRIOR_SD["length_min"]),
+                            np.full(geom.nC, PRIOR_SD["marker_offset"])])
+    lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nC, -np.inf)])
+    hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nC, np.inf)])
+    rows = np.repeat(use, 3)
+    wrow = np.repeat(sw, 3)[rows]
+
+    def solve(free: np.ndarray, theta0: np.ndarray) -> np.ndarray:
+        def fun(x):
+            th = theta0.copy()
+            th[free] = x
+            P = geom.evaluate(th)
+            r = (P - target).ravel()[rows] * wrow / SIGMA_DATA
+            return np.concatenate([r, (x - theta_nom[free]) / prior[free]])
+
+        def jac(x):
+            th = theta0.copy()
+            th[free] = x
+            _, J = geom.evaluate(th, jac=True)
+            Jd = J[rows][:, free] * wrow[:, None] / SIGMA_DATA
+            return np.vstack([Jd, np.diag(1.0 / prior[free])])
+
+        span = hi[free] - lo[free]
+        x0 = np.clip(theta0[free], lo[free] + 1e-6 * np.minimum(span, 1),
+                     hi[free] - 1e-6 * np.minimum(span, 1))
+        sol = least_squares(fun, x0, jac=jac, bounds=(lo[free], hi[free]), method="trf",
+                            x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=500)
+        out = theta0.copy()
+        out[free] = sol.x
+        return out
+
+    # --- initial pose: angles only, nominal geometry
+    angle_free = np.zeros(geom.size, bool)
+    angle_free[:geom.n] = True
+    theta_init = solve(angle_free, theta_nom)
+
+    # --- identifiability at the initial pose
+    _, J0 = geom.evaluate(theta_init, jac=True)
+    Jw = J0[rows] * wrow[:, None]
+    enabled = np.zeros(geom.size, bool)
+    enabled[:geom.n] = config.fit_offsets
+    enabled[geom.n:geom.n + geom.nL] = config.fit_lengths
+    enabled[geom.n + geom.nL:] = config.fit_markers
+    order = _priority(geom)
+    order = [j for j in order if enabled[j]] + [j for j in order if not enabled[j]]
+    tol = np.array([IDENT_TOL[k] for k in kinds])
+    ident, rel, coupled = _identify(Jw, order, names, tol)
+    free = ident & enabled
+    theta0 = theta_init.copy()
+    theta0[~free] = theta_nom[~free]
+    theta = solve(free, theta0) if free.any() else theta0
+
+    # --- residuals, noise, uncertainty
+    P, J = geom.evaluate(theta, jac=True)
+    res = np.linalg.norm(P - target, axis=1)
+    res[palm_mask] = np.linalg.norm(target[palm_mask] - ms.offsets[ms.palm_indices], axis=1)
+    res[~measured] = np.nan
+    s2, sd_source, sds = _uncertainty(P, J, target, free, prior, measured & (ms.weights > 0),
+                                      sw, _mean_sd(win)[use])
+
+    # --- extension check
+    q = theta[:geom.n]
+    _check_extended(model, geom, chains, q, config)
+
+    # --- outputs
+    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
+                          coupled, measured, config)
+    offsets = np.round(geom.offsets(theta), 9) + 0.0
+    new_ms = ms.with_offsets({m.name: offsets[k] for k, m in enumerate(ms.markers)
+                              if m.name not in ms.palm})
+    L = theta[geom.n:geom.n + geom.nL]
+    new_model = HandModel(geom.urdf_text(L), new_ms, source=f"{model.source} (calibrated)")
+    nfit = int(free.sum())
+    log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
+             model.source, nfit, geom.size - nfit,
+             float(np.sqrt(np.nanmean(res[use] ** 2))) if use.any() else float("nan"))
+    return CalibrationResult(
+        model=new_model, zero_offsets=q.copy(), parameters=params, residuals_mm=res * 1e3,
+        window=(t0, t1), reference_markers=target, motion_mm=motion_mm,
+        noise_sd_mm=float(np.sqrt(s2) * 1e3), sd_source=sd_source, nominal_model=model,
+        config=config, palm_rms_mm=float(reg.rms_mm[0]), n_frames=n_win)
+
+
+def _uncertainty(P, J, target, free, prior, rows_m, sw, scatter):
+    """Parameter sds [param units] with the palm registration as a nuisance.
+
+    The registered markers carry the registration error of the palm frame, a small
+    rigid motion ``(phi, t)`` common to all markers (``d m = -[m]x phi + t``).  It
+    is estimated jointly with the free parameters from all measured markers (palm
+    markers included, whose model positions do not depend on the parameters), so
+    the marginal sds include it.  ``Cov = (A^T A / s^2 + diag(prior^-2, 0))^-1`` with
+    ``A = [J_theta, J_pose]`` (weighted) and ``s^2`` the larger of
+    ``RSS / (rows - free - 6)`` and the window-scatter variance of a marker mean.
+    """
+    M = len(P)
+    Jm = J.reshape(M, 3, -1)[rows_m][:, :, free] * sw[rows_m, None, None]
+    m = target[rows_m]
+    skew = np.zeros((len(m), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -m[:, 2], m[:, 1], -m[:, 0]
+    skew -= skew.transpose(0, 2, 1)
+    Jp = np.concatenate([skew, -np.broadcast_to(np.eye(3), skew.shape)], axis=2)
+    A = np.concatenate([Jm, Jp * sw[rows_m, None, None]], axis=2).reshape(3 * len(m), -1)
+    r = ((P - target)[rows_m] * sw[rows_m, None]).ravel()
+    dof = r.size - A.shape[1]
+    s_scatter = float(np.mean(scatter**2)) if scatter.size else 0.0
+    s_resid = float(r @ r / dof) if dof > 0 else 0.0
+    if s_resid >= s_scatter and dof > 0:
+        s2, source = s_resid, "residual"
+    else:
+        s2, source = (s_scatter, "window scatter") if scatter.size else (SIGMA_DATA**2, "assumed")
+    s2 = max(s2, 1e-18)
+    reg = np.concatenate([1.0 / prior[free] ** 2, np.zeros(6)])
+    cov = np.linalg.pinv(A.T @ A / s2 + np.diag(reg))
+    sds = np.zeros(len(free))
+    sds[free] = np.sqrt(np.clip(np.diag(cov)[: int(free.sum())], 0, None))
+    return s2, source, sds
+
+
+def _priority(geom: _Geometry) -> list[int]:
+    """Identifiability pivot order: angles, lengths, free along-bone, perpendicular offsets."""
+    n, nL = geom.n, geom.nL
+    along = [n + nL + c for c, (_, d) in enumerate(geom.coef_index) if d == 0]
+    perp = [n + nL + c for c, (_, d) in enumerate(geom.coef_index) if d != 0]
+    return list(range(n)) + list(range(n, n + nL)) + along + perp
+
+
+def _param_names(model: HandModel, geom: _Geometry) -> tuple[list[str], list[str]]:
+    names = list(model.dof_names) + [f"{j}.length" for j in geom.len_joint] + geom.coef_label
+    kinds = (["offset_angle"] * geom.n + ["length"] * geom.nL + ["marker_offset"] * geom.nC)
+    return names, kinds
+
+
+def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, rel, coupled,
+                 measured, config) -> list[dict[str, Any]]:
+    flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "marker_offset": "fit_markers"}
+    out = []
+    for j, name in enumerate(names):
+        kind = kinds[j]
+        d: dict[str, Any] = {"name": name, "kind": kind,
+                             "unit": "rad" if kind == "offset_angle" else "m",
+                             "nominal": float(nominal[j]), "fitted": float(theta[j]),
+                             "sd": float(sds[j]) if free[j] else 0.0,
+                             "identifiable": bool(ident[j]), "fixed": bool(not free[j]),
+                             "rel_residual": float(rel[j]), "reason": ""}
+        if kind == "length":
+            k = j - geom.n
+            d.update(joint=geom.len_joint[k], segment=geom.len_segment[k])
+        elif kind == "marker_offset":
+            m, ax = geom.coef_index[j - geom.n - geom.nL]
+            d.update(marker=geom.model.marker_names[m], direction="along" if ax == 0 else "perp")
+        if not enabled[j]:
+            d["reason"] = f"not fitted (CalibrationConfig.{flags[kind]} = False)"
+        elif not ident[j]:
+            if kind == "marker_offset" and not measured[geom.coef_index[j - geom.n - geom.nL][0]]:
+                d["reason"] = "marker not measured in the reference window"
+            elif coupled.get(j):
+                d["reason"] = (f"not identifiable: in the span of {', '.join(coupled[j])} "
+                               f"(relative residual {rel[j]:.3g} <= {IDENT_TOL[kind]})")
+            else:
+                d["reason"] = "not identifiable: no measured marker depends on it"
+        out.append(d)
+    # along-bone coordinates tied to a length (derived parameters)
+    for m in np.flatnonzero(geom.tie >= 0):
+        k = geom.tie[m]
+        lj = geom.n + k
+        label = _axis_label(geom.basis[m, :, 0], 0)
+        out.append({"name": f"{geom.model.marker_names[m]}.{label}", "kind": "marker_offset",
+                    "unit": "m", "nominal": float(geom.frac[m] * geom.L0[k]),
+                    "fitted": float(geom.frac[m] * theta[lj]),
+                    "sd": float(geom.frac[m] * sds[lj]) if free[lj] else 0.0,
+                    "identifiable": bool(ident[lj]), "fixed": bool(not free[lj]),
+                    "rel_residual": float(rel[lj]),
+                    "reason": f"along-bone offset tied to {names[lj]} (fraction "
+                              f"{geom.frac[m]:.4f})",
+                    "marker": geom.model.marker_names[m], "direction": "along",
+                    "tied_to": names[lj], "fraction": float(geom.frac[m])})
+    return out
+
+
+def _chain_labels(model: HandModel, geom: _Geometry) -> dict[str, list]:
+    """Chain label per DoF and per marker (finger names for the bundled model)."""
+    bundled = set(model.dof_names) == set(DOF_NAMES)
+    finger_of = {d: f for f, ds in FINGER_DOFS.items() for d in ds}
+    label: dict[str | None, str] = {None: "palm"}
+    for d, ch in zip(model.dof_names, geom.dof_chain, strict=True):
+        label.setdefault(ch, finger_of[d] if bundled else str(ch))
+    links = [geom.links[i] for i in geom.m_link]
+    return {"dof": [label[c] for c in geom.dof_chain],
+            "marker": [label.get(geom.link_chain[k], "palm") for k in links]}
+
+
+def _flexion_dofs(model: HandModel, geom: _Geometry) -> list[int]:
+    if set(model.dof_names) == set(DOF_NAMES):
+        return [i for i, d in enumerate(model.dof_names) if d in FLEXION_DOFS]
+    T = model.link_transforms(model.neutral())
+    w = np.array([T[geom.links[c]][:3, :3] @ a for c, a in zip(geom.dof_child, geom.dof_axis,
+                                                                 strict=True)]).reshape(-1, 3)
+    out = []
+    for ch in set(geom.dof_chain):
+        idx = [i for i, c in enumerate(geom.dof_chain) if c == ch]
+        last = w[idx[-1]]
+        out += [i for i in idx if abs(w[i] @ last) > np.cos(np.deg2rad(20))]
+    return sorted(out)
+
+
+def _check_extended(model, geom, chains, q, config) -> None:
+    lim = np.deg2rad(config.max_flexion_deg)
+    bad = [i for i in _flexion_dofs(model, geom) if abs(q[i]) > lim]
+    if not bad:
+        return
+    by: dict[str, list[str]] = {}
+    for i in bad:
+        by.setdefault(chains["dof"][i], []).append(f"{model.dof_names[i]} "
+                                                   f"{np.rad2deg(q[i]):.1f} deg")
+    what = "; ".join(f"{f}: {', '.join(v)}" for f, v in by.items())
+    raise CalibrationError(
+        f"reference pose is not extended ({what} exceed max_flexion_deg = "
+        f"{config.max_flexion_deg:g} deg); record the reference with the fingers straight")
+
+
+def write_subject(result: CalibrationResult, out_dir, /, *, name: str | None = None):
+    """Write a calibrated subject folder (see :func:`mocap2joints.subject.write_subject`)."""
+    from .subject import write_subject as _write
+
+    return _write(result, out_dir, name=name)
