@@ -173,6 +173,20 @@ def test_moving_trial_is_rejected_naming_finger_and_markers():
     assert "M1" not in msg and "P1" not in msg
 
 
+def test_single_frame_glitches_are_ignored_and_reported(case):
+    """A 15 mm one-frame jump (ghost marker) must not reject a still trial or bias it."""
+    true, q, ref, clean = case
+    pos = ref.positions.copy()
+    k = ref.names.index("M3")
+    pos[len(pos) // 2, k] += [0.015, 0.0, 0.0]
+    res = calibrate(load_model(), ref.replace(positions=pos))
+    assert res.report()["window_outliers"] == {"M3": 1}
+    # the glitch is excluded, so the fit equals the clean one to within the noise of one
+    # fewer sample (0.5 mm / sqrt(480) per coordinate ~ 0.02 mm -> << 0.1 deg)
+    assert np.rad2deg(np.max(np.abs(res.zero_offsets - clean.zero_offsets))) < 0.1
+    assert clean.report()["window_outliers"] == {}
+
+
 def test_flexed_reference_is_rejected_naming_finger_and_angle():
     rng = np.random.default_rng(12)
     true = synthetic_subject(rng)

@@ -355,6 +355,31 @@ def _stillest_window(pos: np.ndarray, n: int):
     return i0, sd[i0]
 
 
+#: A window sample farther than max(OUTLIER_MADS robust sds, OUTLIER_MIN_M) from its
+#: marker's median position is a capture glitch (marker swap, ghost), not motion.
+OUTLIER_MADS = 6.0
+OUTLIER_MIN_M = 3e-3
+
+
+def _reject_outliers(window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Set gross outlier samples of a (n, M, 3) window to NaN; count them per marker.
+
+    The distance of each sample from its marker's median position is compared with
+    ``OUTLIER_MADS`` robust standard deviations (1.4826 x MAD of those distances),
+    floored at ``OUTLIER_MIN_M``.  A marker that really moves has a large MAD, so its
+    samples are kept and the stillness check rejects the trial.
+    """
+    with _quiet():
+        med = np.nanmedian(window, axis=0)
+        d = np.linalg.norm(window - med, axis=-1)  # (n, M)
+        mad = np.nanmedian(d, axis=0)
+    limit = np.maximum(OUTLIER_MADS * 1.4826 * np.nan_to_num(mad), OUTLIER_MIN_M)
+    bad = np.nan_to_num(d, nan=0.0) > limit
+    out = window.copy()
+    out[bad] = np.nan
+    return out, bad.sum(0)
+
+
 def _mean_sd(window: np.ndarray, blocks: int = 10) -> np.ndarray:
     """Standard error (M,) [m] per coordinate of the window mean, from ten block means."""
     parts = [b for b in np.array_split(window, blocks) if len(b)]
@@ -425,7 +450,9 @@ class CalibrationResult:
     reference_markers : ndarray (M, 3)
         Averaged reference markers in the palm frame S_H [m] (NaN: not measured).
     motion_mm : ndarray (M,)
-        Marker sd within the window [mm].
+        Marker sd within the window [mm], after removing gross outliers.
+    outliers : ndarray (M,) int
+        Outlier samples ignored in the window, per marker (see ``_reject_outliers``).
     noise_sd_mm : float
         sd of an averaged marker coordinate used for the parameter sds [mm].
     sd_source : str
@@ -449,6 +476,7 @@ class CalibrationResult:
     config: CalibrationConfig = field(default_factory=CalibrationConfig)
     palm_rms_mm: float = float("nan")
     n_frames: int = 0
+    outliers: np.ndarray | None = None
 
     @property
     def dof_names(self) -> tuple[str, ...]:
@@ -493,6 +521,8 @@ class CalibrationResult:
             "n_fitted": sum(not p["fixed"] and "tied_to" not in p for p in self.parameters),
             "n_fixed": sum(p["fixed"] and "tied_to" not in p for p in self.parameters),
             "motion_sd_mm": {n: _num(v) for n, v in zip(names, self.motion_mm, strict=True)},
+            "window_outliers": {n: int(c) for n, c in zip(names, self.outliers, strict=True) if c}
+            if self.outliers is not None else {},
             "palm_rms_mm": _num(self.palm_rms_mm),
             "noise": {"sd_mm": _num(self.noise_sd_mm), "source": self.sd_source},
             "settings": {"calibration": asdict(self.config), "identifiability_tol": dict(IDENT_TOL),
@@ -542,9 +572,15 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
         log.warning("reference trial (%d samples) is shorter than the %.3g s window; "
                     "using all of it", reference.n_frames, config.window_s)
         n_win = reference.n_frames
-    i0, sd = _stillest_window(reference.positions, n_win)
-    win = reference.positions[i0:i0 + n_win]
+    i0, _ = _stillest_window(reference.positions, n_win)
+    win, n_outliers = _reject_outliers(reference.positions[i0:i0 + n_win])
+    with _quiet():
+        sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
     t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
+    if n_outliers.any():
+        log.warning("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,
+                    int(n_outliers.sum()), ", ".join(f"{model.marker_names[k]}: {n_outliers[k]}"
+                                                     for k in np.flatnonzero(n_outliers)))
     motion_mm = sd * 1e3
     moving = [k for k in range(model.n_markers) if motion_mm[k] > config.max_motion_mm]
     if moving:
@@ -665,7 +701,7 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
         model=new_model, zero_offsets=q.copy(), parameters=params, residuals_mm=res * 1e3,
         window=(t0, t1), reference_markers=target, motion_mm=motion_mm,
         noise_sd_mm=float(np.sqrt(s2) * 1e3), sd_source=sd_source, nominal_model=model,
-        config=config, palm_rms_mm=float(reg.rms_mm[0]), n_frames=n_win)
+        config=config, palm_rms_mm=float(reg.rms_mm[0]), n_frames=n_win, outliers=n_outliers)
 
 
 def _uncertainty(P, J, target, free, prior, rows_m, sw, scatter):
