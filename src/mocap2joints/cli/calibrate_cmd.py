@@ -1,0 +1,43 @@
+"""``mocap2joints calibrate``: a reference trial -> a calibrated subject folder."""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import add_model_options
+
+HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``calibrate``."""
+    p.add_argument("reference", metavar="REFERENCE_TRIAL",
+                   help="static trial, fingers extended (.c3d, .trc, .tsv, .csv)")
+    add_model_options(p, subject=False)
+    p.add_argument("--input-units", metavar="UNIT",
+                   help="length unit of the recording when the file does not say")
+    p.add_argument("-o", "--output", required=True, metavar="SUBJECT_DIR",
+                   help="subject folder to write (model.urdf, markers.yaml, calibration.json)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read, match labels, fill short gaps, calibrate, write the subject folder."""
+    from ..calibration import calibrate, write_subject
+    from ..config import Settings
+    from ..gaps import fill_gaps
+    from ..io import read_markers
+    from ..markerset import match_labels
+    from ..model import load_model
+
+    settings = Settings()
+    model = load_model(args.model, args.markers)
+    traj = read_markers(args.reference, units=args.input_units)
+    matched, _extras = match_labels(model.markerset, traj)
+    matched, _ = fill_gaps(matched, config=settings.gaps)
+    result = calibrate(model, matched, config=settings.calibration)
+    write_subject(result, args.output)
+    rep = result.report()
+    print(f"calibrated {args.reference} -> {args.output}: "
+          f"marker RMS {rep.get('residual_rms_mm', float('nan')):.2f} mm; "
+          f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model values")
+    return 0

@@ -1,0 +1,61 @@
+"""``mocap2joints convert``: one marker recording -> a joint-angle table."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .common import add_model_options, add_processing_options, settings_from_args, subject_from_args
+
+HELP = "convert one marker recording to joint angles (CSV, Parquet or OpenSim .mot)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``convert``."""
+    p.add_argument("trial", metavar="TRIAL", help="marker file (.c3d, .trc, .tsv, .csv)")
+    add_model_options(p)
+    add_processing_options(p)
+    p.add_argument("--units", choices=("deg", "rad"), default="deg",
+                   help="angle units of the output table (default deg; .mot is always deg)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output table: OUT.csv, OUT.parquet or OUT.mot")
+    p.add_argument("--no-plots", action="store_true", help="do not write the residual PNG")
+
+
+def outputs_for(out: Path) -> tuple[Path, Path]:
+    """The JSON summary and residual PNG written beside ``out``."""
+    return out.with_suffix(".summary.json"), out.with_suffix(".residuals.png")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Convert, then write the table, its JSON summary and the residual plot."""
+    from ..errors import ConfigError
+    from ..io.atomic import atomic_write_text
+    from ..io.tables import write_angle_table
+    from ..pipeline import process_trial
+
+    out = Path(args.output)
+    if out.suffix.lower() not in (".csv", ".parquet", ".mot"):
+        raise ConfigError(f"output {out}: unknown table format {out.suffix!r} "
+                          "(use .csv, .parquet or .mot)")
+    if out.suffix.lower() == ".mot" and args.units == "rad":
+        raise ConfigError("--units rad is not possible for .mot: OpenSim motion files are degrees")
+    subject = subject_from_args(args)
+    result = process_trial(args.trial, subject, settings=settings_from_args(args),
+                           input_units=args.input_units)
+    write_angle_table(out, result.table, units=args.units)
+    summary_path, png = outputs_for(out)
+    summary = {"trial": str(args.trial), "output": str(out), "angle_units": args.units,
+               **result.summary}
+    atomic_write_text(summary_path, json.dumps(summary, indent=2, default=float) + "\n")
+    if not args.no_plots:
+        from ..plots import plot_residuals
+
+        plot_residuals(result.table, png, title=f"{Path(args.trial).name}: marker residuals")
+    s = result.summary
+    r = s["residual_rms_mm"]
+    print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
+          f"RMS residual p50 {r['p50'] or float('nan'):.2f} mm / p95 {r['p95'] or float('nan'):.2f} mm, "
+          f"{s['gaps_filled_samples']} marker samples filled -> {out}")
+    return 0

@@ -1,0 +1,249 @@
+"""The whole chain on a dataset (default: the bundled synthetic sample), offline.
+
+calibrate -> batch -> prior -> ground truth -> gloves -> estimate -> evaluate ->
+``OUT_DIR/report.md``.  Three glove experiments, as in the paper:
+
+1. the simulated selection glove ``H_s`` (TM, IM, MM, RM, LM), noise-free (Table 1);
+2. the same with 7 deg Gaussian noise, ``R = (7 pi/180)^2 I`` (Table 2);
+3. the simulated low-cost glove of the validation subject, ``H_g`` calibrated by
+   eq. 17 on the validation postures, ``R`` from the fluctuations of its readings
+   during the static holds (Table 3).
+
+The prior comes from the grasp postures of one subject, the ground truth from the
+validation postures of another (as in the paper).  When the dataset carries a
+synthetic truth (``truth/trials.json``), the report also states how far the
+pipeline's static postures are from it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .batch import run_batch
+from .config import EvaluationConfig, Settings
+from .conventions import DOF_NAMES
+from .errors import DatasetError
+from .estimators import make_estimator
+from .evaluation import evaluate_methods
+from .glove import calibrate_glove, selection_matrix
+from .groundtruth import build_ground_truth, write_ground_truth_files
+from .io.atomic import atomic_write_text
+from .io.matrices import read_postures
+from .priors import fit_prior, save_prior
+from .report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
+
+__all__ = ["DemoResult", "run_demo"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    """Where the demo wrote things, and its headline numbers (degrees)."""
+
+    out_dir: Path
+    report: Path
+    headline: dict[str, Any] = field(default_factory=dict)
+
+
+def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
+             settings: Settings | None = None, jobs: int | None = None,
+             progress: bool = True) -> DemoResult:
+    """Run the whole chain and write ``out_dir/report.md``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Output folder (re-running resumes the batch step).
+    dataset : path, optional
+        Dataset folder (default: the bundled synthetic sample).
+    settings : Settings, optional
+        Processing and evaluation settings (``settings.evaluation``: noise sd, seed,
+        glove DoFs, test significance).
+    jobs : int, optional
+        Batch worker processes (default: all cores).
+    """
+    from .resources import sample_data_dir
+
+    settings = settings or Settings()
+    ev_cfg: EvaluationConfig = settings.evaluation
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = Path(dataset) if dataset is not None else sample_data_dir()
+
+    # 1-2. calibrate + batch ------------------------------------------------
+    batch_dir = out / "batch"
+    batch = run_batch(data, batch_dir, settings=settings, jobs=jobs, progress=progress)
+    if batch.failed:
+        log.warning("%d trials failed; see %s", batch.failed, batch_dir / "summary.csv")
+
+    # 3. prior from the grasp postures ---------------------------------------
+    Xp, _ids, _meta = read_postures(batch_dir / "postures.csv")
+    prior = fit_prior(Xp, dofs=DOF_NAMES, config=settings.prior)
+    save_prior(out / "prior.npz", prior, {"postures": str(batch_dir / "postures.csv"),
+                                          "dataset": str(data)})
+    qq = plot_qq(prior, out / "prior_qq.png")
+
+    # 4. ground truth --------------------------------------------------------
+    gt = build_ground_truth(batch_dir)
+    write_ground_truth_files(gt, out / "groundtruth.npz")
+    X = gt.X.T  # (N, n) rows = postures [rad]
+    if X.shape[0] < 2:
+        raise DatasetError(f"only {X.shape[0]} validation postures in {data}; need several")
+
+    rng = np.random.default_rng(ev_cfg.seed)
+    measured = tuple(ev_cfg.glove_dofs)
+    Hs = selection_matrix(measured, DOF_NAMES)
+    sd = np.deg2rad(ev_cfg.noise_deg)
+    experiments = []
+    Y0 = X @ Hs.T
+    experiments.append(("Simulated glove H_s, noise-free (paper Table 1)", "sim_noise_free",
+                        Hs, Y0, np.zeros((len(measured),) * 2), measured))
+    Yn = Y0 + rng.normal(0.0, sd, Y0.shape)
+    experiments.append((f"Simulated glove H_s, {ev_cfg.noise_deg:g} deg noise (paper Table 2)",
+                        "sim_noisy", Hs, Yn, sd**2 * np.eye(len(measured)), measured))
+    glove_note = ""
+    if gt.Y is not None:
+        cal = calibrate_glove(gt.X, gt.Y, offset=True)
+        Yg = gt.Y.T - cal.offset[None, :]
+        R = gt.R if gt.R is not None else np.diag(cal.rms**2)
+        experiments.append(("Low-cost glove, H_g by eq. 17 (paper Table 3)", "glove",
+                            cal.H, Yg, R, ()))
+        glove_note = (f"H_g from {cal.n_postures} paired postures (eq. 17 with a constant "
+                      "offset per sensor, which the synthetic glove has; the offset is "
+                      f"subtracted before estimation); calibration RMS residual per sensor: "
+                      f"{', '.join(f'{v:.3g}' for v in cal.rms)} (reading units). R from the "
+                      "fluctuations of the readings about their static-hold means.")
+
+    # 5-6. estimate + evaluate -----------------------------------------------
+    sections: list[tuple[str, str, list]] = []
+    headline: dict[str, Any] = {}
+    model = _validation_model(batch_dir)
+    for title, key, H, Y, R, meas in experiments:
+        est = {"mve": make_estimator("mve", H, R).fit(prior).predict(Y),
+               "pinv": make_estimator("pinv", H).fit(prior).predict(Y)}
+        ev = evaluate_methods(X, est, dofs=DOF_NAMES, measured=meas, ids=gt.ids, config=ev_cfg)
+        sub = out / key
+        write_evaluation_report(sub, ev, X_true=X, estimates=est, model=model)
+        s = ev.summary.set_index("method")
+        headline[key] = {m: {"pose_error_mean_deg": float(s.at[m, "mean_deg"]),
+                             "pose_error_sd_deg": float(s.at[m, "sd_deg"]),
+                             "mse_deg2": float(s.at[m, "mse_deg2"])} for m in s.index}
+        body = tables_to_markdown(ev) + (f"\n{glove_note}\n" if key == "glove" else "")
+        body += f"\nDetails, CSV tables and figures: [{key}/report.md]({key}/report.md)\n"
+        figs = [p for p in (sub / "dof_errors.png", sub / "hands.png") if p.exists()]
+        sections.append((title, body, figs))
+
+    # report -----------------------------------------------------------------
+    head = [_batch_section(batch, batch_dir), _truth_section(data, batch_dir),
+            ("Prior (postural synergies)", _prior_text(prior), [qq])]
+    intro = (f"Dataset: `{data}`{' (**synthetic**)' if _is_synthetic(data) else ''}. "
+             "All angles in degrees; errors are absolute joint-angle errors. "
+             f"Prior: {prior.n_postures} grasp postures; ground truth: {X.shape[0]} "
+             f"validation postures. Simulated noise seed {ev_cfg.seed}.")
+    report = write_report(out, [s for s in head if s] + sections,
+                          title="mocap2joints demo: motion capture -> synergy prior -> MVE",
+                          intro=intro)
+    atomic_write_text(out / "headline.json", json.dumps(
+        {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
+    return DemoResult(out, report, headline)
+
+
+def _is_synthetic(data: Path) -> bool:
+    readme = data / "README.md"
+    return readme.is_file() and "SYNTHETIC" in readme.read_text(errors="replace")
+
+
+def _validation_model(batch_dir: Path):
+    """The calibrated model of the validation subject (for the stick figures)."""
+    from .subject import load_subject
+
+    subjects = sorted((batch_dir / "subjects").glob("*/model.urdf"))
+    if not subjects:
+        return None
+    return load_subject(subjects[-1].parent).model
+
+
+def _prior_text(prior) -> str:
+    evr = prior.explained_variance_ratio
+    cum = np.cumsum(evr)
+    k90 = int(np.searchsorted(cum, 0.9) + 1)
+    return (f"{prior.n_postures} postures ({prior.n_excluded} excluded for missing values). "
+            f"Explained variance of the first synergies: "
+            f"{', '.join(f'{100 * v:.1f}%' for v in evr[:4])}; {k90} synergies explain 90%. "
+            f"Normality check (SPEC §6): adjusted R² of the squared-Mahalanobis Q-Q plot "
+            f"against the 45° line = {prior.adjusted_r2:.3f} (paper: 0.6).")
+
+
+def _batch_section(batch, batch_dir: Path):
+    import pandas as pd
+
+    summary = pd.read_csv(batch_dir / "summary.csv", comment="#")
+    ok = summary[summary.status != "failed"]
+    lines = [f"{len(summary)} trials: {int((summary.status == 'ok').sum())} converted, "
+             f"{int((summary.status == 'skipped').sum())} unchanged since the last run "
+             f"(skipped), {int((summary.status == 'failed').sum())} failed."]
+    if len(ok):
+        lines.append(f"Frames converged: median {ok.converged_pct.median():.1f}% per trial; "
+                     f"marker residual RMS per trial: median p50 {ok.rms_p50_mm.median():.2f} mm, "
+                     f"median p95 {ok.rms_p95_mm.median():.2f} mm; gap samples filled: "
+                     f"{int(ok.gaps_filled.sum())}.")
+    failed = summary[summary.status == "failed"]
+    for row in failed.itertuples():
+        lines.append(f"- failed `{row.trial}`: {row.error}")
+    lines.append("Per-trial tables: `batch/trials/`, summary: `batch/summary.csv`, provenance: "
+                 "`batch/run.json`.")
+    return ("Batch conversion", "\n\n".join(lines), [])
+
+
+def _truth_section(data: Path, batch_dir: Path):
+    """Static postures of the pipeline vs the synthetic truth (when the dataset has one)."""
+    truth_file = data / "truth" / "trials.json"
+    if not truth_file.is_file():
+        return None
+    truth = json.loads(truth_file.read_text())
+    rows = []
+    for name in ("postures.csv", "validation_postures.csv"):
+        path = batch_dir / name
+        if not path.is_file():
+            continue
+        X, ids, _ = read_postures(path)
+        for x, tid in zip(X, ids if ids is not None else [], strict=False):
+            t = truth.get(str(tid)) if isinstance(truth, dict) else None
+            static = _truth_static(t)
+            if static is not None:
+                rows.append(np.rad2deg(x) - static)
+    if not rows:
+        return None
+    err = np.abs(np.array(rows))
+    per_dof = np.nanmean(err, axis=0)
+    worst = ", ".join(f"{d} {v:.2f}" for d, v in
+                      sorted(zip(DOF_NAMES, per_dof, strict=True), key=lambda p: -p[1])[:3])
+    body = (f"Static postures of {len(rows)} grasp/validation trials against the generator's "
+            f"true static postures: mean absolute error {np.nanmean(err):.2f} deg over all "
+            f"DoFs (max {np.nanmax(err):.2f} deg); worst DoFs (mean): {worst} deg. "
+            "This is the motion-capture pipeline's own error, before any glove.")
+    table = "| " + " | ".join(DOF_NAMES) + " |\n|" + "---|" * len(DOF_NAMES) + "\n| " + \
+        " | ".join(f"{v:.2f}" for v in per_dof) + " |\n"
+    return ("Pipeline accuracy on the synthetic truth", body + "\n\n" + table, [])
+
+
+def _truth_static(t) -> np.ndarray | None:
+    if not isinstance(t, dict):
+        return None
+    for key in ("static_posture_deg", "static_deg", "static_posture"):
+        v = t.get(key)
+        if isinstance(v, dict):
+            try:
+                return np.array([float(v[d]) for d in DOF_NAMES])
+            except (KeyError, TypeError, ValueError):
+                return None
+        if isinstance(v, list) and len(v) == len(DOF_NAMES):
+            return np.asarray(v, float)
+    return None

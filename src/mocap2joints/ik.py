@@ -1,0 +1,311 @@
+"""Inverse kinematics: joint angles from palm-frame markers, with per-frame diagnostics.
+
+For every frame ``t`` the solver minimises
+
+    F(q) = 1/2 sum_k w_k || p_k(q) - m_k ||^2      subject to  lower <= q <= upper
+
+over the model's joint angles ``q`` [rad], where ``p_k(q)`` is the model position of
+marker ``k`` in the palm frame S_H and ``m_k`` the measured one [m].  The solver is a
+bounded Levenberg-Marquardt (Marquardt scaling ``H + lambda diag(H)``, Nielsen's damping
+update, a step is accepted only if it lowers ``F``): joints on a bound whose gradient
+points outwards are held, and a step that would leave the box moves the offending
+joints exactly onto their bounds and re-solves the others (active set; no clamping of
+an unconstrained step).  Frames are warm-started from the previous solution; a frame
+that does not converge (iteration limit, or RMS above ``IKConfig.max_rms_mm``) is
+restarted from the neutral pose and then from mid-range (``IKConfig.restarts`` <= 2
+of them); the first attempt that converges is kept, else the one with the lowest cost.
+
+Missing markers (NaN) get weight 0 in that frame.  DoFs the remaining markers cannot
+determine (a ~zero diagonal of ``J^T W J`` or a share in its null space) are held at
+the warm-start value inside the solver, reported as NaN and flagged
+(``determined = False``): never an invented value.
+
+With ``free_root=True`` a rigid correction ``C = root_pose`` of the palm pose is
+estimated jointly from all markers (palm markers included): the markers are predicted
+as ``C @ p_k(q)``; ``C`` starts at identity and is updated by a left-perturbed twist,
+``C <- exp(xi^) C`` with ``xi = (v [m], omega [rad])``.  ``C`` maps the corrected palm
+frame into the frame the markers were given in (the Kabsch palm frame).
+
+The per-frame loop is compiled with numba (:mod:`mocap2joints._ik_kernel`); its forward
+kinematics and Jacobian are checked against Pinocchio in the tests.
+"""
+
+from __future__ import annotations
+
+import logging
+import time as _time
+import weakref
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _ik_kernel as K
+from .angles import JointAngleTable
+from .config import IKConfig
+from .errors import DimensionError, IKError
+
+__all__ = ["IKResult", "solve_ik"]
+
+log = logging.getLogger(__name__)
+
+AT_LIMIT_TOL = 1e-9  # [rad] a joint this close to a limit is reported at_limits
+
+_PACK_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+@dataclass(frozen=True, eq=False)
+class IKResult:
+    """Joint angles and diagnostics of :func:`solve_ik`.
+
+    Attributes
+    ----------
+    angles : ndarray (T, n_dof)
+        Joint angles [rad], model DoF order; NaN where not determined.
+    rms_mm, max_mm : ndarray (T,)
+        RMS and largest residual over the markers used in the frame [mm] (NaN: none).
+    residuals_mm : ndarray (T, M)
+        ``||p_k(q) - m_k||`` [mm]; NaN for missing markers.
+    worst_marker : ndarray (T,) int
+        Index of the marker with the largest residual (-1: none).
+    iterations : ndarray (T,) int
+        LM trial steps (all attempts of the frame).
+    converged : ndarray (T,) bool
+        Met a stopping tolerance with RMS <= ``IKConfig.max_rms_mm``.
+    at_limits : ndarray (T, n_dof) bool
+        Joint on a limit (within 1e-9 rad).
+    determined : ndarray (T, n_dof) bool
+        The frame's markers determine that DoF.
+    root_pose : ndarray (T, 4, 4) or None
+        With ``free_root``: the palm correction ``C`` (corrected palm -> input frame);
+        NaN where the markers do not determine it.
+    root_determined : ndarray (T,) bool or None
+        With ``free_root``: all six correction DoFs determined.
+    dof_names, marker_names : tuple of str
+    elapsed_s : float
+        Wall time of the compiled solve [s] (the first call of a session also includes
+        numba's compilation or cache load).
+    config : IKConfig
+    """
+
+    angles: np.ndarray
+    rms_mm: np.ndarray
+    max_mm: np.ndarray
+    residuals_mm: np.ndarray
+    worst_marker: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    at_limits: np.ndarray
+    determined: np.ndarray
+    root_pose: np.ndarray | None
+    root_determined: np.ndarray | None
+    dof_names: tuple[str, ...]
+    marker_names: tuple[str, ...]
+    elapsed_s: float = 0.0
+    config: IKConfig = field(default_factory=IKConfig)
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames T."""
+        return self.angles.shape[0]
+
+    def summary(self) -> dict[str, Any]:
+        """Aggregate diagnostics (plain JSON-serialisable dict)."""
+        T = self.n_frames
+        rms = self.rms_mm[np.isfinite(self.rms_mm)]
+        mx = self.max_mm[np.isfinite(self.max_mm)]
+
+        def pct(a, p):
+            return float(np.percentile(a, p)) if a.size else float("nan")
+
+        return {
+            "frames": T,
+            "converged_pct": 100.0 * float(self.converged.mean()) if T else float("nan"),
+            "frames_with_undetermined_dof": int((~self.determined).any(axis=1).sum()),
+            "dof_determined_pct": 100.0 * float(self.determined.mean()) if T else float("nan"),
+            "rms_mm_p50": pct(rms, 50), "rms_mm_p95": pct(rms, 95),
+            "rms_mm_max": float(rms.max()) if rms.size else float("nan"),
+            "max_mm_p50": pct(mx, 50), "max_mm_p95": pct(mx, 95),
+            "max_mm_max": float(mx.max()) if mx.size else float("nan"),
+            "iterations_mean": float(self.iterations.mean()) if T else float("nan"),
+            "at_limits_pct": 100.0 * float(self.at_limits.mean()) if T else float("nan"),
+            "elapsed_s": float(self.elapsed_s),
+            "frames_per_s": float(T / self.elapsed_s) if self.elapsed_s > 0 else float("nan"),
+        }
+
+    def to_table(self, time, meta: dict | None = None) -> JointAngleTable:
+        """A :class:`JointAngleTable` (angles [rad]) with the per-frame quality columns.
+
+        Parameters
+        ----------
+        time : ndarray (T,)
+            Sample times [s].
+        meta : dict, optional
+            Merged into the table metadata (after the IK entries).
+        """
+        quality = {"rms_mm": self.rms_mm, "max_mm": self.max_mm,
+                   "converged": self.converged, "iterations": self.iterations,
+                   "worst_marker": self.worst_marker}
+        info = {"angle_unit": "rad", "quality_units": {"rms_mm": "mm", "max_mm": "mm"},
+                "marker_names": list(self.marker_names), "ik": self.summary(),
+                "ik_config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
+                "free_root": self.root_pose is not None}
+        info.update(meta or {})
+        return JointAngleTable(self.angles, self.dof_names, np.asarray(time, float),
+                               quality, info)
+
+
+def _packed(model, free_root: bool) -> K.PackedTree:
+    per = _PACK_CACHE.setdefault(model, {})
+    if free_root not in per:
+        try:
+            per[free_root] = K.pack_tree(model.tree, model.lower, model.upper,
+                                         free_root=free_root)
+        except ValueError as exc:
+            raise IKError(f"{model.source}: cannot set up IK: {exc}") from None
+    return per[free_root]
+
+
+def _inputs(model, markers, weights, q0):
+    M = model.n_markers
+    X = np.asarray(markers, float)
+    if X.ndim != 3 or X.shape[1:] != (M, 3):
+        raise DimensionError(f"markers must have shape (T, {M}, 3) in the order "
+                             f"{', '.join(model.marker_names)}, got {np.shape(markers)}")
+    T = X.shape[0]
+    valid = np.isfinite(X).all(axis=2)
+    if weights is None:
+        w = np.broadcast_to(model.markerset.weights, (T, M))
+    else:
+        w = np.asarray(weights, float)
+        if w.shape not in ((M,), (T, M)):
+            raise DimensionError(f"weights must have shape ({M},) or ({T}, {M}), got {w.shape}")
+        if not (np.isfinite(w).all() and (w >= 0).all()):
+            raise IKError("IK weights must be finite and >= 0")
+        w = np.broadcast_to(w, (T, M))
+    W = np.ascontiguousarray(np.where(valid, w, 0.0))
+    Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
+    if q0 is None:
+        q0 = model.neutral()
+    q0 = np.asarray(q0, float)
+    if q0.shape != (model.n_dof,) or not np.isfinite(q0).all():
+        raise DimensionError(f"q0 must be {model.n_dof} finite angles [rad] in the order "
+                             f"{', '.join(model.dof_names)}, got shape {q0.shape}")
+    q0 = np.clip(q0, model.lower, model.upper)
+    partial = np.ascontiguousarray((W == 0).any(axis=1))
+    return Xz, W, valid, partial, q0
+
+
+def _run(model, markers, config, weights, q0, free_root, trace_len=0):
+    pk = _packed(model, free_root)
+    Xz, W, valid, partial, q0 = _inputs(model, markers, weights, q0)
+    T, M = W.shape
+    nj, nv, r0 = pk.n_joints, pk.n_vars, pk.r0
+    neutral = model.neutral()
+    mid = 0.5 * (model.lower + model.upper)
+    starts = np.ascontiguousarray(pk.to_joint(np.stack([neutral, mid])))
+    q_warm = pk.to_joint(q0)
+    Q = np.empty((T, nj))
+    C = np.empty((T, 3, 4))
+    resid = np.empty((T, M))
+    iters = np.zeros(T, np.int64)
+    conv = np.zeros(T, np.bool_)
+    det = np.zeros((T, nv), np.bool_)
+    hcost = np.zeros(trace_len)
+    hq = np.zeros((trace_len, nj))
+    hacc = np.full(trace_len, -1, np.int8)
+    t0 = _time.perf_counter()
+    K.solve_batch(Xz, W, valid, partial, q_warm, starts, pk.jparent, pk.Rp, pk.tp, pk.ax,
+                  pk.mjoint, pk.moff, r0, pk.vparent, pk.chain, pk.chain_len, pk.lo, pk.hi,
+                  int(config.max_iter), float(config.tol_step), float(config.tol_cost),
+                  float(config.damping), int(config.restarts), float(config.max_rms_mm) * 1e-3,
+                  Q, C, resid, iters, conv, det, hcost, hq, hacc)
+    elapsed = _time.perf_counter() - t0
+    return pk, Q, C, resid, iters, conv, det, elapsed, (hcost, hq, hacc), W
+
+
+def solve_ik(model, markers: np.ndarray, /, *, config: IKConfig | None = None, weights=None,
+             q0=None, free_root: bool = False) -> IKResult:
+    """Joint angles of every frame by bounded Levenberg-Marquardt (see module docstring).
+
+    Parameters
+    ----------
+    model : HandModel
+        Kinematic model (limits, marker frames); not modified.
+    markers : ndarray (T, M, 3)
+        Markers in the palm frame S_H [m], in ``model.marker_names`` order; NaN = missing.
+    config : IKConfig, optional
+        Iterations, tolerances, damping, restarts, RMS threshold.
+    weights : ndarray (M,) or (T, M), optional
+        Marker weights ``w_k`` (default: the marker set's weights).
+    q0 : ndarray (n_dof,), optional
+        Warm start of the first frame [rad] (default: ``model.neutral()``).
+    free_root : bool
+        Also estimate a rigid palm correction (``IKResult.root_pose``) from all markers.
+
+    Returns
+    -------
+    IKResult
+
+    Raises
+    ------
+    DimensionError
+        Wrong array shapes.
+    IKError
+        Invalid weights or a kinematic tree the kernel cannot handle.
+    """
+    config = config or IKConfig()
+    pk, Q, C, resid, iters, conv, det, elapsed, _, W = _run(model, markers, config, weights,
+                                                             q0, free_root)
+    r0 = pk.r0
+    T, M = resid.shape
+    angles = pk.to_dof(Q)
+    determined = pk.to_dof(det[:, r0:])
+    angles[~determined] = np.nan
+    res_mm = resid * 1e3
+    used = np.isfinite(res_mm) & (W > 0)
+    ru = np.where(used, res_mm, np.nan)
+    n_used = used.sum(axis=1)
+    has = n_used > 0
+    rms = np.full(T, np.nan)
+    mx = np.full(T, np.nan)
+    worst = np.full(T, -1, np.int64)
+    if has.any():
+        rms[has] = np.sqrt(np.nansum(ru[has] ** 2, axis=1) / n_used[has])
+        mx[has] = np.nanmax(ru[has], axis=1)
+        worst[has] = np.nanargmax(ru[has], axis=1)
+    eps = AT_LIMIT_TOL
+    at_limits = determined & ((angles <= model.lower + eps) | (angles >= model.upper - eps))
+    root_pose = root_det = None
+    if free_root:
+        root_det = det[:, :6].all(axis=1)
+        root_pose = np.zeros((T, 4, 4))
+        root_pose[:, :3, :] = C
+        root_pose[:, 3, 3] = 1.0
+        root_pose[~root_det] = np.nan
+    result = IKResult(angles, rms, mx, res_mm, worst, iters, conv, at_limits, determined,
+                      root_pose, root_det, tuple(model.dof_names), tuple(model.marker_names),
+                      elapsed, config)
+    n_bad = int((~conv).sum())
+    if n_bad:
+        log.info("IK: %d of %d frames did not converge", n_bad, T)
+    return result
+
+
+def _debug_trace(model, markers, /, *, config: IKConfig | None = None, weights=None, q0=None,
+                 free_root: bool = False) -> dict[str, np.ndarray]:
+    """LM trace of the first frame's first attempt (tests and debugging).
+
+    Returns
+    -------
+    dict
+        ``cost`` (K,) trial costs ``F`` [m^2] (entry 0: start), ``q`` (K, n_dof) trial
+        joint angles [rad] (DoF order), ``accepted`` (K,) bool; K = iterations + 1.
+    """
+    config = config or IKConfig()
+    pk, _, _, _, _, _, _, _, (hc, hq, ha), _ = _run(
+        model, np.asarray(markers, float)[None] if np.ndim(markers) == 2 else markers,
+        config, weights, q0, free_root, trace_len=config.max_iter + 1)
+    last = int(np.count_nonzero(ha >= 0))  # unrecorded entries stay -1
+    return {"cost": hc[:last].copy(), "q": pk.to_dof(hq[:last]),
+            "accepted": ha[:last] == 1}

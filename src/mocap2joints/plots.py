@@ -1,0 +1,44 @@
+"""Diagnostic figures of a converted trial (matplotlib, Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .angles import JointAngleTable
+from .io.atomic import atomic_path
+
+__all__ = ["plot_residuals"]
+
+
+def plot_residuals(table: JointAngleTable, path: str | Path, /, *, title: str | None = None) -> None:
+    """Residual-over-time figure: per-frame RMS and max marker residual [mm].
+
+    Frames flagged not converged are marked in red; filled-marker frames shaded.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = table.time
+    q = table.quality
+    fig, ax = plt.subplots(figsize=(9, 3.2), constrained_layout=True)
+    ax.plot(t, q["max_mm"], lw=0.7, color="0.6", label="max marker residual")
+    ax.plot(t, q["rms_mm"], lw=0.9, color="C0", label="RMS marker residual")
+    bad = ~np.asarray(q.get("converged", np.ones(len(t), bool)), bool)
+    if bad.any():
+        ax.plot(t[bad], np.nan_to_num(q["rms_mm"][bad]), "r.", ms=3, label="not converged / flagged")
+    filled = np.asarray(q.get("filled", np.zeros(len(t))), float) > 0
+    if filled.any():
+        ax.fill_between(t, 0, 1, where=filled, color="C1", alpha=0.15, lw=0,
+                        transform=ax.get_xaxis_transform(), label="uses filled markers")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("marker residual [mm]")
+    ax.set_ylim(bottom=0)
+    ax.set_title(title or str(table.meta.get("source", "")), fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
