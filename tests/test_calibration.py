@@ -169,7 +169,8 @@ def test_moving_trial_is_rejected_naming_finger_and_markers():
     with pytest.raises(CalibrationError, match="not still") as ei:
         calibrate(load_model(), lab_trial(true, q, rng, Q=Q))
     msg = str(ei.value)
-    assert "index" in msg and all(m in msg for m in ("I1", "I2", "I3"))
+    # I1 sits over the MCP axis and barely moves when the MCP flexes
+    assert "index" in msg and all(m in msg for m in ("I2", "I3"))
     assert "M1" not in msg and "P1" not in msg
 
 
@@ -222,11 +223,15 @@ def test_missing_marker_fixes_its_parameters():
     pos[:, ref.names.index("I3")] = np.nan
     res = calibrate(load_model(), ref.replace(positions=pos))
     p = {d["name"]: d for d in res.parameters}
-    assert p["I3.x"]["fixed"] and "not measured" in p["I3.x"]["reason"]
-    # the middle-phalanx length still follows from I2 (its along-bone offset is tied to it)
-    assert p["index_distal_fixed.length"]["identifiable"]
+    assert p["I3.y"]["fixed"] and "not measured" in p["I3.y"]["reason"]
+    # I3 (over the DIP) is the only marker on the middle phalanx: without it neither the
+    # phalanx length nor the PIP zero angle is determined -> kept at model values, reported
+    assert not p["index_distal_fixed.length"]["identifiable"]
+    assert p["IP"]["fixed"] and "IP" in res.not_identifiable
     assert np.isnan(res.residuals_mm[ref.names.index("I3")])
-    assert np.rad2deg(abs(res.zero_offsets - q)[res.dof_names.index("IP")]) < 1.0
+    # the rest of the hand is unaffected
+    for d in ("IM", "MP", "RP", "LP"):
+        assert np.rad2deg(abs(res.zero_offsets - q)[res.dof_names.index(d)]) < 1.0
 
 
 def test_parameter_groups_can_be_switched_off(case):

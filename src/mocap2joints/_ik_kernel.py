@@ -681,7 +681,7 @@ def _lm(q, Rc, tc, meas, w, fixed, jparent, Rp, tp, ax, mjoint, moff, r0, vparen
 @njit(cache=True)
 def solve_batch(meas_all, w_all, valid, partial, q_warm, starts, jparent, Rp, tp, ax, mjoint, moff,
                 r0, vparent, chain, chain_len, lo, hi, max_iter, tol_step, tol_cost, damping,
-                restarts, max_rms, Q, C, resid, iters, conv, det, hcost, hq, hacc):
+                restarts, max_rms, max_marker, Q, C, resid, iters, conv, det, hcost, hq, hacc):
     """Solve every frame; warm start from the previous frame, cold restarts if needed.
 
     Parameters
@@ -693,6 +693,7 @@ def solve_batch(meas_all, w_all, valid, partial, q_warm, starts, jparent, Rp, tp
     q_warm : (nj,) first warm start (packed joint order) [rad], updated
     starts : (S, nj) cold-restart poses
     max_rms : float, converged frames must have an RMS residual <= this [m]
+    max_marker : float, ... and every marker residual <= this [m] (else: restart)
     Q : (T, nj) out, internal solution (warm value for undetermined joints)
     C : (T, 3, 4) out, root correction [R | t]
     resid : (T, M) out, marker residual norms [m] (NaN where missing)
@@ -778,6 +779,7 @@ def solve_batch(meas_all, w_all, valid, partial, q_warm, starts, jparent, Rp, tp
                                 act, delta, qt, Rt, tt, S, h_c, h_q, h_a, att == 0)
                 total += it
                 ssum = 0.0
+                dmax = 0.0
                 wsum = 0
                 for k in range(M):
                     if w[k] > 0.0:
@@ -785,8 +787,9 @@ def solve_batch(meas_all, w_all, valid, partial, q_warm, starts, jparent, Rp, tp
                         for a in range(3):
                             d += (Y[k, a] - meas[k, a]) ** 2
                         ssum += d
+                        dmax = max(dmax, d)
                         wsum += 1
-                ok = ok and np.sqrt(ssum / wsum) <= max_rms
+                ok = ok and np.sqrt(ssum / wsum) <= max_rms and np.sqrt(dmax) <= max_marker
                 if (ok and not best_conv) or (ok == best_conv and F < best):
                     best = F
                     best_conv = ok

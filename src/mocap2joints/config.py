@@ -184,22 +184,32 @@ class IKConfig:
     damping : float
         Initial LM damping (relative to the Gauss-Newton matrix diagonal).
     restarts : int
-        Cold restarts (from the model's neutral pose and a mid-range pose) for a
-        frame that does not converge from the warm start.
+        Cold restarts (from the neutral pose, then mid-range, then a quarter and three
+        quarters of every range; at most 4) for a frame that does not converge from the
+        warm start; the attempt with the lowest cost is kept.
     max_rms_mm : float
-        A frame is flagged as not converged when its RMS residual exceeds this [mm].
+        A frame whose RMS marker residual exceeds this [mm] is restarted, and flagged
+        as not converged if no attempt gets below it.
+    max_marker_mm : float
+        Likewise for the worst single marker [mm]: a finger caught in a wrong local
+        minimum moves two or three markers by centimetres while the RMS over all
+        markers can stay small.
     """
 
     max_iter: int = 50
     tol_step: float = 1e-10
     tol_cost: float = 1e-14
     damping: float = 1e-3
-    restarts: int = 2
-    max_rms_mm: float = 10.0
+    restarts: int = 3
+    max_rms_mm: float = 5.0
+    max_marker_mm: float = 10.0
 
     def __post_init__(self):
         _check(self.max_iter >= 1, f"max_iter must be >= 1, got {self.max_iter}")
         _check(self.damping >= 0, f"damping must be >= 0, got {self.damping}")
+        _check(0 <= self.restarts <= 4, f"restarts must be in 0..4, got {self.restarts}")
+        _check(self.max_rms_mm > 0 and self.max_marker_mm > 0,
+               "max_rms_mm and max_marker_mm must be > 0")
 
 
 @dataclass(frozen=True)

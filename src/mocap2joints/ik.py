@@ -11,8 +11,9 @@ update, a step is accepted only if it lowers ``F``): joints on a bound whose gra
 points outwards are held, and a step that would leave the box moves the offending
 joints exactly onto their bounds and re-solves the others (active set; no clamping of
 an unconstrained step).  Frames are warm-started from the previous solution; a frame
-that does not converge (iteration limit, or RMS above ``IKConfig.max_rms_mm``) is
-restarted from the neutral pose and then from mid-range (``IKConfig.restarts`` <= 2
+that does not converge (iteration limit, RMS above ``IKConfig.max_rms_mm`` or a marker
+residual above ``IKConfig.max_marker_mm``) is restarted from the neutral pose, then
+mid-range, then a quarter and three quarters of every range (``IKConfig.restarts`` <= 4
 of them); the first attempt that converges is kept, else the one with the lowest cost.
 
 Missing markers (NaN) get weight 0 in that frame.  DoFs the remaining markers cannot
@@ -202,8 +203,9 @@ def _run(model, markers, config, weights, q0, free_root, trace_len=0):
     T, M = W.shape
     nj, nv, r0 = pk.n_joints, pk.n_vars, pk.r0
     neutral = model.neutral()
-    mid = 0.5 * (model.lower + model.upper)
-    starts = np.ascontiguousarray(pk.to_joint(np.stack([neutral, mid])))
+    span = model.upper - model.lower
+    cold = [neutral, model.lower + 0.5 * span, model.lower + 0.25 * span, model.lower + 0.75 * span]
+    starts = np.ascontiguousarray(pk.to_joint(np.stack(cold)))
     q_warm = pk.to_joint(q0)
     Q = np.empty((T, nj))
     C = np.empty((T, 3, 4))
@@ -219,7 +221,7 @@ def _run(model, markers, config, weights, q0, free_root, trace_len=0):
                   pk.mjoint, pk.moff, r0, pk.vparent, pk.chain, pk.chain_len, pk.lo, pk.hi,
                   int(config.max_iter), float(config.tol_step), float(config.tol_cost),
                   float(config.damping), int(config.restarts), float(config.max_rms_mm) * 1e-3,
-                  Q, C, resid, iters, conv, det, hcost, hq, hacc)
+                  float(config.max_marker_mm) * 1e-3, Q, C, resid, iters, conv, det, hcost, hq, hacc)
     elapsed = _time.perf_counter() - t0
     return pk, Q, C, resid, iters, conv, det, elapsed, (hcost, hq, hacc), W
 

@@ -8,15 +8,15 @@ markers:
   T2: {link: thumb_metacarpal, offset: [0.048296685, 0.008, 0.0]}
   T3: {link: thumb_proximal, offset: [0.031612973, 0.007, 0.0]}
   T4: {link: thumb_distal, offset: [0.018310171, 0.006, 0.0]}
-  I1: {link: index_proximal, offset: [0.044209638, 0.0, 0.008]}
-  I2: {link: index_middle, offset: [0.02381554, 0.0, 0.007]}
-  I3: {link: index_distal, offset: [0.010084417, 0.0, 0.006]}
-  M1: {link: middle_proximal, offset: [0.045697373, 0.0, 0.008]}
-  M2: {link: middle_middle, offset: [0.028868033, 0.0, 0.007]}
-  M3: {link: middle_distal, offset: [0.011224868, 0.0, 0.006]}
-  R1: {link: ring_proximal, offset: [0.042483463, 0.0, 0.008]}
-  R2: {link: ring_middle, offset: [0.030928863, 0.0, 0.007]}
-  R3: {link: ring_distal, offset: [0.011261611, 0.0, 0.006]}
-  L1: {link: little_proximal, offset: [0.037074209, 0.0, 0.008]}
-  L2: {link: little_middle, offset: [0.021477617, 0.0, 0.007]}
-  L3: {link: little_distal, offset: [0.010686626, 0.0, 0.006]}
+  I1: {link: index_proximal, offset: [0.0, 0.0, 0.01]}
+  I2: {link: index_proximal, offset: [0.044209638, 0.0, 0.008]}
+  I3: {link: index_middle, offset: [0.02381554, 0.0, 0.007]}
+  M1: {link: middle_proximal, offset: [0.0, 0.0, 0.01]}
+  M2: {link: middle_proximal, offset: [0.045697373, 0.0, 0.008]}
+  M3: {link: middle_middle, offset: [0.028868033, 0.0, 0.007]}
+  R1: {link: ring_proximal, offset: [0.0, 0.0, 0.01]}
+  R2: {link: ring_proximal, offset: [0.042483463, 0.0, 0.008]}
+  R3: {link: ring_middle, offset: [0.030928863, 0.0, 0.007]}
+  L1: {link: little_proximal, offset: [0.0, 0.0, 0.01]}
+  L2: {link: little_proximal, offset: [0.037074209, 0.0, 0.008]}
+  L3: {link: little_middle, offset: [0.021477617, 0.0, 0.007]}
