@@ -1,0 +1,486 @@
+"""A dataset end to end: calibrate every subject, convert every trial in parallel.
+
+:func:`run_batch` reads a dataset (:mod:`mocap2joints.dataset`), calibrates each
+subject on its reference trial, converts every trial (local worker processes, or an
+existing Dask cluster), takes the static posture of every grasp / validation trial
+and writes::
+
+    OUT/subjects/<subject>/{model.urdf,markers.yaml,calibration.json,stamp.json}
+    OUT/trials/<trial>.csv          angle table [deg]
+    OUT/trials/<trial>.json         summary, static posture [deg], status and stamp
+    OUT/postures.csv                static postures of the grasp trials [deg]
+    OUT/validation_postures.csv     same for the validation trials
+    OUT/glove_static.csv            static glove readings of the validation trials
+    OUT/glove_noise.csv             pooled glove noise covariance R
+    OUT/summary.csv                 one row per trial (status ok | failed | skipped)
+    OUT/run.json                    provenance
+
+Resumability
+------------
+Every file is written atomically (temporary file + rename), and a trial's JSON is
+written last: it is the trial's commit record.  It holds a *stamp*
+(``input_sha256``, ``glove_sha256``, ``subject_digest``, ``settings_digest``,
+``version``); on a re-run a trial whose JSON says ``status: ok`` with the same
+stamp (and whose CSV exists) is skipped.  Failed trials are always retried.  A
+subject is re-calibrated only when its ``stamp.json`` (reference-trial, URDF and
+marker-set SHA-256, settings digest, version) changed; ``subject_digest`` is the
+SHA-256 of the subject's written files, so a re-calibration that changes the
+subject redoes its trials.  ``force=True`` redoes everything.  Killing a run loses
+nothing that was written; the aggregate files are rebuilt from the trial JSONs at
+the end of every run.
+
+Execution
+---------
+Subject calibrations and trial conversions are tasks of one queue: a subject's
+trials are queued as soon as it is calibrated (or found unchanged), longest
+recording first.  ``jobs`` local worker processes (``forkserver`` start method,
+``spawn`` where unavailable; as with any such pool, a script calling
+:func:`run_batch` needs the ``if __name__ == "__main__":`` guard), ``jobs=0`` for
+the calling process, or ``scheduler="tcp://HOST:PORT"`` for an existing Dask
+cluster whose workers see the same paths.
+
+Failures
+--------
+A failing trial does not stop the batch: its JSON and ``summary.csv`` row say
+``failed`` with a one-line error.  A worker process that dies (crash, ``os._exit``,
+out of memory) breaks the local pool; the trials that were in flight are then
+re-run one at a time in fresh processes, and the one that kills its worker again
+fails alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import platform
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .batch_runners import Call, WorkerCrashed, make_runner
+from .batch_tasks import (
+    _read_json,
+    _unlink,
+    _write_json,
+    calibrate_subject_task,
+    convert_trial_task,
+    one_line,
+    sha256_file,
+    subject_digest,
+)
+from .config import Settings
+from .dataset import Dataset, TrialSpec, load_dataset
+from .errors import Mocap2JointsError
+
+__all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
+
+#: Files of a subject folder (mocap2joints.subject; not imported here to keep the parent light).
+_SUBJECT_FILES = ("model.urdf", "markers.yaml", "calibration.json")
+
+log = logging.getLogger(__name__)
+
+#: Distributions whose versions go into ``run.json``.
+DEPENDENCIES = ("numpy", "scipy", "pin", "yourdfpy", "pandas", "numba", "ezc3d", "tqdm")
+
+
+@dataclass(frozen=True)
+class BatchReport:
+    """What a batch run did.
+
+    Attributes
+    ----------
+    out_dir : Path
+    n_trials : int
+        Trials in the dataset.
+    done, skipped, failed : int
+        Trials converted in this run, skipped (unchanged) and failed.
+    failures : tuple of (str, str)
+        ``(trial, one-line error)`` of every failed trial.
+    subjects_calibrated, subjects_reused : int
+    frames : int
+        Frames converted in this run.
+    seconds : float
+        Wall time of the run [s].
+    """
+
+    out_dir: Path
+    n_trials: int
+    done: int
+    skipped: int
+    failed: int
+    failures: tuple[tuple[str, str], ...]
+    subjects_calibrated: int
+    subjects_reused: int
+    frames: int
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        """``True`` when no trial failed."""
+        return self.failed == 0
+
+
+
+# --------------------------------------------------------------- the batch
+def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Settings | None = None,
+              jobs: int | None = None, scheduler: str | None = None, force: bool = False,
+              progress: bool = True) -> BatchReport:
+    """Convert a whole dataset (see the module docstring for the outputs).
+
+    Parameters
+    ----------
+    dataset_dir : path
+        Folder with ``manifest.csv`` / ``manifest.yaml`` (:mod:`mocap2joints.dataset`).
+    out_dir : path
+        Output folder (created; re-using it resumes the previous run).
+    settings : Settings
+        Processing settings (default :class:`Settings`).
+    jobs : int, optional
+        Local worker processes (default: all available cores; ``0`` runs every task
+        in the calling process).  Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of an existing Dask distributed scheduler (``"tcp://HOST:PORT"``);
+        the workers must see the dataset and output folders at the same paths.
+    force : bool
+        Redo every subject and trial even when its stamp matches.
+    progress : bool
+        Show a tqdm progress bar on stderr.
+
+    Returns
+    -------
+    BatchReport
+
+    Raises
+    ------
+    DatasetError
+        The manifest is invalid (every problem listed); nothing is run.
+    ConfigError
+        Bad ``jobs``, or the Dask scheduler is unavailable.
+    """
+    t0 = time.perf_counter()
+    started = datetime.now(UTC).isoformat(timespec="seconds")
+    settings = settings or Settings()
+    ds = load_dataset(dataset_dir)
+    out = Path(out_dir).resolve()
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    (out / "subjects").mkdir(parents=True, exist_ok=True)
+    sdict, sdig = settings.to_dict(), settings.digest()
+    shas: dict[Path, str | None] = {}
+
+    def sha(p: Path | None) -> str | None:
+        if p is None:
+            return None
+        if p not in shas:
+            shas[p] = sha256_file(p)
+        return shas[p]
+
+    runner = make_runner(jobs, scheduler, max(len(ds.subjects), len(ds.trials)))
+    try:
+        subjects, skipped, frames = _execute(ds, out, runner, sdict, sdig, sha, force, progress)
+    except BaseException:
+        runner.close()
+        raise
+    runner.close()
+    rows = _aggregate(ds, out, skipped)
+    counts = {"trials": len(ds.trials), "done": sum(r["status"] == "ok" for r in rows),
+              "skipped": len(skipped), "failed": sum(r["status"] == "failed" for r in rows)}
+    failures = tuple((r["trial"], r["error"] or "failed") for r in rows if r["status"] == "failed")
+    seconds = time.perf_counter() - t0
+    _write_run_json(ds, out, settings, subjects, shas, counts, started, seconds,
+                    jobs=jobs, scheduler=scheduler, force=force)
+    calibrated = sum(s["status"] == "calibrated" for s in subjects.values())
+    log.info("%d trials: %d converted, %d skipped (unchanged), %d failed; %d subjects "
+             "calibrated, %d reused", counts["trials"], counts["done"], counts["skipped"],
+             counts["failed"], calibrated, sum(s["status"] == "reused" for s in subjects.values()))
+    return BatchReport(out, len(ds.trials), counts["done"], counts["skipped"], counts["failed"],
+                       failures, calibrated,
+                       sum(s["status"] == "reused" for s in subjects.values()), frames, seconds)
+
+
+def _bundled(kind: str) -> Path:
+    from .resources import DEFAULT_MARKERSET, model_path
+
+    return model_path() if kind == "model" else model_path(DEFAULT_MARKERSET)
+
+
+def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: bool
+                   ) -> tuple[dict[str, dict], list[Call]]:
+    """Which subjects need (re-)calibration (their stamp changed); status per subject."""
+    status: dict[str, dict] = {}
+    calls: list[Call] = []
+    for sub in ds.subjects:
+        sdir = out / "subjects" / sub.name
+        stamp = {"reference": sub.reference.trial,
+                 "reference_sha256": sha(sub.reference.file),
+                 "model_sha256": sha(sub.model or _bundled("model")),
+                 "markerset_sha256": sha(sub.markerset or _bundled("markerset")),
+                 "settings_digest": sdig, "version": __version__}
+        status[sub.name] = {"dir": sdir, "stamp": stamp, "status": "reused", "error": None}
+        old = _read_json(sdir / "stamp.json") or {}
+        if (not force and all(old.get(k) == v for k, v in stamp.items())
+                and all((sdir / f).is_file() for f in _SUBJECT_FILES)):
+            status[sub.name]["model_digest"] = old.get("model_digest")
+            continue
+        status[sub.name]["status"] = "calibrated"
+        payload = {"name": sub.name, "reference": sub.reference.to_dict(),
+                   "model": None if sub.model is None else str(sub.model),
+                   "markerset": None if sub.markerset is None else str(sub.markerset)}
+        calls.append((("subject", sub.name), calibrate_subject_task,
+                      (payload, sdict, str(sdir), stamp)))
+    return status, calls
+
+
+def _plan_trials(ds: Dataset, out: Path, subject: str, st: dict, sdict: dict, sdig: str, sha,
+                 force: bool, skipped: set[str]) -> list[Call]:
+    """The trial tasks of a ready subject (unchanged trials go to ``skipped``), largest first."""
+    calls: list[tuple[int, Call]] = []
+    st["digest"] = subject_digest(st["dir"]) if st["status"] != "failed" else None
+    for t in ds.trials:
+        if t.subject != subject:
+            continue
+        paths = _trial_paths(out, t)
+        stamp = {"input_sha256": sha(t.file), "glove_sha256": sha(t.glove),
+                 "subject_digest": st["digest"], "settings_digest": sdig, "version": __version__}
+        if st["status"] == "failed":
+            _write_failed(t, paths, stamp, f"subject {t.subject}: calibration on "
+                          f"{ds.subject(t.subject).reference.trial} failed: {st['error']}")
+            continue
+        old = _read_json(paths["json"])
+        if (not force and old is not None and old.get("status") == "ok"
+                and all(old.get(k) == v for k, v in stamp.items()) and paths["csv"].is_file()):
+            skipped.add(t.trial)
+            continue
+        calls.append((t.file.stat().st_size,
+                      (("trial", t.trial), convert_trial_task,
+                       (t.to_dict(), str(st["dir"]), sdict,
+                        {k: str(v) for k, v in paths.items()}, stamp))))
+    calls.sort(key=lambda c: -c[0])  # longest first: less idle time at the end
+    return [c for _, c in calls]
+
+
+def _trial_paths(out: Path, t: TrialSpec) -> dict[str, Path]:
+    return {"csv": out / "trials" / f"{t.trial}.csv", "json": out / "trials" / f"{t.trial}.json"}
+
+
+def _write_failed(t: TrialSpec, paths: dict[str, Path], stamp: dict, error: str) -> None:
+    _unlink(paths["csv"])
+    _write_json(paths["json"], {"trial": t.trial, "subject": t.subject, "role": t.role,
+                                "object": t.object, "file": str(t.file),
+                                "glove": None if t.glove is None else str(t.glove),
+                                **stamp, "status": "failed", "error": error})
+
+
+def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force: bool,
+             progress: bool) -> tuple[dict[str, dict], set[str], int]:
+    """Calibrate subjects and convert trials; a subject's trials start once it is ready.
+
+    Returns the subject status, the skipped trials and the frames converted.
+    """
+    from tqdm import tqdm
+
+    status, queue_calls = _plan_subjects(ds, out, sdict, sdig, sha, force)
+    queue: deque[Call] = deque(queue_calls)
+    if queue:
+        log.info("calibrating %d subject(s) on their reference trials", len(queue))
+    skipped: set[str] = set()
+    by_id = {t.trial: t for t in ds.trials}
+    n_of = {s.name: sum(t.subject == s.name for t in ds.trials) for s in ds.subjects}
+    stamps: dict[str, dict] = {}
+
+    def enqueue(calls: list[Call]) -> None:
+        queue.extend(calls)
+        stamps.update({c[0][1]: c[2][4] for c in calls})
+
+    for name, st in status.items():
+        if st["status"] == "reused":
+            enqueue(_plan_trials(ds, out, name, st, sdict, sdig, sha, force, skipped))
+    total = sum(k[0] == "trial" for k, _, _ in queue) + sum(
+        n_of[n] for n, st in status.items() if st["status"] == "calibrated")
+    frames = 0
+    t0 = time.perf_counter()
+    with tqdm(total=total, desc="trials", unit="trial", file=sys.stderr, dynamic_ncols=True,
+              disable=not progress or total == 0) as bar:
+        for (kind, name), res in runner.run(queue):
+            if isinstance(res, BaseException):
+                res = {"status": "failed", "error": one_line(res), "frames": 0}
+            if kind == "subject":
+                if res["status"] != "ok":
+                    status[name].update(status="failed", error=res["error"])
+                    log.warning("subject %s: calibration failed: %s", name, res["error"])
+                else:
+                    status[name]["model_digest"] = res.get("model_digest")
+                calls = _plan_trials(ds, out, name, status[name], sdict, sdig, sha, force, skipped)
+                if status[name]["status"] == "failed":
+                    bar.total -= n_of[name]
+                else:
+                    bar.total -= n_of[name] - len(calls)
+                bar.refresh()
+                enqueue(calls)
+                continue
+            if res["status"] != "ok":
+                if "trial" not in res:  # the worker never wrote its record
+                    t = by_id[name]
+                    _write_failed(t, _trial_paths(out, t), stamps[name], res["error"])
+                log.warning("trial %s failed: %s", name, res["error"])
+            frames += int(res.get("frames") or 0)
+            bar.update(1)
+            bar.set_postfix_str(f"{frames / max(time.perf_counter() - t0, 1e-9):.0f} frames/s")
+    if skipped:
+        log.info("%d trial(s) unchanged since the last run: skipped", len(skipped))
+    return status, skipped, frames
+
+
+# -------------------------------------------------------------- aggregates
+_SUMMARY_COLUMNS = ("trial", "subject", "role", "status", "frames", "converged_pct", "rms_p50_mm",
+                    "rms_p95_mm", "rms_max_mm", "gaps_filled", "error")
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "" if not np.isfinite(v) else repr(float(v))
+    return str(v)
+
+
+def _write_csv(path: Path, header, rows, comments=()) -> None:
+    import csv
+    import io
+
+    from .io.atomic import atomic_write_text
+
+    buf = io.StringIO()
+    for c in comments:
+        buf.write(f"# {c}\n")
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows([[_cell(v) for v in r] for r in rows])
+    atomic_write_text(path, buf.getvalue())
+
+
+def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
+    """Rebuild summary.csv, the posture tables and the glove files from the trial JSONs."""
+    rows, postures, glove = [], {"grasp": [], "validation": []}, []
+    for t in ds.trials:
+        rec = _read_json(_trial_paths(out, t)["json"]) or {
+            "status": "failed", "error": "no trial record was written"}
+        s = rec.get("summary") or {}
+        rms = s.get("residual_rms_mm") or {}
+        status = "skipped" if t.trial in skipped else rec.get("status", "failed")
+        rows.append({"trial": t.trial, "subject": t.subject, "role": t.role, "status": status,
+                     "frames": s.get("frames"), "converged_pct": s.get("converged_pct"),
+                     "rms_p50_mm": rms.get("p50"), "rms_p95_mm": rms.get("p95"),
+                     "rms_max_mm": rms.get("max"), "gaps_filled": s.get("gaps_filled_samples"),
+                     "error": rec.get("error")})
+        if status == "failed" or "static_posture" not in rec or t.role not in postures:
+            continue
+        postures[t.role].append((t, rec["static_posture"]))
+        if t.role == "validation" and "glove_static" in rec:
+            glove.append((t, rec["glove_static"]))
+    _write_csv(out / "summary.csv", _SUMMARY_COLUMNS,
+               [[r[c] for c in _SUMMARY_COLUMNS] for r in rows])
+    for role, name in (("grasp", "postures.csv"), ("validation", "validation_postures.csv")):
+        _write_postures(out / name, postures[role], role)
+    _write_glove(out, glove)
+    return rows
+
+
+def _write_postures(path: Path, items, role: str) -> None:
+    from .conventions import DOF_NAMES
+
+    dofs: list[str] = []
+    for _, p in items:
+        dofs += [d for d in p["mean"] if d not in dofs]
+    dofs = dofs or list(DOF_NAMES)
+    rows = [[t.trial, t.subject, t.object,
+             *[p["mean"].get(d) for d in dofs], p["n_used"]] for t, p in items]
+    _write_csv(path, ["trial", "subject", "object", *dofs, "n_used"], rows, [
+        "units: deg",
+        f"static postures of the {role} trials: mean of the samples equally spaced over the "
+        "final window of each hold, relative to the subject's reference pose"])
+
+
+def _write_glove(out: Path, items) -> None:
+    from .glove import estimate_noise_covariance
+
+    static, noise = out / "glove_static.csv", out / "glove_noise.csv"
+    if not items:
+        _unlink(static)
+        _unlink(noise)
+        return
+    sensors = list(items[0][1]["sensors"])
+    same = all(g["sensors"] == sensors for _, g in items)
+    if not same:
+        log.warning("validation glove files name different sensors; glove_noise.csv not written")
+        for _, g in items:
+            sensors += [s for s in g["sensors"] if s not in sensors]
+    units = items[0][1].get("units", "reading units")
+    rows = [[t.trial, *[dict(zip(g["sensors"], g["mean"], strict=True)).get(s) for s in sensors]]
+            for t, g in items]
+    _write_csv(static, ["trial", *sensors], rows, [
+        f"units: {units}",
+        "glove readings averaged over the same static samples as the validation postures"])
+    if not same:
+        _unlink(noise)
+        return
+    try:
+        R = estimate_noise_covariance([np.asarray(g["samples"], float) for _, g in items])
+    except Mocap2JointsError as exc:
+        log.warning("glove noise covariance not written: %s", exc)
+        _unlink(noise)
+        return
+    _write_csv(noise, ["sensor", *sensors], [[s, *map(float, r)] for s, r in zip(sensors, R,
+                                                                              strict=True)],
+               [f"units: ({units})^2",
+                "R: pooled covariance of the static glove samples about their trial means"])
+
+
+# -------------------------------------------------------------- provenance
+def package_versions() -> dict[str, str | None]:
+    """Versions of Python, mocap2joints and :data:`DEPENDENCIES`."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out: dict[str, str | None] = {"python": platform.python_version(), "mocap2joints": __version__}
+    for name in DEPENDENCIES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _write_run_json(ds: Dataset, out: Path, settings: Settings, subjects: dict, shas: dict,
+                    counts: dict, started: str, seconds: float, **run) -> None:
+    subj = {}
+    for name, st in subjects.items():
+        entry = {"status": st["status"], "error": st["error"], "stamp": st["stamp"],
+                 "subject_digest": st["digest"]}
+        sdir = st["dir"]
+        if st["status"] != "failed":
+            entry["model_urdf_sha256"] = sha256_file(sdir / "model.urdf") \
+                if (sdir / "model.urdf").is_file() else None
+            entry["markers_yaml_sha256"] = sha256_file(sdir / "markers.yaml") \
+                if (sdir / "markers.yaml").is_file() else None
+            entry["model_digest"] = st.get("model_digest")
+        subj[name] = entry
+    inputs = {t.trial: {"file": str(t.file), "sha256": shas.get(t.file),
+                        **({"glove": str(t.glove), "glove_sha256": shas.get(t.glove)}
+                           if t.glove else {})} for t in ds.trials}
+    _write_json(out / "run.json", {
+        "package": "mocap2joints", "version": __version__,
+        "dataset": str(ds.root), "manifest": str(ds.manifest),
+        "manifest_sha256": sha256_file(ds.manifest),
+        "started": started, "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+        "seconds": seconds, "counts": counts,
+        "run": {**run, "machine": platform.node(), "platform": platform.platform(),
+                "cpus": os.cpu_count()},
+        "settings": settings.to_dict(), "settings_digest": settings.digest(),
+        "versions": package_versions(), "subjects": subj, "inputs": inputs,
+        "units": {"angles": "deg (tables)", "residuals": "mm"},
+    })

@@ -1,0 +1,284 @@
+"""Worker side of :mod:`mocap2joints.batch`: one task per subject or trial.
+
+The tasks are top-level (picklable) functions of plain arguments (dicts and path
+strings), so that they run unchanged in a local process pool or on a Dask cluster.
+Each writes its own outputs atomically and returns a small dict; no large array
+goes back to the parent.  A trial's JSON record is written last: it is the commit
+record that :func:`mocap2joints.batch.run_batch` compares stamps against.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import Settings
+from .errors import Mocap2JointsError
+
+__all__ = ["calibrate_subject_task", "convert_trial_task", "read_glove", "glove_static",
+           "subject_digest", "sha256_file", "one_line"]
+
+def sha256_file(path: str | Path | None) -> str | None:
+    """SHA-256 (hex) of a file's bytes; ``None`` for ``None``."""
+    if path is None:
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception as one line (the type name is added for non-library errors)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, Mocap2JointsError):
+        return text
+    return f"{type(exc).__name__}: {text}"
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _write_json(path: Path, data: dict) -> None:
+    from .io.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, Path):
+        return str(v)
+    raise TypeError(f"not JSON-serialisable: {type(v).__name__}")
+
+
+def _unlink(path: Path) -> None:
+    try:
+        path.unlink()
+    except FileNotFoundError:
+        pass
+
+
+def subject_digest(subject_dir: str | Path) -> str:
+    """SHA-256 over a subject folder's files (names and contents; not ``stamp.json``)."""
+    h = hashlib.sha256()
+    for p in sorted(Path(subject_dir).iterdir()):
+        if p.is_file() and p.name != "stamp.json" and not p.name.startswith("."):
+            h.update(p.name.encode() + b"\0")
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------ glove
+def read_glove(path: str | Path, /) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], dict]:
+    """Read a glove recording: a CSV with a time column and one column per sensor.
+
+    Leading ``# key: value`` comment lines are metadata (``units: ...`` anywhere in a
+    comment line gives the reading units, e.g. ``# units: V``).  The
+    time column is ``time`` (or ``time_s`` / ``t``) [s]; every other column is a
+    sensor.
+
+    Returns
+    -------
+    time : ndarray (T,) [s]
+    readings : ndarray (T, m) [reading units]
+    sensors : tuple of str
+    meta : dict
+    """
+    import pandas as pd
+
+    from .errors import FileFormatError
+
+    path = Path(path)
+    meta: dict[str, str] = {}
+    try:
+        with open(path, encoding="utf-8") as fh:
+            for line in fh:
+                if not line.lstrip().startswith("#"):
+                    break
+                key, sep, val = line.lstrip()[1:].partition(":")
+                if sep:
+                    meta[key.strip().lower()] = val.strip()
+                m = re.search(r"\bunits?\s*:\s*([^;]+)", line)
+                if m and "units" not in meta:
+                    meta["units"] = m.group(1).strip()
+        df = pd.read_csv(path, comment="#")
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        raise FileFormatError(f"cannot read glove file: {one_line(exc)}", path=path) from None
+    cols = [str(c).strip() for c in df.columns]
+    tcol = next((c for c in ("time", "time_s", "t") if c in cols), None)
+    if tcol is None:
+        raise FileFormatError(f"no time column (time, time_s or t) among {', '.join(cols)}",
+                              path=path)
+    sensors = tuple(c for c in cols if c != tcol)
+    if not sensors:
+        raise FileFormatError("no sensor columns besides the time column", path=path)
+    try:
+        values = df.to_numpy(dtype=float)
+    except ValueError:
+        raise FileFormatError("non-numeric values in the glove table", path=path) from None
+    t = values[:, cols.index(tcol)]
+    Y = values[:, [cols.index(s) for s in sensors]]
+    if t.size < 2 or not np.all(np.diff(t) > 0):
+        raise FileFormatError("glove times must be strictly increasing (>= 2 samples)",
+                              path=path, column=tcol)
+    return t, Y, sensors, meta
+
+
+def glove_static(path: str | Path, config, /, *, hold_end: float | None = None) -> dict[str, Any]:
+    """Static glove reading with the statics rule (``config.n_samples`` over ``window_s``).
+
+    The window ends at ``hold_end`` [s] (default the glove's last sample); the
+    samples are the same nearest-frame picks as :func:`mocap2joints.statics.static_posture`.
+
+    Returns
+    -------
+    dict
+        ``sensors``, ``mean`` (m,), ``samples`` (n, m) (JSON-ready lists), ``units``,
+        ``n_used``, ``t_start_s``, ``t_end_s``.
+    """
+    from .errors import FileFormatError
+    from .statics import hold_indices
+
+    t, Y, sensors, meta = read_glove(path)
+    end = float(t[-1]) if hold_end is None else min(float(hold_end), float(t[-1]))
+    start = end - config.window_s
+    if start < t[0] - 1e-9:
+        raise FileFormatError(f"glove recording ({t[-1] - t[0]:.3f} s) is shorter than the "
+                              f"static window ({config.window_s:g} s)", path=path)
+    idx = hold_indices(t, start, end, config.n_samples)
+    rows = Y[idx]
+    rows = rows[np.isfinite(rows).all(axis=1)]
+    if 2 * len(rows) < config.n_samples:
+        raise FileFormatError(f"only {len(rows)} of {config.n_samples} glove samples in the "
+                              "static window are finite", path=Path(path))
+    return {"sensors": list(sensors), "mean": rows.mean(axis=0).tolist(),
+            "samples": rows.tolist(), "units": meta.get("units", "reading units"),
+            "n_used": int(len(rows)), "t_start_s": start, "t_end_s": end}
+
+
+# ------------------------------------------------------------ worker tasks
+def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: dict) -> dict:
+    """Calibrate one subject on its reference trial and write ``out_dir`` (worker side).
+
+    Parameters
+    ----------
+    subject : dict
+        ``name``, ``reference`` (a :meth:`TrialSpec.to_dict`), ``model``, ``markerset``.
+    settings : dict
+        :meth:`Settings.to_dict`.
+    out_dir : str
+        ``OUT/subjects/<subject>``.
+    stamp : dict
+        Written to ``stamp.json`` after the subject files (commit record), with the
+        calibrated model's digest (:attr:`HandModel.digest`) added.
+
+    Returns
+    -------
+    dict
+        ``subject``, ``status`` (``ok`` / ``failed``), ``error``, ``model_digest``,
+        ``seconds``.
+    """
+    from .calibration import calibrate, write_subject
+    from .gaps import fill_gaps
+    from .io import read_markers
+    from .markerset import match_labels
+    from .model import load_model
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    _unlink(out / "stamp.json")
+    try:
+        cfg = Settings.from_dict(settings)
+        model = load_model(subject["model"], subject["markerset"])
+        traj = read_markers(subject["reference"]["file"])
+        matched, _extras = match_labels(model.markerset, traj)
+        matched, _ = fill_gaps(matched, config=cfg.gaps)
+        result = calibrate(model, matched, config=cfg.calibration)
+        write_subject(result, out, name=subject["name"])
+        digest = result.model.digest
+        _write_json(out / "stamp.json", {**stamp, "model_digest": digest})
+        return {"subject": subject["name"], "status": "ok", "error": None,
+                "model_digest": digest, "seconds": time.perf_counter() - t0}
+    except Exception as exc:  # noqa: BLE001 - reported per subject, the batch goes on
+        return {"subject": subject["name"], "status": "failed", "error": one_line(exc),
+                "seconds": time.perf_counter() - t0}
+
+
+def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
+                       stamp: dict) -> dict:
+    """Convert one trial and write its outputs atomically (worker side).
+
+    Parameters
+    ----------
+    trial : dict
+        :meth:`TrialSpec.to_dict`.
+    subject_dir : str
+        Calibrated subject folder.
+    settings : dict
+        :meth:`Settings.to_dict`.
+    out : dict
+        ``csv`` and ``json`` output paths.
+    stamp : dict
+        Stamp fields copied into the JSON.
+
+    Returns
+    -------
+    dict
+        Small: ``trial``, ``status``, ``error``, ``frames``, ``seconds``.  The JSON
+        (written last) holds everything else.
+    """
+    from .io.tables import write_angle_table
+    from .pipeline import process_trial
+    from .statics import static_posture
+    from .subject import load_subject
+
+    t0, started = time.perf_counter(), time.time()
+    csv_path, json_path = Path(out["csv"]), Path(out["json"])
+    _unlink(json_path)  # the JSON is the commit record: retract it first, then the old table
+    _unlink(csv_path)
+    record: dict[str, Any] = {
+        "trial": trial["trial"], "subject": trial["subject"], "role": trial["role"],
+        "object": trial.get("object"), "file": trial["file"], "glove": trial.get("glove"),
+        **stamp, "status": "failed", "error": None,
+    }
+    try:
+        cfg = Settings.from_dict(settings)
+        subject = load_subject(Path(subject_dir))
+        res = process_trial(trial["file"], subject, settings=cfg)
+        record["summary"] = res.summary
+        if trial["role"] in ("grasp", "validation"):
+            post = static_posture(res.table, config=cfg.static)
+            record["static_posture"] = post.to_dict()
+            if trial["role"] == "validation" and trial.get("glove"):
+                record["glove_static"] = glove_static(trial["glove"], cfg.static,
+                                                      hold_end=post.t_end)
+        write_angle_table(csv_path, res.table, units="deg")
+        record["status"] = "ok"
+    except Exception as exc:  # noqa: BLE001 - a failing trial must not stop the batch
+        record["error"] = one_line(exc)
+        _unlink(csv_path)
+    record["seconds"] = time.perf_counter() - t0
+    record["started_unix"] = started
+    record["worker_pid"] = os.getpid()
+    _write_json(json_path, record)
+    frames = (record.get("summary") or {}).get("frames", 0)
+    return {"trial": trial["trial"], "status": record["status"], "error": record["error"],
+            "frames": frames, "seconds": record["seconds"]}
+
+

@@ -1,0 +1,45 @@
+"""``mocap2joints batch``: convert a whole dataset (parallel, resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = "convert a dataset (manifest.csv/.yaml): calibrate subjects, convert every trial in parallel"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``batch``."""
+    p.add_argument("dataset", metavar="DATASET_DIR",
+                   help="folder with manifest.csv or manifest.yaml (columns subject,trial,file,role,"
+                   "object,glove,markerset,model; see the README)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT_DIR",
+                   help="output folder (re-using it resumes: unchanged trials are skipped)")
+    p.add_argument("--jobs", "-j", type=int, default=None, metavar="N",
+                   help="local worker processes (default: all cores; 0 = run in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="submit to an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (needs "
+                   "pip install mocap2joints[dask]; workers must see the same paths)")
+    p.add_argument("--force", action="store_true",
+                   help="redo every subject and trial even when unchanged")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
+    p.add_argument("--palm", choices=("kabsch", "joint"), default=None,
+                   help="palm pose: 'kabsch' (palm markers only) or 'joint' (estimated with the "
+                   "fingers; default)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the batch; exit code 1 when any trial failed."""
+    from ..batch import run_batch
+    from .common import settings_from_args
+
+    report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
+                       jobs=args.jobs, scheduler=args.scheduler, force=args.force,
+                       progress=not args.quiet)
+    print(f"{report.n_trials} trials: {report.done} converted, {report.skipped} skipped "
+          f"(unchanged), {report.failed} failed; {report.subjects_calibrated} subject(s) "
+          f"calibrated, {report.subjects_reused} reused; {report.seconds:.1f} s -> {report.out_dir}")
+    for trial, error in report.failures:
+        print(f"FAILED {trial}: {error}", file=sys.stderr)
+    return 0 if report.ok else 1

@@ -1,0 +1,33 @@
+"""``mocap2joints groundtruth``: validation postures (+ glove readings) -> GT.npz."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "pair the validation postures of a batch output with its glove readings -> GT.npz"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``groundtruth``."""
+    p.add_argument("batch_dir", metavar="BATCH_OUT_DIR", help="output folder of `mocap2joints batch`")
+    p.add_argument("-o", "--output", required=True, metavar="GT.npz",
+                   help="ground-truth file (X 15xN [rad], dofs, ids, Y mxN, sensors, R); a JSON "
+                   "sidecar with units and provenance is written beside it")
+    p.add_argument("--strict", action="store_true",
+                   help="fail when a validation posture has no glove reading (default: exclude "
+                   "it and report it)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build and write the ground truth."""
+    from ..groundtruth import build_ground_truth, write_ground_truth_files
+
+    gt = build_ground_truth(args.batch_dir, strict=args.strict)
+    npz, side = write_ground_truth_files(gt, args.output)
+    glove = (f", Y {gt.Y.shape[0]}x{gt.Y.shape[1]} ({', '.join(gt.sensors or ())})"
+             if gt.Y is not None else ", no glove readings")
+    noise = ", R" if gt.R is not None else ""
+    print(f"X {gt.X.shape[0]}x{gt.X.shape[1]} [rad]{glove}{noise} -> {npz} (+ {side.name})")
+    for trial, reason in gt.excluded:
+        print(f"excluded {trial}: {reason}")
+    return 0

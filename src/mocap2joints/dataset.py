@@ -1,0 +1,373 @@
+"""A dataset on disk: a folder of recordings described by one manifest.
+
+Manifest
+--------
+The dataset folder holds ``manifest.csv`` (or ``manifest.yaml``), one row per
+trial::
+
+    subject,trial,file,role,object,glove,markerset,model
+    s01,s01_ref,s01/ref.c3d,reference,,,,
+    s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,
+    s01,s01_v01,s01/val_1.c3d,validation,ball,s01/val_1_glove.csv,,
+    s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf
+    ...
+
+Columns (header names are case-sensitive; blank lines and lines starting with ``#``
+are ignored):
+
+``subject`` (required)
+    Subject id.  Every subject needs exactly one ``reference`` trial, on which its
+    model is calibrated.
+``trial`` (required)
+    Trial id, unique over the dataset; it names the output files
+    (``OUT/trials/<trial>.csv``), so only letters, digits, ``.``, ``_`` and ``-``.
+``file`` (required)
+    Marker recording (C3D, TRC, Qualisys TSV or wide CSV), relative to the dataset
+    folder (an absolute path is used as is).
+``role`` (required)
+    ``reference`` (fingers extended, flexion ~0: the calibration pose),
+    ``grasp`` (a static grasp hold: its posture goes into ``postures.csv``, the input
+    of the prior) or ``validation`` (a hold whose posture is ground truth for a
+    glove: ``validation_postures.csv``).
+``object`` (optional)
+    Name of the grasped (or imagined) object; free text, copied to the posture tables.
+``glove`` (optional)
+    Glove readings recorded during the trial (same folder rules as ``file``); used
+    for ``validation`` trials and ignored for the others.
+``markerset``, ``model`` (optional)
+    Marker-set YAML and hand URDF of the subject (default: the bundled 19-marker set
+    and 15-DoF hand).  They are per subject: a blank cell takes the subject's value
+    given on another row; two different values for one subject are an error.
+
+``manifest.yaml`` holds the same fields as a list of mappings (or a mapping with
+a ``trials:`` list)::
+
+    - {subject: s01, trial: s01_ref, file: s01/ref.c3d, role: reference}
+    - {subject: s01, trial: s01_g01, file: s01/mug_1.c3d, role: grasp, object: mug}
+
+:func:`load_dataset` checks everything up front (unknown or missing columns, empty
+required cells, missing files, duplicate trial ids, unknown roles, subjects without
+a reference trial or with two, conflicting marker sets / models) and reports every
+problem at once in one :class:`~mocap2joints.errors.DatasetError`, each naming its
+manifest line.
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import DatasetError
+
+__all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_dataset", "find_manifest"]
+
+#: Trial roles.
+ROLES: tuple[str, ...] = ("reference", "grasp", "validation")
+#: Manifest columns (the first four are required).
+COLUMNS: tuple[str, ...] = ("subject", "trial", "file", "role", "object", "glove", "markerset", "model")
+_REQUIRED = COLUMNS[:4]
+_PATH_COLUMNS = ("file", "glove", "markerset", "model")
+_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+MANIFEST_NAMES = ("manifest.csv", "manifest.yaml", "manifest.yml")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One manifest row, validated.
+
+    Attributes
+    ----------
+    subject, trial, role : str
+        Ids and role (one of :data:`ROLES`).
+    file : Path
+        Marker recording (absolute).
+    object : str or None
+        Grasped object.
+    glove : Path or None
+        Glove readings (absolute), ``None`` when not given.
+    markerset, model : Path or None
+        The subject's marker set and URDF (absolute), ``None`` = bundled default.
+    line : int
+        Line of the row in the manifest (1-based).
+    """
+
+    subject: str
+    trial: str
+    file: Path
+    role: str
+    object: str | None = None
+    glove: Path | None = None
+    markerset: Path | None = None
+    model: Path | None = None
+    line: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain, picklable, JSON-ready dict (paths as strings)."""
+        return {
+            "subject": self.subject, "trial": self.trial, "file": str(self.file),
+            "role": self.role, "object": self.object,
+            "glove": None if self.glove is None else str(self.glove),
+            "markerset": None if self.markerset is None else str(self.markerset),
+            "model": None if self.model is None else str(self.model), "line": self.line,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrialSpec:
+        """Inverse of :meth:`to_dict`."""
+        def p(key):
+            return None if d.get(key) is None else Path(d[key])
+
+        return cls(d["subject"], d["trial"], Path(d["file"]), d["role"], d.get("object"),
+                   p("glove"), p("markerset"), p("model"), int(d.get("line", 0)))
+
+
+@dataclass(frozen=True)
+class SubjectSpec:
+    """A subject: its reference trial and its (optional) marker set and URDF."""
+
+    name: str
+    reference: TrialSpec
+    markerset: Path | None = None
+    model: Path | None = None
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A validated dataset.
+
+    Attributes
+    ----------
+    root : Path
+        The dataset folder.
+    manifest : Path
+        The manifest file.
+    trials : tuple of TrialSpec
+        Every trial, in manifest order.
+    subjects : tuple of SubjectSpec
+        Every subject, in order of first appearance.
+    """
+
+    root: Path
+    manifest: Path
+    trials: tuple[TrialSpec, ...]
+    subjects: tuple[SubjectSpec, ...]
+
+    def subject(self, name: str) -> SubjectSpec:
+        """The subject called ``name``."""
+        for s in self.subjects:
+            if s.name == name:
+                return s
+        raise DatasetError(f"{self.manifest}: no subject {name!r} "
+                           f"(have: {', '.join(s.name for s in self.subjects)})")
+
+    def trials_of(self, role: str) -> tuple[TrialSpec, ...]:
+        """Trials with the given role, manifest order."""
+        return tuple(t for t in self.trials if t.role == role)
+
+
+def find_manifest(root: str | Path) -> Path:
+    """The manifest file of a dataset folder (``manifest.csv`` before ``manifest.yaml``)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"dataset folder {root} does not exist")
+    for name in MANIFEST_NAMES:
+        if (root / name).is_file():
+            return root / name
+    raise DatasetError(f"{root}: no manifest.csv or manifest.yaml (see `mocap2joints batch --help` "
+                       "and the mocap2joints.dataset docs for the format)")
+
+
+def load_dataset(root: str | Path) -> Dataset:
+    """Read and validate a dataset folder.
+
+    Parameters
+    ----------
+    root : path
+        Folder holding ``manifest.csv`` or ``manifest.yaml`` (format: module docstring).
+
+    Returns
+    -------
+    Dataset
+
+    Raises
+    ------
+    DatasetError
+        Listing every problem found (``problems`` attribute), one per line, each
+        starting with its manifest line number.
+    """
+    root = Path(root).resolve()
+    manifest = find_manifest(root)
+    problems: list[str] = []
+    if manifest.suffix == ".csv":
+        columns, rows = _read_csv(manifest, problems)
+    else:
+        columns, rows = _read_yaml(manifest, problems)
+    unknown = [c for c in columns if c not in COLUMNS]
+    if unknown:
+        problems.append(f"line {min(columns[c] for c in unknown)}: unknown column(s) "
+                        f"{', '.join(unknown)} (valid: {', '.join(COLUMNS)})")
+    missing_cols = [c for c in _REQUIRED if c not in columns]
+    if missing_cols and rows:
+        problems.append(f"line {min(columns.values(), default=1)}: missing required column(s) "
+                        f"{', '.join(missing_cols)}")
+    if not rows and not problems:
+        problems.append("the manifest lists no trials")
+
+    parsed = list(_rows_to_trials(rows, root, problems, check_required=not missing_cols))
+    trials = [t for t, ok in parsed if ok]
+    # reference / consistency checks look at every row naming a subject, valid or not
+    subjects = _subjects([t for t, _ in parsed if t.subject], problems)
+    if problems:
+        problems.sort(key=_line_of)
+        raise _error(manifest, problems)
+    by_name = {s.name: s for s in subjects}
+    trials = [replace(t, markerset=by_name[t.subject].markerset, model=by_name[t.subject].model)
+              for t in trials]
+    return Dataset(root, manifest, tuple(trials), tuple(subjects))
+
+
+def _line_of(problem: str) -> int:
+    m = re.match(r"line (\d+)", problem)
+    return int(m.group(1)) if m else 0
+
+
+# ------------------------------------------------------------------ parsing
+def _read_csv(path: Path, problems: list[str]) -> tuple[dict[str, int], list[tuple[int, dict]]]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"cannot read manifest {path}: {exc}") from None
+    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        return {}, []
+    header_line, header = lines[0]
+    columns = [c.strip() for c in next(csv.reader([header]))]
+    dup = sorted({c for c in columns if columns.count(c) > 1})
+    if dup:
+        problems.append(f"line {header_line}: duplicate column(s) {', '.join(dup)}")
+    rows = []
+    for lineno, ln in lines[1:]:
+        cells = [c.strip() for c in next(csv.reader([ln]))]
+        if len(cells) > len(columns) and any(cells[len(columns):]):
+            problems.append(f"line {lineno}: {len(cells)} fields, the header has {len(columns)}")
+        cells += [""] * (len(columns) - len(cells))
+        rows.append((lineno, dict(zip(columns, cells, strict=False))))
+    return {c: header_line for c in columns}, rows
+
+
+def _read_yaml(path: Path, problems: list[str]) -> tuple[dict[str, int], list[tuple[int, dict]]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+        node = yaml.compose(text)
+        data = yaml.safe_load(text)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"cannot read manifest {path}: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise DatasetError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    if isinstance(data, dict) and set(data) == {"trials"}:
+        data = data["trials"]
+        node = next(v for k, v in node.value if k.value == "trials")
+    if data is None:
+        return {}, []
+    if not isinstance(data, list):
+        raise DatasetError(f"{path}: manifest.yaml must be a list of mappings (one per trial) or "
+                           "a mapping with a 'trials:' list")
+    columns: dict[str, int] = {}
+    rows = []
+    for item, sub in zip(data, node.value, strict=True):
+        lineno = sub.start_mark.line + 1
+        if not isinstance(item, dict):
+            problems.append(f"line {lineno}: expected a mapping (subject: ..., trial: ...), "
+                            f"got {type(item).__name__}")
+            continue
+        for k in item:
+            columns.setdefault(str(k), lineno)
+        rows.append((lineno, {str(k): "" if v is None else str(v).strip() for k, v in item.items()}))
+    return columns, rows
+
+
+def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bool
+                    ) -> Iterator[tuple[TrialSpec, bool]]:
+    seen: dict[str, int] = {}
+    for lineno, row in rows:
+        bad = False
+        if check_required:
+            empty = [c for c in _REQUIRED if not row.get(c, "")]
+            if empty:
+                problems.append(f"line {lineno}: empty required field(s) {', '.join(empty)}")
+                bad = True
+        trial, subject, role = row.get("trial", ""), row.get("subject", ""), row.get("role", "")
+        for what, value in (("trial", trial), ("subject", subject)):
+            if value and not _ID_RE.match(value):
+                problems.append(f"line {lineno}: {what} id {value!r} may only contain letters, "
+                                "digits, '.', '_' and '-' (it names output files)")
+                bad = True
+        if trial:
+            if trial in seen:
+                problems.append(f"line {lineno}: duplicate trial id {trial!r} "
+                                f"(first on line {seen[trial]})")
+                bad = True
+            else:
+                seen[trial] = lineno
+        if role and role not in ROLES:
+            problems.append(f"line {lineno}: unknown role {role!r} (valid: {', '.join(ROLES)})")
+            bad = True
+        paths: dict[str, Path | None] = {}
+        for col in _PATH_COLUMNS:
+            value = row.get(col, "")
+            if not value:
+                paths[col] = None
+                continue
+            p = (root / value) if not Path(value).is_absolute() else Path(value)
+            if not p.is_file():
+                problems.append(f"line {lineno}: {col} {value!r} not found "
+                                f"(paths are relative to {root})")
+                bad = True
+            paths[col] = p
+        ok = not bad and bool(trial and subject and role and paths["file"])
+        yield TrialSpec(subject, trial, paths["file"] or Path(), role, row.get("object") or None,
+                        paths["glove"], paths["markerset"], paths["model"], lineno), ok
+
+
+def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]:
+    order: dict[str, list[TrialSpec]] = {}
+    for t in trials:
+        order.setdefault(t.subject, []).append(t)
+    out = []
+    for name, ts in order.items():
+        refs = [t for t in ts if t.role == "reference"]
+        if not refs:
+            problems.append(f"line {ts[0].line}: subject {name!r} has no reference trial "
+                            "(add one row with role 'reference')")
+        elif len(refs) > 1:
+            problems.append(f"line {refs[1].line}: subject {name!r} has {len(refs)} reference "
+                            f"trials (lines {', '.join(str(t.line) for t in refs)}); keep one")
+        chosen: dict[str, Path | None] = {}
+        for col in ("markerset", "model"):
+            values: dict[Path, int] = {}
+            for t in ts:
+                v = getattr(t, col)
+                if v is not None:
+                    values.setdefault(v.resolve(), t.line)
+            if len(values) > 1:
+                listed = "; ".join(f"{p.name} (line {ln})" for p, ln in values.items())
+                problems.append(f"line {max(values.values())}: subject {name!r} has conflicting "
+                                f"{col} files: {listed}; one {col} per subject")
+            chosen[col] = next(iter(values), None)
+        if len(refs) == 1:
+            out.append(SubjectSpec(name, refs[0], chosen["markerset"], chosen["model"]))
+    return out
+
+
+def _error(manifest: Path, problems: list[str]) -> DatasetError:
+    if len(problems) == 1:
+        return DatasetError(f"{manifest}: {problems[0]}", problems=tuple(problems))
+    body = "\n".join(f"  {p}" for p in problems)
+    return DatasetError(f"{manifest}: {len(problems)} problems:\n{body}", problems=tuple(problems))

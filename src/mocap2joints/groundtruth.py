@@ -1,0 +1,222 @@
+"""Ground truth for glove calibration and evaluation, from a batch output folder.
+
+Inputs (written by :func:`mocap2joints.batch.run_batch`)::
+
+    OUT/validation_postures.csv   static postures [deg] (columns trial, ..., one per DoF)
+    OUT/glove_static.csv          optional: trial, one column per sensor [reading units]
+    OUT/glove_noise.csv           optional: pooled noise covariance R [reading units^2]
+
+Output: ``GT.npz`` (no pickles) with
+
+* ``X`` (n, N) [rad]: one validation posture per *column* (the paper's ``X_g``),
+  rows in the canonical DoF order ``TR TA TM TI IA IM IP MM MP RA RM RP LA LM LP``;
+* ``dofs`` (n,), ``ids`` (N,): DoF names and the trial id of each column;
+* ``Y`` (m, N) and ``sensors`` (m,) when ``glove_static.csv`` exists: the glove
+  reading of the same trial in the same column as ``X``;
+* ``R`` (m, m) when ``glove_noise.csv`` exists (same sensor order as ``Y``);
+
+and a JSON sidecar (``GT.json``) with units, shapes, ids, the excluded postures and
+the provenance (SHA-256 of the inputs, the batch's settings digest and version).
+
+Pairing policy: when glove readings exist, ``X`` and ``Y`` hold only the trials that
+have *both* a finite posture and a finite glove reading; the others are excluded and
+reported (``excluded`` in the sidecar, a log warning, the CLI output).  With
+``strict=True`` any exclusion is an error instead.  Without glove readings, postures
+with a NaN DoF are excluded the same way.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import __version__
+from .conventions import DOF_NAMES
+from .errors import DatasetError, FileFormatError
+
+__all__ = ["GroundTruthSet", "build_ground_truth", "write_ground_truth_files"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, eq=False)
+class GroundTruthSet:
+    """Paired ground truth (see the module docstring).
+
+    Attributes
+    ----------
+    X : ndarray, shape (n, N)
+        Postures [rad], one per column.
+    dofs : tuple of str
+    ids : tuple of str
+        Trial id of each column.
+    Y : ndarray, shape (m, N), or None
+        Glove readings [reading units], column ``j`` paired with ``X[:, j]``.
+    sensors : tuple of str or None
+    R : ndarray, shape (m, m), or None
+        Glove noise covariance [reading units^2].
+    excluded : tuple of (str, str)
+        ``(trial, reason)`` of every validation posture left out.
+    meta : dict
+        Units and provenance (the JSON sidecar).
+    """
+
+    X: np.ndarray
+    dofs: tuple[str, ...]
+    ids: tuple[str, ...]
+    Y: np.ndarray | None = None
+    sensors: tuple[str, ...] | None = None
+    R: np.ndarray | None = None
+    excluded: tuple[tuple[str, str], ...] = ()
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _sha(path: Path) -> str | None:
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+
+
+def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] = DOF_NAMES,
+                       strict: bool = False) -> GroundTruthSet:
+    """Read a batch output folder and pair validation postures with glove readings.
+
+    Parameters
+    ----------
+    batch_dir : path
+        Output folder of ``mocap2joints batch``.
+    dofs : tuple of str
+        Row order of ``X`` (default: canonical).
+    strict : bool
+        Raise instead of excluding postures without a (finite) glove reading.
+
+    Returns
+    -------
+    GroundTruthSet
+
+    Raises
+    ------
+    DatasetError
+        No validation postures, or (``strict``) unpaired postures.
+    FileFormatError, DimensionError
+        Malformed tables (file, line and column named).
+    """
+    from .io.matrices import _read_table, read_postures, read_R
+
+    root = Path(batch_dir)
+    vpath = root / "validation_postures.csv"
+    if not vpath.is_file():
+        raise DatasetError(f"{vpath} not found: run `mocap2joints batch` on a dataset with "
+                           "validation trials first")
+    rows_X, vids, _ = read_postures(vpath, dofs=dofs)
+    if vids is None:
+        raise FileFormatError("no 'trial' column", path=vpath)
+    ids = [str(v) for v in vids]
+    if not ids:
+        raise DatasetError(f"{vpath}: no validation postures (did every validation trial fail? "
+                           "see summary.csv)")
+    X = rows_X.T
+    excluded: list[tuple[str, str]] = []
+    keep = []
+    for j, tid in enumerate(ids):
+        bad = [d for d, v in zip(dofs, X[:, j], strict=True) if not np.isfinite(v)]
+        if bad:
+            excluded.append((tid, f"posture has no value for {', '.join(bad)}"))
+        else:
+            keep.append(j)
+
+    gpath, npath = root / "glove_static.csv", root / "glove_noise.csv"
+    Y = sensors = R = None
+    glove_units = None
+    if gpath.is_file():
+        gt = _read_table(gpath)
+        if not gt.header or gt.header[0] != "trial":
+            raise FileFormatError("first column must be 'trial'", path=gpath, line=1)
+        sensors = tuple(gt.header[1:])
+        glove_units = gt.meta.get("units", "reading units")
+        G = np.column_stack([gt.column(s, allow_nan=True) for s in sensors]) if gt.rows else \
+            np.zeros((0, len(sensors)))
+        rows = {str(t): G[i] for i, t in enumerate(gt.text_column("trial"))}
+        paired = []
+        for j in keep:
+            y = rows.get(ids[j])
+            if y is None:
+                excluded.append((ids[j], "no glove reading (no glove file in the manifest, or "
+                                         "its glove file failed)"))
+            elif not np.all(np.isfinite(y)):
+                excluded.append((ids[j], "glove reading has missing sensors"))
+            else:
+                paired.append(j)
+        keep = paired
+        Y = np.column_stack([rows[ids[j]] for j in keep]) if keep else np.zeros((len(sensors), 0))
+        if npath.is_file():
+            R, _ = read_R(npath, sensors=sensors)
+    if excluded:
+        msg = "; ".join(f"{t}: {r}" for t, r in excluded)
+        if strict:
+            raise DatasetError(f"{vpath}: {len(excluded)} validation posture(s) cannot be "
+                               f"paired: {msg}", problems=tuple(f"{t}: {r}" for t, r in excluded))
+        log.warning("ground truth: excluded %d posture(s): %s", len(excluded), msg)
+    if not keep:
+        raise DatasetError(f"{vpath}: no usable validation posture left after pairing "
+                           f"({len(excluded)} excluded)")
+    X = X[:, keep]
+    out_ids = tuple(ids[j] for j in keep)
+    run = {}
+    try:
+        run = json.loads((root / "run.json").read_text())
+    except (OSError, ValueError):
+        pass
+    meta = {
+        "units": {"X": "rad", "Y": glove_units, "R": None if R is None else f"({glove_units})^2"},
+        "orientation": "one posture per column: X (n_dof, N), Y (m, N)",
+        "dofs": list(dofs), "sensors": None if sensors is None else list(sensors),
+        "ids": list(out_ids), "n": len(out_ids),
+        "shapes": {"X": list(X.shape), "Y": None if Y is None else list(Y.shape),
+                   "R": None if R is None else list(R.shape)},
+        "excluded": [{"trial": t, "reason": r} for t, r in excluded],
+        "pairing": "X and Y hold the trials with both a finite posture and a finite glove "
+                   "reading, same column order" if Y is not None else "postures only",
+        "provenance": {
+            "batch_dir": str(root.resolve()),
+            "validation_postures_sha256": _sha(vpath),
+            "glove_static_sha256": _sha(gpath), "glove_noise_sha256": _sha(npath),
+            "batch_version": run.get("version"), "batch_settings_digest": run.get("settings_digest"),
+            "mocap2joints": __version__,
+            "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        },
+    }
+    return GroundTruthSet(X=X, dofs=tuple(dofs), ids=out_ids, Y=Y, sensors=sensors, R=R,
+                          excluded=tuple(excluded), meta=meta)
+
+
+def write_ground_truth_files(gt: GroundTruthSet, path: str | Path, /) -> tuple[Path, Path]:
+    """Write ``GT.npz`` and its JSON sidecar (``GT.json``) atomically.
+
+    Returns
+    -------
+    (Path, Path)
+        The ``.npz`` and ``.json`` paths.
+    """
+    from .io.atomic import atomic_path, atomic_write_text
+
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    arrays: dict[str, np.ndarray] = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
+                                     "ids": np.array(gt.ids, dtype=np.str_)}
+    if gt.Y is not None:
+        arrays["Y"] = gt.Y
+        arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)
+    if gt.R is not None:
+        arrays["R"] = gt.R
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    side = path.with_suffix(".json")
+    atomic_write_text(side, json.dumps({**gt.meta, "npz": path.name}, indent=2) + "\n")
+    return path, side
