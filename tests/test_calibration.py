@@ -7,6 +7,10 @@ over about ten cycles to < 0.01 mm.  An averaged marker is therefore within abou
 reproduces it to about the same.  Against the truth, the palm registration adds a
 tilt: the averaged palm markers (0.023 mm) over a ~50 mm triangle tilt S_H by ~5e-4
 rad, ~0.06 mm (1 sd) at finger tips 0.12 m away -> 0.3 mm (5 sd).
+
+The synthetic subjects also have their chain bases (finger MCP centres, thumb CMC)
+moved: the fitted lengths and bases are compared with the truth to 0.5 mm, about
+ten times the largest error seen over 40 seeds (0.14 mm; parameter sds ~0.03-0.07 mm).
 """
 
 import io
@@ -36,18 +40,29 @@ TRUTH_TOL = 0.3e-3  # [m] averaged markers vs truth (palm registration tilt incl
 
 
 # ------------------------------------------------------------------ synthetic subject
-def synthetic_subject(rng, markers=None):
+BASE_FACTOR = (0.93, 1.07)  # per-chain factor on the base translation
+BASE_SHIFT = 3e-3  # [m] half-range of the extra lateral (y) / vertical (z) base shift
+
+
+def synthetic_subject(rng, markers=None, *, bases=True):
     """True model: bundled hand with every segment scaled by U(0.9, 1.1).
 
-    Markers keep their fraction of the segment along the bone (x in the link frame);
-    perpendicular offsets are unchanged.
+    With ``bases``, every chain base (the origin of the joint attached to the palm)
+    is scaled by U(0.93, 1.07) and shifted by U(-3, 3) mm in ``y`` and in ``z`` (as
+    ``synth/hands.py`` scales bases, plus an off-axis part).  Markers keep their
+    fraction of the segment along the bone (x in the link frame); perpendicular
+    offsets and the palm markers are unchanged.
     """
     hp = load_hand_params()
     ms = load_markerset(markers)
     scale = {}
     for c in hp.chains:
         f = {s: rng.uniform(0.9, 1.1) for s in c.lengths}
-        hp = hp.with_chain(replace(c, lengths={s: v * f[s] for s, v in c.lengths.items()}))
+        base = np.asarray(c.base_xyz, float)
+        if bases:
+            base = base * rng.uniform(*BASE_FACTOR) + np.r_[0.0, rng.uniform(-1, 1, 2) * BASE_SHIFT]
+        hp = hp.with_chain(replace(c, lengths={s: v * f[s] for s, v in c.lengths.items()},
+                                   base_xyz=tuple(float(v) for v in base)))
         scale.update({f"{c.name}_{s}": f[s] for s in c.lengths})
     offs = {m.name: (m.offset[0] * scale[m.link], m.offset[1], m.offset[2])
             for m in ms.markers if m.link in scale}
@@ -85,6 +100,12 @@ def urdf_lengths(text, root):
             if j.parent != root and np.linalg.norm(j.origin[:3, 3]) > 1e-9}
 
 
+def urdf_bases(text, root):
+    """Origin translation (3,) [m] of every joint attached to the root (independent oracle)."""
+    r = yourdfpy.URDF.load(io.BytesIO(text.encode()), build_scene_graph=False, load_meshes=False)
+    return {j.name: np.asarray(j.origin, float)[:3, 3] for j in r.robot.joints if j.parent == root}
+
+
 @pytest.fixture(scope="module")
 def case():
     rng = np.random.default_rng(2024)
@@ -118,9 +139,40 @@ def test_recovers_lengths_and_offset_angles(case):
         assert 0 < p[d]["sd"] < np.deg2rad(1) and abs(res.zero_offsets[i] - q[i]) < 5 * p[d]["sd"]
 
 
+def test_recovers_chain_bases(case):
+    """All 15 base coordinates are identifiable with the 19-marker set.
+
+    Fingers: the MCP marker sits at along-bone fraction 0 of the proximal phalanx,
+    over the MCP centre, so it does not follow the proximal length: its position
+    (with its nominal dorsal height) locates the base in x, y and z, and the PIP
+    marker then gives the length.  Thumb: the CMC is extrapolated from the
+    metacarpal-shaft marker T1 (tied at fraction 0.5) and T2 over the MCP.
+    """
+    true, _, _, res = case
+    p = {d["name"]: d for d in res.parameters}
+    Bt, Bf = urdf_bases(true.urdf_text, "palm"), urdf_bases(res.model.urdf_text, "palm")
+    Bn = urdf_bases(load_model().urdf_text, "palm")
+    assert Bt.keys() == Bf.keys() == {"TR", "IA", "MM", "RA", "LA"}
+    for j in Bt:
+        for a, axis in enumerate("xyz"):
+            d = p[f"{j}.base.{axis}"]
+            assert d["kind"] == "base" and d["identifiable"] and not d["fixed"], d
+            assert d["fitted"] == pytest.approx(Bf[j][a], abs=1e-12)  # written into the URDF
+            err = abs(Bf[j][a] - Bt[j][a])
+            assert err < 0.5e-3, (j, axis, err)
+            assert 0 < d["sd"] < 0.2e-3 and err < 5 * d["sd"], (j, axis, err, d["sd"])
+    # the bases really moved (up to 7 % of ~70 mm plus 3 mm): the model is off by mm
+    assert max(np.max(np.abs(Bn[j] - Bt[j])) for j in Bt) > 2e-3
+    # a rigid shift of a finger's markers is the joint centre's: the MCP markers' dorsal
+    # heights (legitimately no longer fitted) are in the span of the base z
+    for m in ("I1", "M1", "R1", "L1"):
+        assert not p[f"{m}.z"]["identifiable"] and ".base.z" in p[f"{m}.z"]["reason"]
+
+
 def test_non_identifiable_parameters_are_fixed_and_reported(case):
     _, _, _, res = case
     bad = [d for d in res.parameters if not d["identifiable"]]
+    # lengths, bases and angles are all identifiable with the 19-marker set
     assert bad and {d["kind"] for d in bad} == {"marker_offset"}
     for d in bad:
         assert d["fixed"] and d["fitted"] == d["nominal"] and "not identifiable" in d["reason"]
@@ -237,9 +289,12 @@ def test_missing_marker_fixes_its_parameters():
 def test_parameter_groups_can_be_switched_off(case):
     _, q, ref, _ = case
     res = calibrate(load_model(), ref, config=CalibrationConfig(fit_lengths=False))
-    lengths = [d for d in res.parameters if d["kind"] == "length"]
-    assert all(d["fixed"] and "fit_lengths" in d["reason"] for d in lengths)
+    geometry = [d for d in res.parameters if d["kind"] in ("length", "base")]
+    assert len(geometry) == 10 + 15
+    assert all(d["fixed"] and "fit_lengths" in d["reason"] for d in geometry)
     assert urdf_lengths(res.model.urdf_text, "palm") == urdf_lengths(load_model().urdf_text, "palm")
+    Bn, Bf = urdf_bases(load_model().urdf_text, "palm"), urdf_bases(res.model.urdf_text, "palm")
+    assert all(np.array_equal(Bn[j], Bf[j]) for j in Bn)
 
 
 # ------------------------------------------------------------------ kinematics oracles
@@ -261,11 +316,16 @@ def test_geometry_matches_pinocchio_on_edited_urdf(hand):
     q = hand.neutral() + rng.uniform(0.1, 0.5, hand.n_dof)
     th = g.nominal(q)
     th[g.n:g.n + g.nL] *= rng.uniform(0.9, 1.1, g.nL)
-    th[g.n + g.nL:] += rng.normal(0, 2e-3, g.nC)
+    th[g.n + g.nL:g.c0] += rng.normal(0, 3e-3, g.nB)
+    th[g.c0:] += rng.normal(0, 2e-3, g.nC)
     offs = g.offsets(th)
     ms = hand.markerset.with_offsets({m.name: offs[k] for k, m in enumerate(hand.markerset.markers)})
-    edited = HandModel(g.urdf_text(th[g.n:g.n + g.nL]), ms)
+    edited = HandModel(g.urdf_text(g.lengths(th), g.bases(th)), ms)
     assert np.allclose(edited.marker_positions(q), g.evaluate(th), atol=1e-11)
+    # the bases written are the parameters, read back independently
+    B = urdf_bases(edited.urdf_text, "palm")
+    assert g.base_joint == ["TR", "IA", "MM", "RA", "LA"]
+    assert np.allclose(np.array([B[j] for j in g.base_joint]), g.bases(th), atol=1e-12)
 
 
 # ------------------------------------------------------------------ subject files
@@ -304,13 +364,29 @@ def test_subject_from_model_and_missing_files(hand, tmp_path):
 
 # ------------------------------------------------------------------ other models
 def test_tipmid_marker_set():
+    """Tip/mid markers: no marker over the MCP, so the MCP centres cannot be located.
+
+    The subject keeps the model's bases (``bases=False``): with moved bases the
+    fixed ones would bias lengths and angles (a limitation of this marker set).
+    """
     ms = model_path("markers_tipmid.yaml")
     rng = np.random.default_rng(21)
-    true = synthetic_subject(rng, ms)
+    true = synthetic_subject(rng, ms, bases=False)
     q = reference_angles(true, rng)
     res = calibrate(load_model(None, ms), lab_trial(true, q, rng))
     # only the tip follows TM: at the straight pose TM and TI rotate it alike
     assert "TI" in res.not_identifiable and res.zero_offsets[res.dof_names.index("TI")] == 0
+    # along the palm and dorsal, a finger base is in the span of the proximal length and
+    # the MCP flexion: fixed at the model's value and reported
+    p = {d["name"]: d for d in res.parameters}
+    for j in ("IA", "MM", "RA", "LA"):
+        for axis in "xz":
+            d = p[f"{j}.base.{axis}"]
+            assert d["fixed"] and d["fitted"] == d["nominal"] and "not identifiable" in d["reason"]
+    Bt = urdf_bases(true.urdf_text, "palm")
+    for d in res.parameters:
+        if d["kind"] == "base" and not d["fixed"]:
+            assert abs(d["fitted"] - Bt[d["joint"]]["xyz".index(d["axis"])]) < 0.5e-3, d
     P = res.model.marker_positions(res.zero_offsets)
     assert np.max(np.linalg.norm(P - res.reference_markers, axis=1)) < AVG_TOL
     ok = [i for i, d in enumerate(res.dof_names) if d not in ("TM", "TI")]
@@ -348,6 +424,10 @@ def test_tiny_inline_urdf(tmp_path):
     p = {d["name"]: d for d in res.parameters}
     assert p["j2.length"]["identifiable"] and abs(p["j2.length"]["fitted"] - L) < 0.5e-3
     assert abs(p["F2.x"]["fitted"] - a) < 0.5e-3
+    # no marker over j1: its base along the bone is in the span of the length (fixed);
+    # across, nothing but the base moves the markers sideways (identified, true 0)
+    assert p["j1.base.x"]["fixed"] and "j2.length" in p["j1.base.x"]["reason"]
+    assert p["j1.base.y"]["identifiable"] and abs(p["j1.base.y"]["fitted"]) < 0.5e-3
     assert np.rad2deg(np.max(np.abs(res.zero_offsets - q))) < 1.0
     assert urdf_lengths(res.model.urdf_text, "base")["j2"] == pytest.approx(p["j2.length"]["fitted"])
     sub = load_subject(write_subject(res, tmp_path / "tiny_subject"))

@@ -484,3 +484,15 @@ def test_match_labels_exact_beats_case_and_ambiguity(rng):
     traj2 = MarkerTrajectories(rng.normal(size=(2, len(two), 3)), two, 100.0)
     with pytest.raises(MarkerSetError, match="several"):
         match_labels(ms, traj2)
+
+
+def test_c3d_writer_refuses_more_frames_than_the_format_holds(tmp_path):
+    """ezc3d would silently keep only the first 65535 frames: refuse instead."""
+    from mocap2joints.io.c3d import C3D_MAX_FRAMES
+
+    n = C3D_MAX_FRAMES + 1
+    traj = MarkerTrajectories(np.zeros((n, 1, 3)), ("A",), 480.0)
+    target = tmp_path / "long.c3d"
+    with pytest.raises(FileFormatError, match="at most 65535 frames"):
+        write_markers(target, traj)
+    assert not target.exists()

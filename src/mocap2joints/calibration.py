@@ -1,4 +1,4 @@
-"""Reference-pose calibration: segment lengths, marker offsets and offset angles.
+"""Reference-pose calibration: segment lengths, chain bases, marker offsets, offset angles.
 
 Input is a static reference trial (fingers extended, flexion about 0) in the capture
 frame ``S_MC`` whose marker names equal ``model.marker_names``.
@@ -16,7 +16,10 @@ Procedure
    * ``length`` — for every joint (revolute or fixed) whose parent is not the root
      link and whose origin translation ``t_j`` is not zero: ``L_j = |t_j|`` [m], the
      length of the parent segment; the direction ``u_j = t_j / L_j`` is kept.
-     Joints hanging off the root (finger bases) are not scaled.
+   * ``base`` — for every joint whose parent is the root link (the chain bases: finger
+     MCP centres, thumb CMC): its origin translation ``b_j`` [m] in the root (palm)
+     frame, three parameters ``<joint>.base.x|y|z`` (e.g. ``IA.base.x``); the origin
+     rotation is kept.  A change moves the joint's whole subtree rigidly.
    * ``marker_offset`` — each non-palm marker offset is written in a per-link basis
      ``(u, v1, v2)``: ``u`` the bone (the direction of the link's single child joint
      translation; for a terminal link the direction of the incoming translation; else
@@ -33,32 +36,62 @@ Procedure
 3. **Identifiability** (numerical).  At the initial pose (angles-only IK with the
    nominal model) the Jacobian ``J`` of the weighted marker residuals w.r.t. all
    candidate parameters is formed.  Columns are visited in priority order: offset
-   angles, lengths, free along-bone offsets, perpendicular offsets (each proximal to
-   distal).  A column is *identifiable* when its component orthogonal to the span of
-   the identifiable columns before it has a relative norm above :data:`IDENT_TOL`
-   (0.01 for angles and lengths, 0.3 for marker offsets; a Gram-Schmidt /
-   column-pivoted QR with a fixed pivot order); otherwise it lies
-   (numerically) in their span: the parameter is fixed at the model's value and
-   reported with the parameters it is coupled with.  Typically a marker's
-   perpendicular offset competes with the joint angles proximal to it (both move the
-   marker across the bone); the priority gives the angles precedence.  Outcome for
-   the bundled 19-marker set: all 15 angles and 10 lengths identifiable; fixed are
-   the perpendicular offsets of the nail markers, the dorsal height of the markers
-   over the PIP joints (relative residual ~0.22 against MCP/PIP flexion) and a few
-   thumb coordinates.  With the tip/mid set the thumb's TI is not identifiable at a
-   straight pose (only the nail marker follows TM, and TM and TI move it alike).
+   angles, lengths, bases (joint by joint, ``x y z``), free along-bone offsets,
+   perpendicular offsets (each proximal to distal).  A column is *identifiable* when
+   its component orthogonal to the span of the identifiable columns before it has a
+   relative norm above :data:`IDENT_TOL` (0.01 for angles and lengths, 0.1 for bases,
+   0.3 for marker offsets; a Gram-Schmidt / column-pivoted QR with a fixed pivot
+   order); otherwise it lies (numerically) in their span: the parameter is fixed at
+   the model's value and reported with the parameters it is coupled with.  Typically
+   a marker's perpendicular offset competes with the joint angles proximal to it
+   (both move the marker across the bone); the priority gives the angles precedence.
+
+   *Bases after lengths, before marker offsets.*  A base coordinate moves every
+   marker of its chain by the same vector; a length moves the markers distal to its
+   joint along the bone; an angle rotates them.  A base is therefore told apart from
+   these only by the markers whose position does not follow the length: a marker at
+   along-bone fraction 0 (the MCP marker sits over the joint centre and stays there
+   whatever the proximal length) or, through the fraction tie, a marker part-way along
+   the first bone (the thumb's metacarpal-shaft marker, fraction 0.5: the CMC is
+   extrapolated from it and the MCP marker).  Lengths keep their precedence (their
+   determination does not rest on a marker at fraction 0 — they are the quantities
+   the paper measures between joint markers) and a base coordinate takes what the
+   lengths and angles leave; its tolerance (0.1) is above the lengths' because a base
+   barely separable from them (e.g. base ``x`` vs the proximal length on a bone a few
+   degrees off the palm ``x`` axis, relative residual ~0.02 with the tip/mid set)
+   would only trade the joint centre against the length.  Marker offsets come last:
+   a rigid shift of all markers of a chain is attributed to the joint centre, so the
+   dorsal height of the MCP marker (and one lateral offset per chain) is then in the
+   span of the base and kept at its nominal value — the skin-marker geometry is the
+   model's assumption, the joint centre the measurement.
+
+   Outcome for the bundled 19-marker set: all 15 angles, 10 lengths and 15 base
+   coordinates identifiable (finger bases: relative residual ~0.55-1 from the MCP
+   marker; thumb CMC ~0.2-0.33, through the metacarpal-shaft marker's tied fraction,
+   so its accuracy rests on that marker's placement: an along-bone error ``e`` of T1
+   moves the CMC and the metacarpal length by about ``2 e``); fixed are the
+   perpendicular offsets of the markers over the DIP joints, the dorsal heights of
+   the markers over the MCP and PIP joints, one or two more lateral offsets per finger
+   (the finger's lateral place is its base ``y`` and abduction) and a few thumb
+   coordinates.
+   With the tip/mid set the bases' ``x`` and ``z`` (along the palm and dorsal) are not
+   identifiable (no marker over the MCP: in the span of the proximal length and the
+   MCP flexion; they keep the model's values, so a subject whose MCP centres differ
+   from the model's gets biased lengths and angles), and the thumb's TI is not
+   identifiable at a straight pose (only the nail marker follows TM, and TM and TI
+   move it alike).
 4. **Fit.**  ``scipy.optimize.least_squares`` (trust-region reflective, joint limits
    as bounds, analytic Jacobian) minimises over the free parameters ``theta``::
 
        sum_k w_k ||p_k(theta) - m_k||^2 / SIGMA_DATA^2 + sum_i (theta_i - theta_i0)^2 / s_i^2
 
    with ``p_k`` the model markers in the palm frame (Pinocchio forward kinematics of
-   :class:`~mocap2joints.model.HandModel`, the length changes added as the rigid
-   translations they are), ``m_k`` the averaged registered markers, ``w_k`` the
+   :class:`~mocap2joints.model.HandModel`, the length and base changes added as the
+   rigid translations they are), ``m_k`` the averaged registered markers, ``w_k`` the
    marker weights (palm markers excluded: they define the frame) and a weak prior
    towards the nominal values ``theta_i0`` with the sds ``s_i`` of
-   :data:`PRIOR_SD` (angles 0.5 rad, lengths 20 % of nominal but >= 2 mm, marker
-   coordinates 10 mm; data sd :data:`SIGMA_DATA` = 0.1 mm, so the prior moves a
+   :data:`PRIOR_SD` (angles 0.5 rad, lengths 20 % of nominal but >= 2 mm, base and
+   marker coordinates 10 mm; data sd :data:`SIGMA_DATA` = 0.1 mm, so the prior moves a
    well-determined parameter by well under 0.1 % of its deviation from nominal; it
    only steadies weakly determined combinations).
 5. **Uncertainty.**  ``Cov = (A^T W A / s^2 + diag(1 / s_i^2, 0))^-1`` where ``A``
@@ -74,8 +107,11 @@ Procedure
    for other URDFs the joints of a chain (the first joint below the root starts a
    chain) whose axis is parallel (within 20 deg) to the chain's last joint axis.
 
+``CalibrationConfig.fit_lengths`` switches lengths and bases together (both are the
+segment geometry of the URDF).
+
 Output: a new :class:`HandModel` (URDF edited with yourdfpy — joint origin
-translations ``u_j L_j`` — and a marker set with the fitted offsets) and
+translations ``u_j L_j`` and ``b_j`` — and a marker set with the fitted offsets) and
 ``zero_offsets = q_ref`` [rad]: the pipeline reports angles as ``q - zero_offsets``
 (the subject's reference pose is zero).
 """
@@ -111,14 +147,15 @@ log = logging.getLogger(__name__)
 #: dependence only.  Marker offsets: they must be clearly separable (a coordinate
 #: with relative residual r is determined r times less precisely than a marker;
 #: below 0.3 it would soak up the noise that otherwise averages into angles/lengths).
-IDENT_TOL: dict[str, float] = {"offset_angle": 0.01, "length": 0.01, "marker_offset": 0.3}
+IDENT_TOL: dict[str, float] = {"offset_angle": 0.01, "length": 0.01, "base": 0.1,
+                               "marker_offset": 0.3}
 #: Assumed sd of an averaged reference marker [m]: weights the data against the prior
 #: (the reported parameter sds use the estimated noise instead).
 SIGMA_DATA = 1e-4
 #: Prior sds: offset angles [rad], lengths [fraction of nominal, floor in m], marker
 #: offset coordinates [m].
 PRIOR_SD: dict[str, float] = {"offset_angle": 0.5, "length_rel": 0.2, "length_min": 2e-3,
-                              "marker_offset": 0.010}
+                              "base": 0.010, "marker_offset": 0.010}
 #: Flexion DoFs of the bundled model (the extension check).
 FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
 
@@ -130,9 +167,11 @@ _DEFAULT_CONFIG = CalibrationConfig()
 class _Geometry:
     """Parameterised marker kinematics of a :class:`HandModel` (lengths, offsets, angles).
 
-    Parameter vector ``theta = [q (n_dof), L (n_len), c (n_coef)]``: angles [rad] in the
-    model's DoF order, lengths [m], free marker-offset coordinates [m] in the per-link
-    basis.  Marker positions are in the root (palm) frame.
+    Parameter vector ``theta = [q (n_dof), L (n_len), b (n_base), c (n_coef)]``: angles
+    [rad] in the model's DoF order, lengths [m], base translations [m] (``x, y, z`` in the
+    root frame of every root-attached joint, ``n_base = 3 n_root_joints``), free
+    marker-offset coordinates [m] in the per-link basis.  Marker positions are in the
+    root (palm) frame.
     """
 
     def __init__(self, model: HandModel, *, tie_along: bool):
@@ -167,6 +206,14 @@ class _Geometry:
                 self.len_segment.append(j.parent)
         self.len_u = np.array(self.len_u).reshape(-1, 3)
         self.L0 = np.array(self.L0, float)
+        # bases: translations of the joints attached to the root link
+        self.base_joint = [j.name for j in joints if j.parent == root]
+        self.B0 = np.array([origin[j][:3, 3] for j in self.base_joint], float).reshape(-1, 3)
+        bidx = {n: i for i, n in enumerate(self.base_joint)}
+        self.A_link_base = np.zeros((len(self.links), len(self.base_joint)), bool)
+        for k in self.links:
+            if paths[k]:
+                self.A_link_base[li[k], bidx[paths[k][0].name]] = True
         lidx = {n: i for i, n in enumerate(self.len_joint)}
         nL = len(self.len_joint)
         self.A_link_len = np.zeros((len(self.links), nL), bool)
@@ -191,6 +238,7 @@ class _Geometry:
         self.m_link = np.array([li[m.link] for m in ms.markers], int)
         self.A_m_dof = np.zeros((M, n), bool)
         self.A_m_len = self.A_link_len[self.m_link]
+        self.A_m_base = self.A_link_base[self.m_link]
         dof_of = {d: i for i, d in enumerate(model.dof_names)}
         for m, spec in enumerate(ms.markers):
             for j in paths[spec.link]:
@@ -236,23 +284,33 @@ class _Geometry:
                 self.coef_index.append((m, d))
                 self.coef_label.append(f"{spec.name}.{_axis_label(B[:, d], d)}")
         self.n, self.nL, self.nC = n, nL, len(self.coef_index)
+        self.nB = 3 * len(self.base_joint)
+        self.c0 = n + nL + self.nB  # first marker-coordinate index
 
     @property
     def size(self) -> int:
         """Number of parameters."""
-        return self.n + self.nL + self.nC
+        return self.c0 + self.nC
 
     def nominal(self, q: np.ndarray | None = None) -> np.ndarray:
         """Nominal parameter vector (angles ``q``, default the model's neutral pose)."""
         q = self.model.neutral() if q is None else q
         c = np.array([self.coef0[m, d] for m, d in self.coef_index])
-        return np.concatenate([q, self.L0, c])
+        return np.concatenate([q, self.L0, self.B0.ravel(), c])
+
+    def lengths(self, theta: np.ndarray) -> np.ndarray:
+        """Lengths (n_len,) [m] of ``theta``."""
+        return theta[self.n:self.n + self.nL]
+
+    def bases(self, theta: np.ndarray) -> np.ndarray:
+        """Base translations (n_root_joints, 3) [m] of ``theta``, root frame."""
+        return theta[self.n + self.nL:self.c0].reshape(-1, 3)
 
     def offsets(self, theta: np.ndarray) -> np.ndarray:
         """Marker offsets (M, 3) [m] in their link frames."""
         L = theta[self.n:self.n + self.nL]
         C = self.coef0.copy()
-        for (m, d), v in zip(self.coef_index, theta[self.n + self.nL:], strict=True):
+        for (m, d), v in zip(self.coef_index, theta[self.c0:], strict=True):
             C[m, d] = v
         tied = self.tie >= 0
         C[tied, 0] = self.frac[tied] * L[self.tie[tied]]
@@ -267,6 +325,8 @@ class _Geometry:
         R, o = Tl[:, :3, :3], Tl[:, :3, 3].copy()
         step = np.einsum("lij,lj->li", R[self.len_parent], self.len_u) if nL else np.zeros((0, 3))
         o += self.A_link_len.astype(float) @ (step * (L - self.L0)[:, None])
+        R0 = R[0]  # root link: a base translation moves its subtree by R0 db
+        o += self.A_link_base.astype(float) @ ((self.bases(theta) - self.B0) @ R0.T)
         local = self.offsets(theta)
         Rm = R[self.m_link]
         P = o[self.m_link] + np.einsum("mij,mj->mi", Rm, local)
@@ -282,19 +342,36 @@ class _Geometry:
             J[:, :, n + k] = self.A_m_len[:, k, None] * step[k]
         for m in np.flatnonzero(self.tie >= 0):
             J[m, :, n + self.tie[m]] += self.frac[m] * Rm[m] @ self.basis[m, :, 0]
+        for b in range(len(self.base_joint)):
+            for a in range(3):
+                J[:, :, n + nL + 3 * b + a] = self.A_m_base[:, b, None] * R0[:, a]
         for c, (m, d) in enumerate(self.coef_index):
-            J[m, :, n + nL + c] = Rm[m] @ self.basis[m, :, d]
+            J[m, :, self.c0 + c] = Rm[m] @ self.basis[m, :, d]
         return P, J.reshape(3 * M, -1)
 
-    def urdf_text(self, L: np.ndarray) -> str:
-        """The model's URDF with joint origin translations ``u_j L_j`` (yourdfpy)."""
+    def urdf_text(self, L: np.ndarray, bases: np.ndarray | None = None) -> str:
+        """The model's URDF with translations ``u_j L_j`` and ``bases`` (yourdfpy).
+
+        Parameters
+        ----------
+        L : ndarray (n_len,)
+            Segment lengths [m].
+        bases : ndarray (n_root_joints, 3), optional
+            Origin translations [m] of the root-attached joints (root frame); default
+            the model's.
+        """
         robot = _load_urdf(self.model.urdf_text, self.model.source)
         want = dict(zip(self.len_joint, range(self.nL), strict=True))
+        bidx = {name: i for i, name in enumerate(self.base_joint)}
         for j in robot.robot.joints:
             if j.name in want:
                 k = want[j.name]
                 origin = np.array(j.origin, float)
                 origin[:3, 3] = np.round(self.len_u[k] * L[k], 12) + 0.0
+                j.origin = origin
+            elif bases is not None and j.name in bidx:
+                origin = np.eye(4) if j.origin is None else np.array(j.origin, float)
+                origin[:3, 3] = np.round(np.asarray(bases[bidx[j.name]], float), 12) + 0.0
                 j.origin = origin
         from lxml import etree
 
@@ -434,14 +511,16 @@ class CalibrationResult:
     Attributes
     ----------
     model : HandModel
-        The calibrated model (new URDF lengths, fitted marker offsets).
+        The calibrated model (new URDF lengths and bases, fitted marker offsets).
     zero_offsets : ndarray (n_dof,)
         Joint angles at the reference pose [rad], DoF order.  The pipeline outputs
         ``q - zero_offsets`` (the reference pose is zero).
     parameters : list of dict
-        One entry per parameter: ``name, kind`` (length | marker_offset |
+        One entry per parameter: ``name, kind`` (length | base | marker_offset |
         offset_angle), ``unit, nominal, fitted, sd, identifiable, fixed, reason``
-        and ``rel_residual`` (identifiability measure), plus kind-specific keys.
+        and ``rel_residual`` (identifiability measure), plus kind-specific keys
+        (length: ``joint, segment``; base: ``joint, axis``; marker_offset:
+        ``marker, direction``).
     residuals_mm : ndarray (M,)
         Marker residual norms at the fit [mm] (palm markers: registration residual;
         NaN for markers not measured).
@@ -497,7 +576,7 @@ class CalibrationResult:
         return {
             "format": "mocap2joints-calibration",
             "version": 1,
-            "units": {"length": "m", "marker_offset": "m", "offset_angle": "rad",
+            "units": {"length": "m", "base": "m", "marker_offset": "m", "offset_angle": "rad",
                       "zero_offsets": "rad and deg (keys 'rad', 'deg')", "residuals": "mm",
                       "time": "s"},
             "model": {"nominal_source": self.nominal_model.source,
@@ -528,7 +607,8 @@ class CalibrationResult:
             "settings": {"calibration": asdict(self.config), "identifiability_tol": dict(IDENT_TOL),
                          "sigma_data_m": SIGMA_DATA, "prior_sd": dict(PRIOR_SD),
                          "prior_sd_units": {"offset_angle": "rad", "length_rel": "1",
-                                            "length_min": "m", "marker_offset": "m"}},
+                                            "length_min": "m", "base": "m",
+                                            "marker_offset": "m"}},
         }
 
 
@@ -578,7 +658,7 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
         sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
     t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
     if n_outliers.any():
-        log.warning("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,
+        log.info("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,
                     int(n_outliers.sum()), ", ".join(f"{model.marker_names[k]}: {n_outliers[k]}"
                                                      for k in np.flatnonzero(n_outliers)))
     motion_mm = sd * 1e3
@@ -622,9 +702,10 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     theta_nom = geom.nominal()
     prior = np.concatenate([np.full(geom.n, PRIOR_SD["offset_angle"]),
                             np.maximum(PRIOR_SD["length_rel"] * geom.L0, PRIOR_SD["length_min"]),
+                            np.full(geom.nB, PRIOR_SD["base"]),
                             np.full(geom.nC, PRIOR_SD["marker_offset"])])
-    lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nC, -np.inf)])
-    hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nC, np.inf)])
+    lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nB + geom.nC, -np.inf)])
+    hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nB + geom.nC, np.inf)])
     rows = np.repeat(use, 3)
     wrow = np.repeat(sw, 3)[rows]
 
@@ -662,8 +743,8 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     Jw = J0[rows] * wrow[:, None]
     enabled = np.zeros(geom.size, bool)
     enabled[:geom.n] = config.fit_offsets
-    enabled[geom.n:geom.n + geom.nL] = config.fit_lengths
-    enabled[geom.n + geom.nL:] = config.fit_markers
+    enabled[geom.n:geom.c0] = config.fit_lengths  # lengths and bases: the segment geometry
+    enabled[geom.c0:] = config.fit_markers
     order = _priority(geom)
     order = [j for j in order if enabled[j]] + [j for j in order if not enabled[j]]
     tol = np.array([IDENT_TOL[k] for k in kinds])
@@ -691,8 +772,8 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     offsets = np.round(geom.offsets(theta), 9) + 0.0
     new_ms = ms.with_offsets({m.name: offsets[k] for k, m in enumerate(ms.markers)
                               if m.name not in ms.palm})
-    L = theta[geom.n:geom.n + geom.nL]
-    new_model = HandModel(geom.urdf_text(L), new_ms, source=f"{model.source} (calibrated)")
+    new_model = HandModel(geom.urdf_text(geom.lengths(theta), geom.bases(theta)), new_ms,
+                          source=f"{model.source} (calibrated)")
     nfit = int(free.sum())
     log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
              model.source, nfit, geom.size - nfit,
@@ -740,22 +821,26 @@ def _uncertainty(P, J, target, free, prior, rows_m, sw, scatter):
 
 
 def _priority(geom: _Geometry) -> list[int]:
-    """Identifiability pivot order: angles, lengths, free along-bone, perpendicular offsets."""
-    n, nL = geom.n, geom.nL
-    along = [n + nL + c for c, (_, d) in enumerate(geom.coef_index) if d == 0]
-    perp = [n + nL + c for c, (_, d) in enumerate(geom.coef_index) if d != 0]
-    return list(range(n)) + list(range(n, n + nL)) + along + perp
+    """Identifiability pivot order: angles, lengths, bases, free along-bone, perp offsets."""
+    n, nL, c0 = geom.n, geom.nL, geom.c0
+    along = [c0 + c for c, (_, d) in enumerate(geom.coef_index) if d == 0]
+    perp = [c0 + c for c, (_, d) in enumerate(geom.coef_index) if d != 0]
+    return list(range(n)) + list(range(n, n + nL)) + list(range(n + nL, c0)) + along + perp
 
 
 def _param_names(model: HandModel, geom: _Geometry) -> tuple[list[str], list[str]]:
-    names = list(model.dof_names) + [f"{j}.length" for j in geom.len_joint] + geom.coef_label
-    kinds = (["offset_angle"] * geom.n + ["length"] * geom.nL + ["marker_offset"] * geom.nC)
+    base = [f"{j}.base.{a}" for j in geom.base_joint for a in "xyz"]
+    names = (list(model.dof_names) + [f"{j}.length" for j in geom.len_joint] + base
+             + geom.coef_label)
+    kinds = (["offset_angle"] * geom.n + ["length"] * geom.nL + ["base"] * geom.nB
+             + ["marker_offset"] * geom.nC)
     return names, kinds
 
 
 def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, rel, coupled,
                  measured, config) -> list[dict[str, Any]]:
-    flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "marker_offset": "fit_markers"}
+    flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "base": "fit_lengths",
+             "marker_offset": "fit_markers"}
     out = []
     for j, name in enumerate(names):
         kind = kinds[j]
@@ -768,13 +853,16 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
         if kind == "length":
             k = j - geom.n
             d.update(joint=geom.len_joint[k], segment=geom.len_segment[k])
+        elif kind == "base":
+            k, ax = divmod(j - geom.n - geom.nL, 3)
+            d.update(joint=geom.base_joint[k], axis="xyz"[ax])
         elif kind == "marker_offset":
-            m, ax = geom.coef_index[j - geom.n - geom.nL]
+            m, ax = geom.coef_index[j - geom.c0]
             d.update(marker=geom.model.marker_names[m], direction="along" if ax == 0 else "perp")
         if not enabled[j]:
             d["reason"] = f"not fitted (CalibrationConfig.{flags[kind]} = False)"
         elif not ident[j]:
-            if kind == "marker_offset" and not measured[geom.coef_index[j - geom.n - geom.nL][0]]:
+            if kind == "marker_offset" and not measured[geom.coef_index[j - geom.c0][0]]:
                 d["reason"] = "marker not measured in the reference window"
             elif coupled.get(j):
                 d["reason"] = (f"not identifiable: in the span of {', '.join(coupled[j])} "

@@ -85,6 +85,10 @@ def read_c3d(
     return trajectories_from_ezc3d(c3d, path, units=units, rate_hz=rate_hz)
 
 
+#: The C3D header stores the frame count in 16 bits; ezc3d truncates longer writes.
+C3D_MAX_FRAMES = 0xFFFF
+
+
 def _header_frames(path: Path) -> int | None:
     """Frame count announced by the raw C3D header (ezc3d shrinks it on truncation).
 
@@ -172,6 +176,11 @@ def write_c3d(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm
     """
     import ezc3d
 
+    if traj.n_frames > C3D_MAX_FRAMES:
+        raise FileFormatError(
+            f"cannot write {traj.n_frames} frames to C3D: the format (and ezc3d) holds at most "
+            f"{C3D_MAX_FRAMES} frames per file; write TRC/CSV instead or split the trial",
+            path=path)
     scale, _ = writer_units(path, units)
     c3d = ezc3d.c3d()
     c3d["parameters"]["POINT"]["RATE"]["value"] = [float(traj.rate_hz)]
