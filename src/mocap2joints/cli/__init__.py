@@ -88,6 +88,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"mocap2joints {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # e.g. `mocap2joints inspect FILE | head`: the reader left
+        import os
+
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # no second error while Python flushes stdout
+        return EXIT_OK
     except KeyboardInterrupt:
         print(f"mocap2joints {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -37,7 +37,12 @@ def run(args: argparse.Namespace) -> int:
     result = calibrate(model, matched, config=settings.calibration)
     write_subject(result, args.output)
     rep = result.report()
-    print(f"calibrated {args.reference} -> {args.output}: "
-          f"marker RMS {rep.get('residual_rms_mm', float('nan')):.2f} mm; "
-          f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model values")
+
+    def mm(v):
+        return "n/a" if v is None else f"{v:.3f} mm"
+
+    print(f"calibrated {args.reference} -> {args.output}: finger-marker RMS residual "
+          f"{mm(rep.get('residual_rms_mm'))}, palm registration RMS {mm(rep.get('palm_rms_mm'))}; "
+          f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model "
+          f"values (see {args.output}/calibration.json)")
     return 0

@@ -245,6 +245,9 @@ def read_readings(path: str | Path, /, *, sensors: Sequence[str]
                   ) -> tuple[np.ndarray, np.ndarray | None, dict[str, str]]:
     """Read ``READINGS.csv``: optional ``id`` column and exactly the ``sensors``.
 
+    A ``trial`` column (as in ``glove_static.csv`` written by ``batch``) is the id
+    column when there is no ``id``.
+
     Returns
     -------
     Y : ndarray, shape (N, m)
@@ -254,11 +257,12 @@ def read_readings(path: str | Path, /, *, sensors: Sequence[str]
         ``# key: value`` comments (e.g. ``units``).
     """
     t = _read_table(path)
-    cols = [h for h in t.header if h != "id"]
+    id_col = "id" if "id" in t.header else ("trial" if "trial" in t.header else None)
+    cols = [h for h in t.header if h != id_col]
     _check_names(cols, sensors, what="readings sensor", path=t.path)
     Y = np.column_stack([t.column(s, allow_nan=True) for s in sensors]) if t.rows else \
         np.zeros((0, len(sensors)))
-    ids = t.text_column("id") if "id" in t.header else None
+    ids = t.text_column(id_col) if id_col else None
     return Y, ids, t.meta
 
 
