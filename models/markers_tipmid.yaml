@@ -1,6 +1,13 @@
 # Alternative, sparser marker set: 3 palm markers, then 2 per digit (a marker on the
 # middle of the middle phalanx -- the metacarpal for the thumb -- and one on the nail).
 # 13 markers; labels in files are prefixed with R (right hand), e.g. RIMID.
+# Limits of this layout (what the markers can determine):
+# - the thumb's TM and TI are followed by one marker (the nail): two TM/TI solutions fit
+#   it exactly (a mirror "twin"); IK follows the branch of the first frame, and near a
+#   straight thumb IP the two joints are barely separable (large errors under noise);
+# - one extended pose cannot locate the MCP centres (no marker over the MCP): calibration
+#   keeps the model's finger bases and says so.
+# Prefer models/markers19.yaml when the thumb matters.
 palm: [P1, P2, P3]
 markers:
   P1: {link: palm, offset: [0.060, 0.024, 0.016], label: RP1}
