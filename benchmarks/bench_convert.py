@@ -4,7 +4,8 @@
   through the lab) converted by the real command in a fresh process; frames/s from the
   wall time of the whole command (reading, gaps, palm, filter, IK, writing) and the
   per-step breakdown from the JSON summary.  Target: >= 10,000 frames/s.
-* memory: a 1-hour 480 Hz trial (1,728,000 frames, C3D) converted in a fresh process;
+* memory: a 1-hour 480 Hz trial (1,728,000 frames, TRC: C3D holds at most 65,535
+  frames) converted in a fresh process;
   peak resident memory (ru_maxrss of the child) against the size of the trial's marker
   array in float64 (T x 19 x 3 x 8 bytes).  Target: peak <= 3x that array.  The
   baseline of an interpreter that imported everything (measured on a tiny trial) is
@@ -33,15 +34,10 @@ RATE = 480.0
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     import numba
+    from _machine import cpu_model
+
+    cpu = cpu_model()
 
     return (f"{platform.platform()}, {cpu}, {os.cpu_count()} cores, Python "
             f"{platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}")
@@ -82,9 +78,12 @@ def motion(n_frames: int, seed: int = 0):
 
 def run_convert(trial: Path, out: Path) -> tuple[float, int, dict]:
     """Wall time [s], child peak RSS [bytes], JSON summary of one ``convert`` process."""
+    # VmHWM (peak resident set of this process) starts afresh at exec, unlike ru_maxrss,
+    # which Linux carries over from the parent.
     cmd = [sys.executable, "-c",
-           "import resource, sys; from mocap2joints.cli import main; rc = main(sys.argv[1:]); "
-           "print('MAXRSS', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss); sys.exit(rc)",
+           "import sys; from mocap2joints.cli import main; rc = main(sys.argv[1:]); "
+           "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]; "
+           "print('MAXRSS', hwm.split()[1]); sys.exit(rc)",
            "convert", str(trial), "-o", str(out), "--no-plots"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
@@ -127,12 +126,12 @@ def main() -> None:
 
         if not args.skip_memory:
             n = args.memory_frames
-            c3d = tmp / "hour.c3d"
+            trial = tmp / "hour.trc"  # C3D holds at most 65535 frames
             traj = motion(n, seed=2)
             array_bytes = n * traj.n_markers * 3 * 8
-            write_markers(c3d, traj)
+            write_markers(trial, traj)
             del traj
-            wall, rss, s = run_convert(c3d, tmp / "hour.parquet")
+            wall, rss, s = run_convert(trial, tmp / "hour.parquet")
             print(f"memory: {n} frames ({n / RATE / 3600:.2f} h at {RATE:g} Hz), marker array "
                   f"{array_bytes / 2**20:.0f} MiB (float64); peak RSS {rss / 2**20:.0f} MiB = "
                   f"{rss / array_bytes:.2f}x the array ({(rss - base_rss) / array_bytes:.2f}x above "

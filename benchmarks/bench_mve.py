@@ -26,21 +26,11 @@ import platform  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from _machine import cpu_model  # noqa: E402
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES  # noqa: E402
 from mocap2joints.estimators import MVE  # noqa: E402
 from mocap2joints.glove import selection_matrix  # noqa: E402
-
-
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:

@@ -3,6 +3,8 @@ import os
 import numpy as np
 import pytest
 
+from mocap2joints.markerset import MarkerSet, MarkerSpec
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 
@@ -24,3 +26,29 @@ def random_postures(model, n, rng, margin=0.1):
     lo, hi = model.lower, model.upper
     span = hi - lo
     return lo + span * (margin + (1 - 2 * margin) * rng.random((n, model.n_dof)))
+
+
+# A tiny inline model: a 2-joint planar finger on a palm (tests use it to show that any
+# URDF + marker set works, not only the bundled hand).
+TINY_URDF = """<?xml version="1.0"?>
+<robot name="tiny">
+  <link name="base"/><link name="l1"/><link name="l2"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-0.5" upper="1.5" effort="1" velocity="1"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0.04 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-0.2" upper="1.8" effort="1" velocity="1"/></joint>
+</robot>
+"""
+
+
+def tiny_markerset(with_l2=True):
+    """Three palm markers, one on each phalanx (``with_l2=False``: none on the last)."""
+    ms = [MarkerSpec("A", "base", (0.0, 0.02, 0.01)), MarkerSpec("B", "base", (0.03, -0.02, 0.01)),
+          MarkerSpec("C", "base", (0.0, -0.01, 0.01)), MarkerSpec("D", "l1", (0.04, 0.0, 0.008))]
+    if with_l2:
+        ms.append(MarkerSpec("E", "l2", (0.03, 0.0, 0.006)))
+    return MarkerSet(("A", "B", "C"), tuple(ms))
+
+

@@ -5,7 +5,7 @@ import io
 import numpy as np
 import pytest
 import yourdfpy
-from conftest import random_postures
+from conftest import TINY_URDF, random_postures, tiny_markerset
 
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
@@ -13,26 +13,6 @@ from mocap2joints.handparams import hand_params_to_urdf, load_hand_params
 from mocap2joints.markerset import MarkerSet, MarkerSpec, load_markerset
 from mocap2joints.model import HandModel, load_model
 from mocap2joints.resources import model_path
-
-TINY_URDF = """<?xml version="1.0"?>
-<robot name="tiny">
-  <link name="base"/><link name="l1"/><link name="l2"/>
-  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
-    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-0.5" upper="1.5" effort="1" velocity="1"/></joint>
-  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
-    <origin xyz="0.04 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-0.2" upper="1.8" effort="1" velocity="1"/></joint>
-</robot>
-"""
-
-
-def tiny_markerset(with_l2=True):
-    ms = [MarkerSpec("A", "base", (0.0, 0.02, 0.01)), MarkerSpec("B", "base", (0.03, -0.02, 0.01)),
-          MarkerSpec("C", "base", (0.0, -0.01, 0.01)), MarkerSpec("D", "l1", (0.04, 0.0, 0.008))]
-    if with_l2:
-        ms.append(MarkerSpec("E", "l2", (0.03, 0.0, 0.006)))
-    return MarkerSet(("A", "B", "C"), tuple(ms))
 
 
 def test_committed_urdf_is_generator_output():

@@ -6,11 +6,12 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import TINY_URDF, tiny_markerset
 
 from mocap2joints.cli import main
 from mocap2joints.config import FilterConfig, PalmConfig, Settings
 from mocap2joints.io import read_angle_table, write_markers
-from mocap2joints.markerset import MarkerSet, MarkerSpec, load_markerset
+from mocap2joints.markerset import load_markerset
 from mocap2joints.model import HandModel, load_model
 from mocap2joints.pipeline import process_markers
 from mocap2joints.resources import model_path
@@ -167,23 +168,8 @@ def test_other_marker_set_through_the_pipeline(ds, rng):
     assert np.nanmax(res.table.quality["max_mm"]) < 1e-3
 
 
-TINY_URDF = """<?xml version="1.0"?>
-<robot name="tiny"><link name="base"/><link name="l1"/><link name="l2"/>
-  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
-    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-0.5" upper="1.5" effort="1" velocity="1"/></joint>
-  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
-    <origin xyz="0.04 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit lower="-0.2" upper="1.8" effort="1" velocity="1"/></joint>
-</robot>
-"""
-
-
 def test_inline_model_through_the_pipeline(rng):
-    ms = MarkerSet(("A", "B", "C"), (
-        MarkerSpec("A", "base", (0.0, 0.02, 0.01)), MarkerSpec("B", "base", (0.03, -0.02, 0.01)),
-        MarkerSpec("C", "base", (0.0, -0.01, 0.01)), MarkerSpec("D", "l1", (0.04, 0.0, 0.008)),
-        MarkerSpec("E", "l2", (0.03, 0.0, 0.006))))
+    ms = tiny_markerset()
     model = HandModel(TINY_URDF, ms, source="tiny")
     q = np.column_stack([np.linspace(0.1, 1.2, 100), np.linspace(1.0, 0.0, 100)])
     P_H = model.marker_positions_many(q)

@@ -203,20 +203,14 @@ def write_ground_truth_files(gt: GroundTruthSet, path: str | Path, /) -> tuple[P
     (Path, Path)
         The ``.npz`` and ``.json`` paths.
     """
-    from .io.atomic import atomic_path, atomic_write_text
+    from .io.atomic import atomic_write_text
+    from .io.matrices import GroundTruth, write_ground_truth
 
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
-    arrays: dict[str, np.ndarray] = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
-                                     "ids": np.array(gt.ids, dtype=np.str_)}
-    if gt.Y is not None:
-        arrays["Y"] = gt.Y
-        arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)
-    if gt.R is not None:
-        arrays["R"] = gt.R
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+    write_ground_truth(path, GroundTruth(X=gt.X, dofs=gt.dofs, ids=np.array(gt.ids, dtype=np.str_),
+                                         Y=gt.Y, sensors=gt.sensors, R=gt.R))
     side = path.with_suffix(".json")
     atomic_write_text(side, json.dumps({**gt.meta, "npz": path.name}, indent=2) + "\n")
     return path, side
