@@ -366,7 +366,9 @@ def _write_csv(path: Path, header, rows, comments=()) -> None:
 
 def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
     """Rebuild summary.csv, the posture tables and the glove files from the trial JSONs."""
-    rows, postures, glove = [], {"grasp": [], "validation": []}, []
+    rows: list[dict] = []
+    postures: dict[str, list[tuple[TrialSpec, dict]]] = {"grasp": [], "validation": []}
+    glove: list[tuple[TrialSpec, dict]] = []
     for t in ds.trials:
         rec = _read_json(_trial_paths(out, t)["json"]) or {
             "status": "failed", "error": "no trial record was written"}

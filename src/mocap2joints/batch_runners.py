@@ -20,10 +20,14 @@ import logging
 import os
 from collections import deque
 from collections.abc import Callable, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .batch_tasks import one_line
 from .errors import ConfigError, Mocap2JointsError
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
+    from multiprocessing.context import BaseContext
 
 __all__ = ["Call", "WorkerCrashed", "InProcess", "LocalPool", "DaskRunner", "make_runner"]
 
@@ -73,14 +77,14 @@ class LocalPool:
             os.environ.setdefault(k, "1")
         if "forkserver" in mp.get_all_start_methods():
             # workers fork from a server that has imported the pipeline once
-            self.ctx = mp.get_context("forkserver")
+            self.ctx: BaseContext = mp.get_context("forkserver")
             self.ctx.set_forkserver_preload(list(_PRELOAD))
             from multiprocessing import forkserver
 
             forkserver.ensure_running()  # now, with the environment above
         else:
             self.ctx = mp.get_context("spawn")
-        self.pool = None
+        self.pool: ProcessPoolExecutor | None = None
         self.workers = 0
 
     def _pool(self, workers: int):
@@ -211,7 +215,8 @@ def make_runner(jobs: int | None, scheduler: str | None, n_tasks: int):
     if scheduler:
         return DaskRunner(scheduler)
     if jobs is None:
-        jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        jobs = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                else os.cpu_count() or 1)
     if jobs < 0:
         raise ConfigError(f"jobs must be >= 0 (0 = in this process), got {jobs}")
     if jobs == 0:

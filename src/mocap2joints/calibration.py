@@ -195,17 +195,19 @@ class _Geometry:
 
         paths = {k: path(k) for k in self.links}
         # lengths
-        self.len_joint, self.len_parent, self.len_u, self.L0, self.len_segment = [], [], [], [], []
+        self.len_joint, self.len_parent, self.len_segment = [], [], []
+        len_u: list[np.ndarray] = []
+        L0: list[float] = []
         for j in joints:
             t = origin[j.name][:3, 3]
             if j.parent != root and np.linalg.norm(t) > _EPS_LEN:
                 self.len_joint.append(j.name)
                 self.len_parent.append(li[j.parent])
-                self.len_u.append(t / np.linalg.norm(t))
-                self.L0.append(float(np.linalg.norm(t)))
+                len_u.append(t / np.linalg.norm(t))
+                L0.append(float(np.linalg.norm(t)))
                 self.len_segment.append(j.parent)
-        self.len_u = np.array(self.len_u).reshape(-1, 3)
-        self.L0 = np.array(self.L0, float)
+        self.len_u = np.array(len_u).reshape(-1, 3)
+        self.L0 = np.array(L0, float)
         # bases: translations of the joints attached to the root link
         self.base_joint = [j.name for j in joints if j.parent == root]
         self.B0 = np.array([origin[j][:3, 3] for j in self.base_joint], float).reshape(-1, 3)
@@ -340,8 +342,8 @@ class _Geometry:
             J[:, :, i] = self.A_m_dof[:, i, None] * np.cross(w[i], P - jo[i])
         for k in range(nL):
             J[:, :, n + k] = self.A_m_len[:, k, None] * step[k]
-        for m in np.flatnonzero(self.tie >= 0):
-            J[m, :, n + self.tie[m]] += self.frac[m] * Rm[m] @ self.basis[m, :, 0]
+        for mt in np.flatnonzero(self.tie >= 0):
+            J[mt, :, n + self.tie[mt]] += self.frac[mt] * Rm[mt] @ self.basis[mt, :, 0]
         for b in range(len(self.base_joint)):
             for a in range(3):
                 J[:, :, n + nL + 3 * b + a] = self.A_m_base[:, b, None] * R0[:, a]
@@ -656,6 +658,7 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     win, n_outliers = _reject_outliers(reference.positions[i0:i0 + n_win])
     with _quiet():
         sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
+    assert reference.time is not None  # always set by MarkerTrajectories.__post_init__
     t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
     if n_outliers.any():
         log.info("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,

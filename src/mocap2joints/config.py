@@ -298,15 +298,16 @@ class Settings:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Settings:
         """Inverse of :meth:`to_dict`; unknown keys are an error naming them."""
-        kinds = {f.name: f.default_factory for f in fields(cls)}  # type: ignore[misc]
+        defaults = cls()
+        kinds: dict[str, type[Any]] = {f.name: type(getattr(defaults, f.name))
+                                       for f in fields(cls)}
         unknown = set(data) - set(kinds)
         if unknown:
             raise ConfigError(f"unknown settings sections: {', '.join(sorted(unknown))} "
                               f"(valid: {', '.join(kinds)})")
         parts = {}
-        for name, factory in kinds.items():
+        for name, klass in kinds.items():
             sub = data.get(name, {})
-            klass = type(factory())
             valid = {f.name for f in fields(klass)}
             bad = set(sub) - valid
             if bad:

@@ -336,10 +336,9 @@ def make_estimator(name: str, H, R=None, *, regularisation: float | None = None,
     key = name.strip().lower()
     if key not in ESTIMATORS:
         raise ConfigError(f"unknown estimator {name!r} (valid: {', '.join(ESTIMATORS)})")
-    kw = {"regularisation": regularisation, "max_condition": max_condition}
     if key == "mve":
-        return MVE(H, R, **kw)
+        return MVE(H, R, regularisation=regularisation, max_condition=max_condition)
     if R is not None:
         log.warning("estimator %s ignores the noise covariance R (noise-free method); use "
                     "mve to take R into account", key)
-    return ESTIMATORS[key](H, **kw)
+    return ESTIMATORS[key](H, regularisation=regularisation, max_condition=max_condition)

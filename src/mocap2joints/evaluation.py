@@ -273,7 +273,7 @@ def _test_row(c: Comparison) -> dict:
 
 def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
                      dofs: Sequence[str] = DOF_NAMES, measured: Sequence[str] = (),
-                     reference: str | None = None, ids: Sequence | None = None,
+                     reference: str | None = None, ids: Sequence | np.ndarray | None = None,
                      config: EvaluationConfig | None = None) -> Evaluation:
     """Errors of several estimators against the truth, with the paper's tests.
 
@@ -290,7 +290,7 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     reference : str, optional
         Method compared with every other one (default ``"mve"`` if present, else the
         first).
-    ids : sequence, optional
+    ids : sequence or ndarray, shape (N,), optional
         Pose identifiers (index of ``pose_errors``).
     config : EvaluationConfig, optional
         ``alpha`` and ``p_floor``.

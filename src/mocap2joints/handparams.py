@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -88,9 +89,10 @@ class HandParams:
         for c in self.chains:
             joints = []
             for j in c.joints:
-                d = {"name": j.name, "axis": [float(a) for a in j.axis],
-                     "limits_deg": [round(float(np.rad2deg(j.lower)), 10),
-                                    round(float(np.rad2deg(j.upper)), 10)]}
+                d: dict[str, Any] = {
+                    "name": j.name, "axis": [float(a) for a in j.axis],
+                    "limits_deg": [round(float(np.rad2deg(j.lower)), 10),
+                                   round(float(np.rad2deg(j.upper)), 10)]}
                 if any(j.rpy):
                     d["rpy_deg"] = [round(float(np.rad2deg(a)), 10) for a in j.rpy]
                 d["segment"] = j.segment

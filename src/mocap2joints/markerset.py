@@ -123,7 +123,7 @@ class MarkerSet:
     def with_offsets(self, offsets: dict[str, np.ndarray]) -> MarkerSet:
         """A copy with some marker offsets replaced (calibration)."""
         new = tuple(
-            MarkerSpec(m.name, m.link, tuple(float(v) for v in offsets[m.name]), m.weight, m.label)
+            MarkerSpec(m.name, m.link, _xyz(offsets[m.name]), m.weight, m.label)
             if m.name in offsets else m
             for m in self.markers
         )
@@ -192,10 +192,16 @@ def load_markerset(path: str | Path | None = None) -> MarkerSet:
         if len(off) != 3:
             raise MarkerSetError(f"{path}: marker {name}: offset must be [x, y, z] in metres, "
                                  f"got {d['offset']!r}", markers=(str(name),), path=path)
-        specs.append(MarkerSpec(str(name), str(d["link"]), off,  # type: ignore[arg-type]
+        specs.append(MarkerSpec(str(name), str(d["link"]), (off[0], off[1], off[2]),
                                 float(d.get("weight", 1.0)),
                                 None if d.get("label") is None else str(d["label"])))
     return MarkerSet(tuple(str(p) for p in data["palm"]), tuple(specs), source=str(path))
+
+
+def _xyz(v: np.ndarray) -> tuple[float, float, float]:
+    """A 3-vector [m] as a float triple (raises ValueError if it has not 3 entries)."""
+    x, y, z = (float(c) for c in v)
+    return (x, y, z)
 
 
 def _strip_subject(label: str) -> str:

@@ -327,7 +327,8 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
     """
     path = Path(path)
     shrink = prior.shrinkage or {}
-    arrays = {
+    # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
+    arrays: dict[str, Any] = {
         "format": np.array(_FORMAT),
         "dofs": np.array(prior.dofs, dtype=np.str_),
         "mean": prior.mean,

@@ -29,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     from ..io.matrices import read_ground_truth, write_H
 
     gt = read_ground_truth(args.ground_truth)
-    if gt.Y is None:
+    if gt.Y is None or gt.sensors is None:  # read_ground_truth sets both or neither
         raise FileFormatError("no glove readings Y in the ground truth; calibration needs "
                               "paired readings", path=args.ground_truth)
     cal = calibrate_glove(gt.X, gt.Y, offset=args.offset)

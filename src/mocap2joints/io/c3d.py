@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -102,7 +103,7 @@ def _header_frames(path: Path) -> int | None:
             return None
         fh.seek(max(head[0] - 1, 0) * 512 + 3)
         proc = fh.read(1)
-    order = "big" if proc and proc[0] == 86 else "little"
+    order: Literal["big", "little"] = "big" if proc and proc[0] == 86 else "little"
     first = int.from_bytes(head[6:8], order)
     last = int.from_bytes(head[8:10], order)
     if last == 0xFFFF or last < first:
@@ -196,6 +197,7 @@ def write_c3d(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm
         "residuals": np.where(missing.T, -1.0, 0.0)[None, :, :],
         "camera_masks": np.zeros((7, traj.n_markers, traj.n_frames), dtype=bool),
     }
+    assert traj.time is not None  # always set by MarkerTrajectories.__post_init__
     first = int(round(traj.time[0] * traj.rate_hz)) if traj.n_frames else 0
     first = max(first, 0)
     c3d["header"]["points"]["first_frame"] = first

@@ -28,6 +28,7 @@ import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -431,8 +432,9 @@ def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
     """Write ``GT.npz`` (atomic, no pickles)."""
     from .atomic import atomic_path
 
-    arrays = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
-              "ids": np.asarray(gt.ids).astype(np.str_)}
+    # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
+    arrays: dict[str, Any] = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
+                              "ids": np.asarray(gt.ids).astype(np.str_)}
     if gt.Y is not None:
         arrays["Y"] = gt.Y
         arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)

@@ -219,6 +219,7 @@ class SynthTrial:
     @property
     def time(self) -> np.ndarray:
         """Sample times (T,) [s]."""
+        assert self.markers.time is not None  # always set by MarkerTrajectories.__post_init__
         return self.markers.time
 
     @property
@@ -362,9 +363,13 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
         if profile not in PROFILES:
             raise ConfigError(f"unknown synth profile {profile!r} (valid: {', '.join(PROFILES)})")
         profile = PROFILES[profile]
-    changes = {k: v for k, v in (("rate_hz", rate_hz), ("n_grasps", n_grasps),
-                                 ("n_validation", n_validation)) if v is not None}
-    prof = replace(profile, **changes) if changes else profile
+    if rate_hz is None and n_grasps is None and n_validation is None:
+        prof = profile
+    else:
+        prof = replace(profile,
+                       rate_hz=profile.rate_hz if rate_hz is None else rate_hz,
+                       n_grasps=profile.n_grasps if n_grasps is None else n_grasps,
+                       n_validation=profile.n_validation if n_validation is None else n_validation)
     nominal = load_hand_params()
     ms = markerset if markerset is not None else load_markerset()
     latent = latent or default_latent_model()

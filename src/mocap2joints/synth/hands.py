@@ -69,7 +69,9 @@ def scale_hand(params: HandParams, rng: np.random.Generator, *, size_factor: flo
         seg_f[c.name] = f
         base_f[c.name] = b
         lengths = {s: float(L * size_factor * f[s]) for s, L in c.lengths.items()}
-        base = tuple(float(v * size_factor * b) for v in c.base_xyz)
+        x, y, z = c.base_xyz
+        base = (float(x * size_factor * b), float(y * size_factor * b),
+                float(z * size_factor * b))
         out = out.with_chain(replace(c, lengths=lengths, base_xyz=base))
     return out, seg_f, base_f
 

@@ -57,8 +57,8 @@ def _unit(rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _drift(rng: np.random.Generator, t: np.ndarray, amp_range) -> np.ndarray:
-    amp = rng.uniform(*amp_range, 3)
+def _drift(rng: np.random.Generator, t: np.ndarray, amp_range: np.ndarray) -> np.ndarray:
+    amp = rng.uniform(amp_range[0], amp_range[1], 3)
     f = rng.uniform(*DRIFT_HZ, 3)
     ph = rng.uniform(0, 2 * np.pi, 3)
     return amp * (np.sin(2 * np.pi * f * t[:, None] + ph) - np.sin(ph))

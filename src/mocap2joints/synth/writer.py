@@ -14,6 +14,7 @@ import json
 import logging
 from dataclasses import asdict
 from pathlib import Path
+from typing import SupportsFloat
 
 import numpy as np
 
@@ -33,7 +34,7 @@ MANIFEST_COLUMNS = ("subject", "trial", "file", "role", "object", "glove", "mark
 _OWNED = (("trials", ("*.c3d", "*.trc")), ("glove", ("*.csv",)), ("truth", ("*.csv",)))
 
 
-def _r(x: float, nd: int = 9) -> float:
+def _r(x: SupportsFloat, nd: int = 9) -> float:
     return float(round(float(x), nd)) + 0.0
 
 
