@@ -375,3 +375,19 @@ def test_dask_missing_names_the_extra(synth, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(ConfigError, match=r"pip install mocap2joints\[dask\]"):
         run_batch(synth[0], tmp_path / "o", scheduler="tcp://127.0.0.1:1", progress=False)
+
+
+def test_sweep_removes_only_atomic_temporaries(tmp_path):
+    """A worker killed by SIGTERM leaves `.<name>.<8 chars><suffix>`; nothing else is touched."""
+    from mocap2joints.io.atomic import atomic_path, sweep_temporaries
+
+    (tmp_path / "trials").mkdir()
+    keep = [tmp_path / "trials" / "a.csv", tmp_path / ".hidden_config", tmp_path / ".a.csv.notes"]
+    for p in keep:
+        p.write_text("x")
+    with atomic_path(tmp_path / "trials" / "b.csv") as tmp:
+        tmp.write_text("partial")
+        orphan = tmp.with_name(tmp.name.replace("b.csv", "c.csv"))
+        orphan.write_text("partial")  # what a killed writer of c.csv leaves
+    assert sweep_temporaries(tmp_path) == [orphan]
+    assert all(p.exists() for p in keep) and (tmp_path / "trials" / "b.csv").exists()

@@ -77,6 +77,7 @@ from .batch_tasks import (
 from .config import Settings
 from .dataset import Dataset, TrialSpec, load_dataset
 from .errors import Mocap2JointsError
+from .io.atomic import sweep_temporaries
 
 __all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
 
@@ -187,6 +188,9 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
         runner.close()
         raise
     runner.close()
+    stale = sweep_temporaries(out)  # left by workers killed mid-write (no finally on SIGTERM)
+    if stale:
+        log.info("removed %d temporary files left by interrupted workers", len(stale))
     rows = _aggregate(ds, out, skipped)
     counts = {"trials": len(ds.trials), "done": sum(r["status"] == "ok" for r in rows),
               "skipped": len(skipped), "failed": sum(r["status"] == "failed" for r in rows)}

@@ -28,7 +28,7 @@ from .errors import ConfigError
 from .gaps import find_runs
 from .trajectories import MarkerTrajectories
 
-__all__ = ["moving_average", "butterworth", "smooth"]
+__all__ = ["moving_average", "butterworth", "smooth", "chunk_margin", "unfiltered_segments"]
 
 log = logging.getLogger(__name__)
 
@@ -75,8 +75,13 @@ def moving_average(
 
     Notes
     -----
-    Computed from cumulative sums in O(T) per column.  To limit cancellation, each
-    column's mean is subtracted before summing and added back afterwards.
+    Computed from cumulative sums in O(T) per column, in exact integer arithmetic:
+    samples are rounded to multiples of ``2**-40`` (about 1e-12 of the unit: 1 pm for
+    metres) and summed as int64, so every window sum is exact -- no cancellation
+    however long the recording, and the output at a sample depends only on the
+    samples in its window (filtering a block with :func:`chunk_margin` of context
+    gives bit for bit the output of filtering the whole recording).  Signals with
+    ``|x| * window >= 2**22`` (4e6 units) fall back to floating-point sums.
 
     Next to a gap the window is one-sided (only measured samples are averaged), so
     a sloped signal is biased there by up to about ``h / 2`` samples of its slope;
@@ -105,22 +110,34 @@ def moving_average(
     return np.moveaxis(out.T.reshape(moved), 0, axis)
 
 
-_BLOCK_VALUES = 1 << 21  # columns are processed in blocks of about this many samples
+_BLOCK_VALUES = 1 << 19  # columns are processed in blocks of about this many samples
+
+
+_QUANT = 2.0**40  # moving-average samples are summed as integer multiples of 1 / _QUANT
 
 
 def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) -> np.ndarray:
     """NaN-aware centred moving average along axis 1 of ``a`` (K, T), half-width h."""
     k, n_t = a.shape
     valid = np.isfinite(a)
-    count = valid.sum(axis=1)
     zeroed = np.where(valid, a, 0.0)
-    offset = np.divide(zeroed.sum(axis=1), count, out=np.zeros(k), where=count > 0)[:, None]
-    cs = np.zeros((k, n_t + 1))
-    np.cumsum(np.where(valid, a - offset, 0.0), axis=1, out=cs[:, 1:])
+    exact = np.abs(zeroed).max(initial=0.0) * (2 * h + 1) < 2.0**62 / _QUANT
+    if exact:  # exact integer window sums (see moving_average)
+        zeroed *= _QUANT
+        cs = np.zeros((k, n_t + 1), dtype=np.int64)
+        np.cumsum(np.rint(zeroed, out=zeroed).astype(np.int64), axis=1, out=cs[:, 1:])
+        offset = np.zeros((k, 1))
+    else:  # huge values: float sums around each column's mean
+        count = valid.sum(axis=1)
+        offset = np.divide(zeroed.sum(axis=1), count, out=np.zeros(k),
+                           where=count > 0)[:, None]
+        cs = np.zeros((k, n_t + 1))
+        np.cumsum(np.where(valid, a - offset, 0.0), axis=1, out=cs[:, 1:])
+    del zeroed
     cn = np.zeros((k, n_t + 1), dtype=np.int64)
     np.cumsum(valid, axis=1, out=cn[:, 1:])
 
-    total = np.zeros((k, n_t))
+    total = np.zeros((k, n_t), dtype=cs.dtype)
     n = np.zeros((k, n_t), dtype=np.int64)
     need = np.full(n_t, min_fraction * (2 * h + 1))
     fits = np.zeros(n_t, dtype=bool)
@@ -138,7 +155,10 @@ def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) 
     ok = valid & fits & (n >= need - 1e-9) & (n > 0)
     out = np.full((k, n_t), np.nan)
     np.divide(total, n, out=out, where=ok)
-    out += offset  # NaN stays NaN
+    if exact:
+        out *= 1.0 / _QUANT  # a power of two: exact
+    else:
+        out += offset  # NaN stays NaN
     return out
 
 
@@ -279,3 +299,72 @@ def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajec
         }
     missing = np.isnan(pos[:, :, 0])
     return traj.replace(positions=pos, filled=traj.filled & ~missing, meta=meta)
+
+
+#: Butterworth chunk margin: the boundary transient decays below this fraction.
+TRANSIENT_TOL = 1e-12
+
+
+def chunk_margin(config: FilterConfig, rate_hz: float) -> int:
+    """Context [samples] each side of a block of frames for block-wise :func:`smooth`.
+
+    Filtering block + margins gives, inside the block, the output of filtering the
+    whole recording:
+
+    * ``"none"``: 0.
+    * ``"moving_average"``: the half window ``h`` -- every window inside the block
+      then lies in block + margins, so the output is the same up to rounding (the
+      cumulative sums start at the block, not at the recording).
+    * ``"butterworth"``: :func:`scipy.signal.sosfiltfilt` is an IIR filter, so the
+      artificial ends of a block (odd-extension padding and initial state) leave a
+      transient that decays like ``|p|^n`` with the slowest pole ``p``.  The margin
+      is the padding plus ``ceil(ln(1e-12) / ln |p|)`` samples, after which that
+      transient is below 1e-12 of the signal (e.g. 4th order, 6 Hz at 480 Hz:
+      27 + ~1100 samples).
+
+    Parameters
+    ----------
+    config : FilterConfig
+        The filter.
+    rate_hz : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    int
+        Margin [samples].
+    """
+    if config.kind == "none":
+        return 0
+    if config.kind == "moving_average":
+        return int(config.window_for(rate_hz)) // 2
+    sos = _butter_sos(rate_hz, config.cutoff_hz, config.order)
+    _, poles, _ = signal.sos2zpk(sos)
+    r = float(np.max(np.abs(poles)))
+    decay = int(np.ceil(np.log(TRANSIENT_TOL) / np.log(r))) if 0 < r < 1 else 0
+    return _padlen(sos) + decay
+
+
+def unfiltered_segments(valid: np.ndarray, /, *, rate_hz: float,
+                        config: FilterConfig) -> tuple[int, int]:
+    """Measured runs the Butterworth filter leaves unfiltered (no longer than its padding).
+
+    Parameters
+    ----------
+    valid : ndarray of bool, shape (T, M)
+        Measured samples of each marker (the filter's input is not NaN).
+    rate_hz : float
+        Sampling rate [Hz].
+    config : FilterConfig
+        A ``"butterworth"`` filter.
+
+    Returns
+    -------
+    segments, samples : int
+        Number of such runs over all markers and their samples -- what :func:`smooth`
+        reports as ``short_segments_unfiltered`` and ``samples_unfiltered``.
+    """
+    pad = _padlen(_butter_sos(rate_hz, config.cutoff_hz, config.order))
+    _, start, stop = find_runs(valid)
+    short = stop - start <= pad
+    return int(short.sum()), int((stop - start)[short].sum())

@@ -204,7 +204,7 @@ def _seconds_to_samples(seconds: float, rate_hz: float) -> int:
 
 
 def fill_gaps(
-    traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT
+    traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT, inplace: bool = False
 ) -> tuple[MarkerTrajectories, GapReport]:
     """Fill short interior gaps of every marker.
 
@@ -216,12 +216,18 @@ def fill_gaps(
         ``max_gap_s`` (longest gap filled [s], converted to
         ``floor(max_gap_s * rate_hz + 1e-9)`` samples), ``method`` and ``context_s``
         (support on each side [s], same conversion, at least 1 sample).
+    inplace : bool
+        Write the filled samples into ``traj.positions`` itself (for a caller that
+        owns the array: no copy of a long recording).  Filled samples are never
+        used as support, so the result is the same either way.
 
     Returns
     -------
     filled : MarkerTrajectories
-        A copy with the filled samples set and ``filled[t, m] = True`` there (OR-ed
-        with the input mask); ``meta["gaps"]`` holds a summary of the report.
+        The filled samples set and ``filled[t, m] = True`` there (OR-ed with the
+        input mask); ``meta["gaps"]`` holds a summary of the report.  Its positions
+        are a copy of the input's (or, with ``inplace`` or nothing to fill, the same
+        array).
     report : GapReport
         Per-marker counts (gaps, filled gaps, filled samples, longest unfilled gap).
     """
@@ -236,7 +242,7 @@ def fill_gaps(
     length = stop - start
     fill = (start > 0) & (stop < n_t) & (length <= max_n)
 
-    pos = traj.positions.copy()
+    pos = traj.positions if inplace or not fill.any() else traj.positions.copy()
     filled_mask = traj.filled.copy()
 
     if fill.any():

@@ -46,7 +46,7 @@ from .angles import JointAngleTable
 from .config import IKConfig
 from .errors import DimensionError, IKError
 
-__all__ = ["IKResult", "solve_ik"]
+__all__ = ["IKResult", "IKStream", "solve_ik"]
 
 log = logging.getLogger(__name__)
 
@@ -167,63 +167,180 @@ def _packed(model, free_root: bool) -> K.PackedTree:
     return per[free_root]
 
 
-def _inputs(model, markers, weights, q0):
+def _check_weights(model, weights, n_frames: int):
+    """Validated marker weights: (M,) or (T, M) float array (default: the marker set's)."""
     M = model.n_markers
-    X = np.asarray(markers, float)
-    if X.ndim != 3 or X.shape[1:] != (M, 3):
-        raise DimensionError(f"markers must have shape (T, {M}, 3) in the order "
-                             f"{', '.join(model.marker_names)}, got {np.shape(markers)}")
-    T = X.shape[0]
-    valid = np.isfinite(X).all(axis=2)
     if weights is None:
-        w = np.broadcast_to(model.markerset.weights, (T, M))
-    else:
-        w = np.asarray(weights, float)
-        if w.shape not in ((M,), (T, M)):
-            raise DimensionError(f"weights must have shape ({M},) or ({T}, {M}), got {w.shape}")
-        if not (np.isfinite(w).all() and (w >= 0).all()):
-            raise IKError("IK weights must be finite and >= 0")
-        w = np.broadcast_to(w, (T, M))
-    W = np.ascontiguousarray(np.where(valid, w, 0.0))
-    Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
+        return np.asarray(model.markerset.weights, float)
+    w = np.asarray(weights, float)
+    if w.shape not in ((M,), (n_frames, M)):
+        raise DimensionError(f"weights must have shape ({M},) or ({n_frames}, {M}), "
+                             f"got {w.shape}")
+    if not (np.isfinite(w).all() and (w >= 0).all()):
+        raise IKError("IK weights must be finite and >= 0")
+    return w
+
+
+def _check_q0(model, q0) -> np.ndarray:
     if q0 is None:
         q0 = model.neutral()
     q0 = np.asarray(q0, float)
     if q0.shape != (model.n_dof,) or not np.isfinite(q0).all():
         raise DimensionError(f"q0 must be {model.n_dof} finite angles [rad] in the order "
                              f"{', '.join(model.dof_names)}, got shape {q0.shape}")
-    q0 = np.clip(q0, model.lower, model.upper)
+    return np.clip(q0, model.lower, model.upper)
+
+
+def _check_markers(model, markers) -> np.ndarray:
+    M = model.n_markers
+    X = np.asarray(markers, float)
+    if X.ndim != 3 or X.shape[1:] != (M, 3):
+        raise DimensionError(f"markers must have shape (T, {M}, 3) in the order "
+                             f"{', '.join(model.marker_names)}, got {np.shape(markers)}")
+    return X
+
+
+def _kernel_inputs(X: np.ndarray, w: np.ndarray):
+    """Kernel arrays of one block: zeroed markers, weights (0: missing), valid, partial."""
+    T, M = X.shape[:2]
+    valid = np.isfinite(X).all(axis=2)
+    W = np.ascontiguousarray(np.where(valid, np.broadcast_to(w, (T, M)), 0.0))
+    Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
     partial = np.ascontiguousarray((W == 0).any(axis=1))
-    return Xz, W, valid, partial, q0
+    return Xz, W, valid, partial
 
 
-def _run(model, markers, config, weights, q0, free_root, trace_len=0):
-    pk = _packed(model, free_root)
-    Xz, W, valid, partial, q0 = _inputs(model, markers, weights, q0)
-    T, M = W.shape
-    nj, nv, r0 = pk.n_joints, pk.n_vars, pk.r0
-    neutral = model.neutral()
+def _cold_starts(model, pk) -> np.ndarray:
     span = model.upper - model.lower
-    cold = [neutral, model.lower + 0.5 * span, model.lower + 0.25 * span, model.lower + 0.75 * span]
-    starts = np.ascontiguousarray(pk.to_joint(np.stack(cold)))
-    q_warm = pk.to_joint(q0)
-    Q = np.empty((T, nj))
-    C = np.empty((T, 3, 4))
-    resid = np.empty((T, M))
-    iters = np.zeros(T, np.int64)
-    conv = np.zeros(T, np.bool_)
-    det = np.zeros((T, nv), np.bool_)
-    hcost = np.zeros(trace_len)
-    hq = np.zeros((trace_len, nj))
-    hacc = np.full(trace_len, -1, np.int8)
+    cold = [model.neutral(), model.lower + 0.5 * span, model.lower + 0.25 * span,
+            model.lower + 0.75 * span]
+    return np.ascontiguousarray(pk.to_joint(np.stack(cold)))
+
+
+def _solve(pk, Xz, W, valid, partial, q_warm, starts, config, Q, C, resid, iters, conv, det,
+           trace=None) -> float:
+    """Run the compiled solver on one block (outputs written in place); wall time [s]."""
+    nj = pk.n_joints
+    hcost, hq, hacc = trace if trace is not None else (
+        np.zeros(0), np.zeros((0, nj)), np.full(0, -1, np.int8))
     t0 = _time.perf_counter()
     K.solve_batch(Xz, W, valid, partial, q_warm, starts, pk.jparent, pk.Rp, pk.tp, pk.ax,
-                  pk.mjoint, pk.moff, r0, pk.vparent, pk.chain, pk.chain_len, pk.lo, pk.hi,
+                  pk.mjoint, pk.moff, pk.r0, pk.vparent, pk.chain, pk.chain_len, pk.lo, pk.hi,
                   int(config.max_iter), float(config.tol_step), float(config.tol_cost),
                   float(config.damping), int(config.restarts), float(config.max_rms_mm) * 1e-3,
-                  float(config.max_marker_mm) * 1e-3, Q, C, resid, iters, conv, det, hcost, hq, hacc)
-    elapsed = _time.perf_counter() - t0
-    return pk, Q, C, resid, iters, conv, det, elapsed, (hcost, hq, hacc), W
+                  float(config.max_marker_mm) * 1e-3, Q, C, resid, iters, conv, det, hcost, hq,
+                  hacc)
+    return _time.perf_counter() - t0
+
+
+class IKStream:
+    """Solve a long recording block by block into one preallocated :class:`IKResult`.
+
+    Blocks must be given in order (``start`` = frames solved so far); the warm start
+    carries over from one block to the next, so the result is that of
+    :func:`solve_ik` on the whole recording (the same frames in the same order),
+    while only one block's temporaries exist at a time.
+
+    Parameters
+    ----------
+    model : HandModel
+        Kinematic model.
+    n_frames : int
+        Frames T of the whole recording.
+    config, weights, q0, free_root
+        As in :func:`solve_ik` (``weights`` of shape (T, M) are sliced per block).
+    """
+
+    def __init__(self, model, n_frames: int, /, *, config: IKConfig | None = None,
+                 weights=None, q0=None, free_root: bool = False):
+        self.model = model
+        self.config = config or IKConfig()
+        self.free_root = bool(free_root)
+        self.n_frames = T = int(n_frames)
+        self._pk = pk = _packed(model, self.free_root)
+        self._w = _check_weights(model, weights, T)
+        self._q_warm = pk.to_joint(_check_q0(model, q0))
+        self._starts = _cold_starts(model, pk)
+        self._done = 0
+        self._elapsed = 0.0
+        n, M = model.n_dof, model.n_markers
+        # np.empty/np.zeros: pages become resident only when a block writes them
+        self.angles = np.empty((T, n))
+        self.rms_mm = np.empty(T)
+        self.max_mm = np.empty(T)
+        self.residuals_mm = np.empty((T, M))
+        self.worst_marker = np.empty(T, np.int64)
+        self.iterations = np.zeros(T, np.int64)
+        self.converged = np.zeros(T, np.bool_)
+        self.at_limits = np.empty((T, n), np.bool_)
+        self.determined = np.empty((T, n), np.bool_)
+        self.root_pose = np.empty((T, 4, 4)) if self.free_root else None
+        self.root_determined = np.empty(T, np.bool_) if self.free_root else None
+
+    def solve(self, start: int, markers: np.ndarray, /) -> None:
+        """Solve frames ``start : start + len(markers)`` (markers (n, M, 3) [m], S_H)."""
+        X = _check_markers(self.model, markers)
+        n = X.shape[0]
+        if start != self._done or start + n > self.n_frames:
+            raise IKError(f"IK blocks must follow each other: expected frames from "
+                          f"{self._done}, got {start}:{start + n} of {self.n_frames}")
+        s, e = start, start + n
+        pk, model = self._pk, self.model
+        w = self._w[s:e] if self._w.ndim == 2 else self._w
+        Xz, W, valid, partial = _kernel_inputs(X, w)
+        Q = np.empty((n, pk.n_joints))
+        C = np.empty((n, 3, 4))
+        det = np.zeros((n, pk.n_vars), np.bool_)
+        res_mm = self.residuals_mm[s:e]
+        self._elapsed += _solve(pk, Xz, W, valid, partial, self._q_warm, self._starts,
+                                self.config, Q, C, res_mm, self.iterations[s:e],
+                                self.converged[s:e], det)
+        res_mm *= 1e3  # [m] -> [mm]
+        r0 = pk.r0
+        angles = self.angles[s:e]
+        angles[...] = pk.to_dof(Q)
+        determined = self.determined[s:e]
+        determined[...] = pk.to_dof(det[:, r0:])
+        angles[~determined] = np.nan
+        used = np.isfinite(res_mm) & (W > 0)
+        ru = np.where(used, res_mm, np.nan)
+        n_used = used.sum(axis=1)
+        has = n_used > 0
+        rms, mx, worst = self.rms_mm[s:e], self.max_mm[s:e], self.worst_marker[s:e]
+        rms[:] = np.nan
+        mx[:] = np.nan
+        worst[:] = -1
+        if has.any():
+            rms[has] = np.sqrt(np.nansum(ru[has] ** 2, axis=1) / n_used[has])
+            mx[has] = np.nanmax(ru[has], axis=1)
+            worst[has] = np.nanargmax(ru[has], axis=1)
+        eps = AT_LIMIT_TOL
+        self.at_limits[s:e] = determined & ((angles <= model.lower + eps)
+                                            | (angles >= model.upper - eps))
+        if self.free_root:
+            root_det = self.root_determined[s:e]
+            root_det[:] = det[:, :6].all(axis=1)
+            pose = self.root_pose[s:e]
+            pose[:, :3, :] = C
+            pose[:, 3, :3] = 0.0
+            pose[:, 3, 3] = 1.0
+            pose[~root_det] = np.nan
+        self._done = e
+
+    def result(self) -> IKResult:
+        """The :class:`IKResult` of all frames (every block must have been solved)."""
+        if self._done != self.n_frames:
+            raise IKError(f"IK solved {self._done} of {self.n_frames} frames; solve every "
+                          "block before asking for the result")
+        T = self.n_frames
+        n_bad = int((~self.converged).sum())
+        if n_bad:
+            log.info("IK: %d of %d frames did not converge", n_bad, T)
+        return IKResult(self.angles, self.rms_mm, self.max_mm, self.residuals_mm,
+                        self.worst_marker, self.iterations, self.converged, self.at_limits,
+                        self.determined, self.root_pose, self.root_determined,
+                        tuple(self.model.dof_names), tuple(self.model.marker_names),
+                        self._elapsed, self.config)
 
 
 def solve_ik(model, markers: np.ndarray, /, *, config: IKConfig | None = None, weights=None,
@@ -255,43 +372,16 @@ def solve_ik(model, markers: np.ndarray, /, *, config: IKConfig | None = None, w
         Wrong array shapes.
     IKError
         Invalid weights or a kinematic tree the kernel cannot handle.
+
+    See Also
+    --------
+    IKStream : the same solve, block by block (long recordings, bounded memory).
     """
-    config = config or IKConfig()
-    pk, Q, C, resid, iters, conv, det, elapsed, _, W = _run(model, markers, config, weights,
-                                                             q0, free_root)
-    r0 = pk.r0
-    T, M = resid.shape
-    angles = pk.to_dof(Q)
-    determined = pk.to_dof(det[:, r0:])
-    angles[~determined] = np.nan
-    res_mm = resid * 1e3
-    used = np.isfinite(res_mm) & (W > 0)
-    ru = np.where(used, res_mm, np.nan)
-    n_used = used.sum(axis=1)
-    has = n_used > 0
-    rms = np.full(T, np.nan)
-    mx = np.full(T, np.nan)
-    worst = np.full(T, -1, np.int64)
-    if has.any():
-        rms[has] = np.sqrt(np.nansum(ru[has] ** 2, axis=1) / n_used[has])
-        mx[has] = np.nanmax(ru[has], axis=1)
-        worst[has] = np.nanargmax(ru[has], axis=1)
-    eps = AT_LIMIT_TOL
-    at_limits = determined & ((angles <= model.lower + eps) | (angles >= model.upper - eps))
-    root_pose = root_det = None
-    if free_root:
-        root_det = det[:, :6].all(axis=1)
-        root_pose = np.zeros((T, 4, 4))
-        root_pose[:, :3, :] = C
-        root_pose[:, 3, 3] = 1.0
-        root_pose[~root_det] = np.nan
-    result = IKResult(angles, rms, mx, res_mm, worst, iters, conv, at_limits, determined,
-                      root_pose, root_det, tuple(model.dof_names), tuple(model.marker_names),
-                      elapsed, config)
-    n_bad = int((~conv).sum())
-    if n_bad:
-        log.info("IK: %d of %d frames did not converge", n_bad, T)
-    return result
+    X = _check_markers(model, markers)
+    stream = IKStream(model, X.shape[0], config=config, weights=weights, q0=q0,
+                      free_root=free_root)
+    stream.solve(0, X)
+    return stream.result()
 
 
 def _debug_trace(model, markers, /, *, config: IKConfig | None = None, weights=None, q0=None,
@@ -305,9 +395,18 @@ def _debug_trace(model, markers, /, *, config: IKConfig | None = None, weights=N
         joint angles [rad] (DoF order), ``accepted`` (K,) bool; K = iterations + 1.
     """
     config = config or IKConfig()
-    pk, _, _, _, _, _, _, _, (hc, hq, ha), _ = _run(
-        model, np.asarray(markers, float)[None] if np.ndim(markers) == 2 else markers,
-        config, weights, q0, free_root, trace_len=config.max_iter + 1)
+    X = _check_markers(model, np.asarray(markers, float)[None] if np.ndim(markers) == 2
+                       else markers)
+    T, M = X.shape[:2]
+    pk = _packed(model, free_root)
+    w = _check_weights(model, weights, T)
+    Xz, W, valid, partial = _kernel_inputs(X, w)
+    n = config.max_iter + 1
+    hc, hq, ha = np.zeros(n), np.zeros((n, pk.n_joints)), np.full(n, -1, np.int8)
+    _solve(pk, Xz, W, valid, partial, pk.to_joint(_check_q0(model, q0)), _cold_starts(model, pk),
+           config, np.empty((T, pk.n_joints)), np.empty((T, 3, 4)), np.empty((T, M)),
+           np.zeros(T, np.int64), np.zeros(T, np.bool_), np.zeros((T, pk.n_vars), np.bool_),
+           trace=(hc, hq, ha))
     last = int(np.count_nonzero(ha >= 0))  # unrecorded entries stay -1
     return {"cost": hc[:last].copy(), "q": pk.to_dof(hq[:last]),
             "accepted": ha[:last] == 1}

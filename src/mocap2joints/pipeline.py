@@ -8,8 +8,11 @@ Data flow (each step a pure function of the previous step's output)::
 
 Gaps are filled in the capture frame (palm markers included, so that short palm
 occlusions do not cost frames); the moving-average filter runs in the palm frame, as
-the paper does.  Frames whose palm cannot be registered, and DoFs whose markers are
-missing, are NaN in the output and flagged — never invented.
+the paper does.  Palm registration, filter and IK run block by block
+(:data:`CHUNK_FRAMES` frames plus filter context), so a long trial needs little more
+memory than its marker array and the outputs (see :func:`process_markers`).  Frames
+whose palm cannot be registered, and DoFs whose markers are missing, are NaN in the
+output and flagged — never invented.
 """
 
 from __future__ import annotations
@@ -24,17 +27,23 @@ import numpy as np
 
 from .angles import JointAngleTable
 from .config import Settings
-from .filtering import smooth
+from .errors import ConfigError
+from .filtering import chunk_margin, smooth, unfiltered_segments
 from .frames import register_palm
 from .gaps import GapReport, fill_gaps
-from .ik import IKResult, solve_ik
+from .ik import IKResult, IKStream
+from .io._stream import release_rows
 from .markerset import match_labels
 from .subject import Subject
 from .trajectories import MarkerTrajectories
 
-__all__ = ["TrialResult", "process_trial", "process_markers"]
+__all__ = ["TrialResult", "process_trial", "process_markers", "CHUNK_FRAMES"]
 
 log = logging.getLogger(__name__)
+
+#: Frames per block of palm registration, filtering and IK (the temporaries of one
+#: block: ~50 MB at 19 markers).
+CHUNK_FRAMES = 50_000
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,8 +73,14 @@ class TrialResult:
 
 
 def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings | None = None,
-                  input_units: str | None = None) -> TrialResult:
+                  input_units: str | None = None,
+                  chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
     """Read a marker file and convert it to joint angles.
+
+    The recording read here belongs to the pipeline: gaps are filled in place, and
+    the memory of the frames already converted is returned to the OS block by block
+    (:func:`~mocap2joints.io._stream.release_rows`), so a long trial needs about
+    the larger of its marker array and the outputs in memory.
 
     Parameters
     ----------
@@ -77,58 +92,139 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
         Gap, filter, palm and IK settings.
     input_units : str, optional
         Length unit of the file when the file does not say (``--input-units``).
+    chunk_frames : int
+        Frames per block of palm registration, filtering and IK (see
+        :func:`process_markers`); the result does not depend on it.
     """
     from .io import read_markers
 
     t0 = time.perf_counter()
-    traj = read_markers(path, units=input_units)
+    box = [read_markers(path, units=input_units)]
     t_read = time.perf_counter() - t0
-    res = process_markers(traj, subject, settings=settings)
+    res = _process(box, subject, settings, chunk_frames, owned=True)
     res.summary["timing_s"]["read"] = t_read
     res.summary["timing_s"]["total"] += t_read
     return res
 
 
 def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
-                    settings: Settings | None = None) -> TrialResult:
-    """Convert in-memory capture-frame markers (file labels) to joint angles."""
+                    settings: Settings | None = None,
+                    chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
+    """Convert in-memory capture-frame markers (file labels) to joint angles.
+
+    Gaps are filled on the whole recording (``traj`` is not modified); palm
+    registration, filtering and IK then run on blocks of ``chunk_frames`` frames, each
+    filtered with a margin of context on both sides
+    (:func:`~mocap2joints.filtering.chunk_margin`) and the IK warm start carried from
+    block to block, while the temporaries stay those of one block and the outputs go
+    into preallocated arrays.  The result is bit for bit that of the unblocked
+    computation with the moving average (exact integer window sums) or no filter;
+    with the Butterworth filter (IIR) the filtered markers agree to ~1e-13 m, and the
+    angles to the IK's own resolution (~1e-8 rad on weakly determined DoFs, where the
+    relative-cost stop may fire one iteration earlier or later).
+
+    Parameters
+    ----------
+    traj : MarkerTrajectories
+        Capture-frame markers [m], labels as in the file.
+    subject : Subject
+        Model and reference-pose zero offsets.
+    settings : Settings, optional
+        Gap, filter, palm and IK settings.
+    chunk_frames : int
+        Frames per block (>= 1).
+
+    Returns
+    -------
+    TrialResult
+    """
+    return _process([traj], subject, settings, chunk_frames, owned=False)
+
+
+def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings | None,
+             chunk_frames: int, *, owned: bool) -> TrialResult:
+    """Run the pipeline on the recording in ``box``.
+
+    ``box`` holds the only reference this function keeps to the recording (popped,
+    so an ``owned`` recording is freed as soon as it is no longer needed).
+    """
     settings = settings or Settings()
+    if isinstance(chunk_frames, bool) or not isinstance(chunk_frames, (int, np.integer)) \
+            or chunk_frames < 1:
+        raise ConfigError(f"chunk_frames must be a positive number of frames, got "
+                          f"{chunk_frames!r}")
+    chunk = int(chunk_frames)
     model = subject.model
+    ms = model.markerset
     timing: dict[str, float] = {}
     t = time.perf_counter()
-    markers, extras = match_labels(model.markerset, traj)
+    traj = box.pop()
+    src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
+    markers, extras = match_labels(ms, traj)
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
-                 traj.meta.get("source", "recording"), ", ".join(extras))
-    markers, gap_report = fill_gaps(markers, config=settings.gaps)
+                 src_meta.get("source", "recording"), ", ".join(extras))
+    # fill in place when the array is ours: read here, or a copy made by the selection
+    own = owned or not np.may_share_memory(markers.positions, traj.positions)
+    del traj
+    markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own)
     timing["gaps"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    ms = model.markerset
-    palm = register_palm(markers, ms.palm, ms.offsets[ms.palm_indices], config=settings.palm,
-                         weights=ms.weights[ms.palm_indices])
-    in_palm = smooth(palm.markers, config=settings.filter)
-    timing["palm_filter"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    ik = solve_ik(model, in_palm.positions, config=settings.ik,
-                  free_root=settings.palm.method == "joint")
-    timing["ik"] = time.perf_counter() - t
+    n_t, n_m = markers.n_frames, markers.n_markers
+    margin = chunk_margin(settings.filter, rate)
+    stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
+    palm_ok = np.zeros(n_t, dtype=bool)
+    n_filled = np.zeros(n_t, dtype=np.int32)
+    butter = settings.filter.kind == "butterworth"
+    valid = np.zeros((n_t, n_m), dtype=bool) if butter else None
+    filter_meta = None
+    t_palm = t_ik = 0.0
+    for s in range(0, max(n_t, 1), chunk):
+        t1 = time.perf_counter()
+        e = min(n_t, s + chunk)
+        lo, hi = max(0, s - margin), min(n_t, e + margin)
+        core = slice(s - lo, e - lo)
+        palm = register_palm(markers.slice_frames(lo, hi), ms.palm,
+                             ms.offsets[ms.palm_indices], config=settings.palm,
+                             weights=ms.weights[ms.palm_indices])
+        in_palm = smooth(palm.markers, config=settings.filter)
+        if filter_meta is None:
+            filter_meta = dict(in_palm.meta.get("filter") or {})
+        X = in_palm.positions[core]
+        palm_ok[s:e] = palm.ok[core]
+        n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
+        if butter:
+            valid[s:e] = np.isfinite(palm.markers.positions[core, :, 0])
+        del palm, in_palm
+        t2 = time.perf_counter()
+        stream.solve(s, X)
+        del X
+        if own:  # frames before the next block's margin are no longer needed
+            release_rows(markers.positions, e - margin)
+        t_ik += time.perf_counter() - t2
+        t_palm += t2 - t1
+    del markers  # an owned recording is released here, before the outputs are assembled
+    if butter:
+        n_short, n_samples = unfiltered_segments(valid, rate_hz=rate, config=settings.filter)
+        filter_meta.update(short_segments_unfiltered=n_short, samples_unfiltered=n_samples)
+        del valid
+    timing["palm_filter"] = t_palm
+    timing["ik"] = t_ik
+    ik = stream.result()
 
     angles = ik.angles - subject.zero_offsets[None, :]
-    n_filled = (in_palm.filled & np.isfinite(in_palm.positions[:, :, 0])).sum(axis=1)
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
-        "converged": ik.converged & palm.ok,
-        "filled": n_filled.astype(np.int32),
-        "palm_ok": palm.ok,
+        "converged": ik.converged & palm_ok,
+        "filled": n_filled,
+        "palm_ok": palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
     }
     meta = {
-        "source": traj.meta.get("source"),
-        "format": traj.meta.get("format"),
+        "source": src_meta.get("source"),
+        "format": src_meta.get("format"),
         "quality_units": {"rms_mm": "mm", "max_mm": "mm", "time": "s"},
         "zero": "angles are relative to the subject's reference pose (q - zero_offsets)"
         if subject.calibrated else "angles are model angles (no reference-pose calibration)",
@@ -136,12 +232,12 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
         "subject": subject.name,
         "model_digest": model.digest,
         "marker_names": list(model.marker_names),
-        "filter": in_palm.meta.get("filter"),
+        "filter": filter_meta or None,
         "palm_method": settings.palm.method,
-        "rate_hz": traj.rate_hz,
+        "rate_hz": rate,
     }
-    table = JointAngleTable(angles, model.dof_names, traj.time, quality, meta)
-    summary = _summary(table, ik, gap_report, palm.ok, extras, timing)
+    table = JointAngleTable(angles, model.dof_names, times, quality, meta)
+    summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
 
 

@@ -11,6 +11,20 @@ from .errors import DimensionError, MissingMarkersError
 
 __all__ = ["MarkerTrajectories"]
 
+_CHECK_FRAMES = 1 << 13  # frames checked at a time for incomplete samples
+
+
+def _incomplete_samples(pos: np.ndarray) -> bool:
+    """Whether some sample has a non-finite coordinate but is not all-NaN."""
+    for s in range(0, pos.shape[0], _CHECK_FRAMES):
+        blk = pos[s:s + _CHECK_FRAMES]
+        tot = blk[..., 0] + blk[..., 1]  # non-finite iff some coordinate is
+        tot += blk[..., 2]
+        bad = ~np.isfinite(tot)
+        if bad.any() and not np.isnan(blk[bad]).all():
+            return True
+    return False
+
 
 @dataclass(frozen=True, eq=False)
 class MarkerTrajectories:
@@ -55,11 +69,12 @@ class MarkerTrajectories:
             raise DimensionError(f"duplicate marker names: {', '.join(dup)}")
         if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise DimensionError(f"sampling rate must be a positive number, got {self.rate_hz}")
-        # A sample is missing as a whole: any NaN coordinate -> all NaN.
-        bad = ~np.isfinite(pos).all(axis=2)
-        if bad.any():
+        # A sample is missing as a whole: any NaN coordinate -> all NaN.  The input is
+        # copied only if some sample needs that (checked block by block: no
+        # full-size temporaries), so containers can share (never modify) arrays.
+        if _incomplete_samples(pos):
             pos = pos.copy()
-            pos[bad] = np.nan
+            pos[~np.isfinite(pos).all(axis=2)] = np.nan
         t = (
             np.arange(pos.shape[0]) / float(self.rate_hz)
             if self.time is None
@@ -119,6 +134,9 @@ class MarkerTrajectories:
     def select(self, names, *, rename=None) -> MarkerTrajectories:
         """Keep markers ``names`` (in that order), optionally renaming them.
 
+        When they are consecutive columns in the same order, the positions are a view
+        of this recording's (containers never modify their arrays), else a copy.
+
         Raises
         ------
         MissingMarkersError
@@ -137,11 +155,15 @@ class MarkerTrajectories:
             )
         idx = [self.names.index(n) for n in names]
         new_names = tuple(rename[n] for n in names) if rename else names
+        if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+            cols = slice(idx[0], idx[0] + len(idx))  # a view, not a copy (arrays are shared)
+        else:
+            cols = idx
         return replace(
             self,
-            positions=self.positions[:, idx, :],
+            positions=self.positions[:, cols, :],
             names=new_names,
-            filled=self.filled[:, idx],
+            filled=self.filled[:, cols],
         )
 
     def slice_frames(self, start: int, stop: int) -> MarkerTrajectories:

@@ -1,9 +1,10 @@
 """Helpers shared by the marker readers and writers: units, text tables, errors.
 
-Not public API.  Readers parse text into ``(line number, fields)`` rows and call
-:func:`parse_numeric`, which converts every cell at once and, on failure, names the
-exact line and column; :func:`make_trajectories` turns container validation errors
-into :class:`~mocap2joints.errors.FileFormatError` naming the file.
+Not public API.  :func:`parse_numeric` converts rows of text cells at once and, on
+failure, names the exact line and column (the marker readers stream their bodies
+through :mod:`._stream`, which falls back on it); :func:`make_trajectories` turns
+container validation errors into :class:`~mocap2joints.errors.FileFormatError`
+naming the file.
 """
 
 from __future__ import annotations
@@ -198,7 +199,22 @@ def make_trajectories(
     meta: dict[str, Any],
     line: int | None = None,
 ) -> MarkerTrajectories:
-    """Build the container; validation problems become errors naming the file."""
+    """Build the container; validation problems become errors naming the file.
+
+    ``positions`` belongs to the reader: samples with a missing coordinate are set
+    all-NaN in place (block by block), so the container need not copy it.
+    """
+    pos = positions
+    if isinstance(pos, np.ndarray) and pos.ndim == 3 and pos.shape[2] == 3 \
+            and pos.dtype == np.float64 and pos.flags.writeable:
+        step = 1 << 13
+        for s in range(0, pos.shape[0], step):
+            blk = pos[s:s + step]
+            tot = blk[..., 0] + blk[..., 1]  # non-finite iff some coordinate is
+            tot += blk[..., 2]
+            bad = ~np.isfinite(tot)
+            if bad.any():
+                blk[bad] = np.nan
     try:
         return MarkerTrajectories(positions=positions, names=tuple(names), rate_hz=rate_hz,
                                   time=time, meta=meta)

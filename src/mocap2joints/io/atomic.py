@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes"]
+__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "sweep_temporaries"]
+
+#: Names :func:`atomic_path` gives its temporaries: ``.<target name>.<8 random chars><suffix>``.
+_TEMP = re.compile(r"^\.(?P<target>.+)\.[A-Za-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
 
 
 @contextlib.contextmanager
@@ -45,3 +49,25 @@ def atomic_write_bytes(target: str | Path, data: bytes) -> None:
     """Write ``data`` to ``target`` atomically."""
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)
+
+
+def sweep_temporaries(root: str | Path) -> list[Path]:
+    """Remove temporaries that :func:`atomic_path` left behind, below ``root``.
+
+    A process killed by a signal (a batch worker terminated when its pool broke, an
+    out-of-memory kill) does not run ``finally`` clauses, so its temporary stays.  Call
+    this only when no writer is active in ``root``.  A file counts as a temporary when
+    its name is ``.<target>.<8 random chars><target suffix>``.
+
+    Returns
+    -------
+    list of Path
+        The files removed.
+    """
+    removed = []
+    for p in Path(root).rglob(".*"):
+        m = _TEMP.match(p.name)
+        if p.is_file() and m and (m.group("suffix") or "") == Path(m.group("target")).suffix:
+            p.unlink(missing_ok=True)
+            removed.append(p)
+    return removed

@@ -33,11 +33,10 @@ from ._common import (
     format_rows,
     make_trajectories,
     parse_float,
-    parse_numeric,
-    read_lines,
     resolve_units,
     writer_units,
 )
+from ._stream import TextHead, check_increasing, read_body
 from .atomic import atomic_write_text
 
 __all__ = ["read_csv_markers", "write_csv_markers"]
@@ -55,17 +54,6 @@ def _split(line: str, sep: str) -> list[str]:
     if '"' in line:
         return next(csv.reader([line], delimiter=sep))
     return line.split(sep)
-
-
-def _decimals(tokens: list[str]) -> int:
-    d = 0
-    for tok in tokens:
-        tok = tok.strip()
-        if "e" in tok.lower():
-            return 15
-        if "." in tok:
-            d = max(d, len(tok) - tok.index(".") - 1)
-    return d
 
 
 def read_csv_markers(
@@ -98,19 +86,20 @@ def read_csv_markers(
     """
     path = Path(path)
     rate_override = check_rate(rate_hz)
-    lines = read_lines(path)
+    text = TextHead(path)
     comments: dict[str, tuple[str, int]] = {}
     i = 0
-    while i < len(lines) and (not lines[i].strip() or lines[i].lstrip().startswith("#")):
-        mt = _COMMENT.match(lines[i].strip())
+    while (line := text.line(i)) is not None and (not line.strip()
+                                                  or line.lstrip().startswith("#")):
+        mt = _COMMENT.match(line.strip())
         if mt:
             comments[mt["key"].strip().lower()] = (mt["value"], i + 1)
         i += 1
-    if i >= len(lines):
+    if line is None:
         raise FileFormatError("no header row (time, NAME_x, NAME_y, NAME_z, ...)", path=path,
                               line=i + 1)
     hline = i + 1
-    head = lines[i]
+    head = line
     sep = "," if "," in head else "\t" if "\t" in head else ";" if ";" in head else ","
     hdr = [c.strip() for c in _split(head, sep)]
     time_col = None
@@ -148,19 +137,20 @@ def read_csv_markers(
     units_found, units_line = comments.get("units", (None, None))
     unit, scale = resolve_units(path, units_found or None, units, line=units_line)
 
-    rows = [(k + 1, _split(lines[k], sep)) for k in range(i + 1, len(lines))
-            if lines[k].strip() and not lines[k].lstrip().startswith("#")]
     cols = [axes[n][a] for n in order for a in "xyz"]
-    use = ([time_col] if time_col is not None else []) + cols
-    data = parse_numeric(rows, n_fields=len(hdr), path=path, names=hdr, usecols=use,
-                         required=frozenset({time_col} if time_col is not None else ()))
-    off = 1 if time_col is not None else 0
-    pos = data[:, off:].reshape(len(rows), len(order), 3) * scale
-    t = data[:, 0] if time_col is not None else None
-    if t is not None and len(t) > 1 and np.any(np.diff(t) <= 0):
-        k = int(np.argmax(np.diff(t) <= 0)) + 1
-        raise FileFormatError(f"time does not increase ({t[k - 1]} then {t[k]})", path=path,
-                              line=rows[k][0], column=time_col + 1)
+    groups = {"xyz": cols} if time_col is None else {"time": [time_col], "xyz": cols}
+    rate_from_time = rate_override is None and "rate_hz" not in comments
+    body = read_body(path, offset=text.offset(i + 1), first_line=i + 2, sep=sep,
+                     n_fields=len(hdr), names=hdr, groups=groups, comment="#",
+                     split=lambda ln: _split(ln, sep), encoding=text.encoding,
+                     required=frozenset({time_col} if time_col is not None else ()),
+                     decimals_col=time_col if rate_from_time else None)
+    n_rows = body.n_rows
+    pos = body.arrays["xyz"].reshape(n_rows, len(order), 3)
+    pos *= scale
+    t = body.arrays["time"][:, 0] if time_col is not None else None
+    if t is not None:
+        check_increasing(path, t, body, column=time_col + 1, what="time")
     if rate_override is not None:
         rate = rate_override
     elif "rate_hz" in comments:
@@ -173,9 +163,8 @@ def read_csv_markers(
         raise FileFormatError("no 'time' column and no '# rate_hz:' comment; pass rate_hz "
                               "(--rate)", path=path, line=hline)
     else:
-        rate = _uniform_rate(path, t, [rows[k][1][time_col] for k in range(len(rows))],
-                             rows, time_col)
-    meta = base_meta(path, "csv", units_found or None, unit, len(rows),
+        rate = _uniform_rate(path, t, 15 if body.exponent else body.decimals, body, time_col)
+    meta = base_meta(path, "csv", units_found or None, unit, n_rows,
                      "argument" if units is not None else "file")
     meta.update(ignored_columns=ignored,
                 comments={k: v for k, (v, _) in comments.items()})
@@ -183,20 +172,24 @@ def read_csv_markers(
                              meta=meta)
 
 
-def _uniform_rate(path, t: np.ndarray, tokens: list[str], rows, time_col: int) -> float:
-    """Rate [Hz] from a time column that must be uniform (see module docstring)."""
+def _uniform_rate(path, t: np.ndarray, decimals: int, body, time_col: int) -> float:
+    """Rate [Hz] from a time column that must be uniform (see module docstring).
+
+    ``decimals``: digits written after the point (15 when some time has an exponent).
+    """
     n = len(t)
     if n < 2:
         raise FileFormatError("one frame cannot give a sampling rate; pass rate_hz", path=path)
     idx = np.arange(n, dtype=float)
     dt, t0 = np.polyfit(idx, t, 1)
     resid = np.abs(t - (t0 + dt * idx))
-    tol = 0.5 * 10.0 ** (-_decimals(tokens)) + TIME_JITTER * dt
+    tol = 0.5 * 10.0 ** (-decimals) + TIME_JITTER * dt
     if resid.max() > tol:
         k = int(np.argmax(resid))
         raise FileFormatError(f"time column is not uniform (sample {k} is {resid[k]:.3g} s "
                               f"off the regular grid of dt = {dt:.6g} s); pass rate_hz or "
-                              "resample", path=path, line=rows[k][0], column=time_col + 1)
+                              "resample", path=path, line=body.line_of(k),
+                              column=time_col + 1)
     return float(1.0 / dt)
 
 

@@ -37,11 +37,10 @@ from ._common import (
     format_rows,
     make_trajectories,
     parse_float,
-    parse_numeric,
-    read_lines,
     resolve_units,
     writer_units,
 )
+from ._stream import TextHead, check_increasing, read_body
 from .atomic import atomic_write_text
 
 __all__ = ["read_qualisys", "write_qualisys"]
@@ -84,15 +83,15 @@ def read_qualisys(
     """
     path = Path(path)
     rate_override = check_rate(rate_hz)
-    lines = read_lines(path)
+    text = TextHead(path)
     header: dict[str, list[str]] = {}
     where: dict[str, int] = {}
     events: list[tuple[str, int, float]] = []
     i = 0
-    while i < len(lines):
-        cells = lines[i].split("\t")
+    while (line := text.line(i)) is not None:
+        cells = line.split("\t")
         key = cells[0].strip()
-        if not lines[i].strip():
+        if not line.strip():
             i += 1
             continue
         if key.lower() == "frame" or _is_number(key) or not _KEY.match(key):
@@ -138,11 +137,15 @@ def read_qualisys(
 
     m = len(names)
     col_names = [f"{n} {a}" for n in names for a in "XYZ"]
-    rows = [(j + 1, lines[j].split("\t")) for j in range(i, len(lines)) if lines[j].strip()]
+    j = i  # the first non-blank line after the header: column header or first data row
+    while (line := text.line(j)) is not None and not line.strip():
+        j += 1
+    first_cells = line.split("\t") if line is not None else None
     frame_col: int | None
     time_col: int | None
-    if rows and rows[0][1][0].strip().lower() == "frame":
-        hline, hcells = rows.pop(0)
+    if first_cells is not None and first_cells[0].strip().lower() == "frame":
+        hline, hcells = j + 1, first_cells
+        data_start = j + 1
         hdr = [c.strip() for c in hcells]
         lookup = {c: j for j, c in enumerate(hdr) if c}
         frame_col, time_col = lookup.get("Frame"), lookup.get("Time")
@@ -158,47 +161,58 @@ def read_qualisys(
         n_fields = max(lookup.values()) + 1
         all_names = list(hdr)
     else:
-        first = [c for c in rows[0][1]] if rows else []
+        first = list(first_cells) if first_cells is not None else []
         while first and not first[-1].strip():
             first.pop()
         if len(first) == 3 * m + 2:
             frame_col, time_col, off = 0, 1, 2
-        elif len(first) == 3 * m or not rows:
+        elif len(first) == 3 * m or first_cells is None:
             frame_col, time_col, off = None, None, 0
         else:
             raise FileFormatError(f"data rows have {len(first)} values; expected {3 * m} "
                                   f"or {3 * m + 2} for {m} markers", path=path,
-                                  line=rows[0][0])
+                                  line=j + 1)
+        data_start = j
         cols = list(range(off, off + 3 * m))
         n_fields = off + 3 * m
         all_names = (["Frame", "Time"] if off else []) + col_names
     required = frozenset(c for c in (frame_col, time_col) if c is not None)
-    data = parse_numeric(rows, n_fields=n_fields, path=path, names=all_names,
-                         required=required)
-    if len(rows) != n_frames_hdr:
-        raise FileFormatError(f"NO_OF_FRAMES says {n_frames_hdr} but the file holds "
-                              f"{len(rows)} data rows (truncated file?)", path=path,
-                              line=where["NO_OF_FRAMES"], column=2)
-    xyz = data[:, cols].reshape(len(rows), m, 3)
-    xyz[(xyz == 0.0).all(axis=2)] = np.nan
+    groups = {"xyz": cols}
+    if frame_col is not None:
+        groups["frame"] = [frame_col]
     if time_col is not None:
-        t = data[:, time_col]
+        groups["time"] = [time_col]
+    used = {c for g in groups.values() for c in g}
+    body = read_body(path, offset=text.offset(data_start), first_line=data_start + 1,
+                     sep="\t", n_fields=n_fields, names=all_names, required=required,
+                     groups=groups, check=tuple(c for c in range(n_fields) if c not in used),
+                     encoding=text.encoding)
+    n_rows = body.n_rows
+    if n_rows != n_frames_hdr:
+        raise FileFormatError(f"NO_OF_FRAMES says {n_frames_hdr} but the file holds "
+                              f"{n_rows} data rows (truncated file?)", path=path,
+                              line=where["NO_OF_FRAMES"], column=2)
+    xyz = body.arrays["xyz"].reshape(n_rows, m, 3)
+    for s in range(0, n_rows, 1 << 16):  # a 0, 0, 0 triple is QTM's missing sample
+        blk = xyz[s:s + (1 << 16)]
+        blk[(blk == 0.0).all(axis=2)] = np.nan
+    xyz *= scale
+    if time_col is not None:
+        t = body.arrays["time"][:, 0]
     else:
-        t = np.arange(len(rows)) / rate
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        j = int(np.argmax(np.diff(t) <= 0)) + 1
-        raise FileFormatError(f"Time does not increase ({t[j - 1]} then {t[j]})", path=path,
-                              line=rows[j][0], column=(time_col or 0) + 1)
-    meta = base_meta(path, "qualisys", "mm", unit, len(rows),
+        t = np.arange(n_rows) / rate
+    check_increasing(path, t, body, column=(time_col or 0) + 1, what="Time")
+    meta = base_meta(path, "qualisys", "mm", unit, n_rows,
                      "argument" if units is not None else "format")
     types = [c for c in header.get("TRAJECTORY_TYPES", []) if c]
     meta.update(
         trajectory_types=dict(zip(names, types, strict=False)) if types else {},
         events=events,
-        first_frame=int(data[0, frame_col]) if frame_col is not None and len(rows) else None,
+        first_frame=int(body.arrays["frame"][0, 0]) if frame_col is not None and n_rows
+        else None,
         header={k: " ".join(v) for k, v in header.items() if k != "MARKER_NAMES"},
     )
-    return make_trajectories(path, positions=xyz * scale, names=names, rate_hz=rate, time=t,
+    return make_trajectories(path, positions=xyz, names=names, rate_hz=rate, time=t,
                              meta=meta)
 
 

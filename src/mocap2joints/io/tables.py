@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import json
 import math
 from pathlib import Path
@@ -31,7 +30,7 @@ import numpy as np
 from ..angles import JointAngleTable
 from ..errors import ConfigError, FileFormatError
 from ._common import parse_numeric, read_lines
-from .atomic import atomic_path, atomic_write_text
+from .atomic import atomic_path
 
 __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
 
@@ -184,6 +183,10 @@ def _cell_text(values: np.ndarray, dtype: str, fmt: str) -> list[str]:
     return np.where(np.isnan(arr), "", txt).tolist()
 
 
+#: Rows formatted / converted at a time by the writers (bounded temporaries).
+WRITE_ROWS = 1 << 16
+
+
 def _write_csv(path, table, schema, cols, scale) -> None:
     units = {name: unit for name, _, unit in cols}
     dtypes = _col_dtypes(schema, cols)
@@ -193,17 +196,18 @@ def _write_csv(path, table, schema, cols, scale) -> None:
         f"# meta: {_dumps(table.meta)}",
     ]
     dofs = set(schema["dofs"])
-    texts = []
-    for name, values, _ in cols:
-        v = values * scale if name in dofs else values
-        fmt = (f"%.{_ANGLE_DECIMALS}f" if name in dofs else "%.9f" if name == "time"
-               else "%.10g")
-        texts.append(_cell_text(v, dtypes[name], fmt))
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow([name for name, _, _ in cols])
-    w.writerows(zip(*texts, strict=True))
-    atomic_write_text(path, "\n".join(lines) + "\n" + buf.getvalue())
+    fmts = [f"%.{_ANGLE_DECIMALS}f" if name in dofs else "%.9f" if name == "time" else "%.10g"
+            for name, _, _ in cols]
+    with atomic_path(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
+        fh.write("\n".join(lines) + "\n")
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow([name for name, _, _ in cols])
+        for s in range(0, table.n_frames, WRITE_ROWS):
+            texts = []
+            for (name, values, _), fmt in zip(cols, fmts, strict=True):
+                v = values[s:s + WRITE_ROWS]
+                texts.append(_cell_text(v * scale if name in dofs else v, dtypes[name], fmt))
+            w.writerows(zip(*texts, strict=True))
 
 
 def _col_dtypes(schema, cols) -> dict[str, str]:
@@ -226,35 +230,47 @@ def _pyarrow():
 
 
 def _write_parquet(path, table, schema, cols, scale) -> None:
+    """Row groups of :data:`WRITE_ROWS` rows, each built from the numpy columns."""
     pa, pq = _pyarrow()
     dofs = set(schema["dofs"])
     dtypes = _col_dtypes(schema, cols)
-    arrays, fields = [], []
-    for name, values, unit in cols:
-        v = values * scale if name in dofs else values
-        if dtypes[name] == "str":
-            arr = pa.array([str(x) for x in v], type=pa.string())
-        else:
-            arr = pa.array(np.asarray(v))
-        arrays.append(arr)
-        fields.append(pa.field(name, arr.type, metadata={"unit": unit}))
+
+    def arrays(s: int, e: int) -> list:
+        out = []
+        for name, values, _ in cols:
+            v = values[s:e]
+            if dtypes[name] == "str":
+                out.append(pa.array([str(x) for x in v], type=pa.string()))
+            else:
+                out.append(pa.array(np.ascontiguousarray(v * scale if name in dofs else v)))
+        return out
+
+    first = arrays(0, min(table.n_frames, WRITE_ROWS))
+    fields = [pa.field(name, arr.type, metadata={"unit": unit})
+              for (name, _, unit), arr in zip(cols, first, strict=True)]
     meta = {"units": {n: u for n, _, u in cols}, "schema": schema, "meta": table.meta,
             "title": _TITLE}
-    tab = pa.Table.from_arrays(arrays, schema=pa.schema(
-        fields, metadata={"mocap2joints": _dumps(meta)}))
+    pa_schema = pa.schema(fields, metadata={"mocap2joints": _dumps(meta)})
     with atomic_path(path, suffix=".parquet") as tmp:
-        pq.write_table(tab, str(tmp))
+        with pq.ParquetWriter(str(tmp), pa_schema) as writer:
+            for s in range(0, table.n_frames, WRITE_ROWS):
+                group = first if s == 0 else arrays(s, min(table.n_frames, s + WRITE_ROWS))
+                first = None
+                writer.write_table(pa.Table.from_arrays(group, schema=pa_schema))
+                del group
 
 
 def _write_mot(path: Path, table: JointAngleTable) -> None:
-    deg = np.rad2deg(table.angles)
     n_rows, n_cols = table.n_frames, 1 + len(table.dof_names)
     head = [path.stem, "version=1", f"nRows={n_rows}", f"nColumns={n_cols}", "inDegrees=yes",
             "endheader", "\t".join(("time",) + table.dof_names)]
-    t = np.char.mod("%.9f", table.time)
-    a = np.char.mod(f"%.{_ANGLE_DECIMALS}f", deg)  # NaN -> "nan"
-    body = ["\t".join([t[i], *a[i]]) for i in range(n_rows)]
-    atomic_write_text(path, "\n".join(head + body) + "\n")
+    with atomic_path(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
+        fh.write("\n".join(head) + "\n")
+        for s in range(0, n_rows, WRITE_ROWS):
+            t = np.char.mod("%.9f", table.time[s:s + WRITE_ROWS])
+            a = np.char.mod(f"%.{_ANGLE_DECIMALS}f",  # NaN -> "nan"
+                            np.rad2deg(table.angles[s:s + WRITE_ROWS]))
+            fh.write("".join("\t".join([t[i], *a[i]]) + "\n" for i in range(len(t))))
 
 
 # --------------------------------------------------------------------------- reading

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import FileFormatError
 from ..trajectories import MarkerTrajectories
 from ._common import (
@@ -29,11 +27,10 @@ from ._common import (
     format_rows,
     make_trajectories,
     parse_float,
-    parse_numeric,
-    read_lines,
     resolve_units,
     writer_units,
 )
+from ._stream import TextHead, check_increasing, read_body
 from .atomic import atomic_write_text
 
 __all__ = ["read_trc", "write_trc"]
@@ -42,17 +39,38 @@ _KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigData
          "OrigDataStartFrame", "OrigNumFrames")
 
 
-def _find(lines: list[str], start: int, first_cell: str) -> int | None:
-    for i in range(start, len(lines)):
-        if lines[i].split("\t", 1)[0].strip().lower() == first_cell.lower():
+def _find(head: TextHead, start: int, first_cell: str) -> int | None:
+    """First header line from ``start`` whose first cell is ``first_cell``.
+
+    The search stops at the first data row (a line starting with a number).
+    """
+    i = start
+    while (line := head.line(i)) is not None:
+        cell = line.split("\t", 1)[0].strip()
+        if cell.lower() == first_cell.lower():
             return i
+        if _is_number(cell):
+            return None
+        i += 1
     return None
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
 
 
 def read_trc(
     path: str | Path, /, *, units: str | None = None, rate_hz: float | None = None
 ) -> MarkerTrajectories:
     """Read a TRC file.
+
+    The header is parsed line by line; the numeric body is streamed into a
+    preallocated array (:func:`~mocap2joints.io._common.read_body`), so the memory
+    needed is about that of the returned positions.
 
     Parameters
     ----------
@@ -77,13 +95,13 @@ def read_trc(
     """
     path = Path(path)
     rate_override = check_rate(rate_hz)
-    lines = read_lines(path)
-    k = _find(lines, 0, "DataRate")
-    if k is None or k + 1 >= len(lines):
+    head = TextHead(path)
+    k = _find(head, 0, "DataRate")
+    if k is None or head.line(k + 1) is None:
         raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
                               path=path, line=1)
-    keys = [c.strip() for c in lines[k].split("\t")]
-    vals = [c.strip() for c in lines[k + 1].split("\t")]
+    keys = [c.strip() for c in head.line(k).split("\t")]
+    vals = [c.strip() for c in head.line(k + 1).split("\t")]
     header = dict(zip(keys, vals, strict=False))
     for key in ("DataRate", "NumFrames", "NumMarkers"):
         if key not in keys:
@@ -105,37 +123,37 @@ def read_trc(
     unit, scale = resolve_units(path, found_units, units, line=k + 2,
                                 column=keys.index("Units") + 1 if "Units" in keys else None)
 
-    f = _find(lines, k + 2, "Frame#")
-    if f is None or f + 1 >= len(lines):
+    f = _find(head, k + 2, "Frame#")
+    if f is None or head.line(f + 1) is None:
         raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
                               line=k + 3)
-    name_cells = lines[f].split("\t")
+    name_cells = head.line(f).split("\t")
     names = [c.strip() for c in name_cells[2:] if c.strip()]
     if len(names) != n_markers_hdr:
         raise FileFormatError(f"NumMarkers says {n_markers_hdr} but the Frame# row names "
                               f"{len(names)} markers", path=path, line=f + 1)
-    coord = [c.strip() for c in lines[f + 1].split("\t")[2:] if c.strip()]
+    coord = [c.strip() for c in head.line(f + 1).split("\t")[2:] if c.strip()]
     if len(coord) != 3 * len(names):
         raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
                               f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)
     n_fields = 2 + 3 * len(names)
-    rows = [(i + 1, lines[i].split("\t")) for i in range(f + 2, len(lines)) if lines[i].strip()]
     col_names = ["Frame#", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]
-    data = parse_numeric(rows, n_fields=n_fields, path=path, names=col_names,
-                         required=frozenset({0, 1}))
-    if len(rows) != n_frames_hdr:
-        raise FileFormatError(f"NumFrames says {n_frames_hdr} but the file holds {len(rows)} "
+    body = read_body(path, offset=head.offset(f + 2), first_line=f + 3, sep="\t",
+                     n_fields=n_fields, names=col_names, required=frozenset({0, 1}),
+                     encoding=head.encoding,
+                     groups={"frame": [0], "time": [1], "xyz": list(range(2, n_fields))})
+    n_rows = body.n_rows
+    if n_rows != n_frames_hdr:
+        raise FileFormatError(f"NumFrames says {n_frames_hdr} but the file holds {n_rows} "
                               "data rows (truncated file?)", path=path, line=k + 2,
                               column=keys.index("NumFrames") + 1)
-    t = data[:, 1]
-    if len(t) > 1 and np.any(np.diff(t) <= 0):
-        i = int(np.argmax(np.diff(t) <= 0)) + 1
-        raise FileFormatError(f"Time does not increase ({t[i - 1]} then {t[i]})", path=path,
-                              line=rows[i][0], column=2)
-    pos = data[:, 2:].reshape(len(rows), len(names), 3) * scale
-    meta = base_meta(path, "trc", found_units, unit, len(rows),
+    t = body.arrays["time"][:, 0]
+    check_increasing(path, t, body, column=2, what="Time")
+    pos = body.arrays["xyz"].reshape(n_rows, len(names), 3)
+    pos *= scale
+    meta = base_meta(path, "trc", found_units, unit, n_rows,
                      "argument" if units is not None else "file")
-    meta.update(first_frame=int(data[0, 0]) if len(rows) else None,
+    meta.update(first_frame=int(body.arrays["frame"][0, 0]) if n_rows else None,
                 header={key: header[key] for key in keys if key in header and key})
     return make_trajectories(path, positions=pos, names=names, rate_hz=rate, time=t,
                              meta=meta)
