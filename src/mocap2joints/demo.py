@@ -101,33 +101,30 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     measured = tuple(ev_cfg.glove_dofs)
     Hs = selection_matrix(measured, DOF_NAMES)
     sd = np.deg2rad(ev_cfg.noise_deg)
-    experiments = []
+
+    def fixed(H, Y, R):
+        """Estimates of every posture with one measurement model."""
+        return lambda method: make_estimator(method, H, R if method == "mve" else None
+                                             ).fit(prior).predict(Y)
+
     Y0 = X @ Hs.T
-    experiments.append(("Simulated glove H_s, noise-free (paper Table 1)", "sim_noise_free",
-                        Hs, Y0, np.zeros((len(measured),) * 2), measured))
     Yn = Y0 + rng.normal(0.0, sd, Y0.shape)
-    experiments.append((f"Simulated glove H_s, {ev_cfg.noise_deg:g} deg noise (paper Table 2)",
-                        "sim_noisy", Hs, Yn, sd**2 * np.eye(len(measured)), measured))
-    glove_note = ""
+    experiments = [
+        ("Simulated glove H_s, noise-free (paper Table 1)", "sim_noise_free",
+         fixed(Hs, Y0, np.zeros((len(measured),) * 2)), measured, ""),
+        (f"Simulated glove H_s, {ev_cfg.noise_deg:g} deg noise (paper Table 2)", "sim_noisy",
+         fixed(Hs, Yn, sd**2 * np.eye(len(measured))), measured, ""),
+    ]
     if gt.Y is not None:
-        cal = calibrate_glove(gt.X, gt.Y, offset=True)
-        Yg = gt.Y.T - cal.offset[None, :]
-        R = gt.R if gt.R is not None else np.diag(cal.rms**2)
-        experiments.append(("Low-cost glove, H_g by eq. 17 (paper Table 3)", "glove",
-                            cal.H, Yg, R, ()))
-        glove_note = (f"H_g from {cal.n_postures} paired postures (eq. 17 with a constant "
-                      "offset per sensor, which the synthetic glove has; the offset is "
-                      f"subtracted before estimation); calibration RMS residual per sensor: "
-                      f"{', '.join(f'{v:.3g}' for v in cal.rms)} (reading units). R from the "
-                      "fluctuations of the readings about their static-hold means.")
+        experiments.append(("Low-cost glove, H_g by eq. 17, leave-one-out (paper Table 3)",
+                            "glove", _glove_loo(gt, prior), (), _glove_note(gt)))
 
     # 5-6. estimate + evaluate -----------------------------------------------
     sections: list[tuple[str, str, list]] = []
     headline: dict[str, Any] = {}
     model = _validation_model(batch_dir)
-    for title, key, H, Y, R, meas in experiments:
-        est = {"mve": make_estimator("mve", H, R).fit(prior).predict(Y),
-               "pinv": make_estimator("pinv", H).fit(prior).predict(Y)}
+    for title, key, estimate, meas, note in experiments:
+        est = {m: estimate(m) for m in ("mve", "pinv")}
         ev = evaluate_methods(X, est, dofs=DOF_NAMES, measured=meas, ids=gt.ids, config=ev_cfg)
         sub = out / key
         write_evaluation_report(sub, ev, X_true=X, estimates=est, model=model)
@@ -135,7 +132,7 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         headline[key] = {m: {"pose_error_mean_deg": float(s.at[m, "mean_deg"]),
                              "pose_error_sd_deg": float(s.at[m, "sd_deg"]),
                              "mse_deg2": float(s.at[m, "mse_deg2"])} for m in s.index}
-        body = tables_to_markdown(ev) + (f"\n{glove_note}\n" if key == "glove" else "")
+        body = tables_to_markdown(ev) + (f"\n{note}\n" if note else "")
         body += f"\nDetails, CSV tables and figures: [{key}/report.md]({key}/report.md)\n"
         figs = [p for p in (sub / "dof_errors.png", sub / "hands.png") if p.exists()]
         sections.append((title, body, figs))
@@ -153,6 +150,38 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     atomic_write_text(out / "headline.json", json.dumps(
         {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
     return DemoResult(out, report, headline)
+
+
+def _glove_loo(gt, prior):
+    """Leave-one-out glove experiment (returns ``method -> estimates (N, n)``).
+
+    Each posture is estimated with ``H_g`` calibrated (eq. 17, with a per-sensor offset)
+    on all the other postures, so no posture is reconstructed with a matrix fitted to it.
+    """
+    X, Y = gt.X, gt.Y  # (n, N), (m, N)
+    N = X.shape[1]
+
+    def estimate(method):
+        out = np.empty((N, X.shape[0]))
+        for i in range(N):
+            keep = np.arange(N) != i
+            cal = calibrate_glove(X[:, keep], Y[:, keep], offset=True)
+            R = gt.R if gt.R is not None else np.diag(cal.rms**2)
+            est = make_estimator(method, cal.H, R if method == "mve" else None).fit(prior)
+            out[i] = est.predict((Y[:, i] - cal.offset)[None, :])[0]
+        return out
+
+    return estimate
+
+
+def _glove_note(gt) -> str:
+    cal = calibrate_glove(gt.X, gt.Y, offset=True)
+    return (f"Each of the {gt.X.shape[1]} postures is reconstructed with H_g calibrated on the "
+            f"other {gt.X.shape[1] - 1} (eq. 17 with a constant offset per sensor, which the "
+            "synthetic glove has; the offset is subtracted before estimation), so the figures "
+            "are out of sample. In-sample calibration RMS residual per sensor (all postures): "
+            f"{', '.join(f'{v:.3g}' for v in cal.rms)} (reading units). R comes from the "
+            "fluctuations of the readings about their static-hold means.")
 
 
 def _is_synthetic(data: Path) -> bool:

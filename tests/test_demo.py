@@ -1,0 +1,66 @@
+"""The demo: the whole chain on the bundled synthetic sample."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mocap2joints.demo import _glove_loo, run_demo
+from mocap2joints.estimators import make_estimator
+from mocap2joints.glove import calibrate_glove
+from mocap2joints.groundtruth import build_ground_truth
+from mocap2joints.priors import load_prior
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    return run_demo(out, jobs=2, progress=False)
+
+
+def test_report_has_every_section_and_figure(demo):
+    text = demo.report.read_text()
+    for heading in ("Batch conversion", "Pipeline accuracy on the synthetic truth",
+                    "Prior (postural synergies)", "noise-free (paper Table 1)",
+                    "deg noise (paper Table 2)", "leave-one-out (paper Table 3)"):
+        assert heading in text, heading
+    assert "**synthetic**" in text
+    for rel in ("prior_qq.png", "sim_noise_free/hands.png", "sim_noisy/dof_errors.png",
+                "glove/hands.png"):
+        assert (demo.out_dir / rel).stat().st_size > 1000
+        assert f"]({rel})" in text
+    head = json.loads((demo.out_dir / "headline.json").read_text())
+    assert head["units"].startswith("deg")
+
+
+def test_mve_beats_pinv_in_every_experiment(demo):
+    # the validation postures come from the prior's population: MVE minimises the MSE
+    for key, methods in demo.headline.items():
+        assert methods["mve"]["mse_deg2"] < methods["pinv"]["mse_deg2"], key
+        assert methods["mve"]["pose_error_mean_deg"] < methods["pinv"]["pose_error_mean_deg"]
+    # noise costs MVE accuracy (same postures, same H_s)
+    assert demo.headline["sim_noisy"]["mve"]["mse_deg2"] > demo.headline["sim_noise_free"][
+        "mve"]["mse_deg2"]
+
+
+def test_glove_experiment_is_out_of_sample(demo):
+    gt = build_ground_truth(demo.out_dir / "batch")
+    prior = load_prior(demo.out_dir / "prior.npz")
+    est = _glove_loo(gt, prior)("mve")
+    i = 3
+    keep = np.arange(gt.X.shape[1]) != i
+    cal = calibrate_glove(gt.X[:, keep], gt.Y[:, keep], offset=True)
+    manual = make_estimator("mve", cal.H, gt.R).fit(prior).predict(
+        (gt.Y[:, i] - cal.offset)[None, :])[0]
+    np.testing.assert_allclose(est[i], manual, atol=1e-12)
+    # ... and differs from the in-sample calibration (the posture is not in its own fit)
+    cal_all = calibrate_glove(gt.X, gt.Y, offset=True)
+    insample = make_estimator("mve", cal_all.H, gt.R).fit(prior).predict(
+        (gt.Y[:, i] - cal_all.offset)[None, :])[0]
+    assert np.abs(est[i] - insample).max() > 1e-6
+
+
+def test_rerun_resumes_the_batch(demo, capsys):
+    again = run_demo(demo.out_dir, jobs=2, progress=False)
+    assert "44 trials: 0 converted, 44 unchanged" in again.report.read_text()
+    assert again.headline == demo.headline
