@@ -658,7 +658,6 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     win, n_outliers = _reject_outliers(reference.positions[i0:i0 + n_win])
     with _quiet():
         sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
-    assert reference.time is not None  # always set by MarkerTrajectories.__post_init__
     t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
     if n_outliers.any():
         log.info("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,

@@ -317,7 +317,7 @@ class IKStream:
         eps = AT_LIMIT_TOL
         self.at_limits[s:e] = determined & ((angles <= model.lower + eps)
                                             | (angles >= model.upper - eps))
-        if self.free_root:
+        if self.root_determined is not None and self.root_pose is not None:  # free_root
             root_det = self.root_determined[s:e]
             root_det[:] = det[:, :6].all(axis=1)
             pose = self.root_pose[s:e]

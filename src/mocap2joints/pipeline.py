@@ -177,7 +177,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     n_filled = np.zeros(n_t, dtype=np.int32)
     butter = settings.filter.kind == "butterworth"
     valid = np.zeros((n_t, n_m), dtype=bool) if butter else None
-    filter_meta = None
+    filter_meta: dict[str, Any] = {}
     t_palm = t_ik = 0.0
     for s in range(0, max(n_t, 1), chunk):
         t1 = time.perf_counter()
@@ -188,12 +188,12 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                              ms.offsets[ms.palm_indices], config=settings.palm,
                              weights=ms.weights[ms.palm_indices])
         in_palm = smooth(palm.markers, config=settings.filter)
-        if filter_meta is None:
+        if s == 0:  # (the loop always runs once)
             filter_meta = dict(in_palm.meta.get("filter") or {})
         X = in_palm.positions[core]
         palm_ok[s:e] = palm.ok[core]
         n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
-        if butter:
+        if valid is not None:  # butterworth
             valid[s:e] = np.isfinite(palm.markers.positions[core, :, 0])
         del palm, in_palm
         t2 = time.perf_counter()
@@ -204,7 +204,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         t_ik += time.perf_counter() - t2
         t_palm += t2 - t1
     del markers  # an owned recording is released here, before the outputs are assembled
-    if butter:
+    if valid is not None:  # butterworth
         n_short, n_samples = unfiltered_segments(valid, rate_hz=rate, config=settings.filter)
         filter_meta.update(short_segments_unfiltered=n_short, samples_unfiltered=n_samples)
         del valid

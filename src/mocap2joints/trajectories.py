@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import DimensionError, MissingMarkersError
 
@@ -26,7 +28,7 @@ def _incomplete_samples(pos: np.ndarray) -> bool:
     return False
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class MarkerTrajectories:
     """Marker positions of one recording.
 
@@ -52,23 +54,35 @@ class MarkerTrajectories:
     positions: np.ndarray
     names: tuple[str, ...]
     rate_hz: float
-    time: np.ndarray | None = None
-    filled: np.ndarray | None = None
-    frame: str = "S_MC"
-    meta: dict[str, Any] = field(default_factory=dict)
+    time: np.ndarray
+    filled: np.ndarray
+    frame: str
+    meta: dict[str, Any]
 
-    def __post_init__(self):
-        pos = np.asarray(self.positions, dtype=float)
+    # An explicit constructor (init=False): ``time``/``filled`` may be omitted or None
+    # here, yet the attributes are always arrays.  ``dataclasses.replace`` (and so
+    # :meth:`replace`) passes every field by keyword, which this signature accepts.
+    def __init__(
+        self,
+        positions: ArrayLike,
+        names: Iterable[str],
+        rate_hz: float,
+        time: ArrayLike | None = None,
+        filled: ArrayLike | None = None,
+        frame: str = "S_MC",
+        meta: dict[str, Any] | None = None,
+    ):
+        pos = np.asarray(positions, dtype=float)
         if pos.ndim != 3 or pos.shape[2] != 3:
             raise DimensionError(f"marker positions must have shape (T, M, 3), got {pos.shape}")
-        names = tuple(str(n) for n in self.names)
-        if len(names) != pos.shape[1]:
-            raise DimensionError(f"{len(names)} marker names for {pos.shape[1]} markers")
-        if len(set(names)) != len(names):
-            dup = sorted({n for n in names if names.count(n) > 1})
+        labels = tuple(str(n) for n in names)
+        if len(labels) != pos.shape[1]:
+            raise DimensionError(f"{len(labels)} marker names for {pos.shape[1]} markers")
+        if len(set(labels)) != len(labels):
+            dup = sorted({n for n in labels if labels.count(n) > 1})
             raise DimensionError(f"duplicate marker names: {', '.join(dup)}")
-        if not (np.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise DimensionError(f"sampling rate must be a positive number, got {self.rate_hz}")
+        if not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise DimensionError(f"sampling rate must be a positive number, got {rate_hz}")
         # A sample is missing as a whole: any NaN coordinate -> all NaN.  The input is
         # copied only if some sample needs that (checked block by block: no
         # full-size temporaries), so containers can share (never modify) arrays.
@@ -76,25 +90,26 @@ class MarkerTrajectories:
             pos = pos.copy()
             pos[~np.isfinite(pos).all(axis=2)] = np.nan
         t = (
-            np.arange(pos.shape[0]) / float(self.rate_hz)
-            if self.time is None
-            else np.asarray(self.time, dtype=float)
+            np.arange(pos.shape[0]) / float(rate_hz)
+            if time is None
+            else np.asarray(time, dtype=float)
         )
         if t.shape != (pos.shape[0],):
             raise DimensionError(f"time has shape {t.shape}, expected ({pos.shape[0]},)")
-        filled = (
+        mask = (
             np.zeros(pos.shape[:2], dtype=bool)
-            if self.filled is None
-            else np.asarray(self.filled, dtype=bool)
+            if filled is None
+            else np.asarray(filled, dtype=bool)
         )
-        if filled.shape != pos.shape[:2]:
-            raise DimensionError(f"filled mask has shape {filled.shape}, expected {pos.shape[:2]}")
+        if mask.shape != pos.shape[:2]:
+            raise DimensionError(f"filled mask has shape {mask.shape}, expected {pos.shape[:2]}")
         object.__setattr__(self, "positions", pos)
-        object.__setattr__(self, "names", names)
-        object.__setattr__(self, "rate_hz", float(self.rate_hz))
+        object.__setattr__(self, "names", labels)
+        object.__setattr__(self, "rate_hz", float(rate_hz))
         object.__setattr__(self, "time", t)
-        object.__setattr__(self, "filled", filled)
-        object.__setattr__(self, "meta", dict(self.meta))
+        object.__setattr__(self, "filled", mask)
+        object.__setattr__(self, "frame", frame)
+        object.__setattr__(self, "meta", dict(meta) if meta is not None else {})
 
     # ------------------------------------------------------------------ views
     @property
@@ -155,6 +170,7 @@ class MarkerTrajectories:
             )
         idx = [self.names.index(n) for n in names]
         new_names = tuple(rename[n] for n in names) if rename else names
+        cols: slice | list[int]
         if idx and idx == list(range(idx[0], idx[0] + len(idx))):
             cols = slice(idx[0], idx[0] + len(idx))  # a view, not a copy (arrays are shared)
         else:

@@ -61,7 +61,7 @@ def release_rows(arr: np.ndarray, stop: int) -> bool:
     bool
         Whether memory was released.
     """
-    base = arr
+    base: object = arr
     while isinstance(base, np.ndarray):
         base = base.base
     if isinstance(base, memoryview):
@@ -117,9 +117,16 @@ class TextHead:
         self._offsets: list[int] = [0]  # byte offset of the start of each line (+ end)
         self._next = 0  # file offset of the first byte not decoded yet
         self._eof = False
-        self.encoding: str | None = None
+        self._encoding: str | None = None  # decided on the first block
         with _open(self.path):
             pass
+
+    @property
+    def encoding(self) -> str:
+        """Text encoding of the file (``"utf-8"`` or ``"latin-1"``), from its first block."""
+        if self._encoding is None:
+            self._more()  # the first block decides it (an empty file: UTF-8)
+        return self._encoding if self._encoding is not None else "utf-8"
 
     def _more(self) -> bool:
         if self._eof:
@@ -137,19 +144,19 @@ class TextHead:
         data = data[:cut]
         self._eof = at_eof
         start = self._next
-        if self.encoding is None:
+        if self._encoding is None:
             if data.startswith(_BOM):
                 data = data[len(_BOM):]
                 start += len(_BOM)
                 self._offsets[0] = start
             try:
                 data.decode("utf-8")
-                self.encoding = "utf-8"
+                self._encoding = "utf-8"
             except UnicodeDecodeError:
-                self.encoding = "latin-1"
+                self._encoding = "latin-1"
         self._next = start + len(data)
         try:
-            enc = self.encoding
+            enc = self._encoding
             text = data.decode(enc)
         except UnicodeDecodeError:
             enc = "latin-1"
@@ -265,8 +272,8 @@ _NUMERIC_BYTES = b"0123456789+-.eE naNAulULifItyFTY\n"
 _TABLES: dict[str, tuple[bytes, np.ndarray]] = {}
 
 
-def _byte_classes(sep: str) -> np.ndarray:
-    """Class of every byte value for the fast parser.
+def _byte_classes(sep: str) -> tuple[bytes, np.ndarray]:
+    """The plain bytes and the class of every byte value for the fast parser.
 
     0 = plain (digits, signs, point, exponent, NA/inf letters, space, separator,
     line feed); 1 = other printable (fine outside the parsed columns); 2 = needs the

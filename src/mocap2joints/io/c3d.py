@@ -197,7 +197,6 @@ def write_c3d(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm
         "residuals": np.where(missing.T, -1.0, 0.0)[None, :, :],
         "camera_masks": np.zeros((7, traj.n_markers, traj.n_frames), dtype=bool),
     }
-    assert traj.time is not None  # always set by MarkerTrajectories.__post_init__
     first = int(round(traj.time[0] * traj.rate_hz)) if traj.n_frames else 0
     first = max(first, 0)
     c3d["header"]["points"]["first_frame"] = first

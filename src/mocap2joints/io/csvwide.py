@@ -148,18 +148,19 @@ def read_csv_markers(
     n_rows = body.n_rows
     pos = body.arrays["xyz"].reshape(n_rows, len(order), 3)
     pos *= scale
-    t = body.arrays["time"][:, 0] if time_col is not None else None
-    if t is not None:
+    t: np.ndarray | None = None
+    if time_col is not None:
+        t = body.arrays["time"][:, 0]
         check_increasing(path, t, body, column=time_col + 1, what="time")
     if rate_override is not None:
         rate = rate_override
     elif "rate_hz" in comments:
-        value, line = comments["rate_hz"]
-        rate = parse_float(value, path=path, line=line, column=1, what="rate_hz")
+        value, rate_line = comments["rate_hz"]
+        rate = parse_float(value, path=path, line=rate_line, column=1, what="rate_hz")
         if rate <= 0:
             raise FileFormatError(f"rate_hz must be positive, got {rate}", path=path,
-                                  line=line, column=1)
-    elif t is None:
+                                  line=rate_line, column=1)
+    elif t is None or time_col is None:  # t is None exactly when time_col is
         raise FileFormatError("no 'time' column and no '# rate_hz:' comment; pass rate_hz "
                               "(--rate)", path=path, line=hline)
     else:

@@ -255,7 +255,7 @@ def _write_parquet(path, table, schema, cols, scale) -> None:
         with pq.ParquetWriter(str(tmp), pa_schema) as writer:
             for s in range(0, table.n_frames, WRITE_ROWS):
                 group = first if s == 0 else arrays(s, min(table.n_frames, s + WRITE_ROWS))
-                first = None
+                first = []  # drop this reference: a row group is freed once written
                 writer.write_table(pa.Table.from_arrays(group, schema=pa_schema))
                 del group
 
@@ -416,6 +416,7 @@ def _read_mot(path: Path) -> JointAngleTable:
     if "nRows" in header and header["nRows"].isdigit() and int(header["nRows"]) != len(rows):
         raise FileFormatError(f"nRows says {header['nRows']} but the file holds {len(rows)} "
                               "rows (truncated file?)", path=path)
-    schema = {"dofs": names[1:], "angle_units": "deg" if in_deg else "rad", "quality": {}}
+    schema: dict[str, Any] = {"dofs": names[1:], "angle_units": "deg" if in_deg else "rad",
+                              "quality": {}}
     columns = {n: data[:, j] for j, n in enumerate(names)}
     return _assemble(path, columns, schema, {"source": str(path), "name": lines[0].strip()})

@@ -97,11 +97,12 @@ def read_trc(
     rate_override = check_rate(rate_hz)
     head = TextHead(path)
     k = _find(head, 0, "DataRate")
-    if k is None or head.line(k + 1) is None:
+    key_line, val_line = (head.line(k), head.line(k + 1)) if k is not None else (None, None)
+    if k is None or key_line is None or val_line is None:
         raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
                               path=path, line=1)
-    keys = [c.strip() for c in head.line(k).split("\t")]
-    vals = [c.strip() for c in head.line(k + 1).split("\t")]
+    keys = [c.strip() for c in key_line.split("\t")]
+    vals = [c.strip() for c in val_line.split("\t")]
     header = dict(zip(keys, vals, strict=False))
     for key in ("DataRate", "NumFrames", "NumMarkers"):
         if key not in keys:
@@ -124,15 +125,16 @@ def read_trc(
                                 column=keys.index("Units") + 1 if "Units" in keys else None)
 
     f = _find(head, k + 2, "Frame#")
-    if f is None or head.line(f + 1) is None:
+    name_line, coord_line = (head.line(f), head.line(f + 1)) if f is not None else (None, None)
+    if f is None or name_line is None or coord_line is None:
         raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
                               line=k + 3)
-    name_cells = head.line(f).split("\t")
+    name_cells = name_line.split("\t")
     names = [c.strip() for c in name_cells[2:] if c.strip()]
     if len(names) != n_markers_hdr:
         raise FileFormatError(f"NumMarkers says {n_markers_hdr} but the Frame# row names "
                               f"{len(names)} markers", path=path, line=f + 1)
-    coord = [c.strip() for c in head.line(f + 1).split("\t")[2:] if c.strip()]
+    coord = [c.strip() for c in coord_line.split("\t")[2:] if c.strip()]
     if len(coord) != 3 * len(names):
         raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
                               f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)

@@ -219,7 +219,6 @@ class SynthTrial:
     @property
     def time(self) -> np.ndarray:
         """Sample times (T,) [s]."""
-        assert self.markers.time is not None  # always set by MarkerTrajectories.__post_init__
         return self.markers.time
 
     @property
