@@ -35,7 +35,7 @@ def test_tour_runs_as_written(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     data = str(sample_data_dir())
     for cmd in tour_commands():
-        cmd = cmd.replace("$D", data).replace("models/", str(model_path("x").parent) + "/")
+        cmd = cmd.replace("$D", data).replace("$MODELS", str(model_path().parent))
         argv = shlex.split(cmd)[1:]
         if argv[0] == "batch":
             argv += ["--quiet"]

@@ -17,14 +17,15 @@ DEFAULT_MARKERSET = "markers19.yaml"
 
 
 def _bundled(*parts: str) -> Path:
+    """``mocap2joints/<parts>`` in a wheel, ``<repo>/<parts>`` in a source checkout.
+
+    The layout is decided by the top folder (``models``, ``data``), not by the file, so
+    a missing file gets a path in the right place (and the caller's error names it).
+    """
     pkg = Path(str(files("mocap2joints")))
-    inside = pkg.joinpath(*parts)
-    if inside.exists():
-        return inside
-    # Source checkout (src layout): <repo>/src/mocap2joints -> <repo>/<parts[0] without pkg prefix>
-    repo = pkg.parent.parent
-    mapping = {"models": ("models",), "data": ("data",)}
-    return repo.joinpath(*mapping.get(parts[0], (parts[0],)), *parts[1:])
+    if pkg.joinpath(parts[0]).is_dir():
+        return pkg.joinpath(*parts)
+    return pkg.parent.parent.joinpath(*parts)  # src layout: <repo>/src/mocap2joints
 
 
 def model_path(name: str = DEFAULT_URDF) -> Path:
