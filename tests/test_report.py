@@ -93,3 +93,31 @@ def test_figures_and_report_are_written_with_relative_links(evaluation, hand, tm
     np.testing.assert_allclose(back.to_numpy(), ev.pose_errors.to_numpy(), rtol=1e-12)
     no_fig = write_evaluation_report(tmp_path / "nf", ev, figures=False)
     assert ".png" not in no_fig.read_text()
+
+
+def test_stick_figures_skip_nan_poses_and_add_zero_offsets(tmp_path, monkeypatch):
+    """Row picks refer to the NaN-free poses; drawn angles are posture + zero offsets."""
+    from mocap2joints import report
+    from mocap2joints.evaluation import evaluate_methods
+    from mocap2joints.model import load_model
+
+    rng = np.random.default_rng(4)
+    model = load_model()
+    X = rng.normal(0.3, 0.1, (8, 15))
+    est = {"mve": X + rng.normal(0, 0.05, X.shape), "pinv": X + rng.normal(0, 0.2, X.shape)}
+    X[2, 5] = np.nan  # an excluded pose before the picks
+    ev = evaluate_methods(X, est, ids=[f"p{i}" for i in range(8)])
+    seen = {}
+
+    def fake_plot(model_, Xt, estimates, path, /, *, poses, labels):
+        seen.update(Xt=Xt, poses=list(poses), labels=list(labels))
+        return path
+
+    monkeypatch.setattr(report, "plot_hands", fake_plot)
+    zero = np.full(15, 0.1)
+    report.write_evaluation_report(tmp_path, ev, X_true=X, estimates=est, model=model,
+                                   zero_offsets=zero)
+    for row, label in zip(seen["poses"], seen["labels"], strict=True):
+        assert label == f"id p{row}"  # the label names the row that is drawn
+        np.testing.assert_allclose(seen["Xt"][row], X[row] + zero)
+    assert 2 not in seen["poses"]

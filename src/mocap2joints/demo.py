@@ -122,12 +122,14 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     # 5-6. estimate + evaluate -----------------------------------------------
     sections: list[tuple[str, str, list]] = []
     headline: dict[str, Any] = {}
-    model = _validation_model(batch_dir)
+    subject = _validation_subject(batch_dir, gt.ids)
     for title, key, estimate, meas, note in experiments:
         est = {m: estimate(m) for m in ("mve", "pinv")}
         ev = evaluate_methods(X, est, dofs=DOF_NAMES, measured=meas, ids=gt.ids, config=ev_cfg)
         sub = out / key
-        write_evaluation_report(sub, ev, X_true=X, estimates=est, model=model)
+        write_evaluation_report(sub, ev, X_true=X, estimates=est,
+                                model=subject.model if subject else None,
+                                zero_offsets=subject.zero_offsets if subject else None)
         s = ev.summary.set_index("method")
         headline[key] = {m: {"pose_error_mean_deg": float(s.at[m, "mean_deg"]),
                              "pose_error_sd_deg": float(s.at[m, "sd_deg"]),
@@ -189,14 +191,19 @@ def _is_synthetic(data: Path) -> bool:
     return readme.is_file() and "SYNTHETIC" in readme.read_text(errors="replace")
 
 
-def _validation_model(batch_dir: Path):
-    """The calibrated model of the validation subject (for the stick figures)."""
+def _validation_subject(batch_dir: Path, ids):
+    """The calibrated subject of the validation trials (for the stick figures)."""
     from .subject import load_subject
 
-    subjects = sorted((batch_dir / "subjects").glob("*/model.urdf"))
-    if not subjects:
-        return None
-    return load_subject(subjects[-1].parent).model
+    subjects = set()
+    for tid in ids:
+        info = batch_dir / "trials" / f"{tid}.json"
+        if info.is_file():
+            subjects.add(json.loads(info.read_text()).get("subject"))
+    subjects.discard(None)
+    if len(subjects) != 1 or not (batch_dir / "subjects" / str(next(iter(subjects)))).is_dir():
+        return None  # several (or unknown) validation subjects: no single model to draw
+    return load_subject(batch_dir / "subjects" / str(subjects.pop()))
 
 
 def _prior_text(prior) -> str:
@@ -264,15 +271,11 @@ def _truth_section(data: Path, batch_dir: Path):
 
 
 def _truth_static(t) -> np.ndarray | None:
-    if not isinstance(t, dict):
+    """True static posture [deg] of one trial of ``truth/trials.json`` (synth's layout)."""
+    v = t.get("static_posture_deg") if isinstance(t, dict) else None
+    if not isinstance(v, dict):
         return None
-    for key in ("static_posture_deg", "static_deg", "static_posture"):
-        v = t.get(key)
-        if isinstance(v, dict):
-            try:
-                return np.array([float(v[d]) for d in DOF_NAMES])
-            except (KeyError, TypeError, ValueError):
-                return None
-        if isinstance(v, list) and len(v) == len(DOF_NAMES):
-            return np.asarray(v, float)
-    return None
+    try:
+        return np.array([float(v[d]) for d in DOF_NAMES])
+    except (KeyError, TypeError, ValueError):
+        return None

@@ -286,7 +286,7 @@ def _pick_poses(errors: pd.Series, k: int = 3) -> list[int]:
 
 def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
                             estimates: Mapping[str, np.ndarray] | None = None, prior=None,
-                            model=None, figures: bool = True,
+                            model=None, zero_offsets=None, figures: bool = True,
                             sources: Mapping[str, str] | None = None) -> Path:
     """Write an evaluation's tables (CSV + Markdown), figures and ``report.md``.
 
@@ -303,6 +303,9 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
     estimates : mapping name -> array_like (N, n), optional
     prior : Prior, optional
     model : HandModel, optional
+    zero_offsets : array_like, shape (n,), optional
+        The subject's reference-pose angles [rad]: postures are relative to them, the
+        stick figures draw ``x + zero_offsets`` (default: zeros).
     sources : mapping, optional
         Input files, listed in the report.
 
@@ -337,10 +340,19 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
         sections.append(("Prior normality", body,
                          [plot_qq(prior, out / "prior_qq.png")] if figures else []))
     if figures and model is not None and X_true is not None and estimates:
-        rows = _pick_poses(ev.pose_errors[ev.reference])
-        ids = [str(ev.pose_errors.index[i]) for i in rows]
-        hands = plot_hands(model, X_true, estimates, out / "hands.png", poses=rows,
-                           labels=[f"id {i}" for i in ids])
+        picks = _pick_poses(ev.pose_errors[ev.reference])
+        ids = [str(ev.pose_errors.index[i]) for i in picks]
+        # pose_errors holds only the poses without NaN: map its rows back to X_true's
+        Xt = np.atleast_2d(np.asarray(X_true, float))
+        ok = np.isfinite(Xt).all(axis=1)
+        for E in estimates.values():
+            ok &= np.isfinite(np.asarray(E, float)).all(axis=1)
+        rows = [int(np.flatnonzero(ok)[i]) for i in picks]
+        # the tables are relative to the reference pose; the model draws absolute angles
+        zero = np.zeros(Xt.shape[1]) if zero_offsets is None else np.asarray(zero_offsets, float)
+        hands = plot_hands(model, Xt + zero, {k: np.asarray(v, float) + zero
+                                              for k, v in estimates.items()},
+                           out / "hands.png", poses=rows, labels=[f"id {i}" for i in ids])
         sections.append(("Reconstructed hands",
                          f"Best, median and worst pose of `{ev.reference}` (ids "
                          f"{', '.join(ids)}): true hand in black, estimates dashed.",

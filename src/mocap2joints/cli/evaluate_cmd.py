@@ -16,6 +16,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prior", default=None, help="PRIOR.npz: adds the Q-Q normality plot")
     p.add_argument("--measured", default=None,
                    help="comma-separated measured DoFs (starred), e.g. TM,IM,MM,RM,LM")
+    p.add_argument("--subject", default=None, metavar="SUBJECT_DIR",
+                   help="calibrated subject of the ground truth, for the stick figures (its "
+                        "model, drawn at the posture + its zero offsets); default: the bundled "
+                        "model at zero offsets")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("-o", "--output", required=True, help="output directory")
@@ -44,8 +48,16 @@ def run(args: argparse.Namespace) -> int:
     ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
                           config=EvaluationConfig(alpha=args.alpha))
     prior = load_prior(args.prior) if args.prior else None
-    model = None
-    if not args.no_figures:
+    model, zero = None, None
+    if args.subject:
+        from ..subject import load_subject
+
+        subject = load_subject(Path(args.subject))
+        model, zero = subject.model, subject.zero_offsets
+        if tuple(model.dof_names) != tuple(dofs):
+            raise ConfigError(f"--subject {args.subject}: its DoFs {' '.join(model.dof_names)} "
+                              f"differ from the ground truth's {' '.join(dofs)}")
+    elif not args.no_figures:
         try:
             from ..model import load_model
 
@@ -56,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
             logging.getLogger(__name__).warning("no stick figures: bundled model not "
                                                 "loadable (%s)", exc)
     report = write_evaluation_report(Path(args.output), ev, X_true=X, estimates=estimates,
-                                     prior=prior, model=model, figures=not args.no_figures,
+                                     prior=prior, model=model, zero_offsets=zero,
+                                     figures=not args.no_figures,
                                      sources={"truth": str(args.truth),
                                               **{n: str(p) for n, p in named}})
     s = ev.summary.set_index("method")
