@@ -91,7 +91,7 @@ def test_outputs_exist_and_report(first_run, synth):
     assert run["counts"] == {"trials": N_TRIALS, "done": N_TRIALS, "skipped": 0, "failed": 0}
     for name in ("numpy", "scipy", "pin", "yourdfpy", "pandas", "numba", "ezc3d"):
         assert run["versions"][name]
-    assert run["settings_digest"] == batch.Settings().digest()
+    assert run["settings_digest"] == batch.Settings().digest(batch.Settings.PROCESSING)
     assert run["inputs"]["S1_g001"]["sha256"] == hashlib.sha256(
         (synth[0] / "trials/S1_g001.c3d").read_bytes()).hexdigest()
     assert len(run["subjects"]["S2"]["model_digest"]) == 64
@@ -391,3 +391,19 @@ def test_sweep_removes_only_atomic_temporaries(tmp_path):
         orphan.write_text("partial")  # what a killed writer of c.csv leaves
     assert sweep_temporaries(tmp_path) == [orphan]
     assert all(p.exists() for p in keep) and (tmp_path / "trials" / "b.csv").exists()
+
+
+def test_evaluation_settings_do_not_invalidate_the_batch(first_run, synth, tmp_path):
+    """The stamp covers processing only: a new noise seed must not redo any trial."""
+    from dataclasses import replace
+
+    from mocap2joints.config import Settings
+
+    data, out = _copy(synth, first_run, tmp_path)
+    s = Settings()
+    s = replace(s, evaluation=replace(s.evaluation, seed=99), prior=replace(s.prior, shrinkage="ledoit-wolf"))
+    rep = run_batch(data, out, settings=s, jobs=0, progress=False)
+    assert (rep.done, rep.skipped) == (0, N_TRIALS) and rep.subjects_calibrated == 0
+    s = replace(s, filter=replace(s.filter, window_s=0.1))
+    rep = run_batch(data, out, settings=s, jobs=0, progress=False)
+    assert rep.done == N_TRIALS and rep.skipped == 0

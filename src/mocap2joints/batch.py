@@ -171,7 +171,7 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     out = Path(out_dir).resolve()
     (out / "trials").mkdir(parents=True, exist_ok=True)
     (out / "subjects").mkdir(parents=True, exist_ok=True)
-    sdict, sdig = settings.to_dict(), settings.digest()
+    sdict, sdig = settings.to_dict(), settings.digest(Settings.PROCESSING)
     shas: dict[Path, str | None] = {}
 
     def sha(p: Path | None) -> str | None:
@@ -486,7 +486,8 @@ def _write_run_json(ds: Dataset, out: Path, settings: Settings, subjects: dict, 
         "seconds": seconds, "counts": counts,
         "run": {**run, "machine": platform.node(), "platform": platform.platform(),
                 "cpus": os.cpu_count()},
-        "settings": settings.to_dict(), "settings_digest": settings.digest(),
+        "settings": settings.to_dict(),
+        "settings_digest": settings.digest(Settings.PROCESSING),
         "versions": package_versions(), "subjects": subj, "inputs": inputs,
         "units": {"angles": "deg (tables)", "residuals": "mm"},
     })

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from .errors import ConfigError
 
@@ -318,7 +318,17 @@ class Settings:
             parts[name] = klass(**sub)
         return cls(**parts)
 
-    def digest(self) -> str:
-        """Stable SHA-256 of the settings (for provenance and resumability)."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, default=str).encode()
+    #: Sections that change what a batch writes per subject and trial; ``prior`` and
+    #: ``evaluation`` act later (prior fit, glove experiments) and must not invalidate it.
+    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static")
+
+    def digest(self, sections: tuple[str, ...] | None = None) -> str:
+        """Stable SHA-256 of the settings, or of some ``sections`` only.
+
+        ``digest(Settings.PROCESSING)`` is the batch's resumability stamp.
+        """
+        data = self.to_dict()
+        if sections is not None:
+            data = {k: data[k] for k in sections}
+        blob = json.dumps(data, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()
