@@ -496,3 +496,16 @@ def test_c3d_writer_refuses_more_frames_than_the_format_holds(tmp_path):
     with pytest.raises(FileFormatError, match="at most 65535 frames"):
         write_markers(target, traj)
     assert not target.exists()
+
+
+def test_atomic_outputs_get_umask_permissions(tmp_path):
+    import stat
+
+    from mocap2joints.io.atomic import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o644

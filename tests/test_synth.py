@@ -362,3 +362,16 @@ def test_cli_writes_refuses_non_empty_and_force(tmp_path, capsys):
     assert not stale.exists()
     assert (out / "trials" / "S1_g001.c3d").read_bytes() == before  # deterministic
     assert main(["synth", str(tmp_path / "e"), "--n-grasps", "-2"]) == 2
+
+
+def test_force_refuses_to_overwrite_a_real_dataset(tmp_path):
+    """--force only ever cleans a folder synth wrote itself (truth/dataset.json synthetic)."""
+    from mocap2joints.cli import main
+
+    real = tmp_path / "lab"
+    (real / "trials").mkdir(parents=True)
+    (real / "trials" / "subject1.c3d").write_bytes(b"precious")
+    (real / "manifest.csv").write_text("subject,trial,file,role\n")
+    assert main(["synth", str(real), "--profile", "sample", "--n-grasps", "2",
+                 "--n-validation", "1", "--force"]) == 2
+    assert (real / "trials" / "subject1.c3d").read_bytes() == b"precious"

@@ -234,9 +234,15 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"synth output {out} exists and is not a folder; choose a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise ConfigError(f"synth output folder {out} is not empty; choose an empty or new "
-                          "folder, or pass --force to overwrite")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ConfigError(f"synth output folder {out} is not empty; choose an empty or new "
+                              "folder, or pass --force to overwrite")
+        if not _is_synthetic_dataset(out):
+            # --force deletes stale trial files: only ever in a folder synth itself made
+            raise ConfigError(f"synth output folder {out} is not empty and is not a synthetic "
+                              "dataset written by `mocap2joints synth` (no truth/dataset.json "
+                              "saying synthetic); refusing to overwrite it even with --force")
     command = command or f"mocap2joints.synth.synthesize({ds.seed}, {ds.profile.name!r})"
     written: list[Path] = []
 
@@ -276,3 +282,14 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     size = sum(p.stat().st_size for p in written)
     log.info("synth: wrote %d files (%.1f MB) to %s", len(written), size / 1e6, out)
     return {"files": len(written), "bytes": int(size)}
+
+
+def _is_synthetic_dataset(folder: Path) -> bool:
+    """True when ``folder`` holds a dataset written by this generator."""
+    import json
+
+    try:
+        meta = json.loads((folder / "truth" / "dataset.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and meta.get("synthetic") is True
