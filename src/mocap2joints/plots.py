@@ -17,14 +17,12 @@ def plot_residuals(table: JointAngleTable, path: str | Path, /, *, title: str | 
 
     Frames flagged not converged are marked in red; filled-marker frames shaded.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # object API: no pyplot, no backend switch
 
     t = table.time
     q = table.quality
-    fig, ax = plt.subplots(figsize=(9, 3.2), constrained_layout=True)
+    fig = Figure(figsize=(9, 3.2), constrained_layout=True)
+    ax = fig.subplots()
     ax.plot(t, q["max_mm"], lw=0.7, color="0.6", label="max marker residual")
     ax.plot(t, q["rms_mm"], lw=0.9, color="C0", label="RMS marker residual")
     bad = ~np.asarray(q.get("converged", np.ones(len(t), bool)), bool)
@@ -41,4 +39,3 @@ def plot_residuals(table: JointAngleTable, path: str | Path, /, *, title: str | 
     ax.legend(fontsize=7, loc="upper right")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)

@@ -30,22 +30,21 @@ __all__ = [
 ]
 
 
-def _pyplot():
-    import matplotlib
+def _figure(**kw):
+    """A matplotlib Figure from the object API: no pyplot, no backend, no global state."""
+    from matplotlib.figure import Figure
 
-    if matplotlib.get_backend().lower() != "agg":
-        matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
+    return Figure(**kw)
 
 
 def _save(fig, path: Path) -> Path:
-    plt = _pyplot()
+    """Write ``fig`` atomically (format from the suffix); release it even on error."""
     path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png")
+    finally:
+        fig.clear()
     return path
 
 
@@ -121,13 +120,13 @@ def tables_to_markdown(evaluation, /, *, title: str | None = None) -> str:
 # --------------------------------------------------------------------------- figures
 def plot_dof_errors(evaluation, path: str | Path, /, *, title: str | None = None) -> Path:
     """Grouped bars of the mean ± sd absolute error per DoF, methods side by side [deg]."""
-    plt = _pyplot()
     ev = evaluation
     dofs = list(ev.dofs)
     x = np.arange(len(dofs))
     k = len(ev.methods)
     width = 0.8 / k
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.6 * len(dofs) * max(k, 2) / 2 + 2), 3.6))
+    fig = _figure(figsize=(max(6.0, 0.6 * len(dofs) * max(k, 2) / 2 + 2), 3.6))
+    ax = fig.subplots()
     for i, m in enumerate(ev.methods):
         sub = ev.per_dof[ev.per_dof.method == m].set_index("dof").loc[dofs]
         ax.bar(x + (i - (k - 1) / 2) * width, sub.mean_deg, width, yerr=sub.sd_deg,
@@ -142,10 +141,10 @@ def plot_dof_errors(evaluation, path: str | Path, /, *, title: str | None = None
 
 def plot_qq(prior, path: str | Path, /, *, title: str | None = None) -> Path:
     """Q-Q plot of ordered squared Mahalanobis distances vs chi-square(n) quantiles."""
-    plt = _pyplot()
     d = np.sort(np.asarray(prior.mahalanobis, float))
     q = np.asarray(prior.chi2_quantiles, float)
-    fig, ax = plt.subplots(figsize=(4.4, 4.2))
+    fig = _figure(figsize=(4.4, 4.2))
+    ax = fig.subplots()
     ax.plot(q, d, "o", ms=3.5, label="postures")
     hi = float(max(q.max(initial=1.0), d.max(initial=1.0)))
     ax.plot([0, hi], [0, hi], "k--", lw=1, label="45° line")
@@ -210,11 +209,12 @@ def plot_hands(model, X_true, estimates: Mapping[str, np.ndarray], path: str | P
     labels : sequence of str, optional
         Row titles (e.g. pose ids).
     """
-    plt = _pyplot()
     X_true = np.atleast_2d(np.asarray(X_true, float))
     names = list(estimates)
-    fig = plt.figure(figsize=(3.2 * len(names), 3.0 * len(poses)))
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    import matplotlib
+
+    fig = _figure(figsize=(3.2 * len(names), 3.0 * len(poses)))
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for r, i in enumerate(poses):
         true = hand_chains(model, X_true[i])
         for c, name in enumerate(names):
