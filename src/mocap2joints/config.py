@@ -75,14 +75,27 @@ class GapConfig:
         measured samples around the gap).
     context_s : float
         Measured samples used on each side of a gap for the spline [s].
+    max_spike_mm : float or None
+        Single-sample spikes (ghost markers, swaps) are removed before filling
+        (:func:`mocap2joints.gaps.remove_spikes`): a sample farther than this [mm]
+        from the midpoint of its two neighbours.  That distance is the second
+        difference over 2: 0.5 mm noise gives it an sd of 0.61 mm per coordinate
+        (``sqrt(1.5) * 0.5``; 5 mm is > 8 sd in 3-D), and motion gives
+        ``a / (2 f^2)`` (acceleration ``a``, rate ``f``): 5 mm takes 2300 m/s^2
+        at 480 Hz and 23 m/s^2 at 48 Hz, against ~2-3 m/s^2 for grasping
+        (< 0.5 mm at 48 Hz, ~0.005 mm at 480 Hz).  Raise it (or disable) for fast
+        movements sampled slowly.  ``None`` or 0 disables.
     """
 
     max_gap_s: float = 0.05
     method: Literal["cubic", "linear"] = "cubic"
     context_s: float = 0.05
+    max_spike_mm: float | None = 5.0
 
     def __post_init__(self):
         _check(self.max_gap_s >= 0, f"max_gap_s must be >= 0, got {self.max_gap_s}")
+        _check(self.max_spike_mm is None or self.max_spike_mm >= 0,
+               f"max_spike_mm must be >= 0 or None (disabled), got {self.max_spike_mm}")
         _check(self.method in ("cubic", "linear"),
                f"gap method must be 'cubic' or 'linear', got {self.method!r}")
 
@@ -186,7 +199,7 @@ class IKConfig:
     restarts : int
         Cold restarts (from the neutral pose, then mid-range, then a quarter and three
         quarters of every range; at most 4) for a frame that does not converge from the
-        warm start; the attempt with the lowest cost is kept.
+        warm start; the first attempt that converges is kept, else the lowest-cost one.
     max_rms_mm : float
         A frame whose RMS marker residual exceeds this [mm] is restarted, and flagged
         as not converged if no attempt gets below it.

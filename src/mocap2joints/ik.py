@@ -72,7 +72,8 @@ class IKResult:
     iterations : ndarray (T,) int
         LM trial steps (all attempts of the frame).
     converged : ndarray (T,) bool
-        Met a stopping tolerance with RMS <= ``IKConfig.max_rms_mm``.
+        Met a stopping tolerance with RMS <= ``IKConfig.max_rms_mm`` and every marker
+        residual <= ``IKConfig.max_marker_mm``.
     at_limits : ndarray (T, n_dof) bool
         Joint on a limit (within 1e-9 rad).
     determined : ndarray (T, n_dof) bool
