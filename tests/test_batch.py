@@ -1,4 +1,4 @@
-"""Batch conversion end to end on a small SYNTHETIC dataset (2 subjects, 9 trials, 60 Hz)."""
+"""Batch conversion end to end on a small SYNTHETIC dataset (2 subjects, 9 trials, 48 Hz)."""
 
 import csv
 import filecmp
@@ -101,13 +101,14 @@ def test_outputs_exist_and_report(first_run, synth):
 def test_angles_match_truth(first_run, synth):
     """Per-frame (holds) and static angles against the generator's truth.
 
-    Markers carry 0.5 mm noise (sd per coordinate); over phalanx lever arms of 20-45 mm
-    that is ~1 deg per DoF and frame before filtering.  On top, calibration from one
-    extended pose leaves a bias in the MCP/PIP split of a flexed finger (a few deg, up
-    to ~7 deg at the validation subject's strongest flexions).  Averaging 50 static
-    samples removes the noise (/sqrt(50)) but not that bias.  The fast approach
-    movement (0.6 s) is not checked per frame: there the result is dominated by the
-    moving-average filter, not by the batch.
+    The sample profile records at 48 Hz with 0.5 mm marker noise (sd per coordinate);
+    over phalanx lever arms of 20-45 mm that is ~1 deg per DoF and frame (the 3-sample
+    moving average barely helps at 48 Hz).  Averaging 50 static samples removes most of
+    the noise (/sqrt(50) -> ~0.15 deg); what remains is the calibration's error of the
+    zero angles (up to ~0.7 deg on these subjects).  Measured over seeds 1-3: hold RMS
+    <= 1.09 deg, p99 <= 3.4 deg, static mean <= 0.29 deg, static max <= 1.01 deg; the
+    bounds below leave ~40 % margin.  The fast approach movement (0.6 s) is not checked
+    per frame: there the result is dominated by the 48 Hz sampling and the filter.
     """
     from mocap2joints.io.tables import read_angle_table
 
@@ -122,15 +123,15 @@ def test_angles_match_truth(first_run, synth):
             hold[:] = True
         e = err[hold]
         assert np.isfinite(e).all(), t.trial
-        assert np.sqrt(np.mean(e ** 2)) < 4.0, t.trial
-        assert np.percentile(np.abs(e), 99) < 10.0, t.trial
+        assert np.sqrt(np.mean(e ** 2)) < 1.5, t.trial
+        assert np.percentile(np.abs(e), 99) < 5.0, t.trial
     for name, role in (("postures.csv", "grasp"), ("validation_postures.csv", "validation")):
         rows = _read_csv(out / name)
         assert [r["trial"] for r in rows] == [t.trial for t in synth[1].by_role(role)]
         for r in rows:
             tp = truth[r["trial"]]["static_posture_deg"]
             e = np.array([float(r[d]) - tp[d] for d in DOF_NAMES])
-            assert np.abs(e).mean() < 3.0 and np.abs(e).max() < 8.0, (r["trial"], e)
+            assert np.abs(e).mean() < 0.6 and np.abs(e).max() < 2.0, (r["trial"], e)
             assert int(r["n_used"]) == 50
             assert r["subject"] == truth[r["trial"]]["subject"]
             assert r["object"] == truth[r["trial"]]["object"]

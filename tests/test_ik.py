@@ -277,9 +277,13 @@ def test_noisy_matches_least_squares_optimum(hand, rng):
     Q, res, oracle = _least_squares_errors(hand, rng)
     e_or = np.linalg.norm(oracle - Q, axis=1)
     e_ik = np.linalg.norm(res.angles - Q, axis=1)
-    # the issue: per-frame joint error within 2% of the least-squares optimum's
+    # the issue's target: per-frame joint error within 2% of the least-squares optimum's
     assert np.all(np.abs(e_ik - e_or) <= 0.02 * e_or)
-    assert np.all(np.linalg.norm(res.angles - oracle, axis=1) <= 0.02 * e_or)
+    # what the solver actually achieves: it stops on a 1e-10 rad step / 1e-14 relative cost
+    # decrease, so it sits on the optimum to ~1e-7 rad (measured 3e-8 rad, 7e-7 relative);
+    # 1e-5 relative / 1e-6 rad would catch a solver stopping early
+    assert np.all(np.linalg.norm(res.angles - oracle, axis=1) <= 1e-5 * e_or)
+    assert np.abs(res.angles - oracle).max() < 1e-6
     rms = np.degrees(np.sqrt(np.mean((res.angles - Q) ** 2, axis=0)))
     print("\njoint RMS error [deg], 0.5 mm noise, 19 markers, palm exact:")
     print("  " + "  ".join(f"{n}={v:.2f}" for n, v in zip(hand.dof_names, rms, strict=True)))

@@ -51,3 +51,6 @@ def test_palm_exact_vs_kabsch_vs_joint(hand):
     # a palm estimate from 3 noisy markers costs accuracy; using all markers recovers most
     assert rms["exact"] < rms["joint"] < rms["kabsch"]
     assert rms["kabsch"] > 1.2 * rms["exact"]
+    # absolute levels (README): 0.5 mm over 20-45 mm lever arms is ~1 deg per DoF; measured
+    # exact 1.18, joint 1.29, kabsch 1.81 deg on these 1500 frames (seeded): +15 % margins
+    assert rms["exact"] < 1.35 and rms["joint"] < 1.5 and rms["kabsch"] < 2.1
