@@ -213,8 +213,11 @@ def _prior_text(prior) -> str:
     return (f"{prior.n_postures} postures ({prior.n_excluded} excluded for missing values). "
             f"Explained variance of the first synergies: "
             f"{', '.join(f'{100 * v:.1f}%' for v in evr[:4])}; {k90} synergies explain 90%. "
-            f"Normality check (SPEC §6): adjusted R² of the squared-Mahalanobis Q-Q plot "
-            f"against the 45° line = {prior.adjusted_r2:.3f} (paper: 0.6).")
+            f"Normality check (paper section 3): adjusted R² of the squared-Mahalanobis Q-Q plot "
+            f"against the 45° line = {prior.adjusted_r2:.3f} (paper: 0.6 on 114 postures). With "
+            "few postures, distances computed from the sample's own mean and covariance are "
+            f"bounded by (N-1)²/N = {(prior.n_postures - 1) ** 2 / prior.n_postures:.1f}, so the "
+            "chi-square tail bends away whatever the data.")
 
 
 def _batch_section(batch, batch_dir: Path):
