@@ -375,3 +375,22 @@ def test_force_refuses_to_overwrite_a_real_dataset(tmp_path):
     assert main(["synth", str(real), "--profile", "sample", "--n-grasps", "2",
                  "--n-validation", "1", "--force"]) == 2
     assert (real / "trials" / "subject1.c3d").read_bytes() == b"precious"
+
+
+@pytest.mark.slow
+def test_committed_sample_is_reproduced_by_its_command(tmp_path):
+    """data/README.md promises that `synth --seed 7 --profile sample` remakes the sample."""
+    import filecmp
+
+    from mocap2joints.cli import main
+    from mocap2joints.resources import sample_data_dir
+
+    out = tmp_path / "sample"
+    assert main(["synth", str(out), "--seed", "7", "--profile", "sample"]) == 0
+    committed = sample_data_dir()
+    files = sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    # README.md and dataset.json name the output folder of the command; all else is equal
+    differ = [str(f) for f in files
+              if not filecmp.cmp(committed / f, out / f, shallow=False)]
+    assert sorted(differ) == ["README.md", "truth/dataset.json"]
