@@ -50,17 +50,35 @@ def test_inspect_human(recording, capsys):
     assert f"{100 * frac['Subj:RIMID']:.2f} %" in line
 
 
-def test_inspect_input_units_for_csv_without_units(tmp_path, capsys):
+def test_inspect_describes_a_csv_without_units(tmp_path, capsys):
     path = tmp_path / "nounits.csv"
-    path.write_text("time,A_x,A_y,A_z\n0,1,2,3\n0.01,,,\n0.02,1,2,3\n")
-    assert main(["inspect", str(path), "--json"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and str(path) in err and "units" in err
-    assert main(["inspect", str(path), "--json", "--input-units", "mm"]) == 0
-    info = json.loads(capsys.readouterr().out)
-    assert info["units"] is None  # as found in the file: not stated
-    assert info["rate_hz"] == pytest.approx(100.0, rel=1e-9)
-    assert info["missing_fraction"] == {"A": pytest.approx(1 / 3)}
+    path.write_text("time,A_x,A_y,A_z,B_x,B_y,B_z\n0,1,2,3,,,\n0.01,,,,4,5,6\n0.02,1,2,3,4,5,6\n")
+    for extra in ([], ["--input-units", "mm"]):
+        assert main(["inspect", str(path), "--json", *extra]) == 0
+        info = json.loads(capsys.readouterr().out)
+        assert list(info) == KEYS
+        assert info["units"] is None  # as found in the file: not stated
+        assert info["format"] == "csv" and info["n_frames"] == 3
+        assert info["rate_hz"] == pytest.approx(100.0, rel=1e-9)
+        assert info["markers"] == ["A", "B"]
+        assert info["missing_fraction"] == {"A": pytest.approx(1 / 3), "B": pytest.approx(1 / 3)}
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("units"))
+    assert "not stated in the file" in line and "read as" not in line
+    assert main(["inspect", str(path), "--input-units", "mm"]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("units"))
+    assert "not stated in the file" in line and "read as mm" in line
+
+
+def test_inspect_help_lists_the_accepted_length_units(capsys):
+    from mocap2joints.conventions import LENGTH_UNITS
+
+    with pytest.raises(SystemExit) as exc:
+        main(["inspect", "--help"])
+    assert exc.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    assert f"({', '.join(LENGTH_UNITS)})" in text
 
 
 @pytest.mark.parametrize("setup, needle", [

@@ -4,7 +4,14 @@ from scipy.linalg import null_space
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
-from mocap2joints.estimators import MVE, Conditional, PdfMax, Pinv, make_estimator
+from mocap2joints.estimators import (
+    ESTIMATORS,
+    MVE,
+    Conditional,
+    PdfMax,
+    Pinv,
+    make_estimator,
+)
 from mocap2joints.glove import selection_matrix, simulate_selection_glove
 from mocap2joints.io.matrices import (
     GroundTruth,
@@ -262,3 +269,66 @@ def test_cli_estimate_with_a_calibrated_glove(rng, tmp_path):
     # ground truth written for the evaluation stage reads back
     write_ground_truth(tmp_path / "GT.npz", GroundTruth(X=X.T, dofs=DOF_NAMES,
                                                         ids=np.arange(30).astype(str)))
+
+
+@pytest.mark.parametrize("name", ["pdfmax", "conditional", "pinv"])
+def test_make_estimator_rejects_R_for_noise_free_methods(name):
+    with pytest.raises(ConfigError, match=f"'{name}' has no noise model"):
+        make_estimator(name, H_S, 0.01 * np.eye(5))
+    assert type(make_estimator(name, H_S)) is ESTIMATORS[name]  # fine without R
+
+
+@pytest.mark.parametrize("name", ["pdfmax", "conditional", "pinv"])
+def test_cli_estimate_rejects_noise_for_noise_free_methods(rng, tmp_path, capsys, name):
+    from mocap2joints.cli import main
+
+    _cli_setup(rng, tmp_path)
+    write_readings(tmp_path / "Y.csv", rng.normal(size=(4, 5)), sensors=DEFAULT_GLOVE_DOFS)
+    write_R(tmp_path / "R.csv", 0.01 * np.eye(5), sensors=DEFAULT_GLOVE_DOFS)
+    spec = "selection:" + ",".join(DEFAULT_GLOVE_DOFS)
+    base = ["estimate", str(tmp_path / "Y.csv"), "--prior", str(tmp_path / "PRIOR.npz"),
+            "--H", spec, "--method", name, "-o", str(tmp_path / "x.csv")]
+    for noise in (["--noise-sd", "0.1"], ["--R", str(tmp_path / "R.csv")]):
+        capsys.readouterr()
+        assert main([*base, *noise]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and noise[0] in err and "mve" in err
+        assert not (tmp_path / "x.csv").exists()
+    assert main(base) == 0  # the same call without a noise model works
+
+
+def test_cli_estimate_takes_the_readings_units_from_the_file(rng, tmp_path, capsys):
+    """A '# units: deg' READINGS.csv is converted; a contradicting option is an error."""
+    from mocap2joints.cli import main
+
+    prior, X = _cli_setup(rng, tmp_path)
+    sd = np.deg2rad(7)
+    Y = simulate_selection_glove(X, measured=DEFAULT_GLOVE_DOFS, noise_sd_rad=sd, rng=rng)
+    write_readings(tmp_path / "Yrad.csv", Y, sensors=DEFAULT_GLOVE_DOFS, comments=["units: rad"])
+    write_readings(tmp_path / "Ydeg.csv", np.rad2deg(Y), sensors=DEFAULT_GLOVE_DOFS,
+                   comments=["units: deg", "some other note"])
+    spec = "selection:" + ",".join(DEFAULT_GLOVE_DOFS)
+    prior_args = ["--prior", str(tmp_path / "PRIOR.npz"), "--H", spec]
+    # the noise sd is in the readings' units, so the same physical noise in each file
+    assert main(["estimate", str(tmp_path / "Yrad.csv"), *prior_args, "--noise-sd", str(sd),
+                 "-o", str(tmp_path / "rad.csv")]) == 0
+    assert main(["estimate", str(tmp_path / "Ydeg.csv"), *prior_args, "--noise-sd", "7",
+                 "-o", str(tmp_path / "deg.csv")]) == 0
+    assert main(["estimate", str(tmp_path / "Ydeg.csv"), *prior_args, "--noise-sd", "7",
+                 "--readings-units", "deg", "-o", str(tmp_path / "deg2.csv")]) == 0
+    ref = MVE(H_S, sd**2 * np.eye(5)).fit(prior).predict(Y)
+    for out in ("rad.csv", "deg.csv", "deg2.csv"):
+        e = read_estimates(tmp_path / out)
+        np.testing.assert_allclose(e.X, ref, atol=1e-12)  # deg <-> rad rounding only
+    capsys.readouterr()
+    assert main(["estimate", str(tmp_path / "Ydeg.csv"), *prior_args, "--readings-units",
+                 "rad", "-o", str(tmp_path / "bad.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "units: deg" in err and "--readings-units rad" in err
+    assert "Ydeg.csv" in err and not (tmp_path / "bad.csv").exists()
+    # a comment naming no angle unit cannot be a selection glove's readings
+    write_readings(tmp_path / "Yv.csv", Y, sensors=DEFAULT_GLOVE_DOFS, comments=["units: V"])
+    assert main(["estimate", str(tmp_path / "Yv.csv"), *prior_args,
+                 "-o", str(tmp_path / "bad.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "'V'" in err and not (tmp_path / "bad.csv").exists()

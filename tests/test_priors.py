@@ -208,3 +208,49 @@ def test_cli_prior_from_file_and_directory(rng, tmp_path):
     assert main(["prior", str(tmp_path / "few.csv"), "-o", str(tmp_path / "P4.npz")]) == 2
     assert main(["prior", str(tmp_path / "few.csv"), "--shrinkage", "ledoit-wolf", "-o",
                  str(tmp_path / "P4.npz")]) == 0
+
+
+def test_postures_without_a_units_comment_need_units(rng, tmp_path, capsys):
+    """Angle units of a postures table are never guessed (no '# units:' -> error)."""
+    from mocap2joints.cli import main
+    from mocap2joints.errors import UnitsError
+    from mocap2joints.io.matrices import read_postures
+
+    mu, P = known_gaussian(rng)
+    X = rng.multivariate_normal(mu, P, size=40)
+    bare = tmp_path / "bare.csv"
+    bare.write_text(",".join(DOF_NAMES) + "\n"
+                    + "\n".join(",".join(map(repr, np.rad2deg(r).tolist())) for r in X) + "\n")
+    with pytest.raises(UnitsError, match=r"bare\.csv.*pass --units deg\|rad"):
+        read_postures(bare)
+    Xd, _, meta = read_postures(bare, units="deg")
+    np.testing.assert_allclose(Xd, X, rtol=1e-13, atol=1e-15)
+    assert meta["units"] == "deg"
+    Xr, _, _ = read_postures(bare, units="rad")  # the caller's word: taken as radians
+    np.testing.assert_allclose(Xr, np.rad2deg(X), rtol=1e-15)
+    # what the batch writes states its units and reads back without units=
+    write_postures(tmp_path / "batch.csv", X, ids=[f"t{i}" for i in range(40)])
+    assert "# units: deg" in (tmp_path / "batch.csv").read_text()
+    np.testing.assert_allclose(read_postures(tmp_path / "batch.csv")[0], X, rtol=1e-13,
+                               atol=1e-15)
+    # the CLI: exit 2 with a one-line message, nothing written; --units deg works
+    capsys.readouterr()
+    assert main(["prior", str(bare), "-o", str(tmp_path / "P.npz")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bare.csv" in err and "--units deg|rad" in err
+    assert not (tmp_path / "P.npz").exists()
+    assert main(["prior", str(bare), "--units", "deg", "-o", str(tmp_path / "P.npz")]) == 0
+    np.testing.assert_allclose(load_prior(tmp_path / "P.npz").mean, X.mean(axis=0),
+                               rtol=1e-12, atol=1e-14)
+
+
+def test_cli_prior_units_option_defaults_to_the_file(capsys):
+    from mocap2joints.cli import build_parser, main
+
+    assert build_parser().parse_args(["prior", "x.csv", "-o", "p.npz"]).units is None
+    with pytest.raises(SystemExit) as exc:
+        main(["prior", "--help"])
+    assert exc.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
+    assert "default None = from its '# units:' comment" in text
+    assert "required when the table has none" in text

@@ -325,13 +325,13 @@ def make_estimator(name: str, H, R=None, *, regularisation: float | None = None,
     name : {"mve", "pdfmax", "conditional", "pinv"}
     H : array_like, shape (m, n)
     R : array_like, optional
-        Noise covariance; only ``mve`` uses it (other methods log a warning and
-        ignore it).
+        Noise covariance [reading units^2]; only ``mve`` takes it.
 
     Raises
     ------
     ConfigError
-        Unknown name (the message lists the valid ones).
+        Unknown name (the message lists the valid ones), or ``R`` given with a
+        method that has no noise model (``pdfmax``, ``conditional``, ``pinv``).
     """
     key = name.strip().lower()
     if key not in ESTIMATORS:
@@ -339,6 +339,6 @@ def make_estimator(name: str, H, R=None, *, regularisation: float | None = None,
     if key == "mve":
         return MVE(H, R, regularisation=regularisation, max_condition=max_condition)
     if R is not None:
-        log.warning("estimator %s ignores the noise covariance R (noise-free method); use "
-                    "mve to take R into account", key)
+        raise ConfigError(f"estimator {key!r} has no noise model and cannot use the noise "
+                          "covariance R (--R/--noise-sd); use mve, or drop R")
     return ESTIMATORS[key](H, regularisation=regularisation, max_condition=max_condition)

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any, cast
+
+from .common import add_processing_options, settings_from_args
 
 HELP = "convert a dataset (manifest.csv/.yaml): calibrate subjects, convert every trial in parallel"
 
@@ -23,16 +26,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="redo every subject and trial even when unchanged")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
-    p.add_argument("--palm", choices=("kabsch", "joint"), default=None,
-                   help="palm pose: 'kabsch' (palm markers only) or 'joint' (estimated with the "
-                   "fingers; default)")
+    # convert's --filter/--window/--max-gap/--no-filter/--palm.  Not --input-units:
+    # run_batch takes no input units (a dataset's recordings must state theirs).
+    add_processing_options(cast(argparse.ArgumentParser, _Without(p, "--input-units")))
+
+
+class _Without:
+    """``add_argument`` forwarded to ``parser``, except for the option ``skip``."""
+
+    def __init__(self, parser: argparse.ArgumentParser, skip: str):
+        self._parser, self._skip = parser, skip
+
+    def add_argument(self, *names: str, **kwargs: Any) -> argparse.Action | None:
+        if self._skip in names:
+            return None
+        return self._parser.add_argument(*names, **kwargs)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the batch; exit code 1 when any trial failed."""
     from ..batch import run_batch
-    from .common import settings_from_args
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,

@@ -56,6 +56,11 @@ def run(args: argparse.Namespace) -> int:
     s = result.summary
     r = s["residual_rms_mm"]
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
-          f"RMS residual p50 {r['p50'] or float('nan'):.2f} mm / p95 {r['p95'] or float('nan'):.2f} mm, "
+          f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
           f"{s['gaps_filled_samples']} marker samples filled -> {out}")
     return 0
+
+
+def _mm(v: float | None) -> str:
+    """A residual [mm] with two decimals; ``nan`` only when absent (``None``), not for 0.0."""
+    return f"{float('nan') if v is None else v:.2f}"

@@ -13,7 +13,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="postures CSV (one row per posture, one column per DoF, optional "
                         "id/trial columns) or a batch output directory holding postures.csv")
     p.add_argument("--units", choices=("deg", "rad"), default=None,
-                   help="angle units of the table (default: its '# units:' comment, else deg)")
+                   help="angle units of the table (default None = from its '# units:' comment; "
+                        "required when the table has none, an error when it contradicts it)")
     p.add_argument("--shrinkage", choices=("ledoit-wolf",), default=None,
                    help="shrink the covariance (needed with fewer postures than DoF + 1)")
     p.add_argument("-o", "--output", required=True,

@@ -372,7 +372,8 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES,
     Parameters
     ----------
     units : {"deg", "rad"}, optional
-        Units of the table.  Default: the ``# units:`` comment, else degrees.  A
+        Units of the table.  Default: the ``# units:`` comment (``batch`` writes
+        ``# units: deg``); a table without one needs ``units`` (never guessed).  A
         value contradicting the comment is an error.
 
     Returns
@@ -383,13 +384,26 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES,
         ``id`` column (else ``trial``).
     meta : dict
         Comment metadata plus ``units`` and ``path``.
+
+    Raises
+    ------
+    UnitsError
+        No ``# units:`` comment and no ``units``, an unknown unit, or ``units``
+        contradicting the comment (the file is named).
     """
     path = Path(path)
     if path.is_dir():
         path = path / "postures.csv"
     t = _read_table(path)
     declared = angle_unit(t.meta["units"], path=path) if "units" in t.meta else None
-    u = angle_unit(units, path=path) if units is not None else (declared or "deg")
+    if units is not None:
+        u = angle_unit(units, path=path)
+    elif declared is not None:
+        u = declared
+    else:
+        raise UnitsError("no '# units: deg|rad' comment and no units given; angle units are "
+                         "never guessed: pass --units deg|rad (units=) or add the comment",
+                         path=path)
     if declared is not None and declared != u:
         raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
                          path=path)
