@@ -230,3 +230,156 @@ def test_long_trial_is_fast(rng):
     elapsed = time.perf_counter() - t0
     assert report.n_filled_gaps > 0.5 * report.n_gaps
     assert elapsed < 10.0, f"fill_gaps took {elapsed:.1f} s"
+
+
+# ------------------------------------------------------------------ spikes
+def _noisy_smooth(n_t, n_m, rng, rate=RATE, noise=0.5e-3):
+    """Finger-like motion (5 cm, <= 2 Hz) plus ``noise`` sd per coordinate [m]."""
+    t = np.arange(n_t) / rate
+    f = rng.uniform(0.3, 2.0, (1, n_m, 3))
+    clean = 0.05 * np.sin(2 * np.pi * f * t[:, None, None] + rng.uniform(0, 6, (1, n_m, 3)))
+    return clean + rng.normal(0.0, noise, clean.shape)
+
+
+def _spike(rng, mm):
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v) * mm * 1e-3
+
+
+def _found(report):
+    return {(n, int(f)) for n, fr in zip(report.names, report.frames, strict=True) for f in fr}
+
+
+@pytest.mark.parametrize("profile, n_grasps, n_validation", [("full", 4, 2), ("sample", 24, 18)])
+def test_synthetic_outliers_found_exactly(profile, n_grasps, n_validation):
+    """Every injected outlier and nothing else; none at all once they are taken out.
+
+    0.5 mm noise gives the midpoint residual an sd of 0.61 mm per coordinate (the
+    largest on millions of clean samples: ~3.5 mm), motion adds at most ~1.2 mm at
+    48 Hz: a clean sample past 5 mm has probability ~1e-14.  The outliers are 10-20 mm
+    with both neighbours measured (synth.trials.corrupt_markers).
+    """
+    from mocap2joints.gaps import remove_spikes
+    from mocap2joints.synth import synthesize
+
+    n_out = n_clean = 0
+    for seed in range(3):
+        ds = synthesize(seed, profile, n_grasps=n_grasps, n_validation=n_validation)
+        for tr in ds.trials:
+            truth = {(o.marker, o.frame) for o in tr.outliers}
+            _, report = remove_spikes(tr.markers)
+            assert _found(report) == truth, (seed, tr.trial)
+            n_out += len(truth)
+            pos = tr.markers.positions.copy()
+            for o in tr.outliers:
+                pos[o.frame, tr.markers.names.index(o.marker)] -= o.displacement
+            _, clean = remove_spikes(tr.markers.replace(positions=pos))
+            assert clean.total == 0, (seed, tr.trial, _found(clean))
+            n_clean += int(np.isfinite(pos[:, :, 0]).sum())
+    assert n_out >= 20 and n_clean > 500_000  # the check has teeth
+
+
+@pytest.mark.parametrize("rate", [480.0, 48.0])
+def test_spike_signature_neighbours_steps_and_gap_edges(rng, rate):
+    from mocap2joints.gaps import remove_spikes
+
+    pos = _noisy_smooth(1000, 1, rng, rate=rate, noise=0.5e-3)
+    m = 0
+    expected = set()
+    pos[100, m] += _spike(rng, 30)   # neighbours 15 mm off the midpoint: not spikes
+    expected.add(100)
+    pos[201:205, m] = np.nan
+    pos[200, m] += _spike(rng, 30)   # right neighbour missing: not tested, and its
+    #                                  left neighbour (15 mm) is not taken for it
+    pos[302:310, m] = np.nan
+    pos[300, m] += _spike(rng, 12)   # x[302] missing: one side's signature suffices
+    expected.add(300)
+    pos[0, m] += _spike(rng, 30)     # the ends have one neighbour
+    pos[-1, m] += _spike(rng, 30)
+    pos[400:, m] += _spike(rng, 30)  # a step (a swap that persists): not a spike
+    pos[500, m] += _spike(rng, 3)    # below the threshold
+    pos[600, m] += _spike(rng, 8)
+    expected.add(600)
+    pos[700, m] += _spike(rng, 20)   # two spikes 2 samples apart: documented as left
+    pos[702, m] += _spike(rng, 20)   # in -- but the sample between is not removed
+    _, report = remove_spikes(_traj(pos, rate=rate))
+    found = set(report["m0"].tolist())
+    assert found - {700, 702} == expected
+    # without the neighbour signature the 30 mm spikes' neighbours would be removed
+    r = pos[1:-1] - 0.5 * (pos[:-2] + pos[2:])
+    assert np.linalg.norm(r[[98, 100, 198], m], axis=-1).min() > 10e-3
+
+
+def test_spikes_removed_then_filled_and_reported(rng):
+    from mocap2joints.gaps import SpikeReport, remove_spikes
+
+    truth = _noisy_smooth(2000, 3, rng, noise=0.0)
+    pos = truth.copy()
+    pos[500:503, 2] = np.nan
+    spikes = {(0, 100), (0, 900), (2, 1500)}
+    for m, f in spikes:
+        pos[f, m] += _spike(rng, 15)
+    traj = _traj(pos)
+    clean, report = remove_spikes(traj)
+    assert isinstance(report, SpikeReport)
+    assert report.counts == {"m0": 2, "m1": 0, "m2": 1} and report.total == 3
+    np.testing.assert_array_equal(report["m0"], [100, 900])
+    with pytest.raises(KeyError, match="no marker"):
+        report["nope"]
+    assert np.isnan(clean.positions[100, 0]).all() and clean.meta["spikes"]["spikes_removed"] == 3
+    np.testing.assert_array_equal(traj.positions, pos)  # input untouched (copied)
+    out, gaps = fill_gaps(clean, spikes=report)
+    # removed samples are 1-sample gaps: filled (cubic through the clean signal) and flagged
+    for m, f in spikes:
+        assert out.filled[f, m]
+        np.testing.assert_allclose(out.positions[f, m], truth[f, m], atol=1e-8)
+    assert out.filled.sum() == 3 + 3
+    d = gaps.to_dict()
+    assert d["max_spike_mm"] == 5.0 and d["totals"]["spikes_removed"] == 3
+    assert [d["markers"][n]["spikes_removed"] for n in ("m0", "m1", "m2")] == [2, 0, 1]
+    assert gaps.spikes_removed == 3 and out.meta["gaps"]["spikes_removed"] == 3
+    # without a spike report the counts read 0 (nothing looked for)
+    assert fill_gaps(clean)[1].to_dict()["totals"]["spikes_removed"] == 0
+
+
+def test_spike_removal_disabled_and_inplace(rng):
+    from mocap2joints.errors import ConfigError
+    from mocap2joints.gaps import remove_spikes
+
+    pos = _noisy_smooth(500, 2, rng)
+    pos[250, 1] += _spike(rng, 20)
+    traj = _traj(pos)
+    for off in (None, 0, 0.0):
+        out, report = remove_spikes(traj, config=GapConfig(max_spike_mm=off))
+        assert report.total == 0 and report.max_spike_mm is None
+        assert out.positions is traj.positions
+    copy, rc = remove_spikes(traj)
+    assert rc.total == 1 and copy.positions is not traj.positions
+    mine = traj.replace(positions=pos.copy())
+    same, ri = remove_spikes(mine, inplace=True)
+    assert same.positions is mine.positions and np.isnan(mine.positions[250, 1]).all()
+    np.testing.assert_array_equal(same.positions, copy.positions)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="max_spike_mm"):
+            GapConfig(max_spike_mm=bad)
+
+
+def test_spike_detection_small_temporaries_and_fast(rng):
+    """Marker by marker: peak extra memory ~1.3x one marker's (T, 3), O(T) time."""
+    import tracemalloc
+
+    from mocap2joints.gaps import remove_spikes
+
+    n_t, n_m = 200_000, 19
+    pos = np.broadcast_to(np.sin(np.arange(n_t) / 500.0)[:, None, None], (n_t, n_m, 3)).copy()
+    pos[rng.integers(2, n_t - 2, 50), rng.integers(0, n_m, 50)] += 0.02
+    traj = _traj(pos)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    _, report = remove_spikes(traj, inplace=True)
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert 40 <= report.total <= 50  # (random frames may coincide or sit 1-2 apart)
+    assert peak < 2 * n_t * 3 * 8, f"peak {peak / 1e6:.1f} MB"
+    assert elapsed < 5.0, f"remove_spikes took {elapsed:.1f} s"

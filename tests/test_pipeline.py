@@ -9,7 +9,8 @@ import pytest
 from conftest import TINY_URDF, tiny_markerset
 
 from mocap2joints.cli import main
-from mocap2joints.config import FilterConfig, PalmConfig, Settings
+from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, Settings
+from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.io import read_angle_table, write_markers
 from mocap2joints.markerset import load_markerset
 from mocap2joints.model import HandModel, load_model
@@ -181,3 +182,90 @@ def test_inline_model_through_the_pipeline(rng):
                           settings=replace(Settings(), filter=FilterConfig(kind="none")))
     assert res.table.dof_names == ("j1", "j2")
     np.testing.assert_allclose(res.table.angles, q, atol=1e-7)
+
+
+# ------------------------------------------------------------------ outliers
+def _without_outliers(trial):
+    """The trial's markers with the injected outlier samples set missing (the oracle)."""
+    pos = trial.markers.positions.copy()
+    for o in trial.outliers:
+        pos[o.frame, trial.markers.names.index(o.marker)] = np.nan
+    return trial.markers.replace(positions=pos)
+
+
+NO_SPIKES = replace(Settings(), gaps=replace(GapConfig(), max_spike_mm=None))
+
+
+@pytest.mark.parametrize("profile", ["full", "sample"])
+def test_outliers_removed_filled_and_reported(ds, profile):
+    """Outliers are removed before filling: the result is that of the pipeline on the
+    markers with exactly the injected outlier samples missing; reported per marker."""
+    data = ds if profile == "full" else synthesize(1, "sample", n_grasps=4, n_validation=2)
+    trials = [t for t in data.trials if t.outliers]
+    assert len(trials) >= 2
+    for trial in trials:
+        subject = true_subject(data, trial.subject)
+        res = process_markers(trial.markers, subject)
+        oracle = process_markers(_without_outliers(trial), subject, settings=NO_SPIKES)
+        np.testing.assert_array_equal(res.table.angles, oracle.table.angles)
+        np.testing.assert_array_equal(res.table.quality["filled"], oracle.table.quality["filled"])
+        frames = [o.frame for o in trial.outliers]
+        assert (res.table.quality["filled"][frames] >= 1).all()
+        counts = dict.fromkeys(res.gaps.spikes.names, 0)
+        for o in trial.outliers:
+            counts[o.marker] += 1
+        assert res.gaps.spikes.counts == counts
+        assert res.summary["spikes_removed"] == len(trial.outliers)
+        assert res.summary["gaps"]["totals"]["spikes_removed"] == len(trial.outliers)
+        per_marker = {n: d["spikes_removed"] for n, d in res.summary["gaps"]["markers"].items()}
+        assert per_marker == counts
+        assert res.table.meta["spikes"] == {"max_spike_mm": 5.0,
+                                            "spikes_removed": len(trial.outliers),
+                                            "markers": counts}
+        json.dumps(res.summary), json.dumps(res.table.meta)  # JSON-ready
+        # disabled: the outliers stay in, and the pipeline says so
+        off = process_markers(trial.markers, subject, settings=NO_SPIKES)
+        assert off.summary["spikes_removed"] == 0
+        assert off.table.meta["spikes"]["max_spike_mm"] is None
+        assert not np.array_equal(off.table.angles, res.table.angles, equal_nan=True)
+
+
+@pytest.mark.parametrize("profile, seeds, n_grasps, n_validation",
+                         [("full", (0, 1, 2), 2, 0), ("sample", (0, 1), 4, 2)])
+def test_angles_at_outlier_frames_as_good_as_neighbours(profile, seeds, n_grasps, n_validation):
+    """Unfiltered (each frame stands alone), the finger DoFs of an outlier's finger at
+    the outlier frame are as close to the truth as at the 10 frames either side.
+
+    Pooled RMS over >= 40 errors (>= 12 outliers x 3-4 DoFs): if the outlier frames'
+    errors are distributed like the neighbours', the ratio is within ~1.3 (chi^2, 99 %);
+    1.5 leaves room for the 48 Hz fill's interpolation error (spline through 2 + 2
+    samples 21 ms apart).  With detection off the 10-20 mm outliers give >= 4x.
+    """
+    settings = replace(Settings(), filter=FilterConfig(kind="none"))
+    off = replace(settings, gaps=replace(GapConfig(), max_spike_mm=None))
+    at_on, at_off, near = [], [], []
+    for seed in seeds:
+        d = synthesize(seed, profile, n_grasps=n_grasps, n_validation=n_validation)
+        for trial in (t for t in d.trials if t.outliers):
+            subject = true_subject(d, trial.subject)
+            on = process_markers(trial.markers, subject, settings=settings).table.angles
+            raw = process_markers(trial.markers, subject, settings=off).table.angles
+            err_on, err_off = on - trial.q_rel, raw - trial.q_rel
+            n = trial.markers.n_frames
+            for o in trial.outliers:
+                cols = [i for i, dof in enumerate(DOF_NAMES) if dof[0] == o.marker[0]]
+                f = o.frame
+                nb = np.r_[f - 10:f, f + 1:f + 11]
+                nb = nb[(nb >= 0) & (nb < n)]
+                at_on.append(err_on[f, cols])
+                at_off.append(err_off[f, cols])
+                near.append(err_on[np.ix_(nb, cols)].ravel())
+
+    def rms(parts):
+        v = np.concatenate(parts)
+        assert np.isfinite(v).all()
+        return float(np.sqrt(np.mean(v**2)))
+
+    assert len(at_on) >= 12
+    assert rms(at_on) <= 1.5 * rms(near), (rms(at_on), rms(near))
+    assert rms(at_off) >= 3.0 * rms(near), (rms(at_off), rms(near))

@@ -22,7 +22,8 @@ CHUNK = 1000
 
 
 def trial(model, rng, n=N):
-    """Moving palm, smooth finger motion, 0.5 mm noise, gaps around the block borders."""
+    """Moving palm, smooth finger motion, 0.5 mm noise, gaps and spikes around the block
+    borders."""
     t = np.arange(n) / RATE
     mid, amp = 0.5 * (model.lower + model.upper), 0.3 * (model.upper - model.lower)
     freq = rng.uniform(0.2, 1.0, model.n_dof)
@@ -42,7 +43,16 @@ def trial(model, rng, n=N):
     X[985:1025, palm[:2]] = np.nan           # palm not registrable: 40 flagged frames
     X[1980:2020] = np.nan                    # nothing measured across a border
     X[1200:1210, palm[0]] = np.nan           # a palm gap (filled)
+    for f, k in SPIKES(palm, finger):        # 15 mm single-frame glitches (removed)
+        if f < n:
+            v = rng.normal(size=3)
+            X[f, k] += 15e-3 * v / np.linalg.norm(v)
     return MarkerTrajectories(X, ms.labels, RATE)
+
+
+def SPIKES(palm, finger):
+    """(frame, marker) of the spikes :func:`trial` injects: on block borders, palm too."""
+    return ((1332, finger[4]), (1333, finger[5]), (1500, finger[6]), (1665, palm[2]))
 
 
 def _same(a, b, atol):
@@ -115,6 +125,13 @@ def test_blocks_give_the_whole_recording_result(hand, rng, kind, palm):
     np.testing.assert_array_equal(traj.positions, before)  # the caller's data untouched
     # the test trial exercises what it should: filled and unfilled gaps, flagged palm
     assert whole.gaps.samples_filled > 0 and whole.gaps.samples_unfilled > 0
+    ms = hand.markerset
+    finger = [k for k in range(hand.n_markers) if k not in ms.palm_indices]
+    found = {(int(f), whole.gaps.spikes.names.index(n))
+             for n, fr in zip(whole.gaps.spikes.names, whole.gaps.spikes.frames, strict=True)
+             for f in fr}
+    assert found == set(SPIKES(list(ms.palm_indices), finger))
+    assert (whole.table.quality["filled"][[1332, 1333, 1500, 1665]] >= 1).all()
     assert (~whole.table.quality["palm_ok"][:1500]).sum() == 40
     assert np.isnan(whole.table.angles[1980:2020]).all()
     assert whole.table.quality["converged"].mean() > 0.9
@@ -201,13 +218,18 @@ def test_ik_stream_order_and_completeness(hand, rng):
 
 
 def test_gap_fill_inplace_equals_copy(hand, rng):
-    from mocap2joints.gaps import fill_gaps
+    from mocap2joints.gaps import fill_gaps, remove_spikes
 
-    traj = trial(hand, rng, n=1200)
+    traj = trial(hand, rng, n=1700)
     cfg = GapConfig()
-    a, ra = fill_gaps(traj, config=cfg)
+    before = traj.positions.copy()
+    a, sa = remove_spikes(traj, config=cfg)
+    a, ra = fill_gaps(a, config=cfg, spikes=sa)
+    np.testing.assert_array_equal(traj.positions, before)
     mine = traj.replace(positions=traj.positions.copy())
-    b, rb = fill_gaps(mine, config=cfg, inplace=True)
+    b, sb = remove_spikes(mine, config=cfg, inplace=True)
+    b, rb = fill_gaps(b, config=cfg, inplace=True, spikes=sb)
+    assert sa.total == sb.total == 4
     assert b.positions is mine.positions and a.positions is not traj.positions
     np.testing.assert_array_equal(a.positions, b.positions)
     np.testing.assert_array_equal(a.filled, b.filled)

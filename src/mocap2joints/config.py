@@ -63,7 +63,7 @@ class PalmConfig:
 
 @dataclass(frozen=True)
 class GapConfig:
-    """Gap filling.
+    """Spike removal and gap filling.
 
     Attributes
     ----------
@@ -82,8 +82,8 @@ class GapConfig:
         difference over 2: 0.5 mm noise gives it an sd of 0.61 mm per coordinate
         (``sqrt(1.5) * 0.5``; 5 mm is > 8 sd in 3-D), and motion gives
         ``a / (2 f^2)`` (acceleration ``a``, rate ``f``): 5 mm takes 2300 m/s^2
-        at 480 Hz and 23 m/s^2 at 48 Hz, against ~2-3 m/s^2 for grasping
-        (< 0.5 mm at 48 Hz, ~0.005 mm at 480 Hz).  Raise it (or disable) for fast
+        at 480 Hz and 23 m/s^2 at 48 Hz, against ~2 m/s^2 for finger motion in
+        grasping (< 0.5 mm at 48 Hz, ~0.005 mm at 480 Hz).  Raise it for fast
         movements sampled slowly.  ``None`` or 0 disables.
     """
 

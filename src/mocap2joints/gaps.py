@@ -1,4 +1,4 @@
-"""Bounded gap filling of marker trajectories, with a report of what was filled.
+"""Spike removal and bounded gap filling of marker trajectories, with reports.
 
 A *gap* is a run of missing samples of one marker.  Only gaps strictly inside the
 recording (a measured sample on both sides) and at most ``max_gap_s`` long are
@@ -17,6 +17,36 @@ Both are linear maps of the support samples, ``fill = W @ support``, with ``W``
 depending only on the gap length and on which context samples are measured.  ``W``
 is computed once per layout and cached, and all gaps sharing a layout are filled by
 one batched product, so the cost is a small constant per gap, not per sample.
+
+*Spikes* (:func:`remove_spikes`, run before filling) are isolated single-sample
+glitches -- a ghost marker, a one-frame label swap -- that a moving average would
+otherwise smear into the angles.  The test works on the residual from the midpoint
+of the neighbours (half the second difference),
+``r[k] = x[k] - (x[k-1] + x[k+1]) / 2`` (3-vector, per marker).  Sample ``k`` is a
+spike when
+
+1. ``x[k-1]``, ``x[k]``, ``x[k+1]`` are measured and ``|r[k]| > max_spike_mm``;
+2. its neighbours look like the neighbours of a single displaced sample: a
+   displacement ``d`` at ``k`` gives ``r[k] = d`` and ``r[k-1] = r[k+1] = -d/2``, so
+   ``|r[k+-1] + r[k]/2| <= |r[k]|/4`` is required on each side where ``r[k+-1]`` is
+   defined, and it must be defined on at least one side (``x[k-2]`` or ``x[k+2]``
+   measured).
+
+Condition 2 keeps the measured neighbours of a spike (``|r| = |d|/2``, possibly
+above the threshold) from being taken for spikes, also when the spike itself sits
+next to a gap and cannot be tested; it rejects steps (a persistent swap, ``r``
+``-D/2, +D/2``) too.  Not detected, and left in: a spike next to a gap or at an end
+(one neighbour missing), and spikes closer than 3 samples on the same marker (their
+residuals overlap).  On noise of sd ``s`` per coordinate, ``r`` has sd
+``sqrt(1.5) s`` per coordinate (0.61 mm at 0.5 mm: 5 mm is > 8 sd in 3-D); motion
+adds ``a / (2 f^2)`` (acceleration ``a`` at rate ``f``: ~0.005 mm at 480 Hz and
+< 0.5 mm at 48 Hz for the ~2 m/s^2 of finger motion in grasping; the synthetic
+trials, palm reach and turn included, reach 0.02 mm at 480 Hz and 1.2 mm at 48 Hz),
+so the default 5 mm flags no clean sample at either rate.  It takes 23 m/s^2 to
+reach 5 mm at 48 Hz (2300 m/s^2 at 480 Hz): raise ``max_spike_mm`` for fast
+movements sampled slowly.
+The removed samples are missing afterwards; :func:`fill_gaps` fills them as 1-sample
+gaps (flagged ``filled``).
 """
 
 from __future__ import annotations
@@ -33,7 +63,8 @@ from scipy.interpolate import CubicSpline
 from .config import GapConfig
 from .trajectories import MarkerTrajectories
 
-__all__ = ["MarkerGapStats", "GapReport", "fill_gaps", "find_runs"]
+__all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "find_runs",
+           "remove_spikes"]
 
 log = logging.getLogger(__name__)
 
@@ -78,6 +109,48 @@ class MarkerGapStats:
         }
 
 
+@dataclass(frozen=True, eq=False)
+class SpikeReport:
+    """What :func:`remove_spikes` did.
+
+    Attributes
+    ----------
+    names : tuple of str
+        Marker names, in the recording's order.
+    frames : tuple of ndarray of int
+        Per marker, the frames removed (increasing).
+    max_spike_mm : float or None
+        Threshold used [mm] (``None``: detection disabled).
+    """
+
+    names: tuple[str, ...]
+    frames: tuple[np.ndarray, ...]
+    max_spike_mm: float | None
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        """Frames removed from marker ``name``."""
+        try:
+            return self.frames[self.names.index(name)]
+        except ValueError:
+            raise KeyError(f"no marker {name!r} in spike report "
+                           f"(has: {', '.join(self.names)})") from None
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Spikes removed per marker."""
+        return {n: int(f.size) for n, f in zip(self.names, self.frames, strict=True)}
+
+    @property
+    def total(self) -> int:
+        """Spikes removed over all markers."""
+        return sum(int(f.size) for f in self.frames)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (JSON-serialisable): threshold [mm], total and per-marker counts."""
+        return {"max_spike_mm": self.max_spike_mm, "spikes_removed": self.total,
+                "markers": self.counts}
+
+
 @dataclass(frozen=True)
 class GapReport:
     """What :func:`fill_gaps` did.
@@ -94,6 +167,8 @@ class GapReport:
         Context used on each side of a gap [samples].
     rate_hz : float
         Sampling rate [Hz].
+    spikes : SpikeReport or None
+        Spikes removed before filling (``fill_gaps(..., spikes=)``), if any step did.
     """
 
     markers: tuple[MarkerGapStats, ...]
@@ -101,6 +176,7 @@ class GapReport:
     max_gap_samples: int
     context_samples: int
     rate_hz: float
+    spikes: SpikeReport | None = None
 
     def __getitem__(self, name: str) -> MarkerGapStats:
         """Statistics of marker ``name``."""
@@ -135,21 +211,34 @@ class GapReport:
         """Longest run still missing over all markers [s]."""
         return max((m.longest_unfilled_gap_s for m in self.markers), default=0.0)
 
+    @property
+    def spikes_removed(self) -> int:
+        """Spikes removed before filling (0 when none were looked for)."""
+        return self.spikes.total if self.spikes is not None else 0
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (JSON-serialisable): settings, per-marker stats, totals."""
+        """Plain nested dict (JSON-serialisable): settings, per-marker stats, totals.
+
+        ``spikes_removed`` (per marker and in the totals) and ``max_spike_mm`` come
+        from :attr:`spikes` (0 and ``None`` without it).
+        """
+        counts = self.spikes.counts if self.spikes is not None else {}
         return {
             "method": self.method,
             "max_gap_samples": self.max_gap_samples,
             "max_gap_s": self.max_gap_samples / self.rate_hz,
             "context_samples": self.context_samples,
             "rate_hz": self.rate_hz,
-            "markers": {m.name: m.to_dict() for m in self.markers},
+            "max_spike_mm": self.spikes.max_spike_mm if self.spikes is not None else None,
+            "markers": {m.name: {**m.to_dict(), "spikes_removed": counts.get(m.name, 0)}
+                        for m in self.markers},
             "totals": {
                 "n_gaps": self.n_gaps,
                 "n_filled_gaps": self.n_filled_gaps,
                 "samples_filled": self.samples_filled,
                 "samples_unfilled": self.samples_unfilled,
                 "longest_unfilled_gap_s": self.longest_unfilled_gap_s,
+                "spikes_removed": self.spikes_removed,
             },
         }
 
@@ -203,8 +292,93 @@ def _seconds_to_samples(seconds: float, rate_hz: float) -> int:
     return int(math.floor(seconds * rate_hz + 1e-9))
 
 
-def fill_gaps(
+def _spike_frames(x: np.ndarray, thr2: float, buf: np.ndarray) -> np.ndarray:
+    """Spike frames of one marker (see the module docstring).
+
+    ``x`` (T, 3) [m], ``thr2`` the squared threshold [m^2], ``buf`` (>= T-2, 3)
+    scratch.  O(T) with ``buf`` and one (T-2,) array as temporaries.
+    """
+    n = x.shape[0] - 2  # residuals r[j] belong to sample k = j + 1
+    if n < 1:
+        return np.zeros(0, dtype=np.intp)
+    r = buf[:n]
+    np.add(x[:-2], x[2:], out=r)
+    r *= -0.5
+    r += x[1:-1]
+    e2 = np.einsum("ij,ij->i", r, r)  # NaN where a sample of the triple is missing
+    cand = np.flatnonzero(e2 > thr2)
+    if cand.size == 0:
+        return cand
+    half = 0.5 * r[cand]
+    slack2 = e2[cand] / 16.0
+    ok = np.ones(cand.size, dtype=bool)
+    tested = np.zeros(cand.size, dtype=bool)
+    for side in (-1, 1):
+        j = np.clip(cand + side, 0, n - 1)
+        defined = (cand + side >= 0) & (cand + side < n) & np.isfinite(e2[j])
+        d = r[j] + half
+        ok &= ~defined | (np.einsum("ij,ij->i", d, d) <= slack2)
+        tested |= defined
+    return cand[ok & tested] + 1
+
+
+def remove_spikes(
     traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT, inplace: bool = False
+) -> tuple[MarkerTrajectories, SpikeReport]:
+    """Remove isolated single-sample spikes (set them missing) before gap filling.
+
+    Sample ``k`` of a marker is removed when it lies more than
+    ``config.max_spike_mm`` from the midpoint of its two measured neighbours and its
+    neighbours show the signature of one displaced sample (see the module docstring
+    for the test, what it does not catch, and why the threshold is safe).
+
+    Parameters
+    ----------
+    traj : MarkerTrajectories
+        Recording; positions (T, M, 3) [m], ``NaN`` = missing.
+    config : GapConfig
+        ``max_spike_mm`` [mm]; ``None`` or 0 disables (nothing removed).
+    inplace : bool
+        Write the ``NaN`` into ``traj.positions`` itself (for a caller that owns the
+        array); otherwise the positions are copied when something is removed.
+        Detection runs marker by marker with one marker's (T, 3) scratch array.
+
+    Returns
+    -------
+    cleaned : MarkerTrajectories
+        Spikes set to ``NaN``; ``meta["spikes"]`` holds the threshold and the total.
+        Same positions array when ``inplace`` or nothing was removed.
+    report : SpikeReport
+        Frames removed per marker.
+    """
+    thr = config.max_spike_mm
+    n_t, n_m = traj.n_frames, traj.n_markers
+    found: list[np.ndarray] = []
+    if thr:
+        buf = np.empty((max(n_t - 2, 0), 3))
+        thr2 = (thr * 1e-3) ** 2
+        for m in range(n_m):
+            found.append(_spike_frames(traj.positions[:, m], thr2, buf))
+        del buf
+    else:
+        found = [np.zeros(0, dtype=np.intp) for _ in range(n_m)]
+    report = SpikeReport(names=traj.names, frames=tuple(found), max_spike_mm=thr or None)
+    pos = traj.positions
+    if report.total:
+        if not inplace:
+            pos = pos.copy()
+        for m, f in enumerate(found):
+            pos[f, m] = np.nan
+    log.debug("removed %d spikes (> %s mm) in %d markers x %d frames",
+              report.total, thr, n_m, n_t)
+    meta = dict(traj.meta)
+    meta["spikes"] = {"max_spike_mm": report.max_spike_mm, "spikes_removed": report.total}
+    return traj.replace(positions=pos, meta=meta), report
+
+
+def fill_gaps(
+    traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT, inplace: bool = False,
+    spikes: SpikeReport | None = None,
 ) -> tuple[MarkerTrajectories, GapReport]:
     """Fill short interior gaps of every marker.
 
@@ -220,6 +394,10 @@ def fill_gaps(
         Write the filled samples into ``traj.positions`` itself (for a caller that
         owns the array: no copy of a long recording).  Filled samples are never
         used as support, so the result is the same either way.
+    spikes : SpikeReport, optional
+        What :func:`remove_spikes` removed from ``traj`` before; recorded in the
+        report (:attr:`GapReport.spikes`) and in ``meta["gaps"]``.  Filling does not
+        depend on it.
 
     Returns
     -------
@@ -296,7 +474,7 @@ def fill_gaps(
             longest_unfilled_gap_s=float(length[unfilled].max(initial=0) / rate),
         ))
     report = GapReport(markers=tuple(stats), method=config.method, max_gap_samples=max_n,
-                       context_samples=ctx, rate_hz=rate)
+                       context_samples=ctx, rate_hz=rate, spikes=spikes)
     log.debug("filled %d of %d gaps (%d samples) in %d markers x %d frames",
               report.n_filled_gaps, report.n_gaps, report.samples_filled, n_m, n_t)
     meta = dict(traj.meta)
@@ -307,5 +485,6 @@ def fill_gaps(
         "context_samples": ctx,
         "samples_filled": report.samples_filled,
         "samples_unfilled": report.samples_unfilled,
+        "spikes_removed": report.spikes_removed,
     }
     return traj.replace(positions=pos, filled=filled_mask, meta=meta), report

@@ -2,17 +2,19 @@
 
 Data flow (each step a pure function of the previous step's output)::
 
-    read_markers -> match_labels -> fill_gaps (S_MC) -> register_palm (S_H)
-        -> smooth (S_H) -> solve_ik -> subtract the reference-pose zero
+    read_markers -> match_labels -> remove_spikes -> fill_gaps (S_MC)
+        -> register_palm (S_H) -> smooth (S_H) -> solve_ik
+        -> subtract the reference-pose zero
         -> JointAngleTable (+ per-frame quality) and a summary
 
-Gaps are filled in the capture frame (palm markers included, so that short palm
-occlusions do not cost frames); the moving-average filter runs in the palm frame, as
-the paper does.  Palm registration, filter and IK run block by block
-(:data:`CHUNK_FRAMES` frames plus filter context), so a long trial needs little more
-memory than its marker array and the outputs (see :func:`process_markers`).  Frames
-whose palm cannot be registered, and DoFs whose markers are missing, are NaN in the
-output and flagged — never invented.
+Single-sample spikes (ghost markers, swaps) are removed and gaps are filled in the
+capture frame (palm markers included, so that short palm occlusions do not cost
+frames); a removed spike is a 1-sample gap, filled and flagged like any other.  The
+moving-average filter runs in the palm frame, as the paper does.  Palm registration,
+filter and IK run block by block (:data:`CHUNK_FRAMES` frames plus filter context),
+so a long trial needs little more memory than its marker array and the outputs (see
+:func:`process_markers`).  Frames whose palm cannot be registered, and DoFs whose
+markers are missing, are NaN in the output and flagged — never invented.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from .config import Settings
 from .errors import ConfigError
 from .filtering import chunk_margin, smooth, unfiltered_segments
 from .frames import register_palm
-from .gaps import GapReport, fill_gaps
+from .gaps import GapReport, fill_gaps, remove_spikes
 from .ik import IKResult, IKStream
 from .io._stream import release_rows
 from .markerset import match_labels
@@ -57,12 +59,12 @@ class TrialResult:
     ik : IKResult
         Solver diagnostics (per-marker residuals, iterations, ...).
     gaps : GapReport
-        What was filled.
+        What was filled, and (:attr:`GapReport.spikes`) the spikes removed before.
     extras : tuple of str
         Markers in the file that the marker set does not use (ignored, reported).
     summary : dict
-        JSON-ready summary (frames, converged %, residual percentiles [mm], gaps
-        filled, palm frames flagged, timing [s]).
+        JSON-ready summary (frames, converged %, residual percentiles [mm], spikes
+        removed, gaps filled, palm frames flagged, timing [s]).
     """
 
     table: JointAngleTable
@@ -77,10 +79,10 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
                   chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
     """Read a marker file and convert it to joint angles.
 
-    The recording read here belongs to the pipeline: gaps are filled in place, and
-    the memory of the frames already converted is returned to the OS block by block
-    (:func:`~mocap2joints.io._stream.release_rows`), so a long trial needs about
-    the larger of its marker array and the outputs in memory.
+    The recording read here belongs to the pipeline: spikes are removed and gaps
+    filled in place, and the memory of the frames already converted is returned to
+    the OS block by block (:func:`~mocap2joints.io._stream.release_rows`), so a long
+    trial needs about the larger of its marker array and the outputs in memory.
 
     Parameters
     ----------
@@ -112,9 +114,9 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
                     chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
     """Convert in-memory capture-frame markers (file labels) to joint angles.
 
-    Gaps are filled on the whole recording (``traj`` is not modified); palm
-    registration, filtering and IK then run on blocks of ``chunk_frames`` frames, each
-    filtered with a margin of context on both sides
+    Spikes are removed and gaps filled on the whole recording (``traj`` is not
+    modified); palm registration, filtering and IK then run on blocks of
+    ``chunk_frames`` frames, each filtered with a margin of context on both sides
     (:func:`~mocap2joints.filtering.chunk_margin`) and the IK warm start carried from
     block to block, while the temporaries stay those of one block and the outputs go
     into preallocated arrays.  The result is bit for bit that of the unblocked
@@ -164,10 +166,12 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))
-    # fill in place when the array is ours: read here, or a copy made by the selection
+    # clean in place when the array is ours: read here, or a copy made by the selection
     own = owned or not np.may_share_memory(markers.positions, traj.positions)
     del traj
-    markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own)
+    markers, spikes = remove_spikes(markers, config=settings.gaps, inplace=own)
+    own = own or spikes.total > 0  # (then remove_spikes made a copy)
+    markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own, spikes=spikes)
     timing["gaps"] = time.perf_counter() - t
 
     n_t, n_m = markers.n_frames, markers.n_markers
@@ -232,6 +236,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "subject": subject.name,
         "model_digest": model.digest,
         "marker_names": list(model.marker_names),
+        "spikes": spikes.to_dict(),
         "filter": filter_meta or None,
         "palm_method": settings.palm.method,
         "rate_hz": rate,
@@ -256,6 +261,7 @@ def _summary(table: JointAngleTable, ik: IKResult, gaps: GapReport, palm_ok: np.
         "converged_pct": float(100.0 * conv.mean()) if n else 0.0,
         "palm_flagged_frames": int((~palm_ok).sum()),
         "residual_rms_mm": {"p50": pct(50), "p95": pct(95), "max": pct(100)},
+        "spikes_removed": int(gaps.spikes_removed),
         "gaps_filled_samples": int(gaps.samples_filled),
         "gaps": gaps.to_dict(),
         "undetermined_dof_frames": {d: int((~ik.determined[:, i]).sum())
