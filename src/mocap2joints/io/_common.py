@@ -244,3 +244,12 @@ def format_rows(values: np.ndarray, decimals: int, *, sep: str, missing: str = "
     # "%f" renders NaN as "nan", which no number contains; infinities are not data
     values = np.where(np.isfinite(values), values, np.nan)
     return [(fmt % tuple(r)).replace("nan", missing) for r in values.tolist()]
+
+
+def is_number(s: str) -> bool:
+    """``True`` when ``float(s)`` parses (header scanners use it to spot the first data row)."""
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True

@@ -35,6 +35,7 @@ from ._common import (
     base_meta,
     check_rate,
     format_rows,
+    is_number,
     make_trajectories,
     parse_float,
     resolve_units,
@@ -46,14 +47,6 @@ from .atomic import atomic_write_text
 __all__ = ["read_qualisys", "write_qualisys"]
 
 _KEY = re.compile(r"^[A-Z][A-Z0-9_]*$")
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def read_qualisys(
@@ -94,7 +87,7 @@ def read_qualisys(
         if not line.strip():
             i += 1
             continue
-        if key.lower() == "frame" or _is_number(key) or not _KEY.match(key):
+        if key.lower() == "frame" or is_number(key) or not _KEY.match(key):
             break
         vals = [c.strip() for c in cells[1:]]
         if key == "EVENT":

@@ -25,6 +25,7 @@ from ._common import (
     base_meta,
     check_rate,
     format_rows,
+    is_number,
     make_trajectories,
     parse_float,
     resolve_units,
@@ -49,18 +50,10 @@ def _find(head: TextHead, start: int, first_cell: str) -> int | None:
         cell = line.split("\t", 1)[0].strip()
         if cell.lower() == first_cell.lower():
             return i
-        if _is_number(cell):
+        if is_number(cell):
             return None
         i += 1
     return None
-
-
-def _is_number(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def read_trc(
