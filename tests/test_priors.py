@@ -254,3 +254,21 @@ def test_cli_prior_units_option_defaults_to_the_file(capsys):
     text = " ".join(capsys.readouterr().out.split())  # argparse wraps lines
     assert "default None = from its '# units:' comment" in text
     assert "required when the table has none" in text
+
+
+def test_prior_command_takes_the_dofs_of_a_custom_model(tmp_path):
+    """A batch of a custom URDF writes its own joint names: the prior follows the header."""
+    from mocap2joints.cli import main
+    from mocap2joints.priors import load_prior
+
+    rng = np.random.default_rng(8)
+    X = rng.normal(10.0, 5.0, (12, 3))  # deg
+    lines = ["# units: deg", "trial,j_b,j_a,j_c"] + [
+        f"t{i}," + ",".join(f"{v:.6f}" for v in row) for i, row in enumerate(X)]
+    (tmp_path / "postures.csv").write_text("\n".join(lines) + "\n")
+    assert main(["prior", str(tmp_path / "postures.csv"), "-o", str(tmp_path / "p.npz")]) == 0
+    prior = load_prior(tmp_path / "p.npz")
+    assert prior.dofs == ("j_b", "j_a", "j_c")  # file order for a non-canonical set
+    Xw = np.deg2rad(np.round(X, 6))  # the values as written
+    np.testing.assert_allclose(prior.mean, Xw.mean(axis=0), atol=1e-12)
+    np.testing.assert_allclose(prior.covariance, np.cov(Xw, rowvar=False), atol=1e-12)

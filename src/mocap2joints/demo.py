@@ -84,8 +84,8 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         log.warning("%d trials failed; see %s", batch.failed, batch_dir / "summary.csv")
 
     # 3. prior from the grasp postures ---------------------------------------
-    Xp, _ids, _meta = read_postures(batch_dir / "postures.csv")
-    prior = fit_prior(Xp, dofs=DOF_NAMES, config=settings.prior)
+    Xp, _ids, pmeta = read_postures(batch_dir / "postures.csv")
+    prior = fit_prior(Xp, dofs=pmeta["dofs"], config=settings.prior)
     save_prior(out / "prior.npz", prior, {"postures": str(batch_dir / "postures.csv"),
                                           "dataset": str(data)})
     qq = plot_qq(prior, out / "prior_qq.png")

@@ -38,7 +38,6 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .conventions import DOF_NAMES
 from .errors import DatasetError, FileFormatError
 
 __all__ = ["GroundTruthSet", "build_ground_truth", "write_ground_truth_files"]
@@ -82,7 +81,7 @@ def _sha(path: Path) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
 
 
-def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] = DOF_NAMES,
+def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None = None,
                        strict: bool = False) -> GroundTruthSet:
     """Read a batch output folder and pair validation postures with glove readings.
 
@@ -91,7 +90,8 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] = DOF_
     batch_dir : path
         Output folder of ``mocap2joints batch``.
     dofs : tuple of str
-        Row order of ``X`` (default: canonical).
+        Row order of ``X`` (default: the DoF columns of ``validation_postures.csv``,
+        canonical order for the 15 canonical DoFs).
     strict : bool
         Raise instead of excluding postures without a (finite) glove reading.
 
@@ -113,7 +113,8 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] = DOF_
     if not vpath.is_file():
         raise DatasetError(f"{vpath} not found: run `mocap2joints batch` on a dataset with "
                            "validation trials first")
-    rows_X, vids, _ = read_postures(vpath, dofs=dofs)
+    rows_X, vids, vmeta = read_postures(vpath, dofs=dofs)
+    dofs = tuple(vmeta["dofs"])
     if vids is None:
         raise FileFormatError("no 'trial' column", path=vpath)
     ids = [str(v) for v in vids]

@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     from ..report import plot_qq
 
     X, ids, meta = read_postures(args.postures, units=args.units)
-    prior = fit_prior(X, config=PriorConfig(shrinkage=args.shrinkage))
+    prior = fit_prior(X, dofs=meta["dofs"], config=PriorConfig(shrinkage=args.shrinkage))
     out = Path(args.output)
     side = save_prior(out, prior, provenance={
         "postures": meta["path"], "input_units": meta["units"], "shrinkage": args.shrinkage,

@@ -362,15 +362,20 @@ def write_postures(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, i
     atomic_write_text(path, _csv_text(header, rows, [f"units: {u}"]))
 
 
-def read_postures(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES,
+def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
                   units: str | None = None) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """Read a postures table (a file, or a directory holding ``postures.csv``).
 
     Columns: one per DoF, plus optional ``id``, ``trial``, ``subject``, ``object``,
-    ``role``, ``n_used`` (ignored except for the ids); any other column is an error.
+    ``role``, ``n_used`` (ignored except for the ids).
 
     Parameters
     ----------
+    dofs : sequence of str, optional
+        Expected DoF columns (any other column is an error).  Default: every column
+        that is not one of the above: the 15 canonical DoFs in canonical order when
+        the columns are canonical names (a missing one is an error), else the columns in
+        file order (a custom URDF's joints); ``meta["dofs"]`` says which.
     units : {"deg", "rad"}, optional
         Units of the table.  Default: the ``# units:`` comment (``batch`` writes
         ``# units: deg``); a table without one needs ``units`` (never guessed).  A
@@ -408,12 +413,19 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES,
         raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
                          path=path)
     cols = [h for h in t.header if h not in _POSTURE_META_COLUMNS]
+    if dofs is None:
+        if not cols:
+            raise DimensionError(f"{path}: no DoF columns (only {', '.join(t.header)})")
+        # canonical names (all or some: then the rest is missing, an error below) ->
+        # canonical order; any other names are a custom model's joints, in file order
+        dofs = tuple(DOF_NAMES) if set(cols) <= set(DOF_NAMES) else tuple(cols)
     _check_names(cols, dofs, what="posture DoF", path=path)
     X = np.column_stack([t.column(d, allow_nan=True) for d in dofs]) if t.rows else \
         np.zeros((0, len(dofs)))
     ids = next((t.text_column(c) for c in _ID_COLUMNS if c in t.header), None)
     return (np.deg2rad(X) if u == "deg" else X), ids, {**t.meta, "units": u,
-                                                        "path": str(path)}
+                                                        "path": str(path),
+                                                        "dofs": tuple(dofs)}
 
 
 # ------------------------------------------------------------------------ ground truth
