@@ -408,3 +408,71 @@ def test_evaluation_settings_do_not_invalidate_the_batch(first_run, synth, tmp_p
     s = replace(s, filter=replace(s.filter, window_s=0.1))
     rep = run_batch(data, out, settings=s, jobs=0, progress=False)
     assert rep.done == N_TRIALS and rep.skipped == 0
+
+
+# ------------------------------------------------------------------ glove reader
+def _glove_file(path, rng, n=6, header=("frame", "time", "G1", "G2"),
+                comments=("synthetic glove, units: arbitrary (V)",)):
+    t = np.arange(n) / 50.0 + 0.1
+    Y = rng.normal(size=(n, 2))
+    lines = [f"# {c}" for c in comments] + [",".join(header)]
+    for i in range(n):
+        lines.append(",".join([str(i), *(repr(float(v)) for v in (t[i], *Y[i]))]))
+    path.write_text("\n".join(lines) + "\n")
+    return t, Y
+
+
+def test_read_glove_frame_column_is_not_a_sensor(tmp_path, rng):
+    from mocap2joints.batch_tasks import read_glove
+
+    path = tmp_path / "g.csv"
+    t, Y = _glove_file(path, rng)
+    tt, YY, sensors, meta = read_glove(path)
+    assert sensors == ("G1", "G2")
+    np.testing.assert_array_equal(tt, t)
+    np.testing.assert_array_equal(YY, Y)  # repr round-trips exactly
+    assert meta["units"] == "arbitrary (V)"
+    # an explicit '# units:' comment wins; an empty sensor cell is a missing reading
+    text = path.read_text().replace("# synthetic glove", "# units: V\n# synthetic glove")
+    lines = text.splitlines()
+    cells = lines[4].split(",")
+    cells[2] = ""
+    lines[4] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    tt, YY, _, meta = read_glove(path)
+    assert meta["units"] == "V"
+    assert np.isnan(YY[1, 0]) and np.isfinite(np.delete(YY.ravel(), 2)).all()
+
+
+@pytest.mark.parametrize("bad_row, bad_col", [(2, "G2"), (0, "time")])
+def test_read_glove_locates_a_bad_cell(tmp_path, rng, bad_row, bad_col):
+    from mocap2joints.batch_tasks import read_glove
+    from mocap2joints.errors import FileFormatError
+
+    path = tmp_path / "g.csv"
+    header = ("frame", "time", "G1", "G2")
+    _glove_file(path, rng, header=header)
+    lines = path.read_text().splitlines()
+    first = next(i for i, ln in enumerate(lines) if ln.startswith("frame"))  # header index
+    k = first + 1 + bad_row  # 0-based index of the bad data line
+    cells = lines[k].split(",")
+    cells[header.index(bad_col)] = "oops"
+    lines[k] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FileFormatError) as ei:
+        read_glove(path)
+    assert ei.value.line == k + 1 and ei.value.column == bad_col
+    assert str(path) in str(ei.value) and "'oops'" in str(ei.value)
+
+
+def test_read_glove_needs_a_time_and_a_sensor_column(tmp_path, rng):
+    from mocap2joints.batch_tasks import read_glove
+    from mocap2joints.errors import FileFormatError
+
+    path = tmp_path / "g.csv"
+    _glove_file(path, rng, header=("frame", "clock", "G1", "G2"))
+    with pytest.raises(FileFormatError, match="no time column"):
+        read_glove(path)
+    path.write_text("frame,time\n0,0.0\n1,0.02\n")
+    with pytest.raises(FileFormatError, match="no sensor columns"):
+        read_glove(path)

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from mocap2joints.dataset import COLUMNS, load_dataset
+from mocap2joints.dataset import COLUMNS, TrialSpec, load_dataset
 from mocap2joints.errors import DatasetError
 
 
@@ -154,3 +154,30 @@ def test_no_manifest(tmp_path):
     _write_csv(tmp_path, [])
     with pytest.raises(DatasetError, match="lists no trials"):
         load_dataset(tmp_path)
+
+
+def test_units_column(tmp_path):
+    _touch(tmp_path, "r.csv", "g.csv", "h.csv")
+    _write_csv(tmp_path, ["S,S_r,r.csv,reference,,,,,mm", "S,S_g,g.csv,grasp,,,,,",
+                          "S,S_h,h.csv,grasp,,,,,millimetres"])
+    ds = load_dataset(tmp_path)
+    assert [t.units for t in ds.trials] == ["mm", None, "millimetres"]
+    assert ds.subject("S").reference.units == "mm"
+    assert [TrialSpec.from_dict(t.to_dict()) for t in ds.trials] == list(ds.trials)
+    _write_csv(tmp_path, ["S,S_r,r.csv,reference,,,,,mm", "S,S_g,g.csv,grasp,,,,,furlong",
+                          "S,S_h,gone.csv,grasp,,,,,parsec"])
+    with pytest.raises(DatasetError) as ei:
+        load_dataset(tmp_path)
+    probs = ei.value.problems
+    assert any(p.startswith("line 3:") and "'furlong'" in p and "mm" in p for p in probs), probs
+    assert any(p.startswith("line 4:") and "'parsec'" in p for p in probs), probs
+    assert any(p.startswith("line 4:") and "gone.csv" in p for p in probs), probs
+    assert len(probs) == 3
+    (tmp_path / "manifest.csv").unlink()
+    (tmp_path / "manifest.yaml").write_text(
+        "- {subject: S, trial: S_r, file: r.csv, role: reference, units: cm}\n"
+        "- {subject: S, trial: S_g, file: g.csv, role: grasp, units: yards}\n")
+    with pytest.raises(DatasetError) as ei:
+        load_dataset(tmp_path)
+    assert ei.value.problems == (ei.value.problems[0],) and "line 2:" in str(ei.value)
+    assert "'yards'" in str(ei.value)

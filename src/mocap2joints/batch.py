@@ -19,15 +19,23 @@ Resumability
 ------------
 Every file is written atomically (temporary file + rename), and a trial's JSON is
 written last: it is the trial's commit record.  It holds a *stamp*
-(``input_sha256``, ``glove_sha256``, ``subject_digest``, ``settings_digest``,
-``version``); on a re-run a trial whose JSON says ``status: ok`` with the same
+(``input_sha256``, ``input_units``, ``glove_sha256``, ``subject_digest``,
+``settings_digest``, ``version``); on a re-run a trial whose JSON says ``status: ok`` with the same
 stamp (and whose CSV exists) is skipped.  Failed trials are always retried.  A
 subject is re-calibrated only when its ``stamp.json`` (reference-trial, URDF and
-marker-set SHA-256, settings digest, version) changed; ``subject_digest`` is the
+marker-set SHA-256, reference units, settings digest, version) changed; ``subject_digest`` is the
 SHA-256 of the subject's written files, so a re-calibration that changes the
 subject redoes its trials.  ``force=True`` redoes everything.  Killing a run loses
 nothing that was written; the aggregate files are rebuilt from the trial JSONs at
 the end of every run.
+
+Length units
+------------
+A trial's recording is read in the manifest's ``units`` (per trial), else in
+``input_units`` (``batch --input-units``), else in the units the file states; a
+file stating none fails its trial (its subject, for a reference trial) with a
+:class:`~mocap2joints.errors.UnitsError`.  The effective units are part of the
+stamps, so changing them redoes the trial (re-calibrates the subject).
 
 Execution
 ---------
@@ -56,7 +64,7 @@ import platform
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -75,8 +83,9 @@ from .batch_tasks import (
     subject_digest,
 )
 from .config import Settings
+from .conventions import LENGTH_UNITS, length_scale
 from .dataset import Dataset, TrialSpec, load_dataset
-from .errors import Mocap2JointsError
+from .errors import Mocap2JointsError, UnitsError
 from .io.atomic import sweep_temporaries
 
 __all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
@@ -131,7 +140,7 @@ class BatchReport:
 # --------------------------------------------------------------- the batch
 def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Settings | None = None,
               jobs: int | None = None, scheduler: str | None = None, force: bool = False,
-              progress: bool = True) -> BatchReport:
+              progress: bool = True, input_units: str | None = None) -> BatchReport:
     """Convert a whole dataset (see the module docstring for the outputs).
 
     Parameters
@@ -152,6 +161,10 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
         Redo every subject and trial even when its stamp matches.
     progress : bool
         Show a tqdm progress bar on stderr.
+    input_units : str, optional
+        Length unit of the recordings whose manifest ``units`` cell is blank
+        (overriding the file's, as ``convert --input-units`` does); ``None`` = the
+        units each file states.
 
     Returns
     -------
@@ -161,13 +174,23 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     ------
     DatasetError
         The manifest is invalid (every problem listed); nothing is run.
+    UnitsError
+        ``input_units`` is not a known length unit; nothing is run.
     ConfigError
         Bad ``jobs``, or the Dask scheduler is unavailable.
     """
     t0 = time.perf_counter()
     started = datetime.now(UTC).isoformat(timespec="seconds")
     settings = settings or Settings()
+    if input_units is not None:
+        try:
+            length_scale(input_units)
+        except KeyError:
+            raise UnitsError(f"unknown input units {input_units!r} "
+                             f"(valid: {', '.join(LENGTH_UNITS)})") from None
     ds = load_dataset(dataset_dir)
+    if input_units is not None:  # the effective units of every trial, from here on
+        ds = _with_default_units(ds, input_units)
     out = Path(out_dir).resolve()
     (out / "trials").mkdir(parents=True, exist_ok=True)
     (out / "subjects").mkdir(parents=True, exist_ok=True)
@@ -197,7 +220,7 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     failures = tuple((r["trial"], r["error"] or "failed") for r in rows if r["status"] == "failed")
     seconds = time.perf_counter() - t0
     _write_run_json(ds, out, settings, subjects, shas, counts, started, seconds,
-                    jobs=jobs, scheduler=scheduler, force=force)
+                    jobs=jobs, scheduler=scheduler, force=force, input_units=input_units)
     calibrated = sum(s["status"] == "calibrated" for s in subjects.values())
     log.info("%d trials: %d converted, %d skipped (unchanged), %d failed; %d subjects "
              "calibrated, %d reused", counts["trials"], counts["done"], counts["skipped"],
@@ -205,6 +228,15 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     return BatchReport(out, len(ds.trials), counts["done"], counts["skipped"], counts["failed"],
                        failures, calibrated,
                        sum(s["status"] == "reused" for s in subjects.values()), frames, seconds)
+
+
+def _with_default_units(ds: Dataset, units: str) -> Dataset:
+    """``ds`` with ``units`` in every blank ``units`` cell (reference trials included)."""
+    def fill(t: TrialSpec) -> TrialSpec:
+        return t if t.units is not None else replace(t, units=units)
+
+    return replace(ds, trials=tuple(fill(t) for t in ds.trials),
+                   subjects=tuple(replace(s, reference=fill(s.reference)) for s in ds.subjects))
 
 
 def _bundled(kind: str) -> Path:
@@ -222,6 +254,7 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
         sdir = out / "subjects" / sub.name
         stamp = {"reference": sub.reference.trial,
                  "reference_sha256": sha(sub.reference.file),
+                 "reference_units": sub.reference.units,
                  "model_sha256": sha(sub.model or _bundled("model")),
                  "markerset_sha256": sha(sub.markerset or _bundled("markerset")),
                  "settings_digest": sdig, "version": __version__}
@@ -249,8 +282,9 @@ def _plan_trials(ds: Dataset, out: Path, subject: str, st: dict, sdict: dict, sd
         if t.subject != subject:
             continue
         paths = _trial_paths(out, t)
-        stamp = {"input_sha256": sha(t.file), "glove_sha256": sha(t.glove),
-                 "subject_digest": st["digest"], "settings_digest": sdig, "version": __version__}
+        stamp = {"input_sha256": sha(t.file), "input_units": t.units,
+                 "glove_sha256": sha(t.glove), "subject_digest": st["digest"],
+                 "settings_digest": sdig, "version": __version__}
         if st["status"] == "failed":
             _write_failed(t, paths, stamp, f"subject {t.subject}: calibration on "
                           f"{ds.subject(t.subject).reference.trial} failed: {st['error']}")
@@ -475,7 +509,7 @@ def _write_run_json(ds: Dataset, out: Path, settings: Settings, subjects: dict, 
                 if (sdir / "markers.yaml").is_file() else None
             entry["model_digest"] = st.get("model_digest")
         subj[name] = entry
-    inputs = {t.trial: {"file": str(t.file), "sha256": shas.get(t.file),
+    inputs = {t.trial: {"file": str(t.file), "sha256": shas.get(t.file), "units": t.units,
                         **({"glove": str(t.glove), "glove_sha256": shas.get(t.glove)}
                            if t.glove else {})} for t in ds.trials}
     _write_json(out / "run.json", {

@@ -9,6 +9,7 @@ record that :func:`mocap2joints.batch.run_batch` compares stamps against.
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import os
@@ -89,9 +90,10 @@ def read_glove(path: str | Path, /) -> tuple[np.ndarray, np.ndarray, tuple[str, 
     """Read a glove recording: a CSV with a time column and one column per sensor.
 
     Leading ``# key: value`` comment lines are metadata (``units: ...`` anywhere in a
-    comment line gives the reading units, e.g. ``# units: V``).  The
-    time column is ``time`` (or ``time_s`` / ``t``) [s]; every other column is a
-    sensor.
+    comment line gives the reading units, e.g. ``# units: V``).  The time column is
+    ``time`` (required; ``time_s`` / ``t`` are accepted too) [s]; an optional
+    ``frame`` column (frame numbers) is ignored; every other column is a sensor.
+    Empty or ``nan`` sensor cells are missing readings (``NaN``).
 
     Returns
     -------
@@ -99,41 +101,40 @@ def read_glove(path: str | Path, /) -> tuple[np.ndarray, np.ndarray, tuple[str, 
     readings : ndarray (T, m) [reading units]
     sensors : tuple of str
     meta : dict
-    """
-    import pandas as pd
 
+    Raises
+    ------
+    FileFormatError
+        Unreadable file, no time or sensor column, a non-numeric cell (naming its
+        line and column), or times not strictly increasing.
+    """
     from .errors import FileFormatError
+    from .io.matrices import _read_table
 
     path = Path(path)
-    meta: dict[str, str] = {}
     try:
-        with open(path, encoding="utf-8") as fh:
-            for line in fh:
-                if not line.lstrip().startswith("#"):
-                    break
-                key, sep, val = line.lstrip()[1:].partition(":")
-                if sep:
-                    meta[key.strip().lower()] = val.strip()
-                m = re.search(r"\bunits?\s*:\s*([^;]+)", line)
-                if m and "units" not in meta:
-                    meta["units"] = m.group(1).strip()
-        df = pd.read_csv(path, comment="#")
-    except (OSError, ValueError, UnicodeDecodeError) as exc:
+        table = _read_table(path)
+    except (UnicodeDecodeError, csv.Error) as exc:
         raise FileFormatError(f"cannot read glove file: {one_line(exc)}", path=path) from None
-    cols = [str(c).strip() for c in df.columns]
+    meta = dict(table.meta)
+    if "units" not in meta:
+        for key, val in table.meta.items():
+            m = re.search(r"\bunits?\s*:\s*([^;]+)", f"{key}: {val}")
+            if m:
+                meta["units"] = m.group(1).strip()
+                break
+    cols = table.header
     tcol = next((c for c in ("time", "time_s", "t") if c in cols), None)
     if tcol is None:
         raise FileFormatError(f"no time column (time, time_s or t) among {', '.join(cols)}",
                               path=path)
-    sensors = tuple(c for c in cols if c != tcol)
+    sensors = tuple(c for c in cols if c not in (tcol, "frame"))
     if not sensors:
-        raise FileFormatError("no sensor columns besides the time column", path=path)
-    try:
-        values = df.to_numpy(dtype=float)
-    except ValueError:
-        raise FileFormatError("non-numeric values in the glove table", path=path) from None
-    t = values[:, cols.index(tcol)]
-    Y = values[:, [cols.index(s) for s in sensors]]
+        raise FileFormatError("no sensor columns besides the time (and frame) column",
+                              path=path)
+    t = table.column(tcol)
+    Y = np.column_stack([table.column(s, allow_nan=True) for s in sensors]) if len(t) else \
+        np.empty((0, len(sensors)))
     if t.size < 2 or not np.all(np.diff(t) > 0):
         raise FileFormatError("glove times must be strictly increasing (>= 2 samples)",
                               path=path, column=tcol)
@@ -179,7 +180,8 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     Parameters
     ----------
     subject : dict
-        ``name``, ``reference`` (a :meth:`TrialSpec.to_dict`), ``model``, ``markerset``.
+        ``name``, ``reference`` (a :meth:`TrialSpec.to_dict`; its ``units`` are those
+        of the calibration read, ``None`` = the file's), ``model``, ``markerset``.
     settings : dict
         :meth:`Settings.to_dict`.
     out_dir : str
@@ -206,7 +208,8 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     try:
         cfg = Settings.from_dict(settings)
         model = load_model(subject["model"], subject["markerset"])
-        traj = read_markers(subject["reference"]["file"])
+        traj = read_markers(subject["reference"]["file"],
+                            units=subject["reference"].get("units"))
         matched, _extras = match_labels(model.markerset, traj)
         matched, _ = fill_gaps(matched, config=cfg.gaps)
         result = calibrate(model, matched, config=cfg.calibration)
@@ -227,7 +230,8 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     Parameters
     ----------
     trial : dict
-        :meth:`TrialSpec.to_dict`.
+        :meth:`TrialSpec.to_dict`; ``units`` (the effective length unit of the
+        recording, ``None`` = the file's) goes to ``process_trial(input_units=)``.
     subject_dir : str
         Calibrated subject folder.
     settings : dict
@@ -260,7 +264,8 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     try:
         cfg = Settings.from_dict(settings)
         subject = load_subject(Path(subject_dir))
-        res = process_trial(trial["file"], subject, settings=cfg)
+        res = process_trial(trial["file"], subject, settings=cfg,
+                            input_units=trial.get("units"))
         record["summary"] = res.summary
         if trial["role"] in ("grasp", "validation"):
             post = static_posture(res.table, config=cfg.static)

@@ -5,11 +5,12 @@ Manifest
 The dataset folder holds ``manifest.csv`` (or ``manifest.yaml``), one row per
 trial::
 
-    subject,trial,file,role,object,glove,markerset,model
-    s01,s01_ref,s01/ref.c3d,reference,,,,
-    s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,
-    s01,s01_v01,s01/val_1.c3d,validation,ball,s01/val_1_glove.csv,,
-    s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf
+    subject,trial,file,role,object,glove,markerset,model,units
+    s01,s01_ref,s01/ref.c3d,reference,,,,,
+    s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,,
+    s01,s01_v01,s01/val_1.c3d,validation,ball,s01/val_1_glove.csv,,,
+    s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf,
+    s03,s03_ref,s03/ref.csv,reference,,,,,mm
     ...
 
 Columns (header names are case-sensitive; blank lines and lines starting with ``#``
@@ -38,6 +39,13 @@ are ignored):
     Marker-set YAML and hand URDF of the subject (default: the bundled 19-marker set
     and 15-DoF hand).  They are per subject: a blank cell takes the subject's value
     given on another row; two different values for one subject are an error.
+``units`` (optional)
+    Length unit of the trial's recording (``m``, ``cm``, ``mm``, ``um``, ``in``; see
+    :data:`~mocap2joints.conventions.LENGTH_UNITS`), for files that do not state
+    theirs (e.g. a wide CSV without ``# units:``); when given it overrides the
+    file's, like ``--input-units``.  Blank = the file's units (or ``batch
+    --input-units``).  Per trial: a reference trial's cell applies to the
+    calibration read.
 
 ``manifest.yaml`` holds the same fields as a list of mappings (or a mapping with
 a ``trials:`` list)::
@@ -46,10 +54,10 @@ a ``trials:`` list)::
     - {subject: s01, trial: s01_g01, file: s01/mug_1.c3d, role: grasp, object: mug}
 
 :func:`load_dataset` checks everything up front (unknown or missing columns, empty
-required cells, missing files, duplicate trial ids, unknown roles, subjects without
-a reference trial or with two, conflicting marker sets / models) and reports every
-problem at once in one :class:`~mocap2joints.errors.DatasetError`, each naming its
-manifest line.
+required cells, missing files, duplicate trial ids, unknown roles and length units,
+subjects without a reference trial or with two, conflicting marker sets / models)
+and reports every problem at once in one :class:`~mocap2joints.errors.DatasetError`,
+each naming its manifest line.
 """
 
 from __future__ import annotations
@@ -63,6 +71,7 @@ from typing import Any
 
 import yaml
 
+from .conventions import LENGTH_UNITS, length_scale
 from .errors import DatasetError
 
 __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_dataset", "find_manifest"]
@@ -70,7 +79,8 @@ __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_data
 #: Trial roles.
 ROLES: tuple[str, ...] = ("reference", "grasp", "validation")
 #: Manifest columns (the first four are required).
-COLUMNS: tuple[str, ...] = ("subject", "trial", "file", "role", "object", "glove", "markerset", "model")
+COLUMNS: tuple[str, ...] = ("subject", "trial", "file", "role", "object", "glove", "markerset",
+                            "model", "units")
 _REQUIRED = COLUMNS[:4]
 _PATH_COLUMNS = ("file", "glove", "markerset", "model")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -95,6 +105,10 @@ class TrialSpec:
         The subject's marker set and URDF (absolute), ``None`` = bundled default.
     line : int
         Line of the row in the manifest (1-based).
+    units : str or None
+        Length unit of the recording (a key of
+        :data:`~mocap2joints.conventions.LENGTH_UNITS` or an alias), ``None`` = the
+        file's.
     """
 
     subject: str
@@ -106,6 +120,7 @@ class TrialSpec:
     markerset: Path | None = None
     model: Path | None = None
     line: int = 0
+    units: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, picklable, JSON-ready dict (paths as strings)."""
@@ -115,6 +130,7 @@ class TrialSpec:
             "glove": None if self.glove is None else str(self.glove),
             "markerset": None if self.markerset is None else str(self.markerset),
             "model": None if self.model is None else str(self.model), "line": self.line,
+            "units": self.units,
         }
 
     @classmethod
@@ -124,7 +140,8 @@ class TrialSpec:
             return None if d.get(key) is None else Path(d[key])
 
         return cls(d["subject"], d["trial"], Path(d["file"]), d["role"], d.get("object"),
-                   p("glove"), p("markerset"), p("model"), int(d.get("line", 0)))
+                   p("glove"), p("markerset"), p("model"), int(d.get("line", 0)),
+                   d.get("units") or None)
 
 
 @dataclass(frozen=True)
@@ -319,6 +336,14 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
         if role and role not in ROLES:
             problems.append(f"line {lineno}: unknown role {role!r} (valid: {', '.join(ROLES)})")
             bad = True
+        units = row.get("units", "") or None
+        if units is not None:
+            try:
+                length_scale(units)
+            except KeyError:
+                problems.append(f"line {lineno}: unknown length units {units!r} "
+                                f"(valid: {', '.join(LENGTH_UNITS)}; blank = the file's)")
+                bad = True
         paths: dict[str, Path | None] = {}
         for col in _PATH_COLUMNS:
             value = row.get(col, "")
@@ -333,7 +358,7 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
             paths[col] = p
         ok = not bad and bool(trial and subject and role and paths["file"])
         yield TrialSpec(subject, trial, paths["file"] or Path(), role, row.get("object") or None,
-                        paths["glove"], paths["markerset"], paths["model"], lineno), ok
+                        paths["glove"], paths["markerset"], paths["model"], lineno, units), ok
 
 
 def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, cast
 
 from .common import add_processing_options, settings_from_args
 
@@ -15,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``batch``."""
     p.add_argument("dataset", metavar="DATASET_DIR",
                    help="folder with manifest.csv or manifest.yaml (columns subject,trial,file,role,"
-                   "object,glove,markerset,model; see the README)")
+                   "object,glove,markerset,model,units; see the README)")
     p.add_argument("-o", "--output", required=True, metavar="OUT_DIR",
                    help="output folder (re-using it resumes: unchanged trials are skipped)")
     p.add_argument("--jobs", "-j", type=int, default=None, metavar="N",
@@ -26,21 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="redo every subject and trial even when unchanged")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    # convert's --filter/--window/--max-gap/--no-filter/--palm.  Not --input-units:
-    # run_batch takes no input units (a dataset's recordings must state theirs).
-    add_processing_options(cast(argparse.ArgumentParser, _Without(p, "--input-units")))
-
-
-class _Without:
-    """``add_argument`` forwarded to ``parser``, except for the option ``skip``."""
-
-    def __init__(self, parser: argparse.ArgumentParser, skip: str):
-        self._parser, self._skip = parser, skip
-
-    def add_argument(self, *names: str, **kwargs: Any) -> argparse.Action | None:
-        if self._skip in names:
-            return None
-        return self._parser.add_argument(*names, **kwargs)
+    # convert's --input-units/--filter/--window/--max-gap/--no-filter/--palm
+    add_processing_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,
-                       progress=not args.quiet)
+                       progress=not args.quiet, input_units=args.input_units)
     print(f"{report.n_trials} trials: {report.done} converted, {report.skipped} skipped "
           f"(unchanged), {report.failed} failed; {report.subjects_calibrated} subject(s) "
           f"calibrated, {report.subjects_reused} reused; {report.seconds:.1f} s -> {report.out_dir}")
