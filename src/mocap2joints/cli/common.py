@@ -21,7 +21,9 @@ def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> No
 def add_processing_options(p: argparse.ArgumentParser) -> None:
     """Gap, filter, palm and unit options."""
     p.add_argument("--input-units", metavar="UNIT",
-                   help="length unit of the recording when the file does not say (m, cm, mm)")
+                   help="length unit of the recording(s): m, cm, mm, um or in; needed when a file "
+                   "does not state its unit, and overrides the file's when given (batch: for "
+                   "trials whose manifest 'units' cell is blank)")
     p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
     p.add_argument("--filter", choices=("moving_average", "butterworth"), default="moving_average",
                    help="pre-filter kind (default: moving_average)")
