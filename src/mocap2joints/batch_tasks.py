@@ -22,20 +22,10 @@ import numpy as np
 
 from .config import Settings
 from .errors import Mocap2JointsError
+from .io._common import json_default, sha256_file
 
 __all__ = ["calibrate_subject_task", "convert_trial_task", "read_glove", "glove_static",
            "subject_digest", "sha256_file", "one_line"]
-
-def sha256_file(path: str | Path | None) -> str | None:
-    """SHA-256 (hex) of a file's bytes; ``None`` for ``None``."""
-    if path is None:
-        return None
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
 
 def one_line(exc: BaseException) -> str:
     """An exception as one line (the type name is added for non-library errors)."""
@@ -55,17 +45,7 @@ def _read_json(path: Path) -> dict | None:
 def _write_json(path: Path, data: dict) -> None:
     from .io.atomic import atomic_write_text
 
-    atomic_write_text(path, json.dumps(data, indent=2, default=_json_default) + "\n")
-
-
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    if isinstance(v, Path):
-        return str(v)
-    raise TypeError(f"not JSON-serialisable: {type(v).__name__}")
+    atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
 
 
 def _unlink(path: Path) -> None:

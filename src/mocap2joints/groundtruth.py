@@ -27,7 +27,6 @@ with a NaN DoF are excluded the same way.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ import numpy as np
 
 from . import __version__
 from .errors import DatasetError, FileFormatError
+from .io._common import sha256_file
 
 __all__ = ["GroundTruthSet", "build_ground_truth", "write_ground_truth_files"]
 
@@ -75,10 +75,6 @@ class GroundTruthSet:
     R: np.ndarray | None = None
     excluded: tuple[tuple[str, str], ...] = ()
     meta: dict[str, Any] = field(default_factory=dict)
-
-
-def _sha(path: Path) -> str | None:
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
 
 
 def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None = None,
@@ -185,8 +181,9 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None
                    "reading, same column order" if Y is not None else "postures only",
         "provenance": {
             "batch_dir": str(root.resolve()),
-            "validation_postures_sha256": _sha(vpath),
-            "glove_static_sha256": _sha(gpath), "glove_noise_sha256": _sha(npath),
+            "validation_postures_sha256": sha256_file(vpath),
+            "glove_static_sha256": sha256_file(gpath if gpath.is_file() else None),
+            "glove_noise_sha256": sha256_file(npath if npath.is_file() else None),
             "batch_version": run.get("version"), "batch_settings_digest": run.get("settings_digest"),
             "mocap2joints": __version__,
             "created": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -90,11 +90,6 @@ class Subject:
         """An uncalibrated subject: ``model`` with zero offsets 0."""
         return cls(model, np.zeros(model.n_dof), name=name)
 
-    @classmethod
-    def from_calibration(cls, result: CalibrationResult, *, name: str = "subject") -> Subject:
-        """The subject of a :class:`~mocap2joints.calibration.CalibrationResult` (in memory)."""
-        return cls(result.model, result.zero_offsets, name=name)
-
     def relative(self, angles: np.ndarray) -> np.ndarray:
         """Angles (..., n_dof) [rad] relative to the reference pose: ``q - zero_offsets``."""
         return np.asarray(angles, float) - self.zero_offsets

@@ -31,6 +31,7 @@ def outputs_for(out: Path) -> tuple[Path, Path]:
 def run(args: argparse.Namespace) -> int:
     """Convert, then write the table, its JSON summary and the residual plot."""
     from ..errors import ConfigError
+    from ..io._common import json_default
     from ..io.atomic import atomic_write_text
     from ..io.tables import write_angle_table
     from ..pipeline import process_trial
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     summary_path, png = outputs_for(out)
     summary = {"trial": str(args.trial), "output": str(out), "angle_units": args.units,
                **result.summary}
-    atomic_write_text(summary_path, json.dumps(summary, indent=2, default=float) + "\n")
+    atomic_write_text(summary_path, json.dumps(summary, indent=2, default=json_default) + "\n")
     if not args.no_plots:
         from ..plots import plot_residuals
 

@@ -12,7 +12,7 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "sweep_temporaries"]
+__all__ = ["atomic_path", "atomic_write_text", "sweep_temporaries"]
 
 #: Names :func:`atomic_path` gives its temporaries: ``.<target name>.<8 random chars><suffix>``.
 _TEMP = re.compile(r"^\.(?P<target>.+)\.[A-Za-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
@@ -60,12 +60,6 @@ def atomic_write_text(target: str | Path, text: str) -> None:
     """Write ``text`` to ``target`` atomically (UTF-8)."""
     with atomic_path(target) as tmp:
         tmp.write_text(text, encoding="utf-8")
-
-
-def atomic_write_bytes(target: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``target`` atomically."""
-    with atomic_path(target) as tmp:
-        tmp.write_bytes(data)
 
 
 def sweep_temporaries(root: str | Path) -> list[Path]:

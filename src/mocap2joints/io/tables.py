@@ -19,7 +19,6 @@ and other floats with 10 significant digits.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import math
 from pathlib import Path
@@ -29,7 +28,7 @@ import numpy as np
 
 from ..angles import JointAngleTable
 from ..errors import ConfigError, FileFormatError
-from ._common import parse_numeric, read_lines
+from ._common import json_default, parse_numeric, read_lines
 from .atomic import atomic_path
 
 __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
@@ -42,22 +41,8 @@ _ANGLE_DECIMALS = 9
 _TITLE = "mocap2joints joint-angle table v1"
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    if isinstance(obj, (set, frozenset)):
-        return sorted(obj, key=str)
-    return str(obj)
-
-
 def _dumps(obj: Any) -> str:
-    return json.dumps(obj, default=_jsonable, allow_nan=True, separators=(", ", ": "))
+    return json.dumps(obj, default=json_default, allow_nan=True, separators=(", ", ": "))
 
 
 def _angle_scale(units: str) -> float:
