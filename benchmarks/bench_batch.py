@@ -37,7 +37,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="timed repetitions (best is reported)")
     args = ap.parse_args()
 
-    from mocap2joints.batch import package_versions, run_batch
+    from mocap2joints.dataset.batch import package_versions, run_batch
     from mocap2joints.synth import synthesize, write_dataset
 
     with tempfile.TemporaryDirectory() as tmp:

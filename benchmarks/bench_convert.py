@@ -47,7 +47,7 @@ def motion(n_frames: int, seed: int = 0):
     """Capture-frame markers (T, 19, 3) [m]: a 60 s smooth motion, tiled, plus fresh noise."""
     from scipy.spatial.transform import Rotation
 
-    from mocap2joints.model import load_model
+    from mocap2joints.kinematics.model import load_model
     from mocap2joints.trajectories import MarkerTrajectories
 
     model = load_model()

@@ -61,8 +61,8 @@ def main(argv=None) -> int:
     from scipy.optimize import least_squares
 
     from mocap2joints.config import IKConfig
-    from mocap2joints.ik import solve_ik
-    from mocap2joints.model import load_model
+    from mocap2joints.ik.solver import solve_ik
+    from mocap2joints.kinematics.model import load_model
 
     hand = load_model()
     rng = np.random.default_rng(0)

@@ -29,8 +29,8 @@ import numpy as np  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES  # noqa: E402
-from mocap2joints.estimators import MVE  # noqa: E402
-from mocap2joints.glove import selection_matrix  # noqa: E402
+from mocap2joints.synergy.estimators import MVE  # noqa: E402
+from mocap2joints.synergy.glove import selection_matrix  # noqa: E402
 
 
 def main() -> None:

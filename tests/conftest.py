@@ -3,7 +3,7 @@ import os
 import numpy as np
 import pytest
 
-from mocap2joints.markerset import MarkerSet, MarkerSpec
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
@@ -11,7 +11,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 @pytest.fixture(scope="session")
 def hand():
     """The bundled 15-DoF hand with the default 19-marker set."""
-    from mocap2joints.model import load_model
+    from mocap2joints.kinematics.model import load_model
 
     return load_model()
 

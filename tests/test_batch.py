@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocap2joints import batch
-from mocap2joints.batch import run_batch
-from mocap2joints.batch_tasks import convert_trial_task
 from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.dataset import batch
+from mocap2joints.dataset.batch import run_batch
+from mocap2joints.dataset.tasks import convert_trial_task
 
 pytestmark = pytest.mark.slow
 
@@ -139,10 +139,10 @@ def test_angles_match_truth(first_run, synth):
 
 def test_batch_equals_single_trial_pipeline(first_run, synth, tmp_path):
     """The batch output of a trial is exactly what process_trial gives for its subject."""
+    from mocap2joints.calibration.subject import load_subject
     from mocap2joints.io.tables import write_angle_table
     from mocap2joints.pipeline import process_trial
     from mocap2joints.statics import static_posture
-    from mocap2joints.subject import load_subject
 
     out, _ = first_run
     subject = load_subject(out / "subjects" / "S1")
@@ -423,7 +423,7 @@ def _glove_file(path, rng, n=6, header=("frame", "time", "G1", "G2"),
 
 
 def test_read_glove_frame_column_is_not_a_sensor(tmp_path, rng):
-    from mocap2joints.batch_tasks import read_glove
+    from mocap2joints.dataset.tasks import read_glove
 
     path = tmp_path / "g.csv"
     t, Y = _glove_file(path, rng)
@@ -446,7 +446,7 @@ def test_read_glove_frame_column_is_not_a_sensor(tmp_path, rng):
 
 @pytest.mark.parametrize("bad_row, bad_col", [(2, "G2"), (0, "time")])
 def test_read_glove_locates_a_bad_cell(tmp_path, rng, bad_row, bad_col):
-    from mocap2joints.batch_tasks import read_glove
+    from mocap2joints.dataset.tasks import read_glove
     from mocap2joints.errors import FileFormatError
 
     path = tmp_path / "g.csv"
@@ -466,7 +466,7 @@ def test_read_glove_locates_a_bad_cell(tmp_path, rng, bad_row, bad_col):
 
 
 def test_read_glove_needs_a_time_and_a_sensor_column(tmp_path, rng):
-    from mocap2joints.batch_tasks import read_glove
+    from mocap2joints.dataset.tasks import read_glove
     from mocap2joints.errors import FileFormatError
 
     path = tmp_path / "g.csv"

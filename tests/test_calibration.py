@@ -22,14 +22,14 @@ import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
 
-from mocap2joints.calibration import _Geometry, calibrate, write_subject
+from mocap2joints.calibration.fit import _Geometry, calibrate, write_subject
+from mocap2joints.calibration.subject import Subject, load_subject
 from mocap2joints.config import CalibrationConfig
 from mocap2joints.errors import CalibrationError
-from mocap2joints.handparams import hand_params_to_urdf, load_hand_params
-from mocap2joints.markerset import MarkerSet, MarkerSpec, load_markerset
-from mocap2joints.model import HandModel, load_model
+from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_markerset
+from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.resources import model_path
-from mocap2joints.subject import Subject, load_subject
 from mocap2joints.trajectories import MarkerTrajectories
 
 RATE = 480.0

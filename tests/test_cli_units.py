@@ -109,7 +109,7 @@ def _summary(out):
 
 
 def _units_error(path):
-    from mocap2joints.batch_tasks import one_line
+    from mocap2joints.dataset.tasks import one_line
     from mocap2joints.errors import UnitsError
     from mocap2joints.io import read_markers
 
@@ -156,7 +156,7 @@ def test_batch_of_unitless_recordings_fails_with_the_units_error(unitless_datase
 
 def test_manifest_or_option_units_convert_and_changes_redo(tiny_dataset, unitless_dataset,
                                                            tmp_path):
-    from mocap2joints.batch import run_batch
+    from mocap2joints.dataset.batch import run_batch
 
     rows = _manifest_rows(unitless_dataset)
     trials = [r["trial"] for r in rows]
@@ -209,7 +209,7 @@ def test_manifest_or_option_units_convert_and_changes_redo(tiny_dataset, unitles
 
 
 def test_batch_rejects_unknown_input_units(tiny_dataset, tmp_path, capsys):
-    from mocap2joints.batch import run_batch
+    from mocap2joints.dataset.batch import run_batch
     from mocap2joints.errors import UnitsError
 
     with pytest.raises(UnitsError, match="furlong"):

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from mocap2joints.dataset import COLUMNS, TrialSpec, load_dataset
+from mocap2joints.dataset.manifest import COLUMNS, TrialSpec, load_dataset
 from mocap2joints.errors import DatasetError
 
 

@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from mocap2joints.dataset.groundtruth import build_ground_truth
 from mocap2joints.demo import _glove_loo, run_demo
-from mocap2joints.estimators import make_estimator
-from mocap2joints.glove import calibrate_glove
-from mocap2joints.groundtruth import build_ground_truth
-from mocap2joints.priors import load_prior
+from mocap2joints.synergy.estimators import make_estimator
+from mocap2joints.synergy.glove import calibrate_glove
+from mocap2joints.synergy.priors import load_prior
 
 
 @pytest.fixture(scope="module")

@@ -4,15 +4,6 @@ from scipy.linalg import null_space
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
-from mocap2joints.estimators import (
-    ESTIMATORS,
-    MVE,
-    Conditional,
-    PdfMax,
-    Pinv,
-    make_estimator,
-)
-from mocap2joints.glove import selection_matrix, simulate_selection_glove
 from mocap2joints.io.matrices import (
     GroundTruth,
     read_estimates,
@@ -21,7 +12,16 @@ from mocap2joints.io.matrices import (
     write_R,
     write_readings,
 )
-from mocap2joints.priors import fit_prior, save_prior
+from mocap2joints.synergy.estimators import (
+    ESTIMATORS,
+    MVE,
+    Conditional,
+    PdfMax,
+    Pinv,
+    make_estimator,
+)
+from mocap2joints.synergy.glove import selection_matrix, simulate_selection_glove
+from mocap2joints.synergy.priors import fit_prior, save_prior
 
 N_DOF = len(DOF_NAMES)
 H_S = selection_matrix(DEFAULT_GLOVE_DOFS)

@@ -6,11 +6,11 @@ from scipy import stats
 from mocap2joints.config import EvaluationConfig
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import DimensionError
-from mocap2joints.estimators import MVE, Pinv
-from mocap2joints.evaluation import compare, dof_errors, evaluate_methods, mse, pose_errors
-from mocap2joints.glove import selection_matrix, simulate_selection_glove
+from mocap2joints.evaluation.statistics import compare, dof_errors, evaluate_methods, mse, pose_errors
 from mocap2joints.io.matrices import GroundTruth, write_estimates, write_ground_truth
-from mocap2joints.priors import fit_prior, save_prior
+from mocap2joints.synergy.estimators import MVE, Pinv
+from mocap2joints.synergy.glove import selection_matrix, simulate_selection_glove
+from mocap2joints.synergy.priors import fit_prior, save_prior
 
 N_DOF = len(DOF_NAMES)
 H_S = selection_matrix(DEFAULT_GLOVE_DOFS)

@@ -4,7 +4,7 @@ from scipy import signal
 
 from mocap2joints.config import FilterConfig
 from mocap2joints.errors import ConfigError
-from mocap2joints.filtering import butterworth, moving_average, smooth
+from mocap2joints.preprocess.filtering import butterworth, moving_average, smooth
 from mocap2joints.trajectories import MarkerTrajectories
 
 FS = 480.0
@@ -138,7 +138,7 @@ def test_matches_loop_oracle_on_sparse_data(rng, edge, min_fraction):
 
 
 def test_column_blocks_give_the_same_result(rng, monkeypatch):
-    import mocap2joints.filtering as filtering
+    import mocap2joints.preprocess.filtering as filtering
 
     x = rng.normal(size=(500, 7))
     x[rng.random((500, 7)) < 0.1] = np.nan

@@ -7,7 +7,7 @@ import pytest
 from scipy.interpolate import CubicSpline
 
 from mocap2joints.config import GapConfig
-from mocap2joints.gaps import GapReport, fill_gaps, find_runs
+from mocap2joints.preprocess.gaps import GapReport, fill_gaps, find_runs
 from mocap2joints.trajectories import MarkerTrajectories
 
 RATE = 480.0
@@ -259,7 +259,7 @@ def test_synthetic_outliers_found_exactly(profile, n_grasps, n_validation):
     48 Hz: a clean sample past 5 mm has probability ~1e-14.  The outliers are 10-20 mm
     with both neighbours measured (synth.trials.corrupt_markers).
     """
-    from mocap2joints.gaps import remove_spikes
+    from mocap2joints.preprocess.gaps import remove_spikes
     from mocap2joints.synth import synthesize
 
     n_out = n_clean = 0
@@ -281,7 +281,7 @@ def test_synthetic_outliers_found_exactly(profile, n_grasps, n_validation):
 
 @pytest.mark.parametrize("rate", [480.0, 48.0])
 def test_spike_signature_neighbours_steps_and_gap_edges(rng, rate):
-    from mocap2joints.gaps import remove_spikes
+    from mocap2joints.preprocess.gaps import remove_spikes
 
     pos = _noisy_smooth(1000, 1, rng, rate=rate, noise=0.5e-3)
     m = 0
@@ -311,7 +311,7 @@ def test_spike_signature_neighbours_steps_and_gap_edges(rng, rate):
 
 
 def test_spikes_removed_then_filled_and_reported(rng):
-    from mocap2joints.gaps import SpikeReport, remove_spikes
+    from mocap2joints.preprocess.gaps import SpikeReport, remove_spikes
 
     truth = _noisy_smooth(2000, 3, rng, noise=0.0)
     pos = truth.copy()
@@ -344,7 +344,7 @@ def test_spikes_removed_then_filled_and_reported(rng):
 
 def test_spike_removal_disabled_and_inplace(rng):
     from mocap2joints.errors import ConfigError
-    from mocap2joints.gaps import remove_spikes
+    from mocap2joints.preprocess.gaps import remove_spikes
 
     pos = _noisy_smooth(500, 2, rng)
     pos[250, 1] += _spike(rng, 20)
@@ -368,7 +368,7 @@ def test_spike_detection_small_temporaries_and_fast(rng):
     """Marker by marker: peak extra memory ~1.3x one marker's (T, 3), O(T) time."""
     import tracemalloc
 
-    from mocap2joints.gaps import remove_spikes
+    from mocap2joints.preprocess.gaps import remove_spikes
 
     n_t, n_m = 200_000, 19
     pos = np.broadcast_to(np.sin(np.arange(n_t) / 500.0)[:, None, None], (n_t, n_m, 3)).copy()

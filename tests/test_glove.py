@@ -5,14 +5,6 @@ import pytest
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
-from mocap2joints.glove import (
-    calibrate_glove,
-    estimate_noise_covariance,
-    parse_H_spec,
-    selection_indices,
-    selection_matrix,
-    simulate_selection_glove,
-)
 from mocap2joints.io.matrices import (
     GroundTruth,
     read_H,
@@ -22,6 +14,14 @@ from mocap2joints.io.matrices import (
     write_H,
     write_R,
     write_readings,
+)
+from mocap2joints.synergy.glove import (
+    calibrate_glove,
+    estimate_noise_covariance,
+    parse_H_spec,
+    selection_indices,
+    selection_matrix,
+    simulate_selection_glove,
 )
 
 N_DOF = len(DOF_NAMES)

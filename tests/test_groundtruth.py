@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
 from mocap2joints.errors import DatasetError, DimensionError, FileFormatError
-from mocap2joints.groundtruth import build_ground_truth, write_ground_truth_files
 
 SENSORS = ("G1", "G2", "G3")
 

@@ -10,9 +10,9 @@ from test_kernel_kinematics import planar_model
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.config import IKConfig
 from mocap2joints.errors import DimensionError, IKError
-from mocap2joints.frames import kabsch
-from mocap2joints.ik import IKResult, _debug_trace, solve_ik
-from mocap2joints.model import load_model
+from mocap2joints.ik.solver import IKResult, _debug_trace, solve_ik
+from mocap2joints.kinematics.model import load_model
+from mocap2joints.preprocess.frames import kabsch
 from mocap2joints.resources import model_path
 
 # the issue's round-trip targets (noise-free data)
@@ -118,8 +118,8 @@ def test_lm_cost_decreases_and_iterates_stay_in_limits(hand, rng):
 
 def test_box_step_holds_clamped_joints_and_resolves_the_others(hand, rng):
     """One damped step whose unconstrained version leaves the box (kernel-level)."""
-    from mocap2joints import _ik_kernel as K
-    from mocap2joints.ik import _packed
+    from mocap2joints.ik import _kernel as K
+    from mocap2joints.ik.solver import _packed
 
     pk = _packed(hand, False)
     q = pk.to_joint(random_postures(hand, 1, rng, margin=0.1)[0])

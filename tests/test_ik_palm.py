@@ -15,8 +15,8 @@ import numpy as np
 from conftest import random_postures
 from scipy.spatial.transform import Rotation
 
-from mocap2joints.frames import register_palm
-from mocap2joints.ik import solve_ik
+from mocap2joints.ik.solver import solve_ik
+from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.trajectories import MarkerTrajectories
 
 NOISE_M = 0.5e-3

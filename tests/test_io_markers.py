@@ -24,7 +24,7 @@ from mocap2joints.errors import (
 )
 from mocap2joints.io import detect_format, read_markers, write_markers
 from mocap2joints.io.c3d import trajectories_from_ezc3d
-from mocap2joints.markerset import load_markerset, match_labels
+from mocap2joints.kinematics.markerset import load_markerset, match_labels
 from mocap2joints.trajectories import MarkerTrajectories
 
 TEXT_TOL_M = 5e-10 * (1 + 1e-6)  # half a unit of the 6th decimal in mm

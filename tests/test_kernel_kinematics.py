@@ -5,9 +5,9 @@ import pytest
 from conftest import random_postures
 from scipy.spatial.transform import Rotation
 
-from mocap2joints import _ik_kernel as K
-from mocap2joints.markerset import MarkerSet, MarkerSpec
-from mocap2joints.model import HandModel, KinematicTree, load_model
+from mocap2joints.ik import _kernel as K
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
+from mocap2joints.kinematics.model import HandModel, KinematicTree, load_model
 from mocap2joints.resources import model_path
 
 # FK is a chain of <= 5 rigid transforms of ~0.1 m: double rounding is ~1e-16 m; 1e-12 m

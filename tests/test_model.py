@@ -9,9 +9,9 @@ from conftest import TINY_URDF, random_postures, tiny_markerset
 
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
-from mocap2joints.handparams import hand_params_to_urdf, load_hand_params
-from mocap2joints.markerset import MarkerSet, MarkerSpec, load_markerset
-from mocap2joints.model import HandModel, load_model
+from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_markerset
+from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.resources import model_path
 
 

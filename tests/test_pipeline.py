@@ -8,15 +8,15 @@ import pandas as pd
 import pytest
 from conftest import TINY_URDF, tiny_markerset
 
+from mocap2joints.calibration.subject import Subject
 from mocap2joints.cli import main
 from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, Settings
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.io import read_angle_table, write_markers
-from mocap2joints.markerset import load_markerset
-from mocap2joints.model import HandModel, load_model
+from mocap2joints.kinematics.markerset import load_markerset
+from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.pipeline import process_markers
 from mocap2joints.resources import model_path
-from mocap2joints.subject import Subject
 from mocap2joints.synth import synthesize
 from mocap2joints.trajectories import MarkerTrajectories
 

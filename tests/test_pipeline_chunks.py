@@ -8,12 +8,12 @@ from scipy.spatial.transform import Rotation
 
 import mocap2joints.io._stream as common
 import mocap2joints.pipeline as pipeline
+from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, Settings
 from mocap2joints.errors import ConfigError
-from mocap2joints.ik import IKStream, solve_ik
+from mocap2joints.ik.solver import IKStream, solve_ik
 from mocap2joints.io import read_markers, write_markers
 from mocap2joints.pipeline import process_markers, process_trial
-from mocap2joints.subject import Subject
 from mocap2joints.trajectories import MarkerTrajectories
 
 RATE = 480.0
@@ -218,7 +218,7 @@ def test_ik_stream_order_and_completeness(hand, rng):
 
 
 def test_gap_fill_inplace_equals_copy(hand, rng):
-    from mocap2joints.gaps import fill_gaps, remove_spikes
+    from mocap2joints.preprocess.gaps import fill_gaps, remove_spikes
 
     traj = trial(hand, rng, n=1700)
     cfg = GapConfig()

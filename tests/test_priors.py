@@ -9,7 +9,7 @@ from mocap2joints.config import PriorConfig
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
 from mocap2joints.io.matrices import write_postures
-from mocap2joints.priors import (
+from mocap2joints.synergy.priors import (
     fit_prior,
     ledoit_wolf,
     load_prior,
@@ -259,7 +259,7 @@ def test_cli_prior_units_option_defaults_to_the_file(capsys):
 def test_prior_command_takes_the_dofs_of_a_custom_model(tmp_path):
     """A batch of a custom URDF writes its own joint names: the prior follows the header."""
     from mocap2joints.cli import main
-    from mocap2joints.priors import load_prior
+    from mocap2joints.synergy.priors import load_prior
 
     rng = np.random.default_rng(8)
     X = rng.normal(10.0, 5.0, (12, 3))  # deg

@@ -4,11 +4,7 @@ import pytest
 from conftest import random_postures
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
-from mocap2joints.estimators import MVE, Pinv
-from mocap2joints.evaluation import evaluate_methods
-from mocap2joints.glove import selection_matrix, simulate_selection_glove
-from mocap2joints.priors import fit_prior
-from mocap2joints.report import (
+from mocap2joints.evaluation.report import (
     dataframe_to_markdown,
     hand_chains,
     plot_dof_errors,
@@ -18,6 +14,10 @@ from mocap2joints.report import (
     write_evaluation_report,
     write_report,
 )
+from mocap2joints.evaluation.statistics import evaluate_methods
+from mocap2joints.synergy.estimators import MVE, Pinv
+from mocap2joints.synergy.glove import selection_matrix, simulate_selection_glove
+from mocap2joints.synergy.priors import fit_prior
 
 PNG = b"\x89PNG"
 
@@ -97,9 +97,9 @@ def test_figures_and_report_are_written_with_relative_links(evaluation, hand, tm
 
 def test_stick_figures_skip_nan_poses_and_add_zero_offsets(tmp_path, monkeypatch):
     """Row picks refer to the NaN-free poses; drawn angles are posture + zero offsets."""
-    from mocap2joints import report
-    from mocap2joints.evaluation import evaluate_methods
-    from mocap2joints.model import load_model
+    from mocap2joints.evaluation import report
+    from mocap2joints.evaluation.statistics import evaluate_methods
+    from mocap2joints.kinematics.model import load_model
 
     rng = np.random.default_rng(4)
     model = load_model()

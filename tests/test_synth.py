@@ -9,9 +9,9 @@ from scipy.spatial.transform import Rotation
 
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import ConfigError
-from mocap2joints.handparams import load_hand_params
-from mocap2joints.markerset import load_markerset
-from mocap2joints.model import HandModel
+from mocap2joints.kinematics.handparams import load_hand_params
+from mocap2joints.kinematics.markerset import load_markerset
+from mocap2joints.kinematics.model import HandModel
 from mocap2joints.synth import OBJECTS, synthesize, write_dataset
 from mocap2joints.synth.hands import SEGMENT_FACTOR_RANGE
 from mocap2joints.synth.trials import LONG_GAP_S, OUTLIER_MM, REACH_M, SHORT_GAP_S, TURN_DEG
@@ -265,7 +265,7 @@ def test_glove_readings_follow_the_stated_model(ds):
 
 
 def test_written_dataset_reads_back(ds, written):
-    from mocap2joints.dataset import load_dataset
+    from mocap2joints.dataset.manifest import load_dataset
     from mocap2joints.io import read_markers
 
     man = pd.read_csv(written / "manifest.csv", keep_default_na=False)
@@ -302,8 +302,8 @@ def test_written_dataset_reads_back(ds, written):
 
 
 def test_written_truth_matches_files_independently(ds, written):
-    from mocap2joints.frames import register_palm
     from mocap2joints.io import read_markers
+    from mocap2joints.preprocess.frames import register_palm
 
     trials = json.loads((written / "truth" / "trials.json").read_text())
     assert set(trials) == {t.trial for t in ds.trials}

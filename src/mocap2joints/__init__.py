@@ -18,43 +18,42 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-_EXPORTS: dict[str, str] = {
-    # errors
-    "Mocap2JointsError": "errors", "ConfigError": "errors", "ModelError": "errors",
-    "MarkerSetError": "errors", "FileFormatError": "errors", "UnitsError": "errors",
-    "MissingMarkersError": "errors", "CalibrationError": "errors", "IKError": "errors",
-    "DatasetError": "errors", "EstimatorError": "errors", "DimensionError": "errors",
-    # conventions and settings
-    "DOF_NAMES": "conventions", "Settings": "config", "PalmConfig": "config",
-    "GapConfig": "config", "FilterConfig": "config", "CalibrationConfig": "config",
-    "IKConfig": "config", "StaticConfig": "config", "PriorConfig": "config",
-    "EvaluationConfig": "config",
-    # containers, model, marker sets
-    "MarkerTrajectories": "trajectories", "JointAngleTable": "angles",
-    "MarkerSet": "markerset", "load_markerset": "markerset", "match_labels": "markerset",
-    "HandModel": "model", "load_model": "model",
-    "load_hand_params": "handparams", "hand_params_to_urdf": "handparams",
-    # I/O
-    "read_markers": "io", "write_markers": "io", "read_angle_table": "io",
-    "write_angle_table": "io",
-    # processing
-    "register_palm": "frames", "fill_gaps": "gaps", "smooth": "filtering",
-    "moving_average": "filtering", "calibrate": "calibration", "write_subject": "calibration",
-    "Subject": "subject", "load_subject": "subject", "solve_ik": "ik", "IKResult": "ik",
-    "process_trial": "pipeline", "process_markers": "pipeline", "TrialResult": "pipeline",
-    "static_posture": "statics",
-    # datasets
-    "load_dataset": "dataset", "run_batch": "batch", "build_ground_truth": "groundtruth",
-    # priors, gloves, estimators, evaluation
-    "Prior": "priors", "fit_prior": "priors", "save_prior": "priors", "load_prior": "priors",
-    "selection_matrix": "glove", "calibrate_glove": "glove",
-    "estimate_noise_covariance": "glove",
-    "Pinv": "estimators", "PdfMax": "estimators", "Conditional": "estimators",
-    "MVE": "estimators", "make_estimator": "estimators",
-    "evaluate_methods": "evaluation", "compare": "evaluation",
-    # synthetic data and the demo
-    "synthesize": "synth", "write_dataset": "synth", "run_demo": "demo",
-}  # fmt: skip
+_MODULES: dict[str, tuple[str, ...]] = {
+    "errors": (
+        "Mocap2JointsError", "ConfigError", "ModelError", "MarkerSetError", "FileFormatError", "UnitsError",
+        "MissingMarkersError", "CalibrationError", "IKError", "DatasetError", "EstimatorError",
+        "DimensionError",
+    ),
+    "conventions": ("DOF_NAMES",),
+    "config": (
+        "Settings", "PalmConfig", "GapConfig", "FilterConfig", "CalibrationConfig", "IKConfig",
+        "StaticConfig", "PriorConfig", "EvaluationConfig",
+    ),
+    "trajectories": ("MarkerTrajectories",),
+    "angles": ("JointAngleTable",),
+    "kinematics.markerset": ("MarkerSet", "load_markerset", "match_labels"),
+    "kinematics.model": ("HandModel", "load_model"),
+    "kinematics.handparams": ("load_hand_params", "hand_params_to_urdf"),
+    "io": ("read_markers", "write_markers", "read_angle_table", "write_angle_table"),
+    "preprocess.frames": ("register_palm",),
+    "preprocess.gaps": ("fill_gaps",),
+    "preprocess.filtering": ("smooth", "moving_average"),
+    "calibration.fit": ("calibrate", "write_subject"),
+    "calibration.subject": ("Subject", "load_subject"),
+    "ik.solver": ("solve_ik", "IKResult"),
+    "pipeline": ("process_trial", "process_markers", "TrialResult"),
+    "statics": ("static_posture",),
+    "dataset.manifest": ("load_dataset",),
+    "dataset.batch": ("run_batch",),
+    "dataset.groundtruth": ("build_ground_truth",),
+    "synergy.priors": ("Prior", "fit_prior", "save_prior", "load_prior"),
+    "synergy.glove": ("selection_matrix", "calibrate_glove", "estimate_noise_covariance"),
+    "synergy.estimators": ("Pinv", "PdfMax", "Conditional", "MVE", "make_estimator"),
+    "evaluation.statistics": ("evaluate_methods", "compare"),
+    "synth": ("synthesize", "write_dataset"),
+    "demo": ("run_demo",),
+}
+_EXPORTS: dict[str, str] = {name: module for module, names in _MODULES.items() for name in names}
 
 __all__ = ["__version__", *_EXPORTS]
 

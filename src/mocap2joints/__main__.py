@@ -1,5 +1,5 @@
 """``python -m mocap2joints`` == the ``mocap2joints`` command."""
 
-from .cli import main
+from mocap2joints.cli import main
 
 raise SystemExit(main())

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DimensionError
+from mocap2joints.errors import DimensionError
 
 __all__ = ["JointAngleTable"]
 

@@ -13,7 +13,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
-from .errors import ConfigError
+from mocap2joints.errors import ConfigError
 
 __all__ = [
     "PalmConfig",
@@ -77,7 +77,7 @@ class GapConfig:
         Measured samples used on each side of a gap for the spline [s].
     max_spike_mm : float or None
         Single-sample spikes (ghost markers, swaps) are removed before filling
-        (:func:`mocap2joints.gaps.remove_spikes`): a sample farther than this [mm]
+        (:func:`mocap2joints.preprocess.gaps.remove_spikes`): a sample farther than this [mm]
         from the midpoint of its two neighbours.  That distance is the second
         difference over 2: 0.5 mm noise gives it an sd of 0.61 mm per coordinate
         (``sqrt(1.5) * 0.5``; 5 mm is > 8 sd in 3-D), and motion gives

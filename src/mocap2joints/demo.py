@@ -25,18 +25,18 @@ from typing import Any
 
 import numpy as np
 
-from .batch import run_batch
-from .config import EvaluationConfig, Settings
-from .conventions import DOF_NAMES
-from .errors import DatasetError
-from .estimators import make_estimator
-from .evaluation import evaluate_methods
-from .glove import calibrate_glove, selection_matrix
-from .groundtruth import build_ground_truth, write_ground_truth_files
-from .io.atomic import atomic_write_text
-from .io.matrices import read_postures
-from .priors import fit_prior, save_prior
-from .report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
+from mocap2joints.config import EvaluationConfig, Settings
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.dataset.batch import run_batch
+from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
+from mocap2joints.errors import DatasetError
+from mocap2joints.evaluation.report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
+from mocap2joints.evaluation.statistics import evaluate_methods
+from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.io.matrices import read_postures
+from mocap2joints.synergy.estimators import make_estimator
+from mocap2joints.synergy.glove import calibrate_glove, selection_matrix
+from mocap2joints.synergy.priors import fit_prior, save_prior
 
 __all__ = ["DemoResult", "run_demo"]
 
@@ -69,7 +69,7 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     jobs : int, optional
         Batch worker processes (default: all cores).
     """
-    from .resources import sample_data_dir
+    from mocap2joints.resources import sample_data_dir
 
     settings = settings or Settings()
     ev_cfg: EvaluationConfig = settings.evaluation
@@ -193,7 +193,7 @@ def _is_synthetic(data: Path) -> bool:
 
 def _validation_subject(batch_dir: Path, ids):
     """The calibrated subject of the validation trials (for the stick figures)."""
-    from .subject import load_subject
+    from mocap2joints.calibration.subject import load_subject
 
     subjects = set()
     for tid in ids:

@@ -27,17 +27,17 @@ from typing import Any
 
 import numpy as np
 
-from .angles import JointAngleTable
-from .config import Settings
-from .errors import ConfigError
-from .filtering import chunk_margin, smooth, unfiltered_segments
-from .frames import register_palm
-from .gaps import GapReport, fill_gaps, remove_spikes
-from .ik import IKResult, IKStream
-from .io._stream import release_rows
-from .markerset import match_labels
-from .subject import Subject
-from .trajectories import MarkerTrajectories
+from mocap2joints.angles import JointAngleTable
+from mocap2joints.calibration.subject import Subject
+from mocap2joints.config import Settings
+from mocap2joints.errors import ConfigError
+from mocap2joints.ik.solver import IKResult, IKStream
+from mocap2joints.io._stream import release_rows
+from mocap2joints.kinematics.markerset import match_labels
+from mocap2joints.preprocess.filtering import chunk_margin, smooth, unfiltered_segments
+from mocap2joints.preprocess.frames import register_palm
+from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["TrialResult", "process_trial", "process_markers", "CHUNK_FRAMES"]
 
@@ -98,7 +98,7 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
         Frames per block of palm registration, filtering and IK (see
         :func:`process_markers`); the result does not depend on it.
     """
-    from .io import read_markers
+    from mocap2joints.io import read_markers
 
     t0 = time.perf_counter()
     box = [read_markers(path, units=input_units)]
@@ -117,7 +117,7 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
     Spikes are removed and gaps filled on the whole recording (``traj`` is not
     modified); palm registration, filtering and IK then run on blocks of
     ``chunk_frames`` frames, each filtered with a margin of context on both sides
-    (:func:`~mocap2joints.filtering.chunk_margin`) and the IK warm start carried from
+    (:func:`~mocap2joints.preprocess.filtering.chunk_margin`) and the IK warm start carried from
     block to block, while the temporaries stay those of one block and the outputs go
     into preallocated arrays.  The result is bit for bit that of the unblocked
     computation with the moving average (exact integer window sums) or no filter;

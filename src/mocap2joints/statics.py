@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .angles import JointAngleTable
-from .config import StaticConfig
-from .errors import Mocap2JointsError
+from mocap2joints.angles import JointAngleTable
+from mocap2joints.config import StaticConfig
+from mocap2joints.errors import Mocap2JointsError
 
 __all__ = ["StaticPosture", "StaticPostureError", "static_posture", "hold_indices"]
 

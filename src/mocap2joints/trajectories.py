@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import DimensionError, MissingMarkersError
+from mocap2joints.errors import DimensionError, MissingMarkersError
 
 __all__ = ["MarkerTrajectories"]
 

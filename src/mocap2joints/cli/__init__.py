@@ -16,7 +16,7 @@ import importlib
 import logging
 import sys
 
-from .. import __version__
+from mocap2joints import __version__
 
 __all__ = ["main", "COMMANDS"]
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     debug = bool(getattr(args, "debug", False))
     logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
-    from ..errors import Mocap2JointsError
+    from mocap2joints.errors import Mocap2JointsError
 
     try:
         return int(args._run(args) or 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_processing_options, settings_from_args
+from mocap2joints.cli.common import add_processing_options, settings_from_args
 
 HELP = "convert a dataset (manifest.csv/.yaml): calibrate subjects, convert every trial in parallel"
 
@@ -31,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the batch; exit code 1 when any trial failed."""
-    from ..batch import run_batch
+    from mocap2joints.dataset.batch import run_batch
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,

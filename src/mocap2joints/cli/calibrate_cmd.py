@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import add_model_options
+from mocap2joints.cli.common import add_model_options
 
 HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
 
@@ -22,12 +22,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Read, match labels, fill short gaps, calibrate, write the subject folder."""
-    from ..calibration import calibrate, write_subject
-    from ..config import Settings
-    from ..gaps import fill_gaps
-    from ..io import read_markers
-    from ..markerset import match_labels
-    from ..model import load_model
+    from mocap2joints.calibration.fit import calibrate, write_subject
+    from mocap2joints.config import Settings
+    from mocap2joints.io import read_markers
+    from mocap2joints.kinematics.markerset import match_labels
+    from mocap2joints.kinematics.model import load_model
+    from mocap2joints.preprocess.gaps import fill_gaps
 
     settings = Settings()
     model = load_model(args.model, args.markers)

@@ -40,7 +40,7 @@ def settings_from_args(args: argparse.Namespace):
     """Settings with the command-line overrides applied."""
     from dataclasses import replace
 
-    from ..config import Settings
+    from mocap2joints.config import Settings
 
     s = Settings()
     f = s.filter
@@ -58,9 +58,9 @@ def settings_from_args(args: argparse.Namespace):
 
 def subject_from_args(args: argparse.Namespace):
     """A Subject from ``--subject`` or ``--model/--markers`` (uncalibrated)."""
-    from ..errors import ConfigError
-    from ..model import load_model
-    from ..subject import Subject, load_subject
+    from mocap2joints.calibration.subject import Subject, load_subject
+    from mocap2joints.errors import ConfigError
+    from mocap2joints.kinematics.model import load_model
 
     if getattr(args, "subject", None):
         if args.model or args.markers:

@@ -6,7 +6,12 @@ import argparse
 import json
 from pathlib import Path
 
-from .common import add_model_options, add_processing_options, settings_from_args, subject_from_args
+from mocap2joints.cli.common import (
+    add_model_options,
+    add_processing_options,
+    settings_from_args,
+    subject_from_args,
+)
 
 HELP = "convert one marker recording to joint angles (CSV, Parquet or OpenSim .mot)"
 
@@ -30,11 +35,11 @@ def outputs_for(out: Path) -> tuple[Path, Path]:
 
 def run(args: argparse.Namespace) -> int:
     """Convert, then write the table, its JSON summary and the residual plot."""
-    from ..errors import ConfigError
-    from ..io._common import json_default
-    from ..io.atomic import atomic_write_text
-    from ..io.tables import write_angle_table
-    from ..pipeline import process_trial
+    from mocap2joints.errors import ConfigError
+    from mocap2joints.io._common import json_default
+    from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.io.tables import write_angle_table
+    from mocap2joints.pipeline import process_trial
 
     out = Path(args.output)
     if out.suffix.lower() not in (".csv", ".parquet", ".mot"):
@@ -51,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
                **result.summary}
     atomic_write_text(summary_path, json.dumps(summary, indent=2, default=json_default) + "\n")
     if not args.no_plots:
-        from ..plots import plot_residuals
+        from mocap2joints.evaluation.plots import plot_residuals
 
         plot_residuals(result.table, png, title=f"{Path(args.trial).name}: marker residuals")
     s = result.summary

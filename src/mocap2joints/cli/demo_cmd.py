@@ -22,8 +22,8 @@ def run(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace
 
-    from ..config import Settings
-    from ..demo import run_demo
+    from mocap2joints.config import Settings
+    from mocap2joints.demo import run_demo
 
     s = Settings()
     s = replace(s, evaluation=replace(s.evaluation, seed=args.seed))

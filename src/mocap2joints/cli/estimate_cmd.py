@@ -42,11 +42,11 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from ..errors import ConfigError, DimensionError
-    from ..estimators import make_estimator
-    from ..glove import parse_H_spec
-    from ..io.matrices import read_H, read_R, read_readings, write_estimates
-    from ..priors import load_prior
+    from mocap2joints.errors import ConfigError, DimensionError
+    from mocap2joints.io.matrices import read_H, read_R, read_readings, write_estimates
+    from mocap2joints.synergy.estimators import make_estimator
+    from mocap2joints.synergy.glove import parse_H_spec
+    from mocap2joints.synergy.priors import load_prior
 
     prior = load_prior(args.prior)
     selection = args.H.strip().lower().startswith("selection:")
@@ -98,8 +98,8 @@ def readings_units(meta: dict, given: str | None, *, path) -> str:
     UnitsError
         The comment names no angle unit, or ``given`` contradicts it.
     """
-    from ..errors import UnitsError
-    from ..io.matrices import angle_unit
+    from mocap2joints.errors import UnitsError
+    from mocap2joints.io.matrices import angle_unit
 
     raw = str(meta.get("units", "")).strip()
     if raw.lower() in _UNSTATED:

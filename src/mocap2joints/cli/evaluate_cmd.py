@@ -30,12 +30,12 @@ def run(args: argparse.Namespace) -> int:
     import logging
     from pathlib import Path
 
-    from ..config import EvaluationConfig
-    from ..errors import ConfigError, Mocap2JointsError
-    from ..evaluation import evaluate_methods
-    from ..io.matrices import read_evaluation_inputs
-    from ..priors import load_prior
-    from ..report import write_evaluation_report
+    from mocap2joints.config import EvaluationConfig
+    from mocap2joints.errors import ConfigError, Mocap2JointsError
+    from mocap2joints.evaluation.report import write_evaluation_report
+    from mocap2joints.evaluation.statistics import evaluate_methods
+    from mocap2joints.io.matrices import read_evaluation_inputs
+    from mocap2joints.synergy.priors import load_prior
 
     named = []
     for item in args.estimate:
@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     prior = load_prior(args.prior) if args.prior else None
     model, zero = None, None
     if args.subject:
-        from ..subject import load_subject
+        from mocap2joints.calibration.subject import load_subject
 
         subject = load_subject(Path(args.subject))
         model, zero = subject.model, subject.zero_offsets
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
                               f"differ from the ground truth's {' '.join(dofs)}")
     elif not args.no_figures:
         try:
-            from ..model import load_model
+            from mocap2joints.kinematics.model import load_model
 
             model = load_model()
             if tuple(model.dof_names) != tuple(dofs):

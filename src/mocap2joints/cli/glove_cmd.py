@@ -23,10 +23,10 @@ def run(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
-    from ..errors import FileFormatError
-    from ..glove import calibrate_glove
-    from ..io.atomic import atomic_write_text
-    from ..io.matrices import read_ground_truth, write_H
+    from mocap2joints.errors import FileFormatError
+    from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.io.matrices import read_ground_truth, write_H
+    from mocap2joints.synergy.glove import calibrate_glove
 
     gt = read_ground_truth(args.ground_truth)
     if gt.Y is None or gt.sensors is None:  # read_ground_truth sets both or neither

@@ -20,7 +20,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build and write the ground truth."""
-    from ..groundtruth import build_ground_truth, write_ground_truth_files
+    from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
 
     gt = build_ground_truth(args.batch_dir, strict=args.strict)
     npz, side = write_ground_truth_files(gt, args.output)

@@ -36,7 +36,7 @@ def summary(path, *, input_units: str | None = None) -> dict:
     ``units`` is the length unit *as stated in the file* (``None`` when it states
     none); ``input_units`` (validated) does not change it.
     """
-    from ..io import read_markers
+    from mocap2joints.io import read_markers
 
     traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT)
     return {

@@ -16,8 +16,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the URDF atomically."""
-    from ..handparams import hand_params_to_urdf, load_hand_params
-    from ..io.atomic import atomic_write_text
+    from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
 
     text = hand_params_to_urdf(load_hand_params(args.params))
     atomic_write_text(args.output, text)

@@ -25,11 +25,11 @@ def run(args: argparse.Namespace) -> int:
     """Read postures -> fit_prior -> write npz, json sidecar and Q-Q plot."""
     from pathlib import Path
 
-    from .. import __version__
-    from ..config import PriorConfig
-    from ..io.matrices import read_postures
-    from ..priors import fit_prior, save_prior
-    from ..report import plot_qq
+    from mocap2joints import __version__
+    from mocap2joints.config import PriorConfig
+    from mocap2joints.evaluation.report import plot_qq
+    from mocap2joints.io.matrices import read_postures
+    from mocap2joints.synergy.priors import fit_prior, save_prior
 
     X, ids, meta = read_postures(args.postures, units=args.units)
     prior = fit_prior(X, dofs=meta["dofs"], config=PriorConfig(shrinkage=args.shrinkage))

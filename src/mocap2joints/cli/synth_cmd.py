@@ -37,7 +37,7 @@ def _command(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Generate in memory (``synthesize``), then write (``write_dataset``)."""
-    from ..synth import synthesize, write_dataset
+    from mocap2joints.synth import synthesize, write_dataset
 
     ds = synthesize(args.seed, args.profile, rate_hz=args.rate, n_grasps=args.n_grasps,
                     n_validation=args.n_validation)

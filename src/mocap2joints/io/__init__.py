@@ -5,8 +5,8 @@ TSV, wide CSV).  Joint-angle tables: :func:`read_angle_table` /
 :func:`write_angle_table` (CSV, Parquet, OpenSim ``.mot``).  Every writer is atomic.
 """
 
-from .markers import detect_format, read_markers, write_markers
-from .tables import read_angle_table, write_angle_table
+from mocap2joints.io.markers import detect_format, read_markers, write_markers
+from mocap2joints.io.tables import read_angle_table, write_angle_table
 
 __all__ = [
     "detect_format",

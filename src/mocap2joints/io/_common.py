@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import LENGTH_UNITS, length_scale
-from ..errors import ConfigError, DimensionError, FileFormatError, UnitsError
-from ..trajectories import MarkerTrajectories
+from mocap2joints.conventions import LENGTH_UNITS, length_scale
+from mocap2joints.errors import ConfigError, DimensionError, FileFormatError, UnitsError
+from mocap2joints.trajectories import MarkerTrajectories
 
 #: Tokens read as a missing value in text formats (compared after ``strip()``).
 NA_TOKENS = frozenset({"", "nan", "NaN", "NAN", "null", "NULL", "NA"})

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FileFormatError
-from ._common import NA_TOKENS, parse_numeric
+from mocap2joints.errors import FileFormatError
+from mocap2joints.io._common import NA_TOKENS, parse_numeric
 
 __all__ = ["BLOCK_BYTES", "NumericBody", "TextHead", "check_increasing", "read_body",
            "release_rows", "releasable_empty", "token_decimals"]

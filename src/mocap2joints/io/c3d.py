@@ -20,16 +20,16 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import FileFormatError
-from ..trajectories import MarkerTrajectories
-from ._common import (
+from mocap2joints.errors import FileFormatError
+from mocap2joints.io._common import (
     base_meta,
     check_rate,
     make_trajectories,
     resolve_units,
     writer_units,
 )
-from .atomic import atomic_path
+from mocap2joints.io.atomic import atomic_path
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_c3d", "write_c3d", "trajectories_from_ezc3d"]
 

@@ -25,9 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FileFormatError
-from ..trajectories import MarkerTrajectories
-from ._common import (
+from mocap2joints.errors import FileFormatError
+from mocap2joints.io._common import (
     base_meta,
     check_rate,
     format_rows,
@@ -36,8 +35,9 @@ from ._common import (
     resolve_units,
     writer_units,
 )
-from ._stream import TextHead, check_increasing, read_body
-from .atomic import atomic_write_text
+from mocap2joints.io._stream import TextHead, check_increasing, read_body
+from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_csv_markers", "write_csv_markers"]
 

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import ConfigError, FileFormatError
-from ..trajectories import MarkerTrajectories
-from .c3d import read_c3d, write_c3d
-from .csvwide import read_csv_markers, write_csv_markers
-from .qualisys import read_qualisys, write_qualisys
-from .trc import read_trc, write_trc
+from mocap2joints.errors import ConfigError, FileFormatError
+from mocap2joints.io.c3d import read_c3d, write_c3d
+from mocap2joints.io.csvwide import read_csv_markers, write_csv_markers
+from mocap2joints.io.qualisys import read_qualisys, write_qualisys
+from mocap2joints.io.trc import read_trc, write_trc
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["FORMATS", "detect_format", "read_markers", "write_markers"]
 

@@ -32,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from ..conventions import DOF_NAMES
-from ..errors import DimensionError, FileFormatError, UnitsError
-from .atomic import atomic_write_text
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import DimensionError, FileFormatError, UnitsError
+from mocap2joints.io.atomic import atomic_write_text
 
 __all__ = [
     "write_H", "read_H", "write_R", "read_R", "write_readings", "read_readings",
@@ -456,7 +456,7 @@ class GroundTruth:
 
 def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
     """Write ``GT.npz`` (atomic, no pickles)."""
-    from .atomic import atomic_path
+    from mocap2joints.io.atomic import atomic_path
 
     # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
     arrays: dict[str, Any] = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),

@@ -29,9 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FileFormatError, UnitsError
-from ..trajectories import MarkerTrajectories
-from ._common import (
+from mocap2joints.errors import FileFormatError, UnitsError
+from mocap2joints.io._common import (
     base_meta,
     check_rate,
     format_rows,
@@ -41,8 +40,9 @@ from ._common import (
     resolve_units,
     writer_units,
 )
-from ._stream import TextHead, check_increasing, read_body
-from .atomic import atomic_write_text
+from mocap2joints.io._stream import TextHead, check_increasing, read_body
+from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_qualisys", "write_qualisys"]
 

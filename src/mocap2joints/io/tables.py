@@ -26,10 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from ..angles import JointAngleTable
-from ..errors import ConfigError, FileFormatError
-from ._common import json_default, parse_numeric, read_lines
-from .atomic import atomic_path
+from mocap2joints.angles import JointAngleTable
+from mocap2joints.errors import ConfigError, FileFormatError
+from mocap2joints.io._common import json_default, parse_numeric, read_lines
+from mocap2joints.io.atomic import atomic_path
 
 __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
 

@@ -32,12 +32,19 @@ outliers) and :mod:`~mocap2joints.synth.glove_sim` (glove).
 
 from __future__ import annotations
 
-from .dataset import PROFILES, SynthDataset, SynthProfile, SynthSubject, SynthTrial, synthesize
-from .glove_sim import GLOVE_SENSORS, GloveModel, play_operator
-from .hands import forward_markers
-from .postures import OBJECTS, LatentPostureModel, default_latent_model
-from .trials import Gap, Outlier, static_window_frames
-from .writer import write_dataset
+from mocap2joints.synth.dataset import (
+           PROFILES,
+           SynthDataset,
+           SynthProfile,
+           SynthSubject,
+           SynthTrial,
+           synthesize,
+)
+from mocap2joints.synth.glove_sim import GLOVE_SENSORS, GloveModel, play_operator
+from mocap2joints.synth.hands import forward_markers
+from mocap2joints.synth.postures import OBJECTS, LatentPostureModel, default_latent_model
+from mocap2joints.synth.trials import Gap, Outlier, static_window_frames
+from mocap2joints.synth.writer import write_dataset
 
 __all__ = ["synthesize", "write_dataset", "SynthDataset", "SynthSubject", "SynthTrial",
            "SynthProfile", "PROFILES", "GloveModel", "GLOVE_SENSORS", "play_operator",

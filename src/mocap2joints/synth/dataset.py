@@ -15,21 +15,20 @@ from functools import cached_property
 
 import numpy as np
 
-from ..conventions import DOF_NAMES
-from ..errors import ConfigError
-from ..handparams import HandParams, hand_params_to_urdf, load_hand_params
-from ..markerset import MarkerSet, load_markerset
-from ..trajectories import MarkerTrajectories
-from .glove_sim import GloveModel, make_glove
-from .hands import draw_reference_angles, forward_markers, scale_hand, scale_markerset
-from .postures import (
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import ConfigError
+from mocap2joints.kinematics.handparams import HandParams, hand_params_to_urdf, load_hand_params
+from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
+from mocap2joints.synth.glove_sim import GloveModel, make_glove
+from mocap2joints.synth.hands import draw_reference_angles, forward_markers, scale_hand, scale_markerset
+from mocap2joints.synth.postures import (
     OBJECTS,
     LatentPostureModel,
     default_latent_model,
     draw_within_limits,
     tremor,
 )
-from .trials import (
+from mocap2joints.synth.trials import (
     Gap,
     Outlier,
     corrupt_markers,
@@ -37,6 +36,7 @@ from .trials import (
     posture_timeline,
     static_window_frames,
 )
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["SynthProfile", "PROFILES", "SynthSubject", "SynthTrial", "SynthDataset",
            "synthesize"]
@@ -145,8 +145,8 @@ class SynthSubject:
 
     @cached_property
     def model(self):
-        """Pinocchio :class:`~mocap2joints.model.HandModel` of the true hand."""
-        from ..model import HandModel
+        """Pinocchio :class:`~mocap2joints.kinematics.model.HandModel` of the true hand."""
+        from mocap2joints.kinematics.model import HandModel
 
         return HandModel(self.urdf, self.markerset, source=f"synthetic subject {self.name}")
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import DOF_NAMES
+from mocap2joints.conventions import DOF_NAMES
 
 __all__ = ["GLOVE_SENSORS", "GloveModel", "make_glove", "play_operator"]
 

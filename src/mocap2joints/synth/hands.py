@@ -10,9 +10,9 @@ the along-bone coordinate (link ``+x``) is scaled by the segment's total factor
 Palm markers scale with ``s`` in the palm plane (``x``, ``y``).
 
 :func:`forward_markers` is a vectorised NumPy forward kinematics written directly
-from the parameter-file semantics of :func:`mocap2joints.handparams.hand_params_to_urdf`
+from the parameter-file semantics of :func:`mocap2joints.kinematics.handparams.hand_params_to_urdf`
 (not from Pinocchio), so that tests can check generated markers against the
-Pinocchio :class:`~mocap2joints.model.HandModel` built from the written URDF.
+Pinocchio :class:`~mocap2joints.kinematics.model.HandModel` built from the written URDF.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..conventions import DOF_NAMES
-from ..handparams import HandParams, rpy_matrix
-from ..markerset import MarkerSet, MarkerSpec
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.kinematics.handparams import HandParams, rpy_matrix
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
 
 __all__ = ["SEGMENT_FACTOR_RANGE", "BASE_FACTOR_RANGE", "REFERENCE_RANGE_DEG", "scale_hand",
            "scale_markerset", "link_segments", "forward_markers", "draw_reference_angles"]
@@ -135,7 +135,7 @@ def forward_markers(params: HandParams, markerset: MarkerSet, Q: np.ndarray,
     ----------
     params : HandParams
         The hand (joint ``k`` of a chain sits at the end of segment ``k-1``, see
-        :func:`~mocap2joints.handparams.hand_params_to_urdf`).
+        :func:`~mocap2joints.kinematics.handparams.hand_params_to_urdf`).
     markerset : MarkerSet
         Markers with offsets [m] in their link frames.
     Q : ndarray (N, n_dof)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
-from ..conventions import DOF_NAMES
+from mocap2joints.conventions import DOF_NAMES
 
 __all__ = ["OBJECTS", "LatentPostureModel", "default_latent_model", "draw_within_limits",
            "min_jerk", "tremor"]

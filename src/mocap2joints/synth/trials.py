@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .postures import min_jerk
+from mocap2joints.synth.postures import min_jerk
 
 __all__ = ["Gap", "Outlier", "palm_trajectory", "posture_timeline", "corrupt_markers",
            "static_window_frames"]

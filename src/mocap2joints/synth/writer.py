@@ -18,13 +18,13 @@ from typing import SupportsFloat
 
 import numpy as np
 
-from .. import __version__
-from ..conventions import DOF_NAMES
-from ..errors import ConfigError
-from ..io.atomic import atomic_write_text
-from .dataset import SynthDataset, SynthSubject, SynthTrial
-from .glove_sim import GLOVE_SENSORS
-from .postures import OBJECTS
+from mocap2joints import __version__
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import ConfigError
+from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.synth.dataset import SynthDataset, SynthSubject, SynthTrial
+from mocap2joints.synth.glove_sim import GLOVE_SENSORS
+from mocap2joints.synth.postures import OBJECTS
 
 __all__ = ["write_dataset", "MANIFEST_COLUMNS"]
 
@@ -229,7 +229,7 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     ConfigError
         ``out_dir`` is not empty (or is a file) and ``force`` is false.
     """
-    from ..io import write_markers
+    from mocap2joints.io import write_markers
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():

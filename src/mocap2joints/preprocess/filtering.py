@@ -23,10 +23,10 @@ from typing import Literal
 import numpy as np
 from scipy import signal
 
-from .config import FilterConfig
-from .errors import ConfigError
-from .gaps import find_runs
-from .trajectories import MarkerTrajectories
+from mocap2joints.config import FilterConfig
+from mocap2joints.errors import ConfigError
+from mocap2joints.preprocess.gaps import find_runs
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["moving_average", "butterworth", "smooth", "chunk_margin", "unfiltered_segments"]
 
@@ -85,7 +85,7 @@ def moving_average(
 
     Next to a gap the window is one-sided (only measured samples are averaged), so
     a sloped signal is biased there by up to about ``h / 2`` samples of its slope;
-    fill short gaps first (:func:`mocap2joints.gaps.fill_gaps`) to avoid this.
+    fill short gaps first (:func:`mocap2joints.preprocess.gaps.fill_gaps`) to avoid this.
     """
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)):
         raise ConfigError(f"moving-average window must be an odd integer, got {window!r}")

@@ -18,9 +18,9 @@ import numpy as np
 import pinocchio as pin
 import yourdfpy
 
-from .conventions import DOF_NAMES
-from .errors import MarkerSetError, ModelError
-from .markerset import MarkerSet, load_markerset
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import MarkerSetError, ModelError
+from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
 
 __all__ = ["HandModel", "KinematicTree", "load_model"]
 
@@ -267,7 +267,7 @@ def load_model(urdf: str | Path | None = None, markers: str | Path | MarkerSet |
     ModelError, MarkerSetError
         Naming the file and the problem.
     """
-    from .resources import model_path
+    from mocap2joints.resources import model_path
 
     path = Path(urdf) if urdf is not None else model_path()
     try:

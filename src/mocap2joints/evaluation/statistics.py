@@ -35,9 +35,9 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .config import EvaluationConfig
-from .conventions import DOF_NAMES
-from .errors import DimensionError
+from mocap2joints.config import EvaluationConfig
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import DimensionError
 
 __all__ = [
     "pose_errors",

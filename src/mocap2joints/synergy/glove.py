@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import DOF_NAMES
-from .errors import DimensionError, EstimatorError
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import DimensionError, EstimatorError
 
 __all__ = [
     "selection_matrix",

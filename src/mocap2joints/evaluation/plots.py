@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .angles import JointAngleTable
-from .io.atomic import atomic_path
+from mocap2joints.angles import JointAngleTable
+from mocap2joints.io.atomic import atomic_path
 
 __all__ = ["plot_residuals"]
 

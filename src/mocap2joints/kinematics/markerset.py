@@ -9,7 +9,7 @@ Schema (YAML)::
 
 ``weight`` (default 1) scales the marker's squared residual in IK; ``label`` is the
 name in recordings when it differs from the marker name.  Validation against a model
-(unknown links, undetermined joints) lives in :mod:`mocap2joints.model`.
+(unknown links, undetermined joints) lives in :mod:`mocap2joints.kinematics.model`.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .errors import MarkerSetError
-from .trajectories import MarkerTrajectories
+from mocap2joints.errors import MarkerSetError
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["MarkerSpec", "MarkerSet", "load_markerset", "match_labels"]
 
@@ -160,7 +160,7 @@ def load_markerset(path: str | Path | None = None) -> MarkerSet:
         Naming the file, the marker and the field that is wrong.
     """
     if path is None:
-        from .resources import DEFAULT_MARKERSET, model_path
+        from mocap2joints.resources import DEFAULT_MARKERSET, model_path
 
         path = model_path(DEFAULT_MARKERSET)
     path = Path(path)
@@ -242,7 +242,7 @@ def match_labels(
     """
     from pathlib import Path as _Path
 
-    from .errors import MissingMarkersError
+    from mocap2joints.errors import MissingMarkersError
 
     names = tuple(traj.names)
     used: set[str] = set()

@@ -24,13 +24,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import CalibrationError
-from .io.atomic import atomic_write_text
-from .markerset import load_markerset
-from .model import HandModel
+from mocap2joints.errors import CalibrationError
+from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.kinematics.markerset import load_markerset
+from mocap2joints.kinematics.model import HandModel
 
 if TYPE_CHECKING:
-    from .calibration import CalibrationResult
+    from mocap2joints.calibration.fit import CalibrationResult
 
 __all__ = ["Subject", "load_subject", "write_subject", "MODEL_FILE", "MARKERS_FILE",
            "CALIBRATION_FILE"]
@@ -101,7 +101,7 @@ def write_subject(result: CalibrationResult, out_dir, /, *, name: str | None = N
     Parameters
     ----------
     result : CalibrationResult
-        Output of :func:`~mocap2joints.calibration.calibrate`.
+        Output of :func:`~mocap2joints.calibration.fit.calibrate`.
     out_dir : str or Path
         Subject folder (created).
     name : str, optional

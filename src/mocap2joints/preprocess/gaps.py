@@ -60,8 +60,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .config import GapConfig
-from .trajectories import MarkerTrajectories
+from mocap2joints.config import GapConfig
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "find_runs",
            "remove_spikes"]

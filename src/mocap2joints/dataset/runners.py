@@ -22,8 +22,8 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
-from .batch_tasks import one_line
-from .errors import ConfigError, Mocap2JointsError
+from mocap2joints.dataset.tasks import one_line
+from mocap2joints.errors import ConfigError, Mocap2JointsError
 
 if TYPE_CHECKING:
     from concurrent.futures import ProcessPoolExecutor
@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Call", "WorkerCrashed", "InProcess", "LocalPool", "DaskRunner", "make_runner"]
 
-log = logging.getLogger("mocap2joints.batch")
+log = logging.getLogger("mocap2joints.dataset.batch")
 
 #: ``(key, function, args)``; keys are ``("subject", name)`` or ``("trial", id)``.
 Call = tuple[tuple[str, str], Callable[..., dict], tuple]
@@ -55,9 +55,9 @@ class InProcess:
 
 
 #: Modules the forkserver imports before forking workers (saves an import per worker).
-_PRELOAD = ("mocap2joints.batch_tasks", "mocap2joints.pipeline", "mocap2joints.calibration",
+_PRELOAD = ("mocap2joints.dataset.tasks", "mocap2joints.pipeline", "mocap2joints.calibration.fit",
             "mocap2joints.io", "mocap2joints.io.tables", "mocap2joints.statics",
-            "mocap2joints.subject")
+            "mocap2joints.calibration.subject")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 _CRASH = "the worker process died while running this task (crash, os._exit or out of memory)"
@@ -211,7 +211,7 @@ class DaskRunner:
 
 
 def make_runner(jobs: int | None, scheduler: str | None, n_tasks: int):
-    """The runner for ``jobs`` / ``scheduler`` (see :func:`mocap2joints.batch.run_batch`)."""
+    """The runner for ``jobs`` / ``scheduler`` (see :func:`mocap2joints.dataset.batch.run_batch`)."""
     if scheduler:
         return DaskRunner(scheduler)
     if jobs is None:

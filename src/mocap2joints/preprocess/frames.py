@@ -17,9 +17,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import PalmConfig
-from .errors import DimensionError
-from .trajectories import MarkerTrajectories
+from mocap2joints.config import PalmConfig
+from mocap2joints.errors import DimensionError
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["PalmRegistration", "kabsch", "register_palm", "apply_transform"]
 

@@ -71,8 +71,8 @@ from typing import Any
 
 import yaml
 
-from .conventions import LENGTH_UNITS, length_scale
-from .errors import DatasetError
+from mocap2joints.conventions import LENGTH_UNITS, length_scale
+from mocap2joints.errors import DatasetError
 
 __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_dataset", "find_manifest"]
 
@@ -197,7 +197,7 @@ def find_manifest(root: str | Path) -> Path:
         if (root / name).is_file():
             return root / name
     raise DatasetError(f"{root}: no manifest.csv or manifest.yaml (see `mocap2joints batch --help` "
-                       "and the mocap2joints.dataset docs for the format)")
+                       "and the mocap2joints.dataset.manifest docs for the format)")
 
 
 def load_dataset(root: str | Path) -> Dataset:

@@ -1,6 +1,6 @@
 """Ground truth for glove calibration and evaluation, from a batch output folder.
 
-Inputs (written by :func:`mocap2joints.batch.run_batch`)::
+Inputs (written by :func:`mocap2joints.dataset.batch.run_batch`)::
 
     OUT/validation_postures.csv   static postures [deg] (columns trial, ..., one per DoF)
     OUT/glove_static.csv          optional: trial, one column per sensor [reading units]
@@ -36,9 +36,9 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
-from .errors import DatasetError, FileFormatError
-from .io._common import sha256_file
+from mocap2joints import __version__
+from mocap2joints.errors import DatasetError, FileFormatError
+from mocap2joints.io._common import sha256_file
 
 __all__ = ["GroundTruthSet", "build_ground_truth", "write_ground_truth_files"]
 
@@ -102,7 +102,7 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None
     FileFormatError, DimensionError
         Malformed tables (file, line and column named).
     """
-    from .io.matrices import _read_table, read_postures, read_R
+    from mocap2joints.io.matrices import _read_table, read_postures, read_R
 
     root = Path(batch_dir)
     vpath = root / "validation_postures.csv"
@@ -201,8 +201,8 @@ def write_ground_truth_files(gt: GroundTruthSet, path: str | Path, /) -> tuple[P
     (Path, Path)
         The ``.npz`` and ``.json`` paths.
     """
-    from .io.atomic import atomic_write_text
-    from .io.matrices import GroundTruth, write_ground_truth
+    from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.io.matrices import GroundTruth, write_ground_truth
 
     path = Path(path)
     if path.suffix != ".npz":

@@ -10,7 +10,7 @@ Procedure
    NaN-aware) is kept and its markers are averaged.  A marker whose sd exceeds
    ``max_motion_mm`` rejects the trial (:class:`~mocap2joints.errors.CalibrationError`
    naming the markers, their fingers and the sd).  The averaged palm markers are
-   registered onto the model's palm markers (:func:`~mocap2joints.frames.register_palm`).
+   registered onto the model's palm markers (:func:`~mocap2joints.preprocess.frames.register_palm`).
 2. **Parameters** (generic: any URDF + marker set).
 
    * ``length`` — for every joint (revolute or fixed) whose parent is not the root
@@ -86,7 +86,7 @@ Procedure
        sum_k w_k ||p_k(theta) - m_k||^2 / SIGMA_DATA^2 + sum_i (theta_i - theta_i0)^2 / s_i^2
 
    with ``p_k`` the model markers in the palm frame (Pinocchio forward kinematics of
-   :class:`~mocap2joints.model.HandModel`, the length and base changes added as the
+   :class:`~mocap2joints.kinematics.model.HandModel`, the length and base changes added as the
    rigid translations they are), ``m_k`` the averaged registered markers, ``w_k`` the
    marker weights (palm markers excluded: they define the frame) and a weak prior
    towards the nominal values ``theta_i0`` with the sds ``s_i`` of
@@ -129,12 +129,12 @@ import numpy as np
 import yourdfpy
 from scipy.optimize import least_squares
 
-from .config import CalibrationConfig, PalmConfig
-from .conventions import DOF_NAMES, FINGER_DOFS
-from .errors import CalibrationError
-from .frames import register_palm
-from .model import HandModel
-from .trajectories import MarkerTrajectories
+from mocap2joints.config import CalibrationConfig, PalmConfig
+from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
+from mocap2joints.errors import CalibrationError
+from mocap2joints.kinematics.model import HandModel
+from mocap2joints.preprocess.frames import register_palm
+from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIOR_SD",
            "SIGMA_DATA", "FLEXION_DOFS"]
@@ -932,7 +932,7 @@ def _check_extended(model, geom, chains, q, config) -> None:
 
 
 def write_subject(result: CalibrationResult, out_dir, /, *, name: str | None = None):
-    """Write a calibrated subject folder (see :func:`mocap2joints.subject.write_subject`)."""
-    from .subject import write_subject as _write
+    """Write a calibrated subject folder (see :func:`mocap2joints.calibration.subject.write_subject`)."""
+    from mocap2joints.calibration.subject import write_subject as _write
 
     return _write(result, out_dir, name=name)

@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 import yourdfpy
 
-from .errors import ModelError
+from mocap2joints.errors import ModelError
 
 __all__ = ["ChainParams", "JointParams", "HandParams", "load_hand_params", "hand_params_to_urdf",
            "rpy_matrix"]
@@ -126,7 +126,7 @@ def load_hand_params(path: str | Path | None = None) -> HandParams:
         Naming the chain / joint / field that is malformed.
     """
     if path is None:
-        from .resources import model_path
+        from mocap2joints.resources import model_path
 
         path = model_path("hand_params.yaml")
     path = Path(path)

@@ -1,6 +1,6 @@
 """A dataset end to end: calibrate every subject, convert every trial in parallel.
 
-:func:`run_batch` reads a dataset (:mod:`mocap2joints.dataset`), calibrates each
+:func:`run_batch` reads a dataset (:mod:`mocap2joints.dataset.manifest`), calibrates each
 subject on its reference trial, converts every trial (local worker processes, or an
 existing Dask cluster), takes the static posture of every grasp / validation trial
 and writes::
@@ -70,9 +70,12 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .batch_runners import Call, WorkerCrashed, make_runner
-from .batch_tasks import (
+from mocap2joints import __version__
+from mocap2joints.config import Settings
+from mocap2joints.conventions import LENGTH_UNITS, length_scale
+from mocap2joints.dataset.manifest import Dataset, TrialSpec, load_dataset
+from mocap2joints.dataset.runners import Call, WorkerCrashed, make_runner
+from mocap2joints.dataset.tasks import (
     _read_json,
     _unlink,
     _write_json,
@@ -82,15 +85,12 @@ from .batch_tasks import (
     sha256_file,
     subject_digest,
 )
-from .config import Settings
-from .conventions import LENGTH_UNITS, length_scale
-from .dataset import Dataset, TrialSpec, load_dataset
-from .errors import Mocap2JointsError, UnitsError
-from .io.atomic import sweep_temporaries
+from mocap2joints.errors import Mocap2JointsError, UnitsError
+from mocap2joints.io.atomic import sweep_temporaries
 
 __all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
 
-#: Files of a subject folder (mocap2joints.subject; not imported here to keep the parent light).
+#: Files of a subject folder (mocap2joints.calibration.subject; not imported here to keep the parent light).
 _SUBJECT_FILES = ("model.urdf", "markers.yaml", "calibration.json")
 
 log = logging.getLogger(__name__)
@@ -146,7 +146,7 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     Parameters
     ----------
     dataset_dir : path
-        Folder with ``manifest.csv`` / ``manifest.yaml`` (:mod:`mocap2joints.dataset`).
+        Folder with ``manifest.csv`` / ``manifest.yaml`` (:mod:`mocap2joints.dataset.manifest`).
     out_dir : path
         Output folder (created; re-using it resumes the previous run).
     settings : Settings
@@ -240,7 +240,7 @@ def _with_default_units(ds: Dataset, units: str) -> Dataset:
 
 
 def _bundled(kind: str) -> Path:
-    from .resources import DEFAULT_MARKERSET, model_path
+    from mocap2joints.resources import DEFAULT_MARKERSET, model_path
 
     return model_path() if kind == "model" else model_path(DEFAULT_MARKERSET)
 
@@ -391,7 +391,7 @@ def _write_csv(path: Path, header, rows, comments=()) -> None:
     import csv
     import io
 
-    from .io.atomic import atomic_write_text
+    from mocap2joints.io.atomic import atomic_write_text
 
     buf = io.StringIO()
     for c in comments:
@@ -432,7 +432,7 @@ def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
 
 
 def _write_postures(path: Path, items, role: str) -> None:
-    from .conventions import DOF_NAMES
+    from mocap2joints.conventions import DOF_NAMES
 
     dofs: list[str] = []
     for _, p in items:
@@ -447,7 +447,7 @@ def _write_postures(path: Path, items, role: str) -> None:
 
 
 def _write_glove(out: Path, items) -> None:
-    from .glove import estimate_noise_covariance
+    from mocap2joints.synergy.glove import estimate_noise_covariance
 
     static, noise = out / "glove_static.csv", out / "glove_noise.csv"
     if not items:

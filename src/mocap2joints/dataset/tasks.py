@@ -1,10 +1,10 @@
-"""Worker side of :mod:`mocap2joints.batch`: one task per subject or trial.
+"""Worker side of :mod:`mocap2joints.dataset.batch`: one task per subject or trial.
 
 The tasks are top-level (picklable) functions of plain arguments (dicts and path
 strings), so that they run unchanged in a local process pool or on a Dask cluster.
 Each writes its own outputs atomically and returns a small dict; no large array
 goes back to the parent.  A trial's JSON record is written last: it is the commit
-record that :func:`mocap2joints.batch.run_batch` compares stamps against.
+record that :func:`mocap2joints.dataset.batch.run_batch` compares stamps against.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from .config import Settings
-from .errors import Mocap2JointsError
-from .io._common import json_default, sha256_file
+from mocap2joints.config import Settings
+from mocap2joints.errors import Mocap2JointsError
+from mocap2joints.io._common import json_default, sha256_file
 
 __all__ = ["calibrate_subject_task", "convert_trial_task", "read_glove", "glove_static",
            "subject_digest", "sha256_file", "one_line"]
@@ -43,7 +43,7 @@ def _read_json(path: Path) -> dict | None:
 
 
 def _write_json(path: Path, data: dict) -> None:
-    from .io.atomic import atomic_write_text
+    from mocap2joints.io.atomic import atomic_write_text
 
     atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
 
@@ -88,8 +88,8 @@ def read_glove(path: str | Path, /) -> tuple[np.ndarray, np.ndarray, tuple[str, 
         Unreadable file, no time or sensor column, a non-numeric cell (naming its
         line and column), or times not strictly increasing.
     """
-    from .errors import FileFormatError
-    from .io.matrices import _read_table
+    from mocap2joints.errors import FileFormatError
+    from mocap2joints.io.matrices import _read_table
 
     path = Path(path)
     try:
@@ -133,8 +133,8 @@ def glove_static(path: str | Path, config, /, *, hold_end: float | None = None) 
         ``sensors``, ``mean`` (m,), ``samples`` (n, m) (JSON-ready lists), ``units``,
         ``n_used``, ``t_start_s``, ``t_end_s``.
     """
-    from .errors import FileFormatError
-    from .statics import hold_indices
+    from mocap2joints.errors import FileFormatError
+    from mocap2joints.statics import hold_indices
 
     t, Y, sensors, meta = read_glove(path)
     end = float(t[-1]) if hold_end is None else min(float(hold_end), float(t[-1]))
@@ -176,11 +176,11 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         ``subject``, ``status`` (``ok`` / ``failed``), ``error``, ``model_digest``,
         ``seconds``.
     """
-    from .calibration import calibrate, write_subject
-    from .gaps import fill_gaps
-    from .io import read_markers
-    from .markerset import match_labels
-    from .model import load_model
+    from mocap2joints.calibration.fit import calibrate, write_subject
+    from mocap2joints.io import read_markers
+    from mocap2joints.kinematics.markerset import match_labels
+    from mocap2joints.kinematics.model import load_model
+    from mocap2joints.preprocess.gaps import fill_gaps
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -227,10 +227,10 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
         Small: ``trial``, ``status``, ``error``, ``frames``, ``seconds``.  The JSON
         (written last) holds everything else.
     """
-    from .io.tables import write_angle_table
-    from .pipeline import process_trial
-    from .statics import static_posture
-    from .subject import load_subject
+    from mocap2joints.calibration.subject import load_subject
+    from mocap2joints.io.tables import write_angle_table
+    from mocap2joints.pipeline import process_trial
+    from mocap2joints.statics import static_posture
 
     t0, started = time.perf_counter(), time.time()
     csv_path, json_path = Path(out["csv"]), Path(out["json"])

@@ -31,8 +31,8 @@ import logging
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from .errors import ConfigError, DimensionError, EstimatorError
-from .glove import selection_indices
+from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
+from mocap2joints.synergy.glove import selection_indices
 
 __all__ = ["Pinv", "PdfMax", "Conditional", "MVE", "make_estimator", "ESTIMATORS"]
 
@@ -104,7 +104,7 @@ class _Affine:
 
     # --------------------------------------------------------------- fitting
     def fit(self, prior=None, /):
-        """Learn the gain from a :class:`~mocap2joints.priors.Prior` (returns self).
+        """Learn the gain from a :class:`~mocap2joints.synergy.priors.Prior` (returns self).
 
         Parameters
         ----------

@@ -27,7 +27,7 @@ as ``C @ p_k(q)``; ``C`` starts at identity and is updated by a left-perturbed t
 ``C <- exp(xi^) C`` with ``xi = (v [m], omega [rad])``.  ``C`` maps the corrected palm
 frame into the frame the markers were given in (the Kabsch palm frame).
 
-The per-frame loop is compiled with numba (:mod:`mocap2joints._ik_kernel`); its forward
+The per-frame loop is compiled with numba (:mod:`mocap2joints.ik._kernel`); its forward
 kinematics and Jacobian are checked against Pinocchio in the tests.
 """
 
@@ -41,10 +41,10 @@ from typing import Any
 
 import numpy as np
 
-from . import _ik_kernel as K
-from .angles import JointAngleTable
-from .config import IKConfig
-from .errors import DimensionError, IKError
+from mocap2joints.angles import JointAngleTable
+from mocap2joints.config import IKConfig
+from mocap2joints.errors import DimensionError, IKError
+from mocap2joints.ik import _kernel as K
 
 __all__ = ["IKResult", "IKStream", "solve_ik"]
 

@@ -130,7 +130,7 @@ class PackedTree:
 
 
 def pack_tree(tree, lower: np.ndarray, upper: np.ndarray, *, free_root: bool) -> PackedTree:
-    """Pack a :class:`~mocap2joints.model.KinematicTree` for the kernel.
+    """Pack a :class:`~mocap2joints.kinematics.model.KinematicTree` for the kernel.
 
     Parameters
     ----------

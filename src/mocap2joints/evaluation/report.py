@@ -1,7 +1,7 @@
 """Markdown tables and matplotlib figures (Agg backend) for evaluation reports.
 
-Everything here consumes results (:class:`~mocap2joints.evaluation.Evaluation`,
-:class:`~mocap2joints.priors.Prior`, a :class:`~mocap2joints.model.HandModel`) and
+Everything here consumes results (:class:`~mocap2joints.evaluation.statistics.Evaluation`,
+:class:`~mocap2joints.synergy.priors.Prior`, a :class:`~mocap2joints.kinematics.model.HandModel`) and
 writes files; nothing is computed that the tables do not already contain, except
 forward kinematics for the stick figures.  Angles are shown in degrees, lengths in
 millimetres.
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .io.atomic import atomic_path, atomic_write_text
+from mocap2joints.io.atomic import atomic_path, atomic_write_text
 
 __all__ = [
     "dataframe_to_markdown",

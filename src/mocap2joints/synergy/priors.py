@@ -42,10 +42,10 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .config import PriorConfig
-from .conventions import DOF_NAMES
-from .errors import DimensionError, EstimatorError, FileFormatError
-from .io.atomic import atomic_path, atomic_write_text
+from mocap2joints.config import PriorConfig
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
+from mocap2joints.io.atomic import atomic_path, atomic_write_text
 
 __all__ = [
     "Prior",

@@ -1,0 +1,1 @@
+"""Subject calibration: the reference-pose fit (``fit``) and the subject folder (``subject``)."""

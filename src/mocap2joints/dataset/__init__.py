@@ -1,0 +1,1 @@
+"""Datasets: the manifest, batch conversion (tasks, runners, run records) and ground truth."""

@@ -1,0 +1,1 @@
+"""Evaluation: errors and statistical tests, figures, the Markdown report."""

@@ -1,0 +1,1 @@
+"""Inverse kinematics: the solver API (``solver``) and its compiled kernel (``_kernel``)."""

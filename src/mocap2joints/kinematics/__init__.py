@@ -1,0 +1,1 @@
+"""Hand kinematics: hand parameters, URDF text, the Pinocchio-backed model, marker sets."""

@@ -1,0 +1,1 @@
+"""Marker pre-processing, in order: spikes and gaps, palm-frame registration, filters."""

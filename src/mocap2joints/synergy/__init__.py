@@ -1,0 +1,1 @@
+"""The synergy prior and what uses it: priors, glove measurement models, estimators."""
