@@ -4,14 +4,8 @@ from scipy.linalg import null_space
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
-from mocap2joints.io.matrices import (
-    GroundTruth,
-    read_estimates,
-    write_ground_truth,
-    write_H,
-    write_R,
-    write_readings,
-)
+from mocap2joints.io.glove import write_H, write_R, write_readings
+from mocap2joints.io.postures import GroundTruth, read_estimates, write_ground_truth
 from mocap2joints.synergy.estimators import (
     ESTIMATORS,
     MVE,

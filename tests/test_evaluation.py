@@ -7,7 +7,7 @@ from mocap2joints.config import EvaluationConfig
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import DimensionError
 from mocap2joints.evaluation.statistics import compare, dof_errors, evaluate_methods, mse, pose_errors
-from mocap2joints.io.matrices import GroundTruth, write_estimates, write_ground_truth
+from mocap2joints.io.postures import GroundTruth, write_estimates, write_ground_truth
 from mocap2joints.synergy.estimators import MVE, Pinv
 from mocap2joints.synergy.glove import selection_matrix, simulate_selection_glove
 from mocap2joints.synergy.priors import fit_prior, save_prior

@@ -5,16 +5,8 @@ import pytest
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
 from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
-from mocap2joints.io.matrices import (
-    GroundTruth,
-    read_H,
-    read_R,
-    read_readings,
-    write_ground_truth,
-    write_H,
-    write_R,
-    write_readings,
-)
+from mocap2joints.io.glove import read_H, read_R, read_readings, write_H, write_R, write_readings
+from mocap2joints.io.postures import GroundTruth, write_ground_truth
 from mocap2joints.synergy.glove import (
     calibrate_glove,
     estimate_noise_covariance,

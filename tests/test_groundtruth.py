@@ -88,7 +88,7 @@ def test_unpaired_postures_excluded_and_reported(tmp_path, rng):
 
 def test_cli_writes_npz_and_sidecar(tmp_path, rng, capsys):
     from mocap2joints.cli import main
-    from mocap2joints.io.matrices import read_ground_truth
+    from mocap2joints.io.postures import read_ground_truth
 
     ids, X, Y, R = _batch_dir(tmp_path, rng, glove_missing=(0,))
     assert main(["groundtruth", str(tmp_path), "-o", str(tmp_path / "gt" / "GT.npz")]) == 0

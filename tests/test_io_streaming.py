@@ -11,7 +11,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-import mocap2joints.io._stream as common
+import mocap2joints.io.stream as common
 import mocap2joints.io.tables as tables
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.errors import FileFormatError

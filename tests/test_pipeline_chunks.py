@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-import mocap2joints.io._stream as common
+import mocap2joints.io.stream as common
 import mocap2joints.pipeline as pipeline
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, Settings

@@ -8,7 +8,7 @@ from scipy.spatial.distance import mahalanobis
 from mocap2joints.config import PriorConfig
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
-from mocap2joints.io.matrices import write_postures
+from mocap2joints.io.postures import write_postures
 from mocap2joints.synergy.priors import (
     fit_prior,
     ledoit_wolf,
@@ -214,7 +214,7 @@ def test_postures_without_a_units_comment_need_units(rng, tmp_path, capsys):
     """Angle units of a postures table are never guessed (no '# units:' -> error)."""
     from mocap2joints.cli import main
     from mocap2joints.errors import UnitsError
-    from mocap2joints.io.matrices import read_postures
+    from mocap2joints.io.postures import read_postures
 
     mu, P = known_gaussian(rng)
     X = rng.multivariate_normal(mu, P, size=40)

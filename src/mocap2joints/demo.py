@@ -33,7 +33,7 @@ from mocap2joints.errors import DatasetError
 from mocap2joints.evaluation.report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
 from mocap2joints.evaluation.statistics import evaluate_methods
 from mocap2joints.io.atomic import atomic_write_text
-from mocap2joints.io.matrices import read_postures
+from mocap2joints.io.postures import read_postures
 from mocap2joints.synergy.estimators import make_estimator
 from mocap2joints.synergy.glove import calibrate_glove, selection_matrix
 from mocap2joints.synergy.priors import fit_prior, save_prior

@@ -32,7 +32,7 @@ from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError
 from mocap2joints.ik.solver import IKResult, IKStream
-from mocap2joints.io._stream import release_rows
+from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import chunk_margin, smooth, unfiltered_segments
 from mocap2joints.preprocess.frames import register_palm
@@ -81,7 +81,7 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
 
     The recording read here belongs to the pipeline: spikes are removed and gaps
     filled in place, and the memory of the frames already converted is returned to
-    the OS block by block (:func:`~mocap2joints.io._stream.release_rows`), so a long
+    the OS block by block (:func:`~mocap2joints.io.stream.release_rows`), so a long
     trial needs about the larger of its marker array and the outputs in memory.
 
     Parameters

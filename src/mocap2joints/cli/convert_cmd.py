@@ -36,8 +36,8 @@ def outputs_for(out: Path) -> tuple[Path, Path]:
 def run(args: argparse.Namespace) -> int:
     """Convert, then write the table, its JSON summary and the residual plot."""
     from mocap2joints.errors import ConfigError
-    from mocap2joints.io._common import json_default
     from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.io.files import json_default
     from mocap2joints.io.tables import write_angle_table
     from mocap2joints.pipeline import process_trial
 

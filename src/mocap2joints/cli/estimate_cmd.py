@@ -43,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mocap2joints.errors import ConfigError, DimensionError
-    from mocap2joints.io.matrices import read_H, read_R, read_readings, write_estimates
+    from mocap2joints.io.glove import read_H, read_R, read_readings
+    from mocap2joints.io.postures import write_estimates
     from mocap2joints.synergy.estimators import make_estimator
     from mocap2joints.synergy.glove import parse_H_spec
     from mocap2joints.synergy.priors import load_prior
@@ -99,7 +100,7 @@ def readings_units(meta: dict, given: str | None, *, path) -> str:
         The comment names no angle unit, or ``given`` contradicts it.
     """
     from mocap2joints.errors import UnitsError
-    from mocap2joints.io.matrices import angle_unit
+    from mocap2joints.io.commentcsv import angle_unit
 
     raw = str(meta.get("units", "")).strip()
     if raw.lower() in _UNSTATED:

@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints.errors import ConfigError, Mocap2JointsError
     from mocap2joints.evaluation.report import write_evaluation_report
     from mocap2joints.evaluation.statistics import evaluate_methods
-    from mocap2joints.io.matrices import read_evaluation_inputs
+    from mocap2joints.io.postures import read_evaluation_inputs
     from mocap2joints.synergy.priors import load_prior
 
     named = []

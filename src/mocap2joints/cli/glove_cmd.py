@@ -25,7 +25,8 @@ def run(args: argparse.Namespace) -> int:
 
     from mocap2joints.errors import FileFormatError
     from mocap2joints.io.atomic import atomic_write_text
-    from mocap2joints.io.matrices import read_ground_truth, write_H
+    from mocap2joints.io.glove import write_H
+    from mocap2joints.io.postures import read_ground_truth
     from mocap2joints.synergy.glove import calibrate_glove
 
     gt = read_ground_truth(args.ground_truth)

@@ -28,7 +28,7 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints import __version__
     from mocap2joints.config import PriorConfig
     from mocap2joints.evaluation.report import plot_qq
-    from mocap2joints.io.matrices import read_postures
+    from mocap2joints.io.postures import read_postures
     from mocap2joints.synergy.priors import fit_prior, save_prior
 
     X, ids, meta = read_postures(args.postures, units=args.units)

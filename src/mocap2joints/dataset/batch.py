@@ -76,17 +76,14 @@ from mocap2joints.conventions import LENGTH_UNITS, length_scale
 from mocap2joints.dataset.manifest import Dataset, TrialSpec, load_dataset
 from mocap2joints.dataset.runners import Call, WorkerCrashed, make_runner
 from mocap2joints.dataset.tasks import (
-    _read_json,
-    _unlink,
-    _write_json,
     calibrate_subject_task,
     convert_trial_task,
     one_line,
-    sha256_file,
     subject_digest,
 )
 from mocap2joints.errors import Mocap2JointsError, UnitsError
 from mocap2joints.io.atomic import sweep_temporaries
+from mocap2joints.io.files import read_json, remove_file, sha256_file, write_json
 
 __all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
 
@@ -259,7 +256,7 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
                  "markerset_sha256": sha(sub.markerset or _bundled("markerset")),
                  "settings_digest": sdig, "version": __version__}
         status[sub.name] = {"dir": sdir, "stamp": stamp, "status": "reused", "error": None}
-        old = _read_json(sdir / "stamp.json") or {}
+        old = read_json(sdir / "stamp.json") or {}
         if (not force and all(old.get(k) == v for k, v in stamp.items())
                 and all((sdir / f).is_file() for f in _SUBJECT_FILES)):
             status[sub.name]["model_digest"] = old.get("model_digest")
@@ -289,7 +286,7 @@ def _plan_trials(ds: Dataset, out: Path, subject: str, st: dict, sdict: dict, sd
             _write_failed(t, paths, stamp, f"subject {t.subject}: calibration on "
                           f"{ds.subject(t.subject).reference.trial} failed: {st['error']}")
             continue
-        old = _read_json(paths["json"])
+        old = read_json(paths["json"])
         if (not force and old is not None and old.get("status") == "ok"
                 and all(old.get(k) == v for k, v in stamp.items()) and paths["csv"].is_file()):
             skipped.add(t.trial)
@@ -307,8 +304,8 @@ def _trial_paths(out: Path, t: TrialSpec) -> dict[str, Path]:
 
 
 def _write_failed(t: TrialSpec, paths: dict[str, Path], stamp: dict, error: str) -> None:
-    _unlink(paths["csv"])
-    _write_json(paths["json"], {"trial": t.trial, "subject": t.subject, "role": t.role,
+    remove_file(paths["csv"])
+    write_json(paths["json"], {"trial": t.trial, "subject": t.subject, "role": t.role,
                                 "object": t.object, "file": str(t.file),
                                 "glove": None if t.glove is None else str(t.glove),
                                 **stamp, "status": "failed", "error": error})
@@ -408,7 +405,7 @@ def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
     postures: dict[str, list[tuple[TrialSpec, dict]]] = {"grasp": [], "validation": []}
     glove: list[tuple[TrialSpec, dict]] = []
     for t in ds.trials:
-        rec = _read_json(_trial_paths(out, t)["json"]) or {
+        rec = read_json(_trial_paths(out, t)["json"]) or {
             "status": "failed", "error": "no trial record was written"}
         s = rec.get("summary") or {}
         rms = s.get("residual_rms_mm") or {}
@@ -451,8 +448,8 @@ def _write_glove(out: Path, items) -> None:
 
     static, noise = out / "glove_static.csv", out / "glove_noise.csv"
     if not items:
-        _unlink(static)
-        _unlink(noise)
+        remove_file(static)
+        remove_file(noise)
         return
     sensors = list(items[0][1]["sensors"])
     same = all(g["sensors"] == sensors for _, g in items)
@@ -467,13 +464,13 @@ def _write_glove(out: Path, items) -> None:
         f"units: {units}",
         "glove readings averaged over the same static samples as the validation postures"])
     if not same:
-        _unlink(noise)
+        remove_file(noise)
         return
     try:
         R = estimate_noise_covariance([np.asarray(g["samples"], float) for _, g in items])
     except Mocap2JointsError as exc:
         log.warning("glove noise covariance not written: %s", exc)
-        _unlink(noise)
+        remove_file(noise)
         return
     _write_csv(noise, ["sensor", *sensors], [[s, *map(float, r)] for s, r in zip(sensors, R,
                                                                               strict=True)],
@@ -512,7 +509,7 @@ def _write_run_json(ds: Dataset, out: Path, settings: Settings, subjects: dict, 
     inputs = {t.trial: {"file": str(t.file), "sha256": shas.get(t.file), "units": t.units,
                         **({"glove": str(t.glove), "glove_sha256": shas.get(t.glove)}
                            if t.glove else {})} for t in ds.trials}
-    _write_json(out / "run.json", {
+    write_json(out / "run.json", {
         "package": "mocap2joints", "version": __version__,
         "dataset": str(ds.root), "manifest": str(ds.manifest),
         "manifest_sha256": sha256_file(ds.manifest),

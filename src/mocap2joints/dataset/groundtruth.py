@@ -38,7 +38,7 @@ import numpy as np
 
 from mocap2joints import __version__
 from mocap2joints.errors import DatasetError, FileFormatError
-from mocap2joints.io._common import sha256_file
+from mocap2joints.io.files import sha256_file
 
 __all__ = ["GroundTruthSet", "build_ground_truth", "write_ground_truth_files"]
 
@@ -102,7 +102,9 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None
     FileFormatError, DimensionError
         Malformed tables (file, line and column named).
     """
-    from mocap2joints.io.matrices import _read_table, read_postures, read_R
+    from mocap2joints.io.commentcsv import read_comment_table
+    from mocap2joints.io.glove import read_R
+    from mocap2joints.io.postures import read_postures
 
     root = Path(batch_dir)
     vpath = root / "validation_postures.csv"
@@ -131,7 +133,7 @@ def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None
     Y = sensors = R = None
     glove_units = None
     if gpath.is_file():
-        gt = _read_table(gpath)
+        gt = read_comment_table(gpath)
         if not gt.header or gt.header[0] != "trial":
             raise FileFormatError("first column must be 'trial'", path=gpath, line=1)
         sensors = tuple(gt.header[1:])
@@ -202,7 +204,7 @@ def write_ground_truth_files(gt: GroundTruthSet, path: str | Path, /) -> tuple[P
         The ``.npz`` and ``.json`` paths.
     """
     from mocap2joints.io.atomic import atomic_write_text
-    from mocap2joints.io.matrices import GroundTruth, write_ground_truth
+    from mocap2joints.io.postures import GroundTruth, write_ground_truth
 
     path = Path(path)
     if path.suffix != ".npz":

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import json
 import os
 import re
 import time
@@ -22,10 +21,10 @@ import numpy as np
 
 from mocap2joints.config import Settings
 from mocap2joints.errors import Mocap2JointsError
-from mocap2joints.io._common import json_default, sha256_file
+from mocap2joints.io.files import remove_file, write_json
 
 __all__ = ["calibrate_subject_task", "convert_trial_task", "read_glove", "glove_static",
-           "subject_digest", "sha256_file", "one_line"]
+           "subject_digest", "one_line"]
 
 def one_line(exc: BaseException) -> str:
     """An exception as one line (the type name is added for non-library errors)."""
@@ -33,26 +32,6 @@ def one_line(exc: BaseException) -> str:
     if isinstance(exc, Mocap2JointsError):
         return text
     return f"{type(exc).__name__}: {text}"
-
-
-def _read_json(path: Path) -> dict | None:
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-
-
-def _write_json(path: Path, data: dict) -> None:
-    from mocap2joints.io.atomic import atomic_write_text
-
-    atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
-
-
-def _unlink(path: Path) -> None:
-    try:
-        path.unlink()
-    except FileNotFoundError:
-        pass
 
 
 def subject_digest(subject_dir: str | Path) -> str:
@@ -89,11 +68,11 @@ def read_glove(path: str | Path, /) -> tuple[np.ndarray, np.ndarray, tuple[str, 
         line and column), or times not strictly increasing.
     """
     from mocap2joints.errors import FileFormatError
-    from mocap2joints.io.matrices import _read_table
+    from mocap2joints.io.commentcsv import read_comment_table
 
     path = Path(path)
     try:
-        table = _read_table(path)
+        table = read_comment_table(path)
     except (UnicodeDecodeError, csv.Error) as exc:
         raise FileFormatError(f"cannot read glove file: {one_line(exc)}", path=path) from None
     meta = dict(table.meta)
@@ -184,7 +163,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
 
     t0 = time.perf_counter()
     out = Path(out_dir)
-    _unlink(out / "stamp.json")
+    remove_file(out / "stamp.json")
     try:
         cfg = Settings.from_dict(settings)
         model = load_model(subject["model"], subject["markerset"])
@@ -195,7 +174,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         result = calibrate(model, matched, config=cfg.calibration)
         write_subject(result, out, name=subject["name"])
         digest = result.model.digest
-        _write_json(out / "stamp.json", {**stamp, "model_digest": digest})
+        write_json(out / "stamp.json", {**stamp, "model_digest": digest})
         return {"subject": subject["name"], "status": "ok", "error": None,
                 "model_digest": digest, "seconds": time.perf_counter() - t0}
     except Exception as exc:  # noqa: BLE001 - reported per subject, the batch goes on
@@ -234,8 +213,8 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
 
     t0, started = time.perf_counter(), time.time()
     csv_path, json_path = Path(out["csv"]), Path(out["json"])
-    _unlink(json_path)  # the JSON is the commit record: retract it first, then the old table
-    _unlink(csv_path)
+    remove_file(json_path)  # the JSON is the commit record: retract it first, then the old table
+    remove_file(csv_path)
     record: dict[str, Any] = {
         "trial": trial["trial"], "subject": trial["subject"], "role": trial["role"],
         "object": trial.get("object"), "file": trial["file"], "glove": trial.get("glove"),
@@ -257,11 +236,11 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
         record["status"] = "ok"
     except Exception as exc:  # noqa: BLE001 - a failing trial must not stop the batch
         record["error"] = one_line(exc)
-        _unlink(csv_path)
+        remove_file(csv_path)
     record["seconds"] = time.perf_counter() - t0
     record["started_unix"] = started
     record["worker_pid"] = os.getpid()
-    _write_json(json_path, record)
+    write_json(json_path, record)
     frames = (record.get("summary") or {}).get("frames", 0)
     return {"trial": trial["trial"], "status": record["status"], "error": record["error"],
             "frames": frames, "seconds": record["seconds"]}

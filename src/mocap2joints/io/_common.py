@@ -9,8 +9,6 @@ naming the file.
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import math
 from pathlib import Path
 from typing import Any
@@ -255,29 +253,3 @@ def is_number(s: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-def sha256_file(path: str | Path | None) -> str | None:
-    """SHA-256 (hex) of a file's bytes, read in 1 MiB blocks; ``None`` for ``None``."""
-    if path is None:
-        return None
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def json_default(obj: Any) -> Any:
-    """``json.dumps(default=...)`` for numpy scalars/arrays, paths, dataclasses and sets."""
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return dataclasses.asdict(obj)
-    if isinstance(obj, (set, frozenset)):
-        return sorted(obj, key=str)
-    return str(obj)

@@ -35,8 +35,8 @@ from mocap2joints.io._common import (
     resolve_units,
     writer_units,
 )
-from mocap2joints.io._stream import TextHead, check_increasing, read_body
 from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.io.stream import TextHead, check_increasing, read_body
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_csv_markers", "write_csv_markers"]

@@ -28,8 +28,9 @@ import numpy as np
 
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.errors import ConfigError, FileFormatError
-from mocap2joints.io._common import json_default, parse_numeric, read_lines
+from mocap2joints.io._common import parse_numeric, read_lines
 from mocap2joints.io.atomic import atomic_path
+from mocap2joints.io.files import json_default
 
 __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
 

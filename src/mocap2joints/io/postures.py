@@ -1,30 +1,19 @@
-"""CSV files of the estimation stage: H, R, readings, estimates, postures, ground truth.
-
-All are plain CSV with optional leading ``#`` comment lines; ``# key: value``
-comments are metadata (``# units: deg``).
+"""Posture files: estimates and postures CSVs, the ``GT.npz`` ground truth.
 
 ============== =============================================================== =========
 file           layout                                                          units
 ============== =============================================================== =========
-``H.csv``      ``sensor``, one column per DoF, optional ``offset``; row = sensor readings/rad
-``R.csv``      ``sensor`` then one column per sensor (same order as the rows)  readings^2
-READINGS.csv   optional ``id``, then one column per sensor; one row a reading  readings
 estimates      optional ``id``, one column per DoF, ``sd_<DoF>`` posterior sd ``# units``
 postures       optional ``id`` / ``trial``, one column per DoF, one row a pose ``# units``
 ``GT.npz``     ``X`` (n, N) [rad], ``dofs``, ``ids``, ``Y`` (m, N), ``sensors``
 ============== =============================================================== =========
 
-``H`` maps joint angles in **radians** to readings: ``y = H x + offset`` (the optional
-``offset`` column, in reading units, is 0 when absent; the paper has no offset).
-Columns may come in any order;
-readers return them in the requested order.  Missing or unexpected names raise
-:class:`~mocap2joints.errors.DimensionError` naming them.
+In the Python API postures are rows; ``GT.npz`` keeps the paper's orientation
+(``X`` is ``(n, N)``) and the readers and writers convert at the file boundary.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,236 +24,19 @@ import numpy as np
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import DimensionError, FileFormatError, UnitsError
 from mocap2joints.io.atomic import atomic_write_text
+from mocap2joints.io.commentcsv import (
+    ID_COLUMNS,
+    POSTURE_META_COLUMNS,
+    angle_unit,
+    check_names,
+    csv_text,
+    format_number,
+    read_comment_table,
+)
 
-__all__ = [
-    "write_H", "read_H", "write_R", "read_R", "write_readings", "read_readings",
-    "Estimates", "write_estimates", "read_estimates", "write_postures", "read_postures",
-    "GroundTruth", "read_ground_truth", "write_ground_truth", "ANGLE_UNITS",
-]
-
-#: accepted angle unit spellings -> canonical
-ANGLE_UNITS = {"deg": "deg", "degree": "deg", "degrees": "deg", "rad": "rad",
-               "radian": "rad", "radians": "rad"}
-_ID_COLUMNS = ("id", "trial")
-#: non-angle columns of a postures table (the batch runner writes subject, object, n_used)
-_POSTURE_META_COLUMNS = ("id", "trial", "subject", "object", "role", "n_used")
-
-
-def angle_unit(unit: str, *, path=None) -> str:
-    """Canonical angle unit (``"deg"`` or ``"rad"``); :class:`UnitsError` otherwise."""
-    key = str(unit).strip().lower()
-    if key not in ANGLE_UNITS:
-        raise UnitsError(f"unknown angle unit {unit!r} (valid: deg, rad)", path=path)
-    return ANGLE_UNITS[key]
-
-
-@dataclass
-class _Table:
-    path: Path
-    meta: dict[str, str]
-    header: list[str]
-    rows: list[list[str]]
-    lines: list[int]  # 1-based file line of each row
-
-    def column(self, name: str, *, allow_nan: bool = False) -> np.ndarray:
-        j = self.header.index(name)
-        out = np.empty(len(self.rows))
-        for i, (row, line) in enumerate(zip(self.rows, self.lines, strict=True)):
-            cell = row[j].strip()
-            try:
-                v = float(cell) if cell else float("nan")
-            except ValueError:
-                raise FileFormatError(f"{cell!r} is not a number", path=self.path, line=line,
-                                      column=name) from None
-            if np.isnan(v) and not allow_nan:
-                raise FileFormatError("empty or NaN value", path=self.path, line=line,
-                                      column=name)
-            out[i] = v
-        return out
-
-    def text_column(self, name: str) -> np.ndarray:
-        j = self.header.index(name)
-        return np.array([row[j].strip() for row in self.rows], dtype=np.str_)
-
-
-def _read_table(path: str | Path) -> _Table:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise FileFormatError(f"cannot read: {exc.strerror}", path=path) from None
-    meta: dict[str, str] = {}
-    header: list[str] | None = None
-    rows, lines = [], []
-    for lineno, row in enumerate(csv.reader(io.StringIO(text)), start=1):
-        if not row or (len(row) == 1 and not row[0].strip()):
-            continue
-        if row[0].lstrip().startswith("#"):
-            key, sep, val = ",".join(row).lstrip()[1:].partition(":")
-            if sep and header is None:
-                meta[key.strip().lower()] = val.strip()
-            continue
-        if header is None:
-            header = [h.strip() for h in row]
-            dup = sorted({h for h in header if header.count(h) > 1})
-            if dup:
-                raise FileFormatError(f"duplicate columns {', '.join(dup)}", path=path,
-                                      line=lineno)
-            continue
-        if len(row) != len(header):
-            raise FileFormatError(f"{len(row)} fields, header has {len(header)}", path=path,
-                                  line=lineno)
-        rows.append(row)
-        lines.append(lineno)
-    if header is None:
-        raise FileFormatError("no header line", path=path)
-    return _Table(path, meta, header, rows, lines)
-
-
-def _check_names(found: Sequence[str], expected: Sequence[str], *, what: str, path) -> None:
-    missing = [n for n in expected if n not in found]
-    extra = [n for n in found if n not in expected]
-    if missing or extra:
-        parts = []
-        if missing:
-            parts.append(f"missing {', '.join(missing)}")
-        if extra:
-            parts.append(f"unexpected {', '.join(extra)}")
-        raise DimensionError(f"{path}: {what} columns do not match ({'; '.join(parts)}; "
-                             f"expected {' '.join(expected)})")
-
-
-def _csv_text(header: Sequence[str], rows, comments: Sequence[str] = ()) -> str:
-    buf = io.StringIO()
-    for c in comments:
-        buf.write(f"# {c}\n")
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    return buf.getvalue()
-
-
-def _num(v: float) -> str:
-    return repr(float(v))
-
-
-# --------------------------------------------------------------------------- H and R
-def write_H(path: str | Path, H, /, *, sensors: Sequence[str],
-            dofs: Sequence[str] = DOF_NAMES, offset=None, comments: Sequence[str] = ()) -> None:
-    """Write ``H`` (m, n) [readings/rad] and an optional ``offset`` (m,) as ``H.csv``."""
-    H = np.asarray(H, float)
-    if H.shape != (len(sensors), len(dofs)):
-        raise DimensionError(f"H has shape {H.shape}, expected ({len(sensors)} sensors, "
-                             f"{len(dofs)} DoFs)")
-    header, M = ["sensor", *dofs], H
-    if offset is not None:
-        b = np.asarray(offset, float).reshape(-1)
-        if b.shape != (len(sensors),):
-            raise DimensionError(f"offset has {b.size} values for {len(sensors)} sensors")
-        header, M = [*header, "offset"], np.column_stack([H, b])
-    rows = [[s, *map(_num, r)] for s, r in zip(sensors, M, strict=True)]
-    model = "y = H x + offset" if offset is not None else "y = H x"
-    atomic_write_text(path, _csv_text(header, rows, [
-        f"H maps joint angles [rad] to glove readings: {model}", *comments]))
-
-
-def read_H(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES
-           ) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
-    """Read ``H.csv``.
-
-    Returns
-    -------
-    H : ndarray, shape (m, n)
-        Columns in the order ``dofs`` [readings/rad].
-    sensors : tuple of str
-        Row names, file order.
-    offset : ndarray, shape (m,)
-        The ``offset`` column [readings] (zeros when absent).  Estimators take
-        ``y - offset`` as their readings.
-    """
-    t = _read_table(path)
-    if not t.header or t.header[0] != "sensor":
-        raise FileFormatError(f"first column must be 'sensor', got {t.header[:1]}", path=t.path,
-                              line=1)
-    _check_names([h for h in t.header[1:] if h != "offset"], dofs, what="H DoF", path=t.path)
-    if not t.rows:
-        raise FileFormatError("no sensor rows", path=t.path)
-    sensors = tuple(t.text_column("sensor"))
-    H = np.column_stack([t.column(d) for d in dofs])
-    offset = t.column("offset") if "offset" in t.header else np.zeros(len(sensors))
-    return H, sensors, offset
-
-
-def write_R(path: str | Path, R, /, *, sensors: Sequence[str]) -> None:
-    """Write the noise covariance ``R`` (m, m) [readings^2] as ``R.csv`` (atomic)."""
-    R = np.asarray(R, float)
-    if R.shape != (len(sensors), len(sensors)):
-        raise DimensionError(f"R has shape {R.shape}, expected {len(sensors)} x {len(sensors)}")
-    rows = [[s, *map(_num, r)] for s, r in zip(sensors, R, strict=True)]
-    atomic_write_text(path, _csv_text(["sensor", *sensors], rows,
-                                      ["R: noise covariance of the readings [readings^2]"]))
-
-
-def read_R(path: str | Path, /, *, sensors: Sequence[str] | None = None
-           ) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Read ``R.csv``; rows and columns must name the same sensors (and ``sensors``).
-
-    Returns
-    -------
-    R : ndarray, shape (m, m)
-        In the order ``sensors`` (file order when not given).
-    sensors : tuple of str
-    """
-    t = _read_table(path)
-    if not t.header or t.header[0] != "sensor":
-        raise FileFormatError("first column must be 'sensor'", path=t.path)
-    rows = list(t.text_column("sensor"))
-    cols = t.header[1:]
-    _check_names(rows, cols, what="R row names vs", path=t.path)
-    order = tuple(sensors) if sensors is not None else tuple(cols)
-    _check_names(cols, order, what="R sensor", path=t.path)
-    M = np.column_stack([t.column(c) for c in cols])  # rows file order, cols file order
-    ri = [rows.index(s) for s in order]
-    ci = [cols.index(s) for s in order]
-    return M[np.ix_(ri, ci)], order
-
-
-# --------------------------------------------------------------------------- readings
-def write_readings(path: str | Path, Y, /, *, sensors: Sequence[str], ids=None,
-                   comments: Sequence[str] = ()) -> None:
-    """Write readings ``Y`` (N, m), one row per reading (atomic)."""
-    Y = np.atleast_2d(np.asarray(Y, float))
-    if Y.shape[1] != len(sensors):
-        raise DimensionError(f"Y has {Y.shape[1]} columns, {len(sensors)} sensors")
-    header = (["id"] if ids is not None else []) + list(sensors)
-    lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(Y))]
-    rows = [[*a, *map(_num, r)] for a, r in zip(lead, Y, strict=True)]
-    atomic_write_text(path, _csv_text(header, rows, comments))
-
-
-def read_readings(path: str | Path, /, *, sensors: Sequence[str]
-                  ) -> tuple[np.ndarray, np.ndarray | None, dict[str, str]]:
-    """Read ``READINGS.csv``: optional ``id`` column and exactly the ``sensors``.
-
-    A ``trial`` column (as in ``glove_static.csv`` written by ``batch``) is the id
-    column when there is no ``id``.
-
-    Returns
-    -------
-    Y : ndarray, shape (N, m)
-        Sensor order ``sensors``; empty cells are NaN (their estimates are NaN).
-    ids : ndarray of str or None
-    meta : dict
-        ``# key: value`` comments (e.g. ``units``).
-    """
-    t = _read_table(path)
-    id_col = "id" if "id" in t.header else ("trial" if "trial" in t.header else None)
-    cols = [h for h in t.header if h != id_col]
-    _check_names(cols, sensors, what="readings sensor", path=t.path)
-    Y = np.column_stack([t.column(s, allow_nan=True) for s in sensors]) if t.rows else \
-        np.zeros((0, len(sensors)))
-    ids = t.text_column(id_col) if id_col else None
-    return Y, ids, t.meta
+__all__ = ["Estimates", "GroundTruth", "read_estimates", "read_evaluation_inputs",
+           "read_ground_truth", "read_postures", "write_estimates", "write_ground_truth",
+           "write_postures"]
 
 
 # -------------------------------------------------------------------------- estimates
@@ -319,28 +91,28 @@ def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, 
         header += [f"sd_{d}" for d in dofs]
     V = np.hstack(blocks)
     lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(V))]
-    rows = [[*a, *map(_num, r)] for a, r in zip(lead, V, strict=True)]
+    rows = [[*a, *map(format_number, r)] for a, r in zip(lead, V, strict=True)]
     notes = [f"units: {u}"] + ([f"method: {method}"] if method else []) + [
         "one row per reading; columns = joint angles"
         + ("; sd_<DoF> = posterior standard deviation" if sd is not None else ""),
         *comments]
-    atomic_write_text(path, _csv_text(header, rows, notes))
+    atomic_write_text(path, csv_text(header, rows, notes))
 
 
 def read_estimates(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES) -> Estimates:
     """Read an estimates CSV written by :func:`write_estimates` (needs ``# units``)."""
-    t = _read_table(path)
+    t = read_comment_table(path)
     if "units" not in t.meta:
         raise UnitsError("no '# units: deg|rad' comment header; angle units are never "
                          "guessed", path=t.path)
     u = angle_unit(t.meta["units"], path=t.path)
     cols = [h for h in t.header if h != "id" and not h.startswith("sd_")]
-    _check_names(cols, dofs, what="estimate DoF", path=t.path)
+    check_names(cols, dofs, what="estimate DoF", path=t.path)
     conv = np.deg2rad if u == "deg" else (lambda a: a)
     X = conv(np.column_stack([t.column(d, allow_nan=True) for d in dofs]))
     sd = None
     if any(h.startswith("sd_") for h in t.header):
-        _check_names([h for h in t.header if h.startswith("sd_")], [f"sd_{d}" for d in dofs],
+        check_names([h for h in t.header if h.startswith("sd_")], [f"sd_{d}" for d in dofs],
                      what="posterior sd", path=t.path)
         sd = conv(np.column_stack([t.column(f"sd_{d}", allow_nan=True) for d in dofs]))
     ids = t.text_column("id") if "id" in t.header else None
@@ -358,8 +130,8 @@ def write_postures(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, i
     V = np.rad2deg(X) if u == "deg" else X
     header = (["id"] if ids is not None else []) + list(dofs)
     lead = [[str(i)] for i in ids] if ids is not None else [[] for _ in range(len(V))]
-    rows = [[*a, *map(_num, r)] for a, r in zip(lead, V, strict=True)]
-    atomic_write_text(path, _csv_text(header, rows, [f"units: {u}"]))
+    rows = [[*a, *map(format_number, r)] for a, r in zip(lead, V, strict=True)]
+    atomic_write_text(path, csv_text(header, rows, [f"units: {u}"]))
 
 
 def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
@@ -399,7 +171,7 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
     path = Path(path)
     if path.is_dir():
         path = path / "postures.csv"
-    t = _read_table(path)
+    t = read_comment_table(path)
     declared = angle_unit(t.meta["units"], path=path) if "units" in t.meta else None
     if units is not None:
         u = angle_unit(units, path=path)
@@ -412,17 +184,17 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
     if declared is not None and declared != u:
         raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
                          path=path)
-    cols = [h for h in t.header if h not in _POSTURE_META_COLUMNS]
+    cols = [h for h in t.header if h not in POSTURE_META_COLUMNS]
     if dofs is None:
         if not cols:
             raise DimensionError(f"{path}: no DoF columns (only {', '.join(t.header)})")
         # canonical names (all or some: then the rest is missing, an error below) ->
         # canonical order; any other names are a custom model's joints, in file order
         dofs = tuple(DOF_NAMES) if set(cols) <= set(DOF_NAMES) else tuple(cols)
-    _check_names(cols, dofs, what="posture DoF", path=path)
+    check_names(cols, dofs, what="posture DoF", path=path)
     X = np.column_stack([t.column(d, allow_nan=True) for d in dofs]) if t.rows else \
         np.zeros((0, len(dofs)))
-    ids = next((t.text_column(c) for c in _ID_COLUMNS if c in t.header), None)
+    ids = next((t.text_column(c) for c in ID_COLUMNS if c in t.header), None)
     return (np.deg2rad(X) if u == "deg" else X), ids, {**t.meta, "units": u,
                                                         "path": str(path),
                                                         "dofs": tuple(dofs)}
