@@ -22,13 +22,14 @@ import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
 
-from mocap2joints.calibration.fit import _Geometry, calibrate, write_subject
+from mocap2joints.calibration.fit import calibrate, write_subject
 from mocap2joints.calibration.subject import Subject, load_subject
 from mocap2joints.config import CalibrationConfig
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
 from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_markerset
 from mocap2joints.kinematics.model import HandModel, load_model
+from mocap2joints.kinematics.parametric import ParametricView
 from mocap2joints.resources import model_path
 from mocap2joints.trajectories import MarkerTrajectories
 
@@ -300,7 +301,7 @@ def test_parameter_groups_can_be_switched_off(case):
 # ------------------------------------------------------------------ kinematics oracles
 def test_geometry_jacobian_matches_finite_differences(hand):
     rng = np.random.default_rng(3)
-    g = _Geometry(hand, tie_along=True)
+    g = ParametricView(hand, tie_along=True)
     th = g.nominal(hand.neutral() + rng.uniform(0.1, 0.4, hand.n_dof))
     th[g.n:] += rng.normal(0, 2e-3, g.size - g.n)
     _, J = g.evaluate(th, jac=True)
@@ -312,7 +313,7 @@ def test_geometry_jacobian_matches_finite_differences(hand):
 
 def test_geometry_matches_pinocchio_on_edited_urdf(hand):
     rng = np.random.default_rng(4)
-    g = _Geometry(hand, tie_along=True)
+    g = ParametricView(hand, tie_along=True)
     q = hand.neutral() + rng.uniform(0.1, 0.5, hand.n_dof)
     th = g.nominal(q)
     th[g.n:g.n + g.nL] *= rng.uniform(0.9, 1.1, g.nL)

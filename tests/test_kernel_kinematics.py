@@ -1,5 +1,7 @@
 """The compiled IK kernel's kinematics against Pinocchio (HandModel) and finite differences."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import random_postures
@@ -7,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from mocap2joints.ik import _kernel as K
 from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
-from mocap2joints.kinematics.model import HandModel, KinematicTree, load_model
+from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.resources import model_path
 
 # FK is a chain of <= 5 rigid transforms of ~0.1 m: double rounding is ~1e-16 m; 1e-12 m
@@ -129,10 +131,10 @@ def test_generic_joint_order(hand, rng):
     perm = rng.permutation(n)  # new index i holds old joint perm[i]
     inv = np.empty(n, int)
     inv[perm] = np.arange(n)
-    shuffled = KinematicTree(
-        np.array([inv[tr.parent[p]] if tr.parent[p] >= 0 else -1 for p in perm]),
-        tr.placement[perm], tr.axis[perm], tr.dof[perm],
-        np.array([inv[j] if j >= 0 else -1 for j in tr.marker_joint]), tr.marker_offset)
+    shuffled = replace(
+        tr, parent=np.array([inv[tr.parent[p]] if tr.parent[p] >= 0 else -1 for p in perm]),
+        placement=tr.placement[perm], axis=tr.axis[perm], dof=tr.dof[perm],
+        marker_joint=np.array([inv[j] if j >= 0 else -1 for j in tr.marker_joint]))
     assert any(shuffled.parent[i] > i for i in range(n))  # really out of order
     pk = K.pack_tree(shuffled, hand.lower, hand.upper, free_root=False)
     assert all(pk.jparent[j] < j for j in range(n))

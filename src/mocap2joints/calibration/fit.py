@@ -11,7 +11,8 @@ Procedure
    ``max_motion_mm`` rejects the trial (:class:`~mocap2joints.errors.CalibrationError`
    naming the markers, their fingers and the sd).  The averaged palm markers are
    registered onto the model's palm markers (:func:`~mocap2joints.preprocess.frames.register_palm`).
-2. **Parameters** (generic: any URDF + marker set).
+2. **Parameters** (generic: any URDF + marker set; the parametric view
+   :class:`~mocap2joints.kinematics.parametric.ParametricView` of the model's tree).
 
    * ``length`` — for every joint (revolute or fixed) whose parent is not the root
      link and whose origin translation ``t_j`` is not zero: ``L_j = |t_j|`` [m], the
@@ -23,8 +24,8 @@ Procedure
    * ``marker_offset`` — each non-palm marker offset is written in a per-link basis
      ``(u, v1, v2)``: ``u`` the bone (the direction of the link's single child joint
      translation; for a terminal link the direction of the incoming translation; else
-     ``x``), ``v1, v2`` perpendicular.  **Design choice** (the brief's "lengths along
-     the bone, marker offsets perpendicular"): on a link with a bone length ``L`` the
+     ``x``), ``v1, v2`` perpendicular.  **Design choice** (lengths along the bone,
+     marker offsets perpendicular to it): on a link with a bone length ``L`` the
      along-bone coordinate is tied to it, ``a = f L`` with the nominal fraction ``f``
      (markers keep their place relative to the joints when a segment is longer);
      only the two perpendicular coordinates are marker parameters.  A single extended
@@ -110,7 +111,7 @@ Procedure
 ``CalibrationConfig.fit_lengths`` switches lengths and bases together (both are the
 segment geometry of the URDF).
 
-Output: a new :class:`HandModel` (URDF edited with yourdfpy — joint origin
+Output: a new :class:`HandModel` (URDF written by :mod:`mocap2joints.kinematics.urdf` — joint origin
 translations ``u_j L_j`` and ``b_j`` — and a marker set with the fitted offsets) and
 ``zero_offsets = q_ref`` [rad]: the pipeline reports angles as ``q - zero_offsets``
 (the subject's reference pose is zero).
@@ -118,21 +119,23 @@ translations ``u_j L_j`` and ``b_j`` — and a marker set with the fitted offset
 
 from __future__ import annotations
 
-import contextlib
-import io
 import logging
-import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import yourdfpy
 from scipy.optimize import least_squares
 
+from mocap2joints.calibration.identifiability import IDENT_TOL, identify, priority
+from mocap2joints.calibration.result import CalibrationResult
+from mocap2joints.calibration.subject import write_subject
+from mocap2joints.calibration.uncertainty import PRIOR_SD, SIGMA_DATA, uncertainty
+from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
 from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.model import HandModel
+from mocap2joints.kinematics.parametric import ParametricView, axis_label
 from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.trajectories import MarkerTrajectories
 
@@ -141,482 +144,10 @@ __all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIO
 
 log = logging.getLogger(__name__)
 
-#: Relative residual norm (component of a Jacobian column orthogonal to the span of
-#: the higher-priority identifiable columns, over its norm) at or below which a
-#: parameter is not identifiable: per kind.  Angles and lengths: near-exact
-#: dependence only.  Marker offsets: they must be clearly separable (a coordinate
-#: with relative residual r is determined r times less precisely than a marker;
-#: below 0.3 it would soak up the noise that otherwise averages into angles/lengths).
-IDENT_TOL: dict[str, float] = {"offset_angle": 0.01, "length": 0.01, "base": 0.1,
-                               "marker_offset": 0.3}
-#: Assumed sd of an averaged reference marker [m]: weights the data against the prior
-#: (the reported parameter sds use the estimated noise instead).
-SIGMA_DATA = 1e-4
-#: Prior sds: offset angles [rad], lengths [fraction of nominal, floor in m], marker
-#: offset coordinates [m].
-PRIOR_SD: dict[str, float] = {"offset_angle": 0.5, "length_rel": 0.2, "length_min": 2e-3,
-                              "base": 0.010, "marker_offset": 0.010}
 #: Flexion DoFs of the bundled model (the extension check).
 FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
 
-_EPS_LEN = 1e-9  # [m] a translation shorter than this is zero
 _DEFAULT_CONFIG = CalibrationConfig()
-
-
-# --------------------------------------------------------------------------- geometry
-class _Geometry:
-    """Parameterised marker kinematics of a :class:`HandModel` (lengths, offsets, angles).
-
-    Parameter vector ``theta = [q (n_dof), L (n_len), b (n_base), c (n_coef)]``: angles
-    [rad] in the model's DoF order, lengths [m], base translations [m] (``x, y, z`` in the
-    root frame of every root-attached joint, ``n_base = 3 n_root_joints``), free
-    marker-offset coordinates [m] in the per-link basis.  Marker positions are in the
-    root (palm) frame.
-    """
-
-    def __init__(self, model: HandModel, *, tie_along: bool):
-        self.model = model
-        robot = _load_urdf(model.urdf_text, model.source)
-        joints = list(robot.robot.joints)
-        root = model.root_link
-        by_child = {j.child: j for j in joints}
-        self.links = [root] + [j.child for j in joints]
-        li = {name: i for i, name in enumerate(self.links)}
-        origin = {j.name: (np.eye(4) if j.origin is None else np.asarray(j.origin, float))
-                  for j in joints}
-
-        def path(link: str) -> list:
-            out = []
-            while link in by_child:
-                j = by_child[link]
-                out.append(j)
-                link = j.parent
-            return out[::-1]
-
-        paths = {k: path(k) for k in self.links}
-        # lengths
-        self.len_joint, self.len_parent, self.len_segment = [], [], []
-        len_u: list[np.ndarray] = []
-        L0: list[float] = []
-        for j in joints:
-            t = origin[j.name][:3, 3]
-            if j.parent != root and np.linalg.norm(t) > _EPS_LEN:
-                self.len_joint.append(j.name)
-                self.len_parent.append(li[j.parent])
-                len_u.append(t / np.linalg.norm(t))
-                L0.append(float(np.linalg.norm(t)))
-                self.len_segment.append(j.parent)
-        self.len_u = np.array(len_u).reshape(-1, 3)
-        self.L0 = np.array(L0, float)
-        # bases: translations of the joints attached to the root link
-        self.base_joint = [j.name for j in joints if j.parent == root]
-        self.B0 = np.array([origin[j][:3, 3] for j in self.base_joint], float).reshape(-1, 3)
-        bidx = {n: i for i, n in enumerate(self.base_joint)}
-        self.A_link_base = np.zeros((len(self.links), len(self.base_joint)), bool)
-        for k in self.links:
-            if paths[k]:
-                self.A_link_base[li[k], bidx[paths[k][0].name]] = True
-        lidx = {n: i for i, n in enumerate(self.len_joint)}
-        nL = len(self.len_joint)
-        self.A_link_len = np.zeros((len(self.links), nL), bool)
-        for k in self.links:
-            for j in paths[k]:
-                if j.name in lidx:
-                    self.A_link_len[li[k], lidx[j.name]] = True
-        # angles
-        n = model.n_dof
-        jmap = {j.name: j for j in joints}
-        self.dof_child = np.array([li[jmap[d].child] for d in model.dof_names], int)
-        ax = np.array([np.asarray(jmap[d].axis, float) for d in model.dof_names]).reshape(-1, 3)
-        self.dof_axis = ax / np.linalg.norm(ax, axis=1, keepdims=True)
-        # chains: the first joint below the root starts a chain
-        self.link_chain = {root: None}
-        for k in self.links[1:]:
-            self.link_chain[k] = paths[k][0].child
-        self.dof_chain = [self.link_chain[jmap[d].child] for d in model.dof_names]
-        # markers
-        ms = model.markerset
-        M = model.n_markers
-        self.m_link = np.array([li[m.link] for m in ms.markers], int)
-        self.A_m_dof = np.zeros((M, n), bool)
-        self.A_m_len = self.A_link_len[self.m_link]
-        self.A_m_base = self.A_link_base[self.m_link]
-        dof_of = {d: i for i, d in enumerate(model.dof_names)}
-        for m, spec in enumerate(ms.markers):
-            for j in paths[spec.link]:
-                if j.name in dof_of:
-                    self.A_m_dof[m, dof_of[j.name]] = True
-        palm = set(ms.palm)
-        kids: dict[str, list] = {}
-        for j in joints:
-            if np.linalg.norm(origin[j.name][:3, 3]) > _EPS_LEN:
-                kids.setdefault(j.parent, []).append(j)
-        self.basis = np.zeros((M, 3, 3))
-        self.coef0 = np.zeros((M, 3))
-        self.tie = np.full(M, -1, int)
-        self.frac = np.zeros(M)
-        self.coef_index: list[tuple[int, int]] = []  # free coordinates (marker, axis)
-        self.coef_label: list[str] = []
-        for m, spec in enumerate(ms.markers):
-            link = spec.link
-            ch = kids.get(link, [])
-            tie = -1
-            if link == root:
-                u = np.array([1.0, 0, 0])
-            elif len(ch) == 1 and ch[0].name in lidx:
-                t = origin[ch[0].name][:3, 3]
-                u = t / np.linalg.norm(t)
-                tie = lidx[ch[0].name] if tie_along else -1
-            else:
-                inc = origin[by_child[link].name]
-                t = inc[:3, :3].T @ inc[:3, 3]
-                u = t / np.linalg.norm(t) if np.linalg.norm(t) > _EPS_LEN else np.array([1.0, 0, 0])
-            B = _basis(u)
-            self.basis[m] = B
-            c = B.T @ np.asarray(spec.offset, float)
-            self.coef0[m] = c
-            if spec.name in palm:
-                continue
-            if tie >= 0:
-                self.tie[m] = tie
-                self.frac[m] = c[0] / self.L0[tie]
-            for d in range(3):
-                if d == 0 and tie >= 0:
-                    continue
-                self.coef_index.append((m, d))
-                self.coef_label.append(f"{spec.name}.{_axis_label(B[:, d], d)}")
-        self.n, self.nL, self.nC = n, nL, len(self.coef_index)
-        self.nB = 3 * len(self.base_joint)
-        self.c0 = n + nL + self.nB  # first marker-coordinate index
-
-    @property
-    def size(self) -> int:
-        """Number of parameters."""
-        return self.c0 + self.nC
-
-    def nominal(self, q: np.ndarray | None = None) -> np.ndarray:
-        """Nominal parameter vector (angles ``q``, default the model's neutral pose)."""
-        q = self.model.neutral() if q is None else q
-        c = np.array([self.coef0[m, d] for m, d in self.coef_index])
-        return np.concatenate([q, self.L0, self.B0.ravel(), c])
-
-    def lengths(self, theta: np.ndarray) -> np.ndarray:
-        """Lengths (n_len,) [m] of ``theta``."""
-        return theta[self.n:self.n + self.nL]
-
-    def bases(self, theta: np.ndarray) -> np.ndarray:
-        """Base translations (n_root_joints, 3) [m] of ``theta``, root frame."""
-        return theta[self.n + self.nL:self.c0].reshape(-1, 3)
-
-    def offsets(self, theta: np.ndarray) -> np.ndarray:
-        """Marker offsets (M, 3) [m] in their link frames."""
-        L = theta[self.n:self.n + self.nL]
-        C = self.coef0.copy()
-        for (m, d), v in zip(self.coef_index, theta[self.c0:], strict=True):
-            C[m, d] = v
-        tied = self.tie >= 0
-        C[tied, 0] = self.frac[tied] * L[self.tie[tied]]
-        return np.einsum("mij,mj->mi", self.basis, C)
-
-    def evaluate(self, theta: np.ndarray, *, jac: bool = False):
-        """Marker positions (M, 3) [m] in the palm frame; with ``jac`` also (3M, size)."""
-        n, nL = self.n, self.nL
-        q, L = theta[:n], theta[n:n + nL]
-        T = self.model.link_transforms(q)
-        Tl = np.stack([T[k] for k in self.links])
-        R, o = Tl[:, :3, :3], Tl[:, :3, 3].copy()
-        step = np.einsum("lij,lj->li", R[self.len_parent], self.len_u) if nL else np.zeros((0, 3))
-        o += self.A_link_len.astype(float) @ (step * (L - self.L0)[:, None])
-        R0 = R[0]  # root link: a base translation moves its subtree by R0 db
-        o += self.A_link_base.astype(float) @ ((self.bases(theta) - self.B0) @ R0.T)
-        local = self.offsets(theta)
-        Rm = R[self.m_link]
-        P = o[self.m_link] + np.einsum("mij,mj->mi", Rm, local)
-        if not jac:
-            return P
-        M = len(P)
-        J = np.zeros((M, 3, self.size))
-        w = np.einsum("dij,dj->di", R[self.dof_child], self.dof_axis)
-        jo = o[self.dof_child]
-        for i in range(n):
-            J[:, :, i] = self.A_m_dof[:, i, None] * np.cross(w[i], P - jo[i])
-        for k in range(nL):
-            J[:, :, n + k] = self.A_m_len[:, k, None] * step[k]
-        for mt in np.flatnonzero(self.tie >= 0):
-            J[mt, :, n + self.tie[mt]] += self.frac[mt] * Rm[mt] @ self.basis[mt, :, 0]
-        for b in range(len(self.base_joint)):
-            for a in range(3):
-                J[:, :, n + nL + 3 * b + a] = self.A_m_base[:, b, None] * R0[:, a]
-        for c, (m, d) in enumerate(self.coef_index):
-            J[m, :, self.c0 + c] = Rm[m] @ self.basis[m, :, d]
-        return P, J.reshape(3 * M, -1)
-
-    def urdf_text(self, L: np.ndarray, bases: np.ndarray | None = None) -> str:
-        """The model's URDF with translations ``u_j L_j`` and ``bases`` (yourdfpy).
-
-        Parameters
-        ----------
-        L : ndarray (n_len,)
-            Segment lengths [m].
-        bases : ndarray (n_root_joints, 3), optional
-            Origin translations [m] of the root-attached joints (root frame); default
-            the model's.
-        """
-        robot = _load_urdf(self.model.urdf_text, self.model.source)
-        want = dict(zip(self.len_joint, range(self.nL), strict=True))
-        bidx = {name: i for i, name in enumerate(self.base_joint)}
-        for j in robot.robot.joints:
-            if j.name in want:
-                k = want[j.name]
-                origin = np.array(j.origin, float)
-                origin[:3, 3] = np.round(self.len_u[k] * L[k], 12) + 0.0
-                j.origin = origin
-            elif bases is not None and j.name in bidx:
-                origin = np.eye(4) if j.origin is None else np.array(j.origin, float)
-                origin[:3, 3] = np.round(np.asarray(bases[bidx[j.name]], float), 12) + 0.0
-                j.origin = origin
-        from lxml import etree
-
-        text = etree.tostring(robot.write_xml(), pretty_print=True, xml_declaration=True,
-                              encoding="utf-8").decode()
-        return text if text.endswith("\n") else text + "\n"
-
-
-def _load_urdf(text: str, source: str) -> yourdfpy.URDF:
-    buf = io.BytesIO(text.encode())
-    buf.name = "<string>"  # type: ignore[attr-defined]
-    try:
-        return yourdfpy.URDF.load(buf, build_scene_graph=False, load_meshes=False)
-    except Exception as exc:  # yourdfpy raises assorted exception types
-        raise CalibrationError(f"{source}: yourdfpy cannot parse the URDF: {exc}") from None
-
-
-def _basis(u: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (columns ``u, v1, v2``), ``v1`` from the axis least aligned with u."""
-    u = u / np.linalg.norm(u)
-    a = np.eye(3)[int(np.argmin(np.abs(u) + 1e-9 * np.arange(3)))]
-    v1 = a - (a @ u) * u
-    v1 /= np.linalg.norm(v1)
-    return np.column_stack([u, v1, np.cross(u, v1)])
-
-
-def _axis_label(b: np.ndarray, d: int) -> str:
-    k = int(np.argmax(np.abs(b)))
-    if abs(b[k]) > 1 - 1e-9:
-        return ("-" if b[k] < 0 else "") + "xyz"[k]
-    return ("along", "perp1", "perp2")[d]
-
-
-# --------------------------------------------------------------------------- window
-def _stillest_window(pos: np.ndarray, n: int):
-    """Start index of the stillest ``n``-sample window (n <= T) and marker sds (M,) there [m]."""
-    valid = np.isfinite(pos[..., 0])
-    with _quiet():
-        ref = np.nan_to_num(np.nanmean(pos, axis=0))  # (M, 3) keeps the sums small
-    x = np.where(valid[..., None], pos - ref, 0.0)
-    z = np.zeros((1,) + x.shape[1:])
-    c0 = np.concatenate([np.zeros((1, pos.shape[1])), np.cumsum(valid, 0)])
-    c1 = np.concatenate([z, np.cumsum(x, 0)])
-    c2 = np.concatenate([z, np.cumsum(x * x, 0)])
-    cnt = c0[n:] - c0[:-n]
-    s1 = c1[n:] - c1[:-n]
-    s2 = c2[n:] - c2[:-n]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        var = (s2 / cnt[..., None] - (s1 / cnt[..., None]) ** 2).clip(min=0).sum(-1)
-    sd = np.where(cnt >= 2, np.sqrt(var), np.nan)
-    seen = valid.any(0)
-    covered = (cnt[:, seen] >= max(2, n // 2)).all(1)
-    with np.errstate(invalid="ignore"):
-        score = np.where(np.isfinite(sd[:, seen]), sd[:, seen], 0).sum(1) / np.maximum(
-            np.isfinite(sd[:, seen]).sum(1), 1)
-    score = np.where(covered, score, np.inf) if covered.any() else score
-    i0 = int(np.argmin(score))
-    return i0, sd[i0]
-
-
-#: A window sample farther than max(OUTLIER_MADS robust sds, OUTLIER_MIN_M) from its
-#: marker's median position is a capture glitch (marker swap, ghost), not motion.
-OUTLIER_MADS = 6.0
-OUTLIER_MIN_M = 3e-3
-
-
-def _reject_outliers(window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Set gross outlier samples of a (n, M, 3) window to NaN; count them per marker.
-
-    The distance of each sample from its marker's median position is compared with
-    ``OUTLIER_MADS`` robust standard deviations (1.4826 x MAD of those distances),
-    floored at ``OUTLIER_MIN_M``.  A marker that really moves has a large MAD, so its
-    samples are kept and the stillness check rejects the trial.
-    """
-    with _quiet():
-        med = np.nanmedian(window, axis=0)
-        d = np.linalg.norm(window - med, axis=-1)  # (n, M)
-        mad = np.nanmedian(d, axis=0)
-    limit = np.maximum(OUTLIER_MADS * 1.4826 * np.nan_to_num(mad), OUTLIER_MIN_M)
-    bad = np.nan_to_num(d, nan=0.0) > limit
-    out = window.copy()
-    out[bad] = np.nan
-    return out, bad.sum(0)
-
-
-def _mean_sd(window: np.ndarray, blocks: int = 10) -> np.ndarray:
-    """Standard error (M,) [m] per coordinate of the window mean, from ten block means."""
-    parts = [b for b in np.array_split(window, blocks) if len(b)]
-    with _quiet():
-        means = np.stack([np.nanmean(b, axis=0) for b in parts])  # (B, M, 3)
-        var = np.nanvar(means, axis=0, ddof=1) / len(parts)
-        return np.sqrt(np.nanmean(var, axis=-1))
-
-
-@contextlib.contextmanager
-def _quiet():
-    """Silence numpy's all-NaN slice warnings (all-NaN slices are handled explicitly)."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        yield
-
-
-# --------------------------------------------------------------------------- identifiability
-def _identify(J: np.ndarray, order: list[int], names: list[str], tol: np.ndarray):
-    """Greedy Gram-Schmidt in ``order``: (identifiable bool (P,), rel residual (P,), coupling)."""
-    P = J.shape[1]
-    ok = np.zeros(P, bool)
-    rel = np.zeros(P)
-    coupled: dict[int, list[str]] = {}
-    Q = np.zeros((J.shape[0], 0))
-    for j in order:
-        c = J[:, j]
-        nc = np.linalg.norm(c)
-        if nc < 1e-12:
-            coupled[j] = []
-            continue
-        r = c - Q @ (Q.T @ c)
-        r -= Q @ (Q.T @ r)
-        rel[j] = np.linalg.norm(r) / nc
-        if rel[j] > tol[j]:
-            ok[j] = True
-            Q = np.column_stack([Q, r / np.linalg.norm(r)])
-        else:
-            acc = np.flatnonzero(ok)
-            coef = np.linalg.lstsq(J[:, acc], c, rcond=None)[0]
-            contrib = np.abs(coef) * np.linalg.norm(J[:, acc], axis=0)
-            top = acc[np.argsort(-contrib)][: 3]
-            coupled[j] = [names[k] for k in top if contrib[list(acc).index(k)] > 0.1 * nc]
-    return ok, rel, coupled
-
-
-# --------------------------------------------------------------------------- result
-@dataclass(frozen=True, eq=False)
-class CalibrationResult:
-    """Result of :func:`calibrate`.
-
-    Attributes
-    ----------
-    model : HandModel
-        The calibrated model (new URDF lengths and bases, fitted marker offsets).
-    zero_offsets : ndarray (n_dof,)
-        Joint angles at the reference pose [rad], DoF order.  The pipeline outputs
-        ``q - zero_offsets`` (the reference pose is zero).
-    parameters : list of dict
-        One entry per parameter: ``name, kind`` (length | base | marker_offset |
-        offset_angle), ``unit, nominal, fitted, sd, identifiable, fixed, reason``
-        and ``rel_residual`` (identifiability measure), plus kind-specific keys
-        (length: ``joint, segment``; base: ``joint, axis``; marker_offset:
-        ``marker, direction``).
-    residuals_mm : ndarray (M,)
-        Marker residual norms at the fit [mm] (palm markers: registration residual;
-        NaN for markers not measured).
-    window : tuple of float
-        ``(t0, t1)`` of the averaged window [s].
-    reference_markers : ndarray (M, 3)
-        Averaged reference markers in the palm frame S_H [m] (NaN: not measured).
-    motion_mm : ndarray (M,)
-        Marker sd within the window [mm], after removing gross outliers.
-    outliers : ndarray (M,) int
-        Outlier samples ignored in the window, per marker (see ``_reject_outliers``).
-    noise_sd_mm : float
-        sd of an averaged marker coordinate used for the parameter sds [mm].
-    sd_source : str
-        ``"residual"`` (residual variance) or ``"window scatter"``.
-    nominal_model : HandModel
-        The model calibration started from.
-    config : CalibrationConfig
-        Settings used.
-    """
-
-    model: HandModel
-    zero_offsets: np.ndarray
-    parameters: list[dict[str, Any]]
-    residuals_mm: np.ndarray
-    window: tuple[float, float]
-    reference_markers: np.ndarray
-    motion_mm: np.ndarray
-    noise_sd_mm: float
-    sd_source: str
-    nominal_model: HandModel
-    config: CalibrationConfig = field(default_factory=CalibrationConfig)
-    palm_rms_mm: float = float("nan")
-    n_frames: int = 0
-    outliers: np.ndarray | None = None
-
-    @property
-    def dof_names(self) -> tuple[str, ...]:
-        """DoF order of :attr:`zero_offsets`."""
-        return self.model.dof_names
-
-    @property
-    def not_identifiable(self) -> list[str]:
-        """Names of the parameters found not identifiable (kept at the model's values)."""
-        return [p["name"] for p in self.parameters if not p["identifiable"]]
-
-    def report(self) -> dict[str, Any]:
-        """JSON-ready summary (this is ``calibration.json``)."""
-        names = self.model.marker_names
-        res = {n: _num(v) for n, v in zip(names, self.residuals_mm, strict=True)}
-        fit = [r for n, r in zip(names, self.residuals_mm, strict=True)
-               if n not in self.model.markerset.palm and np.isfinite(r)]
-        return {
-            "format": "mocap2joints-calibration",
-            "version": 1,
-            "units": {"length": "m", "base": "m", "marker_offset": "m", "offset_angle": "rad",
-                      "zero_offsets": "rad and deg (keys 'rad', 'deg')", "residuals": "mm",
-                      "time": "s"},
-            "model": {"nominal_source": self.nominal_model.source,
-                      "nominal_digest": self.nominal_model.digest,
-                      "calibrated_digest": self.model.digest},
-            "window": {"t0_s": self.window[0], "t1_s": self.window[1], "n_frames": self.n_frames},
-            "zero_offsets": {
-                "dof_names": list(self.dof_names),
-                "rad": {d: float(v) for d, v in zip(self.dof_names, self.zero_offsets, strict=True)},
-                "deg": {d: float(np.rad2deg(v))
-                        for d, v in zip(self.dof_names, self.zero_offsets, strict=True)},
-                "note": "joint angles at the reference pose; pipeline output angles are "
-                        "q - zero_offsets",
-            },
-            "parameters": self.parameters,
-            "fixed": {p["name"]: p["reason"] for p in self.parameters if p["fixed"]},
-            "not_identifiable": self.not_identifiable,
-            "residuals_mm": res,
-            "residual_rms_mm": _num(np.sqrt(np.mean(np.square(fit)))) if fit else None,
-            "residual_max_mm": _num(np.max(fit)) if fit else None,
-            "n_fitted": sum(not p["fixed"] and "tied_to" not in p for p in self.parameters),
-            "n_fixed": sum(p["fixed"] and "tied_to" not in p for p in self.parameters),
-            "motion_sd_mm": {n: _num(v) for n, v in zip(names, self.motion_mm, strict=True)},
-            "window_outliers": {n: int(c) for n, c in zip(names, self.outliers, strict=True) if c}
-            if self.outliers is not None else {},
-            "palm_rms_mm": _num(self.palm_rms_mm),
-            "noise": {"sd_mm": _num(self.noise_sd_mm), "source": self.sd_source},
-            "settings": {"calibration": asdict(self.config), "identifiability_tol": dict(IDENT_TOL),
-                         "sigma_data_m": SIGMA_DATA, "prior_sd": dict(PRIOR_SD),
-                         "prior_sd_units": {"offset_angle": "rad", "length_rel": "1",
-                                            "length_min": "m", "base": "m",
-                                            "marker_offset": "m"}},
-        }
-
-
-def _num(v) -> float | None:
-    v = float(v)
-    return v if np.isfinite(v) else None
 
 
 # --------------------------------------------------------------------------- calibrate
@@ -642,37 +173,103 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     CalibrationError
         Trial not still, not extended, palm not registrable, markers missing.
     """
-    ms = model.markerset
     if tuple(reference.names) != model.marker_names:
         raise CalibrationError(
             f"reference trial markers {', '.join(reference.names)} do not match the marker set "
             f"{', '.join(model.marker_names)}; select/rename them first (markerset.match_labels)")
-    geom = _Geometry(model, tie_along=config.fit_lengths)
+    geom = ParametricView(model, tie_along=config.fit_lengths)
     chains = _chain_labels(model, geom)
+    ref = _reference(model, reference, config, chains["marker"])
+    prob = _Problem.build(model, geom, ref)
+    names, kinds = _param_names(model, geom)
+    theta_nom = geom.nominal()
+    # initial pose: angles only, nominal geometry
+    angle_free = np.zeros(geom.size, bool)
+    angle_free[:geom.n] = True
+    theta_init = prob.solve(angle_free, theta_nom)
+    # identifiability at the initial pose, then the fit of what is identifiable
+    enabled = _enabled(geom, config)
+    ident, rel, coupled = _identifiable(geom, prob, theta_init, enabled, names, kinds)
+    free = ident & enabled
+    theta0 = theta_init.copy()
+    theta0[~free] = theta_nom[~free]
+    theta = prob.solve(free, theta0) if free.any() else theta0
+    # residuals, noise, uncertainty
+    P, J = geom.evaluate(theta, jac=True)
+    res = _residuals(model, P, ref)
+    ms = model.markerset
+    s2, sd_source, sds = uncertainty(P, J, ref.target, free, prob.prior,
+                                     ref.measured & (ms.weights > 0), prob.sw,
+                                     mean_sd(ref.window)[prob.use])
+    q = theta[:geom.n]
+    _check_extended(model, geom, chains, q, config)
+    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
+                          coupled, ref.measured, config)
+    nfit = int(free.sum())
+    use = prob.use
+    log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
+             model.source, nfit, geom.size - nfit,
+             float(np.sqrt(np.nanmean(res[use] ** 2))) if use.any() else float("nan"))
+    return CalibrationResult(
+        model=_calibrated_model(model, geom, theta), zero_offsets=q.copy(), parameters=params,
+        residuals_mm=res * 1e3, window=(ref.t0, ref.t1), reference_markers=ref.target,
+        motion_mm=ref.motion_mm, noise_sd_mm=float(np.sqrt(s2) * 1e3), sd_source=sd_source,
+        nominal_model=model, config=config, palm_rms_mm=ref.palm_rms_mm, n_frames=ref.n_frames,
+        outliers=ref.outliers)
+
+
+# --------------------------------------------------------------------------- reference
+@dataclass(frozen=True, eq=False)
+class _Reference:
+    """The averaged reference window registered into the palm frame."""
+
+    target: np.ndarray  # (M, 3) averaged markers in S_H [m] (NaN: not measured)
+    measured: np.ndarray  # (M,) bool, measured in at least half the window
+    window: np.ndarray  # (n, M, 3) window samples, outliers NaN [m]
+    outliers: np.ndarray  # (M,) int, outlier samples per marker
+    motion_mm: np.ndarray  # (M,) marker sd in the window [mm]
+    t0: float
+    t1: float
+    n_frames: int
+    palm_rms_mm: float
+
+
+def _reference(model: HandModel, reference: MarkerTrajectories, config: CalibrationConfig,
+               chain_of_marker: list) -> _Reference:
+    """Stillest window, stillness check, window average and palm registration."""
+    names = model.marker_names
     n_win = max(2, int(round(config.window_s * reference.rate_hz)))
     if n_win > reference.n_frames:
         log.warning("reference trial (%d samples) is shorter than the %.3g s window; "
                     "using all of it", reference.n_frames, config.window_s)
         n_win = reference.n_frames
-    i0, _ = _stillest_window(reference.positions, n_win)
-    win, n_outliers = _reject_outliers(reference.positions[i0:i0 + n_win])
-    with _quiet():
+    i0, _ = stillest_window(reference.positions, n_win)
+    win, n_outliers = reject_outliers(reference.positions[i0:i0 + n_win])
+    with quiet():
         sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
     t0, t1 = float(reference.time[i0]), float(reference.time[i0 + n_win - 1])
     if n_outliers.any():
         log.info("reference window t = %.3f-%.3f s: ignored %d outlier samples (%s)", t0, t1,
-                    int(n_outliers.sum()), ", ".join(f"{model.marker_names[k]}: {n_outliers[k]}"
-                                                     for k in np.flatnonzero(n_outliers)))
+                 int(n_outliers.sum()), ", ".join(f"{names[k]}: {n_outliers[k]}"
+                                                  for k in np.flatnonzero(n_outliers)))
     motion_mm = sd * 1e3
     moving = [k for k in range(model.n_markers) if motion_mm[k] > config.max_motion_mm]
     if moving:
-        what = ", ".join(f"{model.marker_names[k]} ({chains['marker'][k]}) {motion_mm[k]:.1f} mm"
+        what = ", ".join(f"{names[k]} ({chain_of_marker[k]}) {motion_mm[k]:.1f} mm"
                          for k in moving)
         raise CalibrationError(
             f"reference trial is not still: in its stillest {config.window_s:g} s window "
             f"(t = {t0:.3f}-{t1:.3f} s) marker sd exceeds max_motion_mm = "
             f"{config.max_motion_mm:g} mm for {what}; record a still reference pose")
-    with _quiet():
+    avg, measured = _average(model, win, n_win, t0, t1)
+    target, palm_rms = _register(model, avg, reference.rate_hz)
+    return _Reference(target, measured, win, n_outliers, motion_mm, t0, t1, n_win, palm_rms)
+
+
+def _average(model: HandModel, win: np.ndarray, n_win: int, t0: float, t1: float):
+    """Window mean (M, 3) and measured mask: a marker present in >= half the window."""
+    ms = model.markerset
+    with quiet():
         avg = np.nanmean(win, axis=0)
     counts = np.isfinite(win[..., 0]).sum(0)
     measured = counts >= max(2, n_win // 2)
@@ -686,38 +283,82 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     if lost:
         log.warning("markers %s missing in the reference window: their parameters are fixed",
                     ", ".join(lost))
-    one = MarkerTrajectories(avg[None], model.marker_names, reference.rate_hz)
+    return avg, measured
+
+
+def _register(model: HandModel, avg: np.ndarray, rate_hz: float) -> tuple[np.ndarray, float]:
+    """Averaged markers registered onto the model's palm markers: (M, 3) in S_H, rms [mm]."""
+    ms = model.markerset
+    one = MarkerTrajectories(avg[None], model.marker_names, rate_hz)
     reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=PalmConfig(),
                         weights=ms.weights[ms.palm_indices])
     if not reg.ok[0]:
         raise CalibrationError(f"the averaged reference palm markers cannot be registered "
                                f"({reg.reason[0]}, rms {reg.rms_mm[0]:.2f} mm); check the palm "
                                "markers of the reference trial")
-    target = reg.markers.positions[0]
-    palm_mask = np.zeros(model.n_markers, bool)
-    palm_mask[ms.palm_indices] = True
-    use = measured & ~palm_mask & (ms.weights > 0)
-    sw = np.sqrt(ms.weights)
+    return reg.markers.positions[0], float(reg.rms_mm[0])
 
-    # --- parameter bookkeeping
-    names, kinds = _param_names(model, geom)
-    theta_nom = geom.nominal()
-    prior = np.concatenate([np.full(geom.n, PRIOR_SD["offset_angle"]),
-                            np.maximum(PRIOR_SD["length_rel"] * geom.L0, PRIOR_SD["length_min"]),
-                            np.full(geom.nB, PRIOR_SD["base"]),
-                            np.full(geom.nC, PRIOR_SD["marker_offset"])])
-    lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nB + geom.nC, -np.inf)])
-    hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nB + geom.nC, np.inf)])
-    rows = np.repeat(use, 3)
-    wrow = np.repeat(sw, 3)[rows]
 
-    def solve(free: np.ndarray, theta0: np.ndarray) -> np.ndarray:
+def _residuals(model: HandModel, P: np.ndarray, ref: _Reference) -> np.ndarray:
+    """Marker residual norms (M,) [m]; palm markers: registration residual; NaN: not measured."""
+    ms = model.markerset
+    res = np.linalg.norm(P - ref.target, axis=1)
+    palm = ms.palm_indices
+    res[palm] = np.linalg.norm(ref.target[palm] - ms.offsets[palm], axis=1)
+    res[~ref.measured] = np.nan
+    return res
+
+
+# --------------------------------------------------------------------------- fit
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    """Weighted, prior-regularised least squares over a subset of ``theta``."""
+
+    geom: ParametricView
+    target: np.ndarray  # (M, 3) [m]
+    use: np.ndarray  # (M,) bool, markers in the data term
+    sw: np.ndarray  # (M,) sqrt of the marker weights
+    prior: np.ndarray  # (size,) prior sds
+    lo: np.ndarray
+    hi: np.ndarray
+    theta_nom: np.ndarray
+
+    @classmethod
+    def build(cls, model: HandModel, geom: ParametricView, ref: _Reference) -> _Problem:
+        """Data: measured, weighted, non-palm markers; prior and bounds of :data:`PRIOR_SD`."""
+        ms = model.markerset
+        palm = np.zeros(model.n_markers, bool)
+        palm[ms.palm_indices] = True
+        prior = np.concatenate([np.full(geom.n, PRIOR_SD["offset_angle"]),
+                                np.maximum(PRIOR_SD["length_rel"] * geom.L0,
+                                           PRIOR_SD["length_min"]),
+                                np.full(geom.nB, PRIOR_SD["base"]),
+                                np.full(geom.nC, PRIOR_SD["marker_offset"])])
+        lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nB + geom.nC, -np.inf)])
+        hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nB + geom.nC, np.inf)])
+        return cls(geom, ref.target, ref.measured & ~palm & (ms.weights > 0),
+                   np.sqrt(ms.weights), prior, lo, hi, geom.nominal())
+
+    @property
+    def rows(self) -> np.ndarray:
+        """(3M,) bool: residual rows in the data term."""
+        return np.repeat(self.use, 3)
+
+    @property
+    def wrow(self) -> np.ndarray:
+        """Sqrt weights of the data rows."""
+        return np.repeat(self.sw, 3)[self.rows]
+
+    def solve(self, free: np.ndarray, theta0: np.ndarray) -> np.ndarray:
+        """``theta0`` with its ``free`` entries fitted (trust-region reflective, bounded)."""
+        geom, rows, wrow, prior = self.geom, self.rows, self.wrow, self.prior
+        lo, hi, nom = self.lo[free], self.hi[free], self.theta_nom[free]
+
         def fun(x):
             th = theta0.copy()
             th[free] = x
-            P = geom.evaluate(th)
-            r = (P - target).ravel()[rows] * wrow / SIGMA_DATA
-            return np.concatenate([r, (x - theta_nom[free]) / prior[free]])
+            r = (geom.evaluate(th) - self.target).ravel()[rows] * wrow / SIGMA_DATA
+            return np.concatenate([r, (x - nom) / prior[free]])
 
         def jac(x):
             th = theta0.copy()
@@ -726,111 +367,47 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
             Jd = J[rows][:, free] * wrow[:, None] / SIGMA_DATA
             return np.vstack([Jd, np.diag(1.0 / prior[free])])
 
-        span = hi[free] - lo[free]
-        x0 = np.clip(theta0[free], lo[free] + 1e-6 * np.minimum(span, 1),
-                     hi[free] - 1e-6 * np.minimum(span, 1))
-        sol = least_squares(fun, x0, jac=jac, bounds=(lo[free], hi[free]), method="trf",
+        span = hi - lo
+        x0 = np.clip(theta0[free], lo + 1e-6 * np.minimum(span, 1), hi - 1e-6 * np.minimum(span, 1))
+        sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf",
                             x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=500)
         out = theta0.copy()
         out[free] = sol.x
         return out
 
-    # --- initial pose: angles only, nominal geometry
-    angle_free = np.zeros(geom.size, bool)
-    angle_free[:geom.n] = True
-    theta_init = solve(angle_free, theta_nom)
 
-    # --- identifiability at the initial pose
-    _, J0 = geom.evaluate(theta_init, jac=True)
-    Jw = J0[rows] * wrow[:, None]
+def _enabled(geom: ParametricView, config: CalibrationConfig) -> np.ndarray:
+    """Parameters the settings allow to fit (lengths and bases: the segment geometry)."""
     enabled = np.zeros(geom.size, bool)
     enabled[:geom.n] = config.fit_offsets
-    enabled[geom.n:geom.c0] = config.fit_lengths  # lengths and bases: the segment geometry
+    enabled[geom.n:geom.c0] = config.fit_lengths
     enabled[geom.c0:] = config.fit_markers
-    order = _priority(geom)
+    return enabled
+
+
+def _identifiable(geom: ParametricView, prob: _Problem, theta: np.ndarray, enabled: np.ndarray,
+                  names: list[str], kinds: list[str]):
+    """Identifiability at ``theta``: (identifiable, relative residual, coupling) per parameter."""
+    _, J0 = geom.evaluate(theta, jac=True)
+    Jw = J0[prob.rows] * prob.wrow[:, None]
+    order = priority(geom)
     order = [j for j in order if enabled[j]] + [j for j in order if not enabled[j]]
     tol = np.array([IDENT_TOL[k] for k in kinds])
-    ident, rel, coupled = _identify(Jw, order, names, tol)
-    free = ident & enabled
-    theta0 = theta_init.copy()
-    theta0[~free] = theta_nom[~free]
-    theta = solve(free, theta0) if free.any() else theta0
+    return identify(Jw, order, names, tol)
 
-    # --- residuals, noise, uncertainty
-    P, J = geom.evaluate(theta, jac=True)
-    res = np.linalg.norm(P - target, axis=1)
-    res[palm_mask] = np.linalg.norm(target[palm_mask] - ms.offsets[ms.palm_indices], axis=1)
-    res[~measured] = np.nan
-    s2, sd_source, sds = _uncertainty(P, J, target, free, prior, measured & (ms.weights > 0),
-                                      sw, _mean_sd(win)[use])
 
-    # --- extension check
-    q = theta[:geom.n]
-    _check_extended(model, geom, chains, q, config)
-
-    # --- outputs
-    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
-                          coupled, measured, config)
+def _calibrated_model(model: HandModel, geom: ParametricView, theta: np.ndarray) -> HandModel:
+    """The new model: URDF with the fitted lengths and bases, marker set with the offsets."""
+    ms = model.markerset
     offsets = np.round(geom.offsets(theta), 9) + 0.0
     new_ms = ms.with_offsets({m.name: offsets[k] for k, m in enumerate(ms.markers)
                               if m.name not in ms.palm})
-    new_model = HandModel(geom.urdf_text(geom.lengths(theta), geom.bases(theta)), new_ms,
-                          source=f"{model.source} (calibrated)")
-    nfit = int(free.sum())
-    log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
-             model.source, nfit, geom.size - nfit,
-             float(np.sqrt(np.nanmean(res[use] ** 2))) if use.any() else float("nan"))
-    return CalibrationResult(
-        model=new_model, zero_offsets=q.copy(), parameters=params, residuals_mm=res * 1e3,
-        window=(t0, t1), reference_markers=target, motion_mm=motion_mm,
-        noise_sd_mm=float(np.sqrt(s2) * 1e3), sd_source=sd_source, nominal_model=model,
-        config=config, palm_rms_mm=float(reg.rms_mm[0]), n_frames=n_win, outliers=n_outliers)
+    return HandModel(geom.urdf_text(geom.lengths(theta), geom.bases(theta)), new_ms,
+                     source=f"{model.source} (calibrated)")
 
 
-def _uncertainty(P, J, target, free, prior, rows_m, sw, scatter):
-    """Parameter sds [param units] with the palm registration as a nuisance.
-
-    The registered markers carry the registration error of the palm frame, a small
-    rigid motion ``(phi, t)`` common to all markers (``d m = -[m]x phi + t``).  It
-    is estimated jointly with the free parameters from all measured markers (palm
-    markers included, whose model positions do not depend on the parameters), so
-    the marginal sds include it.  ``Cov = (A^T A / s^2 + diag(prior^-2, 0))^-1`` with
-    ``A = [J_theta, J_pose]`` (weighted) and ``s^2`` the larger of
-    ``RSS / (rows - free - 6)`` and the window-scatter variance of a marker mean.
-    """
-    M = len(P)
-    Jm = J.reshape(M, 3, -1)[rows_m][:, :, free] * sw[rows_m, None, None]
-    m = target[rows_m]
-    skew = np.zeros((len(m), 3, 3))
-    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -m[:, 2], m[:, 1], -m[:, 0]
-    skew -= skew.transpose(0, 2, 1)
-    Jp = np.concatenate([skew, -np.broadcast_to(np.eye(3), skew.shape)], axis=2)
-    A = np.concatenate([Jm, Jp * sw[rows_m, None, None]], axis=2).reshape(3 * len(m), -1)
-    r = ((P - target)[rows_m] * sw[rows_m, None]).ravel()
-    dof = r.size - A.shape[1]
-    s_scatter = float(np.mean(scatter**2)) if scatter.size else 0.0
-    s_resid = float(r @ r / dof) if dof > 0 else 0.0
-    if s_resid >= s_scatter and dof > 0:
-        s2, source = s_resid, "residual"
-    else:
-        s2, source = (s_scatter, "window scatter") if scatter.size else (SIGMA_DATA**2, "assumed")
-    s2 = max(s2, 1e-18)
-    reg = np.concatenate([1.0 / prior[free] ** 2, np.zeros(6)])
-    cov = np.linalg.pinv(A.T @ A / s2 + np.diag(reg))
-    sds = np.zeros(len(free))
-    sds[free] = np.sqrt(np.clip(np.diag(cov)[: int(free.sum())], 0, None))
-    return s2, source, sds
-
-
-def _priority(geom: _Geometry) -> list[int]:
-    """Identifiability pivot order: angles, lengths, bases, free along-bone, perp offsets."""
-    n, nL, c0 = geom.n, geom.nL, geom.c0
-    along = [c0 + c for c, (_, d) in enumerate(geom.coef_index) if d == 0]
-    perp = [c0 + c for c, (_, d) in enumerate(geom.coef_index) if d != 0]
-    return list(range(n)) + list(range(n, n + nL)) + list(range(n + nL, c0)) + along + perp
-
-
-def _param_names(model: HandModel, geom: _Geometry) -> tuple[list[str], list[str]]:
+# --------------------------------------------------------------------------- report
+def _param_names(model: HandModel, geom: ParametricView) -> tuple[list[str], list[str]]:
     base = [f"{j}.base.{a}" for j in geom.base_joint for a in "xyz"]
     names = (list(model.dof_names) + [f"{j}.length" for j in geom.len_joint] + base
              + geom.coef_label)
@@ -876,7 +453,7 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
     for m in np.flatnonzero(geom.tie >= 0):
         k = geom.tie[m]
         lj = geom.n + k
-        label = _axis_label(geom.basis[m, :, 0], 0)
+        label = axis_label(geom.basis[m, :, 0], 0)
         out.append({"name": f"{geom.model.marker_names[m]}.{label}", "kind": "marker_offset",
                     "unit": "m", "nominal": float(geom.frac[m] * geom.L0[k]),
                     "fitted": float(geom.frac[m] * theta[lj]),
@@ -890,7 +467,7 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
     return out
 
 
-def _chain_labels(model: HandModel, geom: _Geometry) -> dict[str, list]:
+def _chain_labels(model: HandModel, geom: ParametricView) -> dict[str, list]:
     """Chain label per DoF and per marker (finger names for the bundled model)."""
     bundled = set(model.dof_names) == set(DOF_NAMES)
     finger_of = {d: f for f, ds in FINGER_DOFS.items() for d in ds}
@@ -902,7 +479,7 @@ def _chain_labels(model: HandModel, geom: _Geometry) -> dict[str, list]:
             "marker": [label.get(geom.link_chain[k], "palm") for k in links]}
 
 
-def _flexion_dofs(model: HandModel, geom: _Geometry) -> list[int]:
+def _flexion_dofs(model: HandModel, geom: ParametricView) -> list[int]:
     if set(model.dof_names) == set(DOF_NAMES):
         return [i for i, d in enumerate(model.dof_names) if d in FLEXION_DOFS]
     T = model.link_transforms(model.neutral())
@@ -929,10 +506,3 @@ def _check_extended(model, geom, chains, q, config) -> None:
     raise CalibrationError(
         f"reference pose is not extended ({what} exceed max_flexion_deg = "
         f"{config.max_flexion_deg:g} deg); record the reference with the fingers straight")
-
-
-def write_subject(result: CalibrationResult, out_dir, /, *, name: str | None = None):
-    """Write a calibrated subject folder (see :func:`mocap2joints.calibration.subject.write_subject`)."""
-    from mocap2joints.calibration.subject import write_subject as _write
-
-    return _write(result, out_dir, name=name)

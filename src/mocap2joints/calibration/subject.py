@@ -4,7 +4,7 @@ A calibrated subject folder holds three files, written atomically by
 :func:`write_subject`:
 
 ``model.urdf``
-    The subject's URDF (segment lengths from calibration; written with yourdfpy).
+    The subject's URDF (segment lengths and chain bases from calibration).
 ``markers.yaml``
     The marker set with the fitted offsets (:meth:`MarkerSet.to_yaml`).
 ``calibration.json``
@@ -30,7 +30,7 @@ from mocap2joints.kinematics.markerset import load_markerset
 from mocap2joints.kinematics.model import HandModel
 
 if TYPE_CHECKING:
-    from mocap2joints.calibration.fit import CalibrationResult
+    from mocap2joints.calibration.result import CalibrationResult
 
 __all__ = ["Subject", "load_subject", "write_subject", "MODEL_FILE", "MARKERS_FILE",
            "CALIBRATION_FILE"]

@@ -3,7 +3,7 @@
 A parameter file (``models/hand_params.yaml``) describes the hand as chains of
 revolute joints hanging off the root (palm) link: each chain has a base pose in the
 palm frame, joints with axes and limits, and segment lengths [m].  The generator
-turns it into a URDF written with yourdfpy; the bundled ``models/hand15.urdf`` is
+turns it into a URDF (written by :mod:`mocap2joints.kinematics.urdf`); the bundled ``models/hand15.urdf`` is
 exactly its output, and calibration writes subject-specific URDFs with the same
 generator (new segment lengths and bases, same topology).
 """
@@ -19,6 +19,7 @@ import yaml
 import yourdfpy
 
 from mocap2joints.errors import ModelError
+from mocap2joints.kinematics.urdf import robot_to_urdf, stable
 
 __all__ = ["ChainParams", "JointParams", "HandParams", "load_hand_params", "hand_params_to_urdf",
            "rpy_matrix"]
@@ -182,12 +183,11 @@ def _origin(xyz, rpy) -> np.ndarray:
 
 
 def _r(x: float) -> float:
-    # Round away float noise so the URDF text is stable across platforms.
-    return float(np.round(x, 12)) + 0.0
+    return float(stable(x))
 
 
 def hand_params_to_urdf(params: HandParams) -> str:
-    """Generate the URDF text of a hand (written with yourdfpy).
+    """Generate the URDF text of a hand.
 
     Each chain becomes ``root -> joint_1 -> link -> ... -> fixed segments``; joint
     ``k`` sits at ``(L_{k-1}, 0, 0)`` in the previous link frame, where ``L_{k-1}``
@@ -220,11 +220,4 @@ def hand_params_to_urdf(params: HandParams) -> str:
             links.append(yourdfpy.Link(name=child))
             parent = child
             xyz = (_r(c.lengths[seg]), 0.0, 0.0)
-    robot = yourdfpy.Robot(name=params.name, links=links, joints=joints)
-    urdf = yourdfpy.URDF(robot=robot, build_scene_graph=False, load_meshes=False)
-    # yourdfpy builds the XML tree; lxml serialises it (write_xml_string drops kwargs).
-    from lxml import etree
-
-    text = etree.tostring(urdf.write_xml(), pretty_print=True, xml_declaration=True,
-                          encoding="utf-8").decode()
-    return text if text.endswith("\n") else text + "\n"
+    return robot_to_urdf(params.name, links, joints)

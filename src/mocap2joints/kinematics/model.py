@@ -10,49 +10,19 @@ which the actuated joints appear in the file.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import yourdfpy
 
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
+from mocap2joints.kinematics.tree import KinematicTree, build_tree
+from mocap2joints.kinematics.urdf import parse_urdf
 
 __all__ = ["HandModel", "KinematicTree", "load_model"]
-
-
-@dataclass(frozen=True)
-class KinematicTree:
-    """Flat arrays describing the model's kinematics (for compiled kernels).
-
-    Joints are listed in Pinocchio's (topological) order, ``j = 0 .. n_dof-1``.
-
-    Attributes
-    ----------
-    parent : ndarray (n_dof,) int
-        Parent joint of each joint (-1: the root link).
-    placement : ndarray (n_dof, 4, 4)
-        ``T_parent_joint`` at zero angle: joint frame in its parent joint frame [m].
-    axis : ndarray (n_dof, 3)
-        Unit rotation axis in the joint frame.
-    dof : ndarray (n_dof,) int
-        Column of this joint in the model's DoF order.
-    marker_joint : ndarray (M,) int
-        Joint carrying each marker (-1: root link).
-    marker_offset : ndarray (M, 3)
-        Marker position in that joint's frame [m].
-    """
-
-    parent: np.ndarray
-    placement: np.ndarray
-    axis: np.ndarray
-    dof: np.ndarray
-    marker_joint: np.ndarray
-    marker_offset: np.ndarray
 
 
 class HandModel:
@@ -86,11 +56,7 @@ class HandModel:
         if prism:
             raise ModelError(f"{self.source}: prismatic joints are not supported: "
                              f"{', '.join(prism)}")
-        try:
-            robot = yourdfpy.URDF.load(_StringFile(urdf_text), build_scene_graph=False,
-                                       load_meshes=False)
-        except Exception as exc:  # yourdfpy raises assorted exception types
-            raise ModelError(f"{self.source}: yourdfpy cannot parse the URDF: {exc}") from None
+        robot = parse_urdf(urdf_text, source=self.source)
         file_order = [j.name for j in robot.robot.joints if j.type in ("revolute", "continuous")]
         names = tuple(DOF_NAMES) if set(file_order) == set(DOF_NAMES) else tuple(file_order)
         self.model = model
@@ -109,6 +75,7 @@ class HandModel:
             raise ModelError(f"{self.source}: every revolute joint needs finite limits "
                              "lower < upper")
         self.lower, self.upper = lo, hi
+        self._joint_names = tuple(j.name for j in robot.robot.joints)
         self._attach_markers()
 
     # ------------------------------------------------------------------ setup
@@ -137,6 +104,10 @@ class HandModel:
                                            pin.FrameType.OP_FRAME))
             self.marker_frame_ids.append(fid)
         self.data = model.createData()
+        #: The kinematic tree (immutable; the compiled IK and calibration derive their views).
+        self.tree: KinematicTree = build_tree(model, self.q_index, self.marker_frame_ids,
+                                              [m.link for m in ms.markers], self._joint_names,
+                                              self.root_link)
         self._check_determined()
 
     def _check_determined(self) -> None:
@@ -216,25 +187,6 @@ class HandModel:
         return {f.name: self.data.oMf[i].homogeneous.copy()
                 for i, f in enumerate(self.model.frames) if f.type == pin.FrameType.BODY}
 
-    @cached_property
-    def tree(self) -> KinematicTree:
-        """Flat kinematic arrays in Pinocchio joint order (see :class:`KinematicTree`)."""
-        model = self.model
-        n = model.njoints - 1
-        data = model.createData()
-        pin.computeJointJacobians(model, data, pin.neutral(model))
-        parent = np.array([model.parents[i] - 1 for i in range(1, n + 1)], int)
-        placement = np.array([model.jointPlacements[i].homogeneous for i in range(1, n + 1)])
-        axis = np.zeros((n, 3))
-        for i in range(1, n + 1):
-            J = pin.getJointJacobian(model, data, i, pin.LOCAL)
-            axis[i - 1] = J[3:, model.joints[i].idx_v]
-        dof_of_q = {int(qi): d for d, qi in enumerate(self.q_index)}
-        dof = np.array([dof_of_q[model.joints[i].idx_q] for i in range(1, n + 1)], int)
-        mj = np.array([model.frames[f].parentJoint - 1 for f in self.marker_frame_ids], int)
-        mo = np.array([model.frames[f].placement.translation for f in self.marker_frame_ids])
-        return KinematicTree(parent, placement, axis, dof, mj, mo.reshape(-1, 3))
-
     # ----------------------------------------------------------- derivation
     def with_markerset(self, markerset: MarkerSet) -> HandModel:
         """A new model with another marker set."""
@@ -243,19 +195,6 @@ class HandModel:
     def __repr__(self) -> str:
         return (f"HandModel({self.source!r}, {self.n_dof} DoF, {self.n_markers} markers, "
                 f"root={self.root_link!r})")
-
-
-class _StringFile:
-    """Minimal file object for yourdfpy.URDF.load from a string."""
-
-    def __init__(self, text: str):
-        import io
-
-        self._buf = io.BytesIO(text.encode())
-        self.name = "<string>"
-
-    def read(self, *a):
-        return self._buf.read(*a)
 
 
 def load_model(urdf: str | Path | None = None, markers: str | Path | MarkerSet | None = None
