@@ -3,7 +3,7 @@ import pytest
 from scipy.linalg import null_space
 
 from mocap2joints.conventions import DEFAULT_GLOVE_DOFS, DOF_NAMES
-from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
+from mocap2joints.errors import ConfigError, DimensionError, EstimatorError, NotFittedError
 from mocap2joints.io.matrices import (
     GroundTruth,
     read_estimates,
@@ -177,8 +177,9 @@ def test_predict_is_vectorised_and_checks_shapes(rng):
     Y = rng.normal(size=(100, 5))
     for name in ("mve", "pdfmax", "conditional", "pinv"):
         est = make_estimator(name, H_S, 0.01 * np.eye(5) if name == "mve" else None)
-        with pytest.raises(EstimatorError, match="not fitted"):
+        with pytest.raises(NotFittedError, match="not fitted") as exc:
             est.predict(Y)
+        assert isinstance(exc.value, EstimatorError)  # the estimator error family
         est.fit_from(mu, P)
         X = est.predict(Y)
         assert X.shape == (100, N_DOF)

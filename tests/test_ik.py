@@ -134,10 +134,12 @@ def test_box_step_holds_clamped_joints_and_resolves_the_others(hand, rng):
     g = -A @ free_step
     assert np.any((q + free_step > pk.hi) | (q + free_step < pk.lo))  # really leaves the box
     n = len(q)
-    act, delta = np.zeros(n, bool), np.zeros(n)
-    ok = K._step(q, np.tril(H), g, lam, np.zeros(n, bool), pk.lo, pk.hi, 0, pk.vparent, act,
-                 delta, np.zeros((n, n)), np.zeros(n), np.zeros(n))
+    ws = K.workspace(pk.kernel_tree, pk.kernel_markers)
+    ws.H[:] = np.tril(H)
+    ws.g[:] = g
+    ok = K.step(q, lam, np.zeros(n, bool), pk.kernel_tree, ws)
     assert ok
+    act, delta = ws.act, ws.delta
     qn = q + delta
     assert np.all(qn >= pk.lo - 1e-15) and np.all(qn <= pk.hi + 1e-15)
     held = act & (delta != 0)

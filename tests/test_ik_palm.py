@@ -12,6 +12,7 @@ Run with ``-s`` to print the figures.
 """
 
 import numpy as np
+import pytest
 from conftest import random_postures
 from scipy.spatial.transform import Rotation
 
@@ -21,10 +22,13 @@ from mocap2joints.trajectories import MarkerTrajectories
 
 NOISE_M = 0.5e-3
 N_FRAMES = 1500  # RMS over 1500 x 15 errors: relative standard error ~0.5%
+#: The thresholds below hold for every one of these seeds, not only the first.
+SEEDS = (2024, 1, 7, 42, 31337)
 
 
-def test_palm_exact_vs_kabsch_vs_joint(hand):
-    rng = np.random.default_rng(2024)
+@pytest.mark.parametrize("seed", SEEDS)
+def test_palm_exact_vs_kabsch_vs_joint(hand, seed):
+    rng = np.random.default_rng(seed)
     Q = random_postures(hand, N_FRAMES, rng, margin=0.0)
     R = Rotation.random(N_FRAMES, random_state=rng.integers(2**31)).as_matrix()
     t = rng.normal(0, 0.3, (N_FRAMES, 3))
@@ -39,7 +43,8 @@ def test_palm_exact_vs_kabsch_vs_joint(hand):
             "kabsch": solve_ik(hand, reg.markers.positions),
             "joint": solve_ik(hand, reg.markers.positions, free_root=True)}
     rms = {}
-    print(f"\njoint RMS error [deg], {N_FRAMES} random postures, 0.5 mm noise on all markers")
+    print(f"\njoint RMS error [deg], {N_FRAMES} random postures, 0.5 mm noise on all markers, "
+          f"seed {seed}")
     for name, res in runs.items():
         assert res.converged.all() and res.determined.all()
         err = np.degrees(res.angles - Q)
@@ -52,5 +57,6 @@ def test_palm_exact_vs_kabsch_vs_joint(hand):
     assert rms["exact"] < rms["joint"] < rms["kabsch"]
     assert rms["kabsch"] > 1.2 * rms["exact"]
     # absolute levels (README): 0.5 mm over 20-45 mm lever arms is ~1 deg per DoF; measured
-    # exact 1.18, joint 1.29, kabsch 1.81 deg on these 1500 frames (seeded): +15 % margins
+    # over the five seeds: exact 1.18-1.21, joint 1.29-1.32, kabsch 1.79-1.81 deg (1500
+    # frames each), so the limits keep >= 11 % margins on every seed
     assert rms["exact"] < 1.35 and rms["joint"] < 1.5 and rms["kabsch"] < 2.1

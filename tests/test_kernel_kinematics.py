@@ -105,10 +105,10 @@ def test_free_root_fk_and_twist_jacobian(hand, rng):
         for i in range(6):
             xi = np.zeros(6)
             xi[i] = FD_H
-            K._exp_left(xi, Rc, tc, Rt, tt, S)
+            K.exp_left(xi, Rc, tc, Rt, tt, S)
             yp = hand.marker_positions(q) @ Rt.T + tt
             xi[i] = -FD_H
-            K._exp_left(xi, Rc, tc, Rt, tt, S)
+            K.exp_left(xi, Rc, tc, Rt, tt, S)
             ym = hand.marker_positions(q) @ Rt.T + tt
             np.testing.assert_allclose(J[:, i], (yp - ym).ravel() / (2 * FD_H), rtol=0,
                                        atol=FD_TOL)
@@ -119,7 +119,7 @@ def test_exp_map_is_a_rigid_motion(rng):
     Rt, tt = np.zeros((3, 3)), np.zeros(3)
     for scale in (1e-9, 1e-3, 0.5, 2.0):
         xi = rng.normal(0, scale, 6)
-        K._exp_left(xi, np.eye(3), np.zeros(3), Rt, tt, S)
+        K.exp_left(xi, np.eye(3), np.zeros(3), Rt, tt, S)
         np.testing.assert_allclose(Rt, Rotation.from_rotvec(xi[3:]).as_matrix(), atol=1e-14)
         np.testing.assert_allclose(Rt @ Rt.T, np.eye(3), atol=1e-14)
 
@@ -158,10 +158,10 @@ def test_tree_cholesky_solves_like_numpy(hand, rng, free_root):
     Hfull = J.T @ J + 1e-3 * np.eye(n)
     b = rng.normal(size=n)
     A = np.tril(Hfull)
-    assert K._ltl(A, vp)
+    assert K.ltl(A, vp)
     x = b.copy()
-    K._ltl_solve(A, vp, x)
+    K.ltl_solve(A, vp, x)
     np.testing.assert_allclose(x, np.linalg.solve(Hfull, b), rtol=1e-9)
     Hbad = Hfull.copy()
     Hbad[n - 1, n - 1] = -1.0
-    assert not K._ltl(np.tril(Hbad), vp)
+    assert not K.ltl(np.tril(Hbad), vp)

@@ -22,7 +22,7 @@ _MODULES: dict[str, tuple[str, ...]] = {
     "errors": (
         "Mocap2JointsError", "ConfigError", "ModelError", "MarkerSetError", "FileFormatError", "UnitsError",
         "MissingMarkersError", "CalibrationError", "IKError", "DatasetError", "EstimatorError",
-        "DimensionError",
+        "NotFittedError", "StaticPostureError", "DimensionError",
     ),
     "conventions": ("DOF_NAMES",),
     "config": (

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any, ClassVar, Literal
 
@@ -31,6 +32,21 @@ __all__ = [
 def _check(cond: bool, msg: str) -> None:
     if not cond:
         raise ConfigError(msg)
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def _is_real(x: Any) -> bool:
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def _check_reals(obj: Any, *names: str) -> None:
+    """Every field in ``names`` is a real number (not a bool, not a string)."""
+    for name in names:
+        value = getattr(obj, name)
+        _check(_is_real(value), f"{type(obj).__name__}.{name} must be a number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -58,7 +74,9 @@ class PalmConfig:
     def __post_init__(self):
         _check(self.method in ("kabsch", "joint"),
                f"palm method must be 'kabsch' or 'joint', got {self.method!r}")
+        _check_reals(self, "max_rms_mm", "min_area_mm2")
         _check(self.max_rms_mm > 0, f"palm max_rms_mm must be > 0, got {self.max_rms_mm}")
+        _check(self.min_area_mm2 >= 0, f"palm min_area_mm2 must be >= 0, got {self.min_area_mm2}")
 
 
 @dataclass(frozen=True)
@@ -93,8 +111,11 @@ class GapConfig:
     max_spike_mm: float | None = 5.0
 
     def __post_init__(self):
+        _check_reals(self, "max_gap_s", "context_s")
         _check(self.max_gap_s >= 0, f"max_gap_s must be >= 0, got {self.max_gap_s}")
-        _check(self.max_spike_mm is None or self.max_spike_mm >= 0,
+        _check(self.context_s > 0, f"gap context_s must be > 0, got {self.context_s}")
+        _check(self.max_spike_mm is None
+               or (_is_real(self.max_spike_mm) and self.max_spike_mm >= 0),
                f"max_spike_mm must be >= 0 or None (disabled), got {self.max_spike_mm}")
         _check(self.method in ("cubic", "linear"),
                f"gap method must be 'cubic' or 'linear', got {self.method!r}")
@@ -134,13 +155,17 @@ class FilterConfig:
     def __post_init__(self):
         _check(self.kind in ("moving_average", "butterworth", "none"),
                f"filter kind must be moving_average, butterworth or none, got {self.kind!r}")
+        _check_reals(self, "window_s", "min_fraction", "cutoff_hz")
         if self.window_samples is not None:
-            _check(self.window_samples >= 1 and self.window_samples % 2 == 1,
+            _check(_is_int(self.window_samples) and self.window_samples >= 1
+                   and self.window_samples % 2 == 1,
                    f"window_samples must be a positive odd integer, got {self.window_samples}")
         _check(self.window_s > 0, f"window_s must be > 0, got {self.window_s}")
         _check(self.edge in ("shrink", "nan"), f"edge must be 'shrink' or 'nan', got {self.edge!r}")
         _check(0 < self.min_fraction <= 1, f"min_fraction must be in (0, 1], got {self.min_fraction}")
         _check(self.cutoff_hz > 0, f"cutoff_hz must be > 0, got {self.cutoff_hz}")
+        _check(_is_int(self.order) and self.order >= 1,
+               f"filter order must be an integer >= 1, got {self.order!r}")
 
     def window_for(self, rate_hz: float) -> int:
         """Odd moving-average window in samples at ``rate_hz``."""
@@ -176,7 +201,16 @@ class CalibrationConfig:
     fit_markers: bool = True
 
     def __post_init__(self):
+        _check_reals(self, "window_s", "max_motion_mm", "max_flexion_deg")
         _check(self.window_s > 0, f"calibration window_s must be > 0, got {self.window_s}")
+        _check(self.max_motion_mm > 0,
+               f"calibration max_motion_mm must be > 0, got {self.max_motion_mm}")
+        _check(0 < self.max_flexion_deg <= 180,
+               f"calibration max_flexion_deg must be in (0, 180], got {self.max_flexion_deg}")
+        for name in ("fit_lengths", "fit_offsets", "fit_markers"):
+            value = getattr(self, name)
+            _check(isinstance(value, bool),
+                   f"calibration {name} must be true or false, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -218,9 +252,14 @@ class IKConfig:
     max_marker_mm: float = 10.0
 
     def __post_init__(self):
-        _check(self.max_iter >= 1, f"max_iter must be >= 1, got {self.max_iter}")
+        _check_reals(self, "tol_step", "tol_cost", "damping", "max_rms_mm", "max_marker_mm")
+        _check(_is_int(self.max_iter) and self.max_iter >= 1,
+               f"max_iter must be an integer >= 1, got {self.max_iter!r}")
+        _check(self.tol_step >= 0, f"tol_step must be >= 0, got {self.tol_step}")
+        _check(self.tol_cost >= 0, f"tol_cost must be >= 0, got {self.tol_cost}")
         _check(self.damping >= 0, f"damping must be >= 0, got {self.damping}")
-        _check(0 <= self.restarts <= 4, f"restarts must be in 0..4, got {self.restarts}")
+        _check(_is_int(self.restarts) and 0 <= self.restarts <= 4,
+               f"restarts must be an integer in 0..4, got {self.restarts!r}")
         _check(self.max_rms_mm > 0 and self.max_marker_mm > 0,
                "max_rms_mm and max_marker_mm must be > 0")
 
@@ -241,8 +280,10 @@ class StaticConfig:
     window_s: float = 5.0
 
     def __post_init__(self):
-        _check(self.n_samples >= 1, f"n_samples must be >= 1, got {self.n_samples}")
-        _check(self.window_s > 0, f"static window_s must be > 0, got {self.window_s}")
+        _check(_is_int(self.n_samples) and self.n_samples >= 1,
+               f"n_samples must be an integer >= 1, got {self.n_samples!r}")
+        _check(_is_real(self.window_s) and self.window_s > 0,
+               f"static window_s must be > 0, got {self.window_s}")
 
 
 @dataclass(frozen=True)
@@ -288,7 +329,16 @@ class EvaluationConfig:
     seed: int = 0
 
     def __post_init__(self):
+        _check_reals(self, "alpha", "p_floor", "noise_deg")
         _check(0 < self.alpha < 1, f"alpha must be in (0, 1), got {self.alpha}")
+        _check(0 <= self.p_floor < 1, f"p_floor must be in [0, 1), got {self.p_floor}")
+        _check(self.noise_deg >= 0, f"noise_deg must be >= 0, got {self.noise_deg}")
+        dofs = self.glove_dofs
+        _check(isinstance(dofs, tuple) and len(dofs) > 0
+               and all(isinstance(d, str) and d for d in dofs) and len(set(dofs)) == len(dofs),
+               f"glove_dofs must be a non-empty tuple of distinct DoF names, got {dofs!r}")
+        _check(_is_int(self.seed) and self.seed >= 0,
+               f"seed must be an integer >= 0, got {self.seed!r}")
 
 
 @dataclass(frozen=True)
@@ -303,6 +353,14 @@ class Settings:
     static: StaticConfig = field(default_factory=StaticConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+
+    def __post_init__(self):
+        for f in fields(self):
+            kind = f.default_factory  # the section's config class
+            value = getattr(self, f.name)
+            _check(isinstance(value, kind),  # type: ignore[arg-type]
+                   f"Settings.{f.name} must be a {kind.__name__}, "  # type: ignore[union-attr]
+                   f"got {type(value).__name__}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable)."""
@@ -345,3 +403,4 @@ class Settings:
             data = {k: data[k] for k in sections}
         blob = json.dumps(data, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()
+

@@ -22,6 +22,8 @@ __all__ = [
     "IKError",
     "DatasetError",
     "EstimatorError",
+    "NotFittedError",
+    "StaticPostureError",
     "DimensionError",
 ]
 
@@ -109,6 +111,17 @@ class DatasetError(Mocap2JointsError):
 
 class EstimatorError(Mocap2JointsError):
     """An estimator cannot be fitted or applied (singular or ill-conditioned matrices)."""
+
+
+class NotFittedError(EstimatorError, ValueError, AttributeError):
+    """An estimator was used before ``fit``.
+
+    As in scikit-learn it is also a ``ValueError`` and an ``AttributeError``.
+    """
+
+
+class StaticPostureError(Mocap2JointsError, ValueError):
+    """A static posture cannot be taken from a trial (too short, too few usable frames)."""
 
 
 class DimensionError(Mocap2JointsError, ValueError):

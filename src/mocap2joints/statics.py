@@ -19,15 +19,11 @@ import numpy as np
 
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.config import StaticConfig
-from mocap2joints.errors import Mocap2JointsError
+from mocap2joints.errors import StaticPostureError
 
 __all__ = ["StaticPosture", "StaticPostureError", "static_posture", "hold_indices"]
 
 _DEFAULT = StaticConfig()  # frozen: safe to share as a default
-
-
-class StaticPostureError(Mocap2JointsError, ValueError):
-    """A static posture cannot be taken from a trial (too short, too few usable frames)."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -221,16 +221,13 @@ def _cold_starts(model, pk) -> np.ndarray:
 def _solve(pk, Xz, W, valid, partial, q_warm, starts, config, Q, C, resid, iters, conv, det,
            trace=None) -> float:
     """Run the compiled solver on one block (outputs written in place); wall time [s]."""
-    nj = pk.n_joints
-    hcost, hq, hacc = trace if trace is not None else (
-        np.zeros(0), np.zeros((0, nj)), np.full(0, -1, np.int8))
+    settings = K.KSettings(int(config.max_iter), float(config.tol_step), float(config.tol_cost),
+                           float(config.damping), int(config.restarts),
+                           float(config.max_rms_mm) * 1e-3, float(config.max_marker_mm) * 1e-3)
     t0 = _time.perf_counter()
-    K.solve_batch(Xz, W, valid, partial, q_warm, starts, pk.jparent, pk.Rp, pk.tp, pk.ax,
-                  pk.mjoint, pk.moff, pk.r0, pk.vparent, pk.chain, pk.chain_len, pk.lo, pk.hi,
-                  int(config.max_iter), float(config.tol_step), float(config.tol_cost),
-                  float(config.damping), int(config.restarts), float(config.max_rms_mm) * 1e-3,
-                  float(config.max_marker_mm) * 1e-3, Q, C, resid, iters, conv, det, hcost, hq,
-                  hacc)
+    K.solve_batch(K.KFrames(Xz, W, valid, partial), q_warm, starts, pk.kernel_tree,
+                  pk.kernel_markers, settings, K.KOut(Q, C, resid, iters, conv, det),
+                  K.KTrace(*trace) if trace is not None else K.empty_trace(pk.n_joints))
     return _time.perf_counter() - t0
 
 

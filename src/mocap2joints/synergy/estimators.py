@@ -31,7 +31,7 @@ import logging
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from mocap2joints.errors import ConfigError, DimensionError, EstimatorError
+from mocap2joints.errors import ConfigError, DimensionError, EstimatorError, NotFittedError
 from mocap2joints.synergy.glove import selection_indices
 
 __all__ = ["Pinv", "PdfMax", "Conditional", "MVE", "make_estimator", "ESTIMATORS"]
@@ -168,7 +168,7 @@ class _Affine:
             Estimated joint angles [rad].
         """
         if not hasattr(self, "gain_"):
-            raise EstimatorError(f"{type(self).__name__} is not fitted; call fit(prior) first")
+            raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(prior) first")
         Y = np.asarray(Y, dtype=float)
         if Y.shape[-1:] != (self.n_features_in_,) or Y.ndim > 2:
             raise DimensionError(f"readings have shape {Y.shape}, expected (N, "

@@ -1,0 +1,69 @@
+"""Batch runners (dataset/runners.py): results keyed by call, failures collected, not raised.
+
+The calls are standard-library functions (picklable by reference, no test module to
+import in the workers): ``operator.add`` succeeds, ``math.sqrt(-1)`` raises
+``ValueError`` and ``os._exit`` kills its worker process.
+"""
+
+import math
+import operator
+import os
+from collections import deque
+
+import pytest
+
+from mocap2joints.dataset.runners import InProcess, LocalPool, WorkerCrashed, make_runner
+from mocap2joints.errors import ConfigError, Mocap2JointsError
+
+
+def test_in_process_runs_calls_appended_while_iterating():
+    pending = deque([(("trial", "a"), operator.add, (1, 2))])
+    out = []
+    for key, res in InProcess().run(pending):
+        out.append((key, res))
+        if key == ("trial", "a"):  # a subject's trials are queued once it is done
+            pending.append((("trial", "b"), operator.mul, (3, 4)))
+    assert out == [(("trial", "a"), 3), (("trial", "b"), 12)]
+
+
+def test_in_process_propagates_exceptions():
+    with pytest.raises(ValueError, match="math domain"):
+        list(InProcess().run(deque([(("trial", "x"), math.sqrt, (-1.0,))])))
+
+
+def test_local_pool_collects_failures_and_survives_a_dying_worker():
+    calls = [(("trial", f"ok{i}"), operator.add, (i, 10)) for i in range(3)]
+    calls.insert(1, (("trial", "raises"), math.sqrt, (-1.0,)))
+    calls.insert(3, (("trial", "dies"), os._exit, (3,)))
+    pending = deque(calls)
+    before = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")}
+    runner = LocalPool(2)
+    try:
+        results = {}
+        for key, res in runner.run(pending):
+            assert key not in results  # every call answers exactly once
+            results[key] = res
+            if key == ("trial", "ok0"):
+                pending.append((("trial", "late"), operator.mul, (6, 7)))
+    finally:
+        runner.close()
+    assert set(results) == {k for k, _, _ in calls} | {("trial", "late")}
+    assert [results[("trial", f"ok{i}")] for i in range(3)] == [10, 11, 12]
+    assert results[("trial", "late")] == 42
+    assert isinstance(results[("trial", "raises")], ValueError)
+    crash = results[("trial", "dies")]
+    assert isinstance(crash, WorkerCrashed) and isinstance(crash, Mocap2JointsError)
+    assert "died" in str(crash)
+    # the worker-thread settings are restored on close
+    assert {k: os.environ.get(k) for k in before} == before
+
+
+def test_make_runner_choices():
+    assert isinstance(make_runner(0, None, 5), InProcess)
+    with pytest.raises(ConfigError, match="jobs must be >= 0"):
+        make_runner(-1, None, 5)
+    pool = make_runner(8, None, 3)  # never more workers than tasks
+    try:
+        assert isinstance(pool, LocalPool) and pool.jobs == 3
+    finally:
+        pool.close()
