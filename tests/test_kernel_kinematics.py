@@ -1,5 +1,7 @@
 """The compiled IK kernel's kinematics against Pinocchio (HandModel) and finite differences."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import random_postures
@@ -7,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from mocap2joints.ik import _kernel as K
 from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
-from mocap2joints.kinematics.model import HandModel, KinematicTree, load_model
+from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.resources import model_path
 
 # FK is a chain of <= 5 rigid transforms of ~0.1 m: double rounding is ~1e-16 m; 1e-12 m
@@ -103,10 +105,10 @@ def test_free_root_fk_and_twist_jacobian(hand, rng):
         for i in range(6):
             xi = np.zeros(6)
             xi[i] = FD_H
-            K._exp_left(xi, Rc, tc, Rt, tt, S)
+            K.exp_left(xi, Rc, tc, Rt, tt, S)
             yp = hand.marker_positions(q) @ Rt.T + tt
             xi[i] = -FD_H
-            K._exp_left(xi, Rc, tc, Rt, tt, S)
+            K.exp_left(xi, Rc, tc, Rt, tt, S)
             ym = hand.marker_positions(q) @ Rt.T + tt
             np.testing.assert_allclose(J[:, i], (yp - ym).ravel() / (2 * FD_H), rtol=0,
                                        atol=FD_TOL)
@@ -117,7 +119,7 @@ def test_exp_map_is_a_rigid_motion(rng):
     Rt, tt = np.zeros((3, 3)), np.zeros(3)
     for scale in (1e-9, 1e-3, 0.5, 2.0):
         xi = rng.normal(0, scale, 6)
-        K._exp_left(xi, np.eye(3), np.zeros(3), Rt, tt, S)
+        K.exp_left(xi, np.eye(3), np.zeros(3), Rt, tt, S)
         np.testing.assert_allclose(Rt, Rotation.from_rotvec(xi[3:]).as_matrix(), atol=1e-14)
         np.testing.assert_allclose(Rt @ Rt.T, np.eye(3), atol=1e-14)
 
@@ -129,10 +131,10 @@ def test_generic_joint_order(hand, rng):
     perm = rng.permutation(n)  # new index i holds old joint perm[i]
     inv = np.empty(n, int)
     inv[perm] = np.arange(n)
-    shuffled = KinematicTree(
-        np.array([inv[tr.parent[p]] if tr.parent[p] >= 0 else -1 for p in perm]),
-        tr.placement[perm], tr.axis[perm], tr.dof[perm],
-        np.array([inv[j] if j >= 0 else -1 for j in tr.marker_joint]), tr.marker_offset)
+    shuffled = replace(
+        tr, parent=np.array([inv[tr.parent[p]] if tr.parent[p] >= 0 else -1 for p in perm]),
+        placement=tr.placement[perm], axis=tr.axis[perm], dof=tr.dof[perm],
+        marker_joint=np.array([inv[j] if j >= 0 else -1 for j in tr.marker_joint]))
     assert any(shuffled.parent[i] > i for i in range(n))  # really out of order
     pk = K.pack_tree(shuffled, hand.lower, hand.upper, free_root=False)
     assert all(pk.jparent[j] < j for j in range(n))
@@ -156,10 +158,10 @@ def test_tree_cholesky_solves_like_numpy(hand, rng, free_root):
     Hfull = J.T @ J + 1e-3 * np.eye(n)
     b = rng.normal(size=n)
     A = np.tril(Hfull)
-    assert K._ltl(A, vp)
+    assert K.ltl(A, vp)
     x = b.copy()
-    K._ltl_solve(A, vp, x)
+    K.ltl_solve(A, vp, x)
     np.testing.assert_allclose(x, np.linalg.solve(Hfull, b), rtol=1e-9)
     Hbad = Hfull.copy()
     Hbad[n - 1, n - 1] = -1.0
-    assert not K._ltl(np.tril(Hbad), vp)
+    assert not K.ltl(np.tril(Hbad), vp)
