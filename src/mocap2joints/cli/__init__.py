@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "model": "model_cmd",
     "calibrate": "calibrate_cmd",
     "convert": "convert_cmd",
+    "view": "view_cmd",
     "batch": "batch_cmd",
     "prior": "prior_cmd",
     "groundtruth": "groundtruth_cmd",
