@@ -36,6 +36,7 @@ from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError, DimensionError
 from mocap2joints.io._common import json_default
 from mocap2joints.kinematics.markerset import match_labels
+from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import apply_transform, kabsch, register_palm
 from mocap2joints.preprocess.gaps import fill_gaps, remove_spikes
 from mocap2joints.trajectories import MarkerTrajectories
@@ -80,6 +81,8 @@ class TrialView:
         where a DoF they depend on is undetermined.
     model_points : ndarray (F, P, 3)
         Bone end points in S_H [m] (link origins, and finger tips).
+    point_names : tuple of str
+        What each of ``model_points`` is: a link name (its origin) or ``"<link> tip"``.
     bones : tuple of (int, int)
         Segments as index pairs into ``model_points``.
     residual_mm : ndarray (F, M)
@@ -105,6 +108,7 @@ class TrialView:
     T_lab_palm: np.ndarray
     model_markers: np.ndarray
     model_points: np.ndarray
+    point_names: tuple[str, ...]
     bones: tuple[tuple[int, int], ...]
     residual_mm: np.ndarray
     angles: np.ndarray
@@ -237,9 +241,15 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         info_source = f"from {angles_source or 'an angle table'}"
     mm, pts = _forward(model, q, links, tips, point_dofs, marker_dofs)
     if result is None:
-        # the table has no palm correction: fit it as joint palm estimation would (rigid
-        # motion of the model onto all measured markers), unless the table says kabsch
-        meas_palm = palm.markers.positions
+        # the markers the IK saw: palm frame, then the pre-filter, on the whole trial
+        # (the filter needs the neighbours of the shown frames)
+        seen = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
+                             config=settings.palm, weights=ms.weights[ms.palm_indices])
+        meas_palm = smooth(seen.markers, config=settings.filter).positions[sel]
+        del seen
+        # the table has no palm correction: fit it as joint palm estimation does (rigid
+        # motion of the model onto all the markers, at the table's angles), unless the
+        # table says kabsch (no correction)
         if table.meta.get("palm_method") != "kabsch":
             R, t, _rms, _n = kabsch(mm, meas_palm, ms.weights)
             C = np.full((sel.size, 4, 4), np.nan)
@@ -251,7 +261,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         mm = apply_transform(C, mm)
         pts = apply_transform(C, pts)
     if residual is None:
-        residual = 1e3 * np.linalg.norm(mm - palm.markers.positions, axis=2)
+        residual = 1e3 * np.linalg.norm(mm - meas_palm, axis=2)
     conv_bin = np.minimum.reduceat(converged_full.astype(np.int8), sel).astype(bool) \
         if sel.size else np.zeros(0, bool)
 
@@ -283,7 +293,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         trial=str(trial), subject=subject.name, frames=sel, time=filled.time[sel],
         measured=filled.positions[sel], state=state[sel], rejected_index=rejected_index,
         rejected_pos=rejected_pos, T_lab_palm=T_lab_palm, model_markers=mm, model_points=pts,
-        bones=tuple(bones), residual_mm=residual, angles=table.angles[sel],
+        point_names=tuple(links) + tuple(f"{ln} tip" for ln, _x in tips), bones=tuple(bones),
+        residual_mm=residual, angles=table.angles[sel],
         converged=conv_bin, dof_names=tuple(model.dof_names),
         marker_names=tuple(model.marker_names), info=info)
 
@@ -312,6 +323,8 @@ def _table_summary(table: JointAngleTable) -> dict[str, Any]:
     if "converged" in q:
         out["converged_pct"] = float(100.0 * np.asarray(q["converged"], bool).mean()) \
             if table.n_frames else 0.0
+    if "palm_ok" in q:
+        out["palm_flagged_frames"] = int((~np.asarray(q["palm_ok"], bool)).sum())
     if "rms_mm" in q:
         r = np.asarray(q["rms_mm"], float)
         r = r[np.isfinite(r)]
