@@ -10,41 +10,19 @@ import pytest
 
 pytest.importorskip("plotly", reason="the [viz] extra (plotly) is not installed")
 
-from mocap2joints.calibration.subject import Subject  # noqa: E402
+from view_fixtures import INDEX_GONE, PALM_GONE, make_artefact_trial  # noqa: E402
+
 from mocap2joints.cli import main  # noqa: E402
 from mocap2joints.config import PalmConfig, Settings  # noqa: E402
 from mocap2joints.evaluation import view as V  # noqa: E402
-from mocap2joints.io import read_angle_table, write_angle_table, write_markers  # noqa: E402
-from mocap2joints.kinematics.model import HandModel  # noqa: E402
+from mocap2joints.io import read_angle_table, write_angle_table  # noqa: E402
 from mocap2joints.pipeline import process_markers  # noqa: E402
-from mocap2joints.synth import synthesize  # noqa: E402
-
-# Artefacts added to the synthetic grasp (48 Hz, 270 frames; it already has short gaps
-# and a spike): the index finger's markers lost for 0.5 s (its DoFs undetermined), and
-# the palm markers for 0.25 s (palm not registered -> not converged).
-INDEX_GONE = slice(120, 144)
-PALM_GONE = slice(200, 212)
 
 
 @pytest.fixture(scope="module")
 def artefact_trial(tmp_path_factory):
     """A synthetic trial with gaps, a spike, a lost finger and a lost palm, on disk."""
-    ds = synthesize(5, "sample", n_grasps=1, n_validation=0)
-    trial = ds.by_role("grasp")[0]
-    s = ds.subjects[trial.subject]
-    names = trial.markers.names
-    pos = trial.markers.positions.copy()
-    for n in ("I1", "I2", "I3"):
-        pos[INDEX_GONE, names.index(n)] = np.nan
-    for n in ("P1", "P2", "P3"):
-        pos[PALM_GONE, names.index(n)] = np.nan
-    d = tmp_path_factory.mktemp("artefacts")
-    path = d / "trial.trc"
-    write_markers(path, trial.markers.replace(positions=pos))
-    (d / "model.urdf").write_text(s.urdf)
-    (d / "markers.yaml").write_text(s.markerset.to_yaml())
-    subject = Subject(HandModel(s.urdf, s.markerset, source="true S1"), s.q_ref, name="S1")
-    return {"path": path, "dir": d, "trial": trial, "subject": subject, "positions": pos}
+    return make_artefact_trial(tmp_path_factory.mktemp("artefacts"))
 
 
 @pytest.fixture(scope="module")
