@@ -29,6 +29,7 @@ from mocap2joints.io._common import (
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_path
+from mocap2joints.io.c3dcheck import check_c3d_structure
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_c3d", "write_c3d", "trajectories_from_ezc3d"]
@@ -74,6 +75,7 @@ def read_c3d(
     path = Path(path)
     if not path.is_file():
         raise FileFormatError("cannot read file: no such file", path=path)
+    check_c3d_structure(path)  # ezc3d crashes or spins on sections that overrun the file
     try:
         c3d = ezc3d.c3d(str(path))
     except (OSError, RuntimeError, ValueError) as exc:
