@@ -69,10 +69,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from mocap2joints.conventions import LENGTH_UNITS, length_scale
 from mocap2joints.errors import DatasetError
+from mocap2joints.io.safeyaml import load_yaml
 
 __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_dataset", "find_manifest"]
 
@@ -280,14 +279,7 @@ def _read_csv(path: Path, problems: list[str]) -> tuple[dict[str, int], list[tup
 
 
 def _read_yaml(path: Path, problems: list[str]) -> tuple[dict[str, int], list[tuple[int, dict]]]:
-    try:
-        text = path.read_text(encoding="utf-8")
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"cannot read manifest {path}: {exc}") from None
-    except yaml.YAMLError as exc:
-        raise DatasetError(f"{path}: not valid YAML ({' '.join(str(exc).split())})") from None
+    data, node = load_yaml(path, error=DatasetError, what="manifest", with_node=True)
     if isinstance(data, dict) and set(data) == {"trials"}:
         data = data["trials"]
         node = next(v for k, v in node.value if k.value == "trials")

@@ -15,10 +15,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 import yourdfpy
 
 from mocap2joints.errors import ModelError
+from mocap2joints.io.safeyaml import load_yaml
 
 __all__ = ["ChainParams", "JointParams", "HandParams", "load_hand_params", "hand_params_to_urdf",
            "rpy_matrix"]
@@ -130,10 +130,7 @@ def load_hand_params(path: str | Path | None = None) -> HandParams:
 
         path = model_path("hand_params.yaml")
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise ModelError(f"cannot read hand parameters {path}: {exc}") from None
+    data = load_yaml(path, error=ModelError, what="hand parameter file")
     if not isinstance(data, dict) or "chains" not in data:
         raise ModelError(f"{path}: expected a mapping with 'name', 'root' and 'chains'")
     chains = []

@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from mocap2joints.errors import MarkerSetError
+from mocap2joints.io.safeyaml import load_yaml
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["MarkerSpec", "MarkerSet", "load_markerset", "match_labels"]
@@ -164,15 +165,13 @@ def load_markerset(path: str | Path | None = None) -> MarkerSet:
 
         path = model_path(DEFAULT_MARKERSET)
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise MarkerSetError(f"cannot read marker set {path}: {exc.strerror}", path=path) from None
-    except yaml.YAMLError as exc:
-        raise MarkerSetError(f"{path}: not valid YAML ({exc})", path=path) from None
+    data = load_yaml(path, error=lambda msg: MarkerSetError(msg, path=path), what="marker set")
     if not isinstance(data, dict) or "palm" not in data or "markers" not in data:
         raise MarkerSetError(f"{path}: a marker set needs top-level 'palm' and 'markers' keys",
                              path=path)
+    if not isinstance(data["palm"], list) or not all(isinstance(p, str) for p in data["palm"]):
+        raise MarkerSetError(f"{path}: 'palm' must be a list of marker names, got "
+                             f"{data['palm']!r}", path=path)
     if not isinstance(data["markers"], dict):
         raise MarkerSetError(f"{path}: 'markers' must map names to {{link, offset}}", path=path)
     specs = []
@@ -189,13 +188,26 @@ def load_markerset(path: str | Path | None = None) -> MarkerSet:
             off = tuple(float(v) for v in d["offset"])
         except (TypeError, ValueError):
             off = ()
-        if len(off) != 3:
-            raise MarkerSetError(f"{path}: marker {name}: offset must be [x, y, z] in metres, "
-                                 f"got {d['offset']!r}", markers=(str(name),), path=path)
+        if len(off) != 3 or not all(np.isfinite(off)):
+            raise MarkerSetError(f"{path}: marker {name}: offset must be [x, y, z] in metres "
+                                 f"(finite numbers), got {d['offset']!r}", markers=(str(name),),
+                                 path=path)
         specs.append(MarkerSpec(str(name), str(d["link"]), (off[0], off[1], off[2]),
-                                float(d.get("weight", 1.0)),
+                                _weight(path, name, d.get("weight", 1.0)),
                                 None if d.get("label") is None else str(d["label"])))
     return MarkerSet(tuple(str(p) for p in data["palm"]), tuple(specs), source=str(path))
+
+
+def _weight(path: Path, name, value) -> float:
+    """A marker's IK weight: a finite number >= 0 (``MarkerSetError`` otherwise)."""
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        w = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(w) and w >= 0):
+        raise MarkerSetError(f"{path}: marker {name}: weight must be a number >= 0, got "
+                             f"{value!r}", markers=(str(name),), path=path)
+    return w
 
 
 def _xyz(v: np.ndarray) -> tuple[float, float, float]:

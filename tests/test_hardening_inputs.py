@@ -1,0 +1,147 @@
+"""Bad input files: one-line errors with exit 2, never exit 3, a hang or a silent drop.
+
+Each case is a file a user could plausibly have (an editor's duplicated line, a
+Windows-1252 export, a YAML alias bomb, a typo in a number) and the test checks the
+outcome through the CLI's ``main()`` in this process: exit code 2 and one stderr
+line naming the file.
+"""
+
+import time
+import tracemalloc
+
+import pytest
+
+from mocap2joints.cli import main
+from mocap2joints.errors import DatasetError, MarkerSetError
+from mocap2joints.io.safeyaml import MAX_NODES, load_yaml
+from mocap2joints.kinematics.markerset import load_markerset
+from mocap2joints.resources import DEFAULT_MARKERSET, model_path, sample_data_dir
+
+SAMPLE_TRIAL = sample_data_dir() / "trials" / "S1_g001.c3d"
+MARKERS = model_path(DEFAULT_MARKERSET).read_text()
+
+
+def one_line_exit(argv, capsys, code=2):
+    """Run the CLI in-process; check the exit code and a single stderr line."""
+    rc = main([str(a) for a in argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == code, err
+    assert len(err.splitlines()) == 1, err
+    return err
+
+
+def _bomb(levels=9):
+    lines = ['l0: &l0 ["x", "x", "x", "x", "x", "x", "x", "x", "x"]']
+    for i in range(1, levels):
+        lines.append(f"l{i}: &l{i} [" + ", ".join([f"*l{i - 1}"] * 9) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def test_yaml_alias_bomb_is_refused_fast_and_small(tmp_path):
+    f = tmp_path / "bomb.yaml"
+    f.write_text("palm: [P1, P2, P3]\n" + _bomb() + "markers: {}\n")
+    assert f.stat().st_size < 1000  # 9**9 = 387 million nodes once expanded
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    with pytest.raises(MarkerSetError, match="expands to more than"):
+        load_markerset(f)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert time.perf_counter() - t0 < 2.0 and peak < 20 * 2**20
+
+
+def test_manifest_alias_bomb(tmp_path, capsys):
+    (tmp_path / "manifest.yaml").write_text(_bomb() + "trials: []\n")
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    assert "expands to more than" in err and not (tmp_path / "out").exists()
+
+
+def test_aliases_within_the_bound_still_work(tmp_path):
+    f = tmp_path / "ok.yaml"
+    f.write_text("base: &b {link: palm}\nitems: [*b, *b]\n")
+    assert load_yaml(f, error=ValueError) == {"base": {"link": "palm"},
+                                              "items": [{"link": "palm"}] * 2}
+    assert MAX_NODES >= 10 * len(MARKERS.splitlines())  # real marker sets are far below
+
+
+def test_recursive_alias_is_refused(tmp_path):
+    f = tmp_path / "loop.yaml"
+    f.write_text("a: &a [1, *a]\n")
+    with pytest.raises(ValueError, match="expands to more than"):
+        load_yaml(f, error=ValueError)
+
+
+def test_duplicate_marker_key_is_an_error_naming_both_lines(tmp_path):
+    lines = MARKERS.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("I1:"))
+    f = tmp_path / "dup.yaml"
+    f.write_text("\n".join(lines[:i + 1] + [lines[i]] + lines[i + 1:]) + "\n")
+    with pytest.raises(MarkerSetError) as ei:
+        load_markerset(f)
+    msg = str(ei.value)
+    assert "duplicate key 'I1'" in msg and f"line {i + 1}" in msg and f"line {i + 2}" in msg
+
+
+def test_duplicate_manifest_key(tmp_path, capsys):
+    (tmp_path / "manifest.yaml").write_text(
+        "- {subject: S, trial: S_r, file: r.c3d, role: reference, role: grasp}\n")
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    assert "duplicate key 'role'" in err
+
+
+def test_yaml_syntax_error_is_one_line_with_its_place(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("palm: [P1, P2\nmarkers:\n  P1: {link: palm\n")
+    with pytest.raises(MarkerSetError) as ei:
+        load_markerset(f)
+    assert "\n" not in str(ei.value) and "line " in str(ei.value) and "column " in str(ei.value)
+
+
+@pytest.mark.parametrize(("field", "value", "words"), [
+    ("weight", "heavy", "weight must be a number >= 0"),
+    ("weight", "-1", "weight must be a number >= 0"),
+    ("weight", ".inf", "weight must be a number >= 0"),
+    ("offset", "[.nan, 0, 0]", "finite numbers"),
+    ("offset", "[1e400, 0, 0]", "finite numbers"),
+])
+def test_bad_marker_numbers_exit_2(tmp_path, capsys, field, value, words):
+    lines = MARKERS.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("I1:"))
+    name, spec = lines[i].split(":", 1)
+    spec = spec.strip().rstrip("}")
+    if field == "offset":
+        import re
+        spec = re.sub(r"offset: \[[^\]]*\]", f"offset: {value}", spec)
+        lines[i] = f"{name}: {spec}}}"
+    else:
+        lines[i] = f"{name}: {spec}, {field}: {value}}}"
+    f = tmp_path / "ms.yaml"
+    f.write_text("\n".join(lines) + "\n")
+    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"],
+                        capsys)
+    assert words in err and "I1" in err and not (tmp_path / "o.csv").exists()
+
+
+def test_non_utf8_yaml(tmp_path, capsys):
+    f = tmp_path / "ms.yaml"
+    f.write_bytes(MARKERS.replace("# ", "# caf\xe9 ", 1).encode("cp1252"))
+    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"],
+                        capsys)
+    assert "not UTF-8" in err and "0xe9" in err
+
+
+def test_non_utf8_manifest_yaml(tmp_path, capsys):
+    (tmp_path / "manifest.yaml").write_bytes("- {subject: S\xe9}\n".encode("cp1252"))
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    assert "not UTF-8" in err
+
+
+def test_palm_not_a_list(tmp_path):
+    f = tmp_path / "ms.yaml"
+    f.write_text("palm: 3\nmarkers: {}\n")
+    with pytest.raises(MarkerSetError, match="'palm' must be a list"):
+        load_markerset(f)
+
+
+def test_dataset_error_class():
+    assert issubclass(DatasetError, Exception)
