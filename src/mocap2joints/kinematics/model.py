@@ -21,6 +21,7 @@ import yourdfpy
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
+from mocap2joints.kinematics.urdfcheck import check_urdf_text, decode_urdf, quiet_stderr
 
 __all__ = ["HandModel", "KinematicTree", "load_model"]
 
@@ -72,10 +73,16 @@ class HandModel:
         self.urdf_text = urdf_text
         self.markerset = markerset
         self.source = source or "<urdf>"
-        try:
-            model = pin.buildModelFromXML(urdf_text)
-        except (RuntimeError, ValueError) as exc:
-            raise ModelError(f"{self.source}: Pinocchio cannot parse the URDF: {exc}") from None
+        check_urdf_text(urdf_text, self.source)  # trees Pinocchio crashes on, mimic joints
+        with quiet_stderr() as printed:  # urdfdom prints to the C stderr
+            try:
+                model = pin.buildModelFromXML(urdf_text)
+            except (RuntimeError, ValueError) as exc:
+                model, failure = None, exc
+        if model is None:
+            said = " ".join(" ".join(printed).split())
+            raise ModelError(f"{self.source}: Pinocchio cannot parse the URDF: {failure}"
+                             + (f" ({said})" if said else "")) from None
         bad = [model.names[i] for i in range(1, model.njoints) if model.joints[i].nq != 1]
         if bad:
             raise ModelError(f"{self.source}: joints {', '.join(bad)} are not 1-DoF revolute "
@@ -87,10 +94,12 @@ class HandModel:
             raise ModelError(f"{self.source}: prismatic joints are not supported: "
                              f"{', '.join(prism)}")
         try:
-            robot = yourdfpy.URDF.load(_StringFile(urdf_text), build_scene_graph=False,
-                                       load_meshes=False)
+            with quiet_stderr():
+                robot = yourdfpy.URDF.load(_StringFile(urdf_text), build_scene_graph=False,
+                                           load_meshes=False)
         except Exception as exc:  # yourdfpy raises assorted exception types
-            raise ModelError(f"{self.source}: yourdfpy cannot parse the URDF: {exc}") from None
+            raise ModelError(f"{self.source}: yourdfpy cannot parse the URDF: "
+                             f"{' '.join(str(exc).split())}") from None
         file_order = [j.name for j in robot.robot.joints if j.type in ("revolute", "continuous")]
         names = tuple(DOF_NAMES) if set(file_order) == set(DOF_NAMES) else tuple(file_order)
         self.model = model
@@ -271,7 +280,7 @@ def load_model(urdf: str | Path | None = None, markers: str | Path | MarkerSet |
 
     path = Path(urdf) if urdf is not None else model_path()
     try:
-        text = path.read_text()
+        text = decode_urdf(path.read_bytes(), path)
     except OSError as exc:
         raise ModelError(f"cannot read URDF {path}: {exc.strerror}") from None
     ms = markers if isinstance(markers, MarkerSet) else load_markerset(markers)

@@ -1,0 +1,154 @@
+"""Checks of a URDF's structure before Pinocchio and yourdfpy see it.
+
+Pinocchio's URDF parser (urdfdom) crashes or prints to the C-level stderr on some
+malformed trees; these checks, in pure Python on the XML, turn them into one-line
+:class:`~mocap2joints.errors.ModelError` messages:
+
+* the text is UTF-8 XML with a ``<robot>`` root and no ``<!DOCTYPE``/``<!ENTITY``
+  declarations (no entity is ever expanded);
+* every joint names a parent and a child link that exist; no link has two parent
+  joints; the joints form a tree (no loop) with exactly one root link;
+* at least one joint moves (``revolute`` or ``continuous``; a model whose joints
+  are all fixed has nothing to solve for);
+* no ``<mimic>`` joints: a mimic joint's angle is a function of another joint's,
+  which the IK and the DoF tables do not model, so it is refused rather than
+  silently treated as an independent DoF.
+
+:func:`quiet_stderr` captures what C++ libraries print on file descriptor 2 while
+parsing, so that the user sees one line.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Iterator
+from pathlib import Path
+
+from mocap2joints.errors import ModelError
+
+__all__ = ["check_urdf_text", "decode_urdf", "quiet_stderr"]
+
+_MOVING = ("revolute", "continuous", "prismatic", "floating", "planar")
+
+
+def decode_urdf(raw: bytes, source: str | Path) -> str:
+    """The URDF bytes as text (UTF-8); ``ModelError`` naming the first bad byte."""
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{source}: the URDF is not UTF-8 text (byte 0x{raw[exc.start]:02x} at "
+                         f"offset {exc.start}); save it as UTF-8") from None
+
+
+def check_urdf_text(text: str, source: str | Path) -> None:
+    """Refuse a URDF whose tree Pinocchio cannot safely build (see the module docstring).
+
+    Raises
+    ------
+    ModelError
+        Naming the joint or link at fault.
+    """
+    head = text[:4096].upper()
+    if "<!DOCTYPE" in head or "<!ENTITY" in text.upper():
+        raise ModelError(f"{source}: the URDF declares a DOCTYPE or entities; remove them "
+                         "(URDF needs neither)")
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ModelError(f"{source}: not valid XML: {exc}") from None
+    if root.tag != "robot":
+        raise ModelError(f"{source}: the XML root is <{root.tag}>, not <robot>")
+    links = [lk.get("name") for lk in root.findall("link")]
+    if None in links:
+        raise ModelError(f"{source}: a <link> has no name")
+    dup = sorted({str(lk) for lk in links if links.count(lk) > 1})
+    if dup:
+        raise ModelError(f"{source}: links defined twice: {', '.join(dup)}")
+    parent_of: dict[str, str] = {}
+    moving = []
+    for j in root.findall("joint"):
+        name = j.get("name") or "(unnamed)"
+        p, c = j.find("parent"), j.find("child")
+        plink = None if p is None else p.get("link")
+        clink = None if c is None else c.get("link")
+        if not plink or not clink:
+            raise ModelError(f"{source}: joint {name} needs <parent link=...> and "
+                             "<child link=...>")
+        for lk in (plink, clink):
+            if lk not in links:
+                raise ModelError(f"{source}: joint {name} names link {lk!r}, which the URDF "
+                                 "does not define")
+        if clink in parent_of:
+            raise ModelError(f"{source}: link {clink!r} is the child of two joints "
+                             f"({parent_of[clink]} and {name}); a URDF must be a tree")
+        parent_of[clink] = name
+        if j.find("mimic") is not None:
+            raise ModelError(f"{source}: joint {name} is a mimic joint (of "
+                             f"{j.find('mimic').get('joint')!r}); mimic joints are not supported: "
+                             "make it an independent revolute joint or remove the <mimic>")
+        if j.get("type") in _MOVING:
+            moving.append(name)
+            _check_axis(j, name, source)
+    parent_link = {j.find("child").get("link"): j.find("parent").get("link")
+                   for j in root.findall("joint")}
+    for start in parent_link:
+        seen = [start]
+        lk = start
+        while lk in parent_link:
+            lk = parent_link[lk]
+            if lk in seen:
+                raise ModelError(f"{source}: the joints form a loop through links "
+                                 f"{' -> '.join(seen[seen.index(lk):] + [lk])}; a URDF must be "
+                                 "a tree")
+            seen.append(lk)
+    roots = [lk for lk in links if lk not in parent_link]
+    if len(roots) != 1:
+        raise ModelError(f"{source}: expected one root link, found {len(roots)} "
+                         f"({', '.join(map(str, roots)) or 'none'})")
+    if not moving:
+        raise ModelError(f"{source}: no joint moves (every joint is fixed); a hand model needs "
+                         "revolute joints")
+
+
+def _check_axis(joint: ET.Element, name: str, source) -> None:
+    """A moving joint's ``<axis xyz>`` must be a finite non-zero vector (when parseable)."""
+    ax = joint.find("axis")
+    if ax is None or ax.get("xyz") is None:
+        return
+    try:
+        v = [float(c) for c in str(ax.get("xyz")).split()]
+    except ValueError:
+        return  # urdfdom names the bad component
+    if len(v) == 3 and not (all(map(math.isfinite, v)) and sum(c * c for c in v) > 1e-18):
+        raise ModelError(f"{source}: joint {name} has the axis {ax.get('xyz')!r}; give a finite "
+                         "non-zero rotation axis")
+
+
+@contextlib.contextmanager
+def quiet_stderr() -> Iterator[list[str]]:
+    """Capture file descriptor 2 (C/C++ prints) into the yielded list (one string)."""
+    captured: list[str] = []
+    try:
+        fd = sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stderr (e.g. pytest capture)
+        fd = 2
+    try:
+        saved = os.dup(fd)
+    except OSError:
+        yield captured
+        return
+    with tempfile.TemporaryFile() as tmp:
+        sys.stderr.flush()
+        os.dup2(tmp.fileno(), fd)
+        try:
+            yield captured
+        finally:
+            os.dup2(saved, fd)
+            os.close(saved)
+            tmp.seek(0)
+            captured.append(tmp.read(10_000).decode("utf-8", "replace"))
