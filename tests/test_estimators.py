@@ -217,7 +217,8 @@ def test_cli_estimate_with_a_selection_glove(rng, tmp_path):
     spec = "selection:" + ",".join(DEFAULT_GLOVE_DOFS)
     ref = MVE(H_S, sd**2 * np.eye(5)).fit(prior)
     assert main(["estimate", str(tmp_path / "Y.csv"), "--prior", str(tmp_path / "PRIOR.npz"),
-                 "--H", spec, "--noise-sd", str(sd), "-o", str(tmp_path / "mve.csv")]) == 0
+                 "--H", spec, "--noise-sd", str(sd), "--readings-units", "rad",
+                 "-o", str(tmp_path / "mve.csv")]) == 0
     assert main(["estimate", str(tmp_path / "Ydeg.csv"), "--prior",
                  str(tmp_path / "PRIOR.npz"), "--H", spec, "--readings-units", "deg",
                  "--noise-sd", "7", "--units", "rad", "-o", str(tmp_path / "mve2.csv")]) == 0
@@ -230,7 +231,8 @@ def test_cli_estimate_with_a_selection_glove(rng, tmp_path):
     assert read_estimates(tmp_path / "mve.csv").units == "deg"
     assert "# units: deg" in (tmp_path / "mve.csv").read_text()
     assert main(["estimate", str(tmp_path / "Y.csv"), "--prior", str(tmp_path / "PRIOR.npz"),
-                 "--H", spec, "--method", "pinv", "-o", str(tmp_path / "pinv.csv")]) == 0
+                 "--H", spec, "--method", "pinv", "--readings-units", "rad",
+                 "-o", str(tmp_path / "pinv.csv")]) == 0
     e = read_estimates(tmp_path / "pinv.csv")
     np.testing.assert_allclose(e.X, Y @ H_S, atol=1e-12)
     assert e.sd is None
@@ -281,7 +283,7 @@ def test_cli_estimate_rejects_noise_for_noise_free_methods(rng, tmp_path, capsys
     write_R(tmp_path / "R.csv", 0.01 * np.eye(5), sensors=DEFAULT_GLOVE_DOFS)
     spec = "selection:" + ",".join(DEFAULT_GLOVE_DOFS)
     base = ["estimate", str(tmp_path / "Y.csv"), "--prior", str(tmp_path / "PRIOR.npz"),
-            "--H", spec, "--method", name, "-o", str(tmp_path / "x.csv")]
+            "--H", spec, "--method", name, "--readings-units", "rad", "-o", str(tmp_path / "x.csv")]
     for noise in (["--noise-sd", "0.1"], ["--R", str(tmp_path / "R.csv")]):
         capsys.readouterr()
         assert main([*base, *noise]) == 2

@@ -121,9 +121,9 @@ def test_convert_mot_parquet_and_units(trial_file, tmp_path):
     assert not mot.with_suffix(".residuals.png").exists()
     assert main(["convert", str(trial_file), "-o", str(tmp_path / "r.mot"), "--units", "rad"]) == 2
     assert not (tmp_path / "r.mot").exists()
-    rad = tmp_path / "g.csv"
+    rad = tmp_path / "g.csv"  # shares g.summary.json with g.mot: replacing it needs --force
     assert main(["convert", str(trial_file), "-o", str(rad), "--units", "rad", "--no-plots",
-                 "--no-filter", "--palm", "kabsch"]) == 0
+                 "--no-filter", "--palm", "kabsch", "--force"]) == 0
     deg = tmp_path / "d.parquet"
     assert main(["convert", str(trial_file), "-o", str(deg), "--no-plots", "--no-filter",
                  "--palm", "kabsch"]) == 0

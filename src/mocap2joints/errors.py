@@ -21,6 +21,7 @@ __all__ = [
     "CalibrationError",
     "IKError",
     "DatasetError",
+    "OutputError",
     "EstimatorError",
     "DimensionError",
 ]
@@ -105,6 +106,19 @@ class DatasetError(Mocap2JointsError):
     def __init__(self, message: str, *, problems: tuple[str, ...] = ()):
         super().__init__(message)
         self.problems = tuple(problems)
+
+
+class OutputError(Mocap2JointsError):
+    """An output cannot be written safely.
+
+    It would replace one of the command's inputs, it exists and ``--force`` was not
+    given, its folder overlaps the input dataset or is a file, another run holds the
+    folder's lock, or the file system refused the write (read-only, full).
+    """
+
+    def __init__(self, message: str, *, path: Path | str | None = None):
+        super().__init__(message)
+        self.path = None if path is None else Path(path)
 
 
 class EstimatorError(Mocap2JointsError):

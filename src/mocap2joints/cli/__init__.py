@@ -17,6 +17,7 @@ import logging
 import sys
 
 from mocap2joints import __version__
+from mocap2joints.cli.common import add_force_option
 
 __all__ = ["main", "COMMANDS"]
 
@@ -65,8 +66,27 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show tracebacks and debug logging")
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        if hasattr(mod, "io_paths") and "--force" not in p._option_string_actions:
+            add_force_option(p)
+        p.set_defaults(_run=mod.run, _io_paths=getattr(mod, "io_paths", None))
     return parser
+
+
+def _os_error(exc: OSError) -> str:
+    """An operating-system error as one line: the file, the reason, what to do."""
+    import errno
+
+    where = exc.filename if exc.filename is not None else "a file"
+    reason = exc.strerror or type(exc).__name__
+    hint = {errno.ENOSPC: "free some space and re-run",
+            errno.EDQUOT: "free some space and re-run",
+            errno.EACCES: "check the folder's permissions or choose another output",
+            errno.EPERM: "check the folder's permissions or choose another output",
+            errno.EROFS: "choose an output on a writable file system",
+            errno.ENOTDIR: "a part of the path is a file, not a folder",
+            errno.EEXIST: "a part of the path is a file, not a folder"}.get(exc.errno or 0,
+                                                                             "check the path")
+    return f"{where}: {reason} ({hint})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,11 +102,22 @@ def main(argv: list[str] | None = None) -> int:
     from mocap2joints.errors import Mocap2JointsError
 
     try:
+        if args._io_paths is not None:
+            from mocap2joints.cli.common import guard_outputs
+
+            inputs, outputs = args._io_paths(args)
+            guard_outputs(outputs, inputs, force=bool(getattr(args, "force", False)))
         return int(args._run(args) or 0)
     except Mocap2JointsError as exc:
         if debug:
             raise
-        print(f"mocap2joints {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mocap2joints {args.command}: error: {' '.join(str(exc).split())}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as exc:  # the environment: read-only folder, full disk, path is a file
+        if debug:
+            raise
+        print(f"mocap2joints {args.command}: error: {_os_error(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # e.g. `mocap2joints inspect FILE | head`: the reader left
         import os

@@ -46,3 +46,14 @@ def run(args: argparse.Namespace) -> int:
           f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model "
           f"values (see {args.output}/calibration.json)")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``calibrate``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    from pathlib import Path
+
+    from mocap2joints.calibration.subject import CALIBRATION_FILE, MARKERS_FILE, MODEL_FILE
+
+    out = Path(args.output)
+    return ([args.reference, args.model, args.markers],
+            [out / MODEL_FILE, out / MARKERS_FILE, out / CALIBRATION_FILE])

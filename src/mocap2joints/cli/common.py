@@ -67,3 +67,65 @@ def subject_from_args(args: argparse.Namespace):
             raise ConfigError("give either --subject or --model/--markers, not both")
         return load_subject(Path(args.subject))
     return Subject.from_model(load_model(args.model, args.markers))
+
+
+def add_force_option(p: argparse.ArgumentParser) -> None:
+    """``--force``: replace existing output files."""
+    p.add_argument("--force", action="store_true",
+                   help="replace output files that already exist (never an input file)")
+
+
+def _identity(p: Path) -> tuple:
+    """What makes two paths the same file: (device, inode) when it exists, else the real path."""
+    try:
+        st = p.stat()
+        return ("inode", st.st_dev, st.st_ino)
+    except OSError:
+        import os
+
+        return ("path", os.path.realpath(p))
+
+
+def guard_outputs(outputs, inputs, *, force: bool) -> None:
+    """Refuse to write where a command must not (before any work is done).
+
+    Parameters
+    ----------
+    outputs : iterable of path
+        Every file the command will write.
+    inputs : iterable of path or None
+        Every file the command reads (``None`` entries are ignored; folders count by
+        the files in them).
+    force : bool
+        ``--force``: existing outputs may be replaced (inputs never).
+
+    Raises
+    ------
+    OutputError
+        An output is one of the inputs, is a folder, lies below a path that is a file,
+        or exists without ``force``.
+    """
+    from mocap2joints.errors import OutputError
+
+    ins: dict[tuple, Path] = {}
+    for p in inputs:
+        if p is None:
+            continue
+        p = Path(p)
+        for f in (sorted(x for x in p.iterdir() if x.is_file()) if p.is_dir() else [p]):
+            ins.setdefault(_identity(f), f)
+    for out in map(Path, outputs):
+        same = ins.get(_identity(out))
+        if same is not None:
+            raise OutputError(f"output {out} is the input {same}: a command never writes over "
+                              "its input; choose another output name", path=out)
+        if out.is_dir():
+            raise OutputError(f"output {out} is a folder; give a file name", path=out)
+        anc = out.parent
+        while not anc.exists() and anc != anc.parent:
+            anc = anc.parent
+        if anc.exists() and not anc.is_dir():
+            raise OutputError(f"cannot write {out}: {anc} is a file, not a folder", path=out)
+        if out.exists() and not force:
+            raise OutputError(f"output {out} already exists; pass --force to replace it",
+                              path=out)

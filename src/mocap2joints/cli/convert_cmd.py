@@ -70,3 +70,11 @@ def run(args: argparse.Namespace) -> int:
 def _mm(v: float | None) -> str:
     """A residual [mm] with two decimals; ``nan`` only when absent (``None``), not for 0.0."""
     return f"{float('nan') if v is None else v:.2f}"
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``convert``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    out = Path(args.output)
+    summary, png = outputs_for(out)
+    return ([args.trial, args.model, args.markers, args.subject],
+            [out, summary, *([] if args.no_plots else [png])])

@@ -49,7 +49,11 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints.synergy.glove import parse_H_spec
     from mocap2joints.synergy.priors import load_prior
 
+    if args.noise_sd is not None and not (np.isfinite(args.noise_sd) and args.noise_sd >= 0):
+        raise ConfigError(f"--noise-sd must be a finite number >= 0 (readings units), got "
+                          f"{args.noise_sd}")
     prior = load_prior(args.prior)
+    check_prior(prior, args.prior)
     selection = args.H.strip().lower().startswith("selection:")
     if selection:
         H, sensors = parse_H_spec(args.H, prior.dofs)
@@ -59,12 +63,14 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--readings-units applies to a selection H only; a calibrated "
                               "H.csv maps radians to the glove's own reading units")
         H, sensors, offset = read_H(args.H, dofs=prior.dofs)
+        check_H(H, sensors, args.H)
     if args.method != "mve" and (args.R is not None or args.noise_sd is not None):
         raise ConfigError(f"--{'R' if args.R is not None else 'noise-sd'} is for --method mve "
                           f"only; {args.method} has no noise model (drop it or use mve)")
     Y, ids, meta = read_readings(args.readings, sensors=sensors)
     if Y.shape[0] == 0:
         raise DimensionError(f"{args.readings}: no readings")
+    check_readings(Y, ids, sensors, args.readings)
     units = readings_units(meta, args.readings_units, path=args.readings) if selection \
         else None
     scale = np.pi / 180 if units == "deg" else 1.0
@@ -92,21 +98,84 @@ def readings_units(meta: dict, given: str | None, *, path) -> str:
     """Angle units of the readings for a selection ``H``: ``"deg"`` or ``"rad"``.
 
     The file's ``# units:`` comment when it states one, else ``given``
-    (``--readings-units``), else ``"rad"``.
+    (``--readings-units``); never guessed.
 
     Raises
     ------
     UnitsError
-        The comment names no angle unit, or ``given`` contradicts it.
+        The comment names no angle unit, ``given`` contradicts it, or neither states one.
     """
     from mocap2joints.errors import UnitsError
     from mocap2joints.io.commentcsv import angle_unit
 
     raw = str(meta.get("units", "")).strip()
     if raw.lower() in _UNSTATED:
-        return given or "rad"
+        if given is None:
+            raise UnitsError("the readings state no angle unit (no '# units: deg|rad' line) and "
+                             "a selection H compares them with angles: add the line or pass "
+                             "--readings-units deg|rad", path=path)
+        return given
     declared = angle_unit(raw, path=path)
     if given is not None and given != declared:
         raise UnitsError(f"the file says '# units: {raw}' but --readings-units {given} was "
                          "given; drop the option or fix the file", path=path)
     return declared
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``estimate``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    selection = args.H.strip().lower().startswith("selection:")
+    return [args.readings, args.prior, None if selection else args.H, args.R], [args.output]
+
+
+def check_readings(Y, ids, sensors, path) -> None:
+    """Refuse infinite readings (``NaN`` is a missing reading; ``inf`` is not a value)."""
+    import numpy as np
+
+    from mocap2joints.errors import FileFormatError
+
+    bad = np.argwhere(np.isinf(Y))
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        row = f"id {ids[i]}" if ids is not None else f"row {i + 1}"
+        raise FileFormatError(f"reading of sensor {sensors[j]} at {row} is not finite "
+                              f"({Y[i, j]}); {len(bad)} such cell(s): fix or empty them "
+                              "(an empty cell is a missing reading)", path=path)
+
+
+def check_H(H, sensors, path) -> None:
+    """Refuse an H with a non-finite entry or a sensor row that is all zero."""
+    import numpy as np
+
+    from mocap2joints.errors import EstimatorError
+
+    if not np.isfinite(H).all():
+        raise EstimatorError(f"{path}: H has non-finite entries")
+    zero = [s for s, row in zip(sensors, H, strict=True) if not np.any(row)]
+    if zero:
+        raise EstimatorError(f"{path}: the H row(s) of sensor(s) {', '.join(zero)} are all "
+                             "zero: such a sensor measures no DoF; drop it or recalibrate "
+                             "(`mocap2joints calibrate-glove`)")
+
+
+def check_prior(prior, path) -> None:
+    """Refuse a prior whose covariance is not finite, not symmetric PSD, or zero."""
+    import numpy as np
+
+    from mocap2joints.errors import EstimatorError
+
+    P = np.asarray(prior.covariance, float)
+    mu = np.asarray(prior.mean, float)
+    if not (np.isfinite(P).all() and np.isfinite(mu).all()):
+        raise EstimatorError(f"{path}: the prior mean or covariance has non-finite entries")
+    scale = float(np.abs(P).max(initial=0.0))
+    if scale == 0.0:
+        raise EstimatorError(f"{path}: the prior covariance is zero: it carries no synergy "
+                             "information (fit it on varied postures with `mocap2joints "
+                             "prior`)")
+    if not np.allclose(P, P.T, rtol=0, atol=1e-9 * scale):
+        raise EstimatorError(f"{path}: the prior covariance is not symmetric")
+    lo = float(np.linalg.eigvalsh(P).min())
+    if lo < -1e-9 * scale:
+        raise EstimatorError(f"{path}: the prior covariance is not positive semi-definite "
+                             f"(smallest eigenvalue {lo:.3g})")

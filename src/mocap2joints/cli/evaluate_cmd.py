@@ -77,3 +77,13 @@ def run(args: argparse.Namespace) -> int:
                         for m in ev.methods)
     print(f"wrote {report}: pose error {summary}")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``evaluate``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    from pathlib import Path
+
+    out = Path(args.output)
+    estimates = [item.partition("=")[2].strip() or None for item in args.estimate]
+    return ([args.truth, args.prior, *estimates],
+            [out / "report.md", out / "tables.md"])

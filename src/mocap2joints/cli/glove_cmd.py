@@ -52,3 +52,11 @@ def run(args: argparse.Namespace) -> int:
     rms = ", ".join(f"{s} {v:.3g}" for s, v in report["rms"].items())
     print(f"wrote {out} and {side}: {cal.n_postures} postures, residual rms {rms}")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``calibrate-glove``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    from pathlib import Path
+
+    out = Path(args.output)
+    return [args.ground_truth], [out, out.with_suffix(".json")]

@@ -31,3 +31,14 @@ def run(args: argparse.Namespace) -> int:
     for trial, reason in gt.excluded:
         print(f"excluded {trial}: {reason}")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``groundtruth``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    from pathlib import Path
+
+    out = Path(args.output)
+    if out.suffix != ".npz":
+        out = out.with_name(out.name + ".npz")
+    src = Path(args.batch_dir)
+    return [src, src / "trials"], [out, out.with_suffix(".json")]

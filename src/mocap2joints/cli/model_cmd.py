@@ -23,3 +23,8 @@ def run(args: argparse.Namespace) -> int:
     atomic_write_text(args.output, text)
     print(f"wrote {args.output}")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``model``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    return [args.params], [args.output]

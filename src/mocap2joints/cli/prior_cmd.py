@@ -51,3 +51,11 @@ def _nan_rows(X):
     import numpy as np
 
     return np.isnan(X).any(axis=1)
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``prior``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    from pathlib import Path
+
+    out = Path(args.output)
+    return [args.postures], [out, out.with_suffix(".json"), out.with_name(out.stem + "_qq.png")]

@@ -70,6 +70,7 @@ def check_urdf_text(text: str, source: str | Path) -> None:
     if dup:
         raise ModelError(f"{source}: links defined twice: {', '.join(dup)}")
     parent_of: dict[str, str] = {}
+    parent_link: dict[str, str] = {}
     moving = []
     for j in root.findall("joint"):
         name = j.get("name") or "(unnamed)"
@@ -87,15 +88,15 @@ def check_urdf_text(text: str, source: str | Path) -> None:
             raise ModelError(f"{source}: link {clink!r} is the child of two joints "
                              f"({parent_of[clink]} and {name}); a URDF must be a tree")
         parent_of[clink] = name
-        if j.find("mimic") is not None:
+        parent_link[clink] = plink
+        mimic = j.find("mimic")
+        if mimic is not None:
             raise ModelError(f"{source}: joint {name} is a mimic joint (of "
-                             f"{j.find('mimic').get('joint')!r}); mimic joints are not supported: "
+                             f"{mimic.get('joint')!r}); mimic joints are not supported: "
                              "make it an independent revolute joint or remove the <mimic>")
         if j.get("type") in _MOVING:
             moving.append(name)
             _check_axis(j, name, source)
-    parent_link = {j.find("child").get("link"): j.find("parent").get("link")
-                   for j in root.findall("joint")}
     for start in parent_link:
         seen = [start]
         lk = start
