@@ -34,7 +34,7 @@ from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError, DimensionError
-from mocap2joints.io._common import json_default
+from mocap2joints.io.files import json_default
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import apply_transform, kabsch, register_palm

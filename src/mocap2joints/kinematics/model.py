@@ -20,7 +20,7 @@ from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
 from mocap2joints.kinematics.tree import KinematicTree, build_tree
-from mocap2joints.kinematics.urdf import parse_urdf
+from mocap2joints.kinematics.urdf import check_urdf_text, decode_urdf, parse_urdf, quiet_stderr
 
 __all__ = ["HandModel", "KinematicTree", "load_model"]
 
@@ -42,10 +42,16 @@ class HandModel:
         self.urdf_text = urdf_text
         self.markerset = markerset
         self.source = source or "<urdf>"
-        try:
-            model = pin.buildModelFromXML(urdf_text)
-        except (RuntimeError, ValueError) as exc:
-            raise ModelError(f"{self.source}: Pinocchio cannot parse the URDF: {exc}") from None
+        check_urdf_text(urdf_text, self.source)  # trees Pinocchio crashes on, mimic joints
+        with quiet_stderr() as printed:  # urdfdom prints to the C stderr
+            try:
+                model = pin.buildModelFromXML(urdf_text)
+            except (RuntimeError, ValueError) as exc:
+                model, failure = None, exc
+        if model is None:
+            said = " ".join(" ".join(printed).split())
+            raise ModelError(f"{self.source}: Pinocchio cannot parse the URDF: {failure}"
+                             + (f" ({said})" if said else "")) from None
         bad = [model.names[i] for i in range(1, model.njoints) if model.joints[i].nq != 1]
         if bad:
             raise ModelError(f"{self.source}: joints {', '.join(bad)} are not 1-DoF revolute "
@@ -210,7 +216,7 @@ def load_model(urdf: str | Path | None = None, markers: str | Path | MarkerSet |
 
     path = Path(urdf) if urdf is not None else model_path()
     try:
-        text = path.read_text()
+        text = decode_urdf(path.read_bytes(), path)
     except OSError as exc:
         raise ModelError(f"cannot read URDF {path}: {exc.strerror}") from None
     ms = markers if isinstance(markers, MarkerSet) else load_markerset(markers)
