@@ -9,7 +9,7 @@ from mocap2joints.cli import main
 from mocap2joints.io import write_markers
 from mocap2joints.trajectories import MarkerTrajectories
 
-KEYS = ["format", "rate_hz", "n_frames", "units", "markers", "missing_fraction"]
+KEYS = ["format", "rate_hz", "n_frames", "units", "markers", "missing_fraction", "lost_samples"]
 
 
 @pytest.fixture

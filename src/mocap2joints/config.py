@@ -85,12 +85,18 @@ class GapConfig:
         at 480 Hz and 23 m/s^2 at 48 Hz, against ~2 m/s^2 for finger motion in
         grasping (< 0.5 mm at 48 Hz, ~0.005 mm at 480 Hz).  Raise it for fast
         movements sampled slowly.  ``None`` or 0 disables.
+    keep_zeros : bool
+        Keep exact ``0,0,0`` samples as positions (``--keep-zeros``).  By default
+        they are lost samples (Vicon TRC / CSV exports write a lost sample so),
+        counted per marker (:func:`mocap2joints.io.lost.mark_lost_samples`; samples
+        beyond :data:`mocap2joints.io.lost.MAX_COORDINATE_M` are always lost).
     """
 
     max_gap_s: float = 0.05
     method: Literal["cubic", "linear"] = "cubic"
     context_s: float = 0.05
     max_spike_mm: float | None = 5.0
+    keep_zeros: bool = False
 
     def __post_init__(self):
         _check(self.max_gap_s >= 0, f"max_gap_s must be >= 0, got {self.max_gap_s}")

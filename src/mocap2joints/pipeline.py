@@ -37,6 +37,7 @@ from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import chunk_margin, smooth, unfiltered_segments
 from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
+from mocap2joints.preprocess.plausibility import check_scale
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["TrialResult", "process_trial", "process_markers", "CHUNK_FRAMES"]
@@ -100,8 +101,9 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     """
     from mocap2joints.io import read_markers
 
+    settings = settings or Settings()
     t0 = time.perf_counter()
-    box = [read_markers(path, units=input_units)]
+    box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros)]
     t_read = time.perf_counter() - t0
     res = _process(box, subject, settings, chunk_frames, owned=True)
     res.summary["timing_s"]["read"] = t_read
@@ -163,6 +165,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     traj = box.pop()
     src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
     markers, extras = match_labels(ms, traj)
+    check_scale(markers, ms.palm, ms.offsets[ms.palm_indices])
+    file_labels = dict(markers.meta.get("file_labels") or {})
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))
@@ -243,7 +247,22 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     }
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
+    summary["lost_samples"] = _lost_summary(src_meta.get("lost_samples"), file_labels)
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
+
+
+def _lost_summary(lost: dict[str, Any] | None, file_labels: dict[str, str]) -> dict[str, Any]:
+    """Lost samples (exact zeros, out of range) per marker-set marker, from the reader's count."""
+    if not lost:
+        return {"zero": {}, "out_of_range": {}, "total": 0}
+    by_label = {lab: name for name, lab in file_labels.items()}
+    out: dict[str, Any] = {}
+    for kind in ("zero", "out_of_range"):
+        out[kind] = {by_label.get(lab, lab): n for lab, n in lost.get(kind, {}).items()
+                     if lab in by_label}
+    out["total"] = int(sum(out["zero"].values()) + sum(out["out_of_range"].values()))
+    out["keep_zeros"] = lost.get("keep_zeros", False)
+    return out
 
 
 def _summary(table: JointAngleTable, ik: IKResult, gaps: GapReport, palm_ok: np.ndarray,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mocap2joints.cli.common import add_model_options
+from mocap2joints.cli.common import add_keep_zeros_option, add_model_options
 
 HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
 
@@ -16,23 +16,31 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_options(p, subject=False)
     p.add_argument("--input-units", metavar="UNIT",
                    help="length unit of the recording when the file does not say")
+    add_keep_zeros_option(p)
     p.add_argument("-o", "--output", required=True, metavar="SUBJECT_DIR",
                    help="subject folder to write (model.urdf, markers.yaml, calibration.json)")
 
 
 def run(args: argparse.Namespace) -> int:
     """Read, match labels, fill short gaps, calibrate, write the subject folder."""
+    from dataclasses import replace
+
     from mocap2joints.calibration.fit import calibrate, write_subject
     from mocap2joints.config import Settings
     from mocap2joints.io import read_markers
     from mocap2joints.kinematics.markerset import match_labels
     from mocap2joints.kinematics.model import load_model
     from mocap2joints.preprocess.gaps import fill_gaps
+    from mocap2joints.preprocess.plausibility import check_scale
 
     settings = Settings()
+    settings = replace(settings, gaps=replace(settings.gaps, keep_zeros=args.keep_zeros))
     model = load_model(args.model, args.markers)
-    traj = read_markers(args.reference, units=args.input_units)
+    traj = read_markers(args.reference, units=args.input_units,
+                        keep_zeros=settings.gaps.keep_zeros)
     matched, _extras = match_labels(model.markerset, traj)
+    ms = model.markerset
+    check_scale(matched, ms.palm, ms.offsets[ms.palm_indices])
     matched, _ = fill_gaps(matched, config=settings.gaps)
     result = calibrate(model, matched, config=settings.calibration)
     write_subject(result, args.output)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_model_options", "add_processing_options", "subject_from_args", "settings_from_args"]
+__all__ = ["add_keep_zeros_option", "add_model_options", "add_processing_options",
+           "subject_from_args", "settings_from_args"]
 
 
 def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> None:
@@ -31,9 +32,17 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
                    help="moving-average window [s] (default 0.05, rounded to an odd sample count)")
     p.add_argument("--max-gap", type=float, metavar="S", default=None,
                    help="longest gap filled [s] (default 0.05; 0 disables)")
+    add_keep_zeros_option(p)
     p.add_argument("--palm", choices=("kabsch", "joint"), default=None,
                    help="palm pose: 'kabsch' (palm markers only) or 'joint' (estimated with the "
                    "fingers from all markers; default)")
+
+
+def add_keep_zeros_option(p: argparse.ArgumentParser) -> None:
+    """``--keep-zeros``: exact 0,0,0 samples are positions, not lost samples."""
+    p.add_argument("--keep-zeros", action="store_true",
+                   help="read exact 0,0,0 marker samples as positions (default: they are lost "
+                   "samples, as Vicon TRC/CSV exports write them; counted in the summary)")
 
 
 def settings_from_args(args: argparse.Namespace):
@@ -52,6 +61,8 @@ def settings_from_args(args: argparse.Namespace):
         if getattr(args, "window", None) is not None:
             f = replace(f, window_s=args.window)
     g = s.gaps if getattr(args, "max_gap", None) is None else replace(s.gaps, max_gap_s=args.max_gap)
+    if getattr(args, "keep_zeros", False):
+        g = replace(g, keep_zeros=True)
     palm = s.palm if getattr(args, "palm", None) is None else replace(s.palm, method=args.palm)
     return replace(s, filter=f, gaps=g, palm=palm)
 

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     r = s["residual_rms_mm"]
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
-          f"{s['gaps_filled_samples']} marker samples filled -> {out}")
+          f"{s['gaps_filled_samples']} marker samples filled, "
+          f"{s['lost_samples']['total']} lost (0,0,0 or out of range) -> {out}")
     return 0
 
 

@@ -8,7 +8,7 @@ import json
 HELP = "show format, rate, frames, units, marker labels and missing fractions of a recording"
 
 #: Keys of the ``--json`` object, in this order.
-KEYS = ("format", "rate_hz", "n_frames", "units", "markers", "missing_fraction")
+KEYS = ("format", "rate_hz", "n_frames", "units", "markers", "missing_fraction", "lost_samples")
 
 #: The accepted length units as listed in the help (= ``conventions.LENGTH_UNITS``; kept
 #: literal so that ``--help`` imports no numpy; a test checks they agree).
@@ -28,17 +28,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"length unit of the file's coordinates ({INPUT_UNITS_HELP}) when the "
                    "file does not state it or states it wrongly; only checked and echoed, "
                    "since inspect prints no positions")
+    p.add_argument("--keep-zeros", action="store_true",
+                   help="count exact 0,0,0 samples as positions, not lost samples")
 
 
-def summary(path, *, input_units: str | None = None) -> dict:
+def summary(path, *, input_units: str | None = None, keep_zeros: bool = False) -> dict:
     """The facts printed by ``inspect`` (keys :data:`KEYS`).
 
     ``units`` is the length unit *as stated in the file* (``None`` when it states
-    none); ``input_units`` (validated) does not change it.
+    none); ``input_units`` (validated) does not change it.  ``format`` is the
+    exporter recognised; ``lost_samples`` counts, per marker, samples written as
+    exact ``0,0,0`` (unless ``keep_zeros``) or beyond the coordinate bound, which are
+    missing (and so part of ``missing_fraction``).
     """
     from mocap2joints.io import read_markers
 
-    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT)
+    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT, keep_zeros=keep_zeros)
+    lost = traj.meta.get("lost_samples") or {}
     return {
         "format": traj.meta["format"],
         "rate_hz": float(traj.rate_hz),
@@ -46,12 +52,14 @@ def summary(path, *, input_units: str | None = None) -> dict:
         "units": traj.meta.get("units"),
         "markers": list(traj.names),
         "missing_fraction": traj.missing_fraction(),
+        "lost_samples": {"zero": lost.get("zero", {}), "out_of_range": lost.get("out_of_range", {}),
+                         "total": int(lost.get("total", 0))},
     }
 
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary (human-readable or JSON)."""
-    info = summary(args.file, input_units=args.input_units)
+    info = summary(args.file, input_units=args.input_units, keep_zeros=args.keep_zeros)
     if args.json:
         print(json.dumps({k: info[k] for k in KEYS}))
         return 0
@@ -60,12 +68,25 @@ def run(args: argparse.Namespace) -> int:
         units += f"; read as {args.input_units}"
     rows = [("file", str(args.file)), ("format", info["format"]),
             ("rate_hz", f"{info['rate_hz']:g}"), ("n_frames", str(info["n_frames"])),
-            ("units", units), ("markers", str(len(info["markers"])))]
+            ("units", units), ("markers", str(len(info["markers"]))),
+            ("lost_samples", _lost_line(info["lost_samples"]))]
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     if info["markers"]:
         wn = max(len(n) for n in info["markers"])
-        lines.append(f"  {'label':<{wn}}  missing")
-        lines += [f"  {n:<{wn}}  {100 * f:6.2f} %" for n, f in info["missing_fraction"].items()]
+        lost = info["lost_samples"]
+        lines.append(f"  {'label':<{wn}}  missing  (lost: zero / out of range)")
+        lines += [f"  {n:<{wn}}  {100 * f:6.2f} %"
+                  + (f"  ({lost['zero'].get(n, 0)} / {lost['out_of_range'].get(n, 0)})"
+                     if n in lost["zero"] or n in lost["out_of_range"] else "")
+                  for n, f in info["missing_fraction"].items()]
     print("\n".join(lines))
     return 0
+
+
+def _lost_line(lost: dict) -> str:
+    """``N (Z exact 0,0,0, F out of range)``, or ``0``."""
+    if not lost["total"]:
+        return "0"
+    z, f = sum(lost["zero"].values()), sum(lost["out_of_range"].values())
+    return f"{lost['total']} ({z} exact 0,0,0, {f} beyond the coordinate bound; read as missing)"

@@ -160,6 +160,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     from mocap2joints.kinematics.markerset import match_labels
     from mocap2joints.kinematics.model import load_model
     from mocap2joints.preprocess.gaps import fill_gaps
+    from mocap2joints.preprocess.plausibility import check_scale
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -168,8 +169,11 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         cfg = Settings.from_dict(settings)
         model = load_model(subject["model"], subject["markerset"])
         traj = read_markers(subject["reference"]["file"],
-                            units=subject["reference"].get("units"))
+                            units=subject["reference"].get("units"),
+                            keep_zeros=cfg.gaps.keep_zeros)
         matched, _extras = match_labels(model.markerset, traj)
+        ms = model.markerset
+        check_scale(matched, ms.palm, ms.offsets[ms.palm_indices])
         matched, _ = fill_gaps(matched, config=cfg.gaps)
         result = calibrate(model, matched, config=cfg.calibration)
         write_subject(result, out, name=subject["name"])

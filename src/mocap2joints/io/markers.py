@@ -12,6 +12,7 @@ from pathlib import Path
 from mocap2joints.errors import ConfigError, FileFormatError
 from mocap2joints.io.c3d import read_c3d, write_c3d
 from mocap2joints.io.csvwide import read_csv_markers, write_csv_markers
+from mocap2joints.io.lost import mark_lost_samples
 from mocap2joints.io.qualisys import read_qualisys, write_qualisys
 from mocap2joints.io.trc import read_trc, write_trc
 from mocap2joints.trajectories import MarkerTrajectories
@@ -72,8 +73,14 @@ def read_markers(
     fmt: str | None = None,
     units: str | None = None,
     rate_hz: float | None = None,
+    keep_zeros: bool = False,
 ) -> MarkerTrajectories:
-    """Read a marker recording.
+    """Read a marker recording; lost samples written as positions become missing.
+
+    Every reader's output passes :func:`~mocap2joints.io.lost.mark_lost_samples`:
+    exact ``0,0,0`` triples (Vicon's lost sample) and coordinates beyond
+    :data:`~mocap2joints.io.lost.MAX_COORDINATE_M` are set ``NaN`` and counted per
+    marker in ``meta["lost_samples"]``.
 
     Parameters
     ----------
@@ -86,6 +93,8 @@ def read_markers(
         overriding or supplying the file's (the CLI's ``--input-units``).
     rate_hz : float, optional
         Sampling rate [Hz], overriding or supplying the file's.
+    keep_zeros : bool
+        Keep exact ``0,0,0`` triples as positions (``--keep-zeros``).
 
     Returns
     -------
@@ -105,7 +114,8 @@ def read_markers(
     name = _normalise(fmt) if fmt is not None else detect_format(path)
     if not path.is_file():
         raise FileFormatError("cannot read file: no such file", path=path)
-    return FORMATS[name][0](path, units=units, rate_hz=rate_hz)
+    traj = FORMATS[name][0](path, units=units, rate_hz=rate_hz)
+    return mark_lost_samples(traj, keep_zeros=keep_zeros)
 
 
 def write_markers(
