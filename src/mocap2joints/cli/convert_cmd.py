@@ -18,7 +18,8 @@ HELP = "convert one marker recording to joint angles (CSV, Parquet or OpenSim .m
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``convert``."""
-    p.add_argument("trial", metavar="TRIAL", help="marker file (.c3d, .trc, .tsv, .csv)")
+    p.add_argument("trial", metavar="TRIAL",
+                   help="marker file (.c3d, .trc, .tsv, .csv: wide, Motive or Nexus)")
     add_model_options(p)
     add_processing_options(p)
     p.add_argument("--units", choices=("deg", "rad"), default="deg",

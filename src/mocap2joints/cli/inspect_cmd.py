@@ -22,7 +22,8 @@ _PLACEHOLDER_UNIT = "m"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``inspect``."""
-    p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv)")
+    p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv: wide table, OptiTrack "
+                   "Motive or Vicon Nexus export)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--input-units", default=None, metavar="U",
                    help=f"length unit of the file's coordinates ({INPUT_UNITS_HELP}) when the "

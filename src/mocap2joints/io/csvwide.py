@@ -126,8 +126,12 @@ def read_csv_markers(
                                   path=path, line=hline, column=j + 1)
         axes[name][axis] = j
     if not order:
-        raise FileFormatError("no marker columns found (expected NAME_x, NAME_y, NAME_z or "
-                              "'NAME X' ...)", path=path, line=hline)
+        raise FileFormatError("not a CSV export this package understands: no marker columns "
+                              "found (understood: wide CSV with time,NAME_x,NAME_y,NAME_z or "
+                              "'NAME X' columns; OptiTrack Motive CSV 1.1-1.23, first row "
+                              "'Format Version,...'; Vicon Nexus CSV with a 'Trajectories' "
+                              "block; TRC with a 'PathFileType' first row)", path=path,
+                              line=hline)
     for name in order:
         lack = [a for a in "xyz" if a not in axes[name]]
         if lack:

@@ -29,7 +29,7 @@ __all__ = ["MAX_COORDINATE_M", "mark_lost_samples"]
 #: Coordinates farther than this from the capture origin are lost samples [m].
 MAX_COORDINATE_M = 1.0e4
 
-_BLOCK = 1 << 13  # frames processed at a time (no full-size temporaries)
+_BLOCK = 1 << 11  # frames processed at a time (temporaries of ~0.1 MB at 19 markers)
 
 
 def mark_lost_samples(traj: MarkerTrajectories, /, *, keep_zeros: bool = False,
@@ -62,7 +62,7 @@ def mark_lost_samples(traj: MarkerTrajectories, /, *, keep_zeros: bool = False,
         traj = traj.replace(positions=pos)
     for s in range(0, traj.n_frames, _BLOCK):
         blk = pos[s:s + _BLOCK]
-        big = (np.abs(blk) > max_coordinate_m).any(axis=2)  # NaN compares False
+        big = ((blk > max_coordinate_m) | (blk < -max_coordinate_m)).any(axis=2)  # NaN: False
         if not keep_zeros:
             z = (blk == 0.0).all(axis=2)
             zero += z.sum(axis=0)

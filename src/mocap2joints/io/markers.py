@@ -1,8 +1,12 @@
 """One entry point for marker recordings: pick the format, read or write.
 
-Formats: ``"c3d"`` (.c3d), ``"trc"`` (.trc), ``"qualisys"`` (.tsv, QTM 3-D export),
-``"csv"`` (.csv, wide table).  With an unknown extension the content decides
-(C3D magic byte, ``PathFileType`` or ``NO_OF_FRAMES`` first line).
+Formats: ``"c3d"`` (.c3d), ``"trc"`` (.trc, tab- or comma-separated), ``"qualisys"``
+(.tsv, QTM 3-D export), ``"csv"`` (.csv, wide table), ``"motive"`` (.csv, OptiTrack
+Motive export, first row ``Format Version,...``) and ``"nexus"`` (.csv, Vicon Nexus
+export with a ``Trajectories`` block).  A ``.csv`` file's first line tells which of
+the CSV exporters wrote it (a TRC re-saved as ``.csv`` is a TRC); with an unknown
+extension the content decides (C3D magic byte, ``PathFileType``, ``NO_OF_FRAMES``,
+``Format Version`` or a Nexus block name on the first line).
 """
 
 from __future__ import annotations
@@ -13,6 +17,8 @@ from mocap2joints.errors import ConfigError, FileFormatError
 from mocap2joints.io.c3d import read_c3d, write_c3d
 from mocap2joints.io.csvwide import read_csv_markers, write_csv_markers
 from mocap2joints.io.lost import mark_lost_samples
+from mocap2joints.io.motive import is_motive, read_motive, write_motive
+from mocap2joints.io.nexus import is_nexus, read_nexus, write_nexus
 from mocap2joints.io.qualisys import read_qualisys, write_qualisys
 from mocap2joints.io.trc import read_trc, write_trc
 from mocap2joints.trajectories import MarkerTrajectories
@@ -25,9 +31,38 @@ FORMATS = {
     "trc": (read_trc, write_trc, ".trc"),
     "qualisys": (read_qualisys, write_qualisys, ".tsv"),
     "csv": (read_csv_markers, write_csv_markers, ".csv"),
+    "motive": (read_motive, write_motive, ".csv"),
+    "nexus": (read_nexus, write_nexus, ".csv"),
 }
-_ALIASES = {"tsv": "qualisys", "qtm": "qualisys"}
-_BY_EXT = {ext: name for name, (_, _, ext) in FORMATS.items()}
+_ALIASES = {"tsv": "qualisys", "qtm": "qualisys", "optitrack": "motive", "vicon": "nexus"}
+#: extension -> format written (and read unless the content says otherwise): the first
+#: format registered with that extension
+_BY_EXT: dict[str, str] = {}
+for _name, (_r, _w, _ext) in FORMATS.items():
+    _BY_EXT.setdefault(_ext, _name)
+
+#: What each CSV-like exporter looks like, for the error on an unrecognised CSV.
+UNDERSTOOD_CSV = ("wide CSV (time,NAME_x,NAME_y,NAME_z,...)",
+                  "OptiTrack Motive CSV 1.1-1.23 (first row 'Format Version,...')",
+                  "Vicon Nexus CSV (a 'Trajectories' block)",
+                  "TRC saved comma-separated (first row 'PathFileType')")
+
+
+def _sniff(head: bytes) -> str | None:
+    """Format named by a file's first bytes, or ``None``."""
+    if len(head) >= 2 and head[1] == 0x50 and not head[:1].isalpha():
+        return "c3d"
+    text = head.decode("latin-1").lstrip("\ufeff").lstrip("\xef\xbb\xbf")
+    first = text.split("\n", 1)[0].split("\r", 1)[0]
+    if first.startswith("PathFileType"):
+        return "trc"
+    if first.startswith("NO_OF_FRAMES"):
+        return "qualisys"
+    if is_motive(first):
+        return "motive"
+    if is_nexus(first):
+        return "nexus"
+    return None
 
 
 def _normalise(fmt: str) -> str:
@@ -47,22 +82,23 @@ def detect_format(path: str | Path, /) -> str:
     """
     path = Path(path)
     ext = path.suffix.lower()
-    if ext in _BY_EXT:
+    if ext in _BY_EXT and ext not in (".csv", ".txt"):
         return _BY_EXT[ext]
     try:
         with path.open("rb") as fh:
             head = fh.read(512)
     except OSError as exc:
+        if ext in _BY_EXT:
+            return _BY_EXT[ext]  # the reader names the problem
         raise FileFormatError(f"cannot read file: {exc.strerror}", path=path) from None
-    if len(head) >= 2 and head[1] == 0x50:
-        return "c3d"
-    text = head.decode("latin-1").lstrip("\ufeff")
-    if text.startswith("PathFileType"):
-        return "trc"
-    if text.startswith("NO_OF_FRAMES"):
-        return "qualisys"
+    found = _sniff(head)
+    if found is not None:
+        return found
+    if ext in _BY_EXT:
+        return _BY_EXT[ext]
     raise FileFormatError("cannot tell the marker file format from the extension "
-                          f"{ext or '(none)'!r} or the content; pass fmt= (one of "
+                          f"{ext or '(none)'!r} or the content (understood: C3D, TRC, "
+                          f"Qualisys TSV, {'; '.join(UNDERSTOOD_CSV)}); pass fmt= (one of "
                           f"{', '.join(FORMATS)})", path=path)
 
 
@@ -86,7 +122,7 @@ def read_markers(
     ----------
     path : str or Path
         The recording.
-    fmt : {"c3d", "trc", "qualisys", "csv"}, optional
+    fmt : {"c3d", "trc", "qualisys", "csv", "motive", "nexus"}, optional
         Format; default from the extension / content (:func:`detect_format`).
     units : str, optional
         Length unit of the stored coordinates (``m``, ``cm``, ``mm``, ``um``, ``in``),

@@ -11,7 +11,9 @@ Layout (tab separated)::
     1  0.000000  x y z  x y z ...
 
 Empty cells are missing samples.  Tolerated quirks: extra header lines before the
-``Frame#`` row, blank lines, trailing tabs, any first frame number.  ``NumFrames``
+``Frame#`` row, blank lines, trailing tabs, any first frame number, and a file
+re-saved comma-separated (by a spreadsheet): the separator is that of the
+``PathFileType`` line (tab unless it holds a comma and no tab).  ``NumFrames``
 or ``NumMarkers`` disagreeing with the data is an error naming the header line.
 """
 
@@ -40,14 +42,20 @@ _KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigData
          "OrigDataStartFrame", "OrigNumFrames")
 
 
-def _find(head: TextHead, start: int, first_cell: str) -> int | None:
+def _separator(head: TextHead) -> str:
+    """Cell separator: tab, or comma for a TRC re-saved comma-separated."""
+    first = head.line(0) or ""
+    return "," if "," in first and "\t" not in first else "\t"
+
+
+def _find(head: TextHead, start: int, first_cell: str, sep: str = "\t") -> int | None:
     """First header line from ``start`` whose first cell is ``first_cell``.
 
     The search stops at the first data row (a line starting with a number).
     """
     i = start
     while (line := head.line(i)) is not None:
-        cell = line.split("\t", 1)[0].strip()
+        cell = line.split(sep, 1)[0].strip()
         if cell.lower() == first_cell.lower():
             return i
         if is_number(cell):
@@ -89,13 +97,14 @@ def read_trc(
     path = Path(path)
     rate_override = check_rate(rate_hz)
     head = TextHead(path)
-    k = _find(head, 0, "DataRate")
+    sep = _separator(head)
+    k = _find(head, 0, "DataRate", sep)
     key_line, val_line = (head.line(k), head.line(k + 1)) if k is not None else (None, None)
     if k is None or key_line is None or val_line is None:
         raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
                               path=path, line=1)
-    keys = [c.strip() for c in key_line.split("\t")]
-    vals = [c.strip() for c in val_line.split("\t")]
+    keys = [c.strip() for c in key_line.split(sep)]
+    vals = [c.strip() for c in val_line.split(sep)]
     header = dict(zip(keys, vals, strict=False))
     for key in ("DataRate", "NumFrames", "NumMarkers"):
         if key not in keys:
@@ -117,23 +126,23 @@ def read_trc(
     unit, scale = resolve_units(path, found_units, units, line=k + 2,
                                 column=keys.index("Units") + 1 if "Units" in keys else None)
 
-    f = _find(head, k + 2, "Frame#")
+    f = _find(head, k + 2, "Frame#", sep)
     name_line, coord_line = (head.line(f), head.line(f + 1)) if f is not None else (None, None)
     if f is None or name_line is None or coord_line is None:
         raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
                               line=k + 3)
-    name_cells = name_line.split("\t")
+    name_cells = name_line.split(sep)
     names = [c.strip() for c in name_cells[2:] if c.strip()]
     if len(names) != n_markers_hdr:
         raise FileFormatError(f"NumMarkers says {n_markers_hdr} but the Frame# row names "
                               f"{len(names)} markers", path=path, line=f + 1)
-    coord = [c.strip() for c in coord_line.split("\t")[2:] if c.strip()]
+    coord = [c.strip() for c in coord_line.split(sep)[2:] if c.strip()]
     if len(coord) != 3 * len(names):
         raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
                               f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)
     n_fields = 2 + 3 * len(names)
     col_names = ["Frame#", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]
-    body = read_body(path, offset=head.offset(f + 2), first_line=f + 3, sep="\t",
+    body = read_body(path, offset=head.offset(f + 2), first_line=f + 3, sep=sep,
                      n_fields=n_fields, names=col_names, required=frozenset({0, 1}),
                      encoding=head.encoding,
                      groups={"frame": [0], "time": [1], "xyz": list(range(2, n_fields))})
@@ -148,17 +157,20 @@ def read_trc(
     pos *= scale
     meta = base_meta(path, "trc", found_units, unit, n_rows,
                      "argument" if units is not None else "file")
-    meta.update(first_frame=int(body.arrays["frame"][0, 0]) if n_rows else None,
+    meta.update(separator="comma" if sep == "," else "tab",
+                first_frame=int(body.arrays["frame"][0, 0]) if n_rows else None,
                 header={key: header[key] for key in keys if key in header and key})
     return make_trajectories(path, positions=pos, names=names, rate_hz=rate, time=t,
                              meta=meta)
 
 
-def write_trc(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm") -> None:
+def write_trc(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",
+              sep: str = "\t") -> None:
     """Write a TRC file (atomically), frames numbered from 1, missing samples as empty cells.
 
     Coordinates are written with enough decimals for 1 nm resolution (6 in mm), times
-    with 9 decimals [s].
+    with 9 decimals [s].  ``sep=","`` writes the comma-separated variant a spreadsheet
+    saves.
     """
     scale, dec = writer_units(path, units)
     rate = repr(float(traj.rate_hz))
@@ -173,4 +185,6 @@ def write_trc(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm
     ]
     cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep="\t")
     out += [f"{i + 1}\t{traj.time[i]:.9f}\t{c}" for i, c in enumerate(cells)]
+    if sep != "\t":
+        out = [line.replace("\t", sep) for line in out]
     atomic_write_text(path, "\n".join(out) + "\n")
