@@ -241,8 +241,9 @@ def test_changed_reference_recalibrates_that_subject(first_run, synth, tmp_path)
     assert all(status[t] == "skipped" for t in status if t.startswith("S2"))
 
 
-def test_force_redoes_everything(first_run, synth, tmp_path, capsys):
+def test_force_redoes_everything(first_run, synth, tmp_path, capsys, monkeypatch):
     data, out = _copy(synth, first_run, tmp_path)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)  # a bar: a terminal
     rep = run_batch(data, out, jobs=0, progress=True, force=True)
     assert (rep.done, rep.skipped, rep.subjects_calibrated) == (N_TRIALS, 0, 2)
     bar = capsys.readouterr().err

@@ -22,6 +22,7 @@ __all__ = [
     "CalibrationConfig",
     "IKConfig",
     "StaticConfig",
+    "QualityConfig",
     "PriorConfig",
     "EvaluationConfig",
     "Settings",
@@ -252,6 +253,46 @@ class StaticConfig:
 
 
 @dataclass(frozen=True)
+class QualityConfig:
+    """When a converted trial is ``poor`` rather than ``ok`` (never silently ``ok``).
+
+    A trial is ``poor`` when it misses any threshold below (the summary lists which),
+    and an error (``failed``) when no frame is usable (converged).  ``batch`` leaves
+    poor trials out of the posture tables (and so of priors and ground truth) unless
+    ``--accept-poor``.
+
+    Attributes
+    ----------
+    min_converged_pct : float
+        Least share of converged frames [%] (default 90: on the synthetic captures
+        with realistic artefacts every clean trial converges in > 97 % of frames).
+    max_rms_p95_mm : float
+        Largest 95th percentile of the per-frame RMS marker residual [mm] (default 10:
+        a good fit on real hand captures leaves a median of 2.3-3.3 mm per frame,
+        SPEC section 7; 10 mm is three times the worst of those).
+    max_rms_p50_mm : float
+        Largest median per-frame RMS residual [mm] (default 5, the IK's own
+        ``IKConfig.max_rms_mm``).
+    at_limit_report_pct : float
+        DoFs at a limit in more than this share of frames [%] are listed in the
+        summary (``at_limit_dofs``).
+    """
+
+    min_converged_pct: float = 90.0
+    max_rms_p95_mm: float = 10.0
+    max_rms_p50_mm: float = 5.0
+    at_limit_report_pct: float = 5.0
+
+    def __post_init__(self):
+        _check(0 <= self.min_converged_pct <= 100,
+               f"min_converged_pct must be in [0, 100], got {self.min_converged_pct}")
+        _check(self.max_rms_p95_mm > 0 and self.max_rms_p50_mm > 0,
+               "max_rms_p95_mm and max_rms_p50_mm must be > 0")
+        _check(0 <= self.at_limit_report_pct <= 100,
+               f"at_limit_report_pct must be in [0, 100], got {self.at_limit_report_pct}")
+
+
+@dataclass(frozen=True)
 class PriorConfig:
     """Prior fit.
 
@@ -307,6 +348,7 @@ class Settings:
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     ik: IKConfig = field(default_factory=IKConfig)
     static: StaticConfig = field(default_factory=StaticConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
@@ -339,7 +381,8 @@ class Settings:
 
     #: Sections that change what a batch writes per subject and trial; ``prior`` and
     #: ``evaluation`` act later (prior fit, glove experiments) and must not invalidate it.
-    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static")
+    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static",
+                                             "quality")
 
     def digest(self, sections: tuple[str, ...] | None = None) -> str:
         """Stable SHA-256 of the settings, or of some ``sections`` only.

@@ -20,6 +20,7 @@ __all__ = [
     "MissingMarkersError",
     "CalibrationError",
     "IKError",
+    "NoUsableFramesError",
     "DatasetError",
     "EstimatorError",
     "DimensionError",
@@ -97,6 +98,14 @@ class CalibrationError(Mocap2JointsError):
 
 class IKError(Mocap2JointsError):
     """Inverse kinematics cannot be set up for the given model and data."""
+
+
+class NoUsableFramesError(Mocap2JointsError):
+    """A trial converted without a single usable (converged) frame: a failed trial."""
+
+    def __init__(self, message: str, *, path: str | Path | None = None):
+        super().__init__(f"{path}: {message}" if path is not None else message)
+        self.path = path
 
 
 class DatasetError(Mocap2JointsError):

@@ -29,8 +29,8 @@ import numpy as np
 
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
-from mocap2joints.config import Settings
-from mocap2joints.errors import ConfigError
+from mocap2joints.config import QualityConfig, Settings
+from mocap2joints.errors import ConfigError, NoUsableFramesError
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
@@ -40,7 +40,7 @@ from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
 from mocap2joints.preprocess.plausibility import check_scale
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["TrialResult", "process_trial", "process_markers", "CHUNK_FRAMES"]
+__all__ = ["TrialResult", "process_trial", "process_markers", "trial_quality", "CHUNK_FRAMES"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +98,18 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     chunk_frames : int
         Frames per block of palm registration, filtering and IK (see
         :func:`process_markers`); the result does not depend on it.
+
+    Returns
+    -------
+    TrialResult
+        ``summary["status"]`` is ``"ok"`` or ``"poor"`` (:func:`trial_quality`, the
+        reasons in ``summary["quality"]``).
+
+    Raises
+    ------
+    NoUsableFramesError
+        No frame converged (a ``failed`` trial: every marker missing, wrong labels,
+        wrong units...).
     """
     from mocap2joints.io import read_markers
 
@@ -106,6 +118,8 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros)]
     t_read = time.perf_counter() - t0
     res = _process(box, subject, settings, chunk_frames, owned=True)
+    if res.summary["status"] == "failed":
+        raise NoUsableFramesError(res.summary["quality"]["reasons"][0], path=path)
     res.summary["timing_s"]["read"] = t_read
     res.summary["timing_s"]["total"] += t_read
     return res
@@ -221,6 +235,9 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     ik = stream.result()
 
     angles = ik.angles - subject.zero_offsets[None, :]
+    # the projected solver holds a DoF the markers push past its range exactly at the limit:
+    # a constant at a limit is a flag, not a measurement (undetermined DoFs are NaN, not held)
+    at_limit = ik.at_limits & ik.determined
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
@@ -229,6 +246,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "palm_ok": palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
+        "at_limit": at_limit.sum(axis=1).astype(np.int32),
     }
     meta = {
         "source": src_meta.get("source"),
@@ -248,7 +266,59 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
     summary["lost_samples"] = _lost_summary(src_meta.get("lost_samples"), file_labels)
+    n_conv = int(quality["converged"].sum())
+    summary["at_limit_frames"] = int((quality["at_limit"] > 0).sum())
+    summary["at_limit_dofs"] = _limit_summary(at_limit, model.dof_names, settings.quality)
+    summary["calibrated"] = bool(subject.calibrated)
+    status, reasons = trial_quality(summary, settings.quality)
+    if n_conv == 0:  # process_trial raises NoUsableFramesError with the first reason
+        status = "failed"
+        reasons.insert(0, f"no usable frame: 0 of {n_t} frames converged "
+                       f"({int((~palm_ok).sum())} without a registered palm; RMS residual p50 "
+                       f"{_fmt(summary['residual_rms_mm']['p50'])} mm); check the marker labels, "
+                       "the length units and the marker set")
+    summary["status"] = status
+    summary["quality"] = {"status": status, "reasons": reasons,
+                          "thresholds": {
+                              "min_converged_pct": settings.quality.min_converged_pct,
+                              "max_rms_p50_mm": settings.quality.max_rms_p50_mm,
+                              "max_rms_p95_mm": settings.quality.max_rms_p95_mm}}
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
+
+
+def _limit_summary(at_limit: np.ndarray, dofs, cfg: QualityConfig) -> dict[str, float]:
+    """DoFs at a limit in more than ``cfg.at_limit_report_pct`` % of frames -> that %."""
+    n = at_limit.shape[0]
+    if n == 0:
+        return {}
+    pct = 100.0 * at_limit.mean(axis=0)
+    return {d: round(float(p), 2) for d, p in zip(dofs, pct, strict=True)
+            if p > cfg.at_limit_report_pct}
+
+
+def trial_quality(summary: dict[str, Any], config: QualityConfig | None = None, /
+                  ) -> tuple[str, list[str]]:
+    """``("ok" | "poor", reasons)`` of a converted trial from its summary.
+
+    ``poor`` when fewer than ``config.min_converged_pct`` % of frames converged or
+    the per-frame RMS residual's median or 95th percentile exceeds its threshold
+    [mm]; each reason is one human-readable line.
+    """
+    cfg = config or QualityConfig()
+    reasons = []
+    conv = float(summary.get("converged_pct") or 0.0)
+    if conv < cfg.min_converged_pct:
+        reasons.append(f"{conv:.1f} % of frames converged (< {cfg.min_converged_pct:g} %)")
+    r = summary.get("residual_rms_mm") or {}
+    for key, lim in (("p50", cfg.max_rms_p50_mm), ("p95", cfg.max_rms_p95_mm)):
+        v = r.get(key)
+        if v is not None and v > lim:
+            reasons.append(f"RMS residual {key} {v:.2f} mm (> {lim:g} mm)")
+    return ("poor" if reasons else "ok"), reasons
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
 
 
 def _lost_summary(lost: dict[str, Any] | None, file_labels: dict[str, str]) -> dict[str, Any]:

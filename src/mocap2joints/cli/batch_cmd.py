@@ -24,7 +24,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "pip install mocap2joints[dask]; workers must see the same paths)")
     p.add_argument("--force", action="store_true",
                    help="redo every subject and trial even when unchanged")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", "-q", action="store_true",
+                   help="no progress bar (there is one only when stderr is a terminal)")
+    p.add_argument("--accept-poor", action="store_true",
+                   help="keep trials of quality 'poor' (few converged frames, large residuals) in "
+                   "postures.csv, validation_postures.csv and the glove tables (default: left "
+                   "out and listed)")
     # convert's --input-units/--filter/--window/--max-gap/--no-filter/--palm
     add_processing_options(p)
 
@@ -35,10 +40,17 @@ def run(args: argparse.Namespace) -> int:
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,
-                       progress=not args.quiet, input_units=args.input_units)
+                       progress=not args.quiet, input_units=args.input_units,
+                       accept_poor=args.accept_poor)
     print(f"{report.n_trials} trials: {report.done} converted, {report.skipped} skipped "
           f"(unchanged), {report.failed} failed; {report.subjects_calibrated} subject(s) "
           f"calibrated, {report.subjects_reused} reused; {report.seconds:.1f} s -> {report.out_dir}")
     for trial, error in report.failures:
         print(f"FAILED {trial}: {error}", file=sys.stderr)
+    if report.poor:
+        kept = ("kept in the posture tables (--accept-poor)" if report.accept_poor else
+                "left out of the posture and glove tables (--accept-poor keeps them)")
+        print(f"{len(report.poor)} poor trial(s), {kept}:", file=sys.stderr)
+        for trial, why in report.poor:
+            print(f"POOR {trial}: {why}", file=sys.stderr)
     return 0 if report.ok else 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from mocap2joints.cli.common import (
@@ -62,10 +63,24 @@ def run(args: argparse.Namespace) -> int:
         plot_residuals(result.table, png, title=f"{Path(args.trial).name}: marker residuals")
     s = result.summary
     r = s["residual_rms_mm"]
+    # once, and only with a result (an error stays one line)
+    if subject is not None and not subject.calibrated:
+        print("mocap2joints convert: warning: no --subject: the model is uncalibrated (nominal "
+              "segment lengths and marker offsets; angles are model angles, not relative to a "
+              "reference pose); run `mocap2joints calibrate` on a reference trial first",
+              file=sys.stderr)
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
           f"{s['gaps_filled_samples']} marker samples filled, "
-          f"{s['lost_samples']['total']} lost (0,0,0 or out of range) -> {out}")
+          f"{(s.get('lost_samples') or {}).get('total', 0)} lost (0,0,0 or out of range), "
+          f"quality {s.get('status', 'ok')} -> {out}")
+    if s.get("status", "ok") != "ok":
+        print(f"mocap2joints convert: warning: {args.trial} is {s['status']}: "
+              f"{'; '.join(s['quality']['reasons'])}", file=sys.stderr)
+    if s.get("at_limit_dofs"):
+        held = ", ".join(f"{d} {p:.1f} %" for d, p in s["at_limit_dofs"].items())
+        print(f"mocap2joints convert: warning: DoFs held at a joint limit (share of frames): "
+              f"{held}", file=sys.stderr)
     return 0
 
 

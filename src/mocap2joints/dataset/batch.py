@@ -12,7 +12,8 @@ and writes::
     OUT/validation_postures.csv     same for the validation trials
     OUT/glove_static.csv            static glove readings of the validation trials
     OUT/glove_noise.csv             pooled glove noise covariance R
-    OUT/summary.csv                 one row per trial (status ok | failed | skipped)
+    OUT/summary.csv                 one row per trial (status ok | failed | skipped; quality
+                                    ok | poor | failed and why)
     OUT/run.json                    provenance
 
 Resumability
@@ -47,6 +48,16 @@ recording first.  ``jobs`` local worker processes (``forkserver`` start method,
 the calling process, or ``scheduler="tcp://HOST:PORT"`` for an existing Dask
 cluster whose workers see the same paths.
 
+Quality
+-------
+Every converted trial has a quality ``ok`` or ``poor``
+(:func:`mocap2joints.pipeline.trial_quality`, thresholds in
+:class:`~mocap2joints.config.QualityConfig`); a failed trial's is ``failed``.  Poor
+trials are listed in :attr:`BatchReport.poor` with their reasons and are left out of
+``postures.csv``, ``validation_postures.csv`` and the glove files (so of the prior
+and the ground truth) unless ``accept_poor=True`` (``--accept-poor``); the comment
+lines of those tables name the trials left out.
+
 Failures
 --------
 A failing trial does not stop the batch: its JSON and ``summary.csv`` row say
@@ -64,6 +75,7 @@ import platform
 import sys
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -114,6 +126,11 @@ class BatchReport:
         Frames converted in this run.
     seconds : float
         Wall time of the run [s].
+    poor : tuple of (str, str)
+        ``(trial, reasons)`` of every trial of quality ``poor`` (this run's and
+        skipped ones), reasons joined by ``"; "``.
+    accept_poor : bool
+        Whether the poor trials were kept in the posture and glove tables.
     """
 
     out_dir: Path
@@ -126,6 +143,8 @@ class BatchReport:
     subjects_reused: int
     frames: int
     seconds: float
+    poor: tuple[tuple[str, str], ...] = ()
+    accept_poor: bool = False
 
     @property
     def ok(self) -> bool:
@@ -137,7 +156,8 @@ class BatchReport:
 # --------------------------------------------------------------- the batch
 def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Settings | None = None,
               jobs: int | None = None, scheduler: str | None = None, force: bool = False,
-              progress: bool = True, input_units: str | None = None) -> BatchReport:
+              progress: bool = True, input_units: str | None = None,
+              accept_poor: bool = False) -> BatchReport:
     """Convert a whole dataset (see the module docstring for the outputs).
 
     Parameters
@@ -162,6 +182,9 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
         Length unit of the recordings whose manifest ``units`` cell is blank
         (overriding the file's, as ``convert --input-units`` does); ``None`` = the
         units each file states.
+    accept_poor : bool
+        Keep trials of quality ``poor`` in the posture and glove tables (default:
+        left out, listed in the report and the tables' comments).
 
     Returns
     -------
@@ -211,20 +234,24 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     stale = sweep_temporaries(out)  # left by workers killed mid-write (no finally on SIGTERM)
     if stale:
         log.info("removed %d temporary files left by interrupted workers", len(stale))
-    rows = _aggregate(ds, out, skipped)
+    rows = _aggregate(ds, out, skipped, accept_poor=accept_poor)
     counts = {"trials": len(ds.trials), "done": sum(r["status"] == "ok" for r in rows),
               "skipped": len(skipped), "failed": sum(r["status"] == "failed" for r in rows)}
     failures = tuple((r["trial"], r["error"] or "failed") for r in rows if r["status"] == "failed")
+    poor = tuple((r["trial"], r["quality_reasons"] or "poor") for r in rows
+                 if r["quality"] == "poor")
     seconds = time.perf_counter() - t0
     _write_run_json(ds, out, settings, subjects, shas, counts, started, seconds,
-                    jobs=jobs, scheduler=scheduler, force=force, input_units=input_units)
+                    jobs=jobs, scheduler=scheduler, force=force, input_units=input_units,
+                    accept_poor=accept_poor, poor_trials=[t for t, _ in poor])
     calibrated = sum(s["status"] == "calibrated" for s in subjects.values())
     log.info("%d trials: %d converted, %d skipped (unchanged), %d failed; %d subjects "
              "calibrated, %d reused", counts["trials"], counts["done"], counts["skipped"],
              counts["failed"], calibrated, sum(s["status"] == "reused" for s in subjects.values()))
     return BatchReport(out, len(ds.trials), counts["done"], counts["skipped"], counts["failed"],
                        failures, calibrated,
-                       sum(s["status"] == "reused" for s in subjects.values()), frames, seconds)
+                       sum(s["status"] == "reused" for s in subjects.values()), frames, seconds,
+                       poor, accept_poor)
 
 
 def _with_default_units(ds: Dataset, units: str) -> Dataset:
@@ -318,6 +345,7 @@ def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force:
     Returns the subject status, the skipped trials and the frames converted.
     """
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
     status, queue_calls = _plan_subjects(ds, out, sdict, sdig, sha, force)
     queue: deque[Call] = deque(queue_calls)
@@ -339,8 +367,10 @@ def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force:
         n_of[n] for n, st in status.items() if st["status"] == "calibrated")
     frames = 0
     t0 = time.perf_counter()
+    # disable=None: a bar only on a terminal; log records go through tqdm.write meanwhile,
+    # so a warning never lands inside a bar (and redirected logs stay line by line)
     with tqdm(total=total, desc="trials", unit="trial", file=sys.stderr, dynamic_ncols=True,
-              disable=not progress or total == 0) as bar:
+              disable=None if progress and total else True) as bar, logging_redirect_tqdm():
         for (kind, name), res in runner.run(queue):
             if isinstance(res, BaseException):
                 res = {"status": "failed", "error": one_line(res), "frames": 0}
@@ -373,7 +403,8 @@ def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force:
 
 # -------------------------------------------------------------- aggregates
 _SUMMARY_COLUMNS = ("trial", "subject", "role", "status", "frames", "converged_pct", "rms_p50_mm",
-                    "rms_p95_mm", "rms_max_mm", "gaps_filled", "error")
+                    "rms_p95_mm", "rms_max_mm", "gaps_filled", "error", "quality",
+                    "quality_reasons")
 
 
 def _cell(v) -> str:
@@ -399,9 +430,15 @@ def _write_csv(path: Path, header, rows, comments=()) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
-def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
-    """Rebuild summary.csv, the posture tables and the glove files from the trial JSONs."""
+def _aggregate(ds: Dataset, out: Path, skipped: set[str], *, accept_poor: bool = False
+               ) -> list[dict]:
+    """Rebuild summary.csv, the posture tables and the glove files from the trial JSONs.
+
+    Trials of quality ``poor`` are left out of the posture and glove tables unless
+    ``accept_poor``.
+    """
     rows: list[dict] = []
+    left_out: dict[str, list[str]] = {"grasp": [], "validation": []}
     postures: dict[str, list[tuple[TrialSpec, dict]]] = {"grasp": [], "validation": []}
     glove: list[tuple[TrialSpec, dict]] = []
     for t in ds.trials:
@@ -414,8 +451,12 @@ def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
                      "frames": s.get("frames"), "converged_pct": s.get("converged_pct"),
                      "rms_p50_mm": rms.get("p50"), "rms_p95_mm": rms.get("p95"),
                      "rms_max_mm": rms.get("max"), "gaps_filled": s.get("gaps_filled_samples"),
-                     "error": rec.get("error")})
+                     "error": rec.get("error"), "quality": _quality_of(rec),
+                     "quality_reasons": "; ".join(_reasons_of(rec)) or None})
         if status == "failed" or "static_posture" not in rec or t.role not in postures:
+            continue
+        if rows[-1]["quality"] == "poor" and not accept_poor:
+            left_out[t.role].append(t.trial)
             continue
         postures[t.role].append((t, rec["static_posture"]))
         if t.role == "validation" and "glove_static" in rec:
@@ -423,12 +464,23 @@ def _aggregate(ds: Dataset, out: Path, skipped: set[str]) -> list[dict]:
     _write_csv(out / "summary.csv", _SUMMARY_COLUMNS,
                [[r[c] for c in _SUMMARY_COLUMNS] for r in rows])
     for role, name in (("grasp", "postures.csv"), ("validation", "validation_postures.csv")):
-        _write_postures(out / name, postures[role], role)
+        _write_postures(out / name, postures[role], role, left_out[role])
     _write_glove(out, glove)
     return rows
 
 
-def _write_postures(path: Path, items, role: str) -> None:
+def _quality_of(rec: dict) -> str:
+    """A trial record's quality: ``ok`` / ``poor`` / ``failed``."""
+    if rec.get("status") != "ok":
+        return "failed"
+    return "poor" if rec.get("quality") == "poor" else "ok"
+
+
+def _reasons_of(rec: dict) -> list[str]:
+    return [str(r) for r in rec.get("quality_reasons") or []]
+
+
+def _write_postures(path: Path, items, role: str, left_out: Sequence[str] = ()) -> None:
     from mocap2joints.conventions import DOF_NAMES
 
     dofs: list[str] = []
@@ -440,7 +492,9 @@ def _write_postures(path: Path, items, role: str) -> None:
     _write_csv(path, ["trial", "subject", "object", *dofs, "n_used"], rows, [
         "units: deg",
         f"static postures of the {role} trials: mean of the samples equally spaced over the "
-        "final window of each hold, relative to the subject's reference pose"])
+        "final window of each hold, relative to the subject's reference pose",
+        *([f"left out (quality poor; batch --accept-poor keeps them): {', '.join(left_out)}"]
+          if left_out else [])])
 
 
 def _write_glove(out: Path, items) -> None:

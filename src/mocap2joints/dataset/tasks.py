@@ -207,8 +207,10 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     Returns
     -------
     dict
-        Small: ``trial``, ``status``, ``error``, ``frames``, ``seconds``.  The JSON
-        (written last) holds everything else.
+        Small: ``trial``, ``status``, ``quality``, ``error``, ``frames``, ``seconds``.
+        The JSON (written last) holds everything else: ``status`` ``ok`` means
+        converted (the resume test), ``quality`` is ``ok``, ``poor`` (with
+        ``quality_reasons``) or ``failed``.
     """
     from mocap2joints.calibration.subject import load_subject
     from mocap2joints.io.tables import write_angle_table
@@ -238,8 +240,11 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
                                                       hold_end=post.t_end)
         write_angle_table(csv_path, res.table, units="deg")
         record["status"] = "ok"
+        record["quality"] = res.summary["status"]  # ok | poor (reasons in the summary)
+        record["quality_reasons"] = list(res.summary["quality"]["reasons"])
     except Exception as exc:  # noqa: BLE001 - a failing trial must not stop the batch
         record["error"] = one_line(exc)
+        record["quality"] = "failed"
         remove_file(csv_path)
     record["seconds"] = time.perf_counter() - t0
     record["started_unix"] = started
@@ -247,6 +252,6 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     write_json(json_path, record)
     frames = (record.get("summary") or {}).get("frames", 0)
     return {"trial": trial["trial"], "status": record["status"], "error": record["error"],
-            "frames": frames, "seconds": record["seconds"]}
+            "quality": record.get("quality"), "frames": frames, "seconds": record["seconds"]}
 
 
