@@ -7,7 +7,7 @@ import pytest
 
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.cli import main
-from mocap2joints.config import GapConfig, Settings
+from mocap2joints.config import GapConfig, RobustConfig, Settings
 from mocap2joints.errors import UnitsError
 from mocap2joints.io import read_markers, write_markers
 from mocap2joints.kinematics.model import HandModel
@@ -68,8 +68,11 @@ def test_trial_with_lost_samples_converts_and_reports_them(tmp_path, ds):
     conv = res.table.quality["converged"]
     assert conv.mean() > 0.95, conv.mean()
     assert s["residual_rms_mm"]["p95"] < 5.0
-    # read as positions, the zero triples are 100s of mm off: those frames do not converge
-    kept = process_trial(path, subject, settings=Settings(gaps=GapConfig(keep_zeros=True)))
+    # read as positions (and no robust repair), the zero triples are 100s of mm off: those
+    # frames do not converge
+    kept = process_trial(path, subject, settings=Settings(
+        gaps=GapConfig(keep_zeros=True),
+        robust=RobustConfig(repair_swaps=False, reject_outliers=False)))
     assert not kept.table.quality["converged"][300:303].any()
     assert kept.table.quality["max_mm"][300:303].min() > 50.0
 

@@ -9,7 +9,7 @@ import pytest
 
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.cli import main
-from mocap2joints.config import QualityConfig, Settings
+from mocap2joints.config import QualityConfig, RobustConfig, Settings
 from mocap2joints.errors import NoUsableFramesError
 from mocap2joints.io import write_markers
 from mocap2joints.kinematics.handparams import hand_params_to_urdf
@@ -29,6 +29,10 @@ def true_subject(ds, name, params=None):
     return Subject(HandModel(urdf, s.markerset, source=f"true {name}"), s.q_ref, name=name)
 
 
+#: robust repair off: a displaced marker then stays in (the robust step would reject it)
+NO_REPAIR = replace(Settings(), robust=RobustConfig(repair_swaps=False, reject_outliers=False))
+
+
 def _displace(traj, marker, frac, mm, start=0.1):
     """``traj`` with marker ``marker`` moved by ``mm`` [mm] in a block of ``frac`` of frames."""
     pos = traj.positions.copy()
@@ -46,16 +50,17 @@ def test_clean_trial_is_ok(ds):
 
 
 def test_few_converged_frames_make_a_poor_trial(ds):
-    """A finger marker 30 mm off for 30 % of the frames: those frames fail -> poor."""
+    """A finger marker 30 mm off for 30 % of the frames (not repaired): those frames fail."""
     t = ds.by_role("grasp")[0]
-    res = process_markers(_displace(t.markers, 10, 0.3, 30.0), true_subject(ds, t.subject))
+    res = process_markers(_displace(t.markers, 10, 0.3, 30.0), true_subject(ds, t.subject),
+                          settings=NO_REPAIR)
     s = res.summary
     assert s["converged_pct"] < 90
     assert s["status"] == "poor"
     assert any("frames converged (< 90 %)" in r for r in s["quality"]["reasons"])
     # thresholds are configuration: a lenient one passes the same trial
-    lenient = replace(Settings(), quality=QualityConfig(min_converged_pct=50.0,
-                                                        max_rms_p95_mm=100.0))
+    lenient = replace(NO_REPAIR, quality=QualityConfig(min_converged_pct=50.0,
+                                                       max_rms_p95_mm=100.0))
     assert process_markers(_displace(t.markers, 10, 0.3, 30.0), true_subject(ds, t.subject),
                            settings=lenient).summary["status"] == "ok"
 
@@ -87,7 +92,7 @@ def test_convert_warns_poor_and_uncalibrated(tmp_path, ds, capsys):
     path = tmp_path / "poor.trc"
     write_markers(path, _displace(t.markers, 10, 0.3, 30.0))
     out = tmp_path / "o.csv"
-    assert main(["convert", str(path), "-o", str(out), "--no-plots"]) == 0
+    assert main(["convert", str(path), "-o", str(out), "--no-plots", "--no-repair"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
     assert sum("uncalibrated" in ln for ln in err) == 1
     assert sum(f"{path} is poor:" in ln for ln in err) == 1
@@ -126,7 +131,7 @@ def test_batch_leaves_poor_trials_out_unless_accepted(tmp_path, ds, capsys):
     f = next((root / "trials").glob(f"{bad.trial}.*"))
     write_markers(f, _displace(bad.markers, 10, 0.3, 30.0))
     out = tmp_path / "out"
-    assert main(["batch", str(root), "-o", str(out), "--jobs", "0", "-q"]) == 0
+    assert main(["batch", str(root), "-o", str(out), "--jobs", "0", "-q", "--no-repair"]) == 0
     err = capsys.readouterr().err
     assert f"POOR {bad.trial}:" in err and "frames converged" in err
     rows = {r["trial"]: r for r in csv.DictReader(open(out / "summary.csv"))}
@@ -136,5 +141,6 @@ def test_batch_leaves_poor_trials_out_unless_accepted(tmp_path, ds, capsys):
     text = (out / "postures.csv").read_text()
     assert bad.trial not in [ln.split(",")[0] for ln in text.splitlines()]
     assert f"left out (quality poor; batch --accept-poor keeps them): {bad.trial}" in text
-    assert main(["batch", str(root), "-o", str(out), "--jobs", "0", "-q", "--accept-poor"]) == 0
+    assert main(["batch", str(root), "-o", str(out), "--jobs", "0", "-q", "--no-repair",
+                 "--accept-poor"]) == 0
     assert bad.trial in [ln.split(",")[0] for ln in (out / "postures.csv").read_text().splitlines()]

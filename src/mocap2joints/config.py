@@ -21,6 +21,7 @@ __all__ = [
     "FilterConfig",
     "CalibrationConfig",
     "IKConfig",
+    "RobustConfig",
     "StaticConfig",
     "QualityConfig",
     "PriorConfig",
@@ -233,6 +234,56 @@ class IKConfig:
 
 
 @dataclass(frozen=True)
+class RobustConfig:
+    """Outlier rejection and label-swap repair before the filter and the final IK.
+
+    See :mod:`mocap2joints.ik.robust` for the procedure.
+
+    Attributes
+    ----------
+    repair_swaps : bool
+        Test exchanging the worst marker with a marker of the same or a neighbouring
+        finger, and keep the exchange when it fits (``--no-repair`` turns this and
+        ``reject_outliers`` off).
+    reject_outliers : bool
+        Drop outlying samples (up to ``max_rejected`` per frame) when the remaining
+        markers still determine the DoFs and fit.
+    outlier_mm : float
+        Least residual of an outlier [mm] (default 6: with the palm fixed, a clean
+        finger marker's residual is the marker noise and soft-tissue motion, 0.5-1 mm
+        on the synthetic captures and a median of 2.3-3.3 mm on real ones; a ghost of
+        10 mm leaves 6-9 mm).
+    outlier_factor : float
+        ... and at least this many times the frame's median finger-marker residual
+        (default 4: on real captures a fit with a 3 mm median flags only markers
+        above 12 mm).
+    max_rejected : int
+        Samples rejected per frame at most.
+    max_partners : int
+        Swap partners tested per frame (the highest residuals first).
+    """
+
+    repair_swaps: bool = True
+    reject_outliers: bool = True
+    outlier_mm: float = 6.0
+    outlier_factor: float = 4.0
+    max_rejected: int = 2
+    max_partners: int = 3
+
+    def __post_init__(self):
+        _check(self.outlier_mm > 0 and self.outlier_factor > 0,
+               "outlier_mm and outlier_factor must be > 0")
+        _check(0 <= self.max_rejected <= 5, f"max_rejected must be in 0..5, got "
+               f"{self.max_rejected}")
+        _check(self.max_partners >= 1, f"max_partners must be >= 1, got {self.max_partners}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any repair runs."""
+        return self.repair_swaps or self.reject_outliers
+
+
+@dataclass(frozen=True)
 class StaticConfig:
     """Static posture of a grasp hold (paper: last 50 samples over the final 5 s).
 
@@ -347,6 +398,7 @@ class Settings:
     filter: FilterConfig = field(default_factory=FilterConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     ik: IKConfig = field(default_factory=IKConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     static: StaticConfig = field(default_factory=StaticConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
@@ -381,8 +433,8 @@ class Settings:
 
     #: Sections that change what a batch writes per subject and trial; ``prior`` and
     #: ``evaluation`` act later (prior fit, glove experiments) and must not invalidate it.
-    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static",
-                                             "quality")
+    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "robust",
+                                             "static", "quality")
 
     def digest(self, sections: tuple[str, ...] | None = None) -> str:
         """Stable SHA-256 of the settings, or of some ``sections`` only.

@@ -31,6 +31,7 @@ from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import QualityConfig, Settings
 from mocap2joints.errors import ConfigError, NoUsableFramesError
+from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
@@ -196,6 +197,10 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     margin = chunk_margin(settings.filter, rate)
     stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
     palm_ok = np.zeros(n_t, dtype=bool)
+    swapped = np.zeros(n_t, dtype=bool)
+    swap_pair = np.full((n_t, 2), -1, dtype=np.int64)
+    rejected = np.zeros((n_t, n_m), dtype=bool)
+    unresolved = np.zeros(n_t, dtype=bool)
     n_filled = np.zeros(n_t, dtype=np.int32)
     butter = settings.filter.kind == "butterworth"
     valid = np.zeros((n_t, n_m), dtype=bool) if butter else None
@@ -209,15 +214,25 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         palm = register_palm(markers.slice_frames(lo, hi), ms.palm,
                              ms.offsets[ms.palm_indices], config=settings.palm,
                              weights=ms.weights[ms.palm_indices])
-        in_palm = smooth(palm.markers, config=settings.filter)
+        in_hand = palm.markers
+        if settings.robust.enabled:  # outliers and swaps out before the filter smears them
+            fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
+                                        ik_config=settings.ik)
+            in_hand = in_hand.replace(positions=fixed)
+            swapped[s:e] = rep.swapped[core]
+            swap_pair[s:e] = rep.swap_pair[core]
+            rejected[s:e] = rep.rejected[core]
+            unresolved[s:e] = rep.unresolved[core]
+            del fixed, rep
+        in_palm = smooth(in_hand, config=settings.filter)
         if s == 0:  # (the loop always runs once)
             filter_meta = dict(in_palm.meta.get("filter") or {})
         X = in_palm.positions[core]
         palm_ok[s:e] = palm.ok[core]
         n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
         if valid is not None:  # butterworth
-            valid[s:e] = np.isfinite(palm.markers.positions[core, :, 0])
-        del palm, in_palm
+            valid[s:e] = np.isfinite(in_hand.positions[core, :, 0])
+        del palm, in_palm, in_hand
         t2 = time.perf_counter()
         stream.solve(s, X)
         del X
@@ -241,12 +256,14 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
-        "converged": ik.converged & palm_ok,
+        "converged": ik.converged & palm_ok & ~unresolved,
         "filled": n_filled,
         "palm_ok": palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
         "at_limit": at_limit.sum(axis=1).astype(np.int32),
+        "rejected": rejected.sum(axis=1).astype(np.int32),
+        "swapped": swapped,
     }
     meta = {
         "source": src_meta.get("source"),
@@ -266,6 +283,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
     summary["lost_samples"] = _lost_summary(src_meta.get("lost_samples"), file_labels)
+    summary["robust"] = _robust_summary(settings, model.marker_names, times, swapped, swap_pair,
+                                        rejected, unresolved)
     n_conv = int(quality["converged"].sum())
     summary["at_limit_frames"] = int((quality["at_limit"] > 0).sum())
     summary["at_limit_dofs"] = _limit_summary(at_limit, model.dof_names, settings.quality)
@@ -284,6 +303,31 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                               "max_rms_p50_mm": settings.quality.max_rms_p50_mm,
                               "max_rms_p95_mm": settings.quality.max_rms_p95_mm}}
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
+
+
+def _robust_summary(settings: Settings, names, times: np.ndarray, swapped: np.ndarray,
+                    pair: np.ndarray, rejected: np.ndarray, unresolved: np.ndarray
+                    ) -> dict[str, Any]:
+    """Swaps repaired (spans of consecutive frames with one pair) and samples rejected."""
+    spans: list[dict[str, Any]] = []
+    idx = np.flatnonzero(swapped)
+    if idx.size:
+        # a new span where the frames stop being consecutive or the pair changes
+        cut = np.flatnonzero((np.diff(idx) != 1) | (pair[idx[1:]] != pair[idx[:-1]]).any(axis=1))
+        for a, b in zip(np.r_[0, cut + 1], np.r_[cut, idx.size - 1], strict=True):
+            f0, f1 = int(idx[a]), int(idx[b])
+            spans.append({"markers": [names[int(k)] for k in pair[f0]], "frames": [f0, f1 + 1],
+                          "time_s": [float(times[f0]), float(times[f1])]})
+    counts = rejected.sum(axis=0)
+    return {
+        "enabled": settings.robust.enabled,
+        "swapped_frames": int(swapped.sum()),
+        "swaps": spans,
+        "rejected_samples": {names[k]: int(c) for k, c in enumerate(counts) if c},
+        "rejected_frames": int(rejected.any(axis=1).sum()),
+        "unresolved_frames": int(unresolved.sum()),
+        "units": {"frames": "[start, stop) frame indices", "time_s": "s"},
+    }
 
 
 def _limit_summary(at_limit: np.ndarray, dofs, cfg: QualityConfig) -> dict[str, float]:

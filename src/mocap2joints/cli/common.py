@@ -33,6 +33,9 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-gap", type=float, metavar="S", default=None,
                    help="longest gap filled [s] (default 0.05; 0 disables)")
     add_keep_zeros_option(p)
+    p.add_argument("--no-repair", action="store_true",
+                   help="no label-swap repair and no outlier rejection before the IK (frames "
+                   "with artefacts are then only flagged)")
     p.add_argument("--palm", choices=("kabsch", "joint"), default=None,
                    help="palm pose: 'kabsch' (palm markers only) or 'joint' (estimated with the "
                    "fingers from all markers; default)")
@@ -64,7 +67,10 @@ def settings_from_args(args: argparse.Namespace):
     if getattr(args, "keep_zeros", False):
         g = replace(g, keep_zeros=True)
     palm = s.palm if getattr(args, "palm", None) is None else replace(s.palm, method=args.palm)
-    return replace(s, filter=f, gaps=g, palm=palm)
+    robust = s.robust
+    if getattr(args, "no_repair", False):
+        robust = replace(robust, repair_swaps=False, reject_outliers=False)
+    return replace(s, filter=f, gaps=g, palm=palm, robust=robust)
 
 
 def subject_from_args(args: argparse.Namespace):

@@ -37,7 +37,8 @@ __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
 TABLE_FORMATS = (".csv", ".parquet", ".mot")
 _STANDARD_QUALITY = ("rms_mm", "max_mm", "converged", "filled")
 _QUALITY_UNITS = {"rms_mm": "mm", "max_mm": "mm", "converged": "bool", "filled": "count",
-                  "iterations": "count", "worst_marker": "index", "at_limit": "count"}
+                  "iterations": "count", "worst_marker": "index", "at_limit": "count",
+                  "rejected": "count", "swapped": "bool"}
 _ANGLE_DECIMALS = 9
 _TITLE = "mocap2joints joint-angle table v1"
 
