@@ -22,7 +22,9 @@ __all__ = [
     "FilterConfig",
     "CalibrationConfig",
     "IKConfig",
+    "RobustConfig",
     "StaticConfig",
+    "QualityConfig",
     "PriorConfig",
     "EvaluationConfig",
     "Settings",
@@ -103,12 +105,18 @@ class GapConfig:
         at 480 Hz and 23 m/s^2 at 48 Hz, against ~2 m/s^2 for finger motion in
         grasping (< 0.5 mm at 48 Hz, ~0.005 mm at 480 Hz).  Raise it for fast
         movements sampled slowly.  ``None`` or 0 disables.
+    keep_zeros : bool
+        Keep exact ``0,0,0`` samples as positions (``--keep-zeros``).  By default
+        they are lost samples (Vicon TRC / CSV exports write a lost sample so),
+        counted per marker (:func:`mocap2joints.io.lost.mark_lost_samples`; samples
+        beyond :data:`mocap2joints.io.lost.MAX_COORDINATE_M` are always lost).
     """
 
     max_gap_s: float = 0.05
     method: Literal["cubic", "linear"] = "cubic"
     context_s: float = 0.05
     max_spike_mm: float | None = 5.0
+    keep_zeros: bool = False
 
     def __post_init__(self):
         _check_reals(self, "max_gap_s", "context_s")
@@ -265,6 +273,56 @@ class IKConfig:
 
 
 @dataclass(frozen=True)
+class RobustConfig:
+    """Outlier rejection and label-swap repair before the filter and the final IK.
+
+    See :mod:`mocap2joints.ik.robust` for the procedure.
+
+    Attributes
+    ----------
+    repair_swaps : bool
+        Test exchanging the worst marker with a marker of the same or a neighbouring
+        finger, and keep the exchange when it fits (``--no-repair`` turns this and
+        ``reject_outliers`` off).
+    reject_outliers : bool
+        Drop outlying samples (up to ``max_rejected`` per frame) when the remaining
+        markers still determine the DoFs and fit.
+    outlier_mm : float
+        Least residual of an outlier [mm] (default 6: with the palm fixed, a clean
+        finger marker's residual is the marker noise and soft-tissue motion, 0.5-1 mm
+        on the synthetic captures and a median of 2.3-3.3 mm on real ones; a ghost of
+        10 mm leaves 6-9 mm).
+    outlier_factor : float
+        ... and at least this many times the frame's median finger-marker residual
+        (default 4: on real captures a fit with a 3 mm median flags only markers
+        above 12 mm).
+    max_rejected : int
+        Samples rejected per frame at most.
+    max_partners : int
+        Swap partners tested per frame (the highest residuals first).
+    """
+
+    repair_swaps: bool = True
+    reject_outliers: bool = True
+    outlier_mm: float = 6.0
+    outlier_factor: float = 4.0
+    max_rejected: int = 2
+    max_partners: int = 3
+
+    def __post_init__(self):
+        _check(self.outlier_mm > 0 and self.outlier_factor > 0,
+               "outlier_mm and outlier_factor must be > 0")
+        _check(0 <= self.max_rejected <= 5, f"max_rejected must be in 0..5, got "
+               f"{self.max_rejected}")
+        _check(self.max_partners >= 1, f"max_partners must be >= 1, got {self.max_partners}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any repair runs."""
+        return self.repair_swaps or self.reject_outliers
+
+
+@dataclass(frozen=True)
 class StaticConfig:
     """Static posture of a grasp hold (paper: last 50 samples over the final 5 s).
 
@@ -284,6 +342,46 @@ class StaticConfig:
                f"n_samples must be an integer >= 1, got {self.n_samples!r}")
         _check(_is_real(self.window_s) and self.window_s > 0,
                f"static window_s must be > 0, got {self.window_s}")
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    """When a converted trial is ``poor`` rather than ``ok`` (never silently ``ok``).
+
+    A trial is ``poor`` when it misses any threshold below (the summary lists which),
+    and an error (``failed``) when no frame is usable (converged).  ``batch`` leaves
+    poor trials out of the posture tables (and so of priors and ground truth) unless
+    ``--accept-poor``.
+
+    Attributes
+    ----------
+    min_converged_pct : float
+        Least share of converged frames [%] (default 90: on the synthetic captures
+        with realistic artefacts every clean trial converges in > 97 % of frames).
+    max_rms_p95_mm : float
+        Largest 95th percentile of the per-frame RMS marker residual [mm] (default 10:
+        a good fit on real hand captures leaves a median of 2.3-3.3 mm per frame,
+        SPEC section 7; 10 mm is three times the worst of those).
+    max_rms_p50_mm : float
+        Largest median per-frame RMS residual [mm] (default 5, the IK's own
+        ``IKConfig.max_rms_mm``).
+    at_limit_report_pct : float
+        DoFs at a limit in more than this share of frames [%] are listed in the
+        summary (``at_limit_dofs``).
+    """
+
+    min_converged_pct: float = 90.0
+    max_rms_p95_mm: float = 10.0
+    max_rms_p50_mm: float = 5.0
+    at_limit_report_pct: float = 5.0
+
+    def __post_init__(self):
+        _check(0 <= self.min_converged_pct <= 100,
+               f"min_converged_pct must be in [0, 100], got {self.min_converged_pct}")
+        _check(self.max_rms_p95_mm > 0 and self.max_rms_p50_mm > 0,
+               "max_rms_p95_mm and max_rms_p50_mm must be > 0")
+        _check(0 <= self.at_limit_report_pct <= 100,
+               f"at_limit_report_pct must be in [0, 100], got {self.at_limit_report_pct}")
 
 
 @dataclass(frozen=True)
@@ -350,7 +448,9 @@ class Settings:
     filter: FilterConfig = field(default_factory=FilterConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     ik: IKConfig = field(default_factory=IKConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
     static: StaticConfig = field(default_factory=StaticConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
@@ -391,7 +491,8 @@ class Settings:
 
     #: Sections that change what a batch writes per subject and trial; ``prior`` and
     #: ``evaluation`` act later (prior fit, glove experiments) and must not invalidate it.
-    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static")
+    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "robust",
+                                             "static", "quality")
 
     def digest(self, sections: tuple[str, ...] | None = None) -> str:
         """Stable SHA-256 of the settings, or of some ``sections`` only.

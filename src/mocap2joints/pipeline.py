@@ -29,17 +29,19 @@ import numpy as np
 
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
-from mocap2joints.config import Settings
-from mocap2joints.errors import ConfigError
+from mocap2joints.config import QualityConfig, Settings
+from mocap2joints.errors import ConfigError, NoUsableFramesError
+from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import chunk_margin, smooth, unfiltered_segments
 from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
+from mocap2joints.preprocess.plausibility import check_scale
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["TrialResult", "process_trial", "process_markers", "CHUNK_FRAMES"]
+__all__ = ["TrialResult", "process_trial", "process_markers", "trial_quality", "CHUNK_FRAMES"]
 
 log = logging.getLogger(__name__)
 
@@ -97,13 +99,28 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     chunk_frames : int
         Frames per block of palm registration, filtering and IK (see
         :func:`process_markers`); the result does not depend on it.
+
+    Returns
+    -------
+    TrialResult
+        ``summary["status"]`` is ``"ok"`` or ``"poor"`` (:func:`trial_quality`, the
+        reasons in ``summary["quality"]``).
+
+    Raises
+    ------
+    NoUsableFramesError
+        No frame converged (a ``failed`` trial: every marker missing, wrong labels,
+        wrong units...).
     """
     from mocap2joints.io import read_markers
 
+    settings = settings or Settings()
     t0 = time.perf_counter()
-    box = [read_markers(path, units=input_units)]
+    box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros)]
     t_read = time.perf_counter() - t0
     res = _process(box, subject, settings, chunk_frames, owned=True)
+    if res.summary["status"] == "failed":
+        raise NoUsableFramesError(res.summary["quality"]["reasons"][0], path=path)
     res.summary["timing_s"]["read"] = t_read
     res.summary["timing_s"]["total"] += t_read
     return res
@@ -163,6 +180,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     traj = box.pop()
     src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
     markers, extras = match_labels(ms, traj)
+    check_scale(markers, ms.palm, ms.offsets[ms.palm_indices])
+    file_labels = dict(markers.meta.get("file_labels") or {})
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))
@@ -178,6 +197,10 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     margin = chunk_margin(settings.filter, rate)
     stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
     palm_ok = np.zeros(n_t, dtype=bool)
+    swapped = np.zeros(n_t, dtype=bool)
+    swap_pair = np.full((n_t, 2), -1, dtype=np.int64)
+    rejected = np.zeros((n_t, n_m), dtype=bool)
+    unresolved = np.zeros(n_t, dtype=bool)
     n_filled = np.zeros(n_t, dtype=np.int32)
     butter = settings.filter.kind == "butterworth"
     valid = np.zeros((n_t, n_m), dtype=bool) if butter else None
@@ -191,15 +214,25 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         palm = register_palm(markers.slice_frames(lo, hi), ms.palm,
                              ms.offsets[ms.palm_indices], config=settings.palm,
                              weights=ms.weights[ms.palm_indices])
-        in_palm = smooth(palm.markers, config=settings.filter)
+        in_hand = palm.markers
+        if settings.robust.enabled:  # outliers and swaps out before the filter smears them
+            fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
+                                        ik_config=settings.ik)
+            in_hand = in_hand.replace(positions=fixed)
+            swapped[s:e] = rep.swapped[core]
+            swap_pair[s:e] = rep.swap_pair[core]
+            rejected[s:e] = rep.rejected[core]
+            unresolved[s:e] = rep.unresolved[core]
+            del fixed, rep
+        in_palm = smooth(in_hand, config=settings.filter)
         if s == 0:  # (the loop always runs once)
             filter_meta = dict(in_palm.meta.get("filter") or {})
         X = in_palm.positions[core]
         palm_ok[s:e] = palm.ok[core]
         n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
         if valid is not None:  # butterworth
-            valid[s:e] = np.isfinite(palm.markers.positions[core, :, 0])
-        del palm, in_palm
+            valid[s:e] = np.isfinite(in_hand.positions[core, :, 0])
+        del palm, in_palm, in_hand
         t2 = time.perf_counter()
         stream.solve(s, X)
         del X
@@ -217,14 +250,20 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     ik = stream.result()
 
     angles = ik.angles - subject.zero_offsets[None, :]
+    # the projected solver holds a DoF the markers push past its range exactly at the limit:
+    # a constant at a limit is a flag, not a measurement (undetermined DoFs are NaN, not held)
+    at_limit = ik.at_limits & ik.determined
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
-        "converged": ik.converged & palm_ok,
+        "converged": ik.converged & palm_ok & ~unresolved,
         "filled": n_filled,
         "palm_ok": palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
+        "at_limit": at_limit.sum(axis=1).astype(np.int32),
+        "rejected": rejected.sum(axis=1).astype(np.int32),
+        "swapped": swapped,
     }
     meta = {
         "source": src_meta.get("source"),
@@ -243,7 +282,101 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     }
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
+    summary["lost_samples"] = _lost_summary(src_meta.get("lost_samples"), file_labels)
+    summary["robust"] = _robust_summary(settings, model.marker_names, times, swapped, swap_pair,
+                                        rejected, unresolved)
+    n_conv = int(quality["converged"].sum())
+    summary["at_limit_frames"] = int((quality["at_limit"] > 0).sum())
+    summary["at_limit_dofs"] = _limit_summary(at_limit, model.dof_names, settings.quality)
+    summary["calibrated"] = bool(subject.calibrated)
+    status, reasons = trial_quality(summary, settings.quality)
+    if n_conv == 0:  # process_trial raises NoUsableFramesError with the first reason
+        status = "failed"
+        reasons.insert(0, f"no usable frame: 0 of {n_t} frames converged "
+                       f"({int((~palm_ok).sum())} without a registered palm; RMS residual p50 "
+                       f"{_fmt(summary['residual_rms_mm']['p50'])} mm); check the marker labels, "
+                       "the length units and the marker set")
+    summary["status"] = status
+    summary["quality"] = {"status": status, "reasons": reasons,
+                          "thresholds": {
+                              "min_converged_pct": settings.quality.min_converged_pct,
+                              "max_rms_p50_mm": settings.quality.max_rms_p50_mm,
+                              "max_rms_p95_mm": settings.quality.max_rms_p95_mm}}
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
+
+
+def _robust_summary(settings: Settings, names, times: np.ndarray, swapped: np.ndarray,
+                    pair: np.ndarray, rejected: np.ndarray, unresolved: np.ndarray
+                    ) -> dict[str, Any]:
+    """Swaps repaired (spans of consecutive frames with one pair) and samples rejected."""
+    spans: list[dict[str, Any]] = []
+    idx = np.flatnonzero(swapped)
+    if idx.size:
+        # a new span where the frames stop being consecutive or the pair changes
+        cut = np.flatnonzero((np.diff(idx) != 1) | (pair[idx[1:]] != pair[idx[:-1]]).any(axis=1))
+        for a, b in zip(np.r_[0, cut + 1], np.r_[cut, idx.size - 1], strict=True):
+            f0, f1 = int(idx[a]), int(idx[b])
+            spans.append({"markers": [names[int(k)] for k in pair[f0]], "frames": [f0, f1 + 1],
+                          "time_s": [float(times[f0]), float(times[f1])]})
+    counts = rejected.sum(axis=0)
+    return {
+        "enabled": settings.robust.enabled,
+        "swapped_frames": int(swapped.sum()),
+        "swaps": spans,
+        "rejected_samples": {names[k]: int(c) for k, c in enumerate(counts) if c},
+        "rejected_frames": int(rejected.any(axis=1).sum()),
+        "unresolved_frames": int(unresolved.sum()),
+        "units": {"frames": "[start, stop) frame indices", "time_s": "s"},
+    }
+
+
+def _limit_summary(at_limit: np.ndarray, dofs, cfg: QualityConfig) -> dict[str, float]:
+    """DoFs at a limit in more than ``cfg.at_limit_report_pct`` % of frames -> that %."""
+    n = at_limit.shape[0]
+    if n == 0:
+        return {}
+    pct = 100.0 * at_limit.mean(axis=0)
+    return {d: round(float(p), 2) for d, p in zip(dofs, pct, strict=True)
+            if p > cfg.at_limit_report_pct}
+
+
+def trial_quality(summary: dict[str, Any], config: QualityConfig | None = None, /
+                  ) -> tuple[str, list[str]]:
+    """``("ok" | "poor", reasons)`` of a converted trial from its summary.
+
+    ``poor`` when fewer than ``config.min_converged_pct`` % of frames converged or
+    the per-frame RMS residual's median or 95th percentile exceeds its threshold
+    [mm]; each reason is one human-readable line.
+    """
+    cfg = config or QualityConfig()
+    reasons = []
+    conv = float(summary.get("converged_pct") or 0.0)
+    if conv < cfg.min_converged_pct:
+        reasons.append(f"{conv:.1f} % of frames converged (< {cfg.min_converged_pct:g} %)")
+    r = summary.get("residual_rms_mm") or {}
+    for key, lim in (("p50", cfg.max_rms_p50_mm), ("p95", cfg.max_rms_p95_mm)):
+        v = r.get(key)
+        if v is not None and v > lim:
+            reasons.append(f"RMS residual {key} {v:.2f} mm (> {lim:g} mm)")
+    return ("poor" if reasons else "ok"), reasons
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
+def _lost_summary(lost: dict[str, Any] | None, file_labels: dict[str, str]) -> dict[str, Any]:
+    """Lost samples (exact zeros, out of range) per marker-set marker, from the reader's count."""
+    if not lost:
+        return {"zero": {}, "out_of_range": {}, "total": 0}
+    by_label = {lab: name for name, lab in file_labels.items()}
+    out: dict[str, Any] = {}
+    for kind in ("zero", "out_of_range"):
+        out[kind] = {by_label.get(lab, lab): n for lab, n in lost.get(kind, {}).items()
+                     if lab in by_label}
+    out["total"] = int(sum(out["zero"].values()) + sum(out["out_of_range"].values()))
+    out["keep_zeros"] = lost.get("keep_zeros", False)
+    return out
 
 
 def _summary(table: JointAngleTable, ik: IKResult, gaps: GapReport, palm_ok: np.ndarray,

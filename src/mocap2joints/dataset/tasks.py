@@ -160,6 +160,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     from mocap2joints.kinematics.markerset import match_labels
     from mocap2joints.kinematics.model import load_model
     from mocap2joints.preprocess.gaps import fill_gaps
+    from mocap2joints.preprocess.plausibility import check_scale
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -168,8 +169,11 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         cfg = Settings.from_dict(settings)
         model = load_model(subject["model"], subject["markerset"])
         traj = read_markers(subject["reference"]["file"],
-                            units=subject["reference"].get("units"))
+                            units=subject["reference"].get("units"),
+                            keep_zeros=cfg.gaps.keep_zeros)
         matched, _extras = match_labels(model.markerset, traj)
+        ms = model.markerset
+        check_scale(matched, ms.palm, ms.offsets[ms.palm_indices])
         matched, _ = fill_gaps(matched, config=cfg.gaps)
         result = calibrate(model, matched, config=cfg.calibration)
         write_subject(result, out, name=subject["name"])
@@ -203,8 +207,10 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     Returns
     -------
     dict
-        Small: ``trial``, ``status``, ``error``, ``frames``, ``seconds``.  The JSON
-        (written last) holds everything else.
+        Small: ``trial``, ``status``, ``quality``, ``error``, ``frames``, ``seconds``.
+        The JSON (written last) holds everything else: ``status`` ``ok`` means
+        converted (the resume test), ``quality`` is ``ok``, ``poor`` (with
+        ``quality_reasons``) or ``failed``.
     """
     from mocap2joints.calibration.subject import load_subject
     from mocap2joints.io.tables import write_angle_table
@@ -234,8 +240,11 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
                                                       hold_end=post.t_end)
         write_angle_table(csv_path, res.table, units="deg")
         record["status"] = "ok"
+        record["quality"] = res.summary["status"]  # ok | poor (reasons in the summary)
+        record["quality_reasons"] = list(res.summary["quality"]["reasons"])
     except Exception as exc:  # noqa: BLE001 - a failing trial must not stop the batch
         record["error"] = one_line(exc)
+        record["quality"] = "failed"
         remove_file(csv_path)
     record["seconds"] = time.perf_counter() - t0
     record["started_unix"] = started
@@ -243,6 +252,6 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     write_json(json_path, record)
     frames = (record.get("summary") or {}).get("frames", 0)
     return {"trial": trial["trial"], "status": record["status"], "error": record["error"],
-            "frames": frames, "seconds": record["seconds"]}
+            "quality": record.get("quality"), "frames": frames, "seconds": record["seconds"]}
 
 
