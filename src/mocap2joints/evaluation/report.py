@@ -334,11 +334,17 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
         figs.append(plot_dof_errors(ev, out / "dof_errors.png"))
     sections.append(("Reconstruction errors", md, figs))
     if prior is not None:
-        body = (f"{prior.n_postures} postures, {prior.n_dof} DoFs; the first three synergies "
+        n_txt = "an unknown number of" if prior.n_postures is None else str(prior.n_postures)
+        body = (f"{n_txt} postures, {prior.n_dof} DoFs; the first three synergies "
                 f"explain {100 * float(np.sum(prior.explained_variance_ratio[:3])):.1f}% of "
-                f"the variance; adjusted R² of the Q-Q plot: {prior.adjusted_r2:.3f}.")
+                "the variance; ")
+        has_qq = np.asarray(prior.mahalanobis).size > 0
+        if has_qq:
+            body += f"adjusted R² of the Q-Q plot: {prior.adjusted_r2:.3f}."
+        else:
+            body += "the prior file holds no postures, so no normality check."
         sections.append(("Prior normality", body,
-                         [plot_qq(prior, out / "prior_qq.png")] if figures else []))
+                         [plot_qq(prior, out / "prior_qq.png")] if figures and has_qq else []))
     if figures and model is not None and X_true is not None and estimates:
         picks = _pick_poses(ev.pose_errors[ev.reference])
         ids = [str(ev.pose_errors.index[i]) for i in picks]

@@ -244,36 +244,36 @@ def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
 
 def read_ground_truth(path: str | Path, /) -> GroundTruth:
     """Read ``GT.npz`` (``X`` (n, N) rad, ``dofs``, ``ids``; optional ``Y``, ``sensors``, ``R``)."""
+    from mocap2joints.io.npz import float_array, read_npz, str_array
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise FileFormatError(f"cannot read ground truth: {exc}", path=path) from None
+    data = read_npz(path, what="ground truth")
     missing = [k for k in ("X", "dofs") if k not in data]
     if missing:
         raise FileFormatError(f"missing arrays {', '.join(missing)} (expected X (n x N) "
                               "[rad], dofs, ids, Y (m x N), sensors)", path=path)
-    X = np.asarray(data["X"], float)
-    dofs = tuple(str(d) for d in data["dofs"])
+    what = "ground truth"
+    X = float_array(data, "X", path=path, what=what)
+    dofs = tuple(str(d) for d in str_array(data, "dofs", path=path, what=what))
     if X.ndim != 2 or X.shape[0] != len(dofs):
         raise DimensionError(f"{path}: X has shape {X.shape}, expected ({len(dofs)} DoFs, N "
                              "postures) with one posture per column")
     N = X.shape[1]
-    ids = data["ids"].astype(np.str_) if "ids" in data else np.arange(N).astype(np.str_)
+    ids = str_array(data, "ids", path=path, what=what) if "ids" in data else \
+        np.arange(N).astype(np.str_)
     if ids.shape != (N,):
         raise DimensionError(f"{path}: {ids.size} ids for {N} postures")
     Y = sensors = None
     if "Y" in data:
-        Y = np.atleast_2d(np.asarray(data["Y"], float))
-        sensors = tuple(str(s) for s in data.get("sensors", np.array(
-            [f"s{i + 1}" for i in range(Y.shape[0])])))
+        Y = np.atleast_2d(float_array(data, "Y", path=path, what=what))
+        sensors = tuple(str(s) for s in str_array(data, "sensors", path=path, what=what)) \
+            if "sensors" in data else tuple(f"s{i + 1}" for i in range(Y.shape[0]))
         if Y.shape != (len(sensors), N):
             raise DimensionError(f"{path}: Y has shape {Y.shape}, expected ({len(sensors)} "
                                  f"sensors, {N} postures)")
     R = None
     if "R" in data and Y is not None:
-        R = np.asarray(data["R"], float)
+        R = float_array(data, "R", path=path, what=what)
         if R.shape != (Y.shape[0], Y.shape[0]):
             raise DimensionError(f"{path}: R has shape {R.shape}, expected {Y.shape[0]} x "
                                  f"{Y.shape[0]} for the sensors of Y")

@@ -77,8 +77,9 @@ class Prior:
     covariance : ndarray, shape (n, n)
         ``P_o`` [rad^2], sample covariance with ``N - 1`` normalisation (shrunk
         when ``shrinkage`` is set).
-    n_postures : int
-        ``N``, postures used (rows without NaN).
+    n_postures : int or None
+        ``N``, postures used (rows without NaN); ``None`` for a prior read from a
+        file that does not say (built elsewhere, see :func:`load_prior`).
     n_excluded : int
         Rows dropped because they contained NaN.
     synergies : ndarray, shape (n, n)
@@ -103,7 +104,7 @@ class Prior:
     dofs: tuple[str, ...]
     mean: np.ndarray
     covariance: np.ndarray
-    n_postures: int
+    n_postures: int | None
     n_excluded: int
     synergies: np.ndarray
     eigenvalues: np.ndarray
@@ -333,7 +334,6 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
         "dofs": np.array(prior.dofs, dtype=np.str_),
         "mean": prior.mean,
         "covariance": prior.covariance,
-        "n_postures": np.array(prior.n_postures),
         "n_excluded": np.array(prior.n_excluded),
         "synergies": prior.synergies,
         "eigenvalues": prior.eigenvalues,
@@ -344,6 +344,8 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
         "shrinkage_method": np.array(shrink.get("method", "")),
         "shrinkage_intensity": np.array(shrink.get("intensity", np.nan)),
     }
+    if prior.n_postures is not None:  # (unknown for a prior built elsewhere: omitted)
+        arrays["n_postures"] = np.array(prior.n_postures)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, **arrays)
     meta = {
@@ -368,43 +370,136 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
     return side
 
 
+#: Matlab variable names accepted for the mean and covariance (ours, then the paper's).
+MAT_ALIASES = {"mean": ("mean", "mu_o"), "covariance": ("covariance", "P_o")}
+
+
+def _read_mat(path: Path) -> dict[str, np.ndarray]:
+    """The variables of a Matlab ``.mat`` prior (v4-v7; shapes checked before loading)."""
+    from scipy import io as sio
+
+    from mocap2joints.io.npz import MAX_MEMBER_BYTES
+
+    wanted = {"dofs", "n_postures", *MAT_ALIASES["mean"], *MAT_ALIASES["covariance"]}
+    try:
+        listing = sio.whosmat(str(path))
+    except Exception as exc:  # noqa: BLE001 - scipy's parser raises anything (IndexError, ...)
+        hint = " (Matlab v7.3 / HDF5 files: save with -v7)" if "HDF" in str(exc) else ""
+        raise FileFormatError(f"cannot read prior: not a Matlab .mat file ({exc}){hint}",
+                              path=path) from None
+    names = []
+    for name, shape, _cls in listing:
+        if name not in wanted:
+            continue
+        if int(np.prod(shape, dtype=object)) * 8 > MAX_MEMBER_BYTES:
+            raise FileFormatError(f"cannot read prior: variable {name!r} has shape {shape} "
+                                  "(too large for a prior)", path=path)
+        names.append(name)
+    try:
+        raw = sio.loadmat(str(path), variable_names=names, squeeze_me=True,
+                          chars_as_strings=True)
+    except Exception as exc:  # noqa: BLE001 - as above: a corrupt file is bad input
+        raise FileFormatError(f"cannot read prior: corrupt .mat file ({exc})",
+                              path=path) from None
+    data: dict[str, np.ndarray] = {}
+    for key, aliases in MAT_ALIASES.items():
+        found = [a for a in aliases if a in raw]
+        if len(found) > 1:
+            raise FileFormatError(f"prior: both {found[0]!r} and {found[1]!r} are given; keep "
+                                  "one", path=path)
+        if found:
+            data[key] = np.asarray(raw[found[0]])
+    if "dofs" in raw:
+        d = raw["dofs"]  # cellstr -> object array of str; char matrix -> str array
+        d = np.atleast_1d(d)
+        if d.dtype == object:
+            if not all(isinstance(v, str) for v in d.ravel()):
+                raise FileFormatError("prior: 'dofs' must be a cell array of DoF names",
+                                      path=path)
+            d = d.astype(np.str_)
+        data["dofs"] = np.char.strip(d.astype(np.str_))
+    if "n_postures" in raw:
+        data["n_postures"] = np.asarray(raw["n_postures"])
+    return data
+
+
 def load_prior(path: str | Path) -> Prior:
-    """Read a prior written by :func:`save_prior` (``allow_pickle=False``).
+    """Read a prior: an ``.npz`` from :func:`save_prior` or any file with its three arrays.
+
+    A valid prior needs only ``dofs`` (names, in the order of the arrays), ``mean``
+    (n,) [rad] and ``covariance`` (n, n) [rad^2]; in a Matlab ``.mat`` file (v4-v7)
+    the mean and covariance may be named as in the paper, ``mu_o`` and ``P_o``, and
+    ``dofs`` is a cell array of names.  The synergies, eigenvalues and explained
+    variance are computed when absent; ``n_postures`` is optional (``None``); the
+    normality check is absent (empty) unless the file holds it.  NPZ files are
+    read by :func:`mocap2joints.io.npz.read_npz` (no pickles, bounded size).
 
     Raises
     ------
     FileFormatError
-        Missing file, not an NPZ, or missing keys (named).
+        Missing or corrupt file, missing keys (named), non-numeric arrays, shapes
+        that do not match the DoFs, or a covariance that is not symmetric positive
+        definite.
     """
+    from mocap2joints.io.npz import float_array, read_npz, str_array
+
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise FileFormatError(f"cannot read prior: {exc}", path=path) from None
-    need = ["dofs", "mean", "covariance", "n_postures", "synergies", "explained_variance_ratio"]
+    if path.suffix.lower() == ".mat":
+        data = _read_mat(path)
+    else:
+        data = read_npz(path, what="prior")
+    need = ["dofs", "mean", "covariance"]
     missing = [k for k in need if k not in data]
     if missing:
-        raise FileFormatError(f"not a prior file: missing keys {', '.join(missing)} "
-                              "(write it with `mocap2joints prior`)", path=path)
-    dofs = tuple(str(d) for d in data["dofs"])
-    mean, cov = data["mean"].astype(float), data["covariance"].astype(float)
+        alias = " (or the paper's mu_o / P_o in a .mat file)" if path.suffix.lower() == ".mat" \
+            else ""
+        raise FileFormatError(f"not a prior file: missing keys {', '.join(missing)}; a prior needs "
+                              f"dofs (names), mean [rad] and covariance [rad^2]{alias} "
+                              "(or write one with `mocap2joints prior`)", path=path)
+    what = "prior"
+    dofs = tuple(str(d) for d in str_array(data, "dofs", path=path, what=what))
+    mean = float_array(data, "mean", path=path, what=what)
+    cov = float_array(data, "covariance", path=path, what=what)
     n = len(dofs)
     if mean.shape != (n,) or cov.shape != (n, n):
         raise FileFormatError(f"mean {mean.shape} / covariance {cov.shape} do not match "
-                              f"{n} DoFs", path=path)
-    w = data.get("eigenvalues")
-    if w is None:
-        w, _ = _synergies(cov)
-    method = str(data.get("shrinkage_method", np.array(""))) or None
-    shrink = None if method is None else {"method": method,
-                                          "intensity": float(data["shrinkage_intensity"])}
-    d2 = data.get("mahalanobis", np.array([]))
-    q = data.get("chi2_quantiles", np.array([]))
-    r2 = float(data.get("adjusted_r2", np.array(np.nan)))
-    return Prior(dofs=dofs, mean=mean, covariance=cov, n_postures=int(data["n_postures"]),
-                 n_excluded=int(data.get("n_excluded", np.array(0))),
-                 synergies=data["synergies"].astype(float), eigenvalues=np.asarray(w, float),
-                 explained_variance_ratio=data["explained_variance_ratio"].astype(float),
-                 shrinkage=shrink, mahalanobis=np.asarray(d2, float),
-                 chi2_quantiles=np.asarray(q, float), adjusted_r2=r2)
+                              f"{n} DoFs ({' '.join(dofs)})", path=path)
+    if len(set(dofs)) != n:
+        raise FileFormatError(f"duplicate DoF names in dofs: {' '.join(dofs)}", path=path)
+    if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        raise FileFormatError("mean or covariance contains NaN/inf", path=path)
+    scale = max(float(np.abs(cov).max()), 1e-300)
+    if not np.allclose(cov, cov.T, rtol=0, atol=1e-9 * scale):
+        raise FileFormatError("covariance is not symmetric", path=path)
+    cov = 0.5 * (cov + cov.T)
+    w, V = _synergies(cov)
+    if w[0] <= 0 or w[-1] <= SINGULAR_RCOND * w[0]:
+        raise FileFormatError(f"covariance is not positive definite (eigenvalues "
+                              f"{w[-1]:.3g} .. {w[0]:.3g} rad^2); refit it with shrinkage "
+                              "(`mocap2joints prior --shrinkage ledoit-wolf`)", path=path)
+
+    def opt(key: str, default):
+        return float_array(data, key, path=path, what=what) if key in data else default
+
+    method = str(data["shrinkage_method"]) if "shrinkage_method" in data else ""
+    shrink = None if not method else {"method": method,
+                                      "intensity": float(opt("shrinkage_intensity",
+                                                             np.array(np.nan)))}
+    n_post = opt("n_postures", None)
+    if n_post is not None:
+        if n_post.size != 1 or not float(n_post) >= 0 or float(n_post) != int(n_post):
+            raise FileFormatError(f"n_postures must be a count, got {n_post!r}", path=path)
+        n_post = int(n_post)
+    syn = opt("synergies", V)
+    evr = opt("explained_variance_ratio", w / w.sum())
+    if syn.shape != (n, n) or evr.shape != (n,):
+        raise FileFormatError(f"synergies {syn.shape} / explained_variance_ratio {evr.shape} "
+                              f"do not match {n} DoFs", path=path)
+    eig = opt("eigenvalues", w)
+    return Prior(dofs=dofs, mean=mean, covariance=cov, n_postures=n_post,
+                 n_excluded=int(opt("n_excluded", np.array(0))),
+                 synergies=syn, eigenvalues=np.asarray(eig, float),
+                 explained_variance_ratio=evr, shrinkage=shrink,
+                 mahalanobis=np.asarray(opt("mahalanobis", np.array([])), float).ravel(),
+                 chi2_quantiles=np.asarray(opt("chi2_quantiles", np.array([])), float).ravel(),
+                 adjusted_r2=float(opt("adjusted_r2", np.array(np.nan))))
