@@ -64,3 +64,18 @@ def test_rerun_resumes_the_batch(demo, capsys):
     again = run_demo(demo.out_dir, jobs=2, progress=False)
     assert "44 trials: 0 converted, 44 unchanged" in again.report.read_text()
     assert again.headline == demo.headline
+
+
+def test_the_designed_glove_beats_H_s_on_its_criterion_and_is_reported(demo):
+    design = json.loads((demo.out_dir / "glove_design.json").read_text())
+    prior = load_prior(demo.out_dir / "prior.npz")
+    from mocap2joints.synergy.design import design_glove
+
+    for key, noise in (("noise_0deg", 0.0), ("noise_7deg", 7.0)):
+        rec = design[key]
+        assert rec["designed"]["sensors"] == list(design_glove(prior, sensors=5,
+                                                               noise_deg=noise).sensors)
+        assert rec["designed"]["predicted_rmse_deg"] <= rec["H_s"]["predicted_rmse_deg"]
+        assert rec["designed"]["predicted_rmse_deg"] <= rec["random_median"][
+            "predicted_rmse_deg"]
+    assert "Designing the glove" in demo.report.read_text()

@@ -139,6 +139,12 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         figs = [p for p in (sub / "dof_errors.png", sub / "hands.png") if p.exists()]
         sections.append((title, body, figs))
 
+    # 7. glove design: where should the 5 sensors go? ----------------------------
+    design_section, design = _design_section(prior, X, measured, ev_cfg.noise_deg, ev_cfg.seed)
+    sections.append(design_section)
+    atomic_write_text(out / "glove_design.json", json.dumps(
+        {"units": "deg", **design}, indent=2) + "\n")
+
     # report -----------------------------------------------------------------
     head = [_batch_section(batch, batch_dir), _truth_section(data, batch_dir),
             ("Prior (postural synergies)", _prior_text(prior), [qq])]
@@ -152,6 +158,63 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     atomic_write_text(out / "headline.json", json.dumps(
         {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
     return DemoResult(out, report, headline)
+
+
+def _design_section(prior, X, measured, noise_deg: float, seed: int, n_random: int = 200):
+    """Designed selection glove vs the paper's ``H_s`` vs random choices (report section).
+
+    The designs minimise ``trace(P_p)`` under the prior (noise-free and with
+    ``noise_deg``); all are scored by the predicted RMS error ``sqrt(trace(P_p)/n)``
+    and by the measured MVE pose error on the ground-truth postures ``X`` (rows, rad).
+    """
+    from mocap2joints.evaluation.statistics import pose_errors
+    from mocap2joints.synergy.design import design_glove, selection_criterion
+
+    dofs = tuple(prior.dofs)
+    n, K = len(dofs), len(measured)
+    rng = np.random.default_rng(seed)
+    rows, record = [], {}
+    for noise in (0.0, float(noise_deg)):
+        r = np.deg2rad(noise) ** 2
+        design = design_glove(prior, sensors=K, noise_deg=noise)
+        Yn = rng.normal(0.0, np.sqrt(r), (X.shape[0], K))
+
+        def score(S, Yn=Yn, r=r):
+            idx = [dofs.index(d) for d in S]
+            H = selection_matrix(S, dofs)
+            est = make_estimator("mve", H, r * np.eye(K)).fit(prior)
+            err = float(np.mean(np.rad2deg(pose_errors(X, est.predict(X @ H.T + Yn)))))
+            pred = float(np.rad2deg(np.sqrt(selection_criterion(prior.covariance, idx,
+                                                                noise_var=r) / n)))
+            return pred, err
+
+        pairs = [score(tuple(dofs[i] for i in sorted(rng.choice(n, K, replace=False))))
+                 for _ in range(n_random)]
+        rand = np.array(pairs)
+        d_pred, d_err = score(design.sensors)
+        s_pred, s_err = score(tuple(measured))
+        frac = float(np.mean(rand[:, 0] < s_pred))
+        rows.append(f"| {noise:g} | {','.join(design.sensors)}: {d_pred:.2f} / {d_err:.2f} | "
+                    f"{s_pred:.2f} / {s_err:.2f} | "
+                    f"{np.median(rand[:, 0]):.2f} / {np.median(rand[:, 1]):.2f} | "
+                    f"{100 * frac:.0f}% |")
+        record[f"noise_{noise:g}deg"] = {
+            "designed": {"sensors": list(design.sensors), "predicted_rmse_deg": d_pred,
+                         "pose_error_deg": d_err},
+            "H_s": {"sensors": list(measured), "predicted_rmse_deg": s_pred,
+                    "pose_error_deg": s_err},
+            "random_median": {"predicted_rmse_deg": float(np.median(rand[:, 0])),
+                              "pose_error_deg": float(np.median(rand[:, 1]))},
+            "random_better_than_H_s_pct": 100 * frac, "n_random": n_random}
+    body = (f"`mocap2joints design-glove --prior prior.npz --sensors {K}` chooses the {K} joints "
+            "whose selection glove minimises the MVE posterior error trace(P_p) under the prior "
+            "(exhaustive over all subsets). Each cell: predicted RMS error "
+            "sqrt(trace(P_p)/n) / measured MVE pose error on the validation postures [deg]; "
+            f"random: median over {n_random} random {K}-joint choices (seed {seed}). The design "
+            "is fitted on the prior's postures only, the pose errors are on another subject's "
+            "postures.\n\n| noise [deg] | designed | paper's H_s | random (median) | random "
+            "choices predicted better than H_s |\n|---|---|---|---|---|\n" + "\n".join(rows))
+    return ("Designing the glove (beyond the paper)", body, []), record
 
 
 def _glove_loo(gt, prior):

@@ -32,6 +32,7 @@ COMMANDS: dict[str, str] = {
     "prior": "prior_cmd",
     "groundtruth": "groundtruth_cmd",
     "calibrate-glove": "glove_cmd",
+    "design-glove": "design_glove_cmd",
     "estimate": "estimate_cmd",
     "evaluate": "evaluate_cmd",
 }
