@@ -30,7 +30,13 @@ from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.dataset.batch import run_batch
 from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
 from mocap2joints.errors import DatasetError
-from mocap2joints.evaluation.report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
+from mocap2joints.evaluation.report import (
+    normality_text,
+    plot_qq,
+    tables_to_markdown,
+    write_evaluation_report,
+    write_report,
+)
 from mocap2joints.evaluation.statistics import evaluate_methods
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.postures import read_postures
@@ -270,17 +276,18 @@ def _validation_subject(batch_dir: Path, ids):
 
 
 def _prior_text(prior) -> str:
+    n = int(prior.n_postures or 0)
     evr = prior.explained_variance_ratio
     cum = np.cumsum(evr)
     k90 = int(np.searchsorted(cum, 0.9) + 1)
     return (f"{prior.n_postures} postures ({prior.n_excluded} excluded for missing values). "
             f"Explained variance of the first synergies: "
             f"{', '.join(f'{100 * v:.1f}%' for v in evr[:4])}; {k90} synergies explain 90%. "
-            f"Normality check (paper section 3): adjusted R² of the squared-Mahalanobis Q-Q plot "
-            f"against the 45° line = {prior.adjusted_r2:.3f} (paper: 0.6 on 114 postures). With "
-            "few postures, distances computed from the sample's own mean and covariance are "
-            f"bounded by (N-1)²/N = {(prior.n_postures - 1) ** 2 / prior.n_postures:.1f}, so the "
-            "chi-square tail bends away whatever the data.")
+            "Normality (paper section 3): "
+            f"{normality_text(prior)} With few postures, distances computed from the "
+            "sample's own mean and covariance are bounded by (N-1)²/N = "
+            f"{(n - 1) ** 2 / n:.1f}, so against chi-square the tail bends away whatever "
+            "the data; the Beta reference is the exact law for Gaussian postures.")
 
 
 def _batch_section(batch, batch_dir: Path):

@@ -21,6 +21,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "model, drawn at the posture + its zero offsets); default: the bundled "
                         "model at zero offsets")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level (0.05)")
+    p.add_argument("--paired", action="store_true",
+                   help="compare the methods' errors on the same postures as pairs (Wilcoxon "
+                        "signed-rank; paired t where the differences pass Lilliefors) and add "
+                        "bootstrap 95%% CIs of the mean pose errors and their difference "
+                        "(default: the paper's unpaired procedure)")
+    p.add_argument("--correction", choices=("none", "holm"), default="none",
+                   help="adjust the per-DoF p-values of each comparison across DoFs (holm: "
+                        "Holm's step-down; default none, as in the paper)")
+    p.add_argument("--bootstrap", type=int, default=10_000, metavar="N",
+                   help="bootstrap resamples for --paired (default 10000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("-o", "--output", required=True, help="output directory")
 
@@ -44,9 +55,15 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--estimate {item!r} is not NAME=FILE (e.g. mve=mve.csv)")
         named.append((name.strip(), Path(path.strip())))
     measured = tuple(s.strip() for s in (args.measured or "").split(",") if s.strip())
+    if args.bootstrap < 100:
+        raise ConfigError(f"--bootstrap {args.bootstrap}: use at least 100 resamples")
+    if not 0 < args.alpha < 1:
+        raise ConfigError(f"--alpha {args.alpha}: must be in (0, 1)")
     X, estimates, ids, dofs = read_evaluation_inputs(args.truth, named)
     ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
-                          config=EvaluationConfig(alpha=args.alpha))
+                          config=EvaluationConfig(alpha=args.alpha, seed=args.seed),
+                          paired=args.paired, correction=args.correction,
+                          n_boot=args.bootstrap)
     prior = load_prior(args.prior) if args.prior else None
     model, zero = None, None
     if args.subject:
@@ -75,5 +92,9 @@ def run(args: argparse.Namespace) -> int:
     s = ev.summary.set_index("method")
     summary = "; ".join(f"{m} {s.at[m, 'mean_deg']:.2f}±{s.at[m, 'sd_deg']:.2f} deg"
                         for m in ev.methods)
+    if len(ev.bootstrap):
+        b = ev.bootstrap[ev.bootstrap.quantity.str.contains(" - ")]
+        summary += "".join(f"; {r.quantity} {r.estimate_deg:.2f} [{r.ci_low_deg:.2f}, "
+                           f"{r.ci_high_deg:.2f}] deg (95% CI)" for r in b.itertuples())
     print(f"wrote {report}: pose error {summary}")
     return 0

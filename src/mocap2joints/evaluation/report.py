@@ -91,10 +91,16 @@ def tables_to_markdown(evaluation, /, *, title: str | None = None) -> str:
     out.append("Absolute estimation errors per DoF [deg] (mean ± sd and max over "
                f"{int(ev.summary.n_poses.iloc[0])} poses).\n\n")
     out.append(dataframe_to_markdown(table, bold=bold))
-    out.append("\n`*` measured DoF; p-values: ◊ T_eq (two-tailed t-test), ‡ T_neq (Welch), "
-               "no symbol U (Mann-Whitney); **bold** = no significant difference at "
-               f"{ev.meta.get('alpha', 0.05):g}; p < {ev.meta.get('p_floor', 1e-4):g} "
-               "shown as 0; – identical samples.\n")
+    if ev.meta.get("paired"):
+        legend = ("paired tests: † paired t-test (differences pass Lilliefors), § Wilcoxon "
+                  "signed-rank")
+    else:
+        legend = ("◊ T_eq (two-tailed t-test), ‡ T_neq (Welch), no symbol U (Mann-Whitney)")
+    if ev.meta.get("correction", "none") != "none":
+        legend += f"; per-DoF p-values {ev.meta['correction']}-adjusted across DoFs"
+    out.append(f"\n`*` measured DoF; p-values: {legend}; **bold** = no significant "
+               f"difference at {ev.meta.get('alpha', 0.05):g}; p < "
+               f"{ev.meta.get('p_floor', 1e-4):g} shown as 0; – identical samples.\n")
     s = ev.summary
     pose = pd.DataFrame({
         "method": s.method,
@@ -112,6 +118,16 @@ def tables_to_markdown(evaluation, /, *, title: str | None = None) -> str:
                                                                            strict=True)],
                               "test": t.test, "statistic": t.statistic, "p": t.p_text})
         out.append("\n" + dataframe_to_markdown(tests))
+    b = getattr(ev, "bootstrap", None)
+    if b is not None and len(b):
+        ci = pd.DataFrame({
+            "quantity": b.quantity, "estimate [deg]": [f"{v:.2f}" for v in b.estimate_deg],
+            f"{100 * b.level.iloc[0]:g} % CI [deg]": [
+                f"[{lo:.2f}, {hi:.2f}]" for lo, hi in zip(b.ci_low_deg, b.ci_high_deg,
+                                                         strict=True)]})
+        out.append(f"\nBootstrap confidence intervals of the mean pose error ({int(b.n_boot.iloc[0])} "
+                   f"resamples of the poses, seed {int(b.seed.iloc[0])}; differences paired).\n\n")
+        out.append(dataframe_to_markdown(ci))
     if ev.n_excluded:
         out.append(f"\n{ev.n_excluded} poses with missing values were excluded.\n")
     return "".join(out)
@@ -140,21 +156,55 @@ def plot_dof_errors(evaluation, path: str | Path, /, *, title: str | None = None
 
 
 def plot_qq(prior, path: str | Path, /, *, title: str | None = None) -> Path:
-    """Q-Q plot of ordered squared Mahalanobis distances vs chi-square(n) quantiles."""
+    """Q-Q plots of ordered squared Mahalanobis distances.
+
+    Left, the paper's: against chi-square(n) quantiles.  Right (when the prior holds
+    it): against the small-sample reference ``(N-1)^2/N Beta(n/2, (N-n-1)/2)`` of
+    distances from the sample's own mean and covariance, with the 45-degree line and
+    Mardia's multivariate normality test in the title.
+    """
     d = np.sort(np.asarray(prior.mahalanobis, float))
     q = np.asarray(prior.chi2_quantiles, float)
-    fig = _figure(figsize=(4.4, 4.2))
-    ax = fig.subplots()
-    ax.plot(q, d, "o", ms=3.5, label="postures")
-    hi = float(max(q.max(initial=1.0), d.max(initial=1.0)))
-    ax.plot([0, hi], [0, hi], "k--", lw=1, label="45° line")
-    ax.set_xlabel(f"chi-square({prior.n_dof}) quantile")
-    ax.set_ylabel("ordered squared Mahalanobis distance")
+    qb = np.asarray(getattr(prior, "beta_quantiles", np.zeros(0)), float)
+    two = qb.size == d.size and d.size > 0 and bool(np.all(np.isfinite(qb)))
+    fig = _figure(figsize=(8.8 if two else 4.4, 4.2))
+    axes = fig.subplots(1, 2 if two else 1)
+    axes = np.atleast_1d(axes)
     r2 = prior.adjusted_r2
     r2_txt = "n/a" if np.isnan(r2) else f"{r2:.2f}"
-    ax.set_title(title or f"Prior normality (N = {prior.n_postures}): adjusted R² = {r2_txt}")
-    ax.legend(frameon=False, loc="upper left")
+    panels = [(axes[0], q, f"chi-square({prior.n_dof}) quantile",
+               title or f"Paper's check (N = {prior.n_postures}): adj. R² = {r2_txt}")]
+    if two:
+        rb = prior.beta_adjusted_r2
+        m = getattr(prior, "mardia", None)
+        mtxt = "" if m is None else f"; Mardia p = {m.p:.2f}"
+        panels.append((axes[1], qb, f"(N-1)²/N · Beta({prior.n_dof}/2, (N-{prior.n_dof}-1)/2) "
+                       "quantile", f"Small-sample reference: adj. R² = {rb:.2f}{mtxt}"))
+    for ax, ref, xlabel, ttl in panels:
+        ax.plot(ref, d, "o", ms=3.5, label="postures")
+        hi = float(max(ref.max(initial=1.0), d.max(initial=1.0)))
+        ax.plot([0, hi], [0, hi], "k--", lw=1, label="45° line")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("ordered squared Mahalanobis distance")
+        ax.set_title(ttl, fontsize=9)
+        ax.legend(frameon=False, loc="upper left")
     return _save(fig, Path(path))
+
+
+def normality_text(prior) -> str:
+    """One paragraph on the prior's normality: the paper's R², the Beta reference, Mardia."""
+    txt = (f"adjusted R² of the chi-square Q-Q plot (the paper's check): "
+           f"{prior.adjusted_r2:.3f}")
+    if np.isfinite(getattr(prior, "beta_adjusted_r2", np.nan)):
+        txt += (f"; against the small-sample Beta reference of distances from the sample's "
+                f"own mean and covariance: {prior.beta_adjusted_r2:.3f}")
+    m = getattr(prior, "mardia", None)
+    if m is not None:
+        verdict = "not rejected" if m.p >= 0.05 else "rejected"
+        txt += (f"; Mardia's test ({m.method}{f', {m.n_sim} draws' if m.n_sim else ''}): "
+                f"skewness p = {m.p_skewness:.3f}, kurtosis p = {m.p_kurtosis:.3f}, "
+                f"omnibus p = {m.p:.3f} (normality {verdict} at 5 %)")
+    return txt + "."
 
 
 def hand_chains(model, q, /) -> dict[str, np.ndarray]:
@@ -321,7 +371,10 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
     for name, df, index in (("per_dof", ev.per_dof, False), ("dof_tests", ev.dof_tests, False),
                             ("pose_summary", ev.summary, False),
                             ("pose_tests", ev.pose_tests, False),
-                            ("pose_errors", ev.pose_errors, True)):
+                            ("pose_errors", ev.pose_errors, True),
+                            ("bootstrap_ci", getattr(ev, "bootstrap", None), False)):
+        if df is None or (name == "bootstrap_ci" and not len(df)):
+            continue
         atomic_write_text(out / f"{name}.csv", note + df.to_csv(index=index))
     md = tables_to_markdown(ev)
     atomic_write_text(out / "tables.md", md)
@@ -340,7 +393,7 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
                 "the variance; ")
         has_qq = np.asarray(prior.mahalanobis).size > 0
         if has_qq:
-            body += f"adjusted R² of the Q-Q plot: {prior.adjusted_r2:.3f}."
+            body += normality_text(prior)
         else:
             body += "the prior file holds no postures, so no normality check."
         sections.append(("Prior normality", body,

@@ -22,6 +22,18 @@ Lilliefors' test of normality on each sample and Levene's test of equal variance
 As in the paper the two error samples are treated as independent.  p-values below
 ``p_floor`` are reported as 0; identical samples (e.g. a measured DoF with
 noise-free readings: both errors 0) are not tested and reported as ``–``.
+
+Paired procedure (:func:`compare_paired`, ``evaluate --paired``; not in the paper)
+----------------------------------------------------------------------------------
+Both methods estimate the *same* postures, so their errors are pairs.  The
+differences ``d_i = e_a,i - e_b,i`` are tested for normality (Lilliefors); if they
+pass, a paired t-test (``T_paired``, symbol †), else the Wilcoxon signed-rank test
+(``W``, symbol §; zero differences dropped, Pratt's method not used).  Across DoFs
+the p-values of one comparison can be adjusted by Holm's step-down method
+(:func:`holm`; ``--correction holm``), which controls the family-wise error rate;
+``significant`` then uses the adjusted p.  :func:`bootstrap_ci` gives percentile
+bootstrap confidence intervals (poses resampled with replacement, seeded) of each
+method's mean pose error and of the paired difference of means.
 """
 
 from __future__ import annotations
@@ -45,6 +57,9 @@ __all__ = [
     "mse",
     "Comparison",
     "compare",
+    "compare_paired",
+    "holm",
+    "bootstrap_ci",
     "Evaluation",
     "evaluate_methods",
     "TEST_SYMBOLS",
@@ -53,7 +68,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: Table symbols of the paper: ◊ T_eq, ‡ T_neq, none for U.
-TEST_SYMBOLS = {"T_eq": "◊", "T_neq": "‡", "U": "", "none": ""}
+TEST_SYMBOLS = {"T_eq": "◊", "T_neq": "‡", "U": "", "none": "",
+                "T_paired": "†", "W": "§"}
+#: ``--correction`` choices for the p-values across DoFs.
+CORRECTIONS = ("none", "holm")
 NO_TEST = "–"
 
 
@@ -206,6 +224,132 @@ def compare(errors_a, errors_b, /, *, alpha: float = 0.05, p_floor: float = 1e-4
                       lev, bool(p < alpha))
 
 
+def compare_paired(errors_a, errors_b, /, *, alpha: float = 0.05, p_floor: float = 1e-4,
+                   identical_atol: float = 1e-9) -> Comparison:
+    """Compare paired error samples: paired t-test or Wilcoxon signed-rank (module docstring).
+
+    Parameters
+    ----------
+    errors_a, errors_b : array_like, shape (N,)
+        Errors of two methods on the same N postures, in the same order (finite, N >= 4).
+    alpha : float
+        Level of the normality test of the differences and of the comparison.
+    p_floor : float
+        p-values below this are reported as 0.
+    identical_atol : float
+        Differences all within this: identical, no test.
+
+    Returns
+    -------
+    Comparison
+        ``normality_p = (p of the differences, NaN)``, ``levene_p`` NaN.
+
+    Raises
+    ------
+    DimensionError
+        Unequal lengths, fewer than 4 pairs or non-finite values.
+    """
+    a = np.asarray(errors_a, float).ravel()
+    b = np.asarray(errors_b, float).ravel()
+    if a.shape != b.shape:
+        raise DimensionError(f"paired samples have {a.size} and {b.size} values; pair the "
+                             "same postures")
+    if a.size < 4:
+        raise DimensionError(f"{a.size} pairs; the tests need at least 4")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise DimensionError("errors contain NaN/inf; drop failed estimates first")
+    nan = float("nan")
+    d = a - b
+    if np.all(np.abs(d) <= identical_atol):
+        return Comparison("none", nan, nan, nan, (nan, nan), nan, None)
+    pn = _lilliefors_p(d)
+    if pn >= alpha:  # NaN (constant difference) -> not normal -> Wilcoxon
+        test = "T_paired"
+        res = stats.ttest_rel(a, b)
+    else:
+        test = "W"
+        res = stats.wilcoxon(a, b, zero_method="wilcox", alternative="two-sided")
+    p = float(res.pvalue)
+    return Comparison(test, float(res.statistic), p, 0.0 if p < p_floor else p, (pn, nan),
+                      nan, bool(p < alpha))
+
+
+def holm(pvalues, /) -> np.ndarray:
+    """Holm's step-down adjusted p-values (NaN entries are ignored and stay NaN).
+
+    For the m finite p-values sorted ascending ``p_(1) <= ... <= p_(m)``:
+    ``p~_(k) = max_{j <= k} min(1, (m - j + 1) p_(j))``.
+
+    Parameters
+    ----------
+    pvalues : array_like, shape (K,)
+
+    Returns
+    -------
+    ndarray, shape (K,)
+    """
+    p = np.asarray(pvalues, float).ravel()
+    out = np.full(p.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(p))
+    m = ok.size
+    if m == 0:
+        return out
+    order = ok[np.argsort(p[ok], kind="stable")]
+    adj = np.minimum(1.0, (m - np.arange(m)) * p[order])
+    out[order] = np.maximum.accumulate(adj)
+    return out
+
+
+def bootstrap_ci(samples: Mapping[str, np.ndarray], /, *, reference: str,
+                 n_boot: int = 10_000, level: float = 0.95, seed: int = 0) -> pd.DataFrame:
+    """Percentile bootstrap CIs of mean pose errors and of paired differences of means.
+
+    Poses are resampled with replacement (the same resample for every method, so
+    the differences keep their pairing).
+
+    Parameters
+    ----------
+    samples : mapping name -> array_like, shape (N,)
+        Pose errors of each method on the same poses [deg].
+    reference : str
+        Differences are ``reference - other``.
+    n_boot : int
+        Bootstrap resamples.
+    level : float
+        Confidence level.
+    seed : int
+        Seed of the resampling.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``quantity`` (``mean <m>`` or ``<ref> - <m>``), ``estimate_deg``,
+        ``ci_low_deg``, ``ci_high_deg``, ``level``, ``n_boot``, ``seed``.
+    """
+    if not 0 < level < 1:
+        raise DimensionError(f"confidence level must be in (0, 1), got {level}")
+    E = {k: np.asarray(v, float).ravel() for k, v in samples.items()}
+    N = len(next(iter(E.values())))
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, N, size=(int(n_boot), N))
+    lo, hi = 100 * (1 - level) / 2, 100 * (1 + level) / 2
+    rows = []
+
+    def row(name, x):
+        boots = x[idx].mean(axis=1)
+        rows.append({"quantity": name, "estimate_deg": float(x.mean()),
+                     "ci_low_deg": float(np.percentile(boots, lo)),
+                     "ci_high_deg": float(np.percentile(boots, hi)), "level": level,
+                     "n_boot": int(n_boot), "seed": seed})
+
+    for m, x in E.items():
+        row(f"mean {m}", x)
+    for m, x in E.items():
+        if m != reference:
+            row(f"{reference} - {m}", E[reference] - x)
+    return pd.DataFrame(rows)
+
+
 @dataclass(frozen=True, eq=False)
 class Evaluation:
     """Tidy result tables of :func:`evaluate_methods` (all angles in degrees).
@@ -230,6 +374,10 @@ class Evaluation:
         Method every other method is compared with.
     n_excluded : int
         Poses dropped because the truth or an estimate had NaN.
+    meta : dict
+        Units, alpha, the test procedure, ``paired`` and ``correction``.
+    bootstrap : DataFrame
+        With ``paired=True``: :func:`bootstrap_ci` of the pose errors; else empty.
     """
 
     per_dof: pd.DataFrame
@@ -243,6 +391,7 @@ class Evaluation:
     reference: str
     n_excluded: int = 0
     meta: dict = field(default_factory=dict)
+    bootstrap: pd.DataFrame = field(default_factory=pd.DataFrame)
 
     def paper_table(self) -> pd.DataFrame:
         """Wide table shaped like the paper's Tables 1-3 (strings, degrees).
@@ -274,7 +423,9 @@ def _test_row(c: Comparison) -> dict:
 def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
                      dofs: Sequence[str] = DOF_NAMES, measured: Sequence[str] = (),
                      reference: str | None = None, ids: Sequence | np.ndarray | None = None,
-                     config: EvaluationConfig | None = None) -> Evaluation:
+                     config: EvaluationConfig | None = None, paired: bool = False,
+                     correction: str = "none", n_boot: int = 10_000,
+                     level: float = 0.95) -> Evaluation:
     """Errors of several estimators against the truth, with the paper's tests.
 
     Parameters
@@ -293,7 +444,15 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     ids : sequence or ndarray, shape (N,), optional
         Pose identifiers (index of ``pose_errors``).
     config : EvaluationConfig, optional
-        ``alpha`` and ``p_floor``.
+        ``alpha``, ``p_floor`` and ``seed`` (of the bootstrap).
+    paired : bool
+        ``False`` (default): the paper's procedure (:func:`compare`); ``True``: the
+        paired tests (:func:`compare_paired`) and bootstrap CIs.
+    correction : {"none", "holm"}
+        Adjustment of the per-DoF p-values of each comparison across DoFs (adds a
+        ``p_adjusted`` column to ``dof_tests``; ``significant`` then uses it).
+    n_boot, level : int, float
+        Bootstrap resamples and confidence level (``paired=True``).
 
     Returns
     -------
@@ -305,6 +464,9 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
         Shape or name mismatches, unknown measured DoFs, fewer than 4 usable poses.
     """
     cfg = config or EvaluationConfig()
+    if correction not in CORRECTIONS:
+        raise DimensionError(f"correction {correction!r}: use one of {', '.join(CORRECTIONS)}")
+    test_fn = compare_paired if paired else compare
     dofs = tuple(dofs)
     X = np.atleast_2d(np.asarray(X_true, float))
     if X.ndim != 2 or X.shape[1] != len(dofs):
@@ -349,7 +511,7 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
             per_dof.append({"dof": dof, "measured": meas, "method": m, "mean_deg": e.mean(),
                             "sd_deg": e.std(ddof=1), "max_deg": e.max()})
         for o in others:
-            c = compare(abs_err[ref][:, j], abs_err[o][:, j], alpha=cfg.alpha,
+            c = test_fn(abs_err[ref][:, j], abs_err[o][:, j], alpha=cfg.alpha,
                         p_floor=cfg.p_floor)
             dof_tests.append({"dof": dof, "measured": meas, "method_a": ref, "method_b": o,
                               **_test_row(c)})
@@ -358,19 +520,41 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
                 "max_deg": pose[m].max(), "mse_deg2": mse(Xd, Ed[m]),
                 "n_poses": int(ok.sum())} for m in methods]
     pose_tests = [{"method_a": ref, "method_b": o,
-                   **_test_row(compare(pose[ref], pose[o], alpha=cfg.alpha,
+                   **_test_row(test_fn(pose[ref], pose[o], alpha=cfg.alpha,
                                        p_floor=cfg.p_floor))} for o in others]
     pe = pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id"))
-    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=pd.DataFrame(
-        dof_tests, columns=["dof", "measured", "method_a", "method_b", "test", "symbol",
-                            "statistic", "p", "p_reported", "p_text", "significant"]),
+    dof_cols = ["dof", "measured", "method_a", "method_b", "test", "symbol", "statistic", "p",
+                "p_reported", "p_text", "significant"]
+    dt = pd.DataFrame(dof_tests, columns=dof_cols)
+    if correction == "holm":
+        dt["p_adjusted"] = np.nan
+        for o in others:
+            rows = (dt.method_b == o).to_numpy()
+            adj = holm(dt.loc[rows, "p"].to_numpy(float))
+            dt.loc[rows, "p_adjusted"] = adj
+            tested = np.isfinite(adj)
+            sig = [bool(v < cfg.alpha) if t else None for v, t in zip(adj, tested, strict=True)]
+            dt.loc[rows, "significant"] = pd.Series(sig, index=dt.index[rows], dtype=object)
+            rep = np.where(adj < cfg.p_floor, 0.0, adj)
+            dt.loc[rows, "p_reported"] = np.where(tested, rep, np.nan)
+            dt.loc[rows, "p_text"] = [
+                t if not ok_ else f"{'0' if r == 0 else f'{r:.4f}'} {TEST_SYMBOLS[k]}".strip()
+                for t, ok_, r, k in zip(dt.loc[rows, "p_text"], tested, rep,
+                                        dt.loc[rows, "test"], strict=True)]
+    boot = bootstrap_ci(pose, reference=ref, n_boot=n_boot, level=level, seed=cfg.seed) \
+        if paired else pd.DataFrame()
+    procedure = ("paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
+                 "signed-rank (W)" if paired else
+                 "Lilliefors + Levene(mean) -> T_eq / T_neq / U")
+    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=dt,
         summary=pd.DataFrame(summary), pose_tests=pd.DataFrame(
         pose_tests, columns=["method_a", "method_b", "test", "symbol", "statistic", "p",
                              "p_reported", "p_text", "significant"]),
         pose_errors=pe, methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
         n_excluded=n_excl, meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
-                                 "sd": "sample sd (ddof=1)",
-                                 "tests": "Lilliefors + Levene(mean) -> T_eq / T_neq / U"})
+                                 "sd": "sample sd (ddof=1)", "tests": procedure,
+                                 "paired": paired, "correction": correction},
+        bootstrap=boot)
 
 
 def format_mean_sd(mean: float, sd: float) -> str:

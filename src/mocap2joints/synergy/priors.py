@@ -33,9 +33,10 @@ The paper reports ``R^2_adj = 0.6`` for its 114 postures.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,9 @@ __all__ = [
     "ledoit_wolf",
     "mahalanobis_squared",
     "normality_check",
+    "beta_quantiles",
+    "mardia_test",
+    "MardiaTest",
     "save_prior",
     "load_prior",
 ]
@@ -99,6 +103,14 @@ class Prior:
         ``np.sort(mahalanobis)`` for the Q-Q plot.
     adjusted_r2 : float
         Adjusted R^2 of the Q-Q points against the 45-degree line (module docstring).
+    beta_quantiles : ndarray, shape (N,)
+        The small-sample reference (:func:`beta_quantiles`), ascending; empty when
+        unknown.
+    beta_adjusted_r2 : float
+        Adjusted R^2 of ``np.sort(mahalanobis)`` against ``beta_quantiles``.
+    mardia : MardiaTest or None
+        Mardia's multivariate normality test of the postures (:func:`mardia_test`);
+        ``None`` when not computable (too few postures) or unknown.
     """
 
     dofs: tuple[str, ...]
@@ -113,6 +125,9 @@ class Prior:
     mahalanobis: np.ndarray
     chi2_quantiles: np.ndarray
     adjusted_r2: float
+    beta_quantiles: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    beta_adjusted_r2: float = float("nan")
+    mardia: MardiaTest | None = None
 
     @property
     def n_dof(self) -> int:
@@ -182,6 +197,158 @@ def normality_check(d2, /, *, n_dof: int) -> tuple[np.ndarray, np.ndarray, float
     r2 = 1.0 - float(np.sum((ordered - quantiles) ** 2)) / ss_tot
     p = 1
     return ordered, quantiles, 1.0 - (1.0 - r2) * (N - 1) / (N - p - 1)
+
+
+def beta_quantiles(N: int, n_dof: int) -> np.ndarray:
+    """Small-sample reference quantiles of squared Mahalanobis distances.
+
+    For a Gaussian sample of ``N`` points in ``p = n_dof`` dimensions, distances taken
+    against the sample's **own** mean and (N - 1) covariance are exactly distributed
+    as ``(N - 1)^2 / N * Beta(p/2, (N - p - 1)/2)`` (Gnanadesikan & Kettenring 1972),
+    bounded by ``(N - 1)^2 / N``; the chi-square(p) reference is its limit for large
+    ``N``.  Quantiles at the same plotting positions ``(i - 0.5) / N`` as the paper's.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Ascending; NaN when ``N <= p + 1`` (the Beta law is undefined).
+    """
+    if N <= n_dof + 1:
+        return np.full(N, np.nan)
+    u = (np.arange(1, N + 1) - 0.5) / N
+    return (N - 1) ** 2 / N * stats.beta.ppf(u, n_dof / 2, (N - n_dof - 1) / 2)
+
+
+def _adjusted_r2(ordered: np.ndarray, quantiles: np.ndarray) -> float:
+    """Adjusted R^2 of Q-Q points against the fixed 45-degree line (module docstring)."""
+    N = ordered.size
+    ss_tot = float(np.sum((ordered - ordered.mean()) ** 2)) if N else 0.0
+    if N < 3 or ss_tot == 0.0 or not np.all(np.isfinite(quantiles)):
+        return float("nan")
+    r2 = 1.0 - float(np.sum((ordered - quantiles) ** 2)) / ss_tot
+    return 1.0 - (1.0 - r2) * (N - 1) / (N - 2)
+
+
+@dataclass(frozen=True)
+class MardiaTest:
+    """Mardia's multivariate skewness and kurtosis test (:func:`mardia_test`).
+
+    Attributes
+    ----------
+    skewness, kurtosis : float
+        ``b_1,p`` and ``b_2,p`` (dimensionless).
+    p_skewness, p_kurtosis : float
+        p-values (skewness: upper tail; kurtosis: two-sided).
+    p : float
+        Omnibus p-value ``min(1, 2 min(p_skewness, p_kurtosis))`` (Bonferroni).
+    method : str
+        ``"monte-carlo"`` (exact null by simulation, small samples) or ``"asymptotic"``.
+    n_sim : int
+        Simulated samples (0 for asymptotic).
+    """
+
+    skewness: float
+    kurtosis: float
+    p_skewness: float
+    p_kurtosis: float
+    p: float
+    method: str
+    n_sim: int
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"skewness": self.skewness, "kurtosis": self.kurtosis,
+                "p_skewness": self.p_skewness, "p_kurtosis": self.p_kurtosis, "p": self.p,
+                "method": self.method, "n_sim": self.n_sim}
+
+
+def _mardia_stats(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``b1, b2`` of a batch of samples ``Z`` (B, N, p) (ML covariance, 1/N)."""
+    Zc = Z - Z.mean(axis=1, keepdims=True)
+    N = Z.shape[1]
+    S = np.einsum("bni,bnj->bij", Zc, Zc) / N
+    W = np.linalg.solve(S, Zc.transpose(0, 2, 1))  # (B, p, N) = S^-1 Zc^T
+    D = Zc @ W  # (B, N, N) d_ij
+    b1 = np.sum(D**3, axis=(1, 2)) / N**2
+    b2 = np.sum(np.diagonal(D, axis1=1, axis2=2) ** 2, axis=1) / N
+    return b1, b2
+
+
+@functools.lru_cache(maxsize=8)
+def _mardia_null(N: int, p: int, n_sim: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Simulated null distribution of ``(b1, b2)`` for ``N`` Gaussian points in ``p`` D."""
+    rng = np.random.default_rng(seed)
+    batch = max(1, min(n_sim, 2_000_000 // (N * N)))
+    s1, s2 = [], []
+    for start in range(0, n_sim, batch):
+        a1, a2 = _mardia_stats(rng.standard_normal((min(batch, n_sim - start), N, p)))
+        s1.append(a1)
+        s2.append(a2)
+    return np.concatenate(s1), np.concatenate(s2)
+
+
+#: Above this many postures Mardia's p-values are asymptotic (chi-square / normal).
+MARDIA_ASYMPTOTIC_N = 100
+
+
+def mardia_test(X, /, *, n_sim: int = 1000, seed: int = 0) -> MardiaTest:
+    """Mardia's (1970) test of multivariate normality.
+
+    ``b_1,p = N^-2 sum_ij d_ij^3`` and ``b_2,p = N^-1 sum_i d_ii^2`` with
+    ``d_ij = (x_i - xbar)^T S^-1 (x_j - xbar)``, ``S`` the ML (1/N) covariance.
+    Both are affine invariant, so their null distribution depends on ``(N, p)``
+    only: up to :data:`MARDIA_ASYMPTOTIC_N` postures it is simulated from ``n_sim``
+    standard Gaussian samples of the same size (seeded, so the p-values are exact up
+    to Monte Carlo error ~ sqrt(p(1-p)/n_sim) and reproducible); beyond, the
+    asymptotic laws ``N k b_1 / 6 ~ chi2(p(p+1)(p+2)/6)`` (Mardia's 1974 small-sample
+    factor ``k = (p+1)(N+1)(N+3) / (N((N+1)(p+1) - 6))``) and
+    ``(b_2 - p(p+2)(N-1)/(N+1)) / sqrt(8 p (p+2) / N) ~ N(0, 1)`` are used.  (The
+    asymptotic laws are far off for 24 postures of 15 DoFs, which is why they are
+    not used there.)
+
+    Parameters
+    ----------
+    X : array_like, shape (N, p)
+        Postures as rows, ``N >= p + 2``, no NaN.
+    n_sim : int
+        Simulated null samples.
+    seed : int
+        Seed of the simulation.
+
+    Returns
+    -------
+    MardiaTest
+
+    Raises
+    ------
+    EstimatorError
+        Too few postures (``N < p + 2``) or a singular sample covariance.
+    """
+    X = np.asarray(X, float)
+    N, p = X.shape
+    if N < p + 2:
+        raise EstimatorError(f"Mardia's test needs at least {p + 2} postures for {p} DoFs, "
+                             f"got {N}")
+    try:
+        b1, b2 = (float(v[0]) for v in _mardia_stats(X[None]))
+    except np.linalg.LinAlgError:
+        raise EstimatorError("Mardia's test: the sample covariance is singular") from None
+    if N > MARDIA_ASYMPTOTIC_N:
+        df = p * (p + 1) * (p + 2) / 6
+        k = (p + 1) * (N + 1) * (N + 3) / (N * ((N + 1) * (p + 1) - 6))
+        ps = float(stats.chi2.sf(N * k * b1 / 6, df))
+        z = (b2 - p * (p + 2) * (N - 1) / (N + 1)) / np.sqrt(8 * p * (p + 2) / N)
+        pk = float(2 * stats.norm.sf(abs(z)))
+        method, sims = "asymptotic", 0
+    else:
+        sim1, sim2 = _mardia_null(N, p, int(n_sim), int(seed))
+        ps = float((np.sum(sim1 >= b1) + 1) / (n_sim + 1))
+        lo = (np.sum(sim2 <= b2) + 1) / (n_sim + 1)
+        hi = (np.sum(sim2 >= b2) + 1) / (n_sim + 1)
+        pk = float(min(1.0, 2 * min(lo, hi)))
+        method, sims = "monte-carlo", int(n_sim)
+    return MardiaTest(skewness=b1, kurtosis=b2, p_skewness=ps, p_kurtosis=pk,
+                      p=float(min(1.0, 2 * min(ps, pk))), method=method, n_sim=sims)
 
 
 def ledoit_wolf(X, /) -> tuple[np.ndarray, float]:
@@ -293,10 +460,19 @@ def fit_prior(X, /, *, dofs=DOF_NAMES, config: PriorConfig | None = None) -> Pri
                              f"{w[-1] / max(w[0], 1e-300):.2e} <= {SINGULAR_RCOND:g}"
                              f"{detail}{hint if shrink is None else ''}")
     d2 = mahalanobis_squared(X, mean=mean, covariance=cov)
-    _, q, r2 = normality_check(d2, n_dof=n)
+    ordered, q, r2 = normality_check(d2, n_dof=n)
+    qb = beta_quantiles(N, n)
+    mardia = None
+    if N >= n + 2:
+        try:
+            mardia = mardia_test(X)
+        except EstimatorError as exc:  # singular ML covariance: no test, say why
+            log.warning("prior: %s", exc)
     return Prior(dofs=dofs, mean=mean, covariance=cov, n_postures=N, n_excluded=n_excluded,
                  synergies=V, eigenvalues=w, explained_variance_ratio=w / w.sum(),
-                 shrinkage=shrink, mahalanobis=d2, chi2_quantiles=q, adjusted_r2=float(r2))
+                 shrinkage=shrink, mahalanobis=d2, chi2_quantiles=q, adjusted_r2=float(r2),
+                 beta_quantiles=qb, beta_adjusted_r2=_adjusted_r2(ordered, qb),
+                 mardia=mardia)
 
 
 def sidecar_path(path: str | Path) -> Path:
@@ -341,9 +517,14 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
         "mahalanobis": prior.mahalanobis,
         "chi2_quantiles": prior.chi2_quantiles,
         "adjusted_r2": np.array(prior.adjusted_r2),
+        "beta_quantiles": prior.beta_quantiles,
+        "beta_adjusted_r2": np.array(prior.beta_adjusted_r2),
         "shrinkage_method": np.array(shrink.get("method", "")),
         "shrinkage_intensity": np.array(shrink.get("intensity", np.nan)),
     }
+    if prior.mardia is not None:
+        for k, v in prior.mardia.to_dict().items():
+            arrays[f"mardia_{k}"] = np.array(v)
     if prior.n_postures is not None:  # (unknown for a prior built elsewhere: omitted)
         arrays["n_postures"] = np.array(prior.n_postures)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
@@ -356,6 +537,9 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
         "n_excluded": prior.n_excluded,
         "shrinkage": prior.shrinkage,
         "adjusted_r2": None if np.isnan(prior.adjusted_r2) else prior.adjusted_r2,
+        "beta_adjusted_r2": None if np.isnan(prior.beta_adjusted_r2) else
+        prior.beta_adjusted_r2,
+        "mardia": None if prior.mardia is None else prior.mardia.to_dict(),
         "explained_variance_ratio": [float(v) for v in prior.explained_variance_ratio],
         "mean_deg": {d: float(np.rad2deg(v)) for d, v in zip(prior.dofs, prior.mean,
                                                               strict=True)},
@@ -502,4 +686,21 @@ def load_prior(path: str | Path) -> Prior:
                  explained_variance_ratio=evr, shrinkage=shrink,
                  mahalanobis=np.asarray(opt("mahalanobis", np.array([])), float).ravel(),
                  chi2_quantiles=np.asarray(opt("chi2_quantiles", np.array([])), float).ravel(),
-                 adjusted_r2=float(opt("adjusted_r2", np.array(np.nan))))
+                 adjusted_r2=float(opt("adjusted_r2", np.array(np.nan))),
+                 beta_quantiles=np.asarray(opt("beta_quantiles", np.array([])), float).ravel(),
+                 beta_adjusted_r2=float(opt("beta_adjusted_r2", np.array(np.nan))),
+                 mardia=_mardia_from(data, path))
+
+
+def _mardia_from(data: dict[str, np.ndarray], path: Path) -> MardiaTest | None:
+    """The Mardia test stored by :func:`save_prior` (``mardia_*`` keys), if any."""
+    keys = ("skewness", "kurtosis", "p_skewness", "p_kurtosis", "p", "method", "n_sim")
+    if not all(f"mardia_{k}" in data for k in keys):
+        return None
+    from mocap2joints.io.npz import float_array
+
+    v = {k: float(float_array(data, f"mardia_{k}", path=path, what="prior"))
+         for k in keys if k != "method"}
+    return MardiaTest(skewness=v["skewness"], kurtosis=v["kurtosis"],
+                      p_skewness=v["p_skewness"], p_kurtosis=v["p_kurtosis"], p=v["p"],
+                      method=str(data["mardia_method"]), n_sim=int(v["n_sim"]))
