@@ -30,7 +30,13 @@ from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.dataset.batch import run_batch
 from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
 from mocap2joints.errors import DatasetError
-from mocap2joints.evaluation.report import plot_qq, tables_to_markdown, write_evaluation_report, write_report
+from mocap2joints.evaluation.report import (
+    normality_text,
+    plot_qq,
+    tables_to_markdown,
+    write_evaluation_report,
+    write_report,
+)
 from mocap2joints.evaluation.statistics import evaluate_methods
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.postures import read_postures
@@ -139,6 +145,12 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         figs = [p for p in (sub / "dof_errors.png", sub / "hands.png") if p.exists()]
         sections.append((title, body, figs))
 
+    # 7. glove design: where should the 5 sensors go? ----------------------------
+    design_section, design = _design_section(prior, X, measured, ev_cfg.noise_deg, ev_cfg.seed)
+    sections.append(design_section)
+    atomic_write_text(out / "glove_design.json", json.dumps(
+        {"units": "deg", **design}, indent=2) + "\n")
+
     # report -----------------------------------------------------------------
     head = [_batch_section(batch, batch_dir), _truth_section(data, batch_dir),
             ("Prior (postural synergies)", _prior_text(prior), [qq])]
@@ -152,6 +164,63 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     atomic_write_text(out / "headline.json", json.dumps(
         {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
     return DemoResult(out, report, headline)
+
+
+def _design_section(prior, X, measured, noise_deg: float, seed: int, n_random: int = 200):
+    """Designed selection glove vs the paper's ``H_s`` vs random choices (report section).
+
+    The designs minimise ``trace(P_p)`` under the prior (noise-free and with
+    ``noise_deg``); all are scored by the predicted RMS error ``sqrt(trace(P_p)/n)``
+    and by the measured MVE pose error on the ground-truth postures ``X`` (rows, rad).
+    """
+    from mocap2joints.evaluation.statistics import pose_errors
+    from mocap2joints.synergy.design import design_glove, selection_criterion
+
+    dofs = tuple(prior.dofs)
+    n, K = len(dofs), len(measured)
+    rng = np.random.default_rng(seed)
+    rows, record = [], {}
+    for noise in (0.0, float(noise_deg)):
+        r = np.deg2rad(noise) ** 2
+        design = design_glove(prior, sensors=K, noise_deg=noise)
+        Yn = rng.normal(0.0, np.sqrt(r), (X.shape[0], K))
+
+        def score(S, Yn=Yn, r=r):
+            idx = [dofs.index(d) for d in S]
+            H = selection_matrix(S, dofs)
+            est = make_estimator("mve", H, r * np.eye(K)).fit(prior)
+            err = float(np.mean(np.rad2deg(pose_errors(X, est.predict(X @ H.T + Yn)))))
+            pred = float(np.rad2deg(np.sqrt(selection_criterion(prior.covariance, idx,
+                                                                noise_var=r) / n)))
+            return pred, err
+
+        pairs = [score(tuple(dofs[i] for i in sorted(rng.choice(n, K, replace=False))))
+                 for _ in range(n_random)]
+        rand = np.array(pairs)
+        d_pred, d_err = score(design.sensors)
+        s_pred, s_err = score(tuple(measured))
+        frac = float(np.mean(rand[:, 0] < s_pred))
+        rows.append(f"| {noise:g} | {','.join(design.sensors)}: {d_pred:.2f} / {d_err:.2f} | "
+                    f"{s_pred:.2f} / {s_err:.2f} | "
+                    f"{np.median(rand[:, 0]):.2f} / {np.median(rand[:, 1]):.2f} | "
+                    f"{100 * frac:.0f}% |")
+        record[f"noise_{noise:g}deg"] = {
+            "designed": {"sensors": list(design.sensors), "predicted_rmse_deg": d_pred,
+                         "pose_error_deg": d_err},
+            "H_s": {"sensors": list(measured), "predicted_rmse_deg": s_pred,
+                    "pose_error_deg": s_err},
+            "random_median": {"predicted_rmse_deg": float(np.median(rand[:, 0])),
+                              "pose_error_deg": float(np.median(rand[:, 1]))},
+            "random_better_than_H_s_pct": 100 * frac, "n_random": n_random}
+    body = (f"`mocap2joints design-glove --prior prior.npz --sensors {K}` chooses the {K} joints "
+            "whose selection glove minimises the MVE posterior error trace(P_p) under the prior "
+            "(exhaustive over all subsets). Each cell: predicted RMS error "
+            "sqrt(trace(P_p)/n) / measured MVE pose error on the validation postures [deg]; "
+            f"random: median over {n_random} random {K}-joint choices (seed {seed}). The design "
+            "is fitted on the prior's postures only, the pose errors are on another subject's "
+            "postures.\n\n| noise [deg] | designed | paper's H_s | random (median) | random "
+            "choices predicted better than H_s |\n|---|---|---|---|---|\n" + "\n".join(rows))
+    return ("Designing the glove (beyond the paper)", body, []), record
 
 
 def _glove_loo(gt, prior):
@@ -207,17 +276,18 @@ def _validation_subject(batch_dir: Path, ids):
 
 
 def _prior_text(prior) -> str:
+    n = int(prior.n_postures or 0)
     evr = prior.explained_variance_ratio
     cum = np.cumsum(evr)
     k90 = int(np.searchsorted(cum, 0.9) + 1)
     return (f"{prior.n_postures} postures ({prior.n_excluded} excluded for missing values). "
             f"Explained variance of the first synergies: "
             f"{', '.join(f'{100 * v:.1f}%' for v in evr[:4])}; {k90} synergies explain 90%. "
-            f"Normality check (paper section 3): adjusted R² of the squared-Mahalanobis Q-Q plot "
-            f"against the 45° line = {prior.adjusted_r2:.3f} (paper: 0.6 on 114 postures). With "
-            "few postures, distances computed from the sample's own mean and covariance are "
-            f"bounded by (N-1)²/N = {(prior.n_postures - 1) ** 2 / prior.n_postures:.1f}, so the "
-            "chi-square tail bends away whatever the data.")
+            "Normality (paper section 3): "
+            f"{normality_text(prior)} With few postures, distances computed from the "
+            "sample's own mean and covariance are bounded by (N-1)²/N = "
+            f"{(n - 1) ** 2 / n:.1f}, so against chi-square the tail bends away whatever "
+            "the data; the Beta reference is the exact law for Gaussian postures.")
 
 
 def _batch_section(batch, batch_dir: Path):
