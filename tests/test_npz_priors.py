@@ -104,7 +104,7 @@ def test_cli_estimate_and_evaluate_accept_a_minimal_prior(rng, tmp_path, capsys)
     sio.savemat(tmp_path / "paper.mat", {"dofs": cell, "mu_o": full.mean, "P_o": full.covariance})
     X = rng.multivariate_normal(full.mean, full.covariance, size=12)
     H = selection_matrix(DEFAULT_GLOVE_DOFS)
-    write_readings(tmp_path / "Y.csv", X @ H.T, sensors=DEFAULT_GLOVE_DOFS)
+    write_readings(tmp_path / "Y.csv", X @ H.T, sensors=DEFAULT_GLOVE_DOFS, comments=["units: rad"])
     spec = "selection:" + ",".join(DEFAULT_GLOVE_DOFS)
     for name in ("full.npz", "paper.mat"):
         assert main(["estimate", str(tmp_path / "Y.csv"), "--prior", str(tmp_path / name),
