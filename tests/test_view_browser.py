@@ -130,8 +130,7 @@ def test_angle_panel_shows_every_dof(page_setup):
     # a band per run of not-converged frames (the lost palm is one)
     n_bands = len(page_setup["payload"]["bands"])
     assert n_bands >= 1
-    # drawn: the bands (below the traces) and the current-frame line
-    assert panel.locator(".shapelayer path").count() == n_bands + 1
+    assert panel.locator(".shapelayer path").count() == n_bands  # drawn below the traces
 
 
 def test_slider_changes_the_drawn_frame(page_setup, artefacts):
@@ -145,9 +144,19 @@ def test_slider_changes_the_drawn_frame(page_setup, artefacts):
     assert np.abs(_png(after) - _png(before)).mean() > 1e-3
     x1 = page.evaluate("document.getElementById('m2j-3d').data[2].x")
     assert x0 != x1
-    # the current frame is marked in the angle panel at its time
-    cursor = page.evaluate("document.getElementById('m2j-angles').layout.shapes[0].x0")
-    assert cursor == pytest.approx(view.time[k], abs=1e-5)
+    # the current frame is marked in the angle panel, at its time on the time axis
+    # (oracle: where plotly itself puts the axis' tick labels)
+    cursor = page.locator("#m2j-cursor")
+    assert cursor.is_visible()
+    assert float(cursor.get_attribute("data-t")) == pytest.approx(view.time[k], abs=1e-5)
+    ticks = {}
+    for el in page.locator("#m2j-angles .xtick text").all():
+        b = el.bounding_box()
+        ticks[float(el.text_content())] = b["x"] + b["width"] / 2
+    (t_a, x_a), (t_b, x_b) = sorted(ticks.items())[0], sorted(ticks.items())[-1]
+    c = cursor.bounding_box()
+    expected = x_a + (view.time[k] - t_a) / (t_b - t_a) * (x_b - x_a)
+    assert abs(c["x"] + c["width"] / 2 - expected) < 2.0  # px
     assert f"frame {view.frames[k]}" in page.locator("#m2j-frame-label").inner_text()
 
 

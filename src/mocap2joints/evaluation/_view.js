@@ -151,15 +151,40 @@
 
   // angle panel: one row per DoF, one shared time axis -------------------------
   const gd2 = document.getElementById("m2j-angles");
+  let current = 0;
   const traces2 = [], annotations = [];
   const layout2 = {margin: {l: 70, r: 10, t: 24, b: 40}, showlegend: false, hovermode: "x",
                    xaxis: {title: {text: "time [s]"}, anchor: "y" + NDOF}};
   const gapFrac = 0.012, rowH = (1 - gapFrac * (NDOF - 1)) / NDOF;
+  // Long trials: each line keeps, per bin of frames, its minimum and maximum (in time
+  // order), so no peak is lost while the panel draws ~2 points per pixel column; a bin
+  // with a missing angle also breaks the line there.
+  const BINS = 1200, binw = Math.max(1, Math.ceil(F / BINS));
+  function envelope(i) {
+    const x = [], y = [];
+    for (let s = 0; s < F; s += binw) {
+      const e = Math.min(F, s + binw);
+      let lo = -1, hi = -1, gap = false;
+      for (let k = s; k < e; k++) {
+        const v = ang[k * NDOF + i];
+        if (!Number.isFinite(v)) { gap = true; continue; }
+        if (lo < 0 || v < ang[lo * NDOF + i]) lo = k;
+        if (hi < 0 || v > ang[hi * NDOF + i]) hi = k;
+      }
+      if (lo >= 0) {
+        const a = Math.min(lo, hi), b = Math.max(lo, hi);
+        x.push(time[a]); y.push(ang[a * NDOF + i]);
+        if (b !== a) { x.push(time[b]); y.push(ang[b * NDOF + i]); }
+      }
+      if (gap || lo < 0) { x.push(time[s]); y.push(null); }
+    }
+    return [x, y];
+  }
   for (let i = 0; i < NDOF; i++) {
-    const y = new Array(F);
-    for (let k = 0; k < F; k++) y[k] = nn(ang[k * NDOF + i]);
+    const xy = binw === 1 ? [Array.from(time), Array.from({length: F}, function (_, k) { return nn(ang[k * NDOF + i]); })]
+      : envelope(i);
     const ax = i === 0 ? "y" : "y" + (i + 1);
-    traces2.push({type: "scatter", mode: "lines", x: Array.from(time), y: y, xaxis: "x", yaxis: ax,
+    traces2.push({type: "scatter", mode: "lines", x: xy[0], y: xy[1], xaxis: "x", yaxis: ax,
                   name: D.dofs[i], line: {width: 1.2, color: "#1f4e9c"},
                   hovertemplate: D.dofs[i] + " %{y:.1f}°<extra></extra>"});
     const top = 1 - i * (rowH + gapFrac);
@@ -172,8 +197,7 @@
   annotations.push({text: "joint angles [deg]; shaded: not converged", xref: "paper", x: 0,
                     xanchor: "left", yref: "paper", y: 1.0, yanchor: "bottom", showarrow: false,
                     font: {size: 11}});
-  const shapes = [{type: "line", xref: "x", yref: "paper", x0: time[0], x1: time[0], y0: 0, y1: 1,
-                   line: {color: "#d62728", width: 2}}];
+  const shapes = [];
   D.bands.forEach(function (b) {
     shapes.push({type: "rect", xref: "x", yref: "paper", x0: b[0], x1: b[1], y0: 0, y1: 1,
                  fillcolor: "rgba(214,39,40,0.15)", line: {width: 0}, layer: "below"});
@@ -181,6 +205,32 @@
   layout2.annotations = annotations;
   layout2.shapes = shapes;
   Plotly.newPlot(gd2, traces2, layout2, config);
+
+  // the current frame: a line over the panel, moved without redrawing the plot (a
+  // redraw of every angle sample per frame would be slow on long trials)
+  const cursor = document.createElement("div");
+  cursor.id = "m2j-cursor";
+  gd2.style.position = "relative";
+  gd2.appendChild(cursor);
+  function placeCursor(k) {
+    const drags = gd2.querySelectorAll(".draglayer .nsewdrag");
+    const range = (gd2.layout.xaxis || {}).range;
+    if (!drags.length || !range) return;
+    const box = gd2.getBoundingClientRect();
+    let top = Infinity, bottom = -Infinity, left = 0, width = 0;
+    drags.forEach(function (d) {
+      const r = d.getBoundingClientRect();
+      top = Math.min(top, r.top); bottom = Math.max(bottom, r.bottom); left = r.left; width = r.width;
+    });
+    const f = (time[k] - range[0]) / (range[1] - range[0]);
+    cursor.style.display = f < 0 || f > 1 ? "none" : "block";
+    cursor.style.transform = "translateX(" + (left - box.left + f * width - 1) + "px)";
+    cursor.style.top = (top - box.top) + "px";
+    cursor.style.height = (bottom - top) + "px";
+    cursor.dataset.t = String(time[k]);
+  }
+  gd2.on("plotly_afterplot", function () { placeCursor(current); });
+  window.addEventListener("resize", function () { placeCursor(current); });
 
   // header ------------------------------------------------------------------
   const info = D.info, sm = info.summary || {};
@@ -212,7 +262,7 @@
   const slider = document.getElementById("m2j-slider");
   const label = document.getElementById("m2j-frame-label");
   slider.max = String(Math.max(0, F - 1));
-  let current = 0, busy = false, pending = null;
+  let busy = false, pending = null;
 
   function draw(k) {
     if (busy) { pending = k; return; }
@@ -224,8 +274,8 @@
     const p3 = Plotly.restyle(gd3, {x: t.x, y: t.y, z: t.z, "marker.color": ["#1f4e9c", "#1f4e9c", t.color, "#d62728"],
                                     "marker.symbol": ["circle", "circle", t.symbol, "x"],
                                     text: [null, D.markers, t.text, t.rtext]}, [0, 1, 2, 3]);
-    const p2 = Plotly.relayout(gd2, {"shapes[0].x0": time[k], "shapes[0].x1": time[k]});
-    Promise.all([p3, p2]).then(function () {
+    placeCursor(k);
+    p3.then(function () {
       busy = false;
       document.body.dataset.frame = String(current);
       if (pending !== null) { const n = pending; pending = null; draw(n); }
