@@ -64,3 +64,24 @@ def test_rerun_resumes_the_batch(demo, capsys):
     again = run_demo(demo.out_dir, jobs=2, progress=False)
     assert "44 trials: 0 converted, 44 unchanged" in again.report.read_text()
     assert again.headline == demo.headline
+
+
+def test_report_links_the_view_of_one_trial(demo):
+    pytest.importorskip("plotly", reason="the [viz] extra (plotly) is not installed")
+    text = demo.report.read_text()
+    assert "Interactive view of one trial" in text
+    assert demo.view is not None and f"]({demo.view.name})" in text
+    html = demo.view.read_text()
+    assert demo.view.stat().st_size > 1e6 and 'id="m2j-data"' in html  # plotly.js inline
+    assert "batch/trials/S1_g001.csv" in html  # drawn from the batch's own table
+
+
+def test_demo_without_plotly_skips_the_view_and_says_so(demo, tmp_path, monkeypatch):
+    from mocap2joints.config import Settings
+    from mocap2joints.demo import _view_section
+    from mocap2joints.evaluation import view
+
+    monkeypatch.setattr(view, "plotly_available", lambda: False)
+    path, (title, body, figs) = _view_section(demo.out_dir / "batch", tmp_path, Settings())
+    assert path is None and "Skipped: plotly is not installed" in body and "[viz]" in body
+    assert list(tmp_path.iterdir()) == []

@@ -50,6 +50,8 @@ class DemoResult:
     out_dir: Path
     report: Path
     headline: dict[str, Any] = field(default_factory=dict)
+    #: the interactive view of one trial (None: plotly, the ``[viz]`` extra, missing)
+    view: Path | None = None
 
 
 def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
@@ -140,7 +142,8 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         sections.append((title, body, figs))
 
     # report -----------------------------------------------------------------
-    head = [_batch_section(batch, batch_dir), _truth_section(data, batch_dir),
+    view_path, view_section = _view_section(batch_dir, out, settings)
+    head = [_batch_section(batch, batch_dir), view_section, _truth_section(data, batch_dir),
             ("Prior (postural synergies)", _prior_text(prior), [qq])]
     intro = (f"Dataset: `{data}`{' (**synthetic**)' if _is_synthetic(data) else ''}. "
              "All angles in degrees; errors are absolute joint-angle errors. "
@@ -151,7 +154,47 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
                           intro=intro)
     atomic_write_text(out / "headline.json", json.dumps(
         {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
-    return DemoResult(out, report, headline)
+    return DemoResult(out, report, headline, view_path)
+
+
+def _view_section(batch_dir: Path, out: Path, settings: Settings):
+    """The interactive view of the first converted grasp trial, and its report section.
+
+    Drawn from the batch's own angle table (nothing is solved twice).  Without plotly
+    (the ``[viz]`` extra) the view is skipped and the section says so.
+    """
+    from mocap2joints.calibration.subject import load_subject
+    from mocap2joints.evaluation.view import build_view, plotly_available, write_view_html
+    from mocap2joints.io.tables import read_angle_table
+
+    title = "Interactive view of one trial"
+    if not plotly_available():
+        log.warning("demo: view skipped (plotly is not installed: pip install 'mocap2joints[viz]')")
+        return None, (title, "Skipped: plotly is not installed "
+                      "(`pip install 'mocap2joints[viz]'` adds it).", [])
+    records = []
+    for p in sorted((batch_dir / "trials").glob("*.json")):
+        rec = json.loads(p.read_text())
+        if rec.get("status") == "ok" and (batch_dir / "trials" / f"{p.stem}.csv").is_file():
+            records.append(rec)
+    grasps = [r for r in records if r.get("role") == "grasp"] or records
+    if not grasps:
+        return None, (title, "Skipped: no trial was converted.", [])
+    rec = grasps[0]
+    trial, table_path = str(rec["trial"]), batch_dir / "trials" / f"{rec['trial']}.csv"
+    run = json.loads((batch_dir / "run.json").read_text()) if (batch_dir / "run.json").is_file() \
+        else {}
+    units = ((run.get("inputs") or {}).get(trial) or {}).get("units")
+    view = build_view(rec["file"], load_subject(batch_dir / "subjects" / str(rec["subject"])),
+                      settings=settings, input_units=units, angles=read_angle_table(table_path),
+                      angles_source=f"batch/trials/{trial}.csv")
+    path = out / f"view_{trial}.html"
+    size = write_view_html(view, path)
+    body = (f"[`{path.name}`]({path.name}): trial `{trial}` (subject {rec['subject']}) in 3D, "
+            f"measured and model markers, bones, residuals and flags, with its joint angles "
+            f"over time ({view.n_frames} frames shown, {size / 1e6:.1f} MB, one file that opens "
+            "offline in a browser; `mocap2joints view` makes one for any trial).")
+    return path, (title, body, [])
 
 
 def _glove_loo(gt, prior):

@@ -35,5 +35,9 @@ def run(args: argparse.Namespace) -> int:
         parts = [f"{m} {v['pose_error_mean_deg']:.2f}±{v['pose_error_sd_deg']:.2f}"
                  for m, v in methods.items()]
         print(f"{key}: pose error [deg] " + ", ".join(parts))
+    if res.view is not None:
+        print(f"view: {res.view}")
+    else:
+        print("view: skipped (plotly is not installed: pip install 'mocap2joints[viz]')")
     print(f"report: {res.report}  ({dt:.0f} s)")
     return 0
