@@ -206,11 +206,12 @@ def test_cli_writes_an_offline_page(artefact_trial, tmp_path, capsys):
     (("--fps", "0"), "v.html", "--fps"),
     (("--fps", "-3"), "v.html", "--fps"),
     (("--angles", "MISSING.csv"), "v.html", "no such file"),
+    (("--angles", "angles.txt"), "v.html", "table"),
 ])
 def test_cli_errors_are_one_line_and_write_nothing(artefact_trial, tmp_path, capsys, extra,
                                                    out_name, message):
     out = tmp_path / out_name
-    extra = tuple(str(tmp_path / e) if e.endswith(".csv") else e for e in extra)
+    extra = tuple(str(tmp_path / e) if e.endswith((".csv", ".txt")) else e for e in extra)
     assert main(_args(artefact_trial, out, *extra)) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and message in err and err.startswith("mocap2joints view: error:")
@@ -238,3 +239,25 @@ def test_cli_without_plotly_says_how_to_install(artefact_trial, tmp_path, capsys
     assert main(_args(artefact_trial, tmp_path / "v.html")) == 2
     assert "pip install 'mocap2joints[viz]'" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_missing_trial_is_a_one_line_error(artefact_trial, tmp_path, capsys):
+    a = dict(artefact_trial, path=tmp_path / "nope.c3d")
+    assert main(_args(a, tmp_path / "v.html")) == 2
+    err = capsys.readouterr().err.strip()
+    assert "nope.c3d" in err and "\n" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_view_of_a_mot_table(artefact_trial, tmp_path):
+    """OpenSim .mot (degrees, no quality columns): drawn at the same pose, no band."""
+    subject, path = artefact_trial["subject"], artefact_trial["path"]
+    s = replace(Settings(), palm=PalmConfig(method="kabsch"))
+    solved = V.build_view(path, subject, settings=s)
+    res = process_markers(artefact_trial["trial"].markers.replace(
+        positions=artefact_trial["positions"]), subject, settings=s)
+    write_angle_table(tmp_path / "a.mot", res.table)
+    given = V.build_view(path, subject, settings=s, angles=read_angle_table(tmp_path / "a.mot"))
+    err = np.nanmax(np.linalg.norm(solved.model_markers - given.model_markers, axis=2))
+    assert err < 1e-5, err  # .mot keeps fewer decimals
+    assert given.converged.all() and V.page_payload(given)["bands"] == []

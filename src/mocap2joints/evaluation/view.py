@@ -41,8 +41,8 @@ from mocap2joints.preprocess.frames import apply_transform, kabsch, register_pal
 from mocap2joints.preprocess.gaps import fill_gaps, remove_spikes
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["TrialView", "build_view", "write_view_html", "decimate", "STATE_CODES",
-           "DEFAULT_FPS", "plotly_available"]
+__all__ = ["TrialView", "build_view", "write_view_html", "page_payload", "decimate",
+           "STATE_CODES", "DEFAULT_FPS", "plotly_available"]
 
 #: Frames per second drawn by default (``--fps``).
 DEFAULT_FPS = 30.0
@@ -249,8 +249,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         del seen
         # the table has no palm correction: fit it as joint palm estimation does (rigid
         # motion of the model onto all the markers, at the table's angles), unless the
-        # table says kabsch (no correction)
-        if table.meta.get("palm_method") != "kabsch":
+        # table (or, for a table that does not say, --palm) says kabsch: no correction
+        if table.meta.get("palm_method", settings.palm.method) != "kabsch":
             R, t, _rms, _n = kabsch(mm, meas_palm, ms.weights)
             C = np.full((sel.size, 4, 4), np.nan)
             good = np.isfinite(R).all(axis=(1, 2))
@@ -455,13 +455,28 @@ def _bands(time: np.ndarray, converged: np.ndarray, limit: int = 400) -> tuple[l
     return [[float(a), float(b)] for a, b in zip(t0, t1, strict=True)], gap
 
 
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with NaN / inf floats as None (JSON has no NaN) and numpy scalars as Python's."""
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
 def page_payload(view: TrialView) -> dict[str, Any]:
     """The JSON the page reads: every array once (see the module docstring)."""
     finite = view.measured[np.isfinite(view.measured[:, :, 0])]
     centre = np.median(finite, axis=0) if finite.size else np.zeros(3)
     T = view.T_lab_palm.copy()
     T[:, :3, 3] -= centre  # lab positions on the page are relative to the trial's centre
-    info = dict(view.info)
+    info = _json_safe(view.info)
     bands, merged = _bands(view.time, view.converged)
     info["band_merge_gap_s"] = merged
     return {
