@@ -261,3 +261,23 @@ def test_view_of_a_mot_table(artefact_trial, tmp_path):
     err = np.nanmax(np.linalg.norm(solved.model_markers - given.model_markers, axis=2))
     assert err < 1e-5, err  # .mot keeps fewer decimals
     assert given.converged.all() and V.page_payload(given)["bands"] == []
+
+
+def test_forward_kinematics_is_the_models_and_masks_undetermined_chains(hand, rng):
+    from conftest import random_postures
+
+    links, tips, _bones, point_dofs, marker_dofs = V._skeleton(hand)
+    Q = random_postures(hand, 20, rng)
+    markers, points = V._forward(hand, Q, links, tips, point_dofs, marker_dofs)
+    np.testing.assert_allclose(markers, hand.marker_positions_many(Q), atol=1e-12)
+    ip = hand.dof_names.index("IP")
+    Q[5:, ip] = np.nan
+    m2, p2 = V._forward(hand, Q, links, tips, point_dofs, marker_dofs)
+    below_ip = [i for i, s in enumerate(hand.markerset.markers)
+                if s.link in ("index_middle", "index_distal")]
+    assert below_ip and np.isnan(m2[5:, below_ip]).all()
+    rest = [i for i in range(hand.n_markers) if i not in below_ip]
+    np.testing.assert_allclose(m2[:, rest], markers[:, rest], atol=1e-12)
+    np.testing.assert_allclose(m2[:5], markers[:5], atol=1e-12)
+    gone = [i for i, deps in enumerate(point_dofs) if ip in deps]
+    assert np.isnan(p2[5:, gone]).all() and np.isfinite(p2[5:, [0]]).all()

@@ -287,13 +287,17 @@
   function play() {
     if (timer !== null) return;
     if (current >= F - 1) { current = 0; }
-    const startK = current, startT = performance.now();
+    // real time: the shown frame is the last one at or before the elapsed trial time
+    // (frames that cannot be drawn in time are skipped, never slowed down)
+    const startK = current, startT = performance.now(), t0 = time[startK];
     const fps = info.fps || 30;
+    let k = startK;
     timer = setInterval(function () {
-      const k = startK + Math.floor((performance.now() - startT) / 1000 * fps);
-      if (k >= F) { pause(); return; }
+      const now = t0 + (performance.now() - startT) / 1000;
+      while (k < F - 1 && time[k + 1] <= now) k++;
       if (k !== current && !busy) { slider.value = String(k); draw(k); }
-    }, 1000 / fps);
+      if (k >= F - 1 && !busy) pause();
+    }, 1000 / Math.min(fps, 60));
   }
   function pause() { if (timer !== null) { clearInterval(timer); timer = null; } }
   document.getElementById("m2j-play").addEventListener("click", play);

@@ -183,6 +183,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     model = subject.model
     ms = model.markerset
     raw = read_markers(trial, units=input_units)
+    if raw.n_frames == 0:
+        raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
     if angles is not None:
         _check_angles(angles, raw, model.dof_names, trial)
@@ -389,10 +391,14 @@ def _forward(model, Q: np.ndarray, links, tips, point_dofs, marker_dofs):
     markers = np.full((F, model.n_markers, 3), np.nan)
     points = np.full((F, P, 3), np.nan)
     bad = ~np.isfinite(Q)
+    specs = model.markerset.markers
+    m_link = [s.link for s in specs]
+    m_off = np.array([s.offset for s in specs], float).reshape(-1, 3)
     for k in range(F):
-        q = np.where(bad[k], 0.0, Q[k])
-        markers[k] = model.marker_positions(q)
-        tf = model.link_transforms(q)
+        tf = model.link_transforms(np.where(bad[k], 0.0, Q[k]))
+        # a marker is its link's frame plus its offset in that frame
+        R = np.stack([tf[ln][:3, :3] for ln in m_link])
+        markers[k] = np.einsum("mij,mj->mi", R, m_off) + np.stack([tf[ln][:3, 3] for ln in m_link])
         for i, ln in enumerate(links):
             if ln in tf:
                 points[k, i] = tf[ln][:3, 3]
