@@ -79,3 +79,24 @@ def test_the_designed_glove_beats_H_s_on_its_criterion_and_is_reported(demo):
         assert rec["designed"]["predicted_rmse_deg"] <= rec["random_median"][
             "predicted_rmse_deg"]
     assert "Designing the glove" in demo.report.read_text()
+
+
+def test_report_links_the_view_of_one_trial(demo):
+    pytest.importorskip("plotly", reason="the [viz] extra (plotly) is not installed")
+    text = demo.report.read_text()
+    assert "Interactive view of one trial" in text
+    assert demo.view is not None and f"]({demo.view.name})" in text
+    html = demo.view.read_text()
+    assert demo.view.stat().st_size > 1e6 and 'id="m2j-data"' in html  # plotly.js inline
+    assert "batch/trials/S1_g001.csv" in html  # drawn from the batch's own table
+
+
+def test_demo_without_plotly_skips_the_view_and_says_so(demo, tmp_path, monkeypatch):
+    from mocap2joints.config import Settings
+    from mocap2joints.demo import _view_section
+    from mocap2joints.evaluation import view
+
+    monkeypatch.setattr(view, "plotly_available", lambda: False)
+    path, (title, body, figs) = _view_section(demo.out_dir / "batch", tmp_path, Settings())
+    assert path is None and "Skipped: plotly is not installed" in body and "[viz]" in body
+    assert list(tmp_path.iterdir()) == []

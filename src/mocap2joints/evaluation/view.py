@@ -41,8 +41,8 @@ from mocap2joints.preprocess.frames import apply_transform, kabsch, register_pal
 from mocap2joints.preprocess.gaps import fill_gaps, remove_spikes
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["TrialView", "build_view", "write_view_html", "decimate", "STATE_CODES",
-           "DEFAULT_FPS", "plotly_available"]
+__all__ = ["TrialView", "build_view", "write_view_html", "page_payload", "decimate",
+           "STATE_CODES", "DEFAULT_FPS", "plotly_available"]
 
 #: Frames per second drawn by default (``--fps``).
 DEFAULT_FPS = 30.0
@@ -183,6 +183,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     model = subject.model
     ms = model.markerset
     raw = read_markers(trial, units=input_units)
+    if raw.n_frames == 0:
+        raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
     if angles is not None:
         _check_angles(angles, raw, model.dof_names, trial)
@@ -249,8 +251,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         del seen
         # the table has no palm correction: fit it as joint palm estimation does (rigid
         # motion of the model onto all the markers, at the table's angles), unless the
-        # table says kabsch (no correction)
-        if table.meta.get("palm_method") != "kabsch":
+        # table (or, for a table that does not say, --palm) says kabsch: no correction
+        if table.meta.get("palm_method", settings.palm.method) != "kabsch":
             R, t, _rms, _n = kabsch(mm, meas_palm, ms.weights)
             C = np.full((sel.size, 4, 4), np.nan)
             good = np.isfinite(R).all(axis=(1, 2))
@@ -389,10 +391,14 @@ def _forward(model, Q: np.ndarray, links, tips, point_dofs, marker_dofs):
     markers = np.full((F, model.n_markers, 3), np.nan)
     points = np.full((F, P, 3), np.nan)
     bad = ~np.isfinite(Q)
+    specs = model.markerset.markers
+    m_link = [s.link for s in specs]
+    m_off = np.array([s.offset for s in specs], float).reshape(-1, 3)
     for k in range(F):
-        q = np.where(bad[k], 0.0, Q[k])
-        markers[k] = model.marker_positions(q)
-        tf = model.link_transforms(q)
+        tf = model.link_transforms(np.where(bad[k], 0.0, Q[k]))
+        # a marker is its link's frame plus its offset in that frame
+        R = np.stack([tf[ln][:3, :3] for ln in m_link])
+        markers[k] = np.einsum("mij,mj->mi", R, m_off) + np.stack([tf[ln][:3, 3] for ln in m_link])
         for i, ln in enumerate(links):
             if ln in tf:
                 points[k, i] = tf[ln][:3, 3]
@@ -455,13 +461,28 @@ def _bands(time: np.ndarray, converged: np.ndarray, limit: int = 400) -> tuple[l
     return [[float(a), float(b)] for a, b in zip(t0, t1, strict=True)], gap
 
 
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with NaN / inf floats as None (JSON has no NaN) and numpy scalars as Python's."""
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
 def page_payload(view: TrialView) -> dict[str, Any]:
     """The JSON the page reads: every array once (see the module docstring)."""
     finite = view.measured[np.isfinite(view.measured[:, :, 0])]
     centre = np.median(finite, axis=0) if finite.size else np.zeros(3)
     T = view.T_lab_palm.copy()
     T[:, :3, 3] -= centre  # lab positions on the page are relative to the trial's centre
-    info = dict(view.info)
+    info = _json_safe(view.info)
     bands, merged = _bands(view.time, view.converged)
     info["band_merge_gap_s"] = merged
     return {
