@@ -24,6 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "pip install mocap2joints[dask]; workers must see the same paths)")
     p.add_argument("--force", action="store_true",
                    help="redo every subject and trial even when unchanged")
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="longest one subject or trial may take in a local worker [s] (default "
+                   "1800; 0 = no limit); a task over it fails alone and its worker is killed")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     # convert's --input-units/--filter/--window/--max-gap/--no-filter/--palm
     add_processing_options(p)
@@ -35,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,
-                       progress=not args.quiet, input_units=args.input_units)
+                       progress=not args.quiet, input_units=args.input_units,
+                       **({} if args.timeout is None else {"timeout": args.timeout}))
     print(f"{report.n_trials} trials: {report.done} converted, {report.skipped} skipped "
           f"(unchanged), {report.failed} failed; {report.subjects_calibrated} subject(s) "
           f"calibrated, {report.subjects_reused} reused; {report.seconds:.1f} s -> {report.out_dir}")

@@ -73,6 +73,7 @@ import numpy as np
 from mocap2joints import __version__
 from mocap2joints.config import Settings
 from mocap2joints.conventions import LENGTH_UNITS, length_scale
+from mocap2joints.dataset.guard import BatchLock, check_output_folder
 from mocap2joints.dataset.manifest import Dataset, TrialSpec, load_dataset
 from mocap2joints.dataset.runners import Call, WorkerCrashed, make_runner
 from mocap2joints.dataset.tasks import (
@@ -85,12 +86,17 @@ from mocap2joints.errors import Mocap2JointsError, UnitsError
 from mocap2joints.io.atomic import sweep_temporaries
 from mocap2joints.io.files import read_json, remove_file, sha256_file, write_json
 
-__all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "WorkerCrashed"]
+__all__ = ["BatchReport", "run_batch", "package_versions", "DEPENDENCIES", "DEFAULT_TIMEOUT_S",
+           "WorkerCrashed"]
 
 #: Files of a subject folder (mocap2joints.calibration.subject; not imported here to keep the parent light).
 _SUBJECT_FILES = ("model.urdf", "markers.yaml", "calibration.json")
 
 log = logging.getLogger(__name__)
+
+#: Default per-task time limit of local workers [s] (``batch --timeout``): ~40x the
+#: conversion time of a one-hour 480 Hz trial on one core.
+DEFAULT_TIMEOUT_S = 1800.0
 
 #: Distributions whose versions go into ``run.json``.
 DEPENDENCIES = ("numpy", "scipy", "pin", "yourdfpy", "pandas", "numba", "ezc3d", "tqdm")
@@ -137,7 +143,8 @@ class BatchReport:
 # --------------------------------------------------------------- the batch
 def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Settings | None = None,
               jobs: int | None = None, scheduler: str | None = None, force: bool = False,
-              progress: bool = True, input_units: str | None = None) -> BatchReport:
+              progress: bool = True, input_units: str | None = None,
+              timeout: float | None = DEFAULT_TIMEOUT_S) -> BatchReport:
     """Convert a whole dataset (see the module docstring for the outputs).
 
     Parameters
@@ -162,6 +169,10 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
         Length unit of the recordings whose manifest ``units`` cell is blank
         (overriding the file's, as ``convert --input-units`` does); ``None`` = the
         units each file states.
+    timeout : float, optional
+        Longest a local worker may spend on one subject or trial [s] (default
+        :data:`DEFAULT_TIMEOUT_S`); a task that takes longer fails with a one-line
+        error and its worker is killed.  ``None`` or ``0``: no limit.  Local pool only.
 
     Returns
     -------
@@ -174,7 +185,10 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     UnitsError
         ``input_units`` is not a known length unit; nothing is run.
     ConfigError
-        Bad ``jobs``, or the Dask scheduler is unavailable.
+        Bad ``jobs`` or ``timeout``, or the Dask scheduler is unavailable.
+    OutputError
+        The output folder overlaps the dataset, holds files no batch wrote (without
+        ``force``), or another batch is writing into it.
     """
     t0 = time.perf_counter()
     started = datetime.now(UTC).isoformat(timespec="seconds")
@@ -189,8 +203,28 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     if input_units is not None:  # the effective units of every trial, from here on
         ds = _with_default_units(ds, input_units)
     out = Path(out_dir).resolve()
+    check_output_folder(out, ds.root, _inputs(ds), force=force)
     (out / "trials").mkdir(parents=True, exist_ok=True)
     (out / "subjects").mkdir(parents=True, exist_ok=True)
+    with BatchLock(out, dataset=ds.root):
+        return _run_locked(ds, out, settings, jobs=jobs, scheduler=scheduler, force=force,
+                           progress=progress, input_units=input_units, t0=t0, started=started,
+                           timeout=timeout)
+
+
+def _inputs(ds: Dataset) -> list[Path | None]:
+    """Every input file of a dataset (manifest, recordings, gloves, marker sets, models)."""
+    files: list[Path | None] = [ds.manifest]
+    for t in ds.trials:
+        files += [t.file, t.glove, t.markerset, t.model]
+    for s in ds.subjects:
+        files += [s.reference.file, s.markerset, s.model]
+    return files
+
+
+def _run_locked(ds: Dataset, out: Path, settings: Settings, *, jobs, scheduler, force, progress,
+                input_units, t0: float, started: str, timeout: float | None) -> BatchReport:
+    """The batch proper, with the output folder locked."""
     sdict, sdig = settings.to_dict(), settings.digest(Settings.PROCESSING)
     shas: dict[Path, str | None] = {}
 
@@ -201,14 +235,20 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
             shas[p] = sha256_file(p)
         return shas[p]
 
-    runner = make_runner(jobs, scheduler, max(len(ds.subjects), len(ds.trials)))
+    runner = make_runner(jobs, scheduler, max(len(ds.subjects), len(ds.trials)),
+                         timeout=timeout)
     try:
         subjects, skipped, frames = _execute(ds, out, runner, sdict, sdig, sha, force, progress)
+    except KeyboardInterrupt:
+        runner.abort()  # workers ignore Ctrl-C: stop them here
+        raise
     except BaseException:
         runner.close()
         raise
     runner.close()
-    stale = sweep_temporaries(out)  # left by workers killed mid-write (no finally on SIGTERM)
+    # left by workers killed mid-write (no finally on SIGKILL), only where the batch writes
+    stale = [p for d in [out, out / "trials", *sorted((out / "subjects").glob("*"))]
+             for p in sweep_temporaries(d, recursive=False)]
     if stale:
         log.info("removed %d temporary files left by interrupted workers", len(stale))
     rows = _aggregate(ds, out, skipped)
@@ -510,7 +550,7 @@ def _write_run_json(ds: Dataset, out: Path, settings: Settings, subjects: dict, 
                         **({"glove": str(t.glove), "glove_sha256": shas.get(t.glove)}
                            if t.glove else {})} for t in ds.trials}
     write_json(out / "run.json", {
-        "package": "mocap2joints", "version": __version__,
+        "package": "mocap2joints", "version": __version__, "status": "finished",
         "dataset": str(ds.root), "manifest": str(ds.manifest),
         "manifest_sha256": sha256_file(ds.manifest),
         "started": started, "finished": datetime.now(UTC).isoformat(timespec="seconds"),

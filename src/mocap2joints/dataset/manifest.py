@@ -188,13 +188,16 @@ class Dataset:
 
 
 def find_manifest(root: str | Path) -> Path:
-    """The manifest file of a dataset folder (``manifest.csv`` before ``manifest.yaml``)."""
+    """The manifest file of a dataset folder (exactly one of :data:`MANIFEST_NAMES`)."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"dataset folder {root} does not exist")
-    for name in MANIFEST_NAMES:
-        if (root / name).is_file():
-            return root / name
+    found = [root / name for name in MANIFEST_NAMES if (root / name).is_file()]
+    if len(found) > 1:
+        raise DatasetError(f"{root}: several manifests ({', '.join(p.name for p in found)}); "
+                           "which one describes the dataset is ambiguous: keep one")
+    if found:
+        return found[0]
     raise DatasetError(f"{root}: no manifest.csv or manifest.yaml (see `mocap2joints batch --help` "
                        "and the mocap2joints.dataset.manifest docs for the format)")
 

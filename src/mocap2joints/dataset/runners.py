@@ -16,8 +16,10 @@ per core, threaded linear algebra only oversubscribes the cores.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
@@ -29,7 +31,8 @@ if TYPE_CHECKING:
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing.context import BaseContext
 
-__all__ = ["Call", "WorkerCrashed", "InProcess", "LocalPool", "DaskRunner", "make_runner"]
+__all__ = ["Call", "WorkerCrashed", "TaskTimeout", "InProcess", "LocalPool", "DaskRunner",
+           "make_runner"]
 
 log = logging.getLogger("mocap2joints.dataset.batch")
 
@@ -39,6 +42,119 @@ Call = tuple[tuple[str, str], Callable[..., dict], tuple]
 
 class WorkerCrashed(Mocap2JointsError):
     """A worker process died while running a task."""
+
+
+class TaskTimeout(Mocap2JointsError):
+    """A task ran longer than the batch's per-task time limit; its worker was killed."""
+
+
+# ------------------------------------------------------------ worker side
+#: Longest a worker may take to start (import the pipeline) before the pool gives up
+#: waiting for it [s].
+_STARTUP_S = 120.0
+
+
+@contextlib.contextmanager
+def _deferred_interrupt() -> Iterator[None]:
+    """Hold back Ctrl-C while worker processes start; raise it once they have."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit: list[int] = []
+    old = signal.signal(signal.SIGINT, lambda *_: hit.append(1))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if hit:
+        raise KeyboardInterrupt
+
+
+def _ready_probe() -> None:
+    """A no-op call (see :meth:`LocalPool._pool`)."""
+
+
+def _worker_init(parent: int, ready=None) -> None:
+    """Initializer of every local worker: end with the batch parent, ignore Ctrl-C.
+
+    The batch parent handles Ctrl-C (and stops the workers); a worker printing its own
+    ``KeyboardInterrupt`` traceback would break the one-line rule.  When the parent is
+    killed (SIGKILL: no cleanup runs) the workers must not run on.  Their own parent is
+    the forkserver, which outlives the batch, so a daemon thread waits on the batch
+    parent (``pidfd`` on Linux, else polling its pid) and then ends the worker and the
+    forkserver.  A worker stuck in compiled code cannot run that thread; the per-task
+    time limit (:func:`_timed_call`) ends it.  With the ``spawn`` start method the batch
+    is the direct parent and ``prctl(PR_SET_PDEATHSIG)`` lets the kernel kill the worker.
+    """
+    import signal
+    import sys
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux") and os.getppid() == parent:
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no libc prctl
+            pass
+    try:
+        pidfd: int | None = os.pidfd_open(parent)  # type: ignore[attr-defined]
+    except (AttributeError, OSError):
+        pidfd = None
+    if not _alive(parent):
+        os._exit(1)
+
+    def watch() -> None:
+        import select
+
+        if pidfd is not None:
+            select.select([pidfd], [], [])  # readable once the parent has exited
+        else:
+            while _alive(parent):
+                time.sleep(0.5)
+        server = os.getppid()
+        if server not in (parent, 1):  # the forkserver serves a dead parent: end it too
+            with contextlib.suppress(OSError):
+                os.kill(server, signal.SIGKILL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="mocap2joints-parent-watch", daemon=True).start()
+    if ready is not None:
+        ready.release()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, not ours to signal
+        return True
+    return True
+
+
+def _timed_call(fn: Callable[..., Any], timeout: float | None, args: tuple) -> Any:
+    """Run ``fn(*args)`` in a worker, killed by SIGALRM after ``timeout`` seconds.
+
+    SIGALRM keeps its default action (terminate): the kernel ends the worker even when
+    the task is stuck in compiled code that never returns to the interpreter (ezc3d on
+    a corrupted file spun forever); the parent sees the broken pool and reports the
+    time-out.
+    """
+    import signal
+
+    if not timeout:
+        return fn(*args)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.alarm(max(1, int(-(-timeout // 1))))
+    try:
+        return fn(*args)
+    finally:
+        signal.alarm(0)
 
 
 class InProcess:
@@ -53,6 +169,9 @@ class InProcess:
     def close(self) -> None:
         """Nothing to release."""
 
+    def abort(self) -> None:
+        """Nothing to stop."""
+
 
 #: Modules the forkserver imports before forking workers (saves an import per worker).
 _PRELOAD = ("mocap2joints.dataset.tasks", "mocap2joints.pipeline", "mocap2joints.calibration.fit",
@@ -64,12 +183,18 @@ _CRASH = "the worker process died while running this task (crash, os._exit or ou
 
 
 class LocalPool:
-    """A local process pool that survives dying workers (see the module docstring)."""
+    """A local process pool that survives dying workers (see the module docstring).
 
-    def __init__(self, jobs: int):
+    ``timeout`` [s] limits each call (``None``: no limit); a call over it yields
+    :class:`TaskTimeout` and is not re-run.
+    """
+
+    def __init__(self, jobs: int, timeout: float | None = None):
         import multiprocessing as mp
+        import signal
 
         self.jobs = jobs
+        self.timeout = timeout or None
         # one BLAS/OpenMP thread per worker: the parallelism is across processes (a user's
         # explicit setting wins); restored in close()
         self._saved_env = {k: os.environ.get(k) for k in _THREAD_VARS}
@@ -81,7 +206,13 @@ class LocalPool:
             self.ctx.set_forkserver_preload(list(_PRELOAD))
             from multiprocessing import forkserver
 
-            forkserver.ensure_running()  # now, with the environment above
+            # the forkserver (and every worker it forks) starts with Ctrl-C ignored: an
+            # interrupt while it imports the pipeline would print its traceback
+            old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                forkserver.ensure_running()  # now, with the environment above
+            finally:
+                signal.signal(signal.SIGINT, old)
         else:
             self.ctx = mp.get_context("spawn")
         self.pool: ProcessPoolExecutor | None = None
@@ -92,8 +223,21 @@ class LocalPool:
 
         if self.pool is None or self.workers != workers:
             self._drop()
-            self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=self.ctx)
-            self.workers = workers
+            with _deferred_interrupt():
+                ready = self.ctx.Semaphore(0)
+                self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=self.ctx,
+                                                initializer=_worker_init,
+                                                initargs=(os.getpid(), ready))
+                self.workers = workers
+                # start every worker now (one call each makes the pool spawn one process
+                # per call) and wait until each has run its initializer: a worker killed
+                # half-way through start-up (an interrupt) prints a traceback
+                probes = [self.pool.submit(_ready_probe) for _ in range(workers)]
+                for _ in range(workers):
+                    if not ready.acquire(timeout=_STARTUP_S):
+                        break
+                for f in probes:
+                    f.cancel()
         return self.pool
 
     def _drop(self) -> None:
@@ -116,11 +260,13 @@ class LocalPool:
 
         pool = self._pool(self.jobs)
         inflight: dict = {}
+        started: dict = {}
         broken = False
         while (pending and not broken) or inflight:
             while pending and not broken and len(inflight) < self.jobs:
                 call = pending.popleft()
-                inflight[pool.submit(call[1], *call[2])] = call
+                fut = pool.submit(_timed_call, call[1], self.timeout, call[2])
+                inflight[fut], started[fut] = call, time.monotonic()
             done, _ = wait(inflight, return_when=FIRST_COMPLETED)
             for fut in done:
                 call = inflight.pop(fut)
@@ -128,7 +274,10 @@ class LocalPool:
                     res = fut.result()
                 except BrokenProcessPool:
                     broken = True
-                    suspects.append(call)
+                    if self._timed_out(started[fut]):
+                        yield call[0], self._timeout_error()
+                    else:
+                        suspects.append(call)
                     continue
                 except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                     res = exc
@@ -138,17 +287,36 @@ class LocalPool:
                         "time", len(suspects))
             self._drop()
 
+    def _timed_out(self, t0: float) -> bool:
+        # SIGALRM fires after ceil(timeout) s of the worker's time; the parent's clock
+        # started at submission, slightly earlier
+        return self.timeout is not None and time.monotonic() - t0 >= self.timeout - 0.05
+
+    def _timeout_error(self) -> TaskTimeout:
+        return TaskTimeout(f"stopped after the per-task time limit of {self.timeout:g} s "
+                           "(batch --timeout); the file may be corrupted, or raise the limit")
+
     def _isolated(self, call: Call) -> tuple[Any, Any]:
         from concurrent.futures.process import BrokenProcessPool
 
+        t0 = time.monotonic()
         try:
-            res = self._pool(1).submit(call[1], *call[2]).result()
+            res = self._pool(1).submit(_timed_call, call[1], self.timeout, call[2]).result()
         except BrokenProcessPool:
             self._drop()
-            res = WorkerCrashed(_CRASH)
+            res = self._timeout_error() if self._timed_out(t0) else WorkerCrashed(_CRASH)
         except Exception as exc:  # noqa: BLE001
             res = exc
         return call[0], res
+
+    def abort(self) -> None:
+        """Stop now (an interrupt): kill the workers, then release the pool."""
+        if self.pool is not None:
+            # ProcessPoolExecutor has no public way to stop running calls
+            for proc in list((getattr(self.pool, "_processes", None) or {}).values()):
+                proc.kill()
+        self._drop()
+        self.close()
 
     def close(self) -> None:
         """Shut the pool down (pending calls are cancelled, running ones finish)."""
@@ -209,9 +377,17 @@ class DaskRunner:
         """Disconnect from the scheduler (the cluster keeps running)."""
         self.client.close()
 
+    def abort(self) -> None:
+        """Disconnect (an interrupt)."""
+        self.close()
 
-def make_runner(jobs: int | None, scheduler: str | None, n_tasks: int):
+
+def make_runner(jobs: int | None, scheduler: str | None, n_tasks: int, *,
+                timeout: float | None = None):
     """The runner for ``jobs`` / ``scheduler`` (see :func:`mocap2joints.dataset.batch.run_batch`)."""
+    if timeout is not None and not (timeout >= 0 and timeout < float("inf")):
+        raise ConfigError(f"the per-task timeout must be a number of seconds >= 0 (0 = no "
+                          f"limit), got {timeout}")
     if scheduler:
         return DaskRunner(scheduler)
     if jobs is None:
@@ -221,4 +397,4 @@ def make_runner(jobs: int | None, scheduler: str | None, n_tasks: int):
         raise ConfigError(f"jobs must be >= 0 (0 = in this process), got {jobs}")
     if jobs == 0:
         return InProcess()
-    return LocalPool(max(1, min(int(jobs or 1), n_tasks)))
+    return LocalPool(max(1, min(int(jobs or 1), n_tasks)), timeout=timeout)

@@ -12,10 +12,14 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "sweep_temporaries"]
+__all__ = ["TEMP_MARK", "atomic_path", "atomic_write_text", "sweep_temporaries"]
 
-#: Names :func:`atomic_path` gives its temporaries: ``.<target name>.<8 random chars><suffix>``.
-_TEMP = re.compile(r"^\.(?P<target>.+)\.[A-Za-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
+#: Marker in the name of every temporary :func:`atomic_path` creates.
+TEMP_MARK = "m2jtmp"
+#: Names :func:`atomic_path` gives its temporaries:
+#: ``.<target name>.m2jtmp-<8 random chars><suffix>``; only these are ever swept.
+_TEMP = re.compile(r"^\.(?P<target>.+)\." + TEMP_MARK
+                   + r"-[A-Za-z0-9_]{8}(?P<suffix>\.[^.]*)?$")
 
 
 @contextlib.contextmanager
@@ -27,7 +31,8 @@ def atomic_path(target: str | Path, suffix: str | None = None) -> Iterator[Path]
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or target.suffix,
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{TEMP_MARK}-",
+                               suffix=suffix or target.suffix,
                                dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
@@ -62,21 +67,33 @@ def atomic_write_text(target: str | Path, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def sweep_temporaries(root: str | Path) -> list[Path]:
-    """Remove temporaries that :func:`atomic_path` left behind, below ``root``.
+def sweep_temporaries(root: str | Path, *, recursive: bool = True) -> list[Path]:
+    """Remove temporaries that :func:`atomic_path` left behind, in (or below) ``root``.
 
     A process killed by a signal (a batch worker terminated when its pool broke, an
     out-of-memory kill) does not run ``finally`` clauses, so its temporary stays.  Call
-    this only when no writer is active in ``root``.  A file counts as a temporary when
-    its name is ``.<target>.<8 random chars><target suffix>``.
+    this only when no writer is active in ``root``.  A file counts as a temporary only
+    when its name is ``.<target>.m2jtmp-<8 random chars><target suffix>``, the
+    package's own marker: a user's ``.env.12345678`` or ``.thesis.tex.backup01.tex``
+    is never touched.
+
+    Parameters
+    ----------
+    root : path
+        Folder to sweep.
+    recursive : bool
+        Also sweep its sub-folders (``False``: only ``root`` itself).
 
     Returns
     -------
     list of Path
         The files removed.
     """
-    removed = []
-    for p in Path(root).rglob(".*"):
+    removed: list[Path] = []
+    root = Path(root)
+    if not root.is_dir():
+        return removed
+    for p in (root.rglob(".*") if recursive else root.glob(".*")):
         m = _TEMP.match(p.name)
         if p.is_file() and m and (m.group("suffix") or "") == Path(m.group("target")).suffix:
             p.unlink(missing_ok=True)
