@@ -204,6 +204,9 @@ def make_trajectories(
     ``positions`` belongs to the reader: samples with a missing coordinate are set
     all-NaN in place (block by block), so the container need not copy it.
     """
+    from mocap2joints.io.timecheck import check_plausible_rate
+
+    check_plausible_rate(rate_hz, path=path)
     pos = positions
     if isinstance(pos, np.ndarray) and pos.ndim == 3 and pos.shape[2] == 3 \
             and pos.dtype == np.float64 and pos.flags.writeable:

@@ -37,6 +37,7 @@ from mocap2joints.io._common import (
 )
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.stream import TextHead, check_increasing, read_body
+from mocap2joints.io.timecheck import check_time_matches_rate
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_csv_markers", "write_csv_markers"]
@@ -160,6 +161,9 @@ def read_csv_markers(
         if rate <= 0:
             raise FileFormatError(f"rate_hz must be positive, got {rate}", path=path,
                                   line=rate_line, column=1)
+        if t is not None and time_col is not None:  # the comment and the times must agree
+            check_time_matches_rate(path, t, rate, body, column=time_col + 1,
+                                    what_time="time", what_rate="# rate_hz:")
     elif t is None or time_col is None:  # t is None exactly when time_col is
         raise FileFormatError("no 'time' column and no '# rate_hz:' comment; pass rate_hz "
                               "(--rate)", path=path, line=hline)

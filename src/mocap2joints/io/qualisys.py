@@ -42,6 +42,7 @@ from mocap2joints.io._common import (
 )
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.stream import TextHead, check_increasing, read_body
+from mocap2joints.io.timecheck import check_time_matches_rate
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_qualisys", "write_qualisys"]
@@ -195,6 +196,9 @@ def read_qualisys(
     else:
         t = np.arange(n_rows) / rate
     check_increasing(path, t, body, column=(time_col or 0) + 1, what="Time")
+    if time_col is not None and rate_override is None:
+        check_time_matches_rate(path, t, rate, body, column=time_col + 1,
+                                what_rate="FREQUENCY")
     meta = base_meta(path, "qualisys", "mm", unit, n_rows,
                      "argument" if units is not None else "format")
     types = [c for c in header.get("TRAJECTORY_TYPES", []) if c]

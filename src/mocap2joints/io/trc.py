@@ -32,6 +32,7 @@ from mocap2joints.io._common import (
 )
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.stream import TextHead, check_increasing, read_body
+from mocap2joints.io.timecheck import check_plausible_rate, check_time_matches_rate
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["read_trc", "write_trc"]
@@ -113,6 +114,8 @@ def read_trc(
     if rate <= 0:
         raise FileFormatError(f"DataRate must be positive, got {rate}", path=path, line=k + 2,
                               column=keys.index("DataRate") + 1)
+    check_plausible_rate(rate, path=path, what="DataRate", line=k + 2,
+                         column=keys.index("DataRate") + 1)
     found_units = header.get("Units") or None
     unit, scale = resolve_units(path, found_units, units, line=k + 2,
                                 column=keys.index("Units") + 1 if "Units" in keys else None)
@@ -144,6 +147,8 @@ def read_trc(
                               column=keys.index("NumFrames") + 1)
     t = body.arrays["time"][:, 0]
     check_increasing(path, t, body, column=2, what="Time")
+    if rate_override is None:  # an explicit rate_hz overrides the file's rate and its times
+        check_time_matches_rate(path, t, rate, body, column=2)
     pos = body.arrays["xyz"].reshape(n_rows, len(names), 3)
     pos *= scale
     meta = base_meta(path, "trc", found_units, unit, n_rows,
