@@ -110,8 +110,8 @@ def test_calibrate_glove_output_over_its_gt(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(("case", "words"), [
-    ("inf", "not finite"),
-    ("noise", "--noise-sd"),
+    ("inf", "not a finite number"),
+    ("noise", "--noise-sd must be a number from 0"),
     ("zeroH", "all zero"),
     ("units", "units"),
 ])

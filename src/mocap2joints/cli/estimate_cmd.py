@@ -49,9 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints.synergy.glove import parse_H_spec
     from mocap2joints.synergy.priors import load_prior
 
-    if args.noise_sd is not None and not (np.isfinite(args.noise_sd) and args.noise_sd >= 0):
-        raise ConfigError(f"--noise-sd must be a finite number >= 0 (readings units), got "
-                          f"{args.noise_sd}")
+    if args.noise_sd is not None and not (0 <= args.noise_sd <= MAX_ABS ** 0.5):
+        raise ConfigError(f"--noise-sd must be a number from 0 to {MAX_ABS ** 0.5:g} "
+                          f"(readings units), got {args.noise_sd}")
     prior = load_prior(args.prior)
     check_prior(prior, args.prior)
     selection = args.H.strip().lower().startswith("selection:")
@@ -76,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
     scale = np.pi / 180 if units == "deg" else 1.0
     R = None
     if args.R is not None:
-        R = read_R(args.R, sensors=sensors)[0] * scale**2
+        R = read_R(args.R, sensors=sensors)[0]
+        check_R(R, args.R)
+        R = R * scale**2
     elif args.noise_sd is not None:
         R = (args.noise_sd * scale) ** 2 * np.eye(len(sensors))
     est = make_estimator(args.method, H, R, regularisation=args.regularisation).fit(prior)
@@ -128,19 +130,44 @@ def io_paths(args: argparse.Namespace) -> tuple[list, list]:
     return [args.readings, args.prior, None if selection else args.H, args.R], [args.output]
 
 
+#: Largest magnitude accepted in H [readings/rad], R [readings^2], readings and the prior:
+#: far beyond any glove (16-bit counts per radian are ~1e4), far below float64 overflow
+#: in ``H P_o H^T + R``.
+MAX_ABS = 1e12
+
+
+def check_R(R, path) -> None:
+    """Refuse a noise covariance that is not finite, symmetric PSD, or implausibly large."""
+    import numpy as np
+
+    from mocap2joints.errors import EstimatorError
+
+    if not np.isfinite(R).all():
+        raise EstimatorError(f"{path}: R has non-finite entries")
+    scale = float(np.abs(R).max(initial=0.0))
+    if scale > MAX_ABS:
+        raise EstimatorError(f"{path}: R has an entry of magnitude {scale:.3g} (limit "
+                             f"{MAX_ABS:g} readings^2): a corrupted matrix?")
+    if not np.allclose(R, R.T, rtol=0, atol=1e-9 * max(scale, 1e-300)):
+        raise EstimatorError(f"{path}: R is not symmetric")
+    if scale and float(np.linalg.eigvalsh(R).min()) < -1e-9 * scale:
+        raise EstimatorError(f"{path}: R is not positive semi-definite (a covariance must be)")
+
+
 def check_readings(Y, ids, sensors, path) -> None:
     """Refuse infinite readings (``NaN`` is a missing reading; ``inf`` is not a value)."""
     import numpy as np
 
     from mocap2joints.errors import FileFormatError
 
-    bad = np.argwhere(np.isinf(Y))
+    bad = np.argwhere(np.isinf(Y) | (np.abs(np.nan_to_num(Y)) > MAX_ABS))
     if bad.size:
         i, j = (int(v) for v in bad[0])
         row = f"id {ids[i]}" if ids is not None else f"row {i + 1}"
-        raise FileFormatError(f"reading of sensor {sensors[j]} at {row} is not finite "
-                              f"({Y[i, j]}); {len(bad)} such cell(s): fix or empty them "
-                              "(an empty cell is a missing reading)", path=path)
+        raise FileFormatError(f"reading of sensor {sensors[j]} at {row} is not a finite "
+                              f"number of plausible size ({Y[i, j]}; limit {MAX_ABS:g}); "
+                              f"{len(bad)} such cell(s): fix or empty them (an empty cell is "
+                              "a missing reading)", path=path)
 
 
 def check_H(H, sensors, path) -> None:
@@ -151,6 +178,10 @@ def check_H(H, sensors, path) -> None:
 
     if not np.isfinite(H).all():
         raise EstimatorError(f"{path}: H has non-finite entries")
+    big = float(np.abs(H).max(initial=0.0))
+    if big > MAX_ABS:
+        raise EstimatorError(f"{path}: H has an entry of magnitude {big:.3g} (limit "
+                             f"{MAX_ABS:g} readings per rad): a corrupted matrix?")
     zero = [s for s, row in zip(sensors, H, strict=True) if not np.any(row)]
     if zero:
         raise EstimatorError(f"{path}: the H row(s) of sensor(s) {', '.join(zero)} are all "
@@ -169,6 +200,9 @@ def check_prior(prior, path) -> None:
     if not (np.isfinite(P).all() and np.isfinite(mu).all()):
         raise EstimatorError(f"{path}: the prior mean or covariance has non-finite entries")
     scale = float(np.abs(P).max(initial=0.0))
+    if scale > MAX_ABS or float(np.abs(mu).max(initial=0.0)) > MAX_ABS:
+        raise EstimatorError(f"{path}: the prior mean or covariance has entries beyond "
+                             f"{MAX_ABS:g} (rad, rad^2): a corrupted prior?")
     if scale == 0.0:
         raise EstimatorError(f"{path}: the prior covariance is zero: it carries no synergy "
                              "information (fit it on varied postures with `mocap2joints "

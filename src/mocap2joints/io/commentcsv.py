@@ -73,9 +73,15 @@ def read_comment_table(path: str | Path) -> CommentTable:
     """Parse a comment-CSV; empty lines are skipped, ``#`` lines before the header are metadata."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
     except OSError as exc:
         raise FileFormatError(f"cannot read: {exc.strerror}", path=path) from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise FileFormatError(f"not UTF-8 text (byte 0x{raw[exc.start]:02x}); save the file as "
+                              "UTF-8", path=path, line=line) from None
     meta: dict[str, str] = {}
     header: list[str] | None = None
     rows, lines = [], []

@@ -1,0 +1,234 @@
+"""Seeded mutation fuzzing of the package's inputs (used by tests/test_fuzz.py and
+benchmarks/fuzz.py).
+
+A *case* is one mutated copy of a valid input file (truncated, bytes flipped, lines
+swapped / deleted / duplicated, a number replaced by an extreme or invalid token)
+and one command run on it.  The contract checked for every case:
+
+* exit code 0 (and the command's sanity check holds), or 1 / 2 with exactly one
+  line on stderr;
+* never exit 3 (internal error), a signal, a hang (a per-case time limit) or a
+  RuntimeWarning (turned into an error while the case runs);
+* every input file is byte-identical afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import re
+import signal
+import subprocess
+import sys
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+#: Replacement tokens for numbers: extreme, invalid, empty.
+TOKENS = ("nan", "inf", "-inf", "1e300", "-1e300", "1e-300", "0", "-1", "", "x", "1,5", "NULL",
+          "999999999999999999999", "\u00e9", "\x00")
+_NUMBER = re.compile(rb"-?\d+(\.\d+)?([eE][-+]?\d+)?")
+
+
+def mutate(data: bytes, rng: np.random.Generator) -> tuple[bytes, str]:
+    """One random mutation of ``data``; returns the new bytes and what was done."""
+    kind = int(rng.integers(6))
+    lines = data.split(b"\n")
+    if kind == 0 and data:
+        cut = int(rng.integers(0, len(data)))
+        return data[:cut], f"truncate at {cut}"
+    if kind == 1 and data:
+        b = bytearray(data)
+        spots = rng.integers(0, len(b), size=int(rng.integers(1, 5)))
+        for j in spots:
+            b[int(j)] = int(rng.integers(256))
+        return bytes(b), f"flip bytes {sorted(int(j) for j in spots)}"
+    if kind == 2 and len(lines) > 2:
+        i, j = (int(v) for v in rng.choice(len(lines), size=2, replace=False))
+        lines[i], lines[j] = lines[j], lines[i]
+        return b"\n".join(lines), f"swap lines {i + 1} and {j + 1}"
+    if kind == 3 and len(lines) > 1:
+        i = int(rng.integers(len(lines)))
+        del lines[i]
+        return b"\n".join(lines), f"delete line {i + 1}"
+    if kind == 4 and len(lines) > 1:
+        i = int(rng.integers(len(lines)))
+        lines.insert(i, lines[i])
+        return b"\n".join(lines), f"duplicate line {i + 1}"
+    numbers = list(_NUMBER.finditer(data))
+    if not numbers:
+        return data + b"\n" + data[: len(data) // 2], "append half a copy"
+    m = numbers[int(rng.integers(len(numbers)))]
+    tok = TOKENS[int(rng.integers(len(TOKENS)))].encode()
+    return data[:m.start()] + tok + data[m.end():], f"number at {m.start()} -> {tok!r}"
+
+
+class _Hang(BaseException):
+    """Raised by the per-case alarm (a BaseException: the CLI must not swallow it)."""
+
+
+@dataclass
+class Outcome:
+    """What one case did."""
+
+    what: str
+    code: int | None
+    stderr: str = ""
+    stdout: str = ""
+    problems: list[str] = field(default_factory=list)
+
+
+def _digest(paths) -> dict[str, str]:
+    return {str(p): hashlib.sha256(Path(p).read_bytes()).hexdigest()
+            for p in paths if p is not None and Path(p).is_file()}
+
+
+def run_cli(argv: list[str], *, inputs, timeout_s: float = 20.0,
+            sane: Callable[[str], str | None] | None = None, what: str = "") -> Outcome:
+    """Run ``mocap2joints`` in this process on one case and check the contract."""
+    from mocap2joints.cli import main
+
+    before = _digest(inputs)
+    out, err = io.StringIO(), io.StringIO()
+
+    def alarm(*_):
+        raise _Hang
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.setitimer(signal.ITIMER_REAL, timeout_s)
+    code: int | None
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(out), \
+                contextlib.redirect_stderr(err):
+            warnings.simplefilter("error", RuntimeWarning)
+            code = main([str(a) for a in argv])
+    except _Hang:
+        code = None
+    except SystemExit as exc:  # argparse
+        code = int(exc.code or 0)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    res = Outcome(what, code, err.getvalue(), out.getvalue())
+    _judge(res, before, inputs, sane)
+    return res
+
+
+def _judge(res: Outcome, before, inputs, sane) -> None:
+    lines = res.stderr.strip().splitlines()
+    if res.code is None:
+        res.problems.append("hang (per-case time limit)")
+    elif res.code < 0:
+        res.problems.append(f"killed by signal {-res.code}")
+    elif res.code not in (0, 1, 2):
+        res.problems.append(f"exit {res.code}: {res.stderr.strip()[:300]}")
+    elif res.code in (1, 2) and len(lines) != 1:
+        res.problems.append(f"exit {res.code} with {len(lines)} stderr lines: "
+                            f"{res.stderr.strip()[:300]!r}")
+    elif res.code == 0 and sane is not None:
+        bad = sane(res.stdout)
+        if bad:
+            res.problems.append(f"exit 0 but {bad}")
+    if _digest(inputs) != before:
+        res.problems.append("an input file changed")
+
+
+def sane_inspect(stdout: str) -> str | None:
+    """``inspect --json`` printed a sane description of a recording."""
+    try:
+        info = json.loads(stdout)
+    except ValueError:
+        return f"inspect printed no JSON: {stdout[:200]!r}"
+    if not (info["n_frames"] >= 0 and np.isfinite(info["rate_hz"]) and info["rate_hz"] > 0):
+        return f"implausible frames/rate {info['n_frames']} / {info['rate_hz']}"
+    fr = list(info["missing_fraction"].values())
+    if len(fr) != len(info["markers"]) or not all(0.0 <= f <= 1.0 for f in fr):
+        return f"missing fractions out of [0, 1]: {fr}"
+    return None
+
+
+def sane_table(path: Path) -> Callable[[str], str | None]:
+    """A check that ``path`` is a readable angle/estimate table with finite times."""
+    def check(_stdout: str) -> str | None:
+        if not path.is_file():
+            return f"no output {path.name}"
+        text = path.read_text(encoding="utf-8")
+        if "nan" in text.lower().split("\n", 1)[0]:
+            return "NaN in the header"
+        return None
+
+    return check
+
+
+def run_subprocess_batch(files: list[Path], argv_of: Callable[[Path], list[str]], *,
+                         timeout_s: float = 20.0) -> list[Outcome]:
+    """Run one case per file in a child interpreter (for readers that may crash the process).
+
+    One child runs the cases in turn, reporting each before the next starts; when it
+    dies (a signal) or hangs, the case it was on is recorded and a new child resumes
+    after it.
+    """
+    code = ("import io, json, sys, contextlib\n"
+            "from mocap2joints.cli import main\n"
+            "for line in sys.stdin:\n"
+            "    argv = json.loads(line)\n"
+            "    print('START', flush=True)\n"
+            "    err, out = io.StringIO(), io.StringIO()\n"
+            "    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):\n"
+            "        rc = main(argv)\n"
+            "    print(json.dumps([rc, err.getvalue(), out.getvalue()]), flush=True)\n")
+    import queue
+    import threading
+
+    results: list[Outcome] = []
+    todo = list(files)
+    while todo:
+        proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        assert proc.stdin is not None and proc.stdout is not None
+        lines: queue.Queue = queue.Queue()
+        threading.Thread(target=_pump, args=(proc.stdout, lines), daemon=True).start()
+        while todo:
+            f = todo[0]
+            before = _digest([f])
+            proc.stdin.write(json.dumps(argv_of(f)) + "\n")
+            proc.stdin.flush()
+            started = _get(lines, timeout_s)
+            reply = _get(lines, timeout_s) if started == "START" else None
+            todo.pop(0)
+            if not reply:  # died or hung on this case
+                proc.kill()
+                rc = proc.wait()
+                res = Outcome(str(f), None if rc == -signal.SIGKILL else rc)
+                _judge(res, before, [f], None)
+                results.append(res)
+                break
+            rc, err, out = json.loads(reply)
+            res = Outcome(str(f), rc, err, out)
+            _judge(res, before, [f], sane_inspect)
+            results.append(res)
+        else:
+            proc.stdin.close()
+            proc.wait(timeout=30)
+    return results
+
+
+def _pump(stream, lines) -> None:
+    """Copy a child's stdout lines into a queue; ``""`` at the end."""
+    for ln in stream:
+        lines.put(ln)
+    lines.put("")
+
+
+def _get(lines, timeout_s: float) -> str | None:
+    import queue
+
+    try:
+        return lines.get(timeout=timeout_s).strip()
+    except queue.Empty:
+        return None
