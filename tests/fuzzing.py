@@ -232,3 +232,135 @@ def _get(lines, timeout_s: float) -> str | None:
         return lines.get(timeout=timeout_s).strip()
     except queue.Empty:
         return None
+
+
+def make_seeds(d: Path) -> Path:
+    """Write valid inputs of every kind into ``d`` (short recordings keep `convert` cheap)."""
+    import shutil
+
+    from mocap2joints.conventions import DOF_NAMES
+    from mocap2joints.io import read_markers, write_markers
+    from mocap2joints.io.glove import write_H, write_R, write_readings
+    from mocap2joints.resources import DEFAULT_MARKERSET, model_path, sample_data_dir
+    from mocap2joints.synergy.priors import fit_prior, save_prior
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    SAMPLE = sample_data_dir()
+    d = Path(d)
+    traj = read_markers(SAMPLE / "trials" / "S1_g003.trc")
+    n = min(traj.n_frames, 60)
+    short = MarkerTrajectories(positions=traj.positions[:n].copy(), names=traj.names,
+                               rate_hz=traj.rate_hz, time=traj.time[:n].copy(), meta={})
+    for fmt, ext in (("trc", ".trc"), ("qualisys", ".tsv"), ("csv", ".csv")):
+        write_markers(d / f"m{ext}", short, **({} if fmt == "qualisys" else {"units": "mm"}))
+    shutil.copy(SAMPLE / "trials" / "S1_g001.c3d", d / "m.c3d")
+    shutil.copy(model_path(DEFAULT_MARKERSET), d / "markers.yaml")
+    shutil.copy(model_path(), d / "hand.urdf")
+    shutil.copy(model_path("hand_params.yaml"), d / "params.yaml")
+    ds = d / "ds"
+    ds.mkdir()
+    (ds / "trials").mkdir()
+    for name in ("S1_ref.trc", "S1_g1.trc", "S2_ref.trc", "S2_v1.trc"):
+        shutil.copy(d / "m.trc", ds / "trials" / name)
+    (ds / "manifest.csv").write_text(
+        "subject,trial,file,role,object,glove,markerset,model,units\n"
+        "S1,S1_ref,trials/S1_ref.trc,reference,,,,,\nS1,S1_g1,trials/S1_g1.trc,grasp,mug,,,,mm\n"
+        "S2,S2_ref,trials/S2_ref.trc,reference,,,,,\nS2,S2_v1,trials/S2_v1.trc,validation,,,,,\n")
+    (d / "manifest.yaml").write_text(
+        "trials:\n"
+        "  - {subject: S1, trial: S1_ref, file: trials/S1_ref.trc, role: reference}\n"
+        "  - subject: S1\n    trial: S1_g1\n    file: trials/S1_g1.trc\n    role: grasp\n"
+        "    object: mug\n  - {subject: S2, trial: S2_ref, file: trials/S2_ref.trc, role: reference}\n")
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 15)) * 0.3
+    save_prior(d / "PRIOR.npz", fit_prior(X, dofs=DOF_NAMES))
+    sensors = ("s1", "s2", "s3", "s4")
+    write_H(d / "H.csv", rng.normal(size=(4, 15)), sensors=sensors, dofs=DOF_NAMES,
+            offset=rng.normal(size=4))
+    write_R(d / "R.csv", np.diag([0.01, 0.02, 0.015, 0.01]), sensors=sensors)
+    write_readings(d / "readings.csv", rng.normal(size=(8, 4)), sensors=sensors,
+                   ids=[f"p{i}" for i in range(8)])
+    return d
+
+
+
+#: Every fuzz target: what is mutated and which command reads it.
+TARGETS = ("trc", "qualisys", "csv", "c3d", "markerset", "urdf", "params", "manifest_csv",
+           "manifest_yaml", "H", "R", "readings")
+SEED = 20261215
+_SEED_FILE = {"trc": "m.trc", "qualisys": "m.tsv", "csv": "m.csv", "c3d": "m.c3d",
+              "markerset": "markers.yaml", "urdf": "hand.urdf", "params": "params.yaml",
+              "manifest_csv": "ds/manifest.csv", "manifest_yaml": "manifest.yaml",
+              "H": "H.csv", "R": "R.csv", "readings": "readings.csv"}
+
+
+def cases(seed_file: Path, n: int, tag: str, out_dir: Path, seed: int = SEED):
+    """``n`` mutated copies of ``seed_file`` (deterministic per tag and seed)."""
+    rng = np.random.default_rng([seed, sum(map(ord, tag))])
+    data = Path(seed_file).read_bytes()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for i in range(n):
+        mutated, what = mutate(data, rng)
+        f = out_dir / f"{tag}{i:05d}{Path(seed_file).suffix}"
+        f.write_bytes(mutated)
+        yield f, f"{tag} #{i}: {what}"
+
+
+def run_target(kind: str, seeds: Path, n: int, work: Path, seed: int = SEED) -> list[Outcome]:
+    """Run ``n`` cases of one target (see :data:`TARGETS`); every outcome is judged."""
+    import shutil
+
+    work.mkdir(parents=True, exist_ok=True)
+    src = seeds / _SEED_FILE[kind]
+    trial = seeds / "m.trc"
+    out = work / "o.csv"
+    todo = cases(src, n, kind, work / "cases", seed)
+    if kind == "c3d":
+        files = [f for f, _ in todo]
+        return run_subprocess_batch(files, lambda f: ["inspect", str(f), "--json"])
+    if kind in ("trc", "qualisys", "csv"):
+        return [run_cli(["inspect", f, "--json"], inputs=[f], sane=sane_inspect, what=w)
+                for f, w in todo]
+    if kind in ("markerset", "urdf"):
+        opt = "--markers" if kind == "markerset" else "--model"
+        return [run_cli(["convert", trial, opt, f, "-o", out, "--no-plots", "--force"],
+                        inputs=[f, trial], sane=sane_table(out), what=w) for f, w in todo]
+    if kind == "params":
+        return [run_cli(["model", f, "-o", work / "h.urdf", "--force"], inputs=[f], what=w)
+                for f, w in todo]
+    if kind in ("manifest_csv", "manifest_yaml"):
+        from mocap2joints.dataset import batch
+
+        def stop(*_a, **_k):  # a valid mutated manifest stops after the checks
+            raise batch.Mocap2JointsError("stopped after the checks (fuzz)")
+
+        name = "manifest.csv" if kind == "manifest_csv" else "manifest.yaml"
+        saved, batch._run_locked = batch._run_locked, stop  # type: ignore[assignment]
+        results = []
+        try:
+            for f, w in todo:
+                case = work / "case"
+                if case.exists():
+                    shutil.rmtree(case)
+                shutil.copytree(seeds / "ds" / "trials", case / "trials")
+                shutil.copy(f, case / name)
+                inputs = [case / name, *sorted((case / "trials").iterdir())]
+                results.append(run_cli(["batch", case, "-o", work / "out", "--jobs", "0", "-q",
+                                        "--force"], inputs=inputs, what=w))
+        finally:
+            batch._run_locked = saved  # type: ignore[assignment]
+        return results
+    results = []
+    for f, w in todo:  # H, R, readings
+        files = {"H": seeds / "H.csv", "R": seeds / "R.csv", "readings": seeds / "readings.csv",
+                 kind: f}
+        argv = ["estimate", files["readings"], "--prior", seeds / "PRIOR.npz", "--H", files["H"],
+                "--R", files["R"], "-o", out, "--force"]
+        results.append(run_cli(argv, inputs=list(files.values()), sane=sane_table(out), what=w))
+    return results
+
+
+def report(results: list[Outcome], limit: int = 10) -> str:
+    """The failed cases, one line each (empty when every case kept the contract)."""
+    bad = [r for r in results if r.problems]
+    return "\n".join(f"{r.what}: {'; '.join(r.problems)}" for r in bad[:limit])

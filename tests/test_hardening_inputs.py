@@ -145,3 +145,32 @@ def test_palm_not_a_list(tmp_path):
 
 def test_dataset_error_class():
     assert issubclass(DatasetError, Exception)
+
+
+PARAMS = model_path("hand_params.yaml").read_text()
+
+
+@pytest.mark.parametrize(("old", "new", "words"), [
+    ("limits_deg: [-15, 75]", "limits_deg: [-15, 1e300]", "limits_deg must be finite"),
+    ("limits_deg: [-15, 75]", "limits_deg: [-15, .nan]", "lower limit must be below"),
+    ("limits_deg: [-15, 75]", "limits_deg: 7", "malformed field"),
+    ("axis: [-1, 0, 0]", "axis: [-1e300, 0, 0]", "three finite numbers"),
+])
+def test_bad_hand_params_exit_2(tmp_path, capsys, old, new, words):
+    assert old in PARAMS
+    f = tmp_path / "p.yaml"
+    f.write_text(PARAMS.replace(old, new, 1))
+    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"], capsys)
+    assert words in err and not (tmp_path / "h.urdf").exists()
+
+
+def test_hand_params_huge_length(tmp_path, capsys):
+    import re
+
+    m = re.search(r"(\w+): (0\.\d+)", PARAMS.split("lengths:", 1)[1])
+    assert m
+    f = tmp_path / "p.yaml"
+    head, tail = PARAMS.split("lengths:", 1)
+    f.write_text(head + "lengths:" + tail.replace(m.group(0), f"{m.group(1)}: 1e300", 1))
+    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"], capsys)
+    assert "segment lengths must be in (0, 1] m" in err

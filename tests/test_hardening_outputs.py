@@ -113,13 +113,14 @@ def test_calibrate_glove_output_over_its_gt(tmp_path, capsys):
     ("inf", "not a finite number"),
     ("noise", "--noise-sd must be a number from 0"),
     ("zeroH", "all zero"),
+    ("offset", "offset column"),
     ("units", "units"),
 ])
 def test_estimate_input_validation(tmp_path, capsys, rng, case, words):
     Y = _estimate_setup(tmp_path, rng)
     args = ["estimate", tmp_path / "r.csv", "--prior", tmp_path / "PRIOR.npz", "--H",
             "selection:TM,IM,MM,RM,LM", "-o", tmp_path / "o.csv"]
-    if case not in ("units", "zeroH"):  # a selection H needs the readings' angle unit
+    if case not in ("units", "zeroH", "offset"):  # a selection H needs the readings' angle unit
         args += ["--readings-units", "rad"]
     if case == "inf":
         Y = Y.copy()
@@ -127,8 +128,10 @@ def test_estimate_input_validation(tmp_path, capsys, rng, case, words):
         write_readings(tmp_path / "r.csv", Y, sensors=DEFAULT_GLOVE_DOFS)
     elif case == "noise":
         args += ["--noise-sd", "-1"]
-    elif case == "zeroH":
-        write_H(tmp_path / "H.csv", np.zeros((5, 15)), sensors=DEFAULT_GLOVE_DOFS)
+    elif case in ("zeroH", "offset"):
+        H = np.zeros((5, 15)) if case == "zeroH" else np.eye(5, 15)
+        write_H(tmp_path / "H.csv", H, sensors=DEFAULT_GLOVE_DOFS,
+                offset=None if case == "zeroH" else np.array([0, 0, np.inf, 0, 0]))
         args[5] = tmp_path / "H.csv"
     elif case == "units":
         (tmp_path / "r.csv").write_text(

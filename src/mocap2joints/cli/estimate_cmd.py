@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--readings-units applies to a selection H only; a calibrated "
                               "H.csv maps radians to the glove's own reading units")
         H, sensors, offset = read_H(args.H, dofs=prior.dofs)
-        check_H(H, sensors, args.H)
+        check_H(H, sensors, args.H, offset=offset)
     if args.method != "mve" and (args.R is not None or args.noise_sd is not None):
         raise ConfigError(f"--{'R' if args.R is not None else 'noise-sd'} is for --method mve "
                           f"only; {args.method} has no noise model (drop it or use mve)")
@@ -170,12 +170,16 @@ def check_readings(Y, ids, sensors, path) -> None:
                               "a missing reading)", path=path)
 
 
-def check_H(H, sensors, path) -> None:
-    """Refuse an H with a non-finite entry or a sensor row that is all zero."""
+def check_H(H, sensors, path, *, offset=None) -> None:
+    """Refuse an H (or offset) with a non-finite or huge entry, or an all-zero sensor row."""
     import numpy as np
 
     from mocap2joints.errors import EstimatorError
 
+    if offset is not None and not (np.isfinite(offset).all()
+                                   and np.abs(offset).max(initial=0.0) <= MAX_ABS):
+        raise EstimatorError(f"{path}: the offset column has non-finite or huge entries "
+                             f"(limit {MAX_ABS:g})")
     if not np.isfinite(H).all():
         raise EstimatorError(f"{path}: H has non-finite entries")
     big = float(np.abs(H).max(initial=0.0))

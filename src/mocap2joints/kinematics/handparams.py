@@ -112,9 +112,26 @@ def _vec3(value, what: str, path) -> tuple[float, float, float]:
         v = tuple(float(x) for x in value)
     except (TypeError, ValueError):
         raise ModelError(f"{path}: {what} must be three numbers, got {value!r}") from None
-    if len(v) != 3:
-        raise ModelError(f"{path}: {what} must be three numbers, got {value!r}")
+    if len(v) != 3 or not all(np.isfinite(v)) or max(map(abs, v)) > _MAX_COORD:
+        raise ModelError(f"{path}: {what} must be three finite numbers (|v| <= {_MAX_COORD:g}), "
+                         f"got {value!r}")
     return v  # type: ignore[return-value]
+
+
+#: Largest magnitude of a coordinate [m] or angle [deg] in a hand parameter file.
+_MAX_COORD = 360.0
+
+
+def _check_chain_numbers(chain: ChainParams, where: str) -> None:
+    """Finite limits and plausible segment lengths (0 < L <= 1 m) in one chain."""
+    for j in chain.joints:
+        if not (abs(j.lower) <= np.deg2rad(_MAX_COORD) and abs(j.upper) <= np.deg2rad(_MAX_COORD)):
+            raise ModelError(f"{where} joint {j.name}: limits_deg must be finite, within "
+                             f"+-{_MAX_COORD:g} deg")
+    bad = [k for k, v in chain.lengths.items() if not (np.isfinite(v) and 0 < v <= 1.0)]
+    if bad:
+        raise ModelError(f"{where}: segment lengths must be in (0, 1] m: "
+                         f"{', '.join(f'{k}={chain.lengths[k]}' for k in bad)}")
 
 
 def load_hand_params(path: str | Path | None = None) -> HandParams:
@@ -133,42 +150,56 @@ def load_hand_params(path: str | Path | None = None) -> HandParams:
     data = load_yaml(path, error=ModelError, what="hand parameter file")
     if not isinstance(data, dict) or "chains" not in data:
         raise ModelError(f"{path}: expected a mapping with 'name', 'root' and 'chains'")
-    chains = []
+    chains: list[ChainParams] = []
     seen: set[str] = set()
+    if not isinstance(data["chains"], dict):
+        raise ModelError(f"{path}: 'chains' must map chain names to their joints and lengths")
     for cname, c in data["chains"].items():
         where = f"{path} chain {cname!r}"
-        joints = []
-        for j in c.get("joints", []):
-            name = str(j.get("name", ""))
-            if not name or name in seen:
-                raise ModelError(f"{where}: joint name {name!r} missing or duplicated")
-            seen.add(name)
-            lo, hi = (np.deg2rad(float(x)) for x in j.get("limits_deg", (-180, 180)))
-            if not lo < hi:
-                raise ModelError(f"{where} joint {name}: lower limit must be below upper")
-            axis = np.asarray(_vec3(j.get("axis"), f"joint {name} axis", where))
-            if not np.isclose(np.linalg.norm(axis), 1.0):
-                raise ModelError(f"{where} joint {name}: axis must be a unit vector")
-            rpy = tuple(np.deg2rad(_vec3(j.get("rpy_deg", (0, 0, 0)), "rpy_deg", where)))
-            joints.append(JointParams(name, tuple(axis), float(lo), float(hi), rpy,  # type: ignore[arg-type]
-                                      j.get("segment")))
-        lengths = {str(k): float(v) for k, v in (c.get("lengths") or {}).items()}
-        chain = ChainParams(
-            name=str(cname),
-            base_xyz=_vec3(c["base"]["xyz"], "base xyz", where),
-            base_rpy=tuple(np.deg2rad(_vec3(c["base"].get("rpy_deg", (0, 0, 0)),  # type: ignore[arg-type]
-                                            "base rpy_deg", where))),
-            joints=tuple(joints),
-            fixed=tuple(c.get("fixed") or ()),
-            lengths=lengths,
-        )
-        missing = [s for s in chain.segments() if s not in lengths]
-        if missing:
-            raise ModelError(f"{where}: no length for segments {', '.join(missing)}")
-        if any(v <= 0 for v in lengths.values()):
-            raise ModelError(f"{where}: segment lengths must be > 0 m")
-        chains.append(chain)
+        try:
+            chains.append(_chain(cname, c, where, seen))
+        except (TypeError, ValueError, KeyError, AttributeError) as exc:
+            # a field of the wrong kind (a list for a number, a missing 'base'...)
+            raise ModelError(f"{where}: malformed field ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())}); compare with the bundled "
+                             "hand_params.yaml") from None
     return HandParams(str(data.get("name", "hand")), str(data.get("root", "palm")), tuple(chains))
+
+
+def _chain(cname, c, where: str, seen: set[str]) -> ChainParams:
+    """One chain of a hand parameter file (see :func:`load_hand_params`)."""
+    joints = []
+    for j in c.get("joints", []):
+        name = str(j.get("name", ""))
+        if not name or name in seen:
+            raise ModelError(f"{where}: joint name {name!r} missing or duplicated")
+        seen.add(name)
+        lo, hi = (np.deg2rad(float(x)) for x in j.get("limits_deg", (-180, 180)))
+        if not lo < hi:
+            raise ModelError(f"{where} joint {name}: lower limit must be below upper")
+        axis = np.asarray(_vec3(j.get("axis"), f"joint {name} axis", where))
+        if not np.isclose(np.linalg.norm(axis), 1.0):
+            raise ModelError(f"{where} joint {name}: axis must be a unit vector")
+        rpy = tuple(np.deg2rad(_vec3(j.get("rpy_deg", (0, 0, 0)), "rpy_deg", where)))
+        joints.append(JointParams(name, tuple(axis), float(lo), float(hi), rpy,  # type: ignore[arg-type]
+                                  j.get("segment")))
+    lengths = {str(k): float(v) for k, v in (c.get("lengths") or {}).items()}
+    chain = ChainParams(
+        name=str(cname),
+        base_xyz=_vec3(c["base"]["xyz"], "base xyz", where),
+        base_rpy=tuple(np.deg2rad(_vec3(c["base"].get("rpy_deg", (0, 0, 0)),  # type: ignore[arg-type]
+                                        "base rpy_deg", where))),
+        joints=tuple(joints),
+        fixed=tuple(c.get("fixed") or ()),
+        lengths=lengths,
+    )
+    missing = [s for s in chain.segments() if s not in lengths]
+    if missing:
+        raise ModelError(f"{where}: no length for segments {', '.join(missing)}")
+    if any(v <= 0 for v in lengths.values()):
+        raise ModelError(f"{where}: segment lengths must be > 0 m")
+    _check_chain_numbers(chain, where)
+    return chain
 
 
 def _origin(xyz, rpy) -> np.ndarray:
