@@ -285,10 +285,10 @@ def make_seeds(d: Path) -> Path:
 
 
 #: Every fuzz target: what is mutated and which command reads it.
-TARGETS = ("trc", "qualisys", "csv", "c3d", "markerset", "urdf", "params", "manifest_csv",
-           "manifest_yaml", "H", "R", "readings")
+TARGETS = ("trc", "qualisys", "csv", "c3d", "convert", "markerset", "urdf", "params",
+           "manifest_csv", "manifest_yaml", "H", "R", "readings")
 SEED = 20261215
-_SEED_FILE = {"trc": "m.trc", "qualisys": "m.tsv", "csv": "m.csv", "c3d": "m.c3d",
+_SEED_FILE = {"convert": "m.trc", "trc": "m.trc", "qualisys": "m.tsv", "csv": "m.csv", "c3d": "m.c3d",
               "markerset": "markers.yaml", "urdf": "hand.urdf", "params": "params.yaml",
               "manifest_csv": "ds/manifest.csv", "manifest_yaml": "manifest.yaml",
               "H": "H.csv", "R": "R.csv", "readings": "readings.csv"}
@@ -321,6 +321,9 @@ def run_target(kind: str, seeds: Path, n: int, work: Path, seed: int = SEED) -> 
     if kind in ("trc", "qualisys", "csv"):
         return [run_cli(["inspect", f, "--json"], inputs=[f], sane=sane_inspect, what=w)
                 for f, w in todo]
+    if kind == "convert":  # a mutated recording through the whole pipeline
+        return [run_cli(["convert", f, "-o", out, "--no-plots", "--force"], inputs=[f],
+                        sane=sane_table(out), what=w) for f, w in todo]
     if kind in ("markerset", "urdf"):
         opt = "--markers" if kind == "markerset" else "--model"
         return [run_cli(["convert", trial, opt, f, "-o", out, "--no-plots", "--force"],

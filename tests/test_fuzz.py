@@ -12,7 +12,7 @@ import pytest
 from fuzzing import TARGETS, make_seeds, report, run_target
 
 #: cases per target (kept small: the whole module runs in well under 40 s)
-N = {"trc": 50, "qualisys": 40, "csv": 40, "c3d": 25, "markerset": 25, "urdf": 15,
+N = {"trc": 50, "qualisys": 40, "csv": 40, "c3d": 25, "convert": 20, "markerset": 25, "urdf": 15,
      "params": 15, "manifest_csv": 20, "manifest_yaml": 20, "H": 25, "R": 20, "readings": 25}
 
 

@@ -174,3 +174,34 @@ def test_hand_params_huge_length(tmp_path, capsys):
     f.write_text(head + "lengths:" + tail.replace(m.group(0), f"{m.group(1)}: 1e300", 1))
     err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"], capsys)
     assert "segment lengths must be in (0, 1] m" in err
+
+
+def test_unknown_format_error_names_the_cli_option(tmp_path, capsys):
+    import shutil
+
+    f = tmp_path / "trial.dat"
+    shutil.copy(sample_data_dir() / "trials" / "S1_g003.trc", f)
+    (tmp_path / "odd.dat").write_text("hello\n")
+    err = one_line_exit(["inspect", tmp_path / "odd.dat"], capsys)
+    assert "--input-format" in err and "fmt=" not in err.split("--input-format")[0]
+    assert main(["inspect", str(f), "--input-format", "trc", "--json"]) == 0
+    assert '"format": "trc"' in capsys.readouterr().out
+
+
+def test_escaping_warnings_are_printed_as_one_line(capsys, monkeypatch, tmp_path):
+    import warnings
+
+    import mocap2joints.cli.model_cmd as model_cmd
+
+    def noisy(args):
+        warnings.warn("overflow encountered\n  in multiply", RuntimeWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(model_cmd, "run", noisy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        assert main(["model", "-o", str(tmp_path / "x.urdf")]) == 0
+    err = capsys.readouterr().err.strip()
+    assert err == ("mocap2joints model: warning: overflow encountered in multiply "
+                   "(RuntimeWarning)")
+    assert warnings.showwarning.__name__ != "one_line_warning"  # restored after main

@@ -75,7 +75,7 @@ class TrialResult:
 
 
 def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings | None = None,
-                  input_units: str | None = None,
+                  input_units: str | None = None, fmt: str | None = None,
                   chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
     """Read a marker file and convert it to joint angles.
 
@@ -94,6 +94,9 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
         Gap, filter, palm and IK settings.
     input_units : str, optional
         Length unit of the file when the file does not say (``--input-units``).
+    fmt : str, optional
+        Marker file format when the extension does not tell (``--input-format``; see
+        :func:`mocap2joints.io.markers.read_markers`).
     chunk_frames : int
         Frames per block of palm registration, filtering and IK (see
         :func:`process_markers`); the result does not depend on it.
@@ -101,7 +104,7 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     from mocap2joints.io import read_markers
 
     t0 = time.perf_counter()
-    box = [read_markers(path, units=input_units)]
+    box = [read_markers(path, units=input_units, fmt=fmt)]
     t_read = time.perf_counter() - t0
     res = _process(box, subject, settings, chunk_frames, owned=True)
     res.summary["timing_s"]["read"] = t_read

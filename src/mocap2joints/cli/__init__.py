@@ -15,6 +15,7 @@ import argparse
 import importlib
 import logging
 import sys
+import warnings
 
 from mocap2joints import __version__
 from mocap2joints.cli.common import add_force_option
@@ -99,6 +100,22 @@ def main(argv: list[str] | None = None) -> int:
     debug = bool(getattr(args, "debug", False))
     logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+
+    def one_line_warning(message, category, filename, lineno, file=None, line=None):
+        # a warning that escapes the library (numpy on extreme values...) stays one line
+        print(f"mocap2joints {args.command}: warning: {' '.join(str(message).split())} "
+              f"({category.__name__})", file=sys.stderr)
+
+    shown = warnings.showwarning
+    warnings.showwarning = one_line_warning
+    try:
+        return _run(args, debug)
+    finally:
+        warnings.showwarning = shown
+
+
+def _run(args: argparse.Namespace, debug: bool) -> int:
+    """Run the subcommand, mapping exceptions to exit codes and one-line messages."""
     from mocap2joints.errors import Mocap2JointsError
 
     try:

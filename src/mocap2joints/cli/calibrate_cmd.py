@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mocap2joints.cli.common import add_model_options
+from mocap2joints.cli.common import add_input_format_option, add_model_options
 
 HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
 
@@ -16,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_options(p, subject=False)
     p.add_argument("--input-units", metavar="UNIT",
                    help="length unit of the recording when the file does not say")
+    add_input_format_option(p)
     p.add_argument("-o", "--output", required=True, metavar="SUBJECT_DIR",
                    help="subject folder to write (model.urdf, markers.yaml, calibration.json)")
 
@@ -31,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = Settings()
     model = load_model(args.model, args.markers)
-    traj = read_markers(args.reference, units=args.input_units)
+    traj = read_markers(args.reference, units=args.input_units, fmt=args.input_format)
     matched, _extras = match_labels(model.markerset, traj)
     matched, _ = fill_gaps(matched, config=settings.gaps)
     result = calibrate(model, matched, config=settings.calibration)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_model_options", "add_processing_options", "subject_from_args", "settings_from_args"]
+__all__ = ["add_model_options", "add_processing_options", "add_input_format_option",
+           "add_force_option", "guard_outputs", "subject_from_args", "settings_from_args"]
 
 
 def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> None:
@@ -16,6 +17,14 @@ def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> No
     p.add_argument("--model", metavar="URDF", help="hand URDF (default: the bundled 15-DoF hand)")
     p.add_argument("--markers", metavar="MARKERSET",
                    help="marker-set YAML (default: the bundled 19-marker set)")
+
+
+def add_input_format_option(p: argparse.ArgumentParser) -> None:
+    """``--input-format``: the marker file format when the extension does not tell."""
+    p.add_argument("--input-format", metavar="FORMAT", default=None,
+                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
+                   help="format of the recording when its extension does not tell "
+                   "(c3d, trc, qualisys/tsv, csv)")
 
 
 def add_processing_options(p: argparse.ArgumentParser) -> None:

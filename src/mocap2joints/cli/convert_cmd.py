@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 from mocap2joints.cli.common import (
+    add_input_format_option,
     add_model_options,
     add_processing_options,
     settings_from_args,
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("trial", metavar="TRIAL", help="marker file (.c3d, .trc, .tsv, .csv)")
     add_model_options(p)
     add_processing_options(p)
+    add_input_format_option(p)
     p.add_argument("--units", choices=("deg", "rad"), default="deg",
                    help="angle units of the output table (default deg; .mot is always deg)")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
@@ -49,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--units rad is not possible for .mot: OpenSim motion files are degrees")
     subject = subject_from_args(args)
     result = process_trial(args.trial, subject, settings=settings_from_args(args),
-                           input_units=args.input_units)
+                           input_units=args.input_units, fmt=args.input_format)
     write_angle_table(out, result.table, units=args.units)
     summary_path, png = outputs_for(out)
     summary = {"trial": str(args.trial), "output": str(out), "angle_units": args.units,

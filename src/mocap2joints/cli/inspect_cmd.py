@@ -24,13 +24,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``inspect``."""
     p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--input-format", metavar="FORMAT", default=None,
+                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
+                   help="format of the recording when its extension does not tell")
     p.add_argument("--input-units", default=None, metavar="U",
                    help=f"length unit of the file's coordinates ({INPUT_UNITS_HELP}) when the "
                    "file does not state it or states it wrongly; only checked and echoed, "
                    "since inspect prints no positions")
 
 
-def summary(path, *, input_units: str | None = None) -> dict:
+def summary(path, *, input_units: str | None = None, fmt: str | None = None) -> dict:
     """The facts printed by ``inspect`` (keys :data:`KEYS`).
 
     ``units`` is the length unit *as stated in the file* (``None`` when it states
@@ -38,7 +41,7 @@ def summary(path, *, input_units: str | None = None) -> dict:
     """
     from mocap2joints.io import read_markers
 
-    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT)
+    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT, fmt=fmt)
     return {
         "format": traj.meta["format"],
         "rate_hz": float(traj.rate_hz),
@@ -51,7 +54,7 @@ def summary(path, *, input_units: str | None = None) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary (human-readable or JSON)."""
-    info = summary(args.file, input_units=args.input_units)
+    info = summary(args.file, input_units=args.input_units, fmt=args.input_format)
     if args.json:
         print(json.dumps({k: info[k] for k in KEYS}))
         return 0

@@ -61,8 +61,9 @@ def detect_format(path: str | Path, /) -> str:
     if text.startswith("NO_OF_FRAMES"):
         return "qualisys"
     raise FileFormatError("cannot tell the marker file format from the extension "
-                          f"{ext or '(none)'!r} or the content; pass fmt= (one of "
-                          f"{', '.join(FORMATS)})", path=path)
+                          f"{ext or '(none)'!r} or the content; rename it to .c3d, .trc, .tsv "
+                          f"or .csv, or name the format (--input-format {'|'.join(FORMATS)}; "
+                          "from Python: fmt=)", path=path)
 
 
 def read_markers(
@@ -137,5 +138,5 @@ def write_markers(
         name = _BY_EXT[path.suffix.lower()]
     else:
         raise ConfigError(f"cannot choose a marker format for {path} from its extension; "
-                          f"use one of {', '.join(_BY_EXT)} or pass fmt=")
+                          f"use one of {', '.join(_BY_EXT)} (from Python: or pass fmt=)")
     FORMATS[name][1](path, traj, units=units)
