@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mocap2joints.cli.common import add_keep_zeros_option, add_model_options
+from mocap2joints.cli.common import add_input_format_option, add_keep_zeros_option, add_model_options
 
 HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
 
@@ -17,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--input-units", metavar="UNIT",
                    help="length unit of the recording when the file does not say")
     add_keep_zeros_option(p)
+    add_input_format_option(p)
     p.add_argument("-o", "--output", required=True, metavar="SUBJECT_DIR",
                    help="subject folder to write (model.urdf, markers.yaml, calibration.json)")
 
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     settings = replace(settings, gaps=replace(settings.gaps, keep_zeros=args.keep_zeros))
     model = load_model(args.model, args.markers)
     traj = read_markers(args.reference, units=args.input_units,
-                        keep_zeros=settings.gaps.keep_zeros)
+                        keep_zeros=settings.gaps.keep_zeros, fmt=args.input_format)
     matched, _extras = match_labels(model.markerset, traj)
     ms = model.markerset
     check_scale(matched, ms.palm, ms.offsets[ms.palm_indices])

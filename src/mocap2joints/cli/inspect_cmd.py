@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv: wide table, OptiTrack "
                    "Motive or Vicon Nexus export)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--input-format", metavar="FORMAT", default=None,
+                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
+                   help="format of the recording when its extension does not tell")
     p.add_argument("--input-units", default=None, metavar="U",
                    help=f"length unit of the file's coordinates ({INPUT_UNITS_HELP}) when the "
                    "file does not state it or states it wrongly; only checked and echoed, "
@@ -33,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="count exact 0,0,0 samples as positions, not lost samples")
 
 
-def summary(path, *, input_units: str | None = None, keep_zeros: bool = False) -> dict:
+def summary(path, *, input_units: str | None = None, keep_zeros: bool = False,
+            fmt: str | None = None) -> dict:
     """The facts printed by ``inspect`` (keys :data:`KEYS`).
 
     ``units`` is the length unit *as stated in the file* (``None`` when it states
@@ -44,7 +48,8 @@ def summary(path, *, input_units: str | None = None, keep_zeros: bool = False) -
     """
     from mocap2joints.io import read_markers
 
-    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT, keep_zeros=keep_zeros)
+    traj = read_markers(path, units=input_units or _PLACEHOLDER_UNIT, keep_zeros=keep_zeros,
+                        fmt=fmt)
     lost = traj.meta.get("lost_samples") or {}
     return {
         "format": traj.meta["format"],
@@ -60,7 +65,8 @@ def summary(path, *, input_units: str | None = None, keep_zeros: bool = False) -
 
 def run(args: argparse.Namespace) -> int:
     """Print the summary (human-readable or JSON)."""
-    info = summary(args.file, input_units=args.input_units, keep_zeros=args.keep_zeros)
+    info = summary(args.file, input_units=args.input_units, keep_zeros=args.keep_zeros,
+                   fmt=args.input_format)
     if args.json:
         print(json.dumps({k: info[k] for k in KEYS}))
         return 0

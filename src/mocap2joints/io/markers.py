@@ -98,8 +98,9 @@ def detect_format(path: str | Path, /) -> str:
         return _BY_EXT[ext]
     raise FileFormatError("cannot tell the marker file format from the extension "
                           f"{ext or '(none)'!r} or the content (understood: C3D, TRC, "
-                          f"Qualisys TSV, {'; '.join(UNDERSTOOD_CSV)}); pass fmt= (one of "
-                          f"{', '.join(FORMATS)})", path=path)
+                          f"Qualisys TSV, {'; '.join(UNDERSTOOD_CSV)}); rename it to .c3d, .trc, "
+                          f".tsv or .csv, or name the format (--input-format {'|'.join(FORMATS)}; "
+                          "from Python: fmt=)", path=path)
 
 
 def read_markers(
@@ -183,5 +184,5 @@ def write_markers(
         name = _BY_EXT[path.suffix.lower()]
     else:
         raise ConfigError(f"cannot choose a marker format for {path} from its extension; "
-                          f"use one of {', '.join(_BY_EXT)} or pass fmt=")
+                          f"use one of {', '.join(_BY_EXT)} (from Python: or pass fmt=)")
     FORMATS[name][1](path, traj, units=units)
