@@ -1,9 +1,22 @@
-"""The README's tour runs as written (docs must agree with behaviour)."""
+"""The README's tour runs as written and writes what it says (docs must agree with behaviour).
 
+The bundled sample is synthetic with known truth (``truth/``): the tour's outputs are
+checked against it and against independent recomputations.  Tolerances, from the
+sample's 0.5 mm marker noise (48 Hz, 270 frames per trial): calibrated segment lengths
+within 0.5 mm of the truth (measured <= 0.2 mm, as in test_calibration.py); joint
+angles of the converted trial within 1.5 deg RMS and every DoF within 2.5 deg RMS
+(measured 0.88 and <= 1.71 deg: 0.5 mm over 20-45 mm lever arms is ~1 deg); static
+postures within 1 deg RMS and 3 deg at worst (measured 0.31 and 0.85 deg: the static
+mean averages 50 samples).  Recomputed quantities (prior moments, eq. 17 least
+squares, pose errors) agree to rounding.
+"""
+
+import json
 import re
 import shlex
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mocap2joints.cli import main
@@ -40,7 +53,120 @@ def test_tour_runs_as_written(tmp_path, monkeypatch, capsys):
         if argv[0] == "batch":
             argv += ["--quiet"]
         assert main(argv) == 0, cmd
-    assert (tmp_path / "eval" / "report.md").is_file()
-    assert (tmp_path / "g001.csv").is_file() and (tmp_path / "g001.summary.json").is_file()
     out = capsys.readouterr().out
     assert "pose error mve" in out
+    truth = sample_data_dir() / "truth"
+    _check_inspect(out)
+    _check_calibration(tmp_path / "S1", truth)
+    _check_convert(tmp_path, truth)
+    postures = _check_batch(tmp_path / "out", truth)
+    _check_prior_and_groundtruth(tmp_path, postures)
+    _check_glove_and_estimates(tmp_path)
+
+
+# ---------------------------------------------------------------- what the tour wrote
+def _csv(path):
+    """(header, rows as lists of str) of a comment-headed CSV (independent of io/)."""
+    rows = [ln.rstrip("\n").split(",") for ln in Path(path).open() if not ln.startswith("#")]
+    return rows[0], rows[1:]
+
+
+def _check_inspect(out):
+    info = json.loads(out[out.index("{"):out.index("}\n") + 1])
+    assert info["format"] == "c3d" and info["units"] == "mm" and info["n_frames"] == 270
+    assert len(info["markers"]) == 19 and info["markers"][:3] == ["P1", "P2", "P3"]
+
+
+def _check_calibration(subject, truth):
+    assert sorted(p.name for p in subject.iterdir()) == ["calibration.json", "markers.yaml",
+                                                         "model.urdf"]
+    cal = json.loads((subject / "calibration.json").read_text())
+    true = json.loads((truth / "subjects" / "S1" / "truth.json").read_text())
+    lengths = [p for p in cal["parameters"] if p["kind"] == "length"]
+    assert len(lengths) == 10
+    for p in lengths:
+        chain, segment = p["segment"].split("_", 1)
+        assert abs(p["fitted"] - true["segment_lengths_m"][chain][segment]) < 0.5e-3, p["name"]
+
+
+def _check_convert(tmp_path, truth):
+    header, rows = _csv(tmp_path / "g001.csv")
+    dofs = ["TR", "TA", "TM", "TI", "IA", "IM", "IP", "MM", "MP", "RA", "RM", "RP", "LA", "LM",
+            "LP"]
+    assert header[:16] == ["time", *dofs]
+    assert {"rms_mm", "max_mm", "converged", "filled", "palm_ok"} <= set(header)
+    assert "# units:" in (tmp_path / "g001.csv").read_text()
+    est = np.array([[float(v) if v else np.nan for v in r[:16]] for r in rows])
+    th, trows = _csv(truth / "S1_g001.csv")
+    true = np.array(trows, float)
+    assert est.shape == true.shape == (270, 16)
+    np.testing.assert_allclose(est[:, 0], true[:, 0], atol=1e-5)  # time [s]
+    err = est[:, 1:] - true[:, [th.index(d) for d in dofs]]  # [deg]
+    assert np.sqrt(np.nanmean(err**2)) < 1.5
+    assert np.all(np.sqrt(np.nanmean(err**2, axis=0)) < 2.5)
+    # only the index distal flexion is ever undetermined: its tip marker I3 has gaps
+    undetermined = np.isnan(est[:, 1:]).sum(axis=0)
+    assert set(np.flatnonzero(undetermined)) <= {dofs.index("IP")}
+    summary = json.loads((tmp_path / "g001.summary.json").read_text())
+    assert summary["frames"] == 270 and summary["angle_units"] == "deg"
+    assert summary["converged_pct"] >= 99.0
+    rms = np.array([float(r[header.index("rms_mm")]) for r in rows])
+    assert summary["residual_rms_mm"]["max"] == pytest.approx(rms.max(), rel=1e-9)
+    assert (tmp_path / "g001.residuals.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def _check_batch(out, truth):
+    header, rows = _csv(out / "postures.csv")
+    trials = json.loads((truth / "trials.json").read_text())
+    grasps = sorted(t for t, v in trials.items() if v["role"] == "grasp")
+    assert sorted(r[0] for r in rows) == grasps
+    dofs = header[3:18]
+    X = np.array([r[3:18] for r in rows], float)  # [deg]
+    true = np.array([[trials[r[0]]["static_posture_deg"][d] for d in dofs] for r in rows])
+    err = X - true
+    assert np.sqrt(np.mean(err**2)) < 1.0 and np.abs(err).max() < 3.0
+    _, summary = _csv(out / "summary.csv")
+    assert len(summary) == len(trials) and {r[3] for r in summary} == {"ok"}
+    return dofs, np.radians(X)
+
+
+def _check_prior_and_groundtruth(tmp_path, postures):
+    dofs, X = postures
+    prior = np.load(tmp_path / "prior.npz")
+    assert list(prior["dofs"]) == dofs and int(prior["n_postures"]) == len(X)
+    np.testing.assert_allclose(prior["mean"], X.mean(axis=0), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(prior["covariance"], np.cov(X.T), rtol=1e-10, atol=1e-15)
+    gt = np.load(tmp_path / "gt.npz")
+    vh, vrows = _csv(tmp_path / "out" / "validation_postures.csv")
+    gh, grows = _csv(tmp_path / "out" / "glove_static.csv")
+    assert list(gt["ids"]) == [r[0] for r in vrows] == [r[0] for r in grows]
+    np.testing.assert_allclose(gt["X"], np.radians(np.array([r[3:18] for r in vrows], float)).T,
+                               rtol=0, atol=1e-12)  # 15 x N in the file
+    np.testing.assert_allclose(gt["Y"], np.array([r[1:] for r in grows], float).T, rtol=0,
+                               atol=1e-12)
+
+
+def _check_glove_and_estimates(tmp_path):
+    gt = np.load(tmp_path / "gt.npz")
+    hh, hrows = _csv(tmp_path / "H.csv")
+    H = np.array([r[1:16] for r in hrows], float)
+    offset = np.array([r[16] for r in hrows], float)
+    # eq. 17 with an offset is the least-squares fit of Y on [X; 1]
+    sol = np.linalg.lstsq(np.vstack([gt["X"], np.ones(gt["X"].shape[1])]).T, gt["Y"].T,
+                          rcond=None)[0]
+    np.testing.assert_allclose(H, sol[:15].T, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(offset, sol[15], rtol=0, atol=1e-9)
+    dofs = list(gt["dofs"])
+    truth = np.degrees(gt["X"].T)
+    eh, erows = _csv(tmp_path / "eval" / "pose_errors.csv")
+    mean_err = {}
+    for method in ("mve", "pinv"):
+        h, rows = _csv(tmp_path / f"est_{method}.csv")
+        assert [r[0] for r in rows] == list(gt["ids"])
+        est = np.array([[float(r[h.index(d)]) for d in dofs] for r in rows])
+        per_pose = np.abs(est - truth).mean(axis=1)  # mean absolute joint-angle error [deg]
+        np.testing.assert_allclose([float(r[eh.index(method)]) for r in erows], per_pose,
+                                   rtol=1e-9)
+        mean_err[method] = per_pose.mean()
+    assert mean_err["mve"] < mean_err["pinv"]  # the paper's ordering
+    assert (tmp_path / "eval" / "report.md").is_file()
