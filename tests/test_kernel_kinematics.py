@@ -13,7 +13,7 @@ from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.resources import model_path
 
 # FK is a chain of <= 5 rigid transforms of ~0.1 m: double rounding is ~1e-16 m; 1e-12 m
-# (the brief's figure) leaves four orders of magnitude and still catches any wrong term.
+# leaves four orders of magnitude and still catches any wrong term.
 FK_TOL = 1e-12
 JAC_TOL = 1e-12
 # central differences, h = 1e-6 rad: truncation h^2/6 |p'''| ~ 2e-14 m, rounding

@@ -11,6 +11,7 @@ import pytest
 import yourdfpy
 from conftest import random_postures
 
+from mocap2joints.conventions import CANONICAL_HAND, DOF_NAMES, DofConvention
 from mocap2joints.errors import ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec
 from mocap2joints.kinematics.model import HandModel
@@ -143,3 +144,16 @@ def test_urdf_translation_edit_round_trip(hand):
 def test_unparsable_urdf_names_its_source():
     with pytest.raises(ModelError, match="my.urdf: yourdfpy cannot parse"):
         parse_urdf("<robot><link/>", source="my.urdf")
+
+
+def test_dof_convention_travels_with_the_model(hand):
+    assert hand.convention is CANONICAL_HAND and hand.dof_names == DOF_NAMES
+    assert hand.convention.finger_of("RP") == "ring" and "IM" in hand.convention.flexion
+    custom = branched_model()
+    conv = custom.convention
+    assert not conv.canonical and conv.fingers == {} and conv.flexion == ()
+    assert custom.dof_names == conv.names == ("J2", "JB", "J1")  # the URDF's file order
+    assert conv.finger_of("J1") is None
+    # the canonical joints listed in another order are still the canonical hand
+    assert DofConvention.for_joints(reversed(DOF_NAMES)) is CANONICAL_HAND
+    assert DofConvention.for_joints(DOF_NAMES[:-1]).names == DOF_NAMES[:-1]

@@ -30,12 +30,18 @@ palm frame (``p_H = T_H_MC @ p_MC``).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
 import numpy as np
 
 __all__ = [
+    "DofConvention",
+    "CANONICAL_HAND",
     "DOF_NAMES",
     "FINGERS",
     "FINGER_DOFS",
+    "FLEXION_DOFS",
     "DEFAULT_GLOVE_DOFS",
     "deg",
     "rad",
@@ -61,7 +67,49 @@ FINGER_DOFS: dict[str, tuple[str, ...]] = {
     "little": ("LA", "LM", "LP"),
 }
 
-#: The paper's simulated glove H_s measures the metacarpal flexions (SPEC section 6).
+#: Flexion DoFs of the canonical hand (a reference pose keeps them near zero).
+FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
+
+
+@dataclass(frozen=True)
+class DofConvention:
+    """How a hand model names and groups its DoFs (attached to every model).
+
+    Attributes
+    ----------
+    names : tuple of str
+        DoF names in the model's order (columns of every angle array of the model).
+    fingers : dict of str to tuple of str
+        Finger (chain) -> its DoFs; empty when the DoFs are not the canonical hand's.
+    flexion : tuple of str
+        Flexion DoFs; empty when not known from the names.
+    canonical : bool
+        The DoFs are exactly the canonical 15 (``names == DOF_NAMES``).
+    """
+
+    names: tuple[str, ...]
+    fingers: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    flexion: tuple[str, ...] = ()
+    canonical: bool = False
+
+    @classmethod
+    def for_joints(cls, joints: Iterable[str]) -> DofConvention:
+        """The convention of a model with these actuated joints (URDF file order).
+
+        Joints that are exactly ``TR ... LP`` (in any file order) are the canonical
+        hand, in canonical order; any other set keeps its file order.
+        """
+        names = tuple(joints)
+        if set(names) == set(DOF_NAMES) and len(names) == len(DOF_NAMES):
+            return CANONICAL_HAND
+        return cls(names)
+
+    def finger_of(self, dof: str) -> str | None:
+        """The finger of ``dof`` (None when the convention has no fingers)."""
+        return next((f for f, ds in self.fingers.items() if dof in ds), None)
+
+
+#: The paper's simulated glove H_s measures the metacarpal flexions.
 DEFAULT_GLOVE_DOFS: tuple[str, ...] = ("TM", "IM", "MM", "RM", "LM")
 
 #: Length units accepted in files and on the command line -> metres per unit.
@@ -101,3 +149,7 @@ def length_scale(unit: str) -> float:
                "inches": "in"}  # fmt: skip
     key = aliases.get(key, key)
     return LENGTH_UNITS[key]
+
+
+#: The canonical 15-DoF hand (the bundled model's convention).
+CANONICAL_HAND = DofConvention(DOF_NAMES, dict(FINGER_DOFS), FLEXION_DOFS, True)

@@ -132,7 +132,7 @@ from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.uncertainty import PRIOR_SD, SIGMA_DATA, uncertainty
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
 from mocap2joints.config import CalibrationConfig, PalmConfig
-from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
+from mocap2joints.conventions import FLEXION_DOFS
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.model import HandModel
 from mocap2joints.kinematics.parametric import ParametricView, axis_label
@@ -143,9 +143,6 @@ __all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIO
            "SIGMA_DATA", "FLEXION_DOFS"]
 
 log = logging.getLogger(__name__)
-
-#: Flexion DoFs of the bundled model (the extension check).
-FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
 
 _DEFAULT_CONFIG = CalibrationConfig()
 
@@ -468,20 +465,19 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
 
 
 def _chain_labels(model: HandModel, geom: ParametricView) -> dict[str, list]:
-    """Chain label per DoF and per marker (finger names for the bundled model)."""
-    bundled = set(model.dof_names) == set(DOF_NAMES)
-    finger_of = {d: f for f, ds in FINGER_DOFS.items() for d in ds}
+    """Chain label per DoF and per marker (the convention's fingers, else the chain's link)."""
     label: dict[str | None, str] = {None: "palm"}
     for d, ch in zip(model.dof_names, geom.dof_chain, strict=True):
-        label.setdefault(ch, finger_of[d] if bundled else str(ch))
+        label.setdefault(ch, model.convention.finger_of(d) or str(ch))
     links = [geom.links[i] for i in geom.m_link]
     return {"dof": [label[c] for c in geom.dof_chain],
             "marker": [label.get(geom.link_chain[k], "palm") for k in links]}
 
 
 def _flexion_dofs(model: HandModel, geom: ParametricView) -> list[int]:
-    if set(model.dof_names) == set(DOF_NAMES):
-        return [i for i, d in enumerate(model.dof_names) if d in FLEXION_DOFS]
+    """Flexion DoFs: the convention's, else joints parallel to their chain's last joint."""
+    if model.convention.flexion:
+        return [i for i, d in enumerate(model.dof_names) if d in model.convention.flexion]
     T = model.link_transforms(model.neutral())
     w = np.array([T[geom.links[c]][:3, :3] @ a for c, a in zip(geom.dof_child, geom.dof_axis,
                                                                  strict=True)]).reshape(-1, 3)

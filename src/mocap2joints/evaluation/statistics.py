@@ -3,8 +3,8 @@
 Inputs are joint angles in radians; every table this module returns is in
 **degrees** (columns end in ``_deg`` / ``_deg2``).
 
-Errors (SPEC section 6)
------------------------
+Errors
+------
 * pose error ``e_i = (1/n) sum_j |x_ij - x_hat_ij|`` (mean absolute error over DoFs);
 * per DoF: mean, sample sd (``ddof = 1``) and max of ``|x_ij - x_hat_ij|`` over poses;
 * ``MSE = (1/N) sum_i ||x_i - x_hat_i||^2``.

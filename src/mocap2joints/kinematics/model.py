@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import DofConvention
 from mocap2joints.errors import MarkerSetError, ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
 from mocap2joints.kinematics.tree import KinematicTree, build_tree
@@ -58,7 +58,9 @@ class HandModel:
                              f"{', '.join(prism)}")
         robot = parse_urdf(urdf_text, source=self.source)
         file_order = [j.name for j in robot.robot.joints if j.type in ("revolute", "continuous")]
-        names = tuple(DOF_NAMES) if set(file_order) == set(DOF_NAMES) else tuple(file_order)
+        #: DoF names, fingers and flexion DoFs (canonical hand or the URDF's own joints)
+        self.convention: DofConvention = DofConvention.for_joints(file_order)
+        names = self.convention.names
         self.model = model
         children = {j.child for j in robot.robot.joints}
         roots = [lk.name for lk in robot.robot.links if lk.name not in children]

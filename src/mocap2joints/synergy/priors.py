@@ -12,8 +12,8 @@ writes the transpose, ``X in R^{n x N}`` (one posture per column), so its
 
 is ``np.cov(X, rowvar=False)`` here.  Angles are radians, covariances rad^2.
 
-Normality check (SPEC section 6)
---------------------------------
+Normality check
+---------------
 For every posture the squared Mahalanobis distance
 ``d_i = (x_i - mu_o)^T P_o^{-1} (x_i - mu_o)`` is computed.  The ordered distances
 ``d_(1) <= ... <= d_(N)`` are plotted against the chi-square(n) quantiles
