@@ -200,8 +200,8 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                                      mean_sd(ref.window)[prob.use])
     q = theta[:geom.n]
     _check_extended(model, geom, chains, q, config)
-    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
-                          coupled, ref.measured, config)
+    fit = _Fit(names, kinds, theta_nom, theta, sds, ident, free, enabled, rel, coupled)
+    params = _param_table(geom, fit, ref.measured) + _tied_rows(geom, fit)
     nfit = int(free.sum())
     use = prob.use
     log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
@@ -413,8 +413,26 @@ def _param_names(model: HandModel, geom: ParametricView) -> tuple[list[str], lis
     return names, kinds
 
 
-def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, rel, coupled,
-                 measured, config) -> list[dict[str, Any]]:
+@dataclass(frozen=True, eq=False)
+class _Fit:
+    """Per-parameter outcome of the fit (arrays over ``theta``)."""
+
+    names: list[str]
+    kinds: list[str]
+    nominal: np.ndarray
+    theta: np.ndarray
+    sds: np.ndarray
+    ident: np.ndarray  # identifiable
+    free: np.ndarray  # fitted (identifiable and enabled)
+    enabled: np.ndarray  # allowed by the settings
+    rel: np.ndarray  # relative residual of the identifiability test
+    coupled: dict[int, list[str]]  # parameters a non-identifiable one is coupled with
+
+
+def _param_table(geom: ParametricView, fit: _Fit, measured: np.ndarray) -> list[dict[str, Any]]:
+    """One row per parameter: values, sd, identifiability and why it was fixed."""
+    names, kinds, nominal, theta, sds = fit.names, fit.kinds, fit.nominal, fit.theta, fit.sds
+    ident, free, enabled, rel, coupled = fit.ident, fit.free, fit.enabled, fit.rel, fit.coupled
     flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "base": "fit_lengths",
              "marker_offset": "fit_markers"}
     out = []
@@ -446,7 +464,13 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
             else:
                 d["reason"] = "not identifiable: no measured marker depends on it"
         out.append(d)
-    # along-bone coordinates tied to a length (derived parameters)
+    return out
+
+
+def _tied_rows(geom: ParametricView, fit: _Fit) -> list[dict[str, Any]]:
+    """Rows of the along-bone marker coordinates tied to a length (derived parameters)."""
+    names, theta, sds, ident, free, rel = fit.names, fit.theta, fit.sds, fit.ident, fit.free, fit.rel
+    out = []
     for m in np.flatnonzero(geom.tie >= 0):
         k = geom.tie[m]
         lj = geom.n + k

@@ -46,9 +46,10 @@ KTrace = namedtuple("KTrace", "cost q acc")
 #: Scratch: joint frames Rw (nj+1, 3, 3) / ow (nj+1, 3) (slot nj = root C), world axes aw
 #: (nj, 3), markers Y (M, 3), chain columns Jc (depth, 3), normal equations H (nv, nv) / g,
 #: factor A, rhs, tmp, act, delta (nv,), trial pose qt (nj,), Rt, tt, exp scratch S (2, 3, 3),
-#: undetermined-variable flags fixed / fixed2 (nv,) and the best attempt qbest, Rbest, tbest.
+#: undetermined-variable flags fixed / fixed2 (nv,), the frame's pose q (nj,), Rc, tc and the
+#: best attempt qbest, Rbest, tbest.
 KWork = namedtuple("KWork", "Rw ow aw Y Jc H g A rhs tmp act delta qt Rt tt S fixed fixed2 "
-                            "qbest Rbest tbest")
+                            "q Rc tc qbest Rbest tbest")
 
 
 def empty_trace(nj: int) -> KTrace:

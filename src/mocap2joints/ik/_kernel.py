@@ -257,13 +257,13 @@ def _acceptable(Y, meas, w, cfg):
 
 
 @njit(cache=True)
-def _attempts(meas, w, q, Rc, tc, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
-    """Warm start, then cold restarts until an attempt converges; (q, Rc, tc) get the best.
+def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
+    """Warm start, then cold restarts until an attempt converges; the pose (ws.q, Rc, tc) is the best.
 
     The first converged attempt is kept, else the one with the lowest cost; the
     workspace holds the kinematics at the kept pose.  Returns (iterations, converged).
     """
-    fixed, r0 = ws.fixed, tree.r0
+    q, Rc, tc, fixed, r0 = ws.q, ws.Rc, ws.tc, ws.fixed, tree.r0
     best = np.inf
     best_conv = False
     total = 0
@@ -298,8 +298,9 @@ def _attempts(meas, w, q, Rc, tc, q_warm, starts, tree, mk, cfg, ws, trace, no_t
 
 
 @njit(cache=True)
-def _write_frame(out, t, q, Rc, tc, fixed, meas, valid, Y):
+def _write_frame(out, t, ws, meas, valid):
     """Frame ``t`` of the outputs: angles, correction, determination, residuals [m]."""
+    q, Rc, tc, fixed, Y = ws.q, ws.Rc, ws.tc, ws.fixed, ws.Y
     for v in range(fixed.shape[0]):
         out.det[t, v] = not fixed[v]
     out.Q[t, :] = q
@@ -354,9 +355,7 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
     nj = q_warm.shape[0]
     n = tree.vparent.shape[0]
     ws = workspace(tree, mk)
-    q = np.zeros(nj)
-    Rc = np.eye(3)
-    tc = np.zeros(3)
+    q, Rc, tc = ws.q, ws.Rc, ws.tc
     no_trace = KTrace(np.zeros(0), np.zeros((0, nj)), np.zeros(0, np.int8))
     for t in range(T):
         meas, w = frames.meas[t], frames.w[t]
@@ -373,7 +372,7 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
         markers(ws, mk)
         normal(meas, w, tree, mk, ws)
         if undetermined(ws.H, tree.vparent, ws.fixed, ws.A, False) < n:
-            total, conv = _attempts(meas, w, q, Rc, tc, q_warm, starts, tree, mk, cfg, ws,
+            total, conv = _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws,
                                     trace if t == 0 else no_trace, no_trace)
             if frames.partial[t]:  # re-check at the solution
                 normal(meas, w, tree, mk, ws)
@@ -383,4 +382,4 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
             out.iters[t] = total
             out.conv[t] = conv
             q_warm[:] = q
-        _write_frame(out, t, q, Rc, tc, ws.fixed, meas, frames.valid[t], ws.Y)
+        _write_frame(out, t, ws, meas, frames.valid[t])

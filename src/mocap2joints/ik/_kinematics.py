@@ -33,7 +33,7 @@ def workspace(tree, mk):
                  np.zeros(n), np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n, np.bool_),
                  np.zeros(n), np.zeros(nj), np.eye(3), np.zeros(3), np.zeros((2, 3, 3)),
                  np.zeros(n, np.bool_), np.zeros(n, np.bool_), np.zeros(nj), np.eye(3),
-                 np.zeros(3))
+                 np.zeros(3), np.zeros(nj), np.eye(3), np.zeros(3))
 
 
 @njit(cache=True)
