@@ -132,7 +132,7 @@ from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.uncertainty import PRIOR_SD, SIGMA_DATA, uncertainty
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
 from mocap2joints.config import CalibrationConfig, PalmConfig
-from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
+from mocap2joints.conventions import FLEXION_DOFS
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.model import HandModel
 from mocap2joints.kinematics.parametric import ParametricView, axis_label
@@ -143,9 +143,6 @@ __all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIO
            "SIGMA_DATA", "FLEXION_DOFS"]
 
 log = logging.getLogger(__name__)
-
-#: Flexion DoFs of the bundled model (the extension check).
-FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
 
 _DEFAULT_CONFIG = CalibrationConfig()
 
@@ -203,8 +200,8 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                                      mean_sd(ref.window)[prob.use])
     q = theta[:geom.n]
     _check_extended(model, geom, chains, q, config)
-    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
-                          coupled, ref.measured, config)
+    fit = _Fit(names, kinds, theta_nom, theta, sds, ident, free, enabled, rel, coupled)
+    params = _param_table(geom, fit, ref.measured) + _tied_rows(geom, fit)
     nfit = int(free.sum())
     use = prob.use
     log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
@@ -416,8 +413,26 @@ def _param_names(model: HandModel, geom: ParametricView) -> tuple[list[str], lis
     return names, kinds
 
 
-def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, rel, coupled,
-                 measured, config) -> list[dict[str, Any]]:
+@dataclass(frozen=True, eq=False)
+class _Fit:
+    """Per-parameter outcome of the fit (arrays over ``theta``)."""
+
+    names: list[str]
+    kinds: list[str]
+    nominal: np.ndarray
+    theta: np.ndarray
+    sds: np.ndarray
+    ident: np.ndarray  # identifiable
+    free: np.ndarray  # fitted (identifiable and enabled)
+    enabled: np.ndarray  # allowed by the settings
+    rel: np.ndarray  # relative residual of the identifiability test
+    coupled: dict[int, list[str]]  # parameters a non-identifiable one is coupled with
+
+
+def _param_table(geom: ParametricView, fit: _Fit, measured: np.ndarray) -> list[dict[str, Any]]:
+    """One row per parameter: values, sd, identifiability and why it was fixed."""
+    names, kinds, nominal, theta, sds = fit.names, fit.kinds, fit.nominal, fit.theta, fit.sds
+    ident, free, enabled, rel, coupled = fit.ident, fit.free, fit.enabled, fit.rel, fit.coupled
     flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "base": "fit_lengths",
              "marker_offset": "fit_markers"}
     out = []
@@ -449,7 +464,13 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
             else:
                 d["reason"] = "not identifiable: no measured marker depends on it"
         out.append(d)
-    # along-bone coordinates tied to a length (derived parameters)
+    return out
+
+
+def _tied_rows(geom: ParametricView, fit: _Fit) -> list[dict[str, Any]]:
+    """Rows of the along-bone marker coordinates tied to a length (derived parameters)."""
+    names, theta, sds, ident, free, rel = fit.names, fit.theta, fit.sds, fit.ident, fit.free, fit.rel
+    out = []
     for m in np.flatnonzero(geom.tie >= 0):
         k = geom.tie[m]
         lj = geom.n + k
@@ -468,20 +489,19 @@ def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, 
 
 
 def _chain_labels(model: HandModel, geom: ParametricView) -> dict[str, list]:
-    """Chain label per DoF and per marker (finger names for the bundled model)."""
-    bundled = set(model.dof_names) == set(DOF_NAMES)
-    finger_of = {d: f for f, ds in FINGER_DOFS.items() for d in ds}
+    """Chain label per DoF and per marker (the convention's fingers, else the chain's link)."""
     label: dict[str | None, str] = {None: "palm"}
     for d, ch in zip(model.dof_names, geom.dof_chain, strict=True):
-        label.setdefault(ch, finger_of[d] if bundled else str(ch))
+        label.setdefault(ch, model.convention.finger_of(d) or str(ch))
     links = [geom.links[i] for i in geom.m_link]
     return {"dof": [label[c] for c in geom.dof_chain],
             "marker": [label.get(geom.link_chain[k], "palm") for k in links]}
 
 
 def _flexion_dofs(model: HandModel, geom: ParametricView) -> list[int]:
-    if set(model.dof_names) == set(DOF_NAMES):
-        return [i for i, d in enumerate(model.dof_names) if d in FLEXION_DOFS]
+    """Flexion DoFs: the convention's, else joints parallel to their chain's last joint."""
+    if model.convention.flexion:
+        return [i for i, d in enumerate(model.dof_names) if d in model.convention.flexion]
     T = model.link_transforms(model.neutral())
     w = np.array([T[geom.links[c]][:3, :3] @ a for c, a in zip(geom.dof_child, geom.dof_axis,
                                                                  strict=True)]).reshape(-1, 3)
