@@ -24,6 +24,7 @@ __all__ = [
     "StaticConfig",
     "PriorConfig",
     "EvaluationConfig",
+    "PosteriorConfig",
     "Settings",
 ]
 
@@ -292,6 +293,42 @@ class EvaluationConfig:
 
 
 @dataclass(frozen=True)
+class PosteriorConfig:
+    """Prior-regularised IK and per-frame uncertainty (``convert/batch --prior``).
+
+    Attributes
+    ----------
+    prior : str or None
+        Path of a prior (``PRIOR.npz`` or ``.mat``) in the output's angle convention
+        (relative to the subject's reference pose, as ``mocap2joints prior`` writes
+        it).  DoFs the markers do not determine in a frame are filled from the
+        conditional Gaussian given the determined ones (:mod:`mocap2joints.synergy.prior_fill`).
+    prior_sha256 : str or None
+        SHA-256 of the prior file (part of the batch stamp; checked when read).
+    uncertainty : bool
+        Add per-frame posterior sd of every angle (implied by ``prior``).
+    marker_noise_mm : float or None
+        Marker noise sd per coordinate [mm] for the uncertainty; ``None``: estimated
+        from the trial's residuals.
+    """
+
+    prior: str | None = None
+    prior_sha256: str | None = None
+    uncertainty: bool = False
+    marker_noise_mm: float | None = None
+
+    def __post_init__(self):
+        m = self.marker_noise_mm
+        _check(m is None or (isinstance(m, (int, float)) and 0 < m < float("inf")),
+               f"--marker-noise-mm must be a positive sd [mm], got {m!r}")
+
+    @property
+    def active(self) -> bool:
+        """Whether anything beyond plain IK is requested."""
+        return self.prior is not None or self.uncertainty or self.marker_noise_mm is not None
+
+
+@dataclass(frozen=True)
 class Settings:
     """All settings of a run."""
 
@@ -303,6 +340,7 @@ class Settings:
     static: StaticConfig = field(default_factory=StaticConfig)
     prior: PriorConfig = field(default_factory=PriorConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    posterior: PosteriorConfig = field(default_factory=PosteriorConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (JSON-serialisable)."""
@@ -333,7 +371,8 @@ class Settings:
 
     #: Sections that change what a batch writes per subject and trial; ``prior`` and
     #: ``evaluation`` act later (prior fit, glove experiments) and must not invalidate it.
-    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static")
+    PROCESSING: ClassVar[tuple[str, ...]] = ("palm", "gaps", "filter", "calibration", "ik", "static",
+                                             "posterior")
 
     def digest(self, sections: tuple[str, ...] | None = None) -> str:
         """Stable SHA-256 of the settings, or of some ``sections`` only.
@@ -343,5 +382,9 @@ class Settings:
         data = self.to_dict()
         if sections is not None:
             data = {k: data[k] for k in sections}
+        # a default ``posterior`` section (added later) is left out, so that stamps of
+        # runs without --prior/--uncertainty are those of earlier versions
+        if data.get("posterior") == asdict(PosteriorConfig()):
+            del data["posterior"]
         blob = json.dumps(data, sort_keys=True, default=str).encode()
         return hashlib.sha256(blob).hexdigest()

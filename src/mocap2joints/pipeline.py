@@ -217,6 +217,14 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     ik = stream.result()
 
     angles = ik.angles - subject.zero_offsets[None, :]
+    posterior: dict[str, Any] = {}
+    extra_quality: dict[str, np.ndarray] = {}
+    if settings.posterior.active:  # --prior / --uncertainty (synergy.prior_fill)
+        from mocap2joints.synergy.prior_fill import regularise
+
+        angles, extra_quality, posterior = regularise(model, ik, angles, subject.zero_offsets,
+                                                      settings.posterior,
+                                                      frames_ok=ik.converged & palm_ok)
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
@@ -225,6 +233,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "palm_ok": palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
+        **extra_quality,
     }
     meta = {
         "source": src_meta.get("source"),
@@ -240,9 +249,12 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "filter": filter_meta or None,
         "palm_method": settings.palm.method,
         "rate_hz": rate,
+        **({"posterior": posterior} if posterior else {}),
     }
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
+    if posterior:
+        summary["posterior"] = posterior
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mocap2joints.cli.common import add_processing_options, settings_from_args
+from mocap2joints.cli.common import (
+    add_posterior_options,
+    add_processing_options,
+    settings_from_args,
+)
 
 HELP = "convert a dataset (manifest.csv/.yaml): calibrate subjects, convert every trial in parallel"
 
@@ -27,6 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     # convert's --input-units/--filter/--window/--max-gap/--no-filter/--palm
     add_processing_options(p)
+    add_posterior_options(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-__all__ = ["add_model_options", "add_processing_options", "subject_from_args", "settings_from_args"]
+__all__ = ["add_model_options", "add_processing_options", "add_posterior_options",
+           "subject_from_args", "settings_from_args"]
 
 
 def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> None:
@@ -36,6 +37,21 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
                    "fingers from all markers; default)")
 
 
+def add_posterior_options(p: argparse.ArgumentParser) -> None:
+    """``--prior``, ``--uncertainty``, ``--marker-noise-mm`` (convert, batch)."""
+    p.add_argument("--prior", metavar="PRIOR", default=None,
+                   help="PRIOR.npz/.mat in the output's angle convention (relative to the "
+                   "reference pose, as `mocap2joints prior` writes it): DoFs the markers do not "
+                   "determine in a frame come from the prior conditioned on the determined ones "
+                   "(counted in a prior_filled column); implies --uncertainty")
+    p.add_argument("--uncertainty", action="store_true",
+                   help="add sd_<DoF> columns: posterior sd of each angle from the IK's "
+                   "Gauss-Newton information (marker noise from the residuals)")
+    p.add_argument("--marker-noise-mm", type=float, default=None, metavar="MM",
+                   help="marker noise sd per coordinate [mm] for the sd columns (default: "
+                   "estimated from the trial's residuals); implies --uncertainty")
+
+
 def settings_from_args(args: argparse.Namespace):
     """Settings with the command-line overrides applied."""
     from dataclasses import replace
@@ -53,7 +69,21 @@ def settings_from_args(args: argparse.Namespace):
             f = replace(f, window_s=args.window)
     g = s.gaps if getattr(args, "max_gap", None) is None else replace(s.gaps, max_gap_s=args.max_gap)
     palm = s.palm if getattr(args, "palm", None) is None else replace(s.palm, method=args.palm)
-    return replace(s, filter=f, gaps=g, palm=palm)
+    post = s.posterior
+    prior = getattr(args, "prior", None)
+    if prior is not None or getattr(args, "uncertainty", False) or \
+            getattr(args, "marker_noise_mm", None) is not None:
+        from mocap2joints.config import PosteriorConfig
+        from mocap2joints.io.files import sha256_file
+        from mocap2joints.synergy.priors import load_prior
+
+        if prior is not None:
+            load_prior(prior)  # refuse a bad prior up front (one line, exit 2)
+            prior = str(Path(prior).resolve())
+        post = PosteriorConfig(prior=prior, prior_sha256=sha256_file(prior) if prior else None,
+                               uncertainty=True, marker_noise_mm=getattr(
+                                   args, "marker_noise_mm", None))
+    return replace(s, filter=f, gaps=g, palm=palm, posterior=post)
 
 
 def subject_from_args(args: argparse.Namespace):

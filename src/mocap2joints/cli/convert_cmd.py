@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mocap2joints.cli.common import (
     add_model_options,
+    add_posterior_options,
     add_processing_options,
     settings_from_args,
     subject_from_args,
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("trial", metavar="TRIAL", help="marker file (.c3d, .trc, .tsv, .csv)")
     add_model_options(p)
     add_processing_options(p)
+    add_posterior_options(p)
     p.add_argument("--units", choices=("deg", "rad"), default="deg",
                    help="angle units of the output table (default deg; .mot is always deg)")
     p.add_argument("-o", "--output", required=True, metavar="OUT",

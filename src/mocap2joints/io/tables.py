@@ -37,7 +37,7 @@ __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
 TABLE_FORMATS = (".csv", ".parquet", ".mot")
 _STANDARD_QUALITY = ("rms_mm", "max_mm", "converged", "filled")
 _QUALITY_UNITS = {"rms_mm": "mm", "max_mm": "mm", "converged": "bool", "filled": "count",
-                  "iterations": "count", "worst_marker": "index"}
+                  "iterations": "count", "worst_marker": "index", "prior_filled": "count"}
 _ANGLE_DECIMALS = 9
 _TITLE = "mocap2joints joint-angle table v1"
 
@@ -79,15 +79,26 @@ def _quality_unit(name: str, values: np.ndarray) -> str:
     return "-"
 
 
+def _is_angle_quality(name: str, table: JointAngleTable) -> bool:
+    """``sd_<DoF>`` columns (posterior sd) are angles: written in the table's angle unit."""
+    return name.startswith("sd_") and name[3:] in table.dof_names
+
+
 def _schema(table: JointAngleTable, angle_units: str) -> dict[str, Any]:
     quality = {}
     for k in _quality_order(table):
         v = table.quality[k]
+        angle = _is_angle_quality(k, table)
         quality[k] = {"dtype": "str" if v.dtype.kind in "US" else v.dtype.name,
-                      "unit": _quality_unit(k, v),
+                      "unit": angle_units if angle else _quality_unit(k, v),
                       "width": int(np.prod(v.shape[1:])) if v.ndim > 1 else 0,
-                      "shape": list(v.shape[1:])}
+                      "shape": list(v.shape[1:]), **({"angle": True} if angle else {})}
     return {"dofs": list(table.dof_names), "angle_units": angle_units, "quality": quality}
+
+
+def _scaled(schema: dict[str, Any]) -> set[str]:
+    """Columns converted from rad to the angle unit on disk: DoFs and ``sd_<DoF>``."""
+    return set(schema["dofs"]) | {k for k, s in schema["quality"].items() if s.get("angle")}
 
 
 def _columns(table: JointAngleTable, schema: dict[str, Any]) -> list[tuple[str, np.ndarray, str]]:
@@ -184,6 +195,7 @@ def _write_csv(path, table, schema, cols, scale) -> None:
     dofs = set(schema["dofs"])
     fmts = [f"%.{_ANGLE_DECIMALS}f" if name in dofs else "%.9f" if name == "time" else "%.10g"
             for name, _, _ in cols]
+    dofs = _scaled(schema)
     with atomic_path(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
         fh.write("\n".join(lines) + "\n")
         w = csv.writer(fh, lineterminator="\n")
@@ -218,7 +230,7 @@ def _pyarrow():
 def _write_parquet(path, table, schema, cols, scale) -> None:
     """Row groups of :data:`WRITE_ROWS` rows, each built from the numpy columns."""
     pa, pq = _pyarrow()
-    dofs = set(schema["dofs"])
+    dofs = _scaled(schema)
     dtypes = _col_dtypes(schema, cols)
 
     def arrays(s: int, e: int) -> list:
@@ -296,6 +308,8 @@ def _assemble(path, columns: dict[str, np.ndarray], schema: dict, meta: dict) ->
             else:
                 v = columns[k]
             quality[k] = np.asarray(v, dtype=str if spec["dtype"] == "str" else spec["dtype"])
+            if spec.get("angle"):
+                quality[k] = quality[k] / scale
     except KeyError as exc:
         raise FileFormatError(f"column or schema entry {exc.args[0]!r} is missing", path=path
                               ) from None
