@@ -79,3 +79,14 @@ def test_the_designed_glove_beats_H_s_on_its_criterion_and_is_reported(demo):
         assert rec["designed"]["predicted_rmse_deg"] <= rec["random_median"][
             "predicted_rmse_deg"]
     assert "Designing the glove" in demo.report.read_text()
+
+
+def test_prior_regularised_ik_is_reported_against_its_oracle(demo):
+    rec = json.loads((demo.out_dir / "prior_ik.json").read_text())
+    assert len(rec["trials"]) == 3
+    # filling from the prior is far better than its mean and near the oracle that knows
+    # the true visible DoFs (the visible DoFs carry the pipeline's ~0.3 deg error)
+    assert rec["filled_rmse_deg"] < 0.3 * rec["prior_mean_rmse_deg"]
+    assert rec["filled_rmse_deg"] < rec["oracle_rmse_deg"] + 1.0
+    assert 90 <= rec["sd_coverage_2sd_pct"] <= 100
+    assert "Prior-regularised IK" in demo.report.read_text()

@@ -151,6 +151,13 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     atomic_write_text(out / "glove_design.json", json.dumps(
         {"units": "deg", **design}, indent=2) + "\n")
 
+    # 8. prior-regularised IK and per-frame sd on validation trials -------------
+    post = _posterior_section(data, batch_dir, out / "prior.npz", gt.ids, settings)
+    if post is not None:
+        sections.append(post[0])
+        atomic_write_text(out / "prior_ik.json", json.dumps(
+            {"units": "deg", **post[1]}, indent=2) + "\n")
+
     # report -----------------------------------------------------------------
     head = [_batch_section(batch, batch_dir), _truth_section(data, batch_dir),
             ("Prior (postural synergies)", _prior_text(prior), [qq])]
@@ -221,6 +228,77 @@ def _design_section(prior, X, measured, noise_deg: float, seed: int, n_random: i
             "postures.\n\n| noise [deg] | designed | paper's H_s | random (median) | random "
             "choices predicted better than H_s |\n|---|---|---|---|---|\n" + "\n".join(rows))
     return ("Designing the glove (beyond the paper)", body, []), record
+
+
+def _posterior_section(data: Path, batch_dir: Path, prior_path: Path, ids, settings: Settings,
+                       *, n_trials: int = 3, finger: str = "I"):
+    """Occluded-finger fill vs the conditional-Gaussian oracle, and sd coverage (report).
+
+    Uses the first ``n_trials`` validation trials that have a synthetic truth
+    (``truth/<trial>.csv``): their markers with the ``finger`` markers removed for 1 s
+    in the hold, converted with ``--prior`` (the demo's prior, fitted on another
+    subject); and, unchanged, with ``--uncertainty`` for the 2-sd coverage.
+    """
+    from dataclasses import replace
+
+    from mocap2joints.calibration.subject import load_subject
+    from mocap2joints.config import PosteriorConfig
+    from mocap2joints.io import read_markers
+    from mocap2joints.pipeline import process_markers
+    from mocap2joints.synergy.priors import load_prior
+
+    prior = load_prior(prior_path)
+    rows, inside, fill = [], [], []
+    for tid in list(ids)[:n_trials]:
+        truth_csv = data / "truth" / f"{tid}.csv"
+        files = sorted((data / "trials").glob(f"{tid}.*"))
+        info = batch_dir / "trials" / f"{tid}.json"
+        if not (truth_csv.is_file() and files and info.is_file()):
+            continue
+        subject = load_subject(batch_dir / "subjects" / json.loads(info.read_text())["subject"])
+        truth = np.deg2rad(np.loadtxt(truth_csv, delimiter=",", comments="#", skiprows=3)[:, 1:])
+        traj = read_markers(files[0])
+        if truth.shape[0] != traj.n_frames or tuple(subject.model.dof_names) != DOF_NAMES:
+            continue
+        rate = traj.rate_hz
+        occ = slice(int(2 * rate), int(3 * rate))
+        pos = traj.positions.copy()
+        labels = subject.model.markerset
+        hidden = [k for k, name in enumerate(traj.names)
+                  if name.split(":")[-1] in labels.names and name.split(":")[-1][0] == finger]
+        pos[occ, hidden] = np.nan
+        res = process_markers(traj.replace(positions=pos), subject, settings=replace(
+            settings, posterior=PosteriorConfig(prior=str(prior_path))))
+        u = [i for i, d in enumerate(DOF_NAMES) if d[0] == finger]
+        d = [i for i in range(len(DOF_NAMES)) if i not in u]
+        mu, P = prior.mean, prior.covariance
+        G = P[np.ix_(u, d)] @ np.linalg.inv(P[np.ix_(d, d)])
+        tr = truth[occ]
+        oracle = mu[u] + (tr[:, d] - mu[d]) @ G.T
+        fill.append((np.mean((res.table.angles[occ][:, u] - tr[:, u]) ** 2),
+                     np.mean((oracle - tr[:, u]) ** 2), np.mean((mu[u] - tr[:, u]) ** 2)))
+        plain = process_markers(traj, subject, settings=replace(
+            settings, posterior=PosteriorConfig(uncertainty=True)))
+        sd = np.column_stack([plain.table.quality[f"sd_{n}"] for n in DOF_NAMES])
+        z = np.abs(plain.table.angles - truth) / sd
+        inside.append(z[np.isfinite(z)] <= 2)
+        rows.append(str(tid))
+    if not rows:
+        return None
+    f, o, m = (float(np.rad2deg(np.sqrt(np.mean([r[k] for r in fill])))) for k in range(3))
+    cov = 100 * float(np.mean(np.concatenate(inside)))
+    record = {"trials": rows, "finger": finger, "occluded_s": 1.0,
+              "filled_rmse_deg": f, "oracle_rmse_deg": o, "prior_mean_rmse_deg": m,
+              "sd_coverage_2sd_pct": cov}
+    body = (f"Beyond the paper: `convert --prior` on {len(rows)} validation trials "
+            f"({', '.join(rows)}; calibrated subject, default settings) with the "
+            f"{'index' if finger == 'I' else finger} finger's markers removed for 1 s of "
+            f"the hold. Filled DoFs: RMS error {f:.2f} deg, against {o:.2f} deg for the "
+            "conditional-Gaussian oracle given the *true* visible DoFs (same prior) and "
+            f"{m:.2f} deg for the prior mean. Without occlusion, `--uncertainty`: "
+            f"{cov:.1f} % of all angles lie within 2 sd of the truth (95 % expected for "
+            "white marker noise only; the sd leaves out model and calibration error).")
+    return ("Prior-regularised IK and per-frame uncertainty", body, []), record
 
 
 def _glove_loo(gt, prior):
