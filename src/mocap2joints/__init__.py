@@ -27,7 +27,7 @@ _MODULES: dict[str, tuple[str, ...]] = {
     "conventions": ("DOF_NAMES",),
     "config": (
         "Settings", "PalmConfig", "GapConfig", "FilterConfig", "CalibrationConfig", "IKConfig",
-        "StaticConfig", "PriorConfig", "EvaluationConfig",
+        "StaticConfig", "PriorConfig", "EvaluationConfig", "PosteriorConfig",
     ),
     "trajectories": ("MarkerTrajectories",),
     "angles": ("JointAngleTable",),
@@ -49,7 +49,9 @@ _MODULES: dict[str, tuple[str, ...]] = {
     "synergy.priors": ("Prior", "fit_prior", "save_prior", "load_prior"),
     "synergy.glove": ("selection_matrix", "calibrate_glove", "estimate_noise_covariance"),
     "synergy.estimators": ("Pinv", "PdfMax", "Conditional", "MVE", "make_estimator"),
-    "evaluation.statistics": ("evaluate_methods", "compare"),
+    "synergy.design": ("design_glove", "GloveDesign"),
+    "synergy.prior_fill": ("conditional_fill",),
+    "evaluation.statistics": ("evaluate_methods", "compare", "compare_paired", "bootstrap_ci"),
     "synth": ("synthesize", "write_dataset"),
     "demo": ("run_demo",),
 }
