@@ -41,9 +41,13 @@ def run(args: argparse.Namespace) -> int:
         "mocap2joints": __version__})
     qq = plot_qq(prior, out.with_name(out.stem + "_qq.png"))
     r2 = "n/a" if prior.adjusted_r2 != prior.adjusted_r2 else f"{prior.adjusted_r2:.2f}"
+    rb = prior.beta_adjusted_r2
+    extra = "" if rb != rb else f" (small-sample Beta reference {rb:.2f})"
+    if prior.mardia is not None:
+        extra += f", Mardia p = {prior.mardia.p:.2f}"
     print(f"wrote {out}, {side}, {qq}: {prior.n_postures} postures ({prior.n_excluded} "
           f"excluded), first synergy explains {100 * prior.explained_variance_ratio[0]:.1f}% "
-          f"of the variance, Q-Q adjusted R^2 = {r2}")
+          f"of the variance, Q-Q adjusted R^2 = {r2}{extra}")
     return 0
 
 
