@@ -127,3 +127,7 @@ def test_cli_design_glove_writes_a_selection_H_and_the_ranking(rng, tmp_path, ca
                      *argv, "-o", str(tmp_path / "bad.csv")]) == 2
         assert msg in capsys.readouterr().err
         assert not (tmp_path / "bad.csv").exists()
+    before = (tmp_path / "p.json").read_bytes()
+    assert main(["design-glove", "--prior", str(tmp_path / "p.npz"), "--sensors", "2",
+                 "-o", str(tmp_path / "p.csv")]) == 2  # p.json is the prior's sidecar
+    assert (tmp_path / "p.json").read_bytes() == before and not (tmp_path / "p.csv").exists()

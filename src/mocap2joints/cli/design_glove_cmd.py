@@ -82,6 +82,14 @@ def run(args: argparse.Namespace) -> int:
     side = out.with_suffix(".json")
     if side == out:
         side = out.with_name(out.name + ".json")
+    from mocap2joints.errors import ConfigError
+    from mocap2joints.synergy.priors import sidecar_path
+
+    inputs = {Path(args.prior).resolve(), sidecar_path(args.prior).resolve()}
+    for target in (out, side):
+        if target.resolve() in inputs:
+            raise ConfigError(f"-o {out}: would overwrite the prior or its sidecar "
+                              f"({target}); choose another output name")
     write_H(out, d.H, sensors=d.sensors, dofs=d.dofs, comments=[
         "units: rad", f"selection glove designed by `mocap2joints design-glove` from "
         f"{Path(args.prior).name}: readings = the joint angles [rad], gain 1; criterion "
