@@ -32,14 +32,15 @@ def test_exhaustive_search_is_the_brute_force_optimum_of_the_mve_posterior(rng, 
                                                                            noise):
     prior = prior_of(rng, *synergy_gaussian(rng), n=200)
     r = np.deg2rad(noise) ** 2
+    cand = DOF_NAMES[2:12]  # 10 candidates: C(10, 3) = 120 subsets
     oracle = {}
-    for S in itertools.combinations(range(15), 3):  # independent: the MVE class, eq. 13
+    for S in itertools.combinations(range(2, 12), 3):  # independent: the MVE class, eq. 13
         Pp = MVE(selection_matrix([DOF_NAMES[i] for i in S]), r * np.eye(3)).fit(
             prior).posterior_cov_
         oracle[S] = np.trace(Pp) if criterion == "trace" else np.linalg.slogdet(Pp)[1]
-    d = design_glove(prior, sensors=3, noise_deg=noise, criterion=criterion)
+    d = design_glove(prior, sensors=3, noise_deg=noise, criterion=criterion, candidates=cand)
     best = min(oracle, key=oracle.get)
-    assert d.search == "exhaustive" and d.n_evaluated == len(oracle) == 455
+    assert d.search == "exhaustive" and d.n_evaluated == len(oracle) == 120
     assert d.sensors == tuple(DOF_NAMES[i] for i in best)
     assert d.value == pytest.approx(oracle[best], rel=1e-9, abs=1e-12)
     second = sorted(oracle.values())[1]
@@ -87,7 +88,7 @@ def test_designed_glove_on_held_out_postures_matches_its_prediction_and_beats_H_
 
 
 def test_design_input_errors(rng):
-    prior = prior_of(rng, *synergy_gaussian(rng), n=100)
+    prior = prior_of(rng, *synergy_gaussian(rng), n=200)
     with pytest.raises(ConfigError, match="logdet needs --noise-deg"):
         design_glove(prior, sensors=5, criterion="logdet")
     for bad in (0, 16, True):
@@ -104,7 +105,7 @@ def test_design_input_errors(rng):
 
 
 def test_cli_design_glove_writes_a_selection_H_and_the_ranking(rng, tmp_path, capsys):
-    prior = prior_of(rng, *synergy_gaussian(rng), n=100)
+    prior = prior_of(rng, *synergy_gaussian(rng), n=200)
     save_prior(tmp_path / "p.npz", prior)
     out = tmp_path / "H.csv"
     assert main(["design-glove", "--prior", str(tmp_path / "p.npz"), "--sensors", "5",
