@@ -222,6 +222,9 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     if settings.posterior.active:  # --prior / --uncertainty (synergy.prior_fill)
         from mocap2joints.synergy.prior_fill import regularise
 
+        if settings.posterior.prior is not None and not subject.calibrated:
+            log.warning("--prior with an uncalibrated model: the angles are model angles, "
+                        "the prior should be relative to a reference pose (use --subject)")
         angles, extra_quality, posterior = regularise(model, ik, angles, subject.zero_offsets,
                                                       settings.posterior,
                                                       frames_ok=ik.converged & palm_ok)

@@ -65,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
     r = s["residual_rms_mm"]
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
-          f"{s['gaps_filled_samples']} marker samples filled -> {out}")
+          f"{s['gaps_filled_samples']} marker samples filled"
+          + (f", {s['posterior']['prior_filled_dof_frames']} DoF-frames from the prior"
+             if "prior_filled_dof_frames" in s.get("posterior", {}) else "")
+          + f" -> {out}")
     return 0
 
 
