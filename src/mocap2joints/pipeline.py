@@ -257,6 +257,17 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     # the projected solver holds a DoF the markers push past its range exactly at the limit:
     # a constant at a limit is a flag, not a measurement (undetermined DoFs are NaN, not held)
     at_limit = ik.at_limits & ik.determined
+    posterior: dict[str, Any] = {}
+    extra_quality: dict[str, np.ndarray] = {}
+    if settings.posterior.active:  # --prior / --uncertainty (synergy.prior_fill)
+        from mocap2joints.synergy.prior_fill import regularise
+
+        if settings.posterior.prior is not None and not subject.calibrated:
+            log.warning("--prior with an uncalibrated model: the angles are model angles, "
+                        "the prior should be relative to a reference pose (use --subject)")
+        angles, extra_quality, posterior = regularise(model, ik, angles, subject.zero_offsets,
+                                                      settings.posterior,
+                                                      frames_ok=ik.converged & palm_ok)
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
@@ -268,6 +279,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "at_limit": at_limit.sum(axis=1).astype(np.int32),
         "rejected": rejected.sum(axis=1).astype(np.int32),
         "swapped": swapped,
+        **extra_quality,
     }
     meta = {
         "source": src_meta.get("source"),
@@ -283,6 +295,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "filter": filter_meta or None,
         "palm_method": settings.palm.method,
         "rate_hz": rate,
+        **({"posterior": posterior} if posterior else {}),
     }
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
@@ -306,6 +319,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                               "min_converged_pct": settings.quality.min_converged_pct,
                               "max_rms_p50_mm": settings.quality.max_rms_p50_mm,
                               "max_rms_p95_mm": settings.quality.max_rms_p95_mm}}
+    if posterior:
+        summary["posterior"] = posterior
     return TrialResult(table, ik, gap_report, tuple(extras), summary)
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from mocap2joints.cli.common import (
     add_input_format_option,
     add_model_options,
+    add_posterior_options,
     add_processing_options,
     settings_from_args,
     subject_from_args,
@@ -25,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_options(p)
     add_processing_options(p)
     add_input_format_option(p)
+    add_posterior_options(p)
     p.add_argument("--units", choices=("deg", "rad"), default="deg",
                    help="angle units of the output table (default deg; .mot is always deg)")
     p.add_argument("-o", "--output", required=True, metavar="OUT",
@@ -74,8 +76,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
           f"{s['gaps_filled_samples']} marker samples filled, "
-          f"{(s.get('lost_samples') or {}).get('total', 0)} lost (0,0,0 or out of range), "
-          f"quality {s.get('status', 'ok')} -> {out}")
+          f"{(s.get('lost_samples') or {}).get('total', 0)} lost (0,0,0 or out of range)"
+          + (f", {s['posterior']['prior_filled_dof_frames']} DoF-frames from the prior"
+             if "prior_filled_dof_frames" in s.get("posterior", {}) else "")
+          + f", quality {s.get('status', 'ok')} -> {out}")
     if s.get("status", "ok") != "ok":
         print(f"mocap2joints convert: warning: {args.trial} is {s['status']}: "
               f"{'; '.join(s['quality']['reasons'])}", file=sys.stderr)
