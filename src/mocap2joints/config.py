@@ -261,6 +261,9 @@ class RobustConfig:
         Samples rejected per frame at most.
     max_partners : int
         Swap partners tested per frame (the highest residuals first).
+    median_frames : int
+        Running-median window [frames] telling which marker left its own trajectory
+        (ghosts last 1-10 frames: 21 keeps the median on the true trajectory).
     """
 
     repair_swaps: bool = True
@@ -269,6 +272,7 @@ class RobustConfig:
     outlier_factor: float = 4.0
     max_rejected: int = 2
     max_partners: int = 3
+    median_frames: int = 21
 
     def __post_init__(self):
         _check(self.outlier_mm > 0 and self.outlier_factor > 0,

@@ -195,6 +195,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
 
     n_t, n_m = markers.n_frames, markers.n_markers
     margin = chunk_margin(settings.filter, rate)
+    if settings.robust.enabled:  # the repairs look this far around a frame (running median
+        margin += 2 * (settings.robust.median_frames // 2) + 2  # and the zone around it)
     stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
     palm_ok = np.zeros(n_t, dtype=bool)
     swapped = np.zeros(n_t, dtype=bool)

@@ -34,6 +34,7 @@ rejected or swapped.  Isolation follows: once the artefact is gone, the final so
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -107,6 +108,80 @@ def _thresholds(res: np.ndarray, finger_mask: np.ndarray, cfg: RobustConfig) -> 
     return np.maximum(cfg.outlier_mm, cfg.outlier_factor * np.nan_to_num(med, nan=0.0))
 
 
+#: A fitting swap gives way to a fitting drop of a ghost-like sample only when the drop
+#: fits this much better (largest residual ratio).
+SWAP_MARGIN = 1.5
+
+
+def _apply(X: np.ndarray, key: tuple) -> np.ndarray:
+    """Markers of some frames under a hypothesis (a copy)."""
+    Xs = X.copy()
+    if key[0] == "swap":
+        i, j = key[1], key[2]
+        Xs[:, [i, j]] = Xs[:, [j, i]]
+    else:
+        Xs[:, list(key[1:])] = np.nan
+    return Xs
+
+
+def _refit(model, Xs: np.ndarray, ik: IKConfig, angles: np.ndarray, touched: np.ndarray
+           ) -> np.ndarray:
+    """Residuals [mm] (n, M) after re-solving, on the ``touched`` markers only (else NaN)."""
+    r = _solve(model, Xs, ik, _q0(angles))
+    return np.where(np.isfinite(Xs[:, :, 0]) & touched[None, :], r.residuals_mm, np.nan)
+
+
+def _ghost_not_swap(swap, drop, dev: np.ndarray, cfg: RobustConfig) -> bool:
+    """Whether a fitting drop beats a fitting swap: a ghost, not a swap.
+
+    A swap keeps every sample, so it wins unless the dropped sample stands off its own
+    trajectory while one of the swap's markers does not (a ghost, whose marker jumped
+    alone) and the drop fits clearly better (by :data:`SWAP_MARGIN`).
+    """
+    if drop is None:
+        return False
+    h = 0.5 * cfg.outlier_mm
+    ghost = dev[drop[1][1]] >= h and min(dev[swap[1][1]], dev[swap[1][2]]) < h
+    return bool(ghost and SWAP_MARGIN * drop[0] < swap[0])
+
+
+def _best_drop(drops: list, dev: np.ndarray, cfg: RobustConfig):
+    """The drop to apply.
+
+    The sample farthest off its own trajectory when one clearly is (the finger's fit
+    alone cannot tell a ghost on a tip marker from a bent finger), else the best
+    fitting one.
+    """
+    if not drops:
+        return None
+    by_dev = max(drops, key=lambda o: dev[o[1][1]])
+    if dev[by_dev[1][1]] >= 0.5 * cfg.outlier_mm:
+        return by_dev
+    return min(drops, key=lambda o: o[0])
+
+
+def _temporal_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.ndarray:
+    """Distance [mm] of each marker at ``frames`` from its running median over ``n`` frames.
+
+    A ghost of fewer than ``n / 2`` frames leaves the median on the marker's own
+    trajectory, so its samples stand out; a smooth (locally monotonic) motion keeps
+    the median on the sample itself.
+    """
+    h = n // 2
+    T = X.shape[0]
+    out = np.zeros((frames.size, X.shape[1]))
+    for s in range(0, frames.size, 1024):
+        fr = frames[s:s + 1024]
+        idx = np.clip(fr[:, None] + np.arange(-h, h + 1)[None, :], 0, T - 1)
+        win = X[idx]  # (F, n, M, 3)
+        with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(win, axis=1)
+        d = np.linalg.norm(X[fr] - med, axis=2) * 1e3
+        out[s:s + 1024] = np.nan_to_num(d, nan=0.0)
+    return out
+
+
 def _solve(model, X, ik: IKConfig, q0):
     return solve_ik(model, X, config=ik, free_root=False, q0=q0)
 
@@ -150,79 +225,137 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         return X, report
     fingers = marker_fingers(model)
     fmask = fingers >= 0
+    def run(frames, res_rows, thr_rows, out_rows, angles_rows, dev):
+        """One repair pass on ``frames`` (rows aligned with it); writes X and the report."""
+        F = frames.size
+        base_rr = np.where(fmask[None, :], res_rows, np.nan)
+        allowed = _partners(fingers)
+        n_fing = int(fingers.max()) + 1
+        in_f = [np.flatnonzero(fingers == c) for c in range(n_fing)]
+        # hypotheses: ("swap", i, j) / ("drop", k) / ("drop2", k, l) -> frames (positions in
+        # `frames`); each is judged on the fingers it touches only (with the palm fixed, a
+        # finger's residuals depend on its own markers), so repairs on different fingers combine
+        hyps: dict[tuple, list[int]] = {}
+        flagged: list[list[int]] = []
+        for k in range(F):
+            fl = sorted({int(fingers[m]) for m in np.flatnonzero(out_rows[k])})
+            flagged.append(fl)
+            with np.errstate(invalid="ignore"):
+                high = fmask & (res_rows[k] >= 0.5 * thr_rows[k])
+            for c in fl:
+                mk = in_f[c]
+                i = int(mk[np.argmax(np.where(out_rows[k, mk], res_rows[k, mk], -np.inf))])
+                if cfg.repair_swaps:
+                    partners = np.flatnonzero(allowed[i] & high)
+                    for jj in partners[np.argsort(-res_rows[k, partners])][:cfg.max_partners].tolist():
+                        hyps.setdefault(("swap", *sorted((i, jj))), []).append(k)
+                if cfg.reject_outliers:
+                    order = mk[high[mk]]
+                    order = order[np.argsort(-res_rows[k, order])][:cfg.max_partners].tolist()
+                    top = int(mk[np.argmax(dev[k, mk])])
+                    if dev[k, top] >= 0.5 * cfg.outlier_mm and top not in order:
+                        order.append(top)
+                    for m in order:
+                        hyps.setdefault(("drop", m), []).append(k)
+                    if cfg.max_rejected >= 2:
+                        c3 = sorted(order, key=lambda m: -dev[k, m])[:3]
+                        for a in range(len(c3)):
+                            for b in range(a + 1, len(c3)):
+                                hyps.setdefault(("drop2", *sorted((c3[a], c3[b]))), []).append(k)
+        fits: dict[tuple, dict[int, float]] = {}
+        for key, ks in hyps.items():
+            idx = np.array(ks)
+            touched = np.isin(fingers, sorted({int(fingers[m]) for m in key[1:]}))
+            Xs = _apply(X[frames[idx]], key)
+            rr = _refit(model, Xs, ik, angles_rows[idx], touched)
+            with np.errstate(invalid="ignore"):
+                ok = ~(rr > thr_rows[idx, None]).any(axis=1)
+            mx = np.max(np.where(np.isfinite(rr), rr, -np.inf), axis=1)
+            before = np.max(np.where(np.isfinite(base_rr[idx]) & touched[None, :], base_rr[idx],
+                                     -np.inf), axis=1)
+            if key[0] == "swap":
+                ok &= mx < 0.5 * before
+            fits[key] = {int(idx[n]): float(mx[n]) for n in np.flatnonzero(ok).tolist()}
+        by_frame: list[list[tuple[float, tuple]]] = [[] for _ in range(F)]
+        for key, fk in fits.items():
+            for k, mx in fk.items():
+                by_frame[k].append((mx, key))
+        for k in range(F):
+            f = int(frames[k])
+            todo = set(flagged[k])
+            options = by_frame[k]
+            while todo:
+                c = min(todo)
+                mine = [o for o in options if c in {int(fingers[m]) for m in o[1][1:]}
+                        and {int(fingers[m]) for m in o[1][1:]} <= todo | {c}]
+                swaps = [o for o in mine if o[1][0] == "swap"]
+                drops = [o for o in mine if o[1][0] == "drop"]
+                drops2 = [o for o in mine if o[1][0] == "drop2"]
+                pick = None
+                best_swap = min(swaps, key=lambda o: o[0]) if swaps else None
+                best_drop = _best_drop(drops, dev[k], cfg)
+                if best_swap is not None and not _ghost_not_swap(best_swap, best_drop, dev[k], cfg):
+                    pick = best_swap[1]
+                elif best_drop is not None:
+                    pick = best_drop[1]
+                elif drops2:
+                    pick = max(drops2, key=lambda o: dev[k, o[1][1]] + dev[k, o[1][2]])[1]
+                if pick is None:
+                    # unresolved: flagged; a sample far off its own trajectory still goes, so
+                    # that the filter does not spread it over the neighbouring frames
+                    m = int(in_f[c][np.argmax(dev[k, in_f[c]])])
+                    if cfg.reject_outliers and dev[k, m] >= cfg.outlier_mm:
+                        X[f, m] = np.nan
+                        rejected[f, m] = True
+                    unresolved[f] = True
+                    todo.discard(c)
+                    continue
+                if pick[0] == "swap":
+                    a, b = pick[1], pick[2]
+                    X[f, [a, b]] = X[f, [b, a]]
+                    swapped[f] = True
+                    pair[f] = (a, b)
+                else:
+                    X[f, list(pick[1:])] = np.nan
+                    rejected[f, list(pick[1:])] = True
+                todo -= {int(fingers[m]) for m in pick[1:]}
+
     base = _solve(model, X, ik, None)
     res = np.where(np.isfinite(X[:, :, 0]), base.residuals_mm, np.nan)
     thr = _thresholds(res, fmask, cfg)
     with np.errstate(invalid="ignore"):
         out = (res > thr[:, None]) & fmask[None, :]
     frames = np.flatnonzero(out.any(axis=1))
-    if frames.size == 0:
+    if frames.size:
+        dev = np.where(fmask[None, :], _temporal_deviation(X, frames, cfg.median_frames), 0.0)
+        run(frames, res[frames], thr[frames], out[frames], base.angles[frames], dev)
+    # second pass around the first one's frames and around jumps of a finger marker (a
+    # sample-to-sample step above outlier_mm), on the repaired markers: a ghost that the
+    # finger's fit absorbs (residual below the threshold) still stands off its own
+    # trajectory; the filter would otherwise spread it over the neighbouring frames
+    with np.errstate(invalid="ignore"):
+        step = np.linalg.norm(np.diff(X[:, fmask], axis=0), axis=2) * 1e3
+        jumps = np.flatnonzero((step > cfg.outlier_mm).any(axis=1)) + 1
+    seeds = np.union1d(frames, jumps)
+    if seeds.size == 0:
         return X, report
-    worst_res = np.where(out[frames], res[frames], -np.inf)
-    worst = np.argmax(worst_res, axis=1)
-    base_max = np.nanmax(np.where(fmask[None, :], res[frames], np.nan), axis=1)
-    fixed = np.zeros(frames.size, bool)
-
-    if cfg.repair_swaps:
-        allowed = _partners(fingers)
-        best = np.full(frames.size, np.inf)
-        best_j = np.full(frames.size, -1)
-        hyps: dict[tuple[int, int], list[int]] = {}
-        for k, fr0 in enumerate(frames.tolist()):
-            i = int(worst[k])
-            with np.errstate(invalid="ignore"):
-                cand = np.flatnonzero(allowed[i] & (res[fr0] >= 0.5 * thr[fr0]))
-            cand = cand[np.argsort(-res[fr0, cand])][:cfg.max_partners]
-            for j in cand.tolist():
-                hyps.setdefault((i, j), []).append(k)
-        for (i, j), ks in hyps.items():
-            idx = np.array(ks)
-            Xs = X[frames[idx]].copy()
-            Xs[:, [i, j]] = Xs[:, [j, i]]
-            r = _solve(model, Xs, ik, _q0(base.angles[frames[idx]]))
-            rr = np.where(np.isfinite(Xs[:, :, 0]), r.residuals_mm, np.nan)
-            with np.errstate(invalid="ignore"):
-                ok = ~((rr > thr[frames[idx], None]) & fmask[None, :]).any(axis=1)
-            mx = np.nanmax(np.where(fmask[None, :], rr, np.nan), axis=1)
-            ok &= mx < 0.5 * base_max[idx]
-            ok &= r.determined.all(axis=1) | ~base.determined[frames[idx]].all(axis=1)
-            better = ok & (mx < best[idx])
-            best[idx[better]] = mx[better]
-            best_j[idx[better]] = j
-        for kk in np.flatnonzero(best_j >= 0):
-            fs, a, b = int(frames[kk]), int(worst[kk]), int(best_j[kk])
-            X[fs, [a, b]] = X[fs, [b, a]]
-            swapped[fs] = True
-            pair[fs] = (min(a, b), max(a, b))
-            fixed[kk] = True
-
-    if cfg.reject_outliers:
-        todo = np.flatnonzero(~fixed)
-        drop = [[int(worst[k])] for k in todo]
-        for _round in range(cfg.max_rejected):
-            if todo.size == 0:
-                break
-            fr = frames[todo]
-            Xs = X[fr].copy()
-            for n in range(todo.size):
-                Xs[n, drop[n]] = np.nan
-            r = _solve(model, Xs, ik, _q0(base.angles[fr]))
-            rr = np.where(np.isfinite(Xs[:, :, 0]), r.residuals_mm, np.nan)
-            with np.errstate(invalid="ignore"):
-                still = (rr > thr[fr, None]) & fmask[None, :]
-            kept_det = (r.determined | ~base.determined[fr]).all(axis=1)
-            ok = ~still.any(axis=1) & kept_det
-            for n in np.flatnonzero(ok).tolist():
-                fs = int(fr[n])
-                X[fs, drop[n]] = np.nan
-                rejected[fs, drop[n]] = True
-                fixed[todo[n]] = True
-            nxt: list[int] = []
-            nxt_drop: list[list[int]] = []
-            for n in np.flatnonzero(~ok & still.any(axis=1) & kept_det).tolist():
-                w = int(np.argmax(np.where(still[n], rr[n], -np.inf)))
-                nxt.append(int(todo[n]))
-                nxt_drop.append(drop[n] + [w])
-            todo, drop = np.array(nxt, dtype=np.int64), nxt_drop
-    unresolved[frames[~fixed]] = True
+    h = cfg.median_frames // 2
+    zone = np.zeros(T, bool)
+    for d in range(-h, h + 1):
+        zone[np.clip(seeds + d, 0, T - 1)] = True
+    zone_f = np.flatnonzero(zone)
+    again = _solve(model, X[zone_f], ik, _q0(base.angles[zone_f]))
+    res2 = np.where(np.isfinite(X[zone_f, :, 0]), again.residuals_mm, np.nan)
+    thr2 = _thresholds(res2, fmask, cfg)
+    dev2 = np.where(fmask[None, :], _temporal_deviation(X, zone_f, cfg.median_frames), 0.0)
+    with np.errstate(invalid="ignore"):
+        # off its trajectory by far, or clearly with a raised residual (both evidences)
+        far = (dev2 >= 1.5 * cfg.outlier_mm) | ((dev2 >= cfg.outlier_mm)
+                                                & (res2 > 0.5 * thr2[:, None]))
+    far[swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
+    with np.errstate(invalid="ignore"):
+        out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
+    sel = np.flatnonzero(out2.any(axis=1))
+    unresolved[zone_f[sel]] = False  # decided again below
+    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], again.angles[sel], dev2[sel])
     return X, report

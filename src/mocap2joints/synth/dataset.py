@@ -19,6 +19,7 @@ from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import ConfigError
 from mocap2joints.kinematics.handparams import HandParams, hand_params_to_urdf, load_hand_params
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
+from mocap2joints.synth.artefacts import chains_of, inject_artefacts
 from mocap2joints.synth.glove_sim import GloveModel, make_glove
 from mocap2joints.synth.hands import draw_reference_angles, forward_markers, scale_hand, scale_markerset
 from mocap2joints.synth.postures import (
@@ -38,8 +39,8 @@ from mocap2joints.synth.trials import (
 )
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["SynthProfile", "PROFILES", "SynthSubject", "SynthTrial", "SynthDataset",
-           "synthesize"]
+__all__ = ["SynthProfile", "PROFILES", "ARTEFACT_PROFILES", "SynthSubject", "SynthTrial",
+           "SynthDataset", "synthesize"]
 
 #: Joint-limit margin for generated postures [rad] (tremor never reaches a limit).
 LIMIT_MARGIN = float(np.deg2rad(2.0))
@@ -109,7 +110,14 @@ class SynthProfile:
 PROFILES: dict[str, SynthProfile] = {
     "full": SynthProfile("full", 480.0, 30, 20, pre_s=0.5, approach_s=1.0, hold_s=6.0),
     "sample": SynthProfile("sample", 48.0, 24, 18, pre_s=0.0, approach_s=0.6, hold_s=5.0),
+    "realistic": SynthProfile("realistic", 240.0, 6, 4, pre_s=0.5, approach_s=1.0, hold_s=5.0),
 }
+#: Profiles whose grasp and validation trials get the artefacts of real captures
+#: (:mod:`mocap2joints.synth.artefacts`: swaps, multi-frame ghosts, occlusion bursts,
+#: zero-filled samples) and are written in every exporter's format.
+ARTEFACT_PROFILES = frozenset({"realistic"})
+#: File extension of each trial format (``trc_comma``: a TRC re-saved comma-separated).
+FORMAT_EXT = {"c3d": "c3d", "trc": "trc", "trc_comma": "trc", "motive": "csv", "nexus": "csv"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,6 +203,9 @@ class SynthTrial:
         Frames of the paper's static window.
     glove_clean, glove : ndarray (T, 5) or None
         Noise-free and noisy glove readings [V].
+    artefacts : dict or None
+        Injected capture artefacts (``realistic`` profile; see
+        :func:`~mocap2joints.synth.artefacts.inject_artefacts`), else ``None``.
     """
 
     trial: str
@@ -215,6 +226,7 @@ class SynthTrial:
     static_frames: np.ndarray
     glove_clean: np.ndarray | None = None
     glove: np.ndarray | None = None
+    artefacts: dict | None = None
 
     @property
     def time(self) -> np.ndarray:
@@ -229,7 +241,7 @@ class SynthTrial:
     @property
     def file(self) -> str:
         """Path of the recording relative to the dataset folder."""
-        return f"trials/{self.trial}.{self.fmt}"
+        return f"trials/{self.trial}.{FORMAT_EXT.get(self.fmt, self.fmt)}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -314,6 +326,11 @@ def _trial(seed: int, p: SynthProfile, subject: SynthSubject, trial: str, role: 
     pos, gaps, outliers = corrupt_markers(
         rng, clean, ms.labels, finger, rate_hz=rate, noise_sd=p.noise_mm * 1e-3,
         n_short=int(rng.integers(1, 5)), n_long=n_long, long_end=long_end, n_outliers=n_out)
+    artefacts = None
+    if p.name in ARTEFACT_PROFILES and role != "reference":  # own generator: the rest is as
+        artefacts = inject_artefacts(_rng(seed, "artefacts", trial), pos, ms.labels,  # without
+                                     chains_of(ms), rate_hz=rate,
+                                     hold=(int(np.searchsorted(time, hold_start)), n))
     traj = MarkerTrajectories(pos, ms.labels, rate, time=time, frame="S_MC", meta={
         "synthetic": True, "subject": subject.name, "trial": trial, "units": "m",
         "source": f"mocap2joints synth (seed {seed})"})
@@ -321,12 +338,16 @@ def _trial(seed: int, p: SynthProfile, subject: SynthSubject, trial: str, role: 
     if subject.glove is not None:
         g_clean, g = subject.glove.read(x, _rng(seed, "glove-noise", trial))
     return SynthTrial(trial, subject.name, role, obj, fmt, q, x, T_MC_H, clean_H, clean, traj,
-                      gaps, outliers, float(hold_start), float(time[-1]), frames, g_clean, g)
+                      gaps, outliers, float(hold_start), float(time[-1]), frames, g_clean, g,
+                      artefacts)
 
 
 #: 1-based grasp / validation trial numbers written as TRC (the rest is C3D).
 TRC_GRASPS = (3, 13)
 TRC_VALIDATION = (3,)
+#: Artefact profiles: 1-based trial numbers written by each other exporter.
+EXPORTER_GRASPS = {1: "motive", 2: "nexus"}
+EXPORTER_VALIDATION = {1: "trc_comma"}
 
 
 def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
@@ -340,7 +361,10 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
     seed : int
         Master seed; the same seed and settings give identical arrays.
     profile : str or SynthProfile
-        ``"full"`` (480 Hz, 30 grasps, 20 validation) or ``"sample"`` (48 Hz, 24, 18).
+        ``"full"`` (480 Hz, 30 grasps, 20 validation), ``"sample"`` (48 Hz, 24, 18) or
+        ``"realistic"`` (240 Hz, 6, 4, with the artefacts of real captures in every
+        grasp and validation trial, and trials written as OptiTrack Motive CSV, Vicon
+        Nexus CSV and comma-separated TRC; :data:`ARTEFACT_PROFILES`).
     rate_hz, n_grasps, n_validation : optional
         Override the profile's rate [Hz] and trial counts.
     markerset : MarkerSet, optional
@@ -375,14 +399,24 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
     s1 = _make_subject(seed, "S1", nominal, ms, glove=False)
     s2 = _make_subject(seed, "S2", nominal, ms, glove=True)
     protos = _rng(seed, "objects").standard_normal((len(OBJECTS), len(latent.sd)))
+    exporters = prof.name in ARTEFACT_PROFILES
+
+    def fmt_of(role: str, i: int) -> str:
+        if exporters:  # one trial in each exporter's format
+            special = EXPORTER_GRASPS if role == "grasp" else EXPORTER_VALIDATION
+            if i in special:
+                return special[i]
+        listed = TRC_GRASPS if role == "grasp" else TRC_VALIDATION
+        return "trc" if i in listed else "c3d"
+
     trials = [_trial(seed, prof, s1, "S1_ref", "reference", "", "trc", latent, None)]
     for i in range(prof.n_grasps):
         k = i % len(OBJECTS)
         trials.append(_trial(seed, prof, s1, f"S1_g{i + 1:03d}", "grasp", OBJECTS[k],
-                             "trc" if i + 1 in TRC_GRASPS else "c3d", latent, protos[k]))
+                             fmt_of("grasp", i + 1), latent, protos[k]))
     trials.append(_trial(seed, prof, s2, "S2_ref", "reference", "", "trc", latent, None))
     for i in range(prof.n_validation):
         k = (VALIDATION_OBJECT_OFFSET + i) % len(OBJECTS)
         trials.append(_trial(seed, prof, s2, f"S2_v{i + 1:03d}", "validation", OBJECTS[k],
-                             "trc" if i + 1 in TRC_VALIDATION else "c3d", latent, protos[k]))
+                             fmt_of("validation", i + 1), latent, protos[k]))
     return SynthDataset(int(seed), prof, latent, {"S1": s1, "S2": s2}, tuple(trials), protos)

@@ -94,7 +94,7 @@ def _trial_truth(ds: SynthDataset, t: SynthTrial) -> dict:
     rate = ds.profile.rate_hz
     subj = ds.subjects[t.subject]
     fr = t.static_frames
-    return {
+    out = {
         "subject": t.subject, "role": t.role, "object": t.object, "file": t.file,
         "format": t.fmt, "truth_csv": f"truth/{t.trial}.csv",
         "glove": f"glove/{t.trial}.csv" if t.glove is not None else None,
@@ -115,6 +115,9 @@ def _trial_truth(ds: SynthDataset, t: SynthTrial) -> dict:
         "glove_H_V_per_rad": (None if t.glove is None or subj.glove is None else
                               [[_r(v) for v in row] for row in subj.glove.H]),
     }
+    if t.artefacts is not None:  # realistic profile only (the other truths stay as they were)
+        out["artefacts"] = t.artefacts
+    return out
 
 
 def _manifest(ds: SynthDataset) -> str:
@@ -230,6 +233,7 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
         ``out_dir`` is not empty (or is a file) and ``force`` is false.
     """
     from mocap2joints.io import write_markers
+    from mocap2joints.io.trc import write_trc
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -254,7 +258,10 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     for t in ds.trials:
         path = out / t.file
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_markers(path, t.markers, fmt=t.fmt, units="mm")
+        if t.fmt == "trc_comma":  # a TRC re-saved comma-separated by a spreadsheet
+            write_trc(path, t.markers, units="mm", sep=",")
+        else:
+            write_markers(path, t.markers, fmt=t.fmt, units="mm")
         written.append(path)
         text(f"truth/{t.trial}.csv", _truth_csv(t))
         if t.glove is not None:

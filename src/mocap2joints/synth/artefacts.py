@@ -1,0 +1,147 @@
+"""Capture artefacts of real hand recordings, injected with their truth (``realistic``).
+
+What labs' exports hold (SPEC section 7) beyond noise, short gaps and one-sample
+outliers (:func:`~mocap2joints.synth.trials.corrupt_markers`):
+
+* **label swaps**: two markers of one finger, or of neighbouring fingers, exchange
+  labels for :data:`SWAP_S` (0.2-2 s);
+* **ghosts**: a marker displaced by :data:`GHOST_MM` (10-40 mm) for
+  :data:`GHOST_FRAMES` (1-10) frames;
+* **occlusion bursts** during the hold: a marker lost several times within
+  :data:`BURST_S`, each time for 1-5 frames;
+* **zero-filled samples**: lost samples written as an exact ``0,0,0`` triple (Vicon).
+
+Every artefact is placed on finger markers only, never overlapping another on the
+same marker, and recorded (frames, markers, magnitudes) for ``truth/trials.json``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SWAP_S", "GHOST_MM", "GHOST_FRAMES", "BURST_S", "chains_of", "inject_artefacts"]
+
+SWAP_S = (0.2, 2.0)
+GHOST_MM = (10.0, 40.0)
+GHOST_FRAMES = (1, 10)
+BURST_S = 0.3
+ZERO_FRAMES = (1, 8)
+
+
+def chains_of(markerset, /) -> np.ndarray:
+    """Chain number of each marker (by link-name prefix, in marker-set order); -1 on the palm."""
+    palm_link = markerset[markerset.palm[0]].link
+    order: list[str] = []
+    out = []
+    for m in markerset.markers:
+        if m.link == palm_link:
+            out.append(-1)
+            continue
+        key = m.link.split("_", 1)[0]
+        if key not in order:
+            order.append(key)
+        out.append(order.index(key))
+    return np.array(out, dtype=np.int64)
+
+
+def _free(busy: np.ndarray, s: int, e: int) -> bool:
+    return not busy[max(s - 1, 0):e + 1].any()
+
+
+def inject_artefacts(rng: np.random.Generator, pos: np.ndarray, names: tuple[str, ...],
+                     chains: np.ndarray, *, rate_hz: float, hold: tuple[int, int]
+                     ) -> dict[str, list[dict[str, Any]]]:
+    """Add swaps, ghosts, occlusion bursts and zero-filled samples to ``pos`` in place.
+
+    Parameters
+    ----------
+    pos : ndarray (T, M, 3)
+        Measured positions [m] in S_MC (noise and gaps already added); modified.
+    names : tuple of str
+        Marker labels (M).
+    chains : ndarray (M,) int
+        :func:`chains_of` the marker set.
+    rate_hz : float
+        Sampling rate [Hz].
+    hold : (int, int)
+        First and last + 1 frame of the static hold (bursts go there).
+
+    Returns
+    -------
+    dict
+        ``swaps`` (``markers``, ``start_frame``, ``length_frames``), ``ghosts``
+        (``marker``, ``start_frame``, ``length_frames``, ``displacement_mm``,
+        ``magnitude_mm``), ``bursts`` (``marker``, ``gaps``: [start, length] pairs),
+        ``zeros`` (``marker``, ``start_frame``, ``length_frames``).
+    """
+    T, M = pos.shape[:2]
+    finger = np.flatnonzero(chains >= 0)
+    busy = np.zeros((M, T), bool)
+    out: dict[str, list[dict[str, Any]]] = {"swaps": [], "ghosts": [], "bursts": [], "zeros": []}
+
+    def place(markers, length, lo=1, hi=None):
+        hi = T - 1 if hi is None else hi
+        if hi - length < lo:
+            return None
+        for _ in range(50):
+            s = int(rng.integers(lo, hi - length + 1))
+            if all(_free(busy[m], s, s + length) for m in markers):
+                return s
+        return None
+
+    for _ in range(int(rng.integers(1, 3))):  # swaps
+        i = int(rng.choice(finger))
+        same = [j for j in finger if chains[j] == chains[i] and j != i]
+        near = [j for j in finger if abs(chains[j] - chains[i]) == 1]
+        pool = same if (rng.random() < 0.5 and same) or not near else near
+        j = int(rng.choice(pool))
+        length = max(1, int(round(rng.uniform(*SWAP_S) * rate_hz)))
+        length = min(length, T // 3)
+        s = place((i, j), length)
+        if s is None:
+            continue
+        busy[[i, j], s:s + length] = True
+        pos[s:s + length, [i, j]] = pos[s:s + length, [j, i]]
+        out["swaps"].append({"markers": [names[i], names[j]], "start_frame": s,
+                             "length_frames": length})
+    for _ in range(int(rng.integers(1, 4))):  # multi-frame ghosts
+        m = int(rng.choice(finger))
+        length = int(rng.integers(GHOST_FRAMES[0], GHOST_FRAMES[1] + 1))
+        s = place((m,), length)
+        if s is None:
+            continue
+        d = rng.standard_normal(3)
+        d *= rng.uniform(*GHOST_MM) * 1e-3 / np.linalg.norm(d)
+        busy[m, s:s + length] = True
+        pos[s:s + length, m] += d
+        out["ghosts"].append({"marker": names[m], "start_frame": s, "length_frames": length,
+                              "displacement_mm": [float(v * 1e3) for v in d],
+                              "magnitude_mm": float(np.linalg.norm(d) * 1e3)})
+    span = max(2, int(round(BURST_S * rate_hz)))
+    for _ in range(int(rng.integers(1, 3))):  # occlusion bursts in the hold
+        m = int(rng.choice(finger))
+        s = place((m,), span, lo=hold[0], hi=hold[1])
+        if s is None:
+            continue
+        busy[m, s:s + span] = True
+        gaps = []
+        f = s
+        while f < s + span:
+            length = int(rng.integers(1, 6))
+            length = min(length, s + span - f)
+            pos[f:f + length, m] = np.nan
+            gaps.append([f, length])
+            f += length + int(rng.integers(2, 8))
+        out["bursts"].append({"marker": names[m], "gaps": gaps})
+    for _ in range(int(rng.integers(1, 4))):  # lost samples written as 0,0,0
+        m = int(rng.choice(finger))
+        length = int(rng.integers(ZERO_FRAMES[0], ZERO_FRAMES[1] + 1))
+        s = place((m,), length)
+        if s is None:
+            continue
+        busy[m, s:s + length] = True
+        pos[s:s + length, m] = 0.0
+        out["zeros"].append({"marker": names[m], "start_frame": s, "length_frames": length})
+    return out

@@ -1,0 +1,170 @@
+"""Robust IK against synthetic truth: label swaps repaired, ghosts rejected, isolation.
+
+Oracles: the same trial converted without the artefacts (same noise, gaps and
+outliers: the artefacts are drawn from their own generator) and the true angles.
+Tolerances: the issue's (1 deg of the artefact-free angles for repaired frames, 10 deg
+of the truth for converged frames); marker noise is 0.5 mm.
+"""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mocap2joints.calibration.subject import Subject
+from mocap2joints.cli import main
+from mocap2joints.config import RobustConfig, Settings
+from mocap2joints.io import read_markers
+from mocap2joints.io.lost import mark_lost_samples
+from mocap2joints.kinematics.model import HandModel
+from mocap2joints.pipeline import process_markers
+from mocap2joints.synth import synthesize, write_dataset
+from mocap2joints.synth.dataset import PROFILES
+
+RATE = 120.0
+NO_REPAIR = replace(Settings(), robust=RobustConfig(repair_swaps=False, reject_outliers=False))
+
+
+def subject_of(ds, name):
+    s = ds.subjects[name]
+    return Subject(HandModel(s.urdf, s.markerset, source=f"true {name}"), s.q_ref, name=name)
+
+
+@pytest.fixture(scope="module")
+def plain():
+    return synthesize(21, "full", rate_hz=RATE, n_grasps=1, n_validation=0)
+
+
+def _diff_deg(a, b):
+    """|a - b| [deg], 0 where both are NaN (the same undetermined DoF)."""
+    d = np.degrees(np.abs(a - b))
+    return np.where(np.isnan(a) & np.isnan(b), 0.0, np.nan_to_num(d, nan=np.inf))
+
+
+@pytest.mark.parametrize("pair", [("I2", "I3"), ("I3", "M3"), ("T4", "I1"), ("R1", "L1")])
+def test_swap_is_repaired_and_reported(plain, pair):
+    t = plain.by_role("grasp")[0]
+    sub = subject_of(plain, t.subject)
+    names = sub.model.marker_names
+    i, j = names.index(pair[0]), names.index(pair[1])
+    n = t.markers.n_frames
+    a, length = int(0.8 * n), int(0.6 * RATE)  # 0.6 s inside the hold
+    pos = t.markers.positions.copy()
+    pos[a:a + length, [i, j]] = pos[a:a + length, [j, i]]
+    swapped = t.markers.replace(positions=pos)
+    clean = process_markers(t.markers, sub)
+    res = process_markers(swapped, sub)
+    span = slice(a, a + length)
+    d = _diff_deg(res.table.angles, clean.table.angles)
+    assert (d[span].max(axis=1) <= 1.0).mean() >= 0.95
+    assert res.table.quality["swapped"][span].mean() >= 0.95
+    assert res.table.quality["swapped"][: a - 30].sum() == 0  # no false repairs
+    spans = res.summary["robust"]["swaps"]
+    assert spans and all(sorted(sp["markers"]) == sorted(pair) for sp in spans)
+    assert abs(spans[0]["frames"][0] - a) <= 2 and abs(spans[-1]["frames"][1] - (a + length)) <= 2
+    # without the repair the same frames are far off (the test can fail)
+    off = process_markers(swapped, sub, settings=NO_REPAIR)
+    assert _diff_deg(off.table.angles, clean.table.angles)[span].max() > 5.0
+
+
+@pytest.mark.parametrize(("frames", "mm"), [(2, 40.0), (4, 25.0), (10, 10.0), (10, 40.0)])
+def test_ghost_is_rejected_and_isolated(plain, frames, mm):
+    """A ghost on a ring marker: the palm and the other fingers stay within 1 deg.
+
+    (One-frame ghosts are removed earlier, by the spike filter of the gap step.)  A
+    10 mm ghost may stay below the outlier threshold (6 mm residual): then only its
+    own finger moves.
+    """
+    t = plain.by_role("grasp")[0]
+    sub = subject_of(plain, t.subject)
+    names = sub.model.marker_names
+    m = names.index("R3")
+    a = int(0.85 * t.markers.n_frames)
+    pos = t.markers.positions.copy()
+    d = np.array([0.3, -0.8, 0.5])
+    pos[a:a + frames, m] += d / np.linalg.norm(d) * mm * 1e-3
+    clean = process_markers(t.markers, sub)
+    res = process_markers(t.markers.replace(positions=pos), sub)
+    if mm >= 20:
+        assert res.table.quality["rejected"][a:a + frames].min() >= 1
+        assert res.summary["robust"]["rejected_samples"].get("R3", 0) >= frames
+    near = slice(a - 20, a + frames + 20)
+    diff = _diff_deg(res.table.angles, clean.table.angles)[near]
+    others = [k for k, dof in enumerate(res.table.dof_names) if dof[0] != "R"]
+    assert diff[:, others].max() <= 1.0
+    # palm pose (joint palm correction) within 1 deg of the artefact-free one
+    Ra, Rc = res.ik.root_pose[near, :3, :3], clean.ik.root_pose[near, :3, :3]
+    cosang = (np.einsum("tij,tij->t", Ra, Rc) - 1.0) / 2.0
+    assert np.degrees(np.arccos(np.clip(cosang, -1, 1))).max() <= 1.0
+    if mm >= 20:  # the ring itself: as without the ghost where determined (a rejected tip
+        ring = [k for k, dof in enumerate(res.table.dof_names) if dof[0] == "R"]  # leaves
+        got = res.table.angles[near][:, ring]  # RP undetermined in the middle of a long ghost)
+        ok = np.isfinite(got)
+        assert ok.mean() > 0.5
+        assert _diff_deg(got, clean.table.angles[near][:, ring])[ok].max() <= 1.0
+
+
+def _lost(traj):
+    """What read_markers does to a recording: exact 0,0,0 triples become missing."""
+    return mark_lost_samples(traj.replace(positions=traj.positions.copy(), meta=dict(traj.meta)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_realistic_profile_against_truth(seed):
+    """Swaps, multi-frame ghosts, occlusion bursts and 0,0,0 samples on several seeds."""
+    prof = PROFILES["realistic"]
+    ds = synthesize(seed, prof, rate_hz=RATE, n_grasps=2, n_validation=1)
+    ref = synthesize(seed, replace(prof, name="plain"), rate_hz=RATE, n_grasps=2, n_validation=1)
+    n_sw = n_ok = 0
+    for t, tc in zip(ds.trials, ref.trials, strict=True):
+        if t.role == "reference":
+            assert t.artefacts is None
+            continue
+        sub = subject_of(ds, t.subject)
+        res = process_markers(_lost(t.markers), sub)
+        clean = process_markers(tc.markers, sub)
+        # an undetermined DoF is NaN (flagged, not a value): it is never "off"
+        err = np.nan_to_num(np.degrees(np.abs(res.table.angles - t.q_rel)), nan=0.0)
+        err_clean = np.nan_to_num(np.degrees(np.abs(clean.table.angles - t.q_rel)), nan=0.0)
+        conv = res.table.quality["converged"]
+        # no converged frame > 10 deg off that the artefact-free conversion gets right
+        new_bad = conv & (err.max(axis=1) > 10.0) & (err_clean.max(axis=1) <= 10.0)
+        assert not new_bad.any(), (t.trial, np.flatnonzero(new_bad))
+        sw = np.zeros(t.markers.n_frames, bool)
+        for s in t.artefacts["swaps"]:
+            sw[s["start_frame"]:s["start_frame"] + s["length_frames"]] = True
+        d = _diff_deg(res.table.angles, clean.table.angles)
+        n_sw += int(sw.sum())
+        n_ok += int((d[sw].max(axis=1) <= 1.0).sum())
+        zeros = sum(z["length_frames"] for z in t.artefacts["zeros"])
+        assert res.summary["status"] == "ok"
+        assert zeros == 0 or res.summary["robust"] is not None
+    assert n_sw > 0 and n_ok / n_sw >= 0.95, (n_ok, n_sw)
+
+
+def test_realistic_dataset_files_truth_and_batch(tmp_path, capsys):
+    ds = synthesize(5, "realistic", rate_hz=100.0, n_grasps=2, n_validation=1)
+    root = tmp_path / "ds"
+    write_dataset(ds, root)
+    fmts = {t.trial: t.fmt for t in ds.trials}
+    assert {"motive", "nexus", "trc_comma"} <= set(fmts.values())
+    truth = json.loads((root / "truth" / "trials.json").read_text())
+    for t in ds.trials:
+        rec = truth[t.trial]
+        assert ("artefacts" in rec) == (t.role != "reference")
+        tr = read_markers(root / t.file)
+        want = {"motive": "motive", "nexus": "nexus", "trc_comma": "trc"}.get(t.fmt, t.fmt)
+        assert tr.meta["format"] == want
+        if t.role != "reference":
+            n_zero = sum(z["length_frames"] for z in rec["artefacts"]["zeros"])
+            assert tr.meta["lost_samples"]["total"] >= n_zero
+    out = tmp_path / "out"
+    assert main(["batch", str(root), "-o", str(out), "--jobs", "0", "-q"]) == 0
+    err = capsys.readouterr().err
+    assert "POOR" not in err and "FAILED" not in err
+    for t in ds.trials:
+        rec = json.loads((out / "trials" / f"{t.trial}.json").read_text())
+        assert rec["status"] == "ok" and rec["quality"] == "ok"
+        if t.role != "reference" and t.artefacts["swaps"]:
+            assert rec["summary"]["robust"]["swaps"]
