@@ -10,7 +10,7 @@ from conftest import TINY_URDF, tiny_markerset
 
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.cli import main
-from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, Settings
+from mocap2joints.config import FilterConfig, GapConfig, PalmConfig, RobustConfig, Settings
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.io import read_angle_table, write_markers
 from mocap2joints.kinematics.markerset import load_markerset
@@ -242,7 +242,9 @@ def test_angles_at_outlier_frames_as_good_as_neighbours(profile, seeds, n_grasps
     samples 21 ms apart).  With detection off the 10-20 mm outliers give >= 4x.
     """
     settings = replace(Settings(), filter=FilterConfig(kind="none"))
-    off = replace(settings, gaps=replace(GapConfig(), max_spike_mm=None))
+    # detection off: no spike removal and no robust rejection (which would drop them too)
+    off = replace(settings, gaps=replace(GapConfig(), max_spike_mm=None),
+                  robust=RobustConfig(repair_swaps=False, reject_outliers=False))
     at_on, at_off, near = [], [], []
     for seed in seeds:
         d = synthesize(seed, profile, n_grasps=n_grasps, n_validation=n_validation)

@@ -219,7 +219,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         in_hand = palm.markers
         if settings.robust.enabled:  # outliers and swaps out before the filter smears them
             fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
-                                        ik_config=settings.ik)
+                                        ik_config=settings.ik, filled=in_hand.filled)
             in_hand = in_hand.replace(positions=fixed)
             swapped[s:e] = rep.swapped[core]
             swap_pair[s:e] = rep.swap_pair[core]

@@ -192,7 +192,8 @@ def _q0(angles: np.ndarray):
 
 
 def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None = None,
-                   ik_config: IKConfig | None = None) -> tuple[np.ndarray, RepairReport]:
+                   ik_config: IKConfig | None = None,
+                   filled: np.ndarray | None = None) -> tuple[np.ndarray, RepairReport]:
     """Reject outlying samples and undo label swaps in palm-frame markers.
 
     Parameters
@@ -205,6 +206,9 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         Thresholds and which repairs run.
     ik_config : IKConfig, optional
         Solver settings of the detection solves.
+    filled : ndarray (T, M) bool, optional
+        Samples filled by the gap step (already flagged, interpolated): never dropped
+        (a swap may still exchange them).
 
     Returns
     -------
@@ -225,6 +229,7 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         return X, report
     fingers = marker_fingers(model)
     fmask = fingers >= 0
+    keep = np.zeros((T, M), bool) if filled is None else np.asarray(filled, bool)
     def run(frames, res_rows, thr_rows, out_rows, angles_rows, dev):
         """One repair pass on ``frames`` (rows aligned with it); writes X and the report."""
         F = frames.size
@@ -255,6 +260,7 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
                     top = int(mk[np.argmax(dev[k, mk])])
                     if dev[k, top] >= 0.5 * cfg.outlier_mm and top not in order:
                         order.append(top)
+                    order = [m for m in order if not keep[frames[k], m]]
                     for m in order:
                         hyps.setdefault(("drop", m), []).append(k)
                     if cfg.max_rejected >= 2:
@@ -304,7 +310,7 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
                     # unresolved: flagged; a sample far off its own trajectory still goes, so
                     # that the filter does not spread it over the neighbouring frames
                     m = int(in_f[c][np.argmax(dev[k, in_f[c]])])
-                    if cfg.reject_outliers and dev[k, m] >= cfg.outlier_mm:
+                    if cfg.reject_outliers and dev[k, m] >= cfg.outlier_mm and not keep[f, m]:
                         X[f, m] = np.nan
                         rejected[f, m] = True
                     unresolved[f] = True
@@ -349,9 +355,9 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     thr2 = _thresholds(res2, fmask, cfg)
     dev2 = np.where(fmask[None, :], _temporal_deviation(X, zone_f, cfg.median_frames), 0.0)
     with np.errstate(invalid="ignore"):
-        # off its trajectory by far, or clearly with a raised residual (both evidences)
-        far = (dev2 >= 1.5 * cfg.outlier_mm) | ((dev2 >= cfg.outlier_mm)
-                                                & (res2 > 0.5 * thr2[:, None]))
+        # off its own trajectory and with a raised residual (both evidences: a fast
+        # motion sampled slowly also leaves the running median, but fits)
+        far = (dev2 >= cfg.outlier_mm) & (res2 > 0.5 * thr2[:, None])
     far[swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
     with np.errstate(invalid="ignore"):
         out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
