@@ -196,7 +196,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     n_t, n_m = markers.n_frames, markers.n_markers
     margin = chunk_margin(settings.filter, rate)
     if settings.robust.enabled:  # the repairs look this far around a frame (running median
-        margin += 2 * (settings.robust.median_frames // 2) + 2  # and the zone around it)
+        margin += 2 * (settings.robust.median_frames // 2) + 2  # and the zone around it),
+        margin += int(np.ceil((settings.gaps.max_gap_s + settings.gaps.context_s) * rate)) + 2
     stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
     palm_ok = np.zeros(n_t, dtype=bool)
     swapped = np.zeros(n_t, dtype=bool)
@@ -221,6 +222,13 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
             fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
                                         ik_config=settings.ik, filled=in_hand.filled)
             in_hand = in_hand.replace(positions=fixed)
+            if rep.rejected.any():  # a rejected sample is a removed spike: filled, flagged
+                refill, _ = fill_gaps(in_hand, config=settings.gaps)
+                take = rep.rejected & ~refill.missing
+                pos = in_hand.positions
+                pos[take] = refill.positions[take]
+                in_hand = in_hand.replace(positions=pos, filled=in_hand.filled | take)
+                del refill, take, pos
             swapped[s:e] = rep.swapped[core]
             swap_pair[s:e] = rep.swap_pair[core]
             rejected[s:e] = rep.rejected[core]
