@@ -250,9 +250,10 @@ class RobustConfig:
         markers still determine the DoFs and fit.
     outlier_mm : float
         Least residual of an outlier [mm] (default 6: with the palm fixed, a clean
-        finger marker's residual is the marker noise and soft-tissue motion, 0.5-1 mm
-        on the synthetic captures and a median of 2.3-3.3 mm on real ones; a ghost of
-        10 mm leaves 6-9 mm).
+        finger marker's residual is the marker noise and soft-tissue motion, 0.5-2 mm
+        on the synthetic captures and a median of 2.3-3.3 mm on real ones; ghosts of
+        15-40 mm leave more, one of 10 mm leaves 5-6 mm and may pass; 4 mm repaired
+        fewer swaps, measured).
     outlier_factor : float
         ... and at least this many times the frame's median finger-marker residual
         (default 4: on real captures a fit with a 3 mm median flags only markers

@@ -12,30 +12,34 @@ on the unfiltered palm-frame markers, with the public solver (:func:`solve_ik`):
 2. **Noise level** of a frame: the median residual of its finger markers; a finger
    marker is an *outlier* when its residual exceeds ``max(RobustConfig.outlier_mm,
    RobustConfig.outlier_factor * median)``.
-3. **Swaps** (``repair_swaps``): for a frame with outliers, the worst marker is
-   exchanged with each allowed partner (a marker of the same finger or of a
-   neighbouring finger -- adjacent chains in the marker set's order -- whose residual
-   is at least half the threshold: the residuals of a swap rise together); the
-   exchange is accepted when the re-solved frame has no outlier left and its
-   largest residual is below half of the original one.  The best fitting partner
-   wins.
-4. **Rejection** (``reject_outliers``): otherwise the worst marker is dropped (its
-   sample set missing) and the frame re-solved, up to ``max_rejected`` markers; the
-   rejection is accepted when no outlier remains and every DoF that the full frame
-   determined is still determined.  Frames that no hypothesis fixes are left as they
-   are (the final IK flags them).
+3. **Hypotheses** for each finger with an outlier, each re-solved and judged on the
+   fingers it touches only (so repairs on different fingers of one frame combine):
+   exchanging the finger's worst marker with a partner of the same or a neighbouring
+   finger (adjacent chains in the marker set's order) whose residual is at least half
+   the threshold (a swap raises both) -- accepted when no outlier is left and their
+   worst residual halves; dropping one of the finger's high-residual markers, or the
+   one farthest from its running median over ``median_frames`` (a ghost leaves its
+   own trajectory, a swap does not in mid-span); dropping two of them.
+4. **Choice**: a fitting swap keeps every sample and wins, unless a fitting drop
+   removes a sample that alone left its trajectory while one of the swap's markers did
+   not (a ghost) and fits better by :data:`SWAP_MARGIN`.  Among fitting drops the
+   sample farthest off its trajectory goes (with the palm fixed the finger's fit alone
+   cannot tell a ghost on a tip marker from a bent finger).
+5. **Second pass** around the first one's frames and around sample-to-sample jumps of
+   a finger marker above ``outlier_mm``, on the repaired markers: a marker that left
+   its running median by ``outlier_mm`` with a residual above half the threshold is an
+   outlier too (a ghost the fit partly absorbs).
 
-The returned markers have the swapped samples exchanged back and rejected samples
-missing (``NaN``: the NaN-aware moving average then takes that frame's value from
-its measured neighbours, and the frame is flagged).  Palm markers are never
-rejected or swapped.  Isolation follows: once the artefact is gone, the final solve
-(joint palm included) sees only artefact-free markers.
+Samples filled by the gap step are never dropped; frames that no hypothesis fixes are
+``unresolved`` (the pipeline does not call them converged).  The returned markers have
+swapped samples exchanged back and rejected samples missing (the pipeline fills them
+like removed spikes and flags them).  Palm markers are never rejected or swapped.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,7 +69,6 @@ class RepairReport:
     swap_pair: np.ndarray
     rejected: np.ndarray
     unresolved: np.ndarray
-    extra: dict = field(default_factory=dict)
 
 
 def marker_fingers(model, /) -> np.ndarray:
