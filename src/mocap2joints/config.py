@@ -290,9 +290,10 @@ class RobustConfig:
         markers still determine the DoFs and fit.
     outlier_mm : float
         Least residual of an outlier [mm] (default 6: with the palm fixed, a clean
-        finger marker's residual is the marker noise and soft-tissue motion, 0.5-1 mm
-        on the synthetic captures and a median of 2.3-3.3 mm on real ones; a ghost of
-        10 mm leaves 6-9 mm).
+        finger marker's residual is the marker noise and soft-tissue motion, 0.5-2 mm
+        on the synthetic captures and a median of 2.3-3.3 mm on real ones; ghosts of
+        15-40 mm leave more, one of 10 mm leaves 5-6 mm and may pass; 4 mm repaired
+        fewer swaps, measured).
     outlier_factor : float
         ... and at least this many times the frame's median finger-marker residual
         (default 4: on real captures a fit with a 3 mm median flags only markers
@@ -301,6 +302,9 @@ class RobustConfig:
         Samples rejected per frame at most.
     max_partners : int
         Swap partners tested per frame (the highest residuals first).
+    median_frames : int
+        Running-median window [frames] telling which marker left its own trajectory
+        (ghosts last 1-10 frames: 21 keeps the median on the true trajectory).
     """
 
     repair_swaps: bool = True
@@ -309,6 +313,7 @@ class RobustConfig:
     outlier_factor: float = 4.0
     max_rejected: int = 2
     max_partners: int = 3
+    median_frames: int = 21
 
     def __post_init__(self):
         _check(self.outlier_mm > 0 and self.outlier_factor > 0,
