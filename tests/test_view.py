@@ -281,3 +281,20 @@ def test_forward_kinematics_is_the_models_and_masks_undetermined_chains(hand, rn
     np.testing.assert_allclose(m2[:5], markers[:5], atol=1e-12)
     gone = [i for i, deps in enumerate(point_dofs) if ip in deps]
     assert np.isnan(p2[5:, gone]).all() and np.isfinite(p2[5:, [0]]).all()
+
+
+def test_angles_of_another_subject_or_model_are_refused(artefact_trial, tmp_path):
+    """A table converted with another zero or model would be drawn wrongly: an error."""
+    from mocap2joints.calibration.subject import Subject
+    from mocap2joints.kinematics.model import load_model
+
+    subject, path = artefact_trial["subject"], artefact_trial["path"]
+    traj = artefact_trial["trial"].markers.replace(positions=artefact_trial["positions"])
+    res = process_markers(traj, subject)
+    write_angle_table(tmp_path / "a.csv", res.table)
+    table = read_angle_table(tmp_path / "a.csv")
+    uncal = Subject(subject.model, np.zeros(subject.model.n_dof), name="zero")
+    with pytest.raises(V.ConfigError, match="another reference pose"):
+        V.build_view(path, uncal, angles=table)
+    with pytest.raises(V.ConfigError, match="another model"):
+        V.build_view(path, Subject(load_model(), subject.zero_offsets), angles=table)

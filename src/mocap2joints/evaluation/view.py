@@ -187,7 +187,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
     if angles is not None:
-        _check_angles(angles, raw, model.dof_names, trial)
+        _check_angles(angles, raw, subject, trial)
         result, given = None, angles
     else:
         result, given = process_markers(raw, subject, settings=settings), None
@@ -232,8 +232,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         info_source = "solved by the pipeline (same settings as convert)"
     else:
         table = cast(JointAngleTable, given)  # (given whenever nothing was solved)
-        q = table.angles[sel] + subject.zero_offsets[None, :] if _relative(table, subject) \
-            else table.angles[sel]
+        q = table.angles[sel] + subject.zero_offsets[None, :]  # output = q - zero_offsets
         C = None
         residual = None
         conv = table.quality.get("converged")
@@ -301,9 +300,16 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         marker_names=tuple(model.marker_names), info=info)
 
 
-def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, dofs, trial) -> None:
-    """An angle table must be of this trial (frames) and this model (DoFs)."""
-    if tuple(angles.dof_names) != tuple(dofs):
+def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, subject: Subject,
+                  trial) -> None:
+    """An angle table must be of this trial (frames), model (DoFs) and subject (zero).
+
+    The model digest and zero offsets are checked when the table records them (CSV and
+    Parquet from ``convert`` do; ``.mot`` does not).
+    """
+    model = subject.model
+    dofs = tuple(model.dof_names)
+    if tuple(angles.dof_names) != dofs:
         raise DimensionError(
             f"--angles: the table's DoFs ({', '.join(angles.dof_names)}) are not the model's "
             f"({', '.join(dofs)}); give the table converted with this model")
@@ -311,12 +317,18 @@ def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, dofs, trial)
         raise DimensionError(
             f"--angles: the table has {angles.n_frames} frames, {trial} has {raw.n_frames}; "
             "give the table converted from this trial")
-
-
-def _relative(angles: JointAngleTable, subject: Subject) -> bool:
-    """Whether the table's angles are relative to the reference pose (add the zero back)."""
-    zero = str(angles.meta.get("zero") or "")
-    return subject.calibrated and not zero.startswith("angles are model angles")
+    digest = angles.meta.get("model_digest")
+    if digest and digest != model.digest:
+        raise ConfigError(
+            f"--angles: the table was converted with another model or marker set (digest "
+            f"{str(digest)[:12]}, this one {model.digest[:12]}); give the same --subject or "
+            "--model/--markers as convert")
+    zero = angles.meta.get("zero_offsets_rad")
+    if zero is not None and (np.shape(zero) != subject.zero_offsets.shape
+                             or not np.allclose(zero, subject.zero_offsets, rtol=0, atol=1e-9)):
+        raise ConfigError(
+            "--angles: the table is relative to another reference pose (its zero offsets are "
+            f"not subject {subject.name}'s); give the same --subject as convert")
 
 
 def _table_summary(table: JointAngleTable) -> dict[str, Any]:
