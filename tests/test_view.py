@@ -87,7 +87,11 @@ def test_flags_match_the_pipeline(built, artefact_trial):
     k_idx = [shown[f] for f in range(INDEX_GONE.start, INDEX_GONE.stop) if f in shown]
     assert (v.state[k_idx][:, [names.index(n) for n in ("I1", "I2", "I3")]]
             == V.STATE_CODES["missing"]).all()
-    # a removed spike at a shown frame is kept as a rejected raw sample
+    # every removed spike is shown, with its raw sample, and in the flag strip
+    assert len(v.rejected_index) == v.info["spikes_removed"] == len(v.events["spike_t"])
+    for o in trial.outliers:  # the injected outliers are among them
+        assert any(v.frames[k] == o.frame and v.marker_names[m] == o.marker
+                   for k, m, _f in v.rejected_index), o
     for k, m, f in v.rejected_index:
         assert v.frames[k] == f and v.state[k, m] in (V.STATE_CODES["spike_filled"],
                                                        V.STATE_CODES["missing"])
@@ -194,7 +198,8 @@ def test_cli_writes_an_offline_page(artefact_trial, tmp_path, capsys):
     assert not re.search(r"""<(script|link|img)[^>]+(src|href)=["']?(https?:)?//""", html)
     data = json.loads(re.search(r'id="m2j-data">(.*?)</script>', html, re.S).group(1)
                       .replace("<\\/", "</"))
-    assert data["n_frames"] == V.decimate(270, 48.0, 12.0).size
+    shown = V.decimate(270, 48.0, 12.0).size  # plus the frames of removed spikes
+    assert shown <= data["n_frames"] <= shown + len(data["events"]["spike_t"])
     assert data["dofs"] == list(artefact_trial["subject"].model.dof_names)
     line = capsys.readouterr().out
     assert "shown at 12 fps" in line and "MB" in line

@@ -127,6 +127,12 @@ def test_angle_panel_shows_every_dof(page_setup):
     panel = page.locator("#m2j-angles")
     for dof in view.dof_names:
         assert panel.get_by_text(dof, exact=True).is_visible(), dof
+    # the flag strip: what was done to the samples, and when
+    for label in ("flags", "spike", "filled", "missing"):
+        assert panel.get_by_text(label, exact=True).is_visible(), label
+    n_spikes = page.evaluate("document.getElementById('m2j-angles').data"
+                             ".find(t => t.name === 'removed spike').x.length")
+    assert n_spikes == len(view.events["spike_t"]) >= 1
     # a band per run of not-converged frames (the lost palm is one)
     n_bands = len(page_setup["payload"]["bands"])
     assert n_bands >= 1

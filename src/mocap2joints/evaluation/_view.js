@@ -155,7 +155,9 @@
   const traces2 = [], annotations = [];
   const layout2 = {margin: {l: 70, r: 10, t: 24, b: 40}, showlegend: false, hovermode: "x",
                    xaxis: {title: {text: "time [s]"}, anchor: "y" + NDOF}};
-  const gapFrac = 0.012, rowH = (1 - gapFrac * (NDOF - 1)) / NDOF;
+  // rows: a strip of flags (what the pipeline did, when) on top, then one per DoF
+  const FLAGS_H = 0.07, gapFrac = 0.012;
+  const rowH = (1 - FLAGS_H - gapFrac * NDOF) / NDOF;
   // Long trials: each line keeps, per bin of frames, its minimum and maximum (in time
   // order), so no peak is lost while the panel draws ~2 points per pixel column; a bin
   // with a missing angle also breaks the line there.
@@ -187,13 +189,31 @@
     traces2.push({type: "scatter", mode: "lines", x: xy[0], y: xy[1], xaxis: "x", yaxis: ax,
                   name: D.dofs[i], line: {width: 1.2, color: "#1f4e9c"},
                   hovertemplate: D.dofs[i] + " %{y:.1f}°<extra></extra>"});
-    const top = 1 - i * (rowH + gapFrac);
+    const top = 1 - FLAGS_H - gapFrac - i * (rowH + gapFrac);
     layout2["yaxis" + (i === 0 ? "" : i + 1)] = {domain: [top - rowH, top], tickfont: {size: 9},
                                                   nticks: 3, zeroline: false};
     annotations.push({text: D.dofs[i], xref: "paper", x: -0.01, xanchor: "right",
                       yref: (i === 0 ? "y" : "y" + (i + 1)) + " domain", y: 0.5,
                       xshift: -26, showarrow: false, font: {size: 12}});
   }
+  const ev = D.events, fax = "y" + (NDOF + 1), cats = ["missing", "filled", "spike"];
+  layout2["yaxis" + (NDOF + 1)] = {domain: [1 - FLAGS_H, 1], type: "category",
+                                   categoryarray: cats, range: [-0.6, 2.6], tickfont: {size: 9},
+                                   fixedrange: true, showgrid: false};
+  function segments(runs, cat, color, what) {
+    const x = [], y = [];
+    runs.forEach(function (r) { x.push(r[0], r[1], null); y.push(cat, cat, null); });
+    return {type: "scatter", mode: "lines", x: x, y: y, xaxis: "x", yaxis: fax, name: what,
+            line: {width: 5, color: color}, hoverinfo: "skip", connectgaps: false};
+  }
+  traces2.push(segments(ev.missing, "missing", "#999", "frames with a missing marker"));
+  traces2.push(segments(ev.filled, "filled", "#f28e2b", "frames with a filled sample"));
+  traces2.push({type: "scatter", mode: "markers", x: ev.spike_t, y: ev.spike_t.map(function () { return "spike"; }),
+                xaxis: "x", yaxis: fax, name: "removed spike", marker: {symbol: "x", size: 7, color: "#d62728"},
+                text: ev.spike_m.map(function (m) { return D.markers[m]; }),
+                hovertemplate: "spike removed: %{text} at %{x:.3f} s<extra></extra>"});
+  annotations.push({text: "flags", xref: "paper", x: 0, xanchor: "right", xshift: -26,
+                    yref: fax + " domain", y: 0.5, showarrow: false, font: {size: 12}});
   annotations.push({text: "joint angles [deg]; shaded: not converged", xref: "paper", x: 0,
                     xanchor: "left", yref: "paper", y: 1.0, yanchor: "bottom", showarrow: false,
                     font: {size: 11}});
@@ -242,7 +262,7 @@
     ["angles", info.angles + "; " + info.zero + "; palm: " + info.palm_method],
     ["converged", fmt(sm.converged_pct, 1) + " % of frames"],
     ["marker residual RMS", "p50 " + fmt(rr.p50, 2) + " mm, p95 " + fmt(rr.p95, 2) + " mm, max " + fmt(rr.max, 2) + " mm"],
-    ["flagged samples", info.samples_filled + " filled, " + info.spikes_removed + " spikes removed; palm not registered in " + (sm.palm_flagged_frames === undefined ? "n/a" : sm.palm_flagged_frames) + " frames"],
+    ["flagged samples", info.samples_filled + " filled, " + info.spikes_removed + " removed as spikes; palm not registered in " + (sm.palm_flagged_frames === undefined ? "n/a" : sm.palm_flagged_frames) + " frames"],
     ["units", "positions mm, angles deg, residuals mm, time s"],
   ];
   const dl = document.createElement("dl");

@@ -63,7 +63,8 @@ class TrialView:
     trial, subject : str
         Trial file and subject name.
     frames : ndarray (F,) int
-        Indices of the displayed frames in the trial.
+        Indices of the displayed frames in the trial: :func:`decimate`'s, and every
+        frame with a removed spike.
     time : ndarray (F,)
         Their times [s].
     measured : ndarray (F, M, 3)
@@ -95,6 +96,10 @@ class TrialView:
     dof_names, marker_names : tuple of str
     info : dict
         Header: rate, fps, source of the angles, summary figures, units.
+    events : dict
+        Flags at the trial's full rate, for the strip above the angles: ``spike_t``
+        [s] and ``spike_m`` (marker index) of every removed spike, ``filled`` and
+        ``missing``: time intervals [s] of frames with a filled / missing marker sample.
     """
 
     trial: str
@@ -116,6 +121,7 @@ class TrialView:
     dof_names: tuple[str, ...]
     marker_names: tuple[str, ...]
     info: dict[str, Any] = field(default_factory=dict)
+    events: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -207,6 +213,17 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         rej_rows += [(int(f), m) for f in frames]
     state[~np.isfinite(filled.positions[:, :, 0])] = STATE_CODES["missing"]
 
+    # frames with a removed spike are shown too (their raw sample is drawn there)
+    spike_frames = np.concatenate([np.asarray(f, np.int64) for f in spikes.frames] or
+                                  [np.zeros(0, np.int64)])
+    sel = np.union1d(sel, spike_frames).astype(np.int64)
+    t_full = filled.time
+    events = {
+        "spike_t": [float(t_full[f]) for f, _m in sorted(rej_rows)],
+        "spike_m": [int(m) for _f, m in sorted(rej_rows)],
+        "filled": _bands(t_full, ~filled.filled.any(axis=1))[0],
+        "missing": _bands(t_full, np.isfinite(filled.positions[:, :, 0]).all(axis=1))[0],
+    }
     sub = MarkerTrajectories(filled.positions[sel], filled.names, filled.rate_hz,
                              time=filled.time[sel], filled=filled.filled[sel])
     palm = register_palm(sub, ms.palm, ms.offsets[ms.palm_indices], config=settings.palm,
@@ -297,7 +314,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         point_names=tuple(links) + tuple(f"{ln} tip" for ln, _x in tips), bones=tuple(bones),
         residual_mm=residual, angles=table.angles[sel],
         converged=conv_bin, dof_names=tuple(model.dof_names),
-        marker_names=tuple(model.marker_names), info=info)
+        marker_names=tuple(model.marker_names), info=info, events=events)
 
 
 def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, subject: Subject,
@@ -518,6 +535,7 @@ def page_payload(view: TrialView) -> dict[str, Any]:
         "rejected": {"k": view.rejected_index[:, 0].tolist(), "m": view.rejected_index[:, 1].tolist(),
                      "xyz": [[float(v) for v in r] for r in 1e3 * (view.rejected_pos - centre)]},
         "bands": bands,
+        "events": _json_safe(view.events),
         "units": {"positions": "mm", "angles": "deg", "residual": "mm", "time": "s"},
         "info": info,
     }
