@@ -221,8 +221,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     events = {
         "spike_t": [float(t_full[f]) for f, _m in sorted(rej_rows)],
         "spike_m": [int(m) for _f, m in sorted(rej_rows)],
-        "filled": _bands(t_full, ~filled.filled.any(axis=1))[0],
-        "missing": _bands(t_full, np.isfinite(filled.positions[:, :, 0]).all(axis=1))[0],
+        "filled": _bands(t_full, ~np.any(filled.filled, axis=1))[0],
+        "missing": _bands(t_full, np.all(np.isfinite(filled.positions[:, :, 0]), axis=1))[0],
     }
     sub = MarkerTrajectories(filled.positions[sel], filled.names, filled.rate_hz,
                              time=filled.time[sel], filled=filled.filled[sel])
@@ -466,7 +466,7 @@ def _f32(a: np.ndarray) -> dict[str, Any]:
     return {"shape": list(a.shape), "data": base64.b64encode(a.tobytes()).decode("ascii")}
 
 
-def _bands(time: np.ndarray, converged: np.ndarray, limit: int = 400) -> tuple[list, float]:
+def _bands(time: np.ndarray, converged: Any, limit: int = 400) -> tuple[list, float]:
     """Time intervals [s] of not-converged displayed frames, at most ``limit`` of them.
 
     A run of not-converged frames ``k0..k1`` spans ``time[k0]`` to ``time[k1 + 1]``
