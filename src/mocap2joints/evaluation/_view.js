@@ -301,7 +301,7 @@
       if (pending !== null) { const n = pending; pending = null; draw(n); }
     });
   }
-  slider.addEventListener("input", function () { draw(parseInt(slider.value, 10)); });
+  slider.addEventListener("input", function () { pause(); draw(parseInt(slider.value, 10)); });
 
   let timer = null;
   function play() {
@@ -327,7 +327,7 @@
     const x = ev.points[0].x;
     let k = 0;
     while (k < F - 1 && time[k + 1] <= x) k++;
-    slider.value = String(k); draw(k);
+    pause(); slider.value = String(k); draw(k);
   });
   document.querySelectorAll("input[name=m2j-frame]").forEach(function (el) {
     el.addEventListener("change", function () {
