@@ -63,7 +63,8 @@ class TrialView:
     trial, subject : str
         Trial file and subject name.
     frames : ndarray (F,) int
-        Indices of the displayed frames in the trial.
+        Indices of the displayed frames in the trial: :func:`decimate`'s, and every
+        frame with a removed spike.
     time : ndarray (F,)
         Their times [s].
     measured : ndarray (F, M, 3)
@@ -95,6 +96,10 @@ class TrialView:
     dof_names, marker_names : tuple of str
     info : dict
         Header: rate, fps, source of the angles, summary figures, units.
+    events : dict
+        Flags at the trial's full rate, for the strip above the angles: ``spike_t``
+        [s] and ``spike_m`` (marker index) of every removed spike, ``filled`` and
+        ``missing``: time intervals [s] of frames with a filled / missing marker sample.
     """
 
     trial: str
@@ -116,6 +121,7 @@ class TrialView:
     dof_names: tuple[str, ...]
     marker_names: tuple[str, ...]
     info: dict[str, Any] = field(default_factory=dict)
+    events: dict[str, Any] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -187,7 +193,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
     if angles is not None:
-        _check_angles(angles, raw, model.dof_names, trial)
+        _check_angles(angles, raw, subject, trial)
         result, given = None, angles
     else:
         result, given = process_markers(raw, subject, settings=settings), None
@@ -207,6 +213,17 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         rej_rows += [(int(f), m) for f in frames]
     state[~np.isfinite(filled.positions[:, :, 0])] = STATE_CODES["missing"]
 
+    # frames with a removed spike are shown too (their raw sample is drawn there)
+    spike_frames = np.concatenate([np.asarray(f, np.int64) for f in spikes.frames] or
+                                  [np.zeros(0, np.int64)])
+    sel = np.union1d(sel, spike_frames).astype(np.int64)
+    t_full = filled.time
+    events = {
+        "spike_t": [float(t_full[f]) for f, _m in sorted(rej_rows)],
+        "spike_m": [int(m) for _f, m in sorted(rej_rows)],
+        "filled": _bands(t_full, ~np.any(filled.filled, axis=1))[0],
+        "missing": _bands(t_full, np.all(np.isfinite(filled.positions[:, :, 0]), axis=1))[0],
+    }
     sub = MarkerTrajectories(filled.positions[sel], filled.names, filled.rate_hz,
                              time=filled.time[sel], filled=filled.filled[sel])
     palm = register_palm(sub, ms.palm, ms.offsets[ms.palm_indices], config=settings.palm,
@@ -232,8 +249,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         info_source = "solved by the pipeline (same settings as convert)"
     else:
         table = cast(JointAngleTable, given)  # (given whenever nothing was solved)
-        q = table.angles[sel] + subject.zero_offsets[None, :] if _relative(table, subject) \
-            else table.angles[sel]
+        q = table.angles[sel] + subject.zero_offsets[None, :]  # output = q - zero_offsets
         C = None
         residual = None
         conv = table.quality.get("converged")
@@ -298,12 +314,19 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         point_names=tuple(links) + tuple(f"{ln} tip" for ln, _x in tips), bones=tuple(bones),
         residual_mm=residual, angles=table.angles[sel],
         converged=conv_bin, dof_names=tuple(model.dof_names),
-        marker_names=tuple(model.marker_names), info=info)
+        marker_names=tuple(model.marker_names), info=info, events=events)
 
 
-def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, dofs, trial) -> None:
-    """An angle table must be of this trial (frames) and this model (DoFs)."""
-    if tuple(angles.dof_names) != tuple(dofs):
+def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, subject: Subject,
+                  trial) -> None:
+    """An angle table must be of this trial (frames), model (DoFs) and subject (zero).
+
+    The model digest and zero offsets are checked when the table records them (CSV and
+    Parquet from ``convert`` do; ``.mot`` does not).
+    """
+    model = subject.model
+    dofs = tuple(model.dof_names)
+    if tuple(angles.dof_names) != dofs:
         raise DimensionError(
             f"--angles: the table's DoFs ({', '.join(angles.dof_names)}) are not the model's "
             f"({', '.join(dofs)}); give the table converted with this model")
@@ -311,12 +334,18 @@ def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, dofs, trial)
         raise DimensionError(
             f"--angles: the table has {angles.n_frames} frames, {trial} has {raw.n_frames}; "
             "give the table converted from this trial")
-
-
-def _relative(angles: JointAngleTable, subject: Subject) -> bool:
-    """Whether the table's angles are relative to the reference pose (add the zero back)."""
-    zero = str(angles.meta.get("zero") or "")
-    return subject.calibrated and not zero.startswith("angles are model angles")
+    digest = angles.meta.get("model_digest")
+    if digest and digest != model.digest:
+        raise ConfigError(
+            f"--angles: the table was converted with another model or marker set (digest "
+            f"{str(digest)[:12]}, this one {model.digest[:12]}); give the same --subject or "
+            "--model/--markers as convert")
+    zero = angles.meta.get("zero_offsets_rad")
+    if zero is not None and (np.shape(zero) != subject.zero_offsets.shape
+                             or not np.allclose(zero, subject.zero_offsets, rtol=0, atol=1e-9)):
+        raise ConfigError(
+            "--angles: the table is relative to another reference pose (its zero offsets are "
+            f"not subject {subject.name}'s); give the same --subject as convert")
 
 
 def _table_summary(table: JointAngleTable) -> dict[str, Any]:
@@ -437,7 +466,7 @@ def _f32(a: np.ndarray) -> dict[str, Any]:
     return {"shape": list(a.shape), "data": base64.b64encode(a.tobytes()).decode("ascii")}
 
 
-def _bands(time: np.ndarray, converged: np.ndarray, limit: int = 400) -> tuple[list, float]:
+def _bands(time: np.ndarray, converged: Any, limit: int = 400) -> tuple[list, float]:
     """Time intervals [s] of not-converged displayed frames, at most ``limit`` of them.
 
     A run of not-converged frames ``k0..k1`` spans ``time[k0]`` to ``time[k1 + 1]``
@@ -506,6 +535,7 @@ def page_payload(view: TrialView) -> dict[str, Any]:
         "rejected": {"k": view.rejected_index[:, 0].tolist(), "m": view.rejected_index[:, 1].tolist(),
                      "xyz": [[float(v) for v in r] for r in 1e3 * (view.rejected_pos - centre)]},
         "bands": bands,
+        "events": _json_safe(view.events),
         "units": {"positions": "mm", "angles": "deg", "residual": "mm", "time": "s"},
         "info": info,
     }
