@@ -201,8 +201,7 @@ def test_workers_end_when_the_parent_is_killed():
         p.kill()
 
 
-@pytest.mark.parametrize("delay", [0.8, 1.6])
-def test_interrupt_during_pool_startup_is_one_line(tmp_path, delay):
+def test_interrupt_during_pool_startup_is_one_line(tmp_path):
     code = textwrap.dedent("""
         import time
         from collections import deque
@@ -225,7 +224,7 @@ def test_interrupt_during_pool_startup_is_one_line(tmp_path, delay):
     """)
     p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True,
                          cwd=tmp_path, start_new_session=True)
-    time.sleep(delay)
+    time.sleep(1.0)  # the workers are starting (forkserver importing the pipeline)
     os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err

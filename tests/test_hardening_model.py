@@ -66,13 +66,17 @@ def test_tiny_model_still_loads():
     assert HandModel(TINY_URDF, tiny_markerset()).n_dof == 2
 
 
-@pytest.mark.parametrize(("case", "edit"), [
-    ("all fixed", None),
-    ("urdfdom error", ('lower="-0.5"', 'lower="x"')),
-])
-def test_cli_bad_urdf_one_line_no_crash(tmp_path, case, edit):
+def test_urdfdom_prints_are_folded_into_the_message(capfd):
+    with pytest.raises(ModelError) as ei:
+        HandModel(TINY_URDF.replace('lower="-0.5"', 'lower="x"'), tiny_markerset())
+    msg = str(ei.value)
+    assert "\n" not in msg and "is not a valid float" in msg  # what urdfdom printed on fd 2
+    assert "not a valid float" not in capfd.readouterr().err
+
+
+def test_cli_all_fixed_urdf_one_line_no_crash(tmp_path):
     urdf = tmp_path / "m.urdf"
-    urdf.write_text(CASES[case][0] if edit is None else TINY_URDF.replace(*edit))
+    urdf.write_text(CASES["all fixed"][0])
     ms = tmp_path / "ms.yaml"
     ms.write_text(tiny_markerset().to_yaml())
     r = subprocess.run([sys.executable, "-m", "mocap2joints", "convert", str(TRIAL), "--model",

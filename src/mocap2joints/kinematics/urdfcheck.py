@@ -134,17 +134,15 @@ def _check_axis(joint: ET.Element, name: str, source) -> None:
 def quiet_stderr() -> Iterator[list[str]]:
     """Capture file descriptor 2 (C/C++ prints) into the yielded list (one string)."""
     captured: list[str] = []
-    try:
-        fd = sys.stderr.fileno()
-    except (AttributeError, OSError, ValueError):  # no real stderr (e.g. pytest capture)
-        fd = 2
+    fd = 2  # C and C++ libraries write to file descriptor 2, whatever sys.stderr is
     try:
         saved = os.dup(fd)
     except OSError:
         yield captured
         return
     with tempfile.TemporaryFile() as tmp:
-        sys.stderr.flush()
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            sys.stderr.flush()
         os.dup2(tmp.fileno(), fd)
         try:
             yield captured
