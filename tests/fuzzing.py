@@ -280,18 +280,25 @@ def make_seeds(d: Path) -> Path:
     write_R(d / "R.csv", np.diag([0.01, 0.02, 0.015, 0.01]), sensors=sensors)
     write_readings(d / "readings.csv", rng.normal(size=(8, 4)), sensors=sensors,
                    ids=[f"p{i}" for i in range(8)])
+    rows = [",".join([f"S1_g{i:03d}", "S1", f"obj{i}", *(f"{v:.4f}" for v in x), "50"])
+            for i, x in enumerate(np.rad2deg(X[:24]))]
+    (d / "postures.csv").write_text(
+        "# units: deg\n# static postures of the grasp trials\n"
+        + ",".join(["trial", "subject", "object", *DOF_NAMES, "n_used"]) + "\n"
+        + "\n".join(rows) + "\n")
     return d
 
 
 
 #: Every fuzz target: what is mutated and which command reads it.
 TARGETS = ("trc", "qualisys", "csv", "c3d", "convert", "markerset", "urdf", "params",
-           "manifest_csv", "manifest_yaml", "H", "R", "readings")
+           "manifest_csv", "manifest_yaml", "H", "R", "readings", "postures")
 SEED = 20261215
 _SEED_FILE = {"convert": "m.trc", "trc": "m.trc", "qualisys": "m.tsv", "csv": "m.csv", "c3d": "m.c3d",
               "markerset": "markers.yaml", "urdf": "hand.urdf", "params": "params.yaml",
               "manifest_csv": "ds/manifest.csv", "manifest_yaml": "manifest.yaml",
-              "H": "H.csv", "R": "R.csv", "readings": "readings.csv"}
+              "H": "H.csv", "R": "R.csv", "readings": "readings.csv",
+              "postures": "postures.csv"}
 
 
 def cases(seed_file: Path, n: int, tag: str, out_dir: Path, seed: int = SEED):
@@ -328,6 +335,9 @@ def run_target(kind: str, seeds: Path, n: int, work: Path, seed: int = SEED) -> 
         opt = "--markers" if kind == "markerset" else "--model"
         return [run_cli(["convert", trial, opt, f, "-o", out, "--no-plots", "--force"],
                         inputs=[f, trial], sane=sane_table(out), what=w) for f, w in todo]
+    if kind == "postures":
+        return [run_cli(["prior", f, "-o", work / "P.npz", "--force"], inputs=[f], what=w)
+                for f, w in todo]
     if kind == "params":
         return [run_cli(["model", f, "-o", work / "h.urdf", "--force"], inputs=[f], what=w)
                 for f, w in todo]

@@ -13,7 +13,8 @@ from fuzzing import TARGETS, make_seeds, report, run_target
 
 #: cases per target (kept small: the whole module runs in well under 40 s)
 N = {"trc": 50, "qualisys": 40, "csv": 40, "c3d": 25, "convert": 20, "markerset": 25, "urdf": 15,
-     "params": 15, "manifest_csv": 20, "manifest_yaml": 20, "H": 25, "R": 20, "readings": 25}
+     "params": 15, "manifest_csv": 20, "manifest_yaml": 20, "H": 25, "R": 20, "readings": 25,
+     "postures": 10}
 
 
 @pytest.fixture(scope="module")
@@ -23,7 +24,7 @@ def seeds(tmp_path_factory):
 
 
 def test_every_target_is_fuzzed():
-    assert set(N) == set(TARGETS) and sum(N.values()) >= 300
+    assert set(N) == set(TARGETS) and sum(N.values()) >= 340
 
 
 @pytest.mark.parametrize("kind", TARGETS)

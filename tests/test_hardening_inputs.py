@@ -205,3 +205,15 @@ def test_escaping_warnings_are_printed_as_one_line(capsys, monkeypatch, tmp_path
     assert err == ("mocap2joints model: warning: overflow encountered in multiply "
                    "(RuntimeWarning)")
     assert warnings.showwarning.__name__ != "one_line_warning"  # restored after main
+
+
+def test_postures_with_an_extreme_angle(tmp_path, capsys):
+    from mocap2joints.conventions import DOF_NAMES
+
+    cells = [[f"t{i}", *(str(5.0 * ((i * 7 + k) % 11)) for k in range(15))] for i in range(20)]
+    cells[7][3] = "-1e300"  # row 8 (line 10), column TM: overflows the covariance
+    rows = [",".join(c) for c in cells]
+    f = tmp_path / "postures.csv"
+    f.write_text("# units: deg\ntrial," + ",".join(DOF_NAMES) + "\n" + "\n".join(rows) + "\n")
+    err = one_line_exit(["prior", f, "-o", tmp_path / "p.npz"], capsys)
+    assert "not plausible" in err and "line 10" in err and "column TM" in err

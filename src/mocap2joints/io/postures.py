@@ -195,9 +195,28 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
     X = np.column_stack([t.column(d, allow_nan=True) for d in dofs]) if t.rows else \
         np.zeros((0, len(dofs)))
     ids = next((t.text_column(c) for c in ID_COLUMNS if c in t.header), None)
-    return (np.deg2rad(X) if u == "deg" else X), ids, {**t.meta, "units": u,
+    X = np.deg2rad(X) if u == "deg" else X
+    _check_angles(X, t, dofs, u)
+    return X, ids, {**t.meta, "units": u,
                                                         "path": str(path),
                                                         "dofs": tuple(dofs)}
+
+
+#: Largest joint angle magnitude accepted in a postures table [rad]: far beyond any joint
+#: (a table of degrees read as radians stays below it), far below float64 overflow in the
+#: covariance.
+MAX_ANGLE_RAD = 1e4
+
+
+def _check_angles(X: np.ndarray, t, dofs, units: str) -> None:
+    """Refuse an infinite or implausible angle (:data:`MAX_ANGLE_RAD`), naming its cell."""
+    bad = np.argwhere(np.abs(np.nan_to_num(X, nan=0.0)) > MAX_ANGLE_RAD)
+    if bad.size:
+        i, j = (int(v) for v in bad[0])
+        shown = np.rad2deg(X[i, j]) if units == "deg" else X[i, j]
+        raise FileFormatError(f"joint angle {shown:g} {units} is not plausible (|angle| <= "
+                              f"{MAX_ANGLE_RAD:g} rad); a corrupted cell?", path=t.path,
+                              line=t.lines[i], column=dofs[j])
 
 
 # ------------------------------------------------------------------------ ground truth
