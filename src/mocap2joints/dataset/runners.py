@@ -233,9 +233,12 @@ class LocalPool:
                 # per call) and wait until each has run its initializer: a worker killed
                 # half-way through start-up (an interrupt) prints a traceback
                 probes = [self.pool.submit(_ready_probe) for _ in range(workers)]
-                for _ in range(workers):
-                    if not ready.acquire(timeout=_STARTUP_S):
-                        break
+                started, deadline = 0, time.monotonic() + _STARTUP_S
+                while started < workers and time.monotonic() < deadline:
+                    if ready.acquire(timeout=0.2):
+                        started += 1
+                    elif any(f.done() and f.exception() is not None for f in probes):
+                        break  # the pool broke while starting: the calls will say so
                 for f in probes:
                     f.cancel()
         return self.pool
