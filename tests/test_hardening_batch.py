@@ -229,3 +229,28 @@ def test_interrupt_during_pool_startup_is_one_line(tmp_path):
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
     assert err.strip().splitlines() == ["mocap2joints model: interrupted"], err
+
+
+def test_batch_and_calibrate_into_a_path_that_is_a_file(dataset, tmp_path, capsys):
+    plain = tmp_path / "plain.txt"
+    plain.write_text("notes")
+    err = one_line_exit(["batch", dataset, "-o", plain, "--jobs", "0"], capsys)
+    assert "is a file" in err
+    err = one_line_exit(["calibrate", dataset / "trials" / "S_ref.csv", "-o", plain], capsys)
+    assert "is a file, not a folder" in err
+    assert plain.read_text() == "notes"
+
+
+def test_timeout_option_reaches_the_local_pool(dataset, tmp_path, monkeypatch):
+    from mocap2joints.dataset import batch
+
+    seen = {}
+
+    def fake_runner(jobs, scheduler, n, *, timeout=None):
+        seen["timeout"] = timeout
+        raise KeyboardInterrupt  # stop before any work
+
+    monkeypatch.setattr(batch, "make_runner", fake_runner)
+    for argv, expected in ((["--timeout", "7.5"], 7.5), ([], batch.DEFAULT_TIMEOUT_S)):
+        assert main(["batch", str(dataset), "-o", str(tmp_path / "o"), "-q", *argv]) == 130
+        assert seen.pop("timeout") == expected
