@@ -209,6 +209,7 @@ def test_interrupt_during_pool_startup_is_one_line(tmp_path):
         from mocap2joints.dataset.runners import LocalPool
 
         def run(args):
+            print("starting", flush=True)
             pool = LocalPool(2)
             try:
                 for _ in pool.run(deque([(("trial", str(i)), time.sleep, (30,)) for i in range(4)])):
@@ -222,9 +223,10 @@ def test_interrupt_during_pool_startup_is_one_line(tmp_path):
         m.io_paths = lambda a: ([], [])
         raise SystemExit(main(["model", "-o", "unused.urdf"]))
     """)
-    p = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True,
-                         cwd=tmp_path, start_new_session=True)
-    time.sleep(1.0)  # the workers are starting (forkserver importing the pipeline)
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path, start_new_session=True)
+    assert p.stdout.readline().strip() == "starting"
+    time.sleep(0.4)  # the workers are starting (the forkserver imports the pipeline, > 1 s)
     os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the whole process group
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
