@@ -252,3 +252,12 @@ def test_write_markers_by_format_name(tmp_path, rng):
         p = tmp_path / f"{fmt}.csv"
         write_markers(p, traj, fmt=fmt)
         assert detect_format(p) == fmt
+
+
+def test_inspect_lists_what_motive_columns_were_ignored(tmp_path, capsys):
+    p = tmp_path / "take.csv"
+    p.write_text(MOTIVE_123)
+    assert main(["inspect", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "format" in out and "motive" in out
+    assert "unlabelled markers: Unlabeled 1016" in out and "rigid body positions: hand" in out

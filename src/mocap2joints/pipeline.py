@@ -185,6 +185,9 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))
+    for kind, items in (src_meta.get("ignored") or {}).items():  # e.g. Motive rigid bodies
+        log.info("%s: ignoring %s: %s", src_meta.get("source", "recording"), kind,
+                 ", ".join(items))
     # clean in place when the array is ours: read here, or a copy made by the selection
     own = owned or not np.may_share_memory(markers.positions, traj.positions)
     del traj

@@ -55,6 +55,7 @@ def summary(path, *, input_units: str | None = None, keep_zeros: bool = False) -
         "missing_fraction": traj.missing_fraction(),
         "lost_samples": {"zero": lost.get("zero", {}), "out_of_range": lost.get("out_of_range", {}),
                          "total": int(lost.get("total", 0))},
+        "ignored": dict(traj.meta.get("ignored") or {}),
     }
 
 
@@ -71,6 +72,9 @@ def run(args: argparse.Namespace) -> int:
             ("rate_hz", f"{info['rate_hz']:g}"), ("n_frames", str(info["n_frames"])),
             ("units", units), ("markers", str(len(info["markers"]))),
             ("lost_samples", _lost_line(info["lost_samples"]))]
+    if info["ignored"]:  # e.g. Motive rigid bodies and unlabelled markers
+        rows.append(("ignored", "; ".join(f"{k}: {', '.join(v)}"
+                                          for k, v in info["ignored"].items())))
     width = max(len(k) for k, _ in rows)
     lines = [f"{k:<{width}}  {v}" for k, v in rows]
     if info["markers"]:
