@@ -177,9 +177,12 @@ def _temporal_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.ndarray
         fr = frames[s:s + 1024]
         idx = np.clip(fr[:, None] + np.arange(-h, h + 1)[None, :], 0, T - 1)
         win = X[idx]  # (F, n, M, 3)
-        with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(win, axis=1)
+        med = np.median(win, axis=1)  # NaN where a window holds a gap: those redone below
+        gap_f, gap_m = np.nonzero(np.isnan(med).any(axis=2))
+        if gap_f.size:
+            with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med[gap_f, gap_m] = np.nanmedian(win[gap_f, :, gap_m], axis=1)
         d = np.linalg.norm(X[fr] - med, axis=2) * 1e3
         out[s:s + 1024] = np.nan_to_num(d, nan=0.0)
     return out
