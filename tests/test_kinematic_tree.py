@@ -157,3 +157,11 @@ def test_dof_convention_travels_with_the_model(hand):
     # the canonical joints listed in another order are still the canonical hand
     assert DofConvention.for_joints(reversed(DOF_NAMES)) is CANONICAL_HAND
     assert DofConvention.for_joints(DOF_NAMES[:-1]).names == DOF_NAMES[:-1]
+
+
+def test_tree_is_immutable(hand):
+    tree = hand.tree
+    for arr in (tree.joint_origin, tree.placement, tree.marker_offset, tree.link_joints,
+                tree.dof_axis):
+        with pytest.raises(ValueError, match="read-only"):
+            arr.flat[0] = 1.0

@@ -30,7 +30,17 @@ import numpy as np
 from numba import njit
 
 from mocap2joints.ik._bundles import KFrames, KMarkers, KOut, KSettings, KTrace, KTree, empty_trace
-from mocap2joints.ik._kinematics import cost, exp_left, eye, fk, markers, normal, workspace
+from mocap2joints.ik._kinematics import (
+    cost,
+    exp_left,
+    eye,
+    fk,
+    fk_arrays,
+    markers,
+    markers_arrays,
+    normal_arrays,
+    workspace,
+)
 from mocap2joints.ik._linalg import ltl, ltl_solve, sym_mv, undetermined
 from mocap2joints.ik._packing import PackedTree, pack_tree
 
@@ -53,8 +63,13 @@ def step(q, lam, fixed, tree, ws):
     is feasible.  The step is left in ``ws.delta``, the held variables in ``ws.act``.
     Returns False when the damped matrix is not positive definite.
     """
-    H, g, act, delta, A, rhs, tmp = ws.H, ws.g, ws.act, ws.delta, ws.A, ws.rhs, ws.tmp
-    lo, hi, r0, vparent = tree.lo, tree.hi, tree.r0, tree.vparent
+    return _step(q, ws.H, ws.g, lam, fixed, tree.lo, tree.hi, tree.r0, tree.vparent, ws.act,
+                 ws.delta, ws.A, ws.rhs, ws.tmp)
+
+
+@njit(cache=True)
+def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
+    """:func:`step` on the arrays."""
     n = vparent.shape[0]
     dmax = 0.0
     for v in range(n):
@@ -122,48 +137,45 @@ def _damp_harder(lam, nu, floor):
     return max(lam * nu, floor), nu * 2.0
 
 
-@njit(cache=True, inline="always")
-def _record(trace, i, F, q, accepted):
-    """Entry ``i`` of the LM trace (when it has room)."""
-    if i < trace.cost.shape[0]:
-        trace.cost[i] = F
-        trace.q[i, :] = q
-        trace.acc[i] = 1 if accepted else 0
-
-
 @njit(cache=True)
-def _trial_point(q, Rc, tc, tree, ws):
-    """Trial pose (ws.qt, ws.Rt, ws.tt) of the step ws.delta, inside the box."""
-    r0, lo, hi, delta, act = tree.r0, tree.lo, tree.hi, ws.delta, ws.act
+def _record(trace, i, F, q, accepted):
+    """Entry ``i`` of the LM trace (the caller checks that it has room)."""
+    trace.cost[i] = F
+    trace.q[i, :] = q
+    trace.acc[i] = 1 if accepted else 0
+
+
+@njit(cache=True, inline="always")
+def _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S):
+    """Trial pose (qt, Rt, tt) of the step ``delta``, inside the box."""
     for j in range(q.shape[0]):
         v = r0 + j
         x = q[j] + delta[v]
         if act[v] and delta[v] != 0.0:  # clamped onto a bound: exactly there
             x = hi[v] if delta[v] > 0.0 else lo[v]
-        ws.qt[j] = min(max(x, lo[v]), hi[v])
+        qt[j] = min(max(x, lo[v]), hi[v])
     if r0 > 0:
-        exp_left(delta, Rc, tc, ws.Rt, ws.tt, ws.S)
+        exp_left(delta, Rc, tc, Rt, tt, S)
     else:
-        ws.Rt[:, :] = Rc
-        ws.tt[:] = tc
+        Rt[:, :] = Rc
+        tt[:] = tc
 
 
-@njit(cache=True)
-def _predicted(g, ws, vparent):
-    """(largest |step|, decrease of the undamped model) of the step ws.delta."""
-    delta, tmp = ws.delta, ws.tmp
+@njit(cache=True, inline="always")
+def _predicted(H, g, delta, tmp, vparent):
+    """(largest |step|, decrease of the undamped model) of the step ``delta``."""
     n = vparent.shape[0]
     dmax = 0.0
     for v in range(n):
         dmax = max(dmax, abs(delta[v]))
-    sym_mv(ws.H, vparent, delta, tmp)
+    sym_mv(H, vparent, delta, tmp)
     pred = 0.0
     for v in range(n):
         pred -= delta[v] * (g[v] + 0.5 * tmp[v])
     return dmax, pred
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
     """Bounded LM on one frame from (q, Rc, tc), updated in place.
 
@@ -171,14 +183,25 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
     returned point.  ``fresh``: the workspace already holds the kinematics and normal
     equations at the start point.  When ``trace`` has room, trial costs, trial joint
     angles and acceptance flags are recorded (entry 0 = start).
+
+    The bundles are unpacked once, here: the iterations call the array-level helpers
+    (extracting arrays from a bundle inside the loop costs reference counting on every
+    call, a third of the kernel's speed).
     """
+    jparent, Rp, tp, ax, r0, vparent, lo, hi = tree
+    mjoint, moff, chain, chain_len = mk
+    Rw, ow, aw, Y, Jc, H, g = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g
+    A, rhs, tmp, act, delta = ws.A, ws.rhs, ws.tmp, ws.act, ws.delta
+    qt, Rt, tt, S = ws.qt, ws.Rt, ws.tt, ws.S
+    n_rec = trace.cost.shape[0]
     if not fresh:
-        fk(q, Rc, tc, tree, ws)
-        markers(ws, mk)
-    F = cost(ws.Y, meas, w)
-    _record(trace, 0, F, q, True)
+        fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
+        markers_arrays(Rw, ow, mjoint, moff, Y)
+    F = cost(Y, meas, w)
+    if n_rec > 0:
+        _record(trace, 0, F, q, True)
     if not fresh:
-        normal(meas, w, tree, mk, ws)
+        normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
     lam = cfg.damping
     nu = 2.0
     it = 0
@@ -188,12 +211,12 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
     if F <= ftiny:
         return F, it, True
     while it < cfg.max_iter:
-        if not step(q, lam, fixed, tree, ws):
+        if not _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
             lam, nu = _damp_harder(lam, nu, 1e-3)
             if lam > LAMBDA_MAX:
                 break
             continue
-        dmax, pred = _predicted(ws.g, ws, tree.vparent)
+        dmax, pred = _predicted(H, g, delta, tmp, vparent)
         if dmax <= cfg.tol_step or 0.0 < pred <= cfg.tol_cost * F:
             converged = True  # the step, or the gain it promises, is negligible
             break
@@ -203,13 +226,14 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
                 converged = True
                 break
             continue
-        _trial_point(q, Rc, tc, tree, ws)
-        fk(ws.qt, ws.Rt, ws.tt, tree, ws)
-        markers(ws, mk)
-        Ft = cost(ws.Y, meas, w)
+        _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S)
+        fk_arrays(qt, Rt, tt, jparent, Rp, tp, ax, Rw, ow, aw)
+        markers_arrays(Rw, ow, mjoint, moff, Y)
+        Ft = cost(Y, meas, w)
         it += 1
         accept = Ft < F
-        _record(trace, it, Ft, ws.qt, accept)
+        if it < n_rec:
+            _record(trace, it, Ft, qt, accept)
         if accept:
             rho = (F - Ft) / pred if pred > 0.0 else 0.0
             t = 2.0 * rho - 1.0
@@ -218,14 +242,14 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
             dF = F - Ft
             Fold = F
             F = Ft
-            q[:] = ws.qt
-            Rc[:, :] = ws.Rt
-            tc[:] = ws.tt
+            q[:] = qt
+            Rc[:, :] = Rt
+            tc[:] = tt
             stale = False
             if F <= ftiny or dF <= cfg.tol_cost * Fold:
                 converged = True
                 break
-            normal(meas, w, tree, mk, ws)
+            normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
         else:
             stale = True
             lam, nu = _damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
@@ -233,13 +257,13 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
                 converged = True  # no descent from here at any step length: stationary
                 break
     if stale:
-        fk(q, Rc, tc, tree, ws)
-        markers(ws, mk)
+        fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
+        markers_arrays(Rw, ow, mjoint, moff, Y)
     return F, it, converged
 
 
 # ---------------------------------------------------------------- frames
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _acceptable(Y, meas, w, cfg):
     """RMS residual <= cfg.max_rms and every marker residual <= cfg.max_marker (used markers)."""
     ssum = 0.0
@@ -256,7 +280,7 @@ def _acceptable(Y, meas, w, cfg):
     return np.sqrt(ssum / wsum) <= cfg.max_rms and np.sqrt(dmax) <= cfg.max_marker
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
     """Warm start, then cold restarts until an attempt converges; the pose (ws.q, Rc, tc) is the best.
 
@@ -298,22 +322,21 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
 
 
 @njit(cache=True)
-def _write_frame(out, t, ws, meas, valid):
+def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
     """Frame ``t`` of the outputs: angles, correction, determination, residuals [m]."""
-    q, Rc, tc, fixed, Y = ws.q, ws.Rc, ws.tc, ws.fixed, ws.Y
     for v in range(fixed.shape[0]):
-        out.det[t, v] = not fixed[v]
-    out.Q[t, :] = q
+        det[t, v] = not fixed[v]
+    Q[t, :] = q
     for a in range(3):
-        out.C[t, a, 3] = tc[a]
+        C[t, a, 3] = tc[a]
         for b in range(3):
-            out.C[t, a, b] = Rc[a, b]
+            C[t, a, b] = Rc[a, b]
     for k in range(Y.shape[0]):
         if valid[k]:
             d = 0.0
             for a in range(3):
                 d += (Y[k, a] - meas[k, a]) ** 2
-            out.resid[t, k] = np.sqrt(d)
+            resid[t, k] = np.sqrt(d)
 
 
 @njit(cache=True)
@@ -323,15 +346,6 @@ def _any_positive(w):
         if w[k] > 0.0:
             return True
     return False
-
-
-@njit(cache=True)
-def _reset_frame(out, t):
-    """Frame ``t`` before solving: no iterations, not converged, nothing determined, NaN."""
-    out.iters[t] = 0
-    out.conv[t] = False
-    out.det[t, :] = False
-    out.resid[t, :] = np.nan
 
 
 @njit(cache=True)
@@ -350,36 +364,48 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
         correction, ``resid`` [m] (NaN where missing), ``iters``, ``conv``, ``det``.
     trace : KTrace
         Debug trace of frame 0's first attempt (empty arrays: off).
+
+    The bundles are unpacked once per block (see :func:`_lm`).
     """
-    T = frames.meas.shape[0]
+    meas_all, w_all, valid, partial = frames
+    Q, C, resid, iters, conv, det = out
+    jparent, Rp, tp, ax, r0, vparent = tree[:6]
+    mjoint, moff, chain, chain_len = mk
+    T = meas_all.shape[0]
     nj = q_warm.shape[0]
-    n = tree.vparent.shape[0]
+    n = vparent.shape[0]
     ws = workspace(tree, mk)
-    q, Rc, tc = ws.q, ws.Rc, ws.tc
+    Rw, ow, aw, Y, Jc, H, g, A = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g, ws.A
+    q, Rc, tc, fixed, fixed2 = ws.q, ws.Rc, ws.tc, ws.fixed, ws.fixed2
     no_trace = KTrace(np.zeros(0), np.zeros((0, nj)), np.zeros(0, np.int8))
     for t in range(T):
-        meas, w = frames.meas[t], frames.w[t]
-        _reset_frame(out, t)
+        meas, w = meas_all[t], w_all[t]
+        iters[t] = 0
+        conv[t] = False
+        for v in range(n):
+            det[t, v] = False
+        for k in range(resid.shape[1]):
+            resid[t, k] = np.nan
         if not _any_positive(w):
-            out.Q[t, :] = q_warm
-            out.C[t, :, :] = np.nan
+            Q[t, :] = q_warm
+            C[t, :, :] = np.nan
             continue
         # determination at the warm start
         q[:] = q_warm
         eye(Rc)
         tc[:] = 0.0
-        fk(q, Rc, tc, tree, ws)
-        markers(ws, mk)
-        normal(meas, w, tree, mk, ws)
-        if undetermined(ws.H, tree.vparent, ws.fixed, ws.A, False) < n:
-            total, conv = _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws,
-                                    trace if t == 0 else no_trace, no_trace)
-            if frames.partial[t]:  # re-check at the solution
-                normal(meas, w, tree, mk, ws)
-                undetermined(ws.H, tree.vparent, ws.fixed2, ws.A, True)
+        fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
+        markers_arrays(Rw, ow, mjoint, moff, Y)
+        normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
+        if undetermined(H, vparent, fixed, A, False) < n:
+            total, ok = _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws,
+                                  trace if t == 0 else no_trace, no_trace)
+            if partial[t]:  # re-check at the solution
+                normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
+                undetermined(H, vparent, fixed2, A, True)
                 for v in range(n):
-                    ws.fixed[v] = ws.fixed[v] or ws.fixed2[v]
-            out.iters[t] = total
-            out.conv[t] = conv
+                    fixed[v] = fixed[v] or fixed2[v]
+            iters[t] = total
+            conv[t] = ok
             q_warm[:] = q
-        _write_frame(out, t, ws, meas, frames.valid[t])
+        _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid[t], Y)

@@ -8,7 +8,10 @@ model palm frame to the frame the markers are given in; its twist ``xi = (v, ome
 has the Jacobian columns ``[I3, -[y]_x]`` at a point ``y``.
 
 Functions take the bundles of :mod:`mocap2joints.ik._bundles` (tree, markers,
-workspace); :func:`workspace` allocates the scratch arrays of one solve.
+workspace); :func:`workspace` allocates the scratch arrays of one solve.  Each has a
+twin ``*_arrays`` on the arrays themselves, for the LM loop, which unpacks its bundles
+once: extracting arrays from a bundle inside the loop costs reference counting on
+every call (a third of the kernel's speed).
 """
 
 from __future__ import annotations
@@ -18,8 +21,8 @@ from numba import njit
 
 from mocap2joints.ik._bundles import KWork
 
-__all__ = ["workspace", "fk", "markers", "cost", "column", "dense_jacobian", "normal", "eye",
-           "exp_left"]
+__all__ = ["workspace", "fk", "fk_arrays", "markers", "markers_arrays", "cost", "column",
+           "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left"]
 
 
 @njit(cache=True)
@@ -39,8 +42,12 @@ def workspace(tree, mk):
 @njit(cache=True)
 def fk(q, Rc, tc, tree, ws):
     """Joint frames in the marker frame: ws.Rw/ow (nj+1) (slot nj = root ``C``), world axes."""
-    jparent, Rp, tp, ax = tree.jparent, tree.Rp, tree.tp, tree.ax
-    Rw, ow, aw = ws.Rw, ws.ow, ws.aw
+    fk_arrays(q, Rc, tc, tree.jparent, tree.Rp, tree.tp, tree.ax, ws.Rw, ws.ow, ws.aw)
+
+
+@njit(cache=True)
+def fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw):
+    """:func:`fk` on the arrays (called only through it)."""
     nj = q.shape[0]
     for a in range(3):
         ow[nj, a] = tc[a]
@@ -88,7 +95,12 @@ def fk(q, Rc, tc, tree, ws):
 @njit(cache=True)
 def markers(ws, mk):
     """Marker positions ws.Y (M, 3) from the joint frames."""
-    Rw, ow, Y, mjoint, moff = ws.Rw, ws.ow, ws.Y, mk.mjoint, mk.moff
+    markers_arrays(ws.Rw, ws.ow, mk.mjoint, mk.moff, ws.Y)
+
+
+@njit(cache=True)
+def markers_arrays(Rw, ow, mjoint, moff, Y):
+    """:func:`markers` on the arrays (called only through it)."""
     nj = Rw.shape[0] - 1
     for k in range(mjoint.shape[0]):
         j = mjoint[k]
@@ -138,7 +150,12 @@ def column(v, r0, y0, y1, y2, ow, aw):
 @njit(cache=True)
 def dense_jacobian(ws, mk, r0, J):
     """Dense (3M, nv) Jacobian (tests and diagnostics only)."""
-    Y, ow, aw, chain, chain_len = ws.Y, ws.ow, ws.aw, mk.chain, mk.chain_len
+    dense_jacobian_arrays(ws.Y, ws.ow, ws.aw, mk.chain, mk.chain_len, r0, J)
+
+
+@njit(cache=True)
+def dense_jacobian_arrays(Y, ow, aw, chain, chain_len, r0, J):
+    """:func:`dense_jacobian` on the arrays."""
     for k in range(Y.shape[0]):
         for a in range(chain_len[k]):
             v = chain[k, a]
@@ -151,8 +168,13 @@ def dense_jacobian(ws, mk, r0, J):
 @njit(cache=True)
 def normal(meas, w, tree, mk, ws):
     """Gauss-Newton system: H = J^T W J (lower, tree pattern), g = J^T W r (gradient of F)."""
-    Y, ow, aw, Jc, H, g = ws.Y, ws.ow, ws.aw, ws.Jc, ws.H, ws.g
-    chain, chain_len, r0, vparent = mk.chain, mk.chain_len, tree.r0, tree.vparent
+    normal_arrays(ws.Y, meas, w, ws.ow, ws.aw, mk.chain, mk.chain_len, tree.r0, tree.vparent, ws.Jc,
+            ws.H, ws.g)
+
+
+@njit(cache=True)
+def normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g):
+    """:func:`normal` on the arrays (called only through it)."""
     nv = vparent.shape[0]
     for v in range(nv):
         g[v] = 0.0

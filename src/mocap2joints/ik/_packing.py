@@ -174,6 +174,6 @@ def pack_tree(tree, lower: np.ndarray, upper: np.ndarray, *, free_root: bool) ->
     hi = np.concatenate([np.full(r0, np.inf), np.asarray(upper, float)[dof]])
     return PackedTree(jparent, np.ascontiguousarray(pl[:, :3, :3]),
                       np.ascontiguousarray(pl[:, :3, 3]), np.ascontiguousarray(ax), dof,
-                      mjoint, np.ascontiguousarray(np.asarray(tree.marker_offset, float)),
+                      mjoint, np.array(tree.marker_offset, float, order="C"),
                       r0, vparent, chain, np.array([len(c) for c in chains], np.int64), lo, hi)
 

@@ -70,6 +70,12 @@ class KinematicTree:
     joint_dof: np.ndarray
     marker_link: np.ndarray
 
+    def __post_init__(self):
+        for name in self.__dataclass_fields__:
+            value = getattr(self, name)
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False  # the description is immutable
+
     @property
     def n_links(self) -> int:
         """Number of links (root included)."""
@@ -85,14 +91,14 @@ class KinematicTree:
             while k in incoming:
                 mask[link, incoming[k]] = True
                 k = int(self.joint_parent[incoming[k]])
-        return mask
+        return _frozen(mask)
 
     @cached_property
     def incoming(self) -> np.ndarray:
         """(n_links,) int: the joint whose child is the link (-1 for the root)."""
         out = np.full(self.n_links, -1, int)
         out[self.joint_child] = np.arange(len(self.joint_child))
-        return out
+        return _frozen(out)
 
     @cached_property
     def chain_joint(self) -> np.ndarray:
@@ -105,7 +111,7 @@ class KinematicTree:
             on = np.flatnonzero(self.link_joints[link] & (self.joint_parent == 0))
             if on.size:
                 out[link] = on[0]
-        return out
+        return _frozen(out)
 
     @cached_property
     def dof_joint(self) -> np.ndarray:
@@ -113,14 +119,19 @@ class KinematicTree:
         out = np.empty(len(self.dof), int)
         moving = np.flatnonzero(self.joint_dof >= 0)
         out[self.joint_dof[moving]] = moving
-        return out
+        return _frozen(out)
 
     @cached_property
     def dof_axis(self) -> np.ndarray:
         """(n_dof, 3): unit joint axis of each DoF column, in its joint frame."""
         out = np.empty_like(self.axis)
         out[self.dof] = self.axis
-        return out
+        return _frozen(out)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
 
 
 def build_tree(model: pin.Model, q_index: np.ndarray, marker_frames: Sequence[int],
