@@ -288,6 +288,7 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
     workspace holds the kinematics at the kept pose.  Returns (iterations, converged).
     """
     q, Rc, tc, fixed, r0 = ws.q, ws.Rc, ws.tc, ws.fixed, tree.r0
+    qbest, Rbest, tbest, Y = ws.qbest, ws.Rbest, ws.tbest, ws.Y
     best = np.inf
     best_conv = False
     total = 0
@@ -303,25 +304,25 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
         F, it, ok = _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws,
                         trace if att == 0 else no_trace, att == 0)
         total += it
-        ok = ok and _acceptable(ws.Y, meas, w, cfg)
+        ok = ok and _acceptable(Y, meas, w, cfg)
         if (ok and not best_conv) or (ok == best_conv and F < best):
             best = F
             best_conv = ok
-            ws.qbest[:] = q
-            ws.Rbest[:, :] = Rc
-            ws.tbest[:] = tc
+            qbest[:] = q
+            Rbest[:, :] = Rc
+            tbest[:] = tc
         if ok:
             break
     if att > 0:  # the workspace holds the last attempt, not necessarily the best
-        q[:] = ws.qbest
-        Rc[:, :] = ws.Rbest
-        tc[:] = ws.tbest
+        q[:] = qbest
+        Rc[:, :] = Rbest
+        tc[:] = tbest
         fk(q, Rc, tc, tree, ws)
         markers(ws, mk)
     return total, best_conv
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
     """Frame ``t`` of the outputs: angles, correction, determination, residuals [m]."""
     for v in range(fixed.shape[0]):
@@ -339,7 +340,7 @@ def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
             resid[t, k] = np.sqrt(d)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _any_positive(w):
     """Some marker of the frame has a positive weight."""
     for k in range(w.shape[0]):
