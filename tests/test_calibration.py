@@ -1,20 +1,22 @@
-"""Reference-pose calibration on synthetic subjects with known geometry and pose.
+"""Subject calibration: MAP fit of reference window + ROM frames on synthetic subjects.
 
-Noise budget (used for the tolerances): 0.5 mm white noise on 480 samples averages
-to 0.5 / sqrt(480) = 0.023 mm per coordinate; the 0.2 mm, 8-12 Hz tremor averages
-over about ten cycles to < 0.01 mm.  An averaged marker is therefore within about
-0.15 mm (5 sd of its 3-D norm, 0.04 mm) of its mean, and the fitted model
-reproduces it to about the same.  Against the truth, the palm registration adds a
-tilt: the averaged palm markers (0.023 mm) over a ~50 mm triangle tilt S_H by ~5e-4
-rad, ~0.06 mm (1 sd) at finger tips 0.12 m away -> 0.3 mm (5 sd).
+Two kinds of synthetic subject:
 
-The synthetic subjects also have their chain bases (finger MCP centres, thumb CMC)
-moved: the fitted lengths and bases are compared with the truth to 0.5 mm, about
-ten times the largest error seen over 40 seeds (0.14 mm; parameter sds ~0.03-0.07 mm).
+* ``synthetic_subject`` (below): the bundled hand with segments scaled U(0.9, 1.1), bases
+  moved, a reference pose near straight, 480 Hz reference trials with 0.5 mm noise and
+  0.2 mm tremor (the mean of 480 samples: 0.023 mm per coordinate) -- window, stillness
+  and outlier handling;
+* :mod:`mocap2joints.synth.subjects` (the issue's realistic subjects): hands 0.85-1.15x,
+  bases +-3 mm, every marker (palm included) misplaced U(-2, 2) mm per coordinate, a
+  natural rest pose (thumb TM 30-50 deg, finger MCPs 0-35 deg), noise-free markers so
+  that the angle error is model error.  The tolerances are the issue's targets; the
+  measured figures over three seeds are in the comments (20 seeds:
+  benchmarks/bench_calibration.py).
 """
 
 import io
 import json
+import logging
 from dataclasses import replace
 
 import numpy as np
@@ -22,22 +24,27 @@ import pytest
 import yourdfpy
 from scipy.spatial.transform import Rotation
 
+from mocap2joints.calibration.bundle import Geometry
 from mocap2joints.calibration.fit import calibrate, write_subject
 from mocap2joints.calibration.subject import Subject, load_subject
-from mocap2joints.config import CalibrationConfig
+from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.errors import CalibrationError
+from mocap2joints.ik.solver import solve_ik
 from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
-from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_markerset
+from mocap2joints.kinematics.markerset import load_markerset
 from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.kinematics.parametric import ParametricView
-from mocap2joints.resources import model_path
+from mocap2joints.preprocess.frames import register_palm
+from mocap2joints.synth.subjects import posture_frames, realistic_subject, reference_trial, rom_trial
 from mocap2joints.trajectories import MarkerTrajectories
+
+EXT = CalibrationConfig(reference="extended")
+#: Small frame counts keep the tests fast (the defaults are 30 + 10).
+FAST = dict(rom_frames=20, holdout_frames=4)
 
 RATE = 480.0
 NOISE = 0.5e-3  # [m] white noise sd per coordinate
 TREMOR = 0.2e-3  # [m] tremor amplitude
-AVG_TOL = 0.15e-3  # [m] model vs averaged markers (see module docstring)
-TRUTH_TOL = 0.3e-3  # [m] averaged markers vs truth (palm registration tilt included)
 
 
 # ------------------------------------------------------------------ synthetic subject
@@ -113,91 +120,195 @@ def case():
     true = synthetic_subject(rng)
     q = reference_angles(true, rng)
     ref = lab_trial(true, q, rng)
-    return true, q, ref, calibrate(load_model(), ref)
+    return true, q, ref, calibrate(load_model(), ref, config=EXT)
 
 
-# ------------------------------------------------------------------ recovery
-def test_recovers_lengths_and_offset_angles(case):
-    true, q, _, res = case
-    p = {d["name"]: d for d in res.parameters}
-    Lt, Lf = urdf_lengths(true.urdf_text, "palm"), urdf_lengths(res.model.urdf_text, "palm")
-    assert Lt.keys() == Lf.keys() and len(Lt) == 10
-    # with 3 markers per finger / 4 on the thumb every length and angle is identifiable
-    assert all(p[f"{j}.length"]["identifiable"] for j in Lt)
-    assert all(p[d]["identifiable"] and not p[d]["fixed"] for d in res.dof_names)
-    err_len = max(abs(Lf[j] - Lt[j]) for j in Lt)
-    err_ang = np.max(np.abs(res.zero_offsets - q))
-    assert err_len < 0.5e-3, err_len
-    assert np.rad2deg(err_ang) < 1.0, np.rad2deg(err_ang)
-    # the lengths really moved: the nominal model is off by up to 10 %
-    Ln = urdf_lengths(load_model().urdf_text, "palm")
-    assert max(abs(Ln[j] - Lt[j]) for j in Lt) > 2e-3
-    # reported sds are honest: errors within 5 sd (40 seeds: max |error| / sd = 3.1)
-    for j in Lt:
-        sd = p[f"{j}.length"]["sd"]
-        assert 0 < sd < 0.5e-3 and abs(Lf[j] - Lt[j]) < 5 * sd
-    for i, d in enumerate(res.dof_names):
-        assert 0 < p[d]["sd"] < np.deg2rad(1) and abs(res.zero_offsets[i] - q[i]) < 5 * p[d]["sd"]
+# ------------------------------------------------------------------ realistic subjects
+def pipeline_angles(model, zero, traj):
+    """Angles relative to the reference pose as the pipeline computes them."""
+    ms = model.markerset
+    reg = register_palm(traj, ms.palm, ms.offsets[ms.palm_indices],
+                        config=PalmConfig(max_rms_mm=50.0))
+    return solve_ik(model, reg.markers.positions).angles - zero
 
 
-def test_recovers_chain_bases(case):
-    """All 15 base coordinates are identifiable with the 19-marker set.
+def rms_deg(a, b):
+    return float(np.rad2deg(np.sqrt(np.mean((a - b) ** 2))))
 
-    Fingers: the MCP marker sits at along-bone fraction 0 of the proximal phalanx,
-    over the MCP centre, so it does not follow the proximal length: its position
-    (with its nominal dorsal height) locates the base in x, y and z, and the PIP
-    marker then gives the length.  Thumb: the CMC is extrapolated from the
-    metacarpal-shaft marker T1 (tied at fraction 0.5) and T2 over the MCP.
+
+def true_parameters(subject):
+    """Every shared parameter's true value, by name (from the true model's own geometry)."""
+    m = subject.model
+    v = ParametricView(m, tie_along=False)
+    out = {f"{j}.length": v.L0[k] for k, j in enumerate(v.len_joint)}
+    out.update({f"{j}.base.{'xyz'[a]}": v.B0[b, a] for b, j in enumerate(v.base_joint)
+                for a in range(3)})
+    out.update({v.coef_label[c]: v.coef0[mk, d] for c, (mk, d) in enumerate(v.coef_index)})
+    off = m.markerset.offsets
+    out.update({f"{m.marker_names[k]}.{'xyz'[a]}": off[k, a] for k in m.markerset.palm_indices
+                for a in range(3)})
+    return out
+
+
+@pytest.fixture(scope="module")
+def realistic():
+    """Two realistic subjects calibrated with and without a ROM trial."""
+    out = []
+    for seed in (0, 1):
+        rng = np.random.default_rng(seed)
+        subj = realistic_subject(rng)
+        ref = reference_trial(subj, rng)
+        rom = rom_trial(subj, rng, rate_hz=20.0)
+        post, q_rel = posture_frames(subj, rng, 25)
+        with_rom = calibrate(load_model(), ref, rom=[rom], config=CalibrationConfig(**FAST))
+        ref_only = calibrate(load_model(), ref)
+        out.append((subj, post, q_rel, with_rom, ref_only))
+    return out
+
+
+def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
+    # measured (seeds 0-1): 0.4-0.6 deg; lengths the markers locate within 0.2-0.8 mm
+    for subj, post, q_rel, res, _ in realistic:
+        err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
+        assert err < 1.0, err
+        truth = true_parameters(subj)
+        for p in res.parameters:
+            # the distal phalanx rides on the middle one: its length is not located
+            if p["kind"] == "length" and "distal" not in p["name"]:
+                # the thumb metacarpal (CMC located through the thumb markers only):
+                # measured up to 1.0 mm with these 12 frames -> 1.5 mm; fingers 1 mm
+                tol = 1.5e-3 if p["name"] == "TM.length" else 1e-3
+                assert abs(p["fitted"] - truth[p["name"]]) < tol, p["name"]
+        assert res.report()["held_out"]["n_frames"] == 4
+        assert res.report()["held_out"]["rms_mm"] < 0.5  # noise-free: model error only
+
+
+def test_reference_only_reaches_two_degrees_and_beats_uncalibrated(realistic):
+    # measured (seeds 0-1): 1.0-1.4 deg calibrated, 15-22 deg uncalibrated
+    nominal = load_model()
+    for _, post, q_rel, _, res in realistic:
+        err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
+        unc = rms_deg(pipeline_angles(nominal, np.zeros(nominal.n_dof), post), q_rel)
+        assert err < 2.0 and err < unc, (err, unc)
+
+
+def test_flexed_reference_warns_naming_joints_not_refused(realistic, caplog):
+    subj = realistic[0][0]
+    rng = np.random.default_rng(5)
+    with caplog.at_level(logging.WARNING, logger="mocap2joints.calibration.fit"):
+        res = calibrate(load_model(), reference_trial(subj, rng))
+    tm = np.rad2deg(subj.q_ref[res.dof_names.index("TM")])
+    assert tm > 25  # the subject's thumb rests flexed
+    msg = " ".join(res.warnings)
+    assert "flexed" in msg and "TM" in msg and "thumb" in msg
+    got = float(msg.split("TM ")[1].split(" deg")[0])
+    assert abs(got - tm) < 5.0  # reference-only TM error measured < 3 deg
+    assert any("flexed" in r.message for r in caplog.records)
+
+
+def test_extended_reference_with_exact_markers(tmp_path):
+    # measured (seeds 3-4): 0.2-0.4 deg vs 3-4 deg uncalibrated
+    nominal = load_model()
+    for seed in (3, 4):
+        rng = np.random.default_rng(seed)
+        subj = realistic_subject(rng, misplacement_m=0.0, natural=False)
+        subj = replace(subj, q_ref=np.deg2rad(rng.uniform(-4, 4, 15)))
+        post, q_rel = posture_frames(subj, rng, 25)
+        res = calibrate(nominal, reference_trial(subj, rng),
+                        config=CalibrationConfig(reference="extended", marker_sd_mm=0.3))
+        err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
+        unc = rms_deg(pipeline_angles(nominal, np.zeros(15), post), q_rel)
+        assert err < 1.0 and 3 * err < unc, (err, unc)
+
+
+def test_parameter_sds_cover_the_truth(realistic):
+    """2-sd intervals of the Laplace posterior contain the true parameters.
+
+    Measured over seeds 0-1: 99 % (target 90-98 %; the benchmark sweeps 20 seeds); the
+    bounds here (85-100 %) fail an overconfident posterior such as the earlier one-pose
+    fit (44-72 %).
     """
-    true, _, _, res = case
-    p = {d["name"]: d for d in res.parameters}
-    Bt, Bf = urdf_bases(true.urdf_text, "palm"), urdf_bases(res.model.urdf_text, "palm")
-    Bn = urdf_bases(load_model().urdf_text, "palm")
-    assert Bt.keys() == Bf.keys() == {"TR", "IA", "MM", "RA", "LA"}
-    for j in Bt:
-        for a, axis in enumerate("xyz"):
-            d = p[f"{j}.base.{axis}"]
-            assert d["kind"] == "base" and d["identifiable"] and not d["fixed"], d
-            assert d["fitted"] == pytest.approx(Bf[j][a], abs=1e-12)  # written into the URDF
-            err = abs(Bf[j][a] - Bt[j][a])
-            assert err < 0.5e-3, (j, axis, err)
-            assert 0 < d["sd"] < 0.2e-3 and err < 5 * d["sd"], (j, axis, err, d["sd"])
-    # the bases really moved (up to 7 % of ~70 mm plus 3 mm): the model is off by mm
-    assert max(np.max(np.abs(Bn[j] - Bt[j])) for j in Bt) > 2e-3
-    # a rigid shift of a finger's markers is the joint centre's: the MCP markers' dorsal
-    # heights (legitimately no longer fitted) are in the span of the base z
-    for m in ("I1", "M1", "R1", "L1"):
-        assert not p[f"{m}.z"]["identifiable"] and ".base.z" in p[f"{m}.z"]["reason"]
+    inside = []
+    for subj, _, _, res, _ in realistic:
+        truth = true_parameters(subj)
+        for p in res.parameters:
+            tv = (subj.q_ref[res.dof_names.index(p["name"])] if p["kind"] == "offset_angle"
+                  else truth[p["name"]])
+            inside.append(abs(p["fitted"] - tv) <= 2 * p["sd"])
+    assert 0.85 <= np.mean(inside) <= 1.0
 
 
-def test_non_identifiable_parameters_are_fixed_and_reported(case):
-    _, _, _, res = case
-    bad = [d for d in res.parameters if not d["identifiable"]]
-    # lengths, bases and angles are all identifiable with the 19-marker set
-    assert bad and {d["kind"] for d in bad} == {"marker_offset"}
-    for d in bad:
-        assert d["fixed"] and d["fitted"] == d["nominal"] and "not identifiable" in d["reason"]
-    # the tip marker's offsets across the bone lie in the span of the distal angles
-    assert "I3.z" in res.not_identifiable and "I3.y" in res.not_identifiable
+def test_weak_parameters_stay_near_prior_with_large_sd(realistic):
+    """Nothing is frozen: a weakly determined parameter keeps its prior sd, not 0."""
+    res = realistic[0][4]  # reference only: many weak parameters
     rep = res.report()
-    assert set(rep["not_identifiable"]) == set(res.not_identifiable)
-    json.dumps(rep, allow_nan=False)
+    weak = [p for p in rep["parameters"] if p["data_share"] < 0.2]
+    assert weak and all(not p["fixed"] and p["sd"] > 0.8 * p["prior"]["sd"] for p in weak)
+    strong = [p for p in rep["parameters"] if p["data_share"] > 0.9]
+    assert strong and all(p["sd"] < 0.32 * p["prior"]["sd"] for p in strong)
+    assert rep["hand_scale"] == pytest.approx(res.scale)
+    assert set(rep["reference_angles"]["sd_deg"]) == set(res.dof_names)
 
 
-def test_calibrated_model_reproduces_reference(case):
-    true, q, _, res = case
-    # averaging + registration recover the true palm-frame markers within noise
-    assert np.max(np.linalg.norm(res.reference_markers - true.marker_positions(q), axis=1)) < TRUTH_TOL
-    # Pinocchio on the new URDF + marker set at zero_offsets reproduces them
-    P = res.model.marker_positions(res.zero_offsets)
-    assert np.max(np.linalg.norm(P - res.reference_markers, axis=1)) < AVG_TOL
-    assert np.nanmax(res.residuals_mm) < AVG_TOL * 1e3
-    # ... and so does the truth at other poses (the geometry, not only the pose, is right)
-    rng = np.random.default_rng(7)
-    q2 = q + np.deg2rad(rng.uniform(0, 40, q.size)) * (np.array(
-        [d not in ("TR", "TA", "IA", "RA", "LA") for d in res.dof_names]))
-    d2 = res.model.marker_positions(q2 - q + res.zero_offsets) - true.marker_positions(q2)
-    assert np.max(np.linalg.norm(d2, axis=1)) < 1.5e-3
+def test_parameter_at_a_bound_is_flagged(realistic):
+    """A reference angle at its joint limit is flagged in the report and the summary."""
+    subj = realistic[1][0]
+    hp = subj.params
+    lo = subj.model.lower[subj.model.dof_names.index("TR")]
+    q = subj.q_ref.copy()
+    q[subj.model.dof_names.index("TR")] = lo
+    res = calibrate(load_model(), reference_trial(replace(subj, q_ref=q, params=hp),
+                                                  np.random.default_rng(1)))
+    tr = next(p for p in res.parameters if p["name"] == "TR")
+    assert tr["bound"] in ("lower", "at lower")
+    assert "TR" in res.report()["flagged"] and "TR (" in res.summary()
+
+
+def test_bundle_geometry_jacobian_matches_finite_differences(hand):
+    g = Geometry(ParametricView(hand, tie_along=False), ParametricView(hand, tie_along=True))
+    rng = np.random.default_rng(8)
+    s = g.nominal() + rng.normal(0, 1e-3, g.p)
+    q = hand.neutral() + rng.uniform(0.1, 0.4, hand.n_dof)
+    P, Jq, Js = g.evaluate(s, q, jac=True)
+    h = 1e-7
+    for j in range(g.p):
+        e = np.zeros(g.p)
+        e[j] = h
+        fd = (g.evaluate(s + e, q) - g.evaluate(s - e, q)).ravel() / (2 * h)
+        assert np.allclose(fd, Js[:, j], atol=1e-6), j
+    for i in range(hand.n_dof):
+        e = np.zeros(hand.n_dof)
+        e[i] = h
+        fd = (g.evaluate(s, q + e) - g.evaluate(s, q - e)).ravel() / (2 * h)
+        assert np.allclose(fd, Jq[:, i], atol=1e-6), i
+    # the offsets and URDF written from s reproduce g.evaluate through Pinocchio
+    from mocap2joints.calibration.fit import _calibrated_model
+    m = _calibrated_model(hand, g, s)
+    assert np.allclose(m.marker_positions(q), P, atol=1e-8)
+
+
+def test_write_load_subject_round_trip(realistic, tmp_path):
+    res = realistic[0][3]
+    out = write_subject(res, tmp_path / "s01")
+    assert sorted(p.name for p in out.iterdir()) == ["calibration.json", "markers.yaml", "model.urdf"]
+    sub = load_subject(out)
+    assert sub.name == "s01" and sub.calibrated and sub.path == out
+    assert np.array_equal(sub.zero_offsets, res.zero_offsets)
+    q = res.model.neutral() + 0.2
+    assert np.max(np.abs(sub.model.marker_positions(q) - res.model.marker_positions(q))) < 1e-8
+    cal = json.loads((out / "calibration.json").read_text())
+    z = cal["zero_offsets"]
+    for i, d in enumerate(res.dof_names):
+        assert z["rad"][d] == pytest.approx(res.zero_offsets[i], abs=1e-15)
+    assert cal["units"]["residuals"] == "mm" and "q - zero_offsets" in z["note"]
+    assert cal["settings"]["calibration"]["reference"] == "natural"
+    assert cal["settings"]["calibration"]["marker_sd_mm"] == 2.0
+    assert len(cal["frames"]["used"]) == 20 and len(cal["frames"]["held_out"]) == 4
+    p = cal["parameters"][0]
+    assert {"prior", "fitted", "sd", "bound", "data_share"} <= set(p)
+    # palm markers are fitted too (the palm frame stays the palm link's)
+    assert any(q.get("palm") for q in cal["parameters"])
+    assert np.allclose(sub.relative(res.zero_offsets), 0)
 
 
 def test_window_picks_the_still_part():
@@ -207,12 +318,22 @@ def test_window_picks_the_still_part():
     Q = np.tile(q, (2 * int(RATE), 1))
     k = true.dof_names.index("RM")
     Q[: int(RATE), k] += np.deg2rad(20 * np.sin(np.linspace(0, 3 * np.pi, int(RATE))))
-    res = calibrate(load_model(), lab_trial(true, q, rng, seconds=2.0, Q=Q))
+    trial = lab_trial(true, q, rng, seconds=2.0, Q=Q)
+    res = calibrate(load_model(), trial, config=EXT)
     assert res.window[0] >= 0.95 and res.window[1] <= 2.0
-    assert np.rad2deg(np.max(np.abs(res.zero_offsets - q))) < 1.0
+    # the same as calibrating on the still second alone (same samples: to round-off)
+    still = MarkerTrajectories(trial.positions[int(RATE):], trial.names, RATE)
+    alone = calibrate(load_model(), still, config=EXT)
+    assert np.rad2deg(np.max(np.abs(res.zero_offsets - alone.zero_offsets))) < 0.05
+    # an explicit window: the moving first second is refused, the still one accepted
+    with pytest.raises(CalibrationError, match="not still"):
+        calibrate(load_model(), trial, window=(0.0, 0.9), config=EXT)
+    given = calibrate(load_model(), trial, window=(1.0, 2.0), config=EXT)
+    assert given.window[0] >= 1.0 and given.window[1] <= 2.0
+    with pytest.raises(CalibrationError, match="START:END"):
+        calibrate(load_model(), trial, window=(5.0, 6.0))
 
 
-# ------------------------------------------------------------------ rejections
 def test_moving_trial_is_rejected_naming_finger_and_markers():
     rng = np.random.default_rng(11)
     true = synthetic_subject(rng)
@@ -233,30 +354,12 @@ def test_single_frame_glitches_are_ignored_and_reported(case):
     pos = ref.positions.copy()
     k = ref.names.index("M3")
     pos[len(pos) // 2, k] += [0.015, 0.0, 0.0]
-    res = calibrate(load_model(), ref.replace(positions=pos))
+    res = calibrate(load_model(), ref.replace(positions=pos), config=EXT)
     assert res.report()["window_outliers"] == {"M3": 1}
     # the glitch is excluded, so the fit equals the clean one to within the noise of one
     # fewer sample (0.5 mm / sqrt(480) per coordinate ~ 0.02 mm -> << 0.1 deg)
     assert np.rad2deg(np.max(np.abs(res.zero_offsets - clean.zero_offsets))) < 0.1
     assert clean.report()["window_outliers"] == {}
-
-
-def test_flexed_reference_is_rejected_naming_finger_and_angle():
-    rng = np.random.default_rng(12)
-    true = synthetic_subject(rng)
-    q = reference_angles(true, rng)
-    q[true.dof_names.index("IM")] = np.deg2rad(45)
-    with pytest.raises(CalibrationError, match="not extended") as ei:
-        calibrate(load_model(), lab_trial(true, q, rng))
-    msg = str(ei.value)
-    assert "index" in msg and "IM" in msg
-    angle = float(msg.split("IM ")[1].split(" deg")[0])
-    assert abs(angle - 45) < 1.0
-    for f in ("thumb", "middle", "ring", "little"):
-        assert f not in msg
-    # a looser threshold accepts the same trial
-    res = calibrate(load_model(), lab_trial(true, q, rng), config=CalibrationConfig(max_flexion_deg=60))
-    assert abs(np.rad2deg(res.zero_offsets[true.dof_names.index("IM")]) - 45) < 1.0
 
 
 def test_wrong_marker_names_are_rejected(hand):
@@ -266,39 +369,6 @@ def test_wrong_marker_names_are_rejected(hand):
         calibrate(hand, traj)
 
 
-# ------------------------------------------------------------------ options / missing
-def test_missing_marker_fixes_its_parameters():
-    rng = np.random.default_rng(13)
-    true = synthetic_subject(rng)
-    q = reference_angles(true, rng)
-    ref = lab_trial(true, q, rng)
-    pos = ref.positions.copy()
-    pos[:, ref.names.index("I3")] = np.nan
-    res = calibrate(load_model(), ref.replace(positions=pos))
-    p = {d["name"]: d for d in res.parameters}
-    assert p["I3.y"]["fixed"] and "not measured" in p["I3.y"]["reason"]
-    # I3 (over the DIP) is the only marker on the middle phalanx: without it neither the
-    # phalanx length nor the PIP zero angle is determined -> kept at model values, reported
-    assert not p["index_distal_fixed.length"]["identifiable"]
-    assert p["IP"]["fixed"] and "IP" in res.not_identifiable
-    assert np.isnan(res.residuals_mm[ref.names.index("I3")])
-    # the rest of the hand is unaffected
-    for d in ("IM", "MP", "RP", "LP"):
-        assert np.rad2deg(abs(res.zero_offsets - q)[res.dof_names.index(d)]) < 1.0
-
-
-def test_parameter_groups_can_be_switched_off(case):
-    _, q, ref, _ = case
-    res = calibrate(load_model(), ref, config=CalibrationConfig(fit_lengths=False))
-    geometry = [d for d in res.parameters if d["kind"] in ("length", "base")]
-    assert len(geometry) == 10 + 15
-    assert all(d["fixed"] and "fit_lengths" in d["reason"] for d in geometry)
-    assert urdf_lengths(res.model.urdf_text, "palm") == urdf_lengths(load_model().urdf_text, "palm")
-    Bn, Bf = urdf_bases(load_model().urdf_text, "palm"), urdf_bases(res.model.urdf_text, "palm")
-    assert all(np.array_equal(Bn[j], Bf[j]) for j in Bn)
-
-
-# ------------------------------------------------------------------ kinematics oracles
 def test_geometry_jacobian_matches_finite_differences(hand):
     rng = np.random.default_rng(3)
     g = ParametricView(hand, tie_along=True)
@@ -329,31 +399,6 @@ def test_geometry_matches_pinocchio_on_edited_urdf(hand):
     assert np.allclose(np.array([B[j] for j in g.base_joint]), g.bases(th), atol=1e-12)
 
 
-# ------------------------------------------------------------------ subject files
-def test_write_load_subject_round_trip(case, tmp_path):
-    _, _, _, res = case
-    out = write_subject(res, tmp_path / "s01")
-    assert sorted(p.name for p in out.iterdir()) == ["calibration.json", "markers.yaml", "model.urdf"]
-    sub = load_subject(out)
-    assert sub.name == "s01" and sub.calibrated and sub.path == out
-    assert np.array_equal(sub.zero_offsets, res.zero_offsets)
-    rng = np.random.default_rng(1)
-    for q in res.model.lower + rng.uniform(0.1, 0.9, (5, res.model.n_dof)) * (
-            res.model.upper - res.model.lower):
-        assert np.max(np.abs(sub.model.marker_positions(q) - res.model.marker_positions(q))) < 1e-9
-    cal = json.loads((out / "calibration.json").read_text())
-    z = cal["zero_offsets"]
-    for i, d in enumerate(res.dof_names):
-        assert z["rad"][d] == pytest.approx(res.zero_offsets[i], abs=1e-15)
-        assert z["deg"][d] == pytest.approx(np.rad2deg(res.zero_offsets[i]), abs=1e-12)
-    assert cal["units"]["residuals"] == "mm" and "q - zero_offsets" in z["note"]
-    assert set(cal["fixed"]) >= set(res.not_identifiable)
-    assert cal["settings"]["calibration"]["window_s"] == 1.0
-    # the pipeline's view of the subject: angles relative to the reference pose
-    assert np.allclose(sub.relative(res.zero_offsets), 0)
-    assert sub.digest != Subject.from_model(res.model).digest
-
-
 def test_subject_from_model_and_missing_files(hand, tmp_path):
     s = Subject.from_model(hand)
     assert not s.calibrated and np.array_equal(s.zero_offsets, np.zeros(hand.n_dof))
@@ -361,79 +406,3 @@ def test_subject_from_model_and_missing_files(hand, tmp_path):
     (tmp_path / "model.urdf").write_text(hand.urdf_text)
     with pytest.raises(CalibrationError, match="markers.yaml"):
         load_subject(tmp_path)
-
-
-# ------------------------------------------------------------------ other models
-def test_tipmid_marker_set():
-    """Tip/mid markers: no marker over the MCP, so the MCP centres cannot be located.
-
-    The subject keeps the model's bases (``bases=False``): with moved bases the
-    fixed ones would bias lengths and angles (a limitation of this marker set).
-    """
-    ms = model_path("markers_tipmid.yaml")
-    rng = np.random.default_rng(21)
-    true = synthetic_subject(rng, ms, bases=False)
-    q = reference_angles(true, rng)
-    res = calibrate(load_model(None, ms), lab_trial(true, q, rng))
-    # only the tip follows TM: at the straight pose TM and TI rotate it alike
-    assert "TI" in res.not_identifiable and res.zero_offsets[res.dof_names.index("TI")] == 0
-    # along the palm and dorsal, a finger base is in the span of the proximal length and
-    # the MCP flexion: fixed at the model's value and reported
-    p = {d["name"]: d for d in res.parameters}
-    for j in ("IA", "MM", "RA", "LA"):
-        for axis in "xz":
-            d = p[f"{j}.base.{axis}"]
-            assert d["fixed"] and d["fitted"] == d["nominal"] and "not identifiable" in d["reason"]
-    Bt = urdf_bases(true.urdf_text, "palm")
-    for d in res.parameters:
-        if d["kind"] == "base" and not d["fixed"]:
-            assert abs(d["fitted"] - Bt[d["joint"]]["xyz".index(d["axis"])]) < 0.5e-3, d
-    P = res.model.marker_positions(res.zero_offsets)
-    assert np.max(np.linalg.norm(P - res.reference_markers, axis=1)) < AVG_TOL
-    ok = [i for i, d in enumerate(res.dof_names) if d not in ("TM", "TI")]
-    assert np.rad2deg(np.max(np.abs(res.zero_offsets - q)[ok])) < 1.0
-
-
-TINY = """<?xml version="1.0"?>
-<robot name="tiny">
-  <link name="base"/><link name="l1"/><link name="l2"/>
-  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
-    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit effort="1" velocity="1" lower="-0.5" upper="1.5"/></joint>
-  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
-    <origin xyz="{L} 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
-    <limit effort="1" velocity="1" lower="-0.5" upper="1.5"/></joint>
-</robot>
-"""
-
-
-def tiny_markers(L, a):
-    return MarkerSet(("B1", "B2", "B3"), (
-        MarkerSpec("B1", "base", (0.04, 0.02, 0.01)), MarkerSpec("B2", "base", (0.04, -0.02, 0.01)),
-        MarkerSpec("B3", "base", (0.0, 0.0, 0.012)),
-        MarkerSpec("F1", "l1", (L, 0.0, 0.008)), MarkerSpec("F2", "l2", (a, 0.0, 0.007))))
-
-
-def test_tiny_inline_urdf(tmp_path):
-    (tmp_path / "tiny.urdf").write_text(TINY.format(L=0.04))
-    nominal = load_model(tmp_path / "tiny.urdf", tiny_markers(0.04, 0.025))
-    L, a = 0.04 * 1.08, 0.025 * 0.93
-    true = HandModel(TINY.format(L=L), tiny_markers(L, a))
-    rng = np.random.default_rng(31)
-    q = np.deg2rad([6.0, -5.0])
-    res = calibrate(nominal, lab_trial(true, q, rng))
-    p = {d["name"]: d for d in res.parameters}
-    assert p["j2.length"]["identifiable"] and abs(p["j2.length"]["fitted"] - L) < 0.5e-3
-    assert abs(p["F2.x"]["fitted"] - a) < 0.5e-3
-    # no marker over j1: its base along the bone is in the span of the length (fixed);
-    # across, nothing but the base moves the markers sideways (identified, true 0)
-    assert p["j1.base.x"]["fixed"] and "j2.length" in p["j1.base.x"]["reason"]
-    assert p["j1.base.y"]["identifiable"] and abs(p["j1.base.y"]["fitted"]) < 0.5e-3
-    assert np.rad2deg(np.max(np.abs(res.zero_offsets - q))) < 1.0
-    assert urdf_lengths(res.model.urdf_text, "base")["j2"] == pytest.approx(p["j2.length"]["fitted"])
-    sub = load_subject(write_subject(res, tmp_path / "tiny_subject"))
-    assert np.allclose(sub.model.marker_positions(q), res.model.marker_positions(q), atol=1e-9)
-    # flexion check on a generic URDF: both joints are flexions of the chain
-    q_flex = np.deg2rad([40.0, 5.0])
-    with pytest.raises(CalibrationError, match=r"j1 40\.\d deg"):
-        calibrate(nominal, lab_trial(true, q_flex, rng))

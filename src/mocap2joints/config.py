@@ -177,7 +177,7 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class CalibrationConfig:
-    """Reference-pose calibration.
+    """Subject calibration (reference window + range-of-motion frames, MAP fit).
 
     Attributes
     ----------
@@ -187,26 +187,51 @@ class CalibrationConfig:
         Marker motion (sd within the window) above this [mm] rejects the trial as
         not still.
     max_flexion_deg : float
-        A finger whose flexion at the reference pose exceeds this [deg] rejects the
-        trial as not extended.
+        A reference pose with a flexion DoF beyond this [deg] gives a warning naming
+        the joints (the reference angles are the zero of every output angle).
+    reference : {"natural", "extended"}
+        Centre of the reference-angle prior: a natural rest pose (thumb MCP about
+        40 deg, finger MCPs 17-20 deg, sd 12 deg) or the straight pose (0 +- 5 deg).
+    marker_sd_mm : float
+        Expected marker-placement error per coordinate [mm] (prior sd of every marker
+        offset): 2 mm for markers stuck on by hand, 0.3 mm for markers placed where
+        the marker set says.
+    rom_frames : int
+        Range-of-motion frames used in the fit (chosen for diversity).
+    holdout_frames : int
+        Further range-of-motion frames held out for cross-validated residuals.
     fit_lengths, fit_offsets, fit_markers : bool
-        Which parameter groups to estimate.
+        Which parameter groups to estimate (a group switched off is held at its
+        prior mean; ``fit_offsets`` is kept for compatibility: the reference angles
+        are always estimated, as the zero of the outputs).
     """
 
     window_s: float = 1.0
     max_motion_mm: float = 2.0
     max_flexion_deg: float = 25.0
+    reference: str = "natural"
+    marker_sd_mm: float = 2.0
+    rom_frames: int = 30
+    holdout_frames: int = 10
     fit_lengths: bool = True
     fit_offsets: bool = True
     fit_markers: bool = True
 
     def __post_init__(self):
-        _check_reals(self, "window_s", "max_motion_mm", "max_flexion_deg")
+        _check_reals(self, "window_s", "max_motion_mm", "max_flexion_deg", "marker_sd_mm")
         _check(self.window_s > 0, f"calibration window_s must be > 0, got {self.window_s}")
         _check(self.max_motion_mm > 0,
                f"calibration max_motion_mm must be > 0, got {self.max_motion_mm}")
         _check(0 < self.max_flexion_deg <= 180,
                f"calibration max_flexion_deg must be in (0, 180], got {self.max_flexion_deg}")
+        _check(self.reference in ("natural", "extended"),
+               f"calibration reference must be natural or extended, got {self.reference!r}")
+        _check(0 < self.marker_sd_mm <= 50,
+               f"calibration marker_sd_mm must be in (0, 50] mm, got {self.marker_sd_mm}")
+        for name in ("rom_frames", "holdout_frames"):
+            value = getattr(self, name)
+            _check(_is_int(value) and 0 <= value <= 1000,
+                   f"calibration {name} must be an integer in [0, 1000], got {value!r}")
         for name in ("fit_lengths", "fit_offsets", "fit_markers"):
             value = getattr(self, name)
             _check(isinstance(value, bool),

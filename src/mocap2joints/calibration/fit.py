@@ -1,120 +1,45 @@
-"""Reference-pose calibration: segment lengths, chain bases, marker offsets, offset angles.
+"""Subject calibration: a still reference window plus range-of-motion frames, fitted jointly.
 
-Input is a static reference trial (fingers extended, flexion about 0) in the capture
-frame ``S_MC`` whose marker names equal ``model.marker_names``.
+Input: a reference trial (the hand at rest; not necessarily straight) and optional
+range-of-motion (ROM) trials, in the capture frame ``S_MC`` with marker names equal to
+``model.marker_names``.
 
 Procedure
 ---------
-1. **Stillest window.**  Windows of ``CalibrationConfig.window_s`` slide over the
-   trial; the one with the smallest mean marker sd (``sd_k = sqrt(sum_xyz var)``,
-   NaN-aware) is kept and its markers are averaged.  A marker whose sd exceeds
+1. **Reference window.**  The stillest ``CalibrationConfig.window_s`` window (or the
+   ``window=(t0, t1)`` given) is averaged; a marker whose sd there exceeds
    ``max_motion_mm`` rejects the trial (:class:`~mocap2joints.errors.CalibrationError`
-   naming the markers, their fingers and the sd).  The averaged palm markers are
-   registered onto the model's palm markers (:func:`~mocap2joints.preprocess.frames.register_palm`).
-2. **Parameters** (generic: any URDF + marker set; the parametric view
-   :class:`~mocap2joints.kinematics.parametric.ParametricView` of the model's tree).
+   naming markers, fingers and sds).  Gross single-sample outliers are ignored.
+2. **ROM frames.**  Every ROM frame is registered onto the nominal palm markers; frames
+   whose palm registration fails or that miss markers are skipped.  Up to
+   ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling of
+   the registered finger markers, starting from the reference); another
+   ``holdout_frames`` frames, chosen the same way from the rest, are held out.
+3. **Hand size.**  Angles, palm corrections and one uniform scale ``k`` of the nominal
+   hand (lengths, bases, along-bone marker places, the palm markers' in-plane places)
+   are fitted first, so that small and large hands start alike.
+4. **MAP fit.**  Segment lengths, chain bases, every marker's offset (palm markers
+   included: the palm frame is the palm link's, the markers are points on it), the
+   reference angles and every frame's angles and palm correction are fitted jointly
+   (:mod:`mocap2joints.calibration.bundle`: block-sparse Levenberg-Marquardt, joint
+   limits as bounds) under the priors of :mod:`mocap2joints.calibration.priors`.  The
+   data sd starts at ``SIGMA_DATA`` and is re-estimated once from the residuals
+   (floored at ``SIGMA_MIN``), and the fit repeated with it.
+5. **Uncertainty and identifiability** from the posterior (Laplace): every parameter
+   has its prior, value and sd; ``data_share = 1 - sd^2 / sd_prior^2`` says how much
+   the markers determined it (0: the prior alone).  Nothing is frozen: a weakly
+   determined parameter stays near its prior with a large sd.  Parameters and
+   reference angles within :data:`NEAR_BOUND_DEG` (angles) / 2 sd of a bound are
+   flagged.
+6. **Checks.**  A reference pose with a flexion DoF beyond ``max_flexion_deg`` gives a
+   warning naming the joints and angles (it is the zero of every output angle).
+7. **Cross-validation.**  The held-out frames are fitted with the calibrated geometry
+   (angles and palm correction only); their residuals are reported next to those of
+   the frames used.
 
-   * ``length`` — for every joint (revolute or fixed) whose parent is not the root
-     link and whose origin translation ``t_j`` is not zero: ``L_j = |t_j|`` [m], the
-     length of the parent segment; the direction ``u_j = t_j / L_j`` is kept.
-   * ``base`` — for every joint whose parent is the root link (the chain bases: finger
-     MCP centres, thumb CMC): its origin translation ``b_j`` [m] in the root (palm)
-     frame, three parameters ``<joint>.base.x|y|z`` (e.g. ``IA.base.x``); the origin
-     rotation is kept.  A change moves the joint's whole subtree rigidly.
-   * ``marker_offset`` — each non-palm marker offset is written in a per-link basis
-     ``(u, v1, v2)``: ``u`` the bone (the direction of the link's single child joint
-     translation; for a terminal link the direction of the incoming translation; else
-     ``x``), ``v1, v2`` perpendicular.  **Design choice** (lengths along the bone,
-     marker offsets perpendicular to it): on a link with a bone length ``L`` the
-     along-bone coordinate is tied to it, ``a = f L`` with the nominal fraction ``f``
-     (markers keep their place relative to the joints when a segment is longer);
-     only the two perpendicular coordinates are marker parameters.  A single extended
-     pose cannot separate a free along-bone offset from the segment length (both move
-     the distal markers along the bone), so without the tie neither could be
-     recovered.  On links without a bone length (terminal links, e.g. the distal
-     phalanx) the along-bone coordinate is a free parameter.
-   * ``offset_angle`` — the joint angles at the reference pose, ``q_ref`` [rad].
-3. **Identifiability** (numerical).  At the initial pose (angles-only IK with the
-   nominal model) the Jacobian ``J`` of the weighted marker residuals w.r.t. all
-   candidate parameters is formed.  Columns are visited in priority order: offset
-   angles, lengths, bases (joint by joint, ``x y z``), free along-bone offsets,
-   perpendicular offsets (each proximal to distal).  A column is *identifiable* when
-   its component orthogonal to the span of the identifiable columns before it has a
-   relative norm above :data:`IDENT_TOL` (0.01 for angles and lengths, 0.1 for bases,
-   0.3 for marker offsets; a Gram-Schmidt / column-pivoted QR with a fixed pivot
-   order); otherwise it lies (numerically) in their span: the parameter is fixed at
-   the model's value and reported with the parameters it is coupled with.  Typically
-   a marker's perpendicular offset competes with the joint angles proximal to it
-   (both move the marker across the bone); the priority gives the angles precedence.
-
-   *Bases after lengths, before marker offsets.*  A base coordinate moves every
-   marker of its chain by the same vector; a length moves the markers distal to its
-   joint along the bone; an angle rotates them.  A base is therefore told apart from
-   these only by the markers whose position does not follow the length: a marker at
-   along-bone fraction 0 (the MCP marker sits over the joint centre and stays there
-   whatever the proximal length) or, through the fraction tie, a marker part-way along
-   the first bone (the thumb's metacarpal-shaft marker, fraction 0.5: the CMC is
-   extrapolated from it and the MCP marker).  Lengths keep their precedence (their
-   determination does not rest on a marker at fraction 0 — they are the quantities
-   the paper measures between joint markers) and a base coordinate takes what the
-   lengths and angles leave; its tolerance (0.1) is above the lengths' because a base
-   barely separable from them (e.g. base ``x`` vs the proximal length on a bone a few
-   degrees off the palm ``x`` axis, relative residual ~0.02 with the tip/mid set)
-   would only trade the joint centre against the length.  Marker offsets come last:
-   a rigid shift of all markers of a chain is attributed to the joint centre, so the
-   dorsal height of the MCP marker (and one lateral offset per chain) is then in the
-   span of the base and kept at its nominal value — the skin-marker geometry is the
-   model's assumption, the joint centre the measurement.
-
-   Outcome for the bundled 19-marker set: all 15 angles, 10 lengths and 15 base
-   coordinates identifiable (finger bases: relative residual ~0.55-1 from the MCP
-   marker; thumb CMC ~0.2-0.33, through the metacarpal-shaft marker's tied fraction,
-   so its accuracy rests on that marker's placement: an along-bone error ``e`` of T1
-   moves the CMC and the metacarpal length by about ``2 e``); fixed are the
-   perpendicular offsets of the markers over the DIP joints, the dorsal heights of
-   the markers over the MCP and PIP joints, one or two more lateral offsets per finger
-   (the finger's lateral place is its base ``y`` and abduction) and a few thumb
-   coordinates.
-   With the tip/mid set the bases' ``x`` and ``z`` (along the palm and dorsal) are not
-   identifiable (no marker over the MCP: in the span of the proximal length and the
-   MCP flexion; they keep the model's values, so a subject whose MCP centres differ
-   from the model's gets biased lengths and angles), and the thumb's TI is not
-   identifiable at a straight pose (only the nail marker follows TM, and TM and TI
-   move it alike).
-4. **Fit.**  ``scipy.optimize.least_squares`` (trust-region reflective, joint limits
-   as bounds, analytic Jacobian) minimises over the free parameters ``theta``::
-
-       sum_k w_k ||p_k(theta) - m_k||^2 / SIGMA_DATA^2 + sum_i (theta_i - theta_i0)^2 / s_i^2
-
-   with ``p_k`` the model markers in the palm frame (Pinocchio forward kinematics of
-   :class:`~mocap2joints.kinematics.model.HandModel`, the length and base changes added as the
-   rigid translations they are), ``m_k`` the averaged registered markers, ``w_k`` the
-   marker weights (palm markers excluded: they define the frame) and a weak prior
-   towards the nominal values ``theta_i0`` with the sds ``s_i`` of
-   :data:`PRIOR_SD` (angles 0.5 rad, lengths 20 % of nominal but >= 2 mm, base and
-   marker coordinates 10 mm; data sd :data:`SIGMA_DATA` = 0.1 mm, so the prior moves a
-   well-determined parameter by well under 0.1 % of its deviation from nominal; it
-   only steadies weakly determined combinations).
-5. **Uncertainty.**  ``Cov = (A^T W A / s^2 + diag(1 / s_i^2, 0))^-1`` where ``A``
-   holds the Jacobian columns of the free parameters and of the palm registration
-   error (a small rigid motion common to all markers, palm markers included: a
-   nuisance that dominates the angle errors), and ``s^2`` the larger of the residual
-   variance ``RSS / (n_rows - n_free - 6)`` and the variance of a window-mean marker
-   coordinate estimated from ten block means (``sd_source`` says which; one pose
-   leaves few residual degrees of freedom, so the scatter is the steadier estimate).
-6. **Extension check.**  A finger whose flexion DoFs exceed ``max_flexion_deg`` at
-   the fitted reference pose rejects the trial (error naming fingers and angles
-   [deg]).  Flexion DoFs: TM TI, IM IP, MM MP, RM RP, LM LP for the bundled model;
-   for other URDFs the joints of a chain (the first joint below the root starts a
-   chain) whose axis is parallel (within 20 deg) to the chain's last joint axis.
-
-``CalibrationConfig.fit_lengths`` switches lengths and bases together (both are the
-segment geometry of the URDF).
-
-Output: a new :class:`HandModel` (URDF written by :mod:`mocap2joints.kinematics.urdf` — joint origin
-translations ``u_j L_j`` and ``b_j`` — and a marker set with the fitted offsets) and
-``zero_offsets = q_ref`` [rad]: the pipeline reports angles as ``q - zero_offsets``
-(the subject's reference pose is zero).
+Output: a new :class:`HandModel` (URDF by :mod:`mocap2joints.kinematics.urdf`, marker
+set with the fitted offsets) and ``zero_offsets = q_ref`` [rad]: the pipeline reports
+``q - zero_offsets``.
 """
 
 from __future__ import annotations
@@ -124,45 +49,56 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from mocap2joints.calibration.identifiability import IDENT_TOL, identify, priority
+from mocap2joints.calibration import priors as PR
+from mocap2joints.calibration.bundle import Frames, Geometry, solve_bundle
 from mocap2joints.calibration.result import CalibrationResult
 from mocap2joints.calibration.subject import write_subject
-from mocap2joints.calibration.uncertainty import PRIOR_SD, SIGMA_DATA, uncertainty
-from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
+from mocap2joints.calibration.windows import quiet, reject_outliers, stillest_window
 from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.model import HandModel
-from mocap2joints.kinematics.parametric import ParametricView, axis_label
+from mocap2joints.kinematics.parametric import ParametricView
 from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["CalibrationResult", "calibrate", "write_subject", "IDENT_TOL", "PRIOR_SD",
-           "SIGMA_DATA", "FLEXION_DOFS"]
+__all__ = ["CalibrationResult", "calibrate", "write_subject", "FLEXION_DOFS", "NEAR_BOUND_DEG"]
 
 log = logging.getLogger(__name__)
 
-#: Flexion DoFs of the bundled model (the extension check).
+#: Flexion DoFs of the bundled model (the flexed-reference warning).
 FLEXION_DOFS: tuple[str, ...] = ("TM", "TI", "IM", "IP", "MM", "MP", "RM", "RP", "LM", "LP")
+#: An angle within this of a joint limit [deg] (or within 2 sd) is flagged.
+NEAR_BOUND_DEG = 2.0
 
 _DEFAULT_CONFIG = CalibrationConfig()
+#: Palm registration of calibration frames onto the *nominal* palm markers: a subject's
+#: palm markers sit mm away from them (size, placement) and are fitted, so only gross
+#: failures (rms above 15 mm, a degenerate triangle) reject a frame.
+_CAL_PALM = PalmConfig(max_rms_mm=15.0)
 
 
 # --------------------------------------------------------------------------- calibrate
 def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
+              rom: tuple[MarkerTrajectories, ...] | list[MarkerTrajectories] = (),
+              window: tuple[float, float] | None = None,
               config: CalibrationConfig = _DEFAULT_CONFIG) -> CalibrationResult:
-    """Calibrate ``model`` on a static reference trial (see the module docstring).
+    """Calibrate ``model`` on a reference trial and optional ROM trials (module docstring).
 
     Parameters
     ----------
     model : HandModel
-        Nominal model (the starting point and the prior's centre).
+        Nominal model (the starting point; the priors are centred on it, scaled).
     reference : MarkerTrajectories
-        Reference trial in S_MC [m], ``names == model.marker_names``; fingers extended.
+        Reference trial in S_MC [m], ``names == model.marker_names``; the hand at rest.
+    rom : sequence of MarkerTrajectories
+        Range-of-motion trials (same markers), used for calibration only.
+    window : (float, float), optional
+        ``(start, end)`` [s] of the still reference window (default: the stillest
+        ``config.window_s``).
     config : CalibrationConfig
-        Window length, stillness / extension thresholds, parameter groups.
+        Window, stillness threshold, priors (``reference``, ``marker_sd_mm``), frames.
 
     Returns
     -------
@@ -171,51 +107,228 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     Raises
     ------
     CalibrationError
-        Trial not still, not extended, palm not registrable, markers missing.
+        Trial not still, palm not registrable, markers missing or misnamed, bad window.
     """
-    if tuple(reference.names) != model.marker_names:
-        raise CalibrationError(
-            f"reference trial markers {', '.join(reference.names)} do not match the marker set "
-            f"{', '.join(model.marker_names)}; select/rename them first (markerset.match_labels)")
-    geom = ParametricView(model, tie_along=config.fit_lengths)
-    chains = _chain_labels(model, geom)
-    ref = _reference(model, reference, config, chains["marker"])
-    prob = _Problem.build(model, geom, ref)
-    names, kinds = _param_names(model, geom)
-    theta_nom = geom.nominal()
-    # initial pose: angles only, nominal geometry
-    angle_free = np.zeros(geom.size, bool)
-    angle_free[:geom.n] = True
-    theta_init = prob.solve(angle_free, theta_nom)
-    # identifiability at the initial pose, then the fit of what is identifiable
+    for i, tr in enumerate([reference, *rom]):
+        if tuple(tr.names) != model.marker_names:
+            what = "reference trial" if i == 0 else f"ROM trial {i}"
+            raise CalibrationError(
+                f"{what} markers {', '.join(tr.names)} do not match the marker set "
+                f"{', '.join(model.marker_names)}; select/rename them first "
+                "(markerset.match_labels)")
+    free_view = ParametricView(model, tie_along=False)
+    tied_view = ParametricView(model, tie_along=True)
+    geom = Geometry(free_view, tied_view)
+    chains = _chain_labels(model, free_view)
+    ref = _reference(model, reference, config, chains["marker"], window)
+    rom_sel = _rom_frames(model, rom, ref.target, config)
+    flex = {model.dof_names[i] for i in _flexion_dofs(model, free_view)}
+    mu_ref, sd_ref = PR.reference_prior(model.dof_names, flex, model.lower, model.upper,
+                                        config.reference)
+    targets = np.concatenate([ref.target[None], rom_sel.fit])
+    measured = np.isfinite(targets[..., 0])
+    F = len(targets)
+    w_marker = model.markerset.weights
+    mu_q = np.vstack([mu_ref, np.broadcast_to((model.lower + model.upper) / 2,
+                                              (F - 1, model.n_dof))])
+    sd_q = np.vstack([sd_ref, np.full((F - 1, model.n_dof), PR.ROM_ANGLE_SD)])
+    q_init = _initial_angles(model, targets, mu_ref)
+    # 1. uniform hand-size pre-fit
+    s_a, s_b = geom.scaled(1.0)
+    sigma = PR.SIGMA_DATA
+    frames = Frames(targets, np.where(measured, w_marker / sigma**2, 0.0), q_init, mu_q, sd_q)
+    pre = solve_bundle(geom, frames, s_a=s_a, A=s_b[:, None], z0=np.ones(1), z_prior=None,
+                       z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
+                       q_bounds=(model.lower, model.upper), max_iter=60)
+    scale = float(pre.z[0])
+    # 2. MAP fit (twice: the data sd from the first fit's residuals)
+    mu_s, sd_s, lo_s, hi_s = _shared_prior(geom, s_a + scale * s_b, scale, config)
     enabled = _enabled(geom, config)
-    ident, rel, coupled = _identifiable(geom, prob, theta_init, enabled, names, kinds)
-    free = ident & enabled
-    theta0 = theta_init.copy()
-    theta0[~free] = theta_nom[~free]
-    theta = prob.solve(free, theta0) if free.any() else theta0
-    # residuals, noise, uncertainty
-    P, J = geom.evaluate(theta, jac=True)
-    res = _residuals(model, P, ref)
-    ms = model.markerset
-    s2, sd_source, sds = uncertainty(P, J, ref.target, free, prob.prior,
-                                     ref.measured & (ms.weights > 0), prob.sw,
-                                     mean_sd(ref.window)[prob.use])
-    q = theta[:geom.n]
-    _check_extended(model, geom, chains, q, config)
-    params = _param_table(geom, names, kinds, theta_nom, theta, sds, ident, free, enabled, rel,
-                          coupled, ref.measured, config)
-    nfit = int(free.sum())
-    use = prob.use
-    log.info("calibrated %s: %d parameters fitted, %d fixed; rms residual %.3f mm",
-             model.source, nfit, geom.size - nfit,
-             float(np.sqrt(np.nanmean(res[use] ** 2))) if use.any() else float("nan"))
+    sd_s_eff = np.where(enabled, sd_s, sd_s * 1e-6)  # switched-off groups: held at the prior
+    P = np.eye(geom.p)
+    fr = Frames(targets, frames.weight, pre.q, mu_q, sd_q, pre.R, pre.t)
+    res = None
+    for _ in range(2):
+        res = solve_bundle(geom, fr, s_a=np.zeros(geom.p), A=P, z0=mu_s if res is None else res.z,
+                           z_prior=(mu_s, sd_s_eff), z_bounds=(lo_s, hi_s),
+                           q_bounds=(model.lower, model.upper))
+        sig_new = _noise_sd(res, fr, geom, sd_s_eff, w_marker, measured)
+        if abs(sig_new - sigma) <= 0.2 * sigma:
+            break
+        sigma = sig_new
+        fr = Frames(targets, np.where(measured, w_marker / sigma**2, 0.0), res.q, mu_q, sd_q,
+                    res.R, res.t)
+    assert res is not None
+    s = res.z
+    sd_post = np.sqrt(np.clip(np.diag(res.cov_z), 0, None))
+    q_ref, q_ref_sd = res.q[0], res.sd_q[0]
+    new_model = _calibrated_model(model, geom, s)
+    # 3. cross-validation on held-out frames (angles and palm correction only)
+    held = _held_out(model, new_model, geom, s, rom_sel.held, w_marker, sigma, mu_q[1:2])
+    warnings = _check_flexed(model, free_view, chains, q_ref, config)
+    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled,
+                          q_ref, q_ref_sd, mu_ref, sd_ref, config)
+    flagged = [p["name"] for p in params if p.get("bound")]
+    if flagged:
+        msg = ("parameters at or near a bound: "
+               + ", ".join(f"{p['name']} ({p['bound']})" for p in params if p.get("bound")))
+        log.warning("%s", msg)
+        warnings.append(msg)
+    resid_mm = _marker_rms(res.residuals, measured) * 1e3
+    resid_mm[~measured[0] & ~measured[1:].any(0)] = np.nan
+    log.info("calibrated %s: hand scale %.3f, %d frames (%d ROM), rms residual %.3f mm",
+             model.source, scale, F, F - 1, float(np.sqrt(np.nanmean(resid_mm ** 2))))
     return CalibrationResult(
-        model=_calibrated_model(model, geom, theta), zero_offsets=q.copy(), parameters=params,
-        residuals_mm=res * 1e3, window=(ref.t0, ref.t1), reference_markers=ref.target,
-        motion_mm=ref.motion_mm, noise_sd_mm=float(np.sqrt(s2) * 1e3), sd_source=sd_source,
+        model=new_model, zero_offsets=q_ref.copy(), parameters=params,
+        residuals_mm=resid_mm, window=(ref.t0, ref.t1), reference_markers=ref.target,
+        motion_mm=ref.motion_mm, noise_sd_mm=sigma * 1e3, sd_source="residual",
         nominal_model=model, config=config, palm_rms_mm=ref.palm_rms_mm, n_frames=ref.n_frames,
-        outliers=ref.outliers)
+        outliers=ref.outliers, scale=scale, zero_sd=q_ref_sd.copy(),
+        frames_used=rom_sel.used_info, frames_held=rom_sel.held_info,
+        frame_rms_mm=_frame_rms(res.residuals, measured) * 1e3,
+        heldout_rms_mm=held, warnings=tuple(warnings), iterations=res.iterations,
+        converged=res.converged)
+
+
+def _initial_angles(model: HandModel, targets: np.ndarray, mu_ref: np.ndarray) -> np.ndarray:
+    """Angles-only IK with the nominal model (the fit's start; reference from its prior)."""
+    from mocap2joints.ik.solver import solve_ik
+
+    ik = solve_ik(model, targets, q0=mu_ref)
+    q = np.where(np.isfinite(ik.angles), ik.angles, mu_ref)
+    return q
+
+
+def _noise_sd(res, fr, geom, sd_s, w_marker, measured) -> float:
+    """Data sd [m] from the residuals: RSS / (rows - effective parameters), floored."""
+    rows = 3 * int(measured.sum())
+    sd_post = np.sqrt(np.clip(np.diag(res.cov_z), 0, None))
+    share = np.clip(1 - (sd_post / sd_s) ** 2, 0, 1)
+    n_eff = float(share.sum()) + fr.n_frames * (geom.n + 6)
+    dof = rows - n_eff
+    d = np.nan_to_num(res.residuals)
+    rss = float(np.sum(w_marker[None, :, None] * d * d * measured[..., None]))
+    if dof < 3:
+        return PR.SIGMA_DATA
+    return float(np.clip(np.sqrt(rss / dof), PR.SIGMA_MIN, 0.02))
+
+
+def _marker_rms(res: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    d2 = np.where(measured, np.nansum(res * res, axis=-1), np.nan)
+    with quiet():
+        return np.sqrt(np.nanmean(d2, axis=0))
+
+
+def _frame_rms(res: np.ndarray, measured: np.ndarray) -> np.ndarray:
+    d2 = np.where(measured, np.nansum(res * res, axis=-1), np.nan)
+    with quiet():
+        return np.sqrt(np.nanmean(d2, axis=1))
+
+
+def _shared_prior(geom: Geometry, centre: np.ndarray, scale: float, config: CalibrationConfig):
+    """Prior mean, sd and bounds (p,) of the shared geometry."""
+    nL, nB, nD = geom.nL, geom.nB, geom.nD
+    msd = config.marker_sd_mm * 1e-3
+    sd = np.concatenate([PR.LENGTH_SD_REL * np.abs(centre[:nL]), np.full(nB, PR.BASE_SD_M),
+                         np.full(nD + 3 * geom.n_palm, msd)])
+    L0 = geom.view.L0
+    lo = np.concatenate([PR.LENGTH_BOUNDS[0] * L0, np.full(geom.p - nL, -np.inf)])
+    hi = np.concatenate([PR.LENGTH_BOUNDS[1] * L0, np.full(geom.p - nL, np.inf)])
+    return centre.copy(), np.maximum(sd, 1e-6), lo, hi
+
+
+def _enabled(geom: Geometry, config: CalibrationConfig) -> np.ndarray:
+    """Shared parameters the settings allow to fit (lengths and bases: segment geometry)."""
+    en = np.zeros(geom.p, bool)
+    en[:geom.nL + geom.nB] = config.fit_lengths
+    en[geom.nL + geom.nB:] = config.fit_markers
+    return en
+
+
+# --------------------------------------------------------------------------- ROM frames
+@dataclass(frozen=True, eq=False)
+class _RomSelection:
+    fit: np.ndarray  # (K, M, 3) registered markers [m]
+    held: np.ndarray  # (H, M, 3)
+    used_info: list  # [{"trial", "frame", "time_s"}]
+    held_info: list
+
+
+def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
+                config: CalibrationConfig) -> _RomSelection:
+    """Register ROM frames, keep the complete ones, pick diverse frames and held-out ones."""
+    ms = model.markerset
+    M = model.n_markers
+    pool, info = [], []
+    for ti, tr in enumerate(rom):
+        reg = register_palm(tr, ms.palm, ms.offsets[ms.palm_indices], config=_CAL_PALM,
+                            weights=ms.weights[ms.palm_indices])
+        X = reg.markers.positions
+        ok = reg.ok & (np.isfinite(X[..., 0]).sum(1) >= max(len(ms.palm) + 1, int(0.8 * M)))
+        idx = np.flatnonzero(ok)
+        pool.append(X[idx])
+        info += [{"trial": int(ti), "frame": int(i), "time_s": float(tr.time[i])} for i in idx]
+    if not pool or not sum(len(p) for p in pool):
+        if rom:
+            log.warning("no usable frame in the ROM trials (palm not registrable or markers "
+                        "missing): calibrating on the reference only")
+        z = np.zeros((0, M, 3))
+        return _RomSelection(z, z, [], [])
+    X = np.concatenate(pool)
+    finger = np.setdiff1d(np.arange(M), ms.palm_indices)
+    feat = X[:, finger].reshape(len(X), -1)
+    ref_feat = np.nan_to_num(ref_target[finger].ravel())
+    order = _farthest_points(feat, ref_feat, config.rom_frames + config.holdout_frames)
+    R, H = config.rom_frames, config.holdout_frames
+    stride = max(2, (R + H) // max(H, 1))
+    held_pos = set(range(1, len(order), stride)) if H else set()
+    held_pos = set(sorted(held_pos)[:H])
+    fit_idx = np.array([i for k, i in enumerate(order) if k not in held_pos][:R], int)
+    held_idx = np.array([i for k, i in enumerate(order) if k in held_pos], int)
+    return _RomSelection(X[fit_idx], X[held_idx], [info[i] for i in fit_idx],
+                         [info[i] for i in held_idx])
+
+
+def _farthest_points(feat: np.ndarray, start: np.ndarray, k: int) -> np.ndarray:
+    """Greedy farthest-point order of the rows of ``feat`` (NaN coordinates ignored)."""
+    F = np.nan_to_num(feat)
+    valid = np.isfinite(feat)
+    d = np.sqrt(np.sum(valid * (F - start) ** 2, axis=1))
+    out: list[int] = []
+    for _ in range(min(k, len(F))):
+        i = int(np.argmax(d))
+        out.append(i)
+        di = np.sqrt(np.sum(valid * valid[i] * (F - F[i]) ** 2, axis=1))
+        d = np.minimum(d, di)
+        d[out] = -1.0
+    return np.array(out, int)
+
+
+def _held_out(model, new_model, geom, s, held, w_marker, sigma, mu_rom) -> dict[str, Any]:
+    """Residuals of held-out frames fitted with the calibrated geometry (pose only)."""
+    if not len(held):
+        return {"n_frames": 0, "rms_mm": None, "median_frame_rms_mm": None, "per_marker_mm": {}}
+    measured = np.isfinite(held[..., 0])
+    H = len(held)
+    q0 = _initial_angles(new_model, held, mu_rom[0])
+    fr = Frames(held, np.where(measured, w_marker / sigma**2, 0.0), q0,
+                np.broadcast_to(mu_rom[0], (H, model.n_dof)).copy(),
+                np.full((H, model.n_dof), PR.ROM_ANGLE_SD))
+    res = solve_bundle(geom, fr, s_a=s, A=np.zeros((geom.p, 0)), z0=np.zeros(0), z_prior=None,
+                       z_bounds=(np.zeros(0), np.zeros(0)), q_bounds=(model.lower, model.upper))
+    per_marker = _marker_rms(res.residuals, measured) * 1e3
+    d2 = np.where(measured, np.nansum(res.residuals ** 2, axis=-1), np.nan)
+    with quiet():
+        rms = float(np.sqrt(np.nanmean(d2))) * 1e3
+    return {"n_frames": H, "rms_mm": rms,
+            "median_frame_rms_mm": float(np.nanmedian(_frame_rms(res.residuals, measured))) * 1e3,
+            "per_marker_mm": {n: _num(v) for n, v in zip(model.marker_names, per_marker,
+                                                            strict=True)}}
+
+
+def _num(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
 
 
 # --------------------------------------------------------------------------- reference
@@ -225,7 +338,6 @@ class _Reference:
 
     target: np.ndarray  # (M, 3) averaged markers in S_H [m] (NaN: not measured)
     measured: np.ndarray  # (M,) bool, measured in at least half the window
-    window: np.ndarray  # (n, M, 3) window samples, outliers NaN [m]
     outliers: np.ndarray  # (M,) int, outlier samples per marker
     motion_mm: np.ndarray  # (M,) marker sd in the window [mm]
     t0: float
@@ -234,16 +346,33 @@ class _Reference:
     palm_rms_mm: float
 
 
-def _reference(model: HandModel, reference: MarkerTrajectories, config: CalibrationConfig,
-               chain_of_marker: list) -> _Reference:
-    """Stillest window, stillness check, window average and palm registration."""
-    names = model.marker_names
+def _window_indices(reference: MarkerTrajectories, config: CalibrationConfig,
+                    window: tuple[float, float] | None) -> tuple[int, int]:
+    """First index and length of the reference window."""
+    if window is not None:
+        a, b = (float(v) for v in window)
+        t = reference.time
+        idx = np.flatnonzero((t >= a - 1e-9) & (t <= b + 1e-9))
+        if not (b > a) or len(idx) < 2:
+            raise CalibrationError(
+                f"reference window {a:g}:{b:g} s holds {len(idx)} samples of the trial "
+                f"(t = {t[0]:.3f}-{t[-1]:.3f} s); give START:END in seconds with END > START "
+                "inside the trial")
+        return int(idx[0]), int(len(idx))
     n_win = max(2, int(round(config.window_s * reference.rate_hz)))
     if n_win > reference.n_frames:
         log.warning("reference trial (%d samples) is shorter than the %.3g s window; "
                     "using all of it", reference.n_frames, config.window_s)
         n_win = reference.n_frames
     i0, _ = stillest_window(reference.positions, n_win)
+    return i0, n_win
+
+
+def _reference(model: HandModel, reference: MarkerTrajectories, config: CalibrationConfig,
+               chain_of_marker: list, window: tuple[float, float] | None) -> _Reference:
+    """Reference window, stillness check, window average and palm registration."""
+    names = model.marker_names
+    i0, n_win = _window_indices(reference, config, window)
     win, n_outliers = reject_outliers(reference.positions[i0:i0 + n_win])
     with quiet():
         sd = np.sqrt(np.nanvar(win, axis=0).sum(-1))
@@ -257,13 +386,15 @@ def _reference(model: HandModel, reference: MarkerTrajectories, config: Calibrat
     if moving:
         what = ", ".join(f"{names[k]} ({chain_of_marker[k]}) {motion_mm[k]:.1f} mm"
                          for k in moving)
+        where = "the given" if window is not None else f"its stillest {config.window_s:g} s"
         raise CalibrationError(
-            f"reference trial is not still: in its stillest {config.window_s:g} s window "
+            f"reference trial is not still: in {where} window "
             f"(t = {t0:.3f}-{t1:.3f} s) marker sd exceeds max_motion_mm = "
-            f"{config.max_motion_mm:g} mm for {what}; record a still reference pose")
+            f"{config.max_motion_mm:g} mm for {what}; record a still reference pose "
+            "or choose a still window (--window START:END)")
     avg, measured = _average(model, win, n_win, t0, t1)
     target, palm_rms = _register(model, avg, reference.rate_hz)
-    return _Reference(target, measured, win, n_outliers, motion_mm, t0, t1, n_win, palm_rms)
+    return _Reference(target, measured, n_outliers, motion_mm, t0, t1, n_win, palm_rms)
 
 
 def _average(model: HandModel, win: np.ndarray, n_win: int, t0: float, t1: float):
@@ -281,8 +412,8 @@ def _average(model: HandModel, win: np.ndarray, n_win: int, t0: float, t1: float
                                "cannot be registered")
     lost = [model.marker_names[k] for k in np.flatnonzero(~measured)]
     if lost:
-        log.warning("markers %s missing in the reference window: their parameters are fixed",
-                    ", ".join(lost))
+        log.warning("markers %s missing in the reference window: their offsets rest on the "
+                    "prior and the ROM frames", ", ".join(lost))
     return avg, measured
 
 
@@ -290,7 +421,7 @@ def _register(model: HandModel, avg: np.ndarray, rate_hz: float) -> tuple[np.nda
     """Averaged markers registered onto the model's palm markers: (M, 3) in S_H, rms [mm]."""
     ms = model.markerset
     one = MarkerTrajectories(avg[None], model.marker_names, rate_hz)
-    reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=PalmConfig(),
+    reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=_CAL_PALM,
                         weights=ms.weights[ms.palm_indices])
     if not reg.ok[0]:
         raise CalibrationError(f"the averaged reference palm markers cannot be registered "
@@ -299,171 +430,101 @@ def _register(model: HandModel, avg: np.ndarray, rate_hz: float) -> tuple[np.nda
     return reg.markers.positions[0], float(reg.rms_mm[0])
 
 
-def _residuals(model: HandModel, P: np.ndarray, ref: _Reference) -> np.ndarray:
-    """Marker residual norms (M,) [m]; palm markers: registration residual; NaN: not measured."""
-    ms = model.markerset
-    res = np.linalg.norm(P - ref.target, axis=1)
-    palm = ms.palm_indices
-    res[palm] = np.linalg.norm(ref.target[palm] - ms.offsets[palm], axis=1)
-    res[~ref.measured] = np.nan
-    return res
-
-
-# --------------------------------------------------------------------------- fit
-@dataclass(frozen=True, eq=False)
-class _Problem:
-    """Weighted, prior-regularised least squares over a subset of ``theta``."""
-
-    geom: ParametricView
-    target: np.ndarray  # (M, 3) [m]
-    use: np.ndarray  # (M,) bool, markers in the data term
-    sw: np.ndarray  # (M,) sqrt of the marker weights
-    prior: np.ndarray  # (size,) prior sds
-    lo: np.ndarray
-    hi: np.ndarray
-    theta_nom: np.ndarray
-
-    @classmethod
-    def build(cls, model: HandModel, geom: ParametricView, ref: _Reference) -> _Problem:
-        """Data: measured, weighted, non-palm markers; prior and bounds of :data:`PRIOR_SD`."""
-        ms = model.markerset
-        palm = np.zeros(model.n_markers, bool)
-        palm[ms.palm_indices] = True
-        prior = np.concatenate([np.full(geom.n, PRIOR_SD["offset_angle"]),
-                                np.maximum(PRIOR_SD["length_rel"] * geom.L0,
-                                           PRIOR_SD["length_min"]),
-                                np.full(geom.nB, PRIOR_SD["base"]),
-                                np.full(geom.nC, PRIOR_SD["marker_offset"])])
-        lo = np.concatenate([model.lower, 0.2 * geom.L0, np.full(geom.nB + geom.nC, -np.inf)])
-        hi = np.concatenate([model.upper, 5.0 * geom.L0, np.full(geom.nB + geom.nC, np.inf)])
-        return cls(geom, ref.target, ref.measured & ~palm & (ms.weights > 0),
-                   np.sqrt(ms.weights), prior, lo, hi, geom.nominal())
-
-    @property
-    def rows(self) -> np.ndarray:
-        """(3M,) bool: residual rows in the data term."""
-        return np.repeat(self.use, 3)
-
-    @property
-    def wrow(self) -> np.ndarray:
-        """Sqrt weights of the data rows."""
-        return np.repeat(self.sw, 3)[self.rows]
-
-    def solve(self, free: np.ndarray, theta0: np.ndarray) -> np.ndarray:
-        """``theta0`` with its ``free`` entries fitted (trust-region reflective, bounded)."""
-        geom, rows, wrow, prior = self.geom, self.rows, self.wrow, self.prior
-        lo, hi, nom = self.lo[free], self.hi[free], self.theta_nom[free]
-
-        def fun(x):
-            th = theta0.copy()
-            th[free] = x
-            r = (geom.evaluate(th) - self.target).ravel()[rows] * wrow / SIGMA_DATA
-            return np.concatenate([r, (x - nom) / prior[free]])
-
-        def jac(x):
-            th = theta0.copy()
-            th[free] = x
-            _, J = geom.evaluate(th, jac=True)
-            Jd = J[rows][:, free] * wrow[:, None] / SIGMA_DATA
-            return np.vstack([Jd, np.diag(1.0 / prior[free])])
-
-        span = hi - lo
-        x0 = np.clip(theta0[free], lo + 1e-6 * np.minimum(span, 1), hi - 1e-6 * np.minimum(span, 1))
-        sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf",
-                            x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12, max_nfev=500)
-        out = theta0.copy()
-        out[free] = sol.x
-        return out
-
-
-def _enabled(geom: ParametricView, config: CalibrationConfig) -> np.ndarray:
-    """Parameters the settings allow to fit (lengths and bases: the segment geometry)."""
-    enabled = np.zeros(geom.size, bool)
-    enabled[:geom.n] = config.fit_offsets
-    enabled[geom.n:geom.c0] = config.fit_lengths
-    enabled[geom.c0:] = config.fit_markers
-    return enabled
-
-
-def _identifiable(geom: ParametricView, prob: _Problem, theta: np.ndarray, enabled: np.ndarray,
-                  names: list[str], kinds: list[str]):
-    """Identifiability at ``theta``: (identifiable, relative residual, coupling) per parameter."""
-    _, J0 = geom.evaluate(theta, jac=True)
-    Jw = J0[prob.rows] * prob.wrow[:, None]
-    order = priority(geom)
-    order = [j for j in order if enabled[j]] + [j for j in order if not enabled[j]]
-    tol = np.array([IDENT_TOL[k] for k in kinds])
-    return identify(Jw, order, names, tol)
-
-
-def _calibrated_model(model: HandModel, geom: ParametricView, theta: np.ndarray) -> HandModel:
+def _calibrated_model(model: HandModel, geom: Geometry, s: np.ndarray) -> HandModel:
     """The new model: URDF with the fitted lengths and bases, marker set with the offsets."""
     ms = model.markerset
-    offsets = np.round(geom.offsets(theta), 9) + 0.0
-    new_ms = ms.with_offsets({m.name: offsets[k] for k, m in enumerate(ms.markers)
-                              if m.name not in ms.palm})
-    return HandModel(geom.urdf_text(geom.lengths(theta), geom.bases(theta)), new_ms,
-                     source=f"{model.source} (calibrated)")
+    offsets = np.round(geom.offsets(s), 9) + 0.0
+    new_ms = ms.with_offsets({m.name: offsets[k] for k, m in enumerate(ms.markers)})
+    L = s[:geom.nL]
+    B = s[geom.nL:geom.nL + geom.nB].reshape(-1, 3)
+    return HandModel(geom.view.urdf_text(L, B), new_ms, source=f"{model.source} (calibrated)")
 
 
 # --------------------------------------------------------------------------- report
-def _param_names(model: HandModel, geom: ParametricView) -> tuple[list[str], list[str]]:
-    base = [f"{j}.base.{a}" for j in geom.base_joint for a in "xyz"]
-    names = (list(model.dof_names) + [f"{j}.length" for j in geom.len_joint] + base
-             + geom.coef_label)
-    kinds = (["offset_angle"] * geom.n + ["length"] * geom.nL + ["base"] * geom.nB
-             + ["marker_offset"] * geom.nC)
-    return names, kinds
+def _shared_names(model: HandModel, geom: Geometry) -> tuple[list[str], list[str], list[dict]]:
+    v = geom.view
+    names, kinds, extra = [], [], []
+    for k, j in enumerate(v.len_joint):
+        names.append(f"{j}.length")
+        kinds.append("length")
+        extra.append({"joint": j, "segment": v.len_segment[k]})
+    for j in v.base_joint:
+        for a in "xyz":
+            names.append(f"{j}.base.{a}")
+            kinds.append("base")
+            extra.append({"joint": j, "axis": a})
+    for c, (m, d) in enumerate(v.coef_index):
+        label = v.coef_label[c]
+        tied = d == 0 and geom.tie[m] >= 0
+        names.append(label)
+        kinds.append("marker_offset")
+        e: dict[str, Any] = {"marker": model.marker_names[m],
+                             "direction": "along" if d == 0 else "perp"}
+        if tied:
+            e.update(tied_to=f"{v.len_joint[geom.tie[m]]}.length",
+                     fraction=float(geom.frac[m]),
+                     note="value = fraction x length + placement error; prior, sd and "
+                          "bound flags are of the placement error")
+        extra.append(e)
+    for m in geom.palm_idx:
+        for a in "xyz":
+            names.append(f"{model.marker_names[m]}.{a}")
+            kinds.append("marker_offset")
+            extra.append({"marker": model.marker_names[m], "direction": a, "palm": True})
+    return names, kinds, extra
 
 
-def _param_table(geom, names, kinds, nominal, theta, sds, ident, free, enabled, rel, coupled,
-                 measured, config) -> list[dict[str, Any]]:
-    flags = {"offset_angle": "fit_offsets", "length": "fit_lengths", "base": "fit_lengths",
-             "marker_offset": "fit_markers"}
-    out = []
+def _bound_flag(value, lo, hi, sd, near) -> str | None:
+    tol = max(near, 2 * sd)
+    if np.isfinite(lo) and value - lo <= tol:
+        return "lower" if value - lo > 1e-9 * max(1.0, abs(lo)) + 1e-12 else "at lower"
+    if np.isfinite(hi) and hi - value <= tol:
+        return "upper" if hi - value > 1e-9 * max(1.0, abs(hi)) + 1e-12 else "at upper"
+    return None
+
+
+def _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled, q_ref, q_sd, mu_ref,
+                 sd_ref, config) -> list[dict[str, Any]]:
+    names, kinds, extra = _shared_names(model, geom)
+    flags = {"length": "fit_lengths", "base": "fit_lengths", "marker_offset": "fit_markers"}
+    out: list[dict[str, Any]] = []
+    L = s[:geom.nL]
+    near_rad = np.deg2rad(NEAR_BOUND_DEG)
+    for i, lo, hi, mu, sd, q, qs in zip(range(model.n_dof), model.lower, model.upper, mu_ref,
+                                         sd_ref, q_ref, q_sd, strict=True):
+        share = float(np.clip(1 - (qs / sd) ** 2, 0, 1))
+        out.append({"name": model.dof_names[i], "kind": "offset_angle", "unit": "rad",
+                    "prior": {"mean": float(mu), "sd": float(sd), "reference": config.reference},
+                    "nominal": float(mu), "fitted": float(q), "sd": float(qs),
+                    "data_share": share, "identifiable": share >= 0.5, "fixed": False,
+                    "bound": _bound_flag(q, lo, hi, qs, near_rad),
+                    "limits": [float(lo), float(hi)],
+                    "reason": "" if share >= 0.5 else "weakly determined: near its prior"})
     for j, name in enumerate(names):
         kind = kinds[j]
-        d: dict[str, Any] = {"name": name, "kind": kind,
-                             "unit": "rad" if kind == "offset_angle" else "m",
-                             "nominal": float(nominal[j]), "fitted": float(theta[j]),
-                             "sd": float(sds[j]) if free[j] else 0.0,
-                             "identifiable": bool(ident[j]), "fixed": bool(not free[j]),
-                             "rel_residual": float(rel[j]), "reason": ""}
-        if kind == "length":
-            k = j - geom.n
-            d.update(joint=geom.len_joint[k], segment=geom.len_segment[k])
-        elif kind == "base":
-            k, ax = divmod(j - geom.n - geom.nL, 3)
-            d.update(joint=geom.base_joint[k], axis="xyz"[ax])
-        elif kind == "marker_offset":
-            m, ax = geom.coef_index[j - geom.c0]
-            d.update(marker=geom.model.marker_names[m], direction="along" if ax == 0 else "perp")
+        value = float(s[j])
+        e = extra[j]
+        if "tied_to" in e:
+            m = model.marker_names.index(e["marker"])
+            value_full = float(geom.frac[m] * L[geom.tie[m]] + s[j])
+            e = {**e, "placement_error": value}
+        else:
+            value_full = value
+        share = float(np.clip(1 - (sd_post[j] / sd_s[j]) ** 2, 0, 1)) if enabled[j] else 0.0
+        scale_near = 0.0 if kind != "length" else 0.01 * abs(mu_s[j])
+        d: dict[str, Any] = {
+            "name": name, "kind": kind, "unit": "m",
+            "prior": {"mean": float(mu_s[j]), "sd": float(sd_s[j])},
+            "nominal": float(mu_s[j]) if "tied_to" not in e else
+            float(geom.frac[model.marker_names.index(e["marker"])] * mu_s[geom.tie[
+                model.marker_names.index(e["marker"])]] + mu_s[j]),
+            "fitted": value_full, "sd": float(sd_post[j]) if enabled[j] else 0.0,
+            "data_share": share, "identifiable": share >= 0.5, "fixed": not bool(enabled[j]),
+            "bound": _bound_flag(value, lo_s[j], hi_s[j], sd_post[j], scale_near),
+            "reason": "" if share >= 0.5 else "weakly determined: near its prior", **e}
         if not enabled[j]:
-            d["reason"] = f"not fitted (CalibrationConfig.{flags[kind]} = False)"
-        elif not ident[j]:
-            if kind == "marker_offset" and not measured[geom.coef_index[j - geom.c0][0]]:
-                d["reason"] = "marker not measured in the reference window"
-            elif coupled.get(j):
-                d["reason"] = (f"not identifiable: in the span of {', '.join(coupled[j])} "
-                               f"(relative residual {rel[j]:.3g} <= {IDENT_TOL[kind]})")
-            else:
-                d["reason"] = "not identifiable: no measured marker depends on it"
+            d["reason"] = f"not fitted (CalibrationConfig.{flags[kind]} = False): the prior mean"
         out.append(d)
-    # along-bone coordinates tied to a length (derived parameters)
-    for m in np.flatnonzero(geom.tie >= 0):
-        k = geom.tie[m]
-        lj = geom.n + k
-        label = axis_label(geom.basis[m, :, 0], 0)
-        out.append({"name": f"{geom.model.marker_names[m]}.{label}", "kind": "marker_offset",
-                    "unit": "m", "nominal": float(geom.frac[m] * geom.L0[k]),
-                    "fitted": float(geom.frac[m] * theta[lj]),
-                    "sd": float(geom.frac[m] * sds[lj]) if free[lj] else 0.0,
-                    "identifiable": bool(ident[lj]), "fixed": bool(not free[lj]),
-                    "rel_residual": float(rel[lj]),
-                    "reason": f"along-bone offset tied to {names[lj]} (fraction "
-                              f"{geom.frac[m]:.4f})",
-                    "marker": geom.model.marker_names[m], "direction": "along",
-                    "tied_to": names[lj], "fraction": float(geom.frac[m])})
     return out
 
 
@@ -493,16 +554,19 @@ def _flexion_dofs(model: HandModel, geom: ParametricView) -> list[int]:
     return sorted(out)
 
 
-def _check_extended(model, geom, chains, q, config) -> None:
+def _check_flexed(model, geom, chains, q, config) -> list[str]:
+    """Warning (list of one message, or empty) when the reference pose is flexed."""
     lim = np.deg2rad(config.max_flexion_deg)
     bad = [i for i in _flexion_dofs(model, geom) if abs(q[i]) > lim]
     if not bad:
-        return
+        return []
     by: dict[str, list[str]] = {}
     for i in bad:
         by.setdefault(chains["dof"][i], []).append(f"{model.dof_names[i]} "
                                                    f"{np.rad2deg(q[i]):.1f} deg")
     what = "; ".join(f"{f}: {', '.join(v)}" for f, v in by.items())
-    raise CalibrationError(
-        f"reference pose is not extended ({what} exceed max_flexion_deg = "
-        f"{config.max_flexion_deg:g} deg); record the reference with the fingers straight")
+    msg = (f"reference pose is flexed ({what} beyond max_flexion_deg = "
+           f"{config.max_flexion_deg:g} deg); these angles are the zero of every output angle "
+           f"(--reference {config.reference})")
+    log.warning("%s", msg)
+    return [msg]

@@ -183,3 +183,92 @@ def draw_reference_angles(rng: np.random.Generator,
                      REFERENCE_RANGE_DEG["abduction"] if d in _ABDUCTIONS else
                      REFERENCE_RANGE_DEG["flexion"] for d in dof_names])
     return np.deg2rad(rng.uniform(-half, half))
+
+
+# --------------------------------------------------------------------------- realistic subjects
+#: Overall hand-size range of realistic subjects (times the bundled hand).
+REALISTIC_SIZE_RANGE = (0.85, 1.15)
+#: Half-range [m] of the extra chain-base shift (each coordinate) of realistic subjects.
+BASE_SHIFT_M = 3e-3
+#: Half-range [m] of the marker misplacement (each coordinate, palm markers included).
+MISPLACEMENT_M = 2e-3
+#: Natural rest pose of realistic subjects: uniform ranges [deg] per DoF.
+NATURAL_REST_DEG: dict[str, tuple[float, float]] = {
+    "TR": (-5.0, 10.0), "TA": (-5.0, 10.0), "TM": (30.0, 50.0), "TI": (0.0, 20.0),
+    "IA": (-5.0, 5.0), "IM": (0.0, 35.0), "IP": (0.0, 20.0), "MM": (0.0, 35.0),
+    "MP": (0.0, 20.0), "RA": (-5.0, 5.0), "RM": (0.0, 35.0), "RP": (0.0, 20.0),
+    "LA": (-5.0, 5.0), "LM": (0.0, 35.0), "LP": (0.0, 20.0),
+}
+
+
+def draw_natural_reference(rng: np.random.Generator,
+                           dof_names: tuple[str, ...] = DOF_NAMES) -> np.ndarray:
+    """True reference angles [rad] of a natural rest pose (:data:`NATURAL_REST_DEG`)."""
+    lo = np.array([NATURAL_REST_DEG[d][0] for d in dof_names])
+    hi = np.array([NATURAL_REST_DEG[d][1] for d in dof_names])
+    return np.deg2rad(rng.uniform(lo, hi))
+
+
+def shift_bases(params: HandParams, rng: np.random.Generator, *,
+                half_range_m: float = BASE_SHIFT_M) -> HandParams:
+    """A copy whose chain bases are shifted by U(-h, h) [m] in each coordinate."""
+    out = params
+    for c in params.chains:
+        b = np.asarray(c.base_xyz, float) + rng.uniform(-half_range_m, half_range_m, 3)
+        out = out.with_chain(replace(c, base_xyz=(float(b[0]), float(b[1]), float(b[2]))))
+    return out
+
+
+def misplace_markers(markerset: MarkerSet, rng: np.random.Generator, *,
+                     half_range_m: float = MISPLACEMENT_M) -> MarkerSet:
+    """A copy with every marker (palm markers included) moved by U(-h, h) [m] per coordinate."""
+    specs = tuple(MarkerSpec(m.name, m.link, tuple(float(v) for v in  # type: ignore[arg-type]
+                                                    np.asarray(m.offset, float)
+                                                    + rng.uniform(-half_range_m, half_range_m,
+                                                                  3)),
+                             m.weight, m.label) for m in markerset.markers)
+    return MarkerSet(markerset.palm, specs, source=markerset.source)
+
+
+def rom_angles(q_ref: np.ndarray, lower: np.ndarray, upper: np.ndarray, time: np.ndarray,
+               dof_names: tuple[str, ...] = DOF_NAMES, *, margin: float = 0.035) -> np.ndarray:
+    """Absolute angles (T, n_dof) [rad] of a range-of-motion trial.
+
+    The trial is split into equal parts: each finger in turn flexes (MCP and PIP
+    together, a raised cosine from the reference to 85 % of the way to the upper
+    limit and back) and spreads (abduction +-60 % of the range); then the thumb
+    circles (TR and TA in quadrature around the middle of their ranges, TM and TI
+    flexing and extending).  Angles stay ``margin`` [rad] inside the limits.
+    """
+    col = {d: i for i, d in enumerate(dof_names)}
+    T = len(time)
+    dur = max(float(time[-1] - time[0]), 1e-9)
+    u = (time - time[0]) / dur
+    q = np.broadcast_to(q_ref, (T, len(q_ref))).copy()
+    fingers = [("I", "IA", "IM", "IP"), ("M", None, "MM", "MP"), ("R", "RA", "RM", "RP"),
+               ("L", "LA", "LM", "LP")]
+    parts = len(fingers) + 1
+    for k, (_, ab, mcp, pip) in enumerate(fingers):
+        a = np.clip(u * parts - k, 0.0, 1.0)
+        active = (u * parts >= k) & (u * parts < k + 1)
+        flex = 0.5 * (1 - np.cos(2 * np.pi * np.clip(2 * a, 0, 1)))  # first half: flex
+        spread = np.sin(2 * np.pi * np.clip(2 * a - 1, 0, 1))  # second half: spread
+        for d in (mcp, pip):
+            i = col[d]
+            q[active, i] += flex[active] * 0.85 * (upper[i] - q_ref[i])
+        if ab is not None:
+            i = col[ab]
+            half = 0.3 * (upper[i] - lower[i])
+            q[active, i] += spread[active] * half
+    a = np.clip(u * parts - len(fingers), 0.0, 1.0)
+    active = u * parts >= len(fingers)
+    ph = 2 * np.pi * a
+    for d, f in (("TR", np.cos), ("TA", np.sin)):
+        i = col[d]
+        mid, half = 0.5 * (lower[i] + upper[i]), 0.35 * (upper[i] - lower[i])
+        q[active, i] = (q_ref[i] + (mid + half * f(ph[active]) - q_ref[i])
+                        * np.sin(np.pi * a[active]) ** 0.5)
+    for d in ("TM", "TI"):
+        i = col[d]
+        q[active, i] += 0.5 * (1 - np.cos(2 * ph[active])) * 0.6 * (upper[i] - q_ref[i])
+    return np.clip(q, lower + margin, upper - margin)

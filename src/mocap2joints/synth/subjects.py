@@ -1,0 +1,142 @@
+"""Realistic synthetic calibration subjects: bent rest poses, misplaced markers, ROM trials.
+
+SYNTHETIC data.  A subject (:func:`realistic_subject`) is the bundled hand scaled by a
+size factor in :data:`~mocap2joints.synth.hands.REALISTIC_SIZE_RANGE` (0.85-1.15),
+per-segment factors in [0.9, 1.1], per-chain base factors in [0.95, 1.05] plus a shift of
++-3 mm per coordinate; its markers keep their fraction along each segment and are then
+misplaced by U(-2, 2) mm per coordinate (palm markers included).  Its rest pose is
+natural (:data:`~mocap2joints.synth.hands.NATURAL_REST_DEG`: thumb TM 30-50 deg, finger
+MCPs 0-35 deg).  Trials: a still reference (:func:`reference_trial`), a range-of-motion
+trial (:func:`rom_trial`: each finger flexes and spreads, the thumb circles) and random
+postures (:func:`posture_frames`).  Markers are produced by the independent NumPy FK of
+:func:`~mocap2joints.synth.hands.forward_markers` and placed in the capture frame by a
+random palm pose; a left-handed subject is the mirror image (``y -> -y`` of every
+capture-frame marker) of a right hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import cached_property
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.kinematics.handparams import HandParams, hand_params_to_urdf, load_hand_params
+from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
+from mocap2joints.synth.hands import (
+    REALISTIC_SIZE_RANGE,
+    draw_natural_reference,
+    forward_markers,
+    misplace_markers,
+    rom_angles,
+    scale_hand,
+    scale_markerset,
+    shift_bases,
+)
+from mocap2joints.trajectories import MarkerTrajectories
+
+__all__ = ["RealisticSubject", "realistic_subject", "reference_trial", "rom_trial",
+           "posture_frames", "MIRROR"]
+
+#: Mirror of the capture frame that turns a right hand into a left one (``y -> -y``).
+MIRROR = np.diag([1.0, -1.0, 1.0])
+
+
+@dataclass(frozen=True, eq=False)
+class RealisticSubject:
+    """A synthetic subject with known geometry (SYNTHETIC).
+
+    Attributes
+    ----------
+    params : HandParams
+        True hand; ``markerset`` its true (misplaced) markers.
+    q_ref : ndarray (n_dof,)
+        True rest-pose angles [rad].
+    size_factor : float
+    side : {"right", "left"}
+    """
+
+    params: HandParams
+    markerset: MarkerSet
+    q_ref: np.ndarray
+    size_factor: float
+    side: str = "right"
+
+    @cached_property
+    def model(self):
+        """Pinocchio model of the true hand (right-handed geometry)."""
+        from mocap2joints.kinematics.model import HandModel
+
+        return HandModel(hand_params_to_urdf(self.params), self.markerset, source="truth")
+
+    def markers_H(self, Q: np.ndarray) -> np.ndarray:
+        """True markers (T, M, 3) [m] in the palm frame for absolute angles ``Q``."""
+        return forward_markers(self.params, self.markerset, Q)
+
+
+def realistic_subject(rng: np.random.Generator, *, side: str = "right",
+                      misplacement_m: float = 2e-3, natural: bool = True) -> RealisticSubject:
+    """Draw a subject (module docstring); ``natural=False``: reference angles 0."""
+    nominal = load_hand_params()
+    size = float(rng.uniform(*REALISTIC_SIZE_RANGE))
+    params, _, _ = scale_hand(nominal, rng, size_factor=size)
+    params = shift_bases(params, rng)
+    ms = scale_markerset(load_markerset(), nominal, params, size_factor=size)
+    if misplacement_m > 0:
+        ms = misplace_markers(ms, rng, half_range_m=misplacement_m)
+    q_ref = draw_natural_reference(rng) if natural else np.zeros(len(DOF_NAMES))
+    return RealisticSubject(replace(params, name="synthetic_realistic"), ms, q_ref, size, side)
+
+
+def _to_capture(subject: RealisticSubject, XH: np.ndarray, rng: np.random.Generator,
+                noise_m: float) -> np.ndarray:
+    """Markers in a random capture frame (mirrored for a left hand), with white noise."""
+    R = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    p = np.array([0.4, 0.3, 1.0]) + rng.uniform(-0.1, 0.1, 3)
+    X = XH @ R.T + p
+    if subject.side == "left":
+        X = X @ MIRROR
+    if noise_m > 0:
+        X = X + rng.standard_normal(X.shape) * noise_m
+    return X
+
+
+def reference_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: float = 100.0,
+                    duration_s: float = 1.5, noise_m: float = 0.0) -> MarkerTrajectories:
+    """A still reference trial at ``q_ref`` (no tremor) [m, S_MC]."""
+    n = int(round(duration_s * rate_hz))
+    XH = subject.markers_H(np.broadcast_to(subject.q_ref, (n, len(subject.q_ref))))
+    names = tuple(m.name for m in subject.markerset.markers)
+    return MarkerTrajectories(_to_capture(subject, XH, rng, noise_m), names, rate_hz,
+                              meta={"synthetic": True})
+
+
+def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: float = 50.0,
+              duration_s: float = 10.0, noise_m: float = 0.0) -> MarkerTrajectories:
+    """A range-of-motion trial (:func:`~mocap2joints.synth.hands.rom_angles`) [m, S_MC]."""
+    from mocap2joints.synth.dataset import _limits
+
+    n = int(round(duration_s * rate_hz))
+    t = np.arange(n) / rate_hz
+    lo, hi = _limits(subject.params)
+    Q = rom_angles(subject.q_ref, lo, hi, t)
+    names = tuple(m.name for m in subject.markerset.markers)
+    return MarkerTrajectories(_to_capture(subject, subject.markers_H(Q), rng, noise_m), names,
+                              rate_hz, meta={"synthetic": True})
+
+
+def posture_frames(subject: RealisticSubject, rng: np.random.Generator, n: int, *,
+                   noise_m: float = 0.0) -> tuple[MarkerTrajectories, np.ndarray]:
+    """``n`` random postures: markers [m, S_MC] and true angles relative to ``q_ref`` [rad].
+
+    Angles are uniform over the middle 80 % of each joint's range.
+    """
+    from mocap2joints.synth.dataset import _limits
+
+    lo, hi = _limits(subject.params)
+    Q = lo + (hi - lo) * rng.uniform(0.1, 0.9, (n, len(lo)))
+    names = tuple(m.name for m in subject.markerset.markers)
+    X = _to_capture(subject, subject.markers_H(Q), rng, noise_m)
+    return MarkerTrajectories(X, names, 50.0, meta={"synthetic": True}), Q - subject.q_ref
