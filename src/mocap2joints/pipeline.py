@@ -163,6 +163,10 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     traj = box.pop()
     src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
     markers, extras = match_labels(ms, traj)
+    if subject.side == "left":  # a left hand is converted as its mirror image
+        from mocap2joints.calibration.trials import mirror
+
+        markers = mirror(markers)
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))

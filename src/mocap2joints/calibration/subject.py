@@ -40,9 +40,11 @@ MARKERS_FILE = "markers.yaml"
 CALIBRATION_FILE = "calibration.json"
 
 
-def _digest(model: HandModel, zero: np.ndarray) -> str:
+def _digest(model: HandModel, zero: np.ndarray, side: str = "right") -> str:
     h = hashlib.sha256(model.digest.encode())
     h.update(json.dumps([float(v) for v in zero]).encode())
+    if side != "right":  # right-hand digests are those of earlier versions
+        h.update(side.encode())
     return h.hexdigest()
 
 
@@ -62,7 +64,10 @@ class Subject:
     path : Path or None
         Folder it was loaded from.
     digest : str
-        SHA-256 of the model (URDF + marker set) and the zero offsets (provenance).
+        SHA-256 of the model (URDF + marker set), the zero offsets and the side.
+    side : {"right", "left"}
+        A left hand's recordings are mirrored (``y -> -y``) before the right-handed
+        model is applied (:mod:`mocap2joints.calibration.trials`).
     """
 
     model: HandModel
@@ -70,6 +75,7 @@ class Subject:
     name: str = "subject"
     path: Path | None = None
     digest: str = ""
+    side: str = "right"
 
     def __post_init__(self):
         z = np.asarray(self.zero_offsets, float).reshape(-1)
@@ -77,8 +83,11 @@ class Subject:
             raise CalibrationError(f"subject {self.name}: {z.size} zero offsets for a model with "
                                    f"{self.model.n_dof} DoF")
         object.__setattr__(self, "zero_offsets", z)
+        if self.side not in ("right", "left"):
+            raise CalibrationError(f"subject {self.name}: side must be right or left, got "
+                                   f"{self.side!r}")
         if not self.digest:
-            object.__setattr__(self, "digest", _digest(self.model, z))
+            object.__setattr__(self, "digest", _digest(self.model, z, self.side))
 
     @property
     def calibrated(self) -> bool:
@@ -152,4 +161,8 @@ def load_subject(path, /) -> Subject:
         raise CalibrationError(f"{files[CALIBRATION_FILE]}: zero_offsets lack DoFs "
                                f"{', '.join(absent)} of {files[MODEL_FILE]}")
     z = np.array([float(zero[d]) for d in model.dof_names])
-    return Subject(model, z, name=str(cal.get("subject") or folder.name), path=folder)
+    side = cal.get("side", "right")
+    if side not in ("right", "left"):
+        raise CalibrationError(f"{files[CALIBRATION_FILE]}: side must be right or left, got "
+                               f"{side!r}")
+    return Subject(model, z, name=str(cal.get("subject") or folder.name), path=folder, side=side)

@@ -1,4 +1,4 @@
-"""``mocap2joints calibrate``: a reference trial -> a calibrated subject folder."""
+"""``mocap2joints calibrate``: a reference trial (+ ROM trials) -> a calibrated subject folder."""
 
 from __future__ import annotations
 
@@ -6,43 +6,70 @@ import argparse
 
 from mocap2joints.cli.common import add_model_options
 
-HELP = "calibrate segment lengths, marker offsets and zero angles on a reference trial"
+HELP = ("calibrate segment lengths, chain bases, marker offsets and the reference pose on a "
+        "still reference window and optional range-of-motion trials")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``calibrate``."""
-    p.add_argument("reference", metavar="REFERENCE_TRIAL",
-                   help="static trial, fingers extended (.c3d, .trc, .tsv, .csv)")
+    p.add_argument("reference_trial", metavar="REFERENCE_TRIAL",
+                   help="trial with the hand at rest (.c3d, .trc, .tsv, .csv); need not be "
+                   "straight: its angles are estimated and become the zero of every output")
+    p.add_argument("--rom", action="append", default=[], metavar="TRIAL",
+                   help="range-of-motion trial (each finger flexes and spreads, the thumb "
+                   "circles); repeatable; frames are chosen for diversity, some held out")
+    p.add_argument("--window", metavar="START:END", default=None,
+                   help="still window of the reference trial [s] (default: the stillest 1 s)")
+    p.add_argument("--reference", choices=("natural", "extended"), default="natural",
+                   help="prior of the reference-pose angles: a natural rest pose (default; thumb "
+                   "MCP ~40 deg, finger MCPs ~17-20 deg, sd 12 deg) or the straight pose "
+                   "(0 +- 5 deg)")
+    p.add_argument("--marker-sd-mm", type=float, default=2.0, metavar="MM",
+                   help="expected marker-placement error per coordinate [mm] (default 2; 0.3 "
+                   "for markers placed where the marker set says)")
+    p.add_argument("--side", choices=("right", "left"), default="right",
+                   help="hand side (left: model and marker set mirrored; same DoF names and "
+                   "signs as the right hand)")
     add_model_options(p, subject=False)
     p.add_argument("--input-units", metavar="UNIT",
-                   help="length unit of the recording when the file does not say")
+                   help="length unit of the recordings when the files do not say")
     p.add_argument("-o", "--output", required=True, metavar="SUBJECT_DIR",
                    help="subject folder to write (model.urdf, markers.yaml, calibration.json)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Read, match labels, fill short gaps, calibrate, write the subject folder."""
+    """Read the trials, calibrate, write the subject folder, print a summary."""
+    from dataclasses import replace
+
     from mocap2joints.calibration.fit import calibrate, write_subject
+    from mocap2joints.calibration.trials import load_calibration_trial, parse_window
     from mocap2joints.config import Settings
-    from mocap2joints.io import read_markers
-    from mocap2joints.kinematics.markerset import match_labels
     from mocap2joints.kinematics.model import load_model
-    from mocap2joints.preprocess.gaps import fill_gaps
 
     settings = Settings()
+    window = parse_window(args.window)
+    config = replace(settings.calibration, reference=args.reference,
+                     marker_sd_mm=args.marker_sd_mm)
     model = load_model(args.model, args.markers)
-    traj = read_markers(args.reference, units=args.input_units)
-    matched, _extras = match_labels(model.markerset, traj)
-    matched, _ = fill_gaps(matched, config=settings.gaps)
-    result = calibrate(model, matched, config=settings.calibration)
+
+    def load(path):
+        return load_calibration_trial(path, model, units=args.input_units,
+                                      gaps=settings.gaps, side=args.side)
+
+    ref = load(args.reference_trial)
+    rom = [load(p) for p in args.rom]
+    result = calibrate(model, ref, rom=rom, window=window, config=config)
+    result = replace(result, side=args.side, reference_source=str(args.reference_trial),
+                     rom_sources=tuple(str(p) for p in args.rom))
     write_subject(result, args.output)
     rep = result.report()
 
     def mm(v):
         return "n/a" if v is None else f"{v:.3f} mm"
 
-    print(f"calibrated {args.reference} -> {args.output}: finger-marker RMS residual "
+    print(f"calibrated {args.reference_trial} -> {args.output}: finger-marker RMS residual "
           f"{mm(rep.get('residual_rms_mm'))}, palm registration RMS {mm(rep.get('palm_rms_mm'))}; "
           f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model "
           f"values (see {args.output}/calibration.json)")
+    print(result.summary())
     return 0
