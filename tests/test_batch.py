@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mocap2joints.config import CalibrationConfig, Settings
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.dataset import batch
 from mocap2joints.dataset.batch import run_batch
@@ -21,6 +22,11 @@ pytestmark = pytest.mark.slow
 
 N_GRASPS, N_VALIDATION = 4, 3
 N_TRIALS = 2 + N_GRASPS + N_VALIDATION
+#: The sample profile's subjects rest straight (+-8 deg) with markers where the marker set
+#: says: the matching calibration priors (`batch --reference extended --marker-sd-mm 0.3`).
+#: With the defaults (a natural rest pose, 2 mm placement error) the reference-only fit
+#: leaves hold RMS up to 1.65 deg here (the issue's reference-only target: < 2 deg).
+SAMPLE_PRIORS = Settings(calibration=CalibrationConfig(reference="extended", marker_sd_mm=0.3))
 OUTPUT_CSVS = ("summary.csv", "postures.csv", "validation_postures.csv", "glove_static.csv",
                "glove_noise.csv")
 
@@ -45,7 +51,7 @@ def synth(tmp_path_factory):
 def first_run(synth, tmp_path_factory):
     root, _ = synth
     out = tmp_path_factory.mktemp("batch") / "out"
-    report = run_batch(root, out, jobs=2, progress=False)
+    report = run_batch(root, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     return out, report
 
 
@@ -91,7 +97,7 @@ def test_outputs_exist_and_report(first_run, synth):
     assert run["counts"] == {"trials": N_TRIALS, "done": N_TRIALS, "skipped": 0, "failed": 0}
     for name in ("numpy", "scipy", "pin", "yourdfpy", "pandas", "numba", "ezc3d"):
         assert run["versions"][name]
-    assert run["settings_digest"] == batch.Settings().digest(batch.Settings.PROCESSING)
+    assert run["settings_digest"] == SAMPLE_PRIORS.digest(batch.Settings.PROCESSING)
     assert run["inputs"]["S1_g001"]["sha256"] == hashlib.sha256(
         (synth[0] / "trials/S1_g001.c3d").read_bytes()).hexdigest()
     assert len(run["subjects"]["S2"]["model_digest"]) == 64
@@ -201,7 +207,7 @@ def test_groundtruth_from_batch(first_run, tmp_path):
 def test_rerun_skips_everything(first_run, synth, tmp_path):
     data, out = _copy(synth, first_run, tmp_path)
     before = {p: p.stat().st_mtime_ns for p in (out / "trials").iterdir()}
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     assert (rep.done, rep.skipped, rep.failed) == (0, N_TRIALS, 0)
     assert rep.subjects_calibrated == 0 and rep.subjects_reused == 2
     assert {p: p.stat().st_mtime_ns for p in (out / "trials").iterdir()} == before
@@ -223,7 +229,7 @@ def _perturb(path: Path):
 def test_changed_trial_redone_alone(first_run, synth, tmp_path):
     data, out = _copy(synth, first_run, tmp_path)
     _perturb(data / "trials" / "S1_g002.c3d")
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     assert (rep.done, rep.skipped, rep.failed) == (1, N_TRIALS - 1, 0)
     assert rep.subjects_calibrated == 0
     status = {r["trial"]: r["status"] for r in _read_csv(out / "summary.csv")}
@@ -233,7 +239,7 @@ def test_changed_trial_redone_alone(first_run, synth, tmp_path):
 def test_changed_reference_recalibrates_that_subject(first_run, synth, tmp_path):
     data, out = _copy(synth, first_run, tmp_path)
     _perturb(data / "trials" / "S1_ref.trc")
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     assert rep.subjects_calibrated == 1 and rep.subjects_reused == 1
     status = {r["trial"]: r["status"] for r in _read_csv(out / "summary.csv")}
     assert {t for t, s in status.items() if s == "ok"} == {"S1_ref", *[f"S1_g00{i}" for i in
@@ -243,7 +249,7 @@ def test_changed_reference_recalibrates_that_subject(first_run, synth, tmp_path)
 
 def test_force_redoes_everything(first_run, synth, tmp_path, capsys):
     data, out = _copy(synth, first_run, tmp_path)
-    rep = run_batch(data, out, jobs=0, progress=True, force=True)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=0, progress=True, force=True)
     assert (rep.done, rep.skipped, rep.subjects_calibrated) == (N_TRIALS, 0, 2)
     bar = capsys.readouterr().err
     assert f"{N_TRIALS}/{N_TRIALS}" in bar and "frames/s" in bar
@@ -272,7 +278,7 @@ def test_interrupt_mid_write_leaves_nothing_partial(first_run, synth, tmp_path, 
 
     monkeypatch.setattr(tables, "write_angle_table", write_then_die)
     with pytest.raises(KeyboardInterrupt):
-        run_batch(data, out, jobs=0, progress=False)
+        run_batch(data, out, settings=SAMPLE_PRIORS, jobs=0, progress=False)
     monkeypatch.setattr(tables, "write_angle_table", original)
     # the trial being written has no output, no temporary is left, and every other trial
     # has both files or neither
@@ -286,7 +292,7 @@ def test_interrupt_mid_write_leaves_nothing_partial(first_run, synth, tmp_path, 
             assert json.loads(json_.read_text())["status"] == "ok"
             finished.add(t.trial)
     assert finished == {f"S1_g00{i}" for i in range(1, N_GRASPS + 1)}
-    rep = run_batch(data, out, jobs=0, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=0, progress=False)
     assert (rep.done, rep.skipped, rep.failed) == (N_TRIALS - len(finished), len(finished), 0)
     assert rep.subjects_reused == 2
     a, b = read_angle_table(victim), read_angle_table(first_run[0] / "trials" / "S1_ref.csv")
@@ -303,13 +309,13 @@ def _dying_task(trial, *args):
 def test_dying_worker_fails_alone_and_rerun_completes(first_run, synth, tmp_path, monkeypatch):
     data, out = _copy(synth, first_run, tmp_path)
     monkeypatch.setattr(batch, "convert_trial_task", _dying_task)
-    rep = run_batch(data, out, jobs=2, progress=False, force=True)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False, force=True)
     assert rep.failed == 1 and rep.done == N_TRIALS - 1
     assert rep.failures[0][0] == "S1_g002" and "worker process died" in rep.failures[0][1]
     assert not (out / "trials" / "S1_g002.csv").exists()
     assert not _no_temporaries(out)
     monkeypatch.undo()
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     assert (rep.done, rep.skipped, rep.failed) == (1, N_TRIALS - 1, 0)
 
 
@@ -321,7 +327,8 @@ def test_corrupted_trial_fails_alone_cli(first_run, synth, tmp_path, capsys):
     bad = data / "trials" / "S1_g003.trc"
     bad.write_text(bad.read_text()[:3000] + "\nthis is not a number\t1\t2\n")
     out = tmp_path / "fresh"
-    rc = main(["batch", str(data), "-o", str(out), "--jobs", "2", "--quiet"])
+    rc = main(["batch", str(data), "-o", str(out), "--jobs", "2", "--quiet", "--reference",
+               "extended", "--marker-sd-mm", "0.3"])
     assert rc == 1
     err = capsys.readouterr()
     assert "FAILED S1_g003:" in err.err and "1 failed" in err.out
@@ -332,7 +339,7 @@ def test_corrupted_trial_fails_alone_cli(first_run, synth, tmp_path, capsys):
     assert "S1_g003" not in [r["trial"] for r in _read_csv(out / "postures.csv")]
     assert not (out / "trials" / "S1_g003.csv").exists()
     # the failed trial is retried on the next run, the others are skipped
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     assert (rep.skipped, rep.failed) == (N_TRIALS - 1, 1)
 
 
@@ -346,7 +353,7 @@ def test_failed_calibration_fails_its_subject_only(first_run, synth, tmp_path):
     write_markers(ref, traj.replace(positions=traj.positions
                                     + rng.normal(0, 0.02, traj.positions.shape)))  # 20 mm jitter
     out = tmp_path / "fresh"
-    rep = run_batch(data, out, jobs=2, progress=False)
+    rep = run_batch(data, out, settings=SAMPLE_PRIORS, jobs=2, progress=False)
     failed = dict(rep.failures)
     assert set(failed) == {t.trial for t in synth[1].trials if t.subject == "S2"}
     assert all("calibration on S2_ref failed" in e for e in failed.values())
@@ -361,7 +368,8 @@ def test_dask_cluster_matches_local_pool(first_run, synth, tmp_path):
     out = tmp_path / "dask"
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
                                   dashboard_address=None) as cluster:
-        rep = run_batch(synth[0], out, scheduler=cluster.scheduler_address, progress=False)
+        rep = run_batch(synth[0], out, settings=SAMPLE_PRIORS, scheduler=cluster.scheduler_address,
+                        progress=False)
     assert (rep.done, rep.failed) == (N_TRIALS, 0)
     for name in OUTPUT_CSVS:
         assert filecmp.cmp(out / name, first_run[0] / name, shallow=False), name
@@ -375,7 +383,8 @@ def test_dask_missing_names_the_extra(synth, tmp_path, monkeypatch):
 
     monkeypatch.setitem(sys.modules, "distributed", None)
     with pytest.raises(ConfigError, match=r"pip install mocap2joints\[dask\]"):
-        run_batch(synth[0], tmp_path / "o", scheduler="tcp://127.0.0.1:1", progress=False)
+        run_batch(synth[0], tmp_path / "o", settings=SAMPLE_PRIORS, scheduler="tcp://127.0.0.1:1",
+                  progress=False)
 
 
 def test_sweep_removes_only_atomic_temporaries(tmp_path):
@@ -398,10 +407,9 @@ def test_evaluation_settings_do_not_invalidate_the_batch(first_run, synth, tmp_p
     """The stamp covers processing only: a new noise seed must not redo any trial."""
     from dataclasses import replace
 
-    from mocap2joints.config import Settings
 
     data, out = _copy(synth, first_run, tmp_path)
-    s = Settings()
+    s = SAMPLE_PRIORS
     s = replace(s, evaluation=replace(s.evaluation, seed=99), prior=replace(s.prior, shrinkage="ledoit-wolf"))
     rep = run_batch(data, out, settings=s, jobs=0, progress=False)
     assert (rep.done, rep.skipped) == (0, N_TRIALS) and rep.subjects_calibrated == 0

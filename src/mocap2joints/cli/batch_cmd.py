@@ -14,7 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``batch``."""
     p.add_argument("dataset", metavar="DATASET_DIR",
                    help="folder with manifest.csv or manifest.yaml (columns subject,trial,file,role,"
-                   "object,glove,markerset,model,units; see the README)")
+                   "object,glove,markerset,model,units,window; see the README)")
     p.add_argument("-o", "--output", required=True, metavar="OUT_DIR",
                    help="output folder (re-using it resumes: unchanged trials are skipped)")
     p.add_argument("--jobs", "-j", type=int, default=None, metavar="N",
@@ -27,6 +27,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     # convert's --input-units/--filter/--window/--max-gap/--no-filter/--palm
     add_processing_options(p)
+    p.add_argument("--reference", choices=("natural", "extended"), default=None,
+                   help="calibration prior of the reference pose (as in calibrate; default "
+                   "natural)")
+    p.add_argument("--marker-sd-mm", type=float, default=None, metavar="MM",
+                   help="calibration: expected marker-placement error [mm] (as in calibrate; "
+                   "default 2)")
 
 
 def run(args: argparse.Namespace) -> int:

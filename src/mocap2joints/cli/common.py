@@ -53,7 +53,12 @@ def settings_from_args(args: argparse.Namespace):
             f = replace(f, window_s=args.window)
     g = s.gaps if getattr(args, "max_gap", None) is None else replace(s.gaps, max_gap_s=args.max_gap)
     palm = s.palm if getattr(args, "palm", None) is None else replace(s.palm, method=args.palm)
-    return replace(s, filter=f, gaps=g, palm=palm)
+    cal = s.calibration
+    if getattr(args, "reference", None) is not None:
+        cal = replace(cal, reference=args.reference)
+    if getattr(args, "marker_sd_mm", None) is not None:
+        cal = replace(cal, marker_sd_mm=args.marker_sd_mm)
+    return replace(s, filter=f, gaps=g, palm=palm, calibration=cal)
 
 
 def subject_from_args(args: argparse.Namespace):

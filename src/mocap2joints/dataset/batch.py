@@ -233,7 +233,9 @@ def _with_default_units(ds: Dataset, units: str) -> Dataset:
         return t if t.units is not None else replace(t, units=units)
 
     return replace(ds, trials=tuple(fill(t) for t in ds.trials),
-                   subjects=tuple(replace(s, reference=fill(s.reference)) for s in ds.subjects))
+                   subjects=tuple(replace(s, reference=fill(s.reference),
+                                          rom=tuple(fill(r) for r in s.rom))
+                                  for s in ds.subjects))
 
 
 def _bundled(kind: str) -> Path:
@@ -252,6 +254,10 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
         stamp = {"reference": sub.reference.trial,
                  "reference_sha256": sha(sub.reference.file),
                  "reference_units": sub.reference.units,
+                 "reference_window": None if sub.reference.window is None
+                 else list(sub.reference.window),
+                 "rom_sha256": [sha(r.file) for r in sub.rom],
+                 "rom_units": [r.units for r in sub.rom],
                  "model_sha256": sha(sub.model or _bundled("model")),
                  "markerset_sha256": sha(sub.markerset or _bundled("markerset")),
                  "settings_digest": sdig, "version": __version__}
@@ -263,6 +269,7 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
             continue
         status[sub.name]["status"] = "calibrated"
         payload = {"name": sub.name, "reference": sub.reference.to_dict(),
+                   "rom": [r.to_dict() for r in sub.rom],
                    "model": None if sub.model is None else str(sub.model),
                    "markerset": None if sub.markerset is None else str(sub.markerset)}
         calls.append((("subject", sub.name), calibrate_subject_task,

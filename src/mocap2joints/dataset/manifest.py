@@ -5,12 +5,14 @@ Manifest
 The dataset folder holds ``manifest.csv`` (or ``manifest.yaml``), one row per
 trial::
 
-    subject,trial,file,role,object,glove,markerset,model,units
-    s01,s01_ref,s01/ref.c3d,reference,,,,,
-    s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,,
-    s01,s01_v01,s01/val_1.c3d,validation,ball,s01/val_1_glove.csv,,,
-    s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf,
-    s03,s03_ref,s03/ref.csv,reference,,,,,mm
+    subject,trial,file,role,object,glove,markerset,model,units,window
+    s01,s01_ref,s01/ref.c3d,reference,,,,,,
+    s01,s01_rom,s01/rom.c3d,rom,,,,,,
+    s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,,,
+    s01,s01_v01,s01/val_1.c3d,validation,ball,s01/val_1_glove.csv,,,,
+    s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf,,
+    s03,s03_ref,s03/mug_1.csv,reference,,,,,mm,0:1.5
+    s03,s03_g01,s03/mug_1.csv,grasp,mug,,,,mm,
     ...
 
 Columns (header names are case-sensitive; blank lines and lines starting with ``#``
@@ -18,7 +20,7 @@ are ignored):
 
 ``subject`` (required)
     Subject id.  Every subject needs exactly one ``reference`` trial, on which its
-    model is calibrated.
+    model is calibrated (with its ``rom`` trials, if any).
 ``trial`` (required)
     Trial id, unique over the dataset; it names the output files
     (``OUT/trials/<trial>.csv``), so only letters, digits, ``.``, ``_`` and ``-``.
@@ -26,10 +28,12 @@ are ignored):
     Marker recording (C3D, TRC, Qualisys TSV or wide CSV), relative to the dataset
     folder (an absolute path is used as is).
 ``role`` (required)
-    ``reference`` (fingers extended, flexion ~0: the calibration pose),
-    ``grasp`` (a static grasp hold: its posture goes into ``postures.csv``, the input
-    of the prior) or ``validation`` (a hold whose posture is ground truth for a
-    glove: ``validation_postures.csv``).
+    ``reference`` (the hand at rest: the calibration pose, whose angles are the zero
+    of the outputs), ``rom`` (a range-of-motion trial, used with the reference for
+    calibration; converted like a reference, never a posture), ``grasp`` (a static
+    grasp hold: its posture goes into ``postures.csv``, the input of the prior) or
+    ``validation`` (a hold whose posture is ground truth for a glove:
+    ``validation_postures.csv``).
 ``object`` (optional)
     Name of the grasped (or imagined) object; free text, copied to the posture tables.
 ``glove`` (optional)
@@ -46,6 +50,11 @@ are ignored):
     file's, like ``--input-units``.  Blank = the file's units (or ``batch
     --input-units``).  Per trial: a reference trial's cell applies to the
     calibration read.
+``window`` (optional, reference rows only)
+    ``START:END`` [s]: the still window of the reference trial (default: its stillest
+    1 s).  A dataset without a separate static trial lets a reference row point at a
+    trial that begins with the hand at rest (the same file as that trial's own row)
+    and gives its opening window, e.g. ``0:1``.
 
 ``manifest.yaml`` holds the same fields as a list of mappings (or a mapping with
 a ``trials:`` list)::
@@ -71,16 +80,17 @@ from typing import Any
 
 import yaml
 
+from mocap2joints.calibration.trials import parse_window
 from mocap2joints.conventions import LENGTH_UNITS, length_scale
-from mocap2joints.errors import DatasetError
+from mocap2joints.errors import ConfigError, DatasetError
 
 __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_dataset", "find_manifest"]
 
 #: Trial roles.
-ROLES: tuple[str, ...] = ("reference", "grasp", "validation")
+ROLES: tuple[str, ...] = ("reference", "grasp", "validation", "rom")
 #: Manifest columns (the first four are required).
 COLUMNS: tuple[str, ...] = ("subject", "trial", "file", "role", "object", "glove", "markerset",
-                            "model", "units")
+                            "model", "units", "window")
 _REQUIRED = COLUMNS[:4]
 _PATH_COLUMNS = ("file", "glove", "markerset", "model")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -109,6 +119,8 @@ class TrialSpec:
         Length unit of the recording (a key of
         :data:`~mocap2joints.conventions.LENGTH_UNITS` or an alias), ``None`` = the
         file's.
+    window : (float, float) or None
+        Reference rows: the still window ``(start, end)`` [s]; ``None`` = the stillest.
     """
 
     subject: str
@@ -121,6 +133,7 @@ class TrialSpec:
     model: Path | None = None
     line: int = 0
     units: str | None = None
+    window: tuple[float, float] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, picklable, JSON-ready dict (paths as strings)."""
@@ -130,7 +143,7 @@ class TrialSpec:
             "glove": None if self.glove is None else str(self.glove),
             "markerset": None if self.markerset is None else str(self.markerset),
             "model": None if self.model is None else str(self.model), "line": self.line,
-            "units": self.units,
+            "units": self.units, "window": None if self.window is None else list(self.window),
         }
 
     @classmethod
@@ -139,19 +152,21 @@ class TrialSpec:
         def p(key):
             return None if d.get(key) is None else Path(d[key])
 
+        w = d.get("window")
         return cls(d["subject"], d["trial"], Path(d["file"]), d["role"], d.get("object"),
                    p("glove"), p("markerset"), p("model"), int(d.get("line", 0)),
-                   d.get("units") or None)
+                   d.get("units") or None, None if w is None else (float(w[0]), float(w[1])))
 
 
 @dataclass(frozen=True)
 class SubjectSpec:
-    """A subject: its reference trial and its (optional) marker set and URDF."""
+    """A subject: its reference trial, ROM trials and (optional) marker set and URDF."""
 
     name: str
     reference: TrialSpec
     markerset: Path | None = None
     model: Path | None = None
+    rom: tuple[TrialSpec, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -246,6 +261,9 @@ def load_dataset(root: str | Path) -> Dataset:
     by_name = {s.name: s for s in subjects}
     trials = [replace(t, markerset=by_name[t.subject].markerset, model=by_name[t.subject].model)
               for t in trials]
+    valid = {t.trial: t for t in trials}
+    subjects = [replace(s, reference=valid.get(s.reference.trial, s.reference),
+                        rom=tuple(valid.get(r.trial, r) for r in s.rom)) for s in subjects]
     return Dataset(root, manifest, tuple(trials), tuple(subjects))
 
 
@@ -344,6 +362,19 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
                 problems.append(f"line {lineno}: unknown length units {units!r} "
                                 f"(valid: {', '.join(LENGTH_UNITS)}; blank = the file's)")
                 bad = True
+        window = None
+        wtext = row.get("window", "") or ""
+        if wtext:
+            if role and role != "reference":
+                problems.append(f"line {lineno}: window {wtext!r} is for reference rows only "
+                                f"(this row's role is {role!r})")
+                bad = True
+            else:
+                try:
+                    window = parse_window(wtext)
+                except ConfigError as exc:
+                    problems.append(f"line {lineno}: {exc}")
+                    bad = True
         paths: dict[str, Path | None] = {}
         for col in _PATH_COLUMNS:
             value = row.get(col, "")
@@ -358,7 +389,8 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
             paths[col] = p
         ok = not bad and bool(trial and subject and role and paths["file"])
         yield TrialSpec(subject, trial, paths["file"] or Path(), role, row.get("object") or None,
-                        paths["glove"], paths["markerset"], paths["model"], lineno, units), ok
+                        paths["glove"], paths["markerset"], paths["model"], lineno, units,
+                        window), ok
 
 
 def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]:
@@ -387,7 +419,8 @@ def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]
                                 f"{col} files: {listed}; one {col} per subject")
             chosen[col] = next(iter(values), None)
         if len(refs) == 1:
-            out.append(SubjectSpec(name, refs[0], chosen["markerset"], chosen["model"]))
+            out.append(SubjectSpec(name, refs[0], chosen["markerset"], chosen["model"],
+                                   tuple(t for t in ts if t.role == "rom")))
     return out
 
 

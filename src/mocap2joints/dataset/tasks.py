@@ -134,13 +134,15 @@ def glove_static(path: str | Path, config, /, *, hold_end: float | None = None) 
 
 # ------------------------------------------------------------ worker tasks
 def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: dict) -> dict:
-    """Calibrate one subject on its reference trial and write ``out_dir`` (worker side).
+    """Calibrate one subject on its reference (+ ROM) trials and write ``out_dir`` (worker side).
 
     Parameters
     ----------
     subject : dict
         ``name``, ``reference`` (a :meth:`TrialSpec.to_dict`; its ``units`` are those
-        of the calibration read, ``None`` = the file's), ``model``, ``markerset``.
+        of the calibration read, ``None`` = the file's; its ``window`` the still window
+        [s], ``None`` = the stillest), ``rom`` (list of :meth:`TrialSpec.to_dict`, may be
+        absent), ``model``, ``markerset``.
     settings : dict
         :meth:`Settings.to_dict`.
     out_dir : str
@@ -155,11 +157,11 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         ``subject``, ``status`` (``ok`` / ``failed``), ``error``, ``model_digest``,
         ``seconds``.
     """
+    from dataclasses import replace
+
     from mocap2joints.calibration.fit import calibrate, write_subject
-    from mocap2joints.io import read_markers
-    from mocap2joints.kinematics.markerset import match_labels
+    from mocap2joints.calibration.trials import load_calibration_trial
     from mocap2joints.kinematics.model import load_model
-    from mocap2joints.preprocess.gaps import fill_gaps
 
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -167,11 +169,17 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     try:
         cfg = Settings.from_dict(settings)
         model = load_model(subject["model"], subject["markerset"])
-        traj = read_markers(subject["reference"]["file"],
-                            units=subject["reference"].get("units"))
-        matched, _extras = match_labels(model.markerset, traj)
-        matched, _ = fill_gaps(matched, config=cfg.gaps)
-        result = calibrate(model, matched, config=cfg.calibration)
+        ref_spec = subject["reference"]
+        roms = subject.get("rom") or []
+        ref = load_calibration_trial(ref_spec["file"], model, units=ref_spec.get("units"),
+                                     gaps=cfg.gaps)
+        rom = [load_calibration_trial(r["file"], model, units=r.get("units"), gaps=cfg.gaps)
+               for r in roms]
+        w = ref_spec.get("window")
+        result = calibrate(model, ref, rom=rom, window=None if w is None else (w[0], w[1]),
+                           config=cfg.calibration)
+        result = replace(result, reference_source=str(ref_spec["file"]),
+                         rom_sources=tuple(str(r["file"]) for r in roms))
         write_subject(result, out, name=subject["name"])
         digest = result.model.digest
         write_json(out / "stamp.json", {**stamp, "model_digest": digest})

@@ -38,7 +38,7 @@ from mocap2joints.synth.hands import (
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["RealisticSubject", "realistic_subject", "reference_trial", "rom_trial",
-           "posture_frames", "MIRROR"]
+           "rest_then_rom_trial", "posture_frames", "MIRROR"]
 
 #: Mirror of the capture frame that turns a right hand into a left one (``y -> -y``).
 MIRROR = np.diag([1.0, -1.0, 1.0])
@@ -125,6 +125,24 @@ def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: f
     names = tuple(m.name for m in subject.markerset.markers)
     return MarkerTrajectories(_to_capture(subject, subject.markers_H(Q), rng, noise_m), names,
                               rate_hz, meta={"synthetic": True})
+
+
+def rest_then_rom_trial(subject: RealisticSubject, rng: np.random.Generator, *,
+                        rate_hz: float = 50.0, rest_s: float = 1.5, rom_s: float = 10.0,
+                        noise_m: float = 0.0) -> tuple[MarkerTrajectories, np.ndarray]:
+    """A trial that opens with the hand at rest, then a range of motion (no static trial).
+
+    Returns the markers [m, S_MC] and the true absolute angles (T, n_dof) [rad].
+    """
+    from mocap2joints.synth.dataset import _limits
+
+    n_rest, n_rom = int(round(rest_s * rate_hz)), int(round(rom_s * rate_hz))
+    lo, hi = _limits(subject.params)
+    Q = np.vstack([np.broadcast_to(subject.q_ref, (n_rest, len(lo))),
+                   rom_angles(subject.q_ref, lo, hi, np.arange(n_rom) / rate_hz)])
+    names = tuple(m.name for m in subject.markerset.markers)
+    return MarkerTrajectories(_to_capture(subject, subject.markers_H(Q), rng, noise_m), names,
+                              rate_hz, meta={"synthetic": True}), Q
 
 
 def posture_frames(subject: RealisticSubject, rng: np.random.Generator, n: int, *,
