@@ -10,7 +10,7 @@ Two kinds of synthetic subject:
   bases +-3 mm, every marker (palm included) misplaced U(-2, 2) mm per coordinate, a
   natural rest pose (thumb TM 30-50 deg, finger MCPs 0-35 deg), noise-free markers so
   that the angle error is model error.  The tolerances are the issue's targets; the
-  measured figures over three seeds are in the comments (20 seeds:
+  measured figures over two seeds are in the comments (20 seeds:
   benchmarks/bench_calibration.py).
 """
 
@@ -167,7 +167,7 @@ def realistic():
 
 
 def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
-    # measured (seeds 0-1): 0.4-0.6 deg; lengths the markers locate within 0.2-0.8 mm
+    # measured (seeds 0-1, 20 ROM frames): 0.23-0.37 deg; locatable lengths within 0.8 mm
     for subj, post, q_rel, res, _ in realistic:
         err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
         assert err < 1.0, err
@@ -175,16 +175,13 @@ def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
         for p in res.parameters:
             # the distal phalanx rides on the middle one: its length is not located
             if p["kind"] == "length" and "distal" not in p["name"]:
-                # the thumb metacarpal (CMC located through the thumb markers only):
-                # measured up to 1.0 mm with these 12 frames -> 1.5 mm; fingers 1 mm
-                tol = 1.5e-3 if p["name"] == "TM.length" else 1e-3
-                assert abs(p["fitted"] - truth[p["name"]]) < tol, p["name"]
+                assert abs(p["fitted"] - truth[p["name"]]) < 1e-3, p["name"]
         assert res.report()["held_out"]["n_frames"] == 4
         assert res.report()["held_out"]["rms_mm"] < 0.5  # noise-free: model error only
 
 
 def test_reference_only_reaches_two_degrees_and_beats_uncalibrated(realistic):
-    # measured (seeds 0-1): 1.0-1.4 deg calibrated, 15-22 deg uncalibrated
+    # measured (seeds 0-1): 1.26-1.82 deg calibrated, 16-22 deg uncalibrated
     nominal = load_model()
     for _, post, q_rel, _, res in realistic:
         err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
@@ -207,7 +204,7 @@ def test_flexed_reference_warns_naming_joints_not_refused(realistic, caplog):
 
 
 def test_extended_reference_with_exact_markers(tmp_path):
-    # measured (seeds 3-4): 0.2-0.4 deg vs 3-4 deg uncalibrated
+    # measured (seeds 3-4): 0.08-0.57 deg vs 12-16 deg uncalibrated
     nominal = load_model()
     for seed in (3, 4):
         rng = np.random.default_rng(seed)

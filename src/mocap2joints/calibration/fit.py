@@ -54,7 +54,7 @@ from mocap2joints.calibration import priors as PR
 from mocap2joints.calibration.bundle import Frames, Geometry, solve_bundle
 from mocap2joints.calibration.result import CalibrationResult
 from mocap2joints.calibration.subject import write_subject
-from mocap2joints.calibration.windows import quiet, reject_outliers, stillest_window
+from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
 from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.conventions import DOF_NAMES, FINGER_DOFS
 from mocap2joints.errors import CalibrationError
@@ -135,28 +135,29 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     q_init = _initial_angles(model, targets, mu_ref)
     # 1. uniform hand-size pre-fit
     s_a, s_b = geom.scaled(1.0)
-    sigma = PR.SIGMA_DATA
-    frames = Frames(targets, np.where(measured, w_marker / sigma**2, 0.0), q_init, mu_q, sd_q)
+    sigma = np.full(F, PR.SIGMA_DATA)
+    sigma[0] = max(ref.sem_m, PR.SIGMA_MIN)
+    frames = Frames(targets, _weights(measured, w_marker, sigma), q_init, mu_q, sd_q)
     pre = solve_bundle(geom, frames, s_a=s_a, A=s_b[:, None], z0=np.ones(1), z_prior=None,
                        z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
                        q_bounds=(model.lower, model.upper), max_iter=60)
     scale = float(pre.z[0])
-    # 2. MAP fit (twice: the data sd from the first fit's residuals)
+    # 2. MAP fit (repeated while the data sds, re-estimated from the residuals, change)
     mu_s, sd_s, lo_s, hi_s = _shared_prior(geom, s_a + scale * s_b, scale, config)
     enabled = _enabled(geom, config)
     sd_s_eff = np.where(enabled, sd_s, sd_s * 1e-6)  # switched-off groups: held at the prior
     P = np.eye(geom.p)
     fr = Frames(targets, frames.weight, pre.q, mu_q, sd_q, pre.R, pre.t)
     res = None
-    for _ in range(2):
+    for _ in range(3):
         res = solve_bundle(geom, fr, s_a=np.zeros(geom.p), A=P, z0=mu_s if res is None else res.z,
                            z_prior=(mu_s, sd_s_eff), z_bounds=(lo_s, hi_s),
                            q_bounds=(model.lower, model.upper))
-        sig_new = _noise_sd(res, fr, geom, sd_s_eff, w_marker, measured)
-        if abs(sig_new - sigma) <= 0.2 * sigma:
+        sig_new = _noise_sd(res, geom, sd_s_eff, w_marker, measured, sigma, ref.sem_m)
+        if np.all(np.abs(sig_new - sigma) <= 0.2 * sigma):
             break
         sigma = sig_new
-        fr = Frames(targets, np.where(measured, w_marker / sigma**2, 0.0), res.q, mu_q, sd_q,
+        fr = Frames(targets, _weights(measured, w_marker, sigma), res.q, mu_q, sd_q,
                     res.R, res.t)
     assert res is not None
     s = res.z
@@ -164,7 +165,8 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     q_ref, q_ref_sd = res.q[0], res.sd_q[0]
     new_model = _calibrated_model(model, geom, s)
     # 3. cross-validation on held-out frames (angles and palm correction only)
-    held = _held_out(model, new_model, geom, s, rom_sel.held, w_marker, sigma, mu_q[1:2])
+    sigma_rom = float(sigma[1]) if F > 1 else PR.SIGMA_DATA
+    held = _held_out(model, new_model, geom, s, rom_sel.held, w_marker, sigma_rom, mu_q[1:2])
     warnings = _check_flexed(model, free_view, chains, q_ref, config)
     params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled,
                           q_ref, q_ref_sd, mu_ref, sd_ref, config)
@@ -181,7 +183,10 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     return CalibrationResult(
         model=new_model, zero_offsets=q_ref.copy(), parameters=params,
         residuals_mm=resid_mm, window=(ref.t0, ref.t1), reference_markers=ref.target,
-        motion_mm=ref.motion_mm, noise_sd_mm=sigma * 1e3, sd_source="residual",
+        motion_mm=ref.motion_mm, noise_sd_mm=float(sigma[0]) * 1e3,
+        sd_source=("reference: window scatter / residual; ROM frames: residual "
+                   f"({sigma_rom * 1e3:.3f} mm)" if F > 1 else
+                   "reference: window scatter / residual"),
         nominal_model=model, config=config, palm_rms_mm=ref.palm_rms_mm, n_frames=ref.n_frames,
         outliers=ref.outliers, scale=scale, zero_sd=q_ref_sd.copy(),
         frames_used=rom_sel.used_info, frames_held=rom_sel.held_info,
@@ -199,18 +204,34 @@ def _initial_angles(model: HandModel, targets: np.ndarray, mu_ref: np.ndarray) -
     return q
 
 
-def _noise_sd(res, fr, geom, sd_s, w_marker, measured) -> float:
-    """Data sd [m] from the residuals: RSS / (rows - effective parameters), floored."""
-    rows = 3 * int(measured.sum())
+def _weights(measured: np.ndarray, w_marker: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Data weights (F, M): marker weight / sigma_f^2, 0 where not measured."""
+    return np.where(measured, w_marker[None, :] / sigma[:, None] ** 2, 0.0)
+
+
+def _noise_sd(res, geom, sd_s, w_marker, measured, sigma, sem) -> np.ndarray:
+    """Data sds (F,) [m] from the residuals.
+
+    ROM frames (single samples): ``sqrt(RSS / (rows - effective parameters))`` over the
+    ROM frames, floored at ``SIGMA_MIN``.  The reference frame (a window mean): its
+    standard error ``sem`` (window scatter), floored at ``SIGMA_MIN``, raised to its own
+    residual RMS per coordinate when the model misfits it by more than that.
+    """
+    F = len(measured)
     sd_post = np.sqrt(np.clip(np.diag(res.cov_z), 0, None))
-    share = np.clip(1 - (sd_post / sd_s) ** 2, 0, 1)
-    n_eff = float(share.sum()) + fr.n_frames * (geom.n + 6)
-    dof = rows - n_eff
+    share = float(np.clip(1 - (sd_post / sd_s) ** 2, 0, 1).sum())
     d = np.nan_to_num(res.residuals)
-    rss = float(np.sum(w_marker[None, :, None] * d * d * measured[..., None]))
-    if dof < 3:
-        return PR.SIGMA_DATA
-    return float(np.clip(np.sqrt(rss / dof), PR.SIGMA_MIN, 0.02))
+    wss = np.sum(w_marker[None, :, None] * d * d * measured[..., None], axis=(1, 2))  # (F,)
+    out = sigma.copy()
+    rows0 = 3 * int(measured[0].sum())
+    rms0 = float(np.sqrt(wss[0] / max(rows0, 1)))
+    out[0] = max(sem, PR.SIGMA_MIN, rms0 if rms0 > 3 * max(sem, PR.SIGMA_MIN) else 0.0)
+    if F > 1:
+        rows = 3 * int(measured[1:].sum())
+        dof = rows - (F - 1) * (geom.n + 6) - share
+        if dof >= 3:
+            out[1:] = float(np.clip(np.sqrt(wss[1:].sum() / dof), PR.SIGMA_MIN, 0.02))
+    return out
 
 
 def _marker_rms(res: np.ndarray, measured: np.ndarray) -> np.ndarray:
@@ -344,6 +365,7 @@ class _Reference:
     t1: float
     n_frames: int
     palm_rms_mm: float
+    sem_m: float  # standard error of a window-mean coordinate [m] (RMS over markers)
 
 
 def _window_indices(reference: MarkerTrajectories, config: CalibrationConfig,
@@ -394,7 +416,9 @@ def _reference(model: HandModel, reference: MarkerTrajectories, config: Calibrat
             "or choose a still window (--window START:END)")
     avg, measured = _average(model, win, n_win, t0, t1)
     target, palm_rms = _register(model, avg, reference.rate_hz)
-    return _Reference(target, measured, n_outliers, motion_mm, t0, t1, n_win, palm_rms)
+    sem = mean_sd(win)[measured]
+    sem_m = float(np.sqrt(np.mean(sem ** 2))) if sem.size else 0.0
+    return _Reference(target, measured, n_outliers, motion_mm, t0, t1, n_win, palm_rms, sem_m)
 
 
 def _average(model: HandModel, win: np.ndarray, n_win: int, t0: float, t1: float):

@@ -1,0 +1,183 @@
+"""Calibration accuracy over synthetic subjects (issue 9, section 4): ours vs uncalibrated.
+
+SYNTHETIC realistic subjects (:mod:`mocap2joints.synth.subjects`): hands 0.85-1.15 x,
+segments x U(0.9, 1.1), bases +-3 mm, every marker (palm included) misplaced U(-2, 2) mm
+per coordinate, a natural rest pose (thumb TM 30-50 deg, finger MCPs 0-35 deg).  Angles
+are compared relative to the reference pose (output vs true ``q - q_ref``) on 40 random
+postures with noise-free markers (model error only), converted as the pipeline does by
+default (palm registration with the subject's palm markers, then IK with the palm pose
+estimated with the fingers, ``--palm joint``; ``FREE_ROOT=0``: palm markers only).  The baseline is the
+uncalibrated bundled model (zero offsets 0).
+
+Scenarios (defaults unless stated):
+
+* ``rom``      reference (1.5 s still) + a 10 s ROM trial (20 Hz): RMS < 1 deg; every
+               locatable segment length (not the distal phalanges) within 1 mm;
+* ``ref``      reference only: < 2 deg and never worse than uncalibrated;
+* ``ext03``    a near-straight reference (thumb +-10, flexions +-8, abductions +-5 deg),
+               markers where the marker set says, ``--reference extended
+               --marker-sd-mm 0.3``: < 1 deg and >= 3 x better than uncalibrated;
+* ``ext2``     the same straight subjects with markers misplaced 2 mm,
+               ``--reference extended``: < 2.5 deg and >= 2.5 x better;
+* ``left``     the ``rom`` subject recorded as a left hand, ``--side left``: the same figure;
+* ``noise``    ``rom`` with 0.3 mm marker noise in the calibration trials: < 0.3 deg extra;
+* coverage of the Laplace 2-sd intervals over every parameter of ``rom``: 90-98 %.
+
+Usage::
+
+    PYTHONPATH=src python benchmarks/bench_calibration.py [--seeds 20] [--first 0]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+from _machine import cpu_model  # noqa: E402
+
+from mocap2joints.calibration.fit import calibrate  # noqa: E402
+from mocap2joints.calibration.trials import mirror  # noqa: E402
+from mocap2joints.config import CalibrationConfig, PalmConfig  # noqa: E402
+from mocap2joints.ik.solver import solve_ik  # noqa: E402
+from mocap2joints.kinematics.model import load_model  # noqa: E402
+from mocap2joints.kinematics.parametric import ParametricView  # noqa: E402
+from mocap2joints.preprocess.frames import register_palm  # noqa: E402
+from mocap2joints.synth.hands import draw_reference_angles  # noqa: E402
+from mocap2joints.synth.subjects import (  # noqa: E402
+    posture_frames,
+    realistic_subject,
+    reference_trial,
+    rom_trial,
+)
+
+FREE_ROOT = os.environ.get("FREE_ROOT", "1") == "1"
+
+
+def angles(model, zero, traj):
+    ms = model.markerset
+    reg = register_palm(traj, ms.palm, ms.offsets[ms.palm_indices],
+                        config=PalmConfig(max_rms_mm=50.0))
+    return solve_ik(model, reg.markers.positions, free_root=FREE_ROOT).angles - zero
+
+
+def rms_deg(a, b):
+    return float(np.rad2deg(np.sqrt(np.mean((a - b) ** 2))))
+
+
+def truth(subject):
+    m = subject.model
+    v = ParametricView(m, tie_along=False)
+    out = {f"{j}.length": v.L0[k] for k, j in enumerate(v.len_joint)}
+    out.update({f"{j}.base.{'xyz'[a]}": v.B0[b, a] for b, j in enumerate(v.base_joint)
+                for a in range(3)})
+    out.update({v.coef_label[c]: v.coef0[mk, d] for c, (mk, d) in enumerate(v.coef_index)})
+    off = m.markerset.offsets
+    out.update({f"{m.marker_names[k]}.{'xyz'[a]}": off[k, a] for k in m.markerset.palm_indices
+                for a in range(3)})
+    return out
+
+
+def one_seed(seed: int) -> dict:
+    nominal = load_model()
+    out: dict = {}
+    rng = np.random.default_rng(seed)
+    subj = realistic_subject(rng)
+    ref = reference_trial(subj, rng)
+    rom = rom_trial(subj, rng, rate_hz=20.0)
+    post, q_rel = posture_frames(subj, np.random.default_rng(10_000 + seed), 40)
+    unc = rms_deg(angles(nominal, np.zeros(15), post), q_rel)
+    t = time.perf_counter()
+    r_rom = calibrate(nominal, ref, rom=[rom])
+    out["rom_s"] = time.perf_counter() - t
+    out["rom"] = rms_deg(angles(r_rom.model, r_rom.zero_offsets, post), q_rel)
+    tv = truth(subj)
+    out["len_err_mm"] = max(abs(p["fitted"] - tv[p["name"]]) * 1e3 for p in r_rom.parameters
+                            if p["kind"] == "length" and "distal" not in p["name"])
+    inside = []
+    for p in r_rom.parameters:
+        v = (subj.q_ref[r_rom.dof_names.index(p["name"])] if p["kind"] == "offset_angle"
+             else tv[p["name"]])
+        inside.append(abs(p["fitted"] - v) <= 2 * p["sd"])
+    out["coverage"] = float(np.mean(inside))
+    out["n_flagged"] = len(r_rom.flagged)
+    t = time.perf_counter()
+    r_ref = calibrate(nominal, ref)
+    out["ref_s"] = time.perf_counter() - t
+    out["ref"] = rms_deg(angles(r_ref.model, r_ref.zero_offsets, post), q_rel)
+    out["unc"] = unc
+    # left hand: the same subject recorded mirrored, calibrated with --side left
+    left_ref, left_rom = mirror(ref), mirror(rom)  # a left hand's recording
+    r_left = calibrate(nominal, mirror(left_ref), rom=[mirror(left_rom)])
+    out["left"] = rms_deg(angles(r_left.model, r_left.zero_offsets, post), q_rel)
+    # noise in the calibration trials
+    rng_n = np.random.default_rng(20_000 + seed)
+    noisy_ref = ref.replace(positions=ref.positions + rng_n.normal(0, 3e-4, ref.positions.shape))
+    noisy_rom = rom.replace(positions=rom.positions + rng_n.normal(0, 3e-4, rom.positions.shape))
+    r_noise = calibrate(nominal, noisy_ref, rom=[noisy_rom])
+    out["noise"] = rms_deg(angles(r_noise.model, r_noise.zero_offsets, post), q_rel)
+    # straight reference
+    rng = np.random.default_rng(30_000 + seed)
+    for key, mis, cfg in (("ext03", 0.0, CalibrationConfig(reference="extended",
+                                                            marker_sd_mm=0.3)),
+                          ("ext2", 2e-3, CalibrationConfig(reference="extended"))):
+        s = realistic_subject(rng, misplacement_m=mis, natural=False)
+        s = replace(s, q_ref=draw_reference_angles(rng))
+        post_s, q_s = posture_frames(s, rng, 40)
+        r = calibrate(nominal, reference_trial(s, rng), config=cfg)
+        out[key] = rms_deg(angles(r.model, r.zero_offsets, post_s), q_s)
+        out[key + "_unc"] = rms_deg(angles(nominal, np.zeros(15), post_s), q_s)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first", type=int, default=0)
+    args = ap.parse_args(argv)
+    logging.disable(logging.WARNING)
+    print(f"machine: {cpu_model()}, Python {platform.python_version()}, 1 thread")
+    rows = []
+    hdr = ("seed", "rom", "ref", "unc", "ext03", "unc", "ext2", "unc", "left", "noise",
+           "len_mm", "cover", "rom_s")
+    print(" ".join(f"{h:>6}" for h in hdr))
+    for seed in range(args.first, args.first + args.seeds):
+        r = one_seed(seed)
+        rows.append(r)
+        vals = (seed, r["rom"], r["ref"], r["unc"], r["ext03"], r["ext03_unc"], r["ext2"],
+                r["ext2_unc"], r["left"], r["noise"], r["len_err_mm"], r["coverage"], r["rom_s"])
+        print(" ".join(f"{v:6.2f}" if isinstance(v, float) else f"{v:6d}" for v in vals),
+              flush=True)
+
+    def col(k):
+        return np.array([r[k] for r in rows])
+
+    print("\nangle RMS [deg] relative to the reference pose (median / max over seeds):")
+    for k, target in (("rom", "< 1"), ("ref", "< 2"), ("ext03", "< 1"), ("ext2", "< 2.5"),
+                      ("left", "= rom"), ("noise", "rom + < 0.3")):
+        print(f"  {k:6s} {np.median(col(k)):.3f} / {col(k).max():.3f}   target {target}")
+    for k, unc, need in (("ref", "unc", 1.0), ("ext03", "ext03_unc", 3.0),
+                         ("ext2", "ext2_unc", 2.5)):
+        ratio = col(unc) / col(k)
+        print(f"  uncalibrated / ours ({k}): min {ratio.min():.2f}, median "
+              f"{np.median(ratio):.2f}   target >= {need:g}")
+    print(f"  left - rom: max |diff| {np.max(np.abs(col('left') - col('rom'))):.2e} deg")
+    print(f"  noise - rom: max {np.max(col('noise') - col('rom')):.3f} deg   target < 0.3")
+    print(f"locatable segment lengths: max error {col('len_err_mm').max():.2f} mm (target 1)")
+    cov = col("coverage")
+    print(f"2-sd coverage: mean {cov.mean():.3f}, min {cov.min():.3f} (target 0.90-0.98)")
+    print(f"seconds per calibration: rom {np.median(col('rom_s')):.1f}, "
+          f"ref {np.median(col('ref_s')):.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
