@@ -19,13 +19,13 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mocap2joints.config import EvaluationConfig, Settings
+from mocap2joints.config import CalibrationConfig, EvaluationConfig, Settings
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.dataset.batch import run_batch
 from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
@@ -52,6 +52,10 @@ class DemoResult:
     headline: dict[str, Any] = field(default_factory=dict)
 
 
+#: Calibration priors matching the bundled sample (straight rest poses, exact markers).
+SAMPLE_CALIBRATION = CalibrationConfig(reference="extended", marker_sd_mm=0.3)
+
+
 def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
              settings: Settings | None = None, jobs: int | None = None,
              progress: bool = True) -> DemoResult:
@@ -65,13 +69,18 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         Dataset folder (default: the bundled synthetic sample).
     settings : Settings, optional
         Processing and evaluation settings (``settings.evaluation``: noise sd, seed,
-        glove DoFs, test significance).
+        glove DoFs, test significance).  On the bundled sample, whose subjects rest
+        straight with markers where the marker set says, default calibration settings
+        are replaced by the matching priors (``reference="extended"``,
+        ``marker_sd_mm=0.3``).
     jobs : int, optional
         Batch worker processes (default: all cores).
     """
     from mocap2joints.resources import sample_data_dir
 
     settings = settings or Settings()
+    if dataset is None and settings.calibration == CalibrationConfig():
+        settings = replace(settings, calibration=SAMPLE_CALIBRATION)
     ev_cfg: EvaluationConfig = settings.evaluation
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
