@@ -31,7 +31,7 @@ from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.errors import CalibrationError
 from mocap2joints.ik.solver import solve_ik
 from mocap2joints.kinematics.handparams import hand_params_to_urdf, load_hand_params
-from mocap2joints.kinematics.markerset import load_markerset
+from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_markerset
 from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.kinematics.parametric import ParametricView
 from mocap2joints.preprocess.frames import register_palm
@@ -403,3 +403,58 @@ def test_subject_from_model_and_missing_files(hand, tmp_path):
     (tmp_path / "model.urdf").write_text(hand.urdf_text)
     with pytest.raises(CalibrationError, match="markers.yaml"):
         load_subject(tmp_path)
+TINY = """<?xml version="1.0"?>
+<robot name="tiny">
+  <link name="base"/><link name="l1"/><link name="l2"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0.05 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit effort="1" velocity="1" lower="-0.5" upper="1.5"/></joint>
+  <joint name="j2" type="revolute"><parent link="l1"/><child link="l2"/>
+    <origin xyz="{L} 0 0" rpy="0 0 0"/><axis xyz="0 1 0"/>
+    <limit effort="1" velocity="1" lower="-0.5" upper="1.5"/></joint>
+</robot>
+"""
+
+
+def tiny_markers(L, a):
+    return MarkerSet(("B1", "B2", "B3"), (
+        MarkerSpec("B1", "base", (0.04, 0.02, 0.01)), MarkerSpec("B2", "base", (0.04, -0.02, 0.01)),
+        MarkerSpec("B3", "base", (0.0, 0.0, 0.012)),
+        MarkerSpec("F1", "l1", (L, 0.0, 0.008)), MarkerSpec("F2", "l2", (a, 0.0, 0.007))))
+
+
+def test_tiny_inline_urdf_flexed_reference_and_rom(tmp_path, caplog):
+    """A generic two-joint URDF: lengths and offsets from a flexed rest pose plus a ROM.
+
+    Noise: 0.5 mm per coordinate on every sample (the ROM frames are single samples).
+    """
+    (tmp_path / "tiny.urdf").write_text(TINY.format(L=0.04))
+    nominal = load_model(tmp_path / "tiny.urdf", tiny_markers(0.04, 0.025))
+    L, a = 0.04 * 1.08, 0.025 * 0.93
+    true = HandModel(TINY.format(L=L), tiny_markers(L, a))
+    rng = np.random.default_rng(31)
+    q = np.deg2rad([40.0, 5.0])
+    t = np.linspace(0, 1, int(RATE))
+    Q = np.column_stack([0.7 + 0.7 * np.sin(2 * np.pi * t), 0.5 + 0.9 * np.sin(4 * np.pi * t)])
+    rom = lab_trial(true, q, rng, Q=Q)
+    with caplog.at_level(logging.WARNING, logger="mocap2joints.calibration.fit"):
+        res = calibrate(nominal, lab_trial(true, q, rng), rom=[rom],
+                        config=CalibrationConfig(**FAST))
+    p = {d["name"]: d for d in res.parameters}
+    # one marker per link: the length rests on 0.5 mm single-sample ROM frames, so it
+    # is checked against its own posterior sd (measured: errors 0.1-1.6 sd for 20-200
+    # frames, sds 1.0-0.4 mm); the data must have narrowed the 8 % (3.5 mm) prior
+    for name, truth_v in (("j2.length", L), ("F2.x", a)):
+        d = p[name]
+        assert abs(d["fitted"] - truth_v) < 3 * d["sd"], name
+        assert d["sd"] < 0.5 * d["prior"]["sd"] and d["data_share"] > 0.7, name
+    # a link with one marker trades the marker's dorsal offset against its zero angle:
+    # the zero angles rest partly on the prior, checked against their sds
+    assert np.all(np.abs(res.zero_offsets - q) < 3 * res.zero_sd)
+    # both joints are flexions of the chain (generic rule): j1 at 40 deg is named
+    msg = " ".join(res.warnings)
+    got = float(msg.split("j1 ")[1].split(" deg")[0])
+    assert abs(np.deg2rad(got) - res.zero_offsets[0]) < 1e-3 and "flexed" in caplog.text
+    assert urdf_lengths(res.model.urdf_text, "base")["j2"] == pytest.approx(p["j2.length"]["fitted"])
+    sub = load_subject(write_subject(res, tmp_path / "tiny_subject"))
+    assert np.allclose(sub.model.marker_positions(q), res.model.marker_positions(q), atol=1e-9)
