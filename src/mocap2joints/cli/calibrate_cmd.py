@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"calibrated {args.reference_trial} -> {args.output}: finger-marker RMS residual "
           f"{mm(rep.get('residual_rms_mm'))}, palm registration RMS {mm(rep.get('palm_rms_mm'))}; "
-          f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} kept at model "
-          f"values (see {args.output}/calibration.json)")
+          f"{rep.get('n_fitted', '?')} parameters fitted, {rep.get('n_fixed', '?')} held at their "
+          f"prior (see {args.output}/calibration.json)")
     print(result.summary())
     return 0
