@@ -3,7 +3,8 @@
 The bundled sample is synthetic with known truth (``truth/``): the tour's outputs are
 checked against it and against independent recomputations.  Tolerances, from the
 sample's 0.5 mm marker noise (48 Hz, 270 frames per trial): calibrated segment lengths
-within 0.5 mm of the truth (measured <= 0.2 mm, as in test_calibration.py); joint
+within 1 mm of the truth and within 3 of their own posterior sd (one reference pose,
+extended prior, 0.3 mm placement sd: measured <= 0.80 mm, |z| <= 1.9, sd 0.43-0.87 mm); joint
 angles of the converted trial within 1.5 deg RMS and every DoF within 2.5 deg RMS
 (measured 0.88 and <= 1.71 deg: 0.5 mm over 20-45 mm lever arms is ~1 deg); static
 postures within 1 deg RMS and 3 deg at worst (measured 0.31 and 0.85 deg: the static
@@ -86,7 +87,8 @@ def _check_calibration(subject, truth):
     assert len(lengths) == 10
     for p in lengths:
         chain, segment = p["segment"].split("_", 1)
-        assert abs(p["fitted"] - true["segment_lengths_m"][chain][segment]) < 0.5e-3, p["name"]
+        err = abs(p["fitted"] - true["segment_lengths_m"][chain][segment])
+        assert err < 1.0e-3 and err < 3 * p["sd"], (p["name"], err, p["sd"])
 
 
 def _check_convert(tmp_path, truth):

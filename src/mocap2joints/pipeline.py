@@ -186,6 +186,10 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     markers, extras = match_labels(ms, traj)
     check_scale(markers, ms.palm, ms.offsets[ms.palm_indices])
     file_labels = dict(markers.meta.get("file_labels") or {})
+    if subject.side == "left":  # a left hand is converted as its mirror image
+        from mocap2joints.calibration.trials import mirror
+
+        markers = mirror(markers)
     if extras:
         log.info("%s: ignoring markers not in the marker set: %s",
                  src_meta.get("source", "recording"), ", ".join(extras))

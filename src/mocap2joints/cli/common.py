@@ -108,7 +108,12 @@ def settings_from_args(args: argparse.Namespace):
         post = PosteriorConfig(prior=prior, prior_sha256=sha256_file(prior) if prior else None,
                                uncertainty=True, marker_noise_mm=getattr(
                                    args, "marker_noise_mm", None))
-    return replace(s, filter=f, gaps=g, palm=palm, robust=robust,
+    cal = s.calibration
+    if getattr(args, "reference", None) is not None:
+        cal = replace(cal, reference=args.reference)
+    if getattr(args, "marker_sd_mm", None) is not None:
+        cal = replace(cal, marker_sd_mm=args.marker_sd_mm)
+    return replace(s, filter=f, gaps=g, palm=palm, calibration=cal, robust=robust,
                    posterior=post)
 
 
