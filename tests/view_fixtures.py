@@ -31,3 +31,32 @@ def make_artefact_trial(d):
     (d / "markers.yaml").write_text(s.markerset.to_yaml())
     subject = Subject(HandModel(s.urdf, s.markerset, source="true S1"), s.q_ref, name="S1")
     return {"path": path, "dir": d, "trial": trial, "subject": subject, "positions": pos}
+
+
+# A label swap of two neighbouring index markers for 0.3 s and a 4-frame 25 mm ghost on
+# R3 (as tests/test_robust.py builds them), on 3 s of a 120 Hz grasp: robust IK's flags.
+SWAP_PAIR = ("I2", "I3")
+SWAP_FRAMES = slice(120, 156)  # 0.3 s at 120 Hz
+GHOST_MARKER = "R3"
+GHOST_FRAMES = slice(230, 234)
+
+
+def make_robust_trial(d):
+    """Write ``d/robust.trc`` (and the model files); return what a test needs."""
+    ds = synthesize(21, "full", rate_hz=120.0, n_grasps=1, n_validation=0)
+    trial = ds.by_role("grasp")[0]
+    s = ds.subjects[trial.subject]
+    n = trial.markers.n_frames
+    markers = trial.markers.slice_frames(n - 361, n)  # the last 3 s: closing and hold
+    names = markers.names
+    pos = markers.positions.copy()
+    i, j = names.index(SWAP_PAIR[0]), names.index(SWAP_PAIR[1])
+    pos[SWAP_FRAMES, [i, j]] = pos[SWAP_FRAMES, [j, i]]
+    g = np.array([0.3, -0.8, 0.5])
+    pos[GHOST_FRAMES, names.index(GHOST_MARKER)] += g / np.linalg.norm(g) * 25e-3
+    path = d / "robust.trc"
+    write_markers(path, markers.replace(positions=pos))
+    (d / "model.urdf").write_text(s.urdf)
+    (d / "markers.yaml").write_text(s.markerset.to_yaml())
+    subject = Subject(HandModel(s.urdf, s.markerset, source="true S"), s.q_ref, name="S")
+    return {"path": path, "dir": d, "subject": subject, "clean": markers.positions}

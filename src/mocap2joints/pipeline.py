@@ -306,6 +306,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "palm_method": settings.palm.method,
         "rate_hz": rate,
         **({"posterior": posterior} if posterior else {}),
+        **({"robust_flags": _robust_flags(model.marker_names, swapped, swap_pair, rejected)}
+           if settings.robust.enabled else {}),
     }
     table = JointAngleTable(angles, model.dof_names, times, quality, meta)
     summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
@@ -357,6 +359,30 @@ def _robust_summary(settings: Settings, names, times: np.ndarray, swapped: np.nd
         "unresolved_frames": int(unresolved.sum()),
         "units": {"frames": "[start, stop) frame indices", "time_s": "s"},
     }
+
+
+def _robust_flags(names, swapped: np.ndarray, pair: np.ndarray, rejected: np.ndarray
+                  ) -> dict[str, Any]:
+    """Per-marker flags of robust IK for the table's meta (runs of frames, JSON-ready).
+
+    ``swaps``: ``{"markers": [a, b], "frames": [start, stop)}`` per run of frames in
+    which the labels ``a`` and ``b`` were exchanged (repaired); ``rejected``: per marker,
+    the ``[start, stop)`` runs of frames whose sample was rejected.
+    """
+    def runs(mask: np.ndarray) -> list[list[int]]:
+        d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+        return [[int(a), int(b)] for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1),
+                                                  strict=True)]
+
+    swaps = []
+    for a, b in sorted({(int(i), int(j)) for i, j in pair[swapped]}):
+        on = swapped & (pair[:, 0] == a) & (pair[:, 1] == b)
+        swaps += [{"markers": [names[a], names[b]], "frames": r} for r in runs(on)]
+    swaps.sort(key=lambda s: s["frames"][0])
+    return {"swaps": swaps,
+            "rejected": {names[m]: runs(rejected[:, m]) for m in range(rejected.shape[1])
+                         if rejected[:, m].any()},
+            "units": {"frames": "[start, stop) frame indices"}}
 
 
 def _limit_summary(at_limit: np.ndarray, dofs, cfg: QualityConfig) -> dict[str, float]:

@@ -30,7 +30,10 @@
   D.rejected.k.forEach(function (k, i) {
     (rejByFrame[k] = rejByFrame[k] || []).push(i);
   });
+  const swapByFrame = {};
+  D.swaps.k.forEach(function (k, i) { swapByFrame[k] = [D.swaps.a[i], D.swaps.b[i]]; });
   const cmax = D.info.max_marker_mm || 10;
+  const REJ_COLOR = "#7b3294", SWAP_COLOR = "#e7298a";
 
   // palm <-> lab (lab positions are relative to the trial's centre) ------------
   function toLab(k, x, y, z) {  // S_H point [mm] -> S_MC
@@ -74,12 +77,13 @@
       const p = model3(mmk, M, k, m);
       mx.push(nn(p[0])); my.push(nn(p[1])); mz.push(nn(p[2]));
       const s = state[k * M + m];
-      const q = s === S.missing ? [NaN, NaN, NaN] : meas3(k, m);
+      // a sample rejected by robust IK is drawn apart (its raw position, trace 4)
+      const q = s === S.missing || s === S.rejected ? [NaN, NaN, NaN] : meas3(k, m);
       const r = resid[k * M + m];
       sx.push(nn(q[0])); sy.push(nn(q[1])); sz.push(nn(q[2]));
       sc.push(Number.isFinite(r) ? r : 0); ss.push(SYMBOL[s]);
       const what = s === S.filled ? "filled (gap)" : s === S.spike_filled ? "spike removed, filled"
-        : s === S.missing ? "missing" : "measured";
+        : s === S.missing ? "missing" : s === S.rejected ? "rejected by robust IK" : "measured";
       st.push(D.markers[m] + ": " + what + (Number.isFinite(r) ? ", residual " + r.toFixed(2) + " mm" : ""));
     }
     const rx = [], ry = [], rz = [], rt = [];
@@ -89,8 +93,28 @@
       rx.push(nn(q[0])); ry.push(nn(q[1])); rz.push(nn(q[2]));
       rt.push(D.markers[m] + ": removed spike (raw sample)");
     });
-    return {x: [bx, mx, sx, rx], y: [by, my, sy, ry], z: [bz, mz, sz, rz],
-            color: sc, symbol: ss, text: st, rtext: rt};
+    // robust IK: rejected samples (raw position) and the two markers of a repaired swap
+    const jx = [], jy = [], jz = [], jt = [];
+    for (let m = 0; m < M; m++) {
+      if (state[k * M + m] !== S.rejected) continue;
+      const q = meas3(k, m), r = resid[k * M + m];
+      jx.push(nn(q[0])); jy.push(nn(q[1])); jz.push(nn(q[2]));
+      jt.push(D.markers[m] + ": rejected by robust IK (raw sample); " +
+              (Number.isFinite(r) ? "the IK used a filled value, residual " + r.toFixed(2) + " mm"
+                : "missing for the IK"));
+    }
+    const wx = [], wy = [], wz = [], wt = [];
+    const pr = swapByFrame[k];
+    if (pr) {
+      pr.forEach(function (m, i) {
+        const q = state[k * M + m] === S.missing ? [NaN, NaN, NaN] : meas3(k, m);
+        wx.push(nn(q[0])); wy.push(nn(q[1])); wz.push(nn(q[2]));
+        wt.push(D.markers[m] + ": label swapped with " + D.markers[pr[1 - i]] +
+                " in the file (repaired: drawn where the IK used it)");
+      });
+    }
+    return {x: [bx, mx, sx, rx, jx, wx], y: [by, my, sy, ry, jy, wy], z: [bz, mz, sz, rz, jz, wz],
+            color: sc, symbol: ss, text: st, rtext: rt, jtext: jt, wtext: wt};
   }
 
   // ranges: one cube per mode over the whole trial, so the view does not jump ----
@@ -141,6 +165,12 @@
     {type: "scatter3d", mode: "markers", name: "removed spike (raw)",
      x: t0.x[3], y: t0.y[3], z: t0.z[3], text: t0.rtext, hoverinfo: "text",
      marker: {size: 4, color: "#d62728", symbol: "x"}},
+    {type: "scatter3d", mode: "markers", name: "rejected (robust IK, raw)",
+     x: t0.x[4], y: t0.y[4], z: t0.z[4], text: t0.jtext, hoverinfo: "text",
+     marker: {size: 5, color: REJ_COLOR, symbol: "cross"}},
+    {type: "scatter3d", mode: "markers", name: "swapped (repaired labels)",
+     x: t0.x[5], y: t0.y[5], z: t0.z[5], text: t0.wtext, hoverinfo: "text",
+     marker: {size: 9, color: SWAP_COLOR, symbol: "circle-open", line: {width: 2, color: SWAP_COLOR}}},
   ];
   const layout3 = {
     margin: {l: 0, r: 0, t: 10, b: 0}, scene: sceneLayout(), uirevision: "keep",
@@ -156,7 +186,7 @@
   const layout2 = {margin: {l: 70, r: 10, t: 24, b: 40}, showlegend: false, hovermode: "x",
                    xaxis: {title: {text: "time [s]"}, anchor: "y" + NDOF}};
   // rows: a strip of flags (what the pipeline did, when) on top, then one per DoF
-  const FLAGS_H = 0.07, gapFrac = 0.012;
+  const FLAGS_H = 0.13, gapFrac = 0.012;
   const rowH = (1 - FLAGS_H - gapFrac * NDOF) / NDOF;
   // Long trials: each line keeps, per bin of frames, its minimum and maximum (in time
   // order), so no peak is lost while the panel draws ~2 points per pixel column; a bin
@@ -196,10 +226,11 @@
                       yref: (i === 0 ? "y" : "y" + (i + 1)) + " domain", y: 0.5,
                       xshift: -26, showarrow: false, font: {size: 12}});
   }
-  const ev = D.events, fax = "y" + (NDOF + 1), cats = ["missing", "filled", "spike"];
+  const ev = D.events, fax = "y" + (NDOF + 1);
+  const cats = ["at limit", "swapped (repaired)", "rejected (robust IK)", "missing", "filled", "spike"];
   layout2["yaxis" + (NDOF + 1)] = {domain: [1 - FLAGS_H, 1], type: "category",
-                                   categoryarray: cats, range: [-0.6, 2.6], tickfont: {size: 9},
-                                   fixedrange: true, showgrid: false};
+                                   categoryarray: cats, range: [-0.6, cats.length - 0.4],
+                                   tickfont: {size: 9}, fixedrange: true, showgrid: false};
   function segments(runs, cat, color, what) {
     const x = [], y = [];
     runs.forEach(function (r) { x.push(r[0], r[1], null); y.push(cat, cat, null); });
@@ -208,6 +239,13 @@
   }
   traces2.push(segments(ev.missing, "missing", "#999", "frames with a missing marker"));
   traces2.push(segments(ev.filled, "filled", "#f28e2b", "frames with a filled sample"));
+  // robust IK and joint limits (null: the angle table has no such column; the row stays,
+  // and the header says n/a)
+  traces2.push(segments(ev.rejected || [], "rejected (robust IK)", REJ_COLOR,
+                        "frames with a sample rejected by robust IK"));
+  traces2.push(segments(ev.swapped || [], "swapped (repaired)", SWAP_COLOR,
+                        "frames with a repaired label swap"));
+  traces2.push(segments(ev.at_limit || [], "at limit", "#1b9e77", "frames with a DoF at a joint limit"));
   traces2.push({type: "scatter", mode: "markers", x: ev.spike_t, y: ev.spike_t.map(function () { return "spike"; }),
                 xaxis: "x", yaxis: fax, name: "removed spike", marker: {symbol: "x", size: 7, color: "#d62728"},
                 text: ev.spike_m.map(function (m) { return D.markers[m]; }),
@@ -257,11 +295,23 @@
   document.getElementById("m2j-title").textContent = D.trial + " (subject " + D.subject + ")";
   function fmt(v, d) { return v === null || v === undefined || !Number.isFinite(v) ? "n/a" : v.toFixed(d); }
   const rr = sm.residual_rms_mm || {};
+  function na(v, what) { return v === null || v === undefined ? "n/a" : v + " " + what; }
+  const reasons = info.status_reasons || [];
+  const statusText = (info.status || "n/a") + (reasons.length ? ": " + reasons.join("; ") : "") +
+    " (from " + info.status_from + ")";
+  const robustText = na(info.swaps, "swaps repaired") +
+    (info.swap_pairs && info.swap_pairs.length ? " (" + info.swap_pairs.join(", ") + ")" : "") +
+    ", " + na(info.swapped_frames, "swapped frames") + "; " +
+    na(info.rejected_samples, "samples rejected") + " in " + na(info.rejected_frames, "frames") +
+    "; " + na(info.at_limit_frames, "frames at a joint limit") +
+    (info.per_marker_flags ? "" : " (per-marker flags not recorded in the table)");
   const facts = [
+    ["status", statusText],
     ["frames", (sm.frames || info.trial_frames) + " at " + fmt(info.rate_hz, 1) + " Hz (" + fmt(info.duration_s, 1) + " s); shown: " + F + " at " + fmt(info.fps, 0) + " fps"],
     ["angles", info.angles + "; " + info.zero + "; palm: " + info.palm_method],
     ["converged", fmt(sm.converged_pct, 1) + " % of frames"],
     ["marker residual RMS", "p50 " + fmt(rr.p50, 2) + " mm, p95 " + fmt(rr.p95, 2) + " mm, max " + fmt(rr.max, 2) + " mm"],
+    ["robust IK", robustText],
     ["flagged samples", info.samples_filled + " filled, " + info.spikes_removed + " removed as spikes; palm not registered in " + (sm.palm_flagged_frames === undefined ? "n/a" : sm.palm_flagged_frames) + " frames"],
     ["units", "positions mm, angles deg, residuals mm, time s"],
   ];
@@ -273,7 +323,9 @@
   });
   document.getElementById("m2j-facts").appendChild(dl);
   document.getElementById("m2j-legend").textContent =
-    "Measured markers: ● measured, ◇ filled gap, □ removed spike (filled), ✕ the removed raw sample; " +
+    "Measured markers: ● measured, ◇ filled gap, □ removed spike (filled), ✕ the removed raw sample, " +
+    "purple ✚ a sample rejected by robust IK (raw position), pink ○ the two markers of a repaired label swap " +
+    "(drawn where the IK used them); " +
     "colour = IK residual (red at " + cmax + " mm, the convergence limit). Blue dots and grey lines: " +
     "the model's markers and bones at the fitted angles (parts whose DoFs are undetermined are not drawn). " +
     "Lab frame positions are relative to the trial's median marker position.";
@@ -291,9 +343,11 @@
     const t = traces3d(k);
     label.textContent = "t = " + time[k].toFixed(3) + " s (frame " + frames[k] + ")" +
       (D.converged[k] ? "" : " - not converged");
-    const p3 = Plotly.restyle(gd3, {x: t.x, y: t.y, z: t.z, "marker.color": ["#1f4e9c", "#1f4e9c", t.color, "#d62728"],
-                                    "marker.symbol": ["circle", "circle", t.symbol, "x"],
-                                    text: [null, D.markers, t.text, t.rtext]}, [0, 1, 2, 3]);
+    const p3 = Plotly.restyle(gd3, {x: t.x, y: t.y, z: t.z,
+                                    "marker.color": ["#1f4e9c", "#1f4e9c", t.color, "#d62728", REJ_COLOR, SWAP_COLOR],
+                                    "marker.symbol": ["circle", "circle", t.symbol, "x", "cross", "circle-open"],
+                                    text: [null, D.markers, t.text, t.rtext, t.jtext, t.wtext]},
+                              [0, 1, 2, 3, 4, 5]);
     placeCursor(k);
     p3.then(function () {
       busy = false;

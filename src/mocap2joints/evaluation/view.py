@@ -47,8 +47,10 @@ __all__ = ["TrialView", "build_view", "write_view_html", "page_payload", "decima
 #: Frames per second drawn by default (``--fps``).
 DEFAULT_FPS = 30.0
 
-#: Per-sample state of a measured marker on the page (``TrialView.state``).
-STATE_CODES = {"measured": 0, "filled": 1, "spike_filled": 2, "missing": 3}
+#: Per-sample state of a measured marker on the page (``TrialView.state``); ``rejected``:
+#: rejected by robust IK (its raw sample is drawn apart; the IK used a filled value, or
+#: none when the gap could not be filled).
+STATE_CODES = {"measured": 0, "filled": 1, "spike_filled": 2, "missing": 3, "rejected": 4}
 
 _MISSING_I16 = -32768
 _I16_MAX = 32000
@@ -63,18 +65,23 @@ class TrialView:
     trial, subject : str
         Trial file and subject name.
     frames : ndarray (F,) int
-        Indices of the displayed frames in the trial: :func:`decimate`'s, and every
-        frame with a removed spike.
+        Indices of the displayed frames in the trial: :func:`decimate`'s, every frame
+        with a removed spike or a sample rejected by robust IK, and the first frame of
+        every repaired swap.
     time : ndarray (F,)
         Their times [s].
     measured : ndarray (F, M, 3)
-        Measured markers in S_MC [m] after spike removal and gap filling (what the
-        pipeline used); NaN where missing.
+        Measured markers in S_MC [m] after spike removal, gap filling and the robust
+        IK's swap repair (what the pipeline used; at a ``rejected`` sample its raw
+        position); NaN where missing.
     state : ndarray (F, M) int8
         :data:`STATE_CODES` of each measured sample.
     rejected : ndarray (R, 3) int and ndarray (R, 3) float
         ``rejected_index`` rows ``(k, m, frame)`` and ``rejected_pos`` (raw S_MC
         position [m]) of removed spikes at displayed frames.
+    swap_pair : ndarray (F, 2) int
+        The two marker indices whose labels robust IK exchanged back at each displayed
+        frame (``-1`` where none, or where the angle table does not record it).
     T_lab_palm : ndarray (F, 4, 4)
         Palm frame S_H -> S_MC; NaN where the palm was not registered.
     model_markers : ndarray (F, M, 3)
@@ -95,11 +102,15 @@ class TrialView:
         Every trial frame from this displayed frame to the next one converged.
     dof_names, marker_names : tuple of str
     info : dict
-        Header: rate, fps, source of the angles, summary figures, units.
+        Header: rate, fps, source of the angles, summary figures, the trial's status
+        and its reasons, robust IK's swaps and rejected samples, units.
     events : dict
         Flags at the trial's full rate, for the strip above the angles: ``spike_t``
         [s] and ``spike_m`` (marker index) of every removed spike, ``filled`` and
-        ``missing``: time intervals [s] of frames with a filled / missing marker sample.
+        ``missing``: time intervals [s] of frames with a filled / missing marker sample;
+        ``rejected``, ``swapped`` and ``at_limit``: intervals of frames with a sample
+        rejected by robust IK, a repaired label swap, a DoF held at a joint limit
+        (``None`` when the angle table has no such column).
     """
 
     trial: str
@@ -122,6 +133,7 @@ class TrialView:
     marker_names: tuple[str, ...]
     info: dict[str, Any] = field(default_factory=dict)
     events: dict[str, Any] = field(default_factory=dict)
+    swap_pair: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -213,16 +225,32 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         rej_rows += [(int(f), m) for f in frames]
     state[~np.isfinite(filled.positions[:, :, 0])] = STATE_CODES["missing"]
 
-    # frames with a removed spike are shown too (their raw sample is drawn there)
+    # what robust IK did (recorded by the pipeline in the table, never re-run here):
+    # swapped labels exchanged back, as the IK saw them; rejected samples flagged
+    table0 = result.table if result is not None else cast(JointAngleTable, given)
+    robust = _robust_flags(table0, tuple(model.marker_names), n_t)
+    pair = robust["pair"]
+    raw_pos = matched.positions
+    if (pair >= 0).any():
+        filled, state, rej_rows, raw_pos = _unswap(filled, state, rej_rows, pair, raw_pos)
+    state[robust["rejected"]] = STATE_CODES["rejected"]
+
+    # frames with a removed spike are shown too (their raw sample is drawn there), so
+    # are those with a rejected sample and the first frame of every repaired swap
     spike_frames = np.concatenate([np.asarray(f, np.int64) for f in spikes.frames] or
                                   [np.zeros(0, np.int64)])
     sel = np.union1d(sel, spike_frames).astype(np.int64)
+    sel = np.union1d(sel, robust["show"]).astype(np.int64)
     t_full = filled.time
     events = {
         "spike_t": [float(t_full[f]) for f, _m in sorted(rej_rows)],
         "spike_m": [int(m) for _f, m in sorted(rej_rows)],
         "filled": _bands(t_full, ~np.any(filled.filled, axis=1))[0],
         "missing": _bands(t_full, np.all(np.isfinite(filled.positions[:, :, 0]), axis=1))[0],
+        # per frame (the quality columns): there with or without the per-marker flags
+        **{key: None if robust[col] is None else _bands(t_full, ~robust[col])[0]
+           for key, col in (("rejected", "rejected_frames"), ("swapped", "swapped"),
+                            ("at_limit", "at_limit"))},
     }
     sub = MarkerTrajectories(filled.positions[sel], filled.names, filled.rate_hz,
                              time=filled.time[sel], filled=filled.filled[sel])
@@ -262,8 +290,10 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         # the markers the IK saw: palm frame, then the pre-filter, on the whole trial
         # (the filter needs the neighbours of the shown frames)
         seen = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
-                             config=settings.palm, weights=ms.weights[ms.palm_indices])
-        meas_palm = smooth(seen.markers, config=settings.filter).positions[sel]
+                             config=settings.palm, weights=ms.weights[ms.palm_indices]).markers
+        if robust["rejected"].any():  # as the pipeline: rejected samples refilled, flagged
+            seen = _refill_rejected(seen, robust["rejected"], settings)
+        meas_palm = smooth(seen, config=settings.filter).positions[sel]
         del seen
         # the table has no palm correction: fit it as joint palm estimation does (rigid
         # motion of the model onto all the markers, at the table's angles), unless the
@@ -289,7 +319,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     rej = rej[keep]
     rejected_index = np.column_stack([[pos_in_sel[int(f)] for f in rej[:, 0]], rej[:, 1],
                                       rej[:, 0]]).astype(np.int64).reshape(-1, 3)
-    rejected_pos = (matched.positions[rej[:, 0], rej[:, 1]] if rej.size
+    rejected_pos = (raw_pos[rej[:, 0], rej[:, 1]] if rej.size
                     else np.zeros((0, 3)))
 
     info = {
@@ -306,6 +336,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         "samples_filled": int(filled.filled.sum()),
         "palm_flagged_frames_shown": int((~ok).sum()),
         "max_marker_mm": float(settings.ik.max_marker_mm),
+        **_status(result, table, settings, robust),
     }
     return TrialView(
         trial=str(trial), subject=subject.name, frames=sel, time=filled.time[sel],
@@ -314,7 +345,117 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         point_names=tuple(links) + tuple(f"{ln} tip" for ln, _x in tips), bones=tuple(bones),
         residual_mm=residual, angles=table.angles[sel],
         converged=conv_bin, dof_names=tuple(model.dof_names),
-        marker_names=tuple(model.marker_names), info=info, events=events)
+        marker_names=tuple(model.marker_names), info=info, events=events,
+        swap_pair=pair[sel])
+
+
+def _runs_mask(runs, n: int) -> np.ndarray:
+    """(n,) bool: True inside the ``[start, stop)`` runs of frames."""
+    out = np.zeros(n, bool)
+    for a, b in runs:
+        out[max(0, int(a)):min(n, int(b))] = True
+    return out
+
+
+def _robust_flags(table: JointAngleTable, names: tuple[str, ...], n_t: int) -> dict[str, Any]:
+    """What robust IK did, from the table the pipeline wrote (full trial rate).
+
+    Per marker (``meta["robust_flags"]``, written by the pipeline; absent from ``.mot``
+    and older tables): ``rejected`` (T, M) bool and ``pair`` (T, 2) int (``-1``: no
+    swap); per frame (the quality columns): ``rejected_frames``, ``swapped`` and
+    ``at_limit`` (T,) bool, or ``None`` when the table has no such column.
+    """
+    q, flags = table.quality, table.meta.get("robust_flags")
+    rejected = np.zeros((n_t, len(names)), bool)
+    pair = np.full((n_t, 2), -1, np.int64)
+    show: list[int] = []
+    index = {n: i for i, n in enumerate(names)}
+    if isinstance(flags, dict):
+        for name, runs in (flags.get("rejected") or {}).items():
+            if name in index:
+                rejected[:, index[name]] |= _runs_mask(runs, n_t)
+        for sw in flags.get("swaps") or []:
+            a, b = (index.get(n, -1) for n in sw["markers"])
+            if a >= 0 and b >= 0:
+                pair[_runs_mask([sw["frames"]], n_t)] = (a, b)
+                show.append(min(int(sw["frames"][0]), n_t - 1))
+    show += np.flatnonzero(rejected.any(axis=1)).tolist()
+
+    def col(key: str) -> np.ndarray | None:
+        return np.asarray(q[key]).astype(float) > 0 if key in q else None
+
+    swapped = col("swapped")
+    if swapped is None and isinstance(flags, dict):
+        swapped = np.asarray((pair >= 0).all(axis=1))
+    return {"per_marker": isinstance(flags, dict), "rejected": rejected, "pair": pair,
+            "show": np.array(sorted(set(show)), np.int64), "swapped": swapped,
+            "rejected_frames": col("rejected"), "at_limit": col("at_limit"),
+            "counts": {k: (np.asarray(q[k]).astype(np.int64) if k in q else None)
+                       for k in ("rejected", "at_limit")},
+            "swaps": None if not isinstance(flags, dict) else list(flags.get("swaps") or [])}
+
+
+def _unswap(filled: MarkerTrajectories, state: np.ndarray, rej_rows: list, pair: np.ndarray,
+            raw: np.ndarray):
+    """Markers, states, spike rows and raw samples with the repaired swaps' labels exchanged back."""
+    pos, fl = filled.positions.copy(), filled.filled.copy()
+    st, raw = state.copy(), raw.copy()
+    perm = np.tile(np.arange(filled.n_markers), (filled.n_frames, 1))
+    for f in np.flatnonzero((pair >= 0).all(axis=1)):
+        a, b = pair[f]
+        perm[f, [a, b]] = perm[f, [b, a]]
+        pos[f, [a, b]] = pos[f, [b, a]]
+        fl[f, [a, b]] = fl[f, [b, a]]
+        st[f, [a, b]] = st[f, [b, a]]
+        raw[f, [a, b]] = raw[f, [b, a]]
+    back = np.argsort(perm, axis=1)  # file label m is shown as marker back[f, m]
+    rows = [(f, int(back[f, m])) for f, m in rej_rows]
+    return filled.replace(positions=pos, filled=fl), st, rows, raw
+
+
+def _refill_rejected(markers: MarkerTrajectories, rejected: np.ndarray, settings: Settings
+                     ) -> MarkerTrajectories:
+    """Palm-frame markers with the rejected samples filled where the gap allows (the pipeline's step)."""
+    pos = markers.positions.copy()
+    pos[rejected] = np.nan
+    holed = markers.replace(positions=pos)
+    refill, _ = fill_gaps(holed, config=settings.gaps)
+    take = rejected & ~refill.missing
+    pos[take] = refill.positions[take]
+    return holed.replace(positions=pos, filled=markers.filled | take)
+
+
+def _status(result, table: JointAngleTable, settings: Settings, robust: dict[str, Any]
+            ) -> dict[str, Any]:
+    """Header figures: the trial's status and reasons, swaps, rejected samples, limits."""
+    from mocap2joints.pipeline import trial_quality
+
+    if result is not None:
+        s = result.summary
+        status, reasons = s.get("status"), list((s.get("quality") or {}).get("reasons") or [])
+        origin = "the pipeline"
+    else:  # the same rule as the pipeline, on the table's own columns
+        ts = _table_summary(table)
+        if "converged" in table.quality and "rms_mm" in table.quality:
+            status, reasons = trial_quality(ts, settings.quality)
+            if table.n_frames and not np.asarray(table.quality["converged"], bool).any():
+                status = "failed"
+                reasons.insert(0, f"no usable frame: 0 of {table.n_frames} frames converged")
+            origin = "the table's quality columns"
+        else:
+            status, reasons, origin = None, [], "n/a (the table has no quality columns)"
+    c = robust["counts"]
+    return {
+        "status": status, "status_reasons": reasons, "status_from": origin,
+        "swaps": None if robust["swaps"] is None else len(robust["swaps"]),
+        "swap_pairs": None if robust["swaps"] is None else
+        sorted({" <-> ".join(sw["markers"]) for sw in robust["swaps"]}),
+        "swapped_frames": None if robust["swapped"] is None else int(robust["swapped"].sum()),
+        "rejected_samples": None if c["rejected"] is None else int(c["rejected"].sum()),
+        "rejected_frames": None if c["rejected"] is None else int((c["rejected"] > 0).sum()),
+        "at_limit_frames": None if c["at_limit"] is None else int((c["at_limit"] > 0).sum()),
+        "per_marker_flags": bool(robust["per_marker"]),
+    }
 
 
 def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, subject: Subject,
@@ -514,6 +655,9 @@ def page_payload(view: TrialView) -> dict[str, Any]:
     info = _json_safe(view.info)
     bands, merged = _bands(view.time, view.converged)
     info["band_merge_gap_s"] = merged
+    view_pair = (view.swap_pair if view.swap_pair is not None
+                 else np.full((view.n_frames, 2), -1, np.int64))
+    sw_k = np.flatnonzero((view_pair >= 0).all(axis=1))
     return {
         "trial": Path(view.trial).name, "trial_path": view.trial, "subject": view.subject,
         "dofs": list(view.dof_names), "markers": list(view.marker_names),
@@ -534,6 +678,8 @@ def page_payload(view: TrialView) -> dict[str, Any]:
         "converged": [int(v) for v in view.converged],
         "rejected": {"k": view.rejected_index[:, 0].tolist(), "m": view.rejected_index[:, 1].tolist(),
                      "xyz": [[float(v) for v in r] for r in 1e3 * (view.rejected_pos - centre)]},
+        "swaps": {"k": sw_k.tolist(), "a": view_pair[sw_k, 0].tolist(),
+                  "b": view_pair[sw_k, 1].tolist()},
         "bands": bands,
         "events": _json_safe(view.events),
         "units": {"positions": "mm", "angles": "deg", "residual": "mm", "time": "s"},
