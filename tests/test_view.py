@@ -263,7 +263,11 @@ def test_view_of_a_mot_table(artefact_trial, tmp_path):
         positions=artefact_trial["positions"]), subject, settings=s)
     write_angle_table(tmp_path / "a.mot", res.table)
     given = V.build_view(path, subject, settings=s, angles=read_angle_table(tmp_path / "a.mot"))
-    err = np.nanmax(np.linalg.norm(solved.model_markers - given.model_markers, axis=2))
+    # the solved view also shows the frames of samples robust IK rejected (a .mot table
+    # does not record them): compare at the frames both show
+    both, ks, kg = np.intersect1d(solved.frames, given.frames, return_indices=True)
+    assert np.array_equal(both, given.frames)
+    err = np.nanmax(np.linalg.norm(solved.model_markers[ks] - given.model_markers[kg], axis=2))
     assert err < 1e-5, err  # .mot keeps fewer decimals
     assert given.converged.all() and V.page_payload(given)["bands"] == []
 
