@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from view_fixtures import PALM_GONE, make_artefact_trial
+from view_fixtures import GHOST_FRAMES, PALM_GONE, SWAP_FRAMES, make_artefact_trial, make_robust_trial
 
 
 def _need(problem: str):
@@ -77,7 +77,7 @@ def page_setup(tmp_path_factory):
                                "document.body.dataset.frame === '0'", timeout=60_000)
         page.wait_for_timeout(500)
         yield {"page": page, "view": view, "payload": page_payload(view), "log": log,
-               "html": html}
+               "html": html, "browser": browser, "dir": d}
         browser.close()
 
 
@@ -120,6 +120,8 @@ def test_page_loads_offline_and_draws_the_hand(page_setup, artefacts):
     # the header states the trial, subject and units
     header = page.locator("#m2j-header").inner_text()
     assert "trial.trc" in header and "S1" in header and "mm" in header and "deg" in header
+    assert page.locator("#m2j-facts dt", has_text="status").is_visible()
+    assert page.locator("#m2j-facts dt", has_text="robust IK").is_visible()
 
 
 def test_angle_panel_shows_every_dof(page_setup):
@@ -128,7 +130,8 @@ def test_angle_panel_shows_every_dof(page_setup):
     for dof in view.dof_names:
         assert panel.get_by_text(dof, exact=True).is_visible(), dof
     # the flag strip: what was done to the samples, and when
-    for label in ("flags", "spike", "filled", "missing"):
+    for label in ("flags", "spike", "filled", "missing", "rejected (robust IK)",
+                  "swapped (repaired)", "at limit"):
         assert panel.get_by_text(label, exact=True).is_visible(), label
     n_spikes = page.evaluate("document.getElementById('m2j-angles').data"
                              ".find(t => t.name === 'removed spike').x.length")
@@ -228,3 +231,45 @@ def test_page_is_self_contained_bytes(page_setup):
     assert html.count(payload["measured"]["data"][:64]) == 1
     assert html.count("Plotly.newPlot") >= 1 and "cdn" not in html.split("<script>\n", 1)[0]
     assert base64.b64decode(payload["measured"]["data"])  # valid base64
+
+
+def test_robust_flags_drawn_and_named(page_setup, artefacts):
+    """A trial with a label swap and a ghost: both marked in 3D, in the legend and header."""
+    from mocap2joints.evaluation.view import build_view, write_view_html
+
+    d = page_setup["dir"] / "robust"
+    d.mkdir()
+    trial = make_robust_trial(d)
+    view = build_view(trial["path"], trial["subject"])
+    write_view_html(view, d / "robust.html")
+    page = page_setup["browser"].new_page(viewport={"width": 1400, "height": 1000})
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto((d / "robust.html").as_uri())
+    page.wait_for_function("document.body.dataset.ready === '1' && "
+                           "document.body.dataset.frame === '0'", timeout=60_000)
+    legend = page.locator("#m2j-3d .legend")
+    for name in ("rejected (robust IK, raw)", "swapped (repaired labels)"):
+        assert legend.get_by_text(name, exact=True).is_visible(), name
+    facts = page.locator("#m2j-facts").inner_text()
+    assert "1 swaps repaired (I2 <-> I3)" in facts and "samples rejected" in facts
+    assert f"status\n{view.info['status']}" in facts
+    names = view.marker_names
+    # a swapped frame: the two markers ringed where the IK used them (the data's own)
+    k = int(np.flatnonzero((view.frames > SWAP_FRAMES.start + 5)
+                           & (view.frames < SWAP_FRAMES.stop - 5))[0])
+    _set_frame(page, k)
+    ring = _drawn(page, 5)
+    T = view.T_lab_palm[k]
+    want = 1e3 * (view.measured[k][[names.index("I2"), names.index("I3")]] - T[:3, 3]) @ T[:3, :3]
+    assert ring.shape == (2, 3) and np.abs(ring - want).max() < 0.1
+    assert np.isnan(_drawn(page, 4)).all()  # no rejected sample in this frame
+    page.locator("#m2j-3d").screenshot(path=str(artefacts / "view_swap.png"))
+    # a ghost frame: one rejected sample, drawn apart (not in the measured trace)
+    k = int(np.flatnonzero(view.frames == GHOST_FRAMES.start + 1)[0])
+    _set_frame(page, k)
+    assert _drawn(page, 4).shape == (1, 3) and np.isfinite(_drawn(page, 4)).all()
+    assert np.isnan(_drawn(page, 2)[names.index("R3")]).all()
+    page.screenshot(path=str(artefacts / "view_robust_page.png"))
+    assert errors == []
+    page.close()

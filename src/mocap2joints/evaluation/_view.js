@@ -113,6 +113,10 @@
                 " in the file (repaired: drawn where the IK used it)");
       });
     }
+    // an empty trace loses its legend entry: keep one undrawn (null) point instead
+    [[rx, ry, rz, rt], [jx, jy, jz, jt], [wx, wy, wz, wt]].forEach(function (c) {
+      if (!c[0].length) { c[0].push(null); c[1].push(null); c[2].push(null); c[3].push(""); }
+    });
     return {x: [bx, mx, sx, rx, jx, wx], y: [by, my, sy, ry, jy, wy], z: [bz, mz, sz, rz, jz, wz],
             color: sc, symbol: ss, text: st, rtext: rt, jtext: jt, wtext: wt};
   }
@@ -167,7 +171,7 @@
      marker: {size: 4, color: "#d62728", symbol: "x"}},
     {type: "scatter3d", mode: "markers", name: "rejected (robust IK, raw)",
      x: t0.x[4], y: t0.y[4], z: t0.z[4], text: t0.jtext, hoverinfo: "text",
-     marker: {size: 5, color: REJ_COLOR, symbol: "cross"}},
+     marker: {size: 7, color: REJ_COLOR, symbol: "cross"}},
     {type: "scatter3d", mode: "markers", name: "swapped (repaired labels)",
      x: t0.x[5], y: t0.y[5], z: t0.z[5], text: t0.wtext, hoverinfo: "text",
      marker: {size: 9, color: SWAP_COLOR, symbol: "circle-open", line: {width: 2, color: SWAP_COLOR}}},
@@ -183,7 +187,7 @@
   const gd2 = document.getElementById("m2j-angles");
   let current = 0;
   const traces2 = [], annotations = [];
-  const layout2 = {margin: {l: 70, r: 10, t: 24, b: 40}, showlegend: false, hovermode: "x",
+  const layout2 = {margin: {l: 132, r: 10, t: 24, b: 40}, showlegend: false, hovermode: "x",
                    xaxis: {title: {text: "time [s]"}, anchor: "y" + NDOF}};
   // rows: a strip of flags (what the pipeline did, when) on top, then one per DoF
   const FLAGS_H = 0.13, gapFrac = 0.012;
@@ -250,7 +254,8 @@
                 xaxis: "x", yaxis: fax, name: "removed spike", marker: {symbol: "x", size: 7, color: "#d62728"},
                 text: ev.spike_m.map(function (m) { return D.markers[m]; }),
                 hovertemplate: "spike removed: %{text} at %{x:.3f} s<extra></extra>"});
-  annotations.push({text: "flags", xref: "paper", x: 0, xanchor: "right", xshift: -26,
+  // (left of the strip's row names, which are wider than the angles' ticks)
+  annotations.push({text: "flags", xref: "paper", x: 0, xanchor: "left", xshift: -130,
                     yref: fax + " domain", y: 0.5, showarrow: false, font: {size: 12}});
   annotations.push({text: "joint angles [deg]; shaded: not converged", xref: "paper", x: 0,
                     xanchor: "left", yref: "paper", y: 1.0, yanchor: "bottom", showarrow: false,
