@@ -6,6 +6,12 @@ sinusoids inside the joint limits, 480 Hz) with 0.5 mm isotropic marker noise.
 * kernel:   ``solve_ik`` (warm start from the previous frame, default IKConfig), timed
             after the JIT warm-up; the compile time is reported separately (a fresh
             numba cache directory is used unless ``--use-cache``).
+* per-chain vs whole tree: ``solve_ik`` (fixed palm: each finger its own LM) against
+            the whole-tree LM (``_solve_ik_whole``) on the same frames, noise-free and
+            at 0.5 mm, interleaved repetitions, median CPU time (time.process_time);
+            the largest angle difference between the two is printed (target <= 1e-6
+            rad), and the load average, since a shared machine depresses absolute
+            figures (the ratios, measured side by side, hold up better).
 * baseline: ``scipy.optimize.least_squares`` per frame (TRF with bounds, 2-point
             finite-difference Jacobian, default tolerances, warm start) on a Python
             residual built from ``HandModel.marker_positions`` (Pinocchio FK).  Only
@@ -61,7 +67,7 @@ def main(argv=None) -> int:
     from scipy.optimize import least_squares
 
     from mocap2joints.config import IKConfig
-    from mocap2joints.ik.solver import solve_ik
+    from mocap2joints.ik.solver import _solve_ik_whole, solve_ik
     from mocap2joints.kinematics.model import load_model
 
     hand = load_model()
@@ -86,6 +92,22 @@ def main(argv=None) -> int:
     for _ in range(max(1, args.repeats // 2)):
         res_fr = solve_ik(hand, X, config=cfg, q0=Q[0], free_root=True)
         best_fr = min(best_fr, res_fr.elapsed_s)
+
+    # ------------------------------------------------ per-chain vs whole tree
+    P = hand.marker_positions_many(Q)
+    side = []
+    for label, D, fr in (("fixed palm, noise-free", P, False), ("fixed palm, 0.5 mm", X, False),
+                         ("joint palm, noise-free", P, True), ("joint palm, 0.5 mm", X, True)):
+        ta, tb = [], []
+        for _ in range(args.repeats):  # interleaved: both see the same machine load
+            c0 = time.process_time()
+            ra = solve_ik(hand, D, config=cfg, q0=Q[0], free_root=fr)
+            ta.append(time.process_time() - c0)
+            c0 = time.process_time()
+            rb = _solve_ik_whole(hand, D, config=cfg, q0=Q[0], free_root=fr)
+            tb.append(time.process_time() - c0)
+        diff = float(np.nanmax(np.abs(ra.angles - rb.angles)))
+        side.append((label, T / np.median(ta), T / np.median(tb), diff))
 
     # -------------------------------------------------------------- baseline
     nb = min(args.baseline_frames, T)
@@ -125,7 +147,20 @@ def main(argv=None) -> int:
     print(f"  kernel iterations/frame {res.iterations.mean():.2f}, converged "
           f"{100 * res.converged.mean():.1f}%; on the baseline's {nb} frames kernel RMS err "
           f"{k_err_nb:.2f} deg, max |kernel - baseline| {agree:.3f} deg")
-    print(f"  target >= 100,000 frames/s: {'met' if k_fps >= 1e5 else 'NOT met'}")
+    print(f"  load average (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+          f"on {os.cpu_count()} CPUs")
+    print("  solve_ik (per-chain where the palm is fixed) vs the whole-tree LM, same frames, "
+          f"median CPU time of {args.repeats} interleaved runs (incl. Python wrapper):")
+    print(f"  {'case':26s} {'solve_ik':>11s} {'whole tree':>11s} {'ratio':>6s} "
+          f"{'max |dq| [rad]':>15s}")
+    for label, fa, fb, diff in side:
+        print(f"  {label:26s} {fa:11,.0f} {fb:11,.0f} {fa / fb:5.2f}x {diff:15.1e}")
+    fixed = {lab: fa for lab, fa, _, _ in side}
+    print("  targets on one idle core: fixed palm >= 150,000 noise-free "
+          f"({'met' if fixed['fixed palm, noise-free'] >= 1.5e5 else 'NOT met here'}), "
+          f">= 100,000 at 0.5 mm ({'met' if fixed['fixed palm, 0.5 mm'] >= 1e5 else 'NOT met here'})"
+          "; same optimum <= 1e-6 rad: "
+          f"{'met' if max(d for *_, d in side) <= 1e-6 else 'NOT met'}")
     return 0
 
 

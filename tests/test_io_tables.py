@@ -192,3 +192,50 @@ def test_csv_truncated_and_headerless(tmp_path, rng):
     plain.write_text("time,TR\n0,1\n")
     with pytest.raises(FileFormatError, match="not a mocap2joints angle table"):
         read_angle_table(plain)
+
+
+def _per_cell_csv_rows(table, scale=180.0 / np.pi):
+    """Oracle: the data rows as the per-cell writer wrote them (csv module, % per cell)."""
+    import csv
+    import io
+
+    cols = [("%.9f", table.time)] + [("%.9f", table.angles[:, j] * scale)
+                                     for j in range(table.angles.shape[1])]
+    order = ["rms_mm", "max_mm", "converged", "filled"]
+    order += [k for k in table.quality if k not in order]
+    for k in order:
+        v = table.quality[k]
+        flat = v.reshape(len(v), -1) if v.ndim > 1 else v[:, None]
+        cols += [("%.10g", flat[:, j]) for j in range(flat.shape[1])]
+
+    def cell(fmt, x):
+        if isinstance(x, (bool, np.bool_)):
+            return "True" if x else "False"
+        if isinstance(x, (int, np.integer)):
+            return str(int(x))
+        if isinstance(x, str):
+            return x
+        return "" if np.isnan(x) else fmt % float(x)
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    for i in range(len(table.time)):
+        w.writerow([cell(fmt, v[i].item() if hasattr(v[i], "item") else v[i])
+                    for fmt, v in cols])
+    return buf.getvalue()
+
+
+def test_csv_rows_are_byte_identical_to_a_per_cell_writer(tmp_path, rng):
+    # mixed columns (NaN angles, an all-NaN DoF, ints, bools, a 2-D quality, text that
+    # needs quoting, extreme floats) written a row at a time must give the bytes of
+    # the csv module writing each '%'-formatted cell
+    table = random_table(rng, n=300)
+    table.angles[:, 4] = np.nan
+    table.quality["rms_mm"][:3] = [1e-300, 123456789012.5, -0.0]
+    table.quality["worst_label"][:3] = ['a,b', 'say "x"', "plain"]
+    table.quality["sd_TR_mm"] = rng.normal(0, 1, 300)  # a column added by another stage
+    path = tmp_path / "angles.csv"
+    write_angle_table(path, table)
+    body = path.read_text().split("\n", 8)  # 7 comment lines + header, then rows
+    assert not body[7].startswith("#") and body[7].startswith("time,")
+    assert body[8] == _per_cell_csv_rows(table)

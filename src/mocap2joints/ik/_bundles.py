@@ -11,7 +11,9 @@ is a wrong name, not a silently accepted same-shaped array):
 * :class:`KOut` — the block's outputs, written in place;
 * :class:`KTrace` — optional LM trace of the first frame (empty arrays: off);
 * :class:`KWork` — scratch arrays of one solve (allocated by
-  :func:`mocap2joints.ik._kinematics.workspace`, never part of the description).
+  :func:`mocap2joints.ik._kinematics.workspace`, never part of the description);
+* :class:`KSplit` — the tree split into its chains (one per child subtree of the
+  root: the fingers) for the per-chain solve (:mod:`mocap2joints.ik._chain`).
 
 Joints are renumbered in a topological order (``jparent[j] < j``); solver variables
 ``v``: with a free root the first six are the twist of the palm correction, then
@@ -24,7 +26,8 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["KTree", "KMarkers", "KSettings", "KFrames", "KOut", "KTrace", "KWork", "empty_trace"]
+__all__ = ["KTree", "KMarkers", "KSettings", "KFrames", "KOut", "KTrace", "KWork", "KSplit",
+           "empty_trace"]
 
 #: jparent (nj,) int, Rp (nj, 3, 3), tp (nj, 3), ax (nj, 3) unit axes, r0 int (6 with a free
 #: root, else 0), vparent (nv,) int variable tree, lo / hi (nv,) variable bounds.
@@ -49,6 +52,12 @@ KTrace = namedtuple("KTrace", "cost q acc")
 #: undetermined-variable flags fixed / fixed2 (nv,) and the best attempt qbest, Rbest, tbest.
 KWork = namedtuple("KWork", "Rw ow aw Y Jc H g A rhs tmp act delta qt Rt tt S fixed fixed2 "
                             "qbest Rbest tbest")
+
+#: ``on`` bool (use the per-chain solve: fixed root only), chain ``c`` = joints
+#: ``cj[c] .. cj[c+1] - 1`` (cj (C+1,) int) carrying the markers
+#: ``cmidx[cm[c] : cm[c+1]]`` (cm (C+1,) int, cmidx int), ``depth`` the most joints of a
+#: chain.
+KSplit = namedtuple("KSplit", "on cj cm cmidx depth")
 
 
 def empty_trace(nj: int) -> KTrace:

@@ -29,13 +29,23 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._bundles import KFrames, KMarkers, KOut, KSettings, KTrace, KTree, empty_trace
+from mocap2joints.ik._bundles import (
+    KFrames,
+    KMarkers,
+    KOut,
+    KSettings,
+    KSplit,
+    KTrace,
+    KTree,
+    empty_trace,
+)
+from mocap2joints.ik._chain import chain_frames
 from mocap2joints.ik._kinematics import cost, exp_left, eye, fk, markers, normal, workspace
 from mocap2joints.ik._linalg import ltl, ltl_solve, sym_mv, undetermined
 from mocap2joints.ik._packing import PackedTree, pack_tree
 
-__all__ = ["PackedTree", "pack_tree", "solve_batch", "KFrames", "KMarkers", "KOut", "KSettings",
-           "KTrace", "KTree", "empty_trace"]
+__all__ = ["PackedTree", "pack_tree", "solve_batch", "KFrames",
+           "KMarkers", "KOut", "KSettings", "KSplit", "KTrace", "KTree", "empty_trace"]
 
 LAMBDA_MAX = 1e12      # damping this large without a descent step: stationary (stop)
 BOUND_EPS = 1e-12      # a joint this close to a bound [rad] is on it
@@ -334,8 +344,12 @@ def _reset_frame(out, t):
 
 
 @njit(cache=True)
-def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
+def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
     """Solve every frame; warm start from the previous frame, cold restarts if needed.
+
+    With ``split.on`` (a fixed root) runs of frames are solved chain by chain
+    (:func:`mocap2joints.ik._chain.chain_frames`); a frame that solve cannot settle goes
+    through the whole-tree attempts (warm start, then cold restarts), as without it.
 
     Parameters
     ----------
@@ -348,7 +362,10 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
         Written in place: ``Q`` (warm value for undetermined joints), ``C`` root
         correction, ``resid`` [m] (NaN where missing), ``iters``, ``conv``, ``det``.
     trace : KTrace
-        Debug trace of frame 0's first attempt (empty arrays: off).
+        Debug trace of frame 0's first attempt (empty arrays: off; on: frame 0 is
+        solved by the whole tree).
+    split : KSplit
+        The chains of the tree.
     """
     T = frames.meas.shape[0]
     nj = q_warm.shape[0]
@@ -358,12 +375,18 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
     Rc = np.eye(3)
     tc = np.zeros(3)
     no_trace = KTrace(np.zeros(0), np.zeros((0, nj)), np.zeros(0, np.int8))
-    for t in range(T):
+    t = 0
+    while t < T:
+        if split.on and not frames.partial[t] and not (t == 0 and trace.cost.shape[0] > 0):
+            t = chain_frames(t, frames, q_warm, tree, mk, cfg, split, out)
+            if t >= T:
+                break
         meas, w = frames.meas[t], frames.w[t]
         _reset_frame(out, t)
         if not _any_positive(w):
             out.Q[t, :] = q_warm
             out.C[t, :, :] = np.nan
+            t += 1
             continue
         # determination at the warm start
         q[:] = q_warm
@@ -384,3 +407,4 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
             out.conv[t] = conv
             q_warm[:] = q
         _write_frame(out, t, q, Rc, tc, ws.fixed, meas, frames.valid[t], ws.Y)
+        t += 1

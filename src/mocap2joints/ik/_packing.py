@@ -10,11 +10,12 @@ hands the kernel its :class:`~mocap2joints.ik._bundles.KTree` and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from mocap2joints.ik import _kinematics as _kin
-from mocap2joints.ik._bundles import KMarkers, KTree
+from mocap2joints.ik._bundles import KMarkers, KSplit, KTree
 
 __all__ = ["PackedTree", "pack_tree"]
 
@@ -79,6 +80,25 @@ class PackedTree:
     def n_vars(self) -> int:
         """Number of solver variables nv = r0 + nj."""
         return self.r0 + len(self.jparent)
+
+    @cached_property
+    def split(self) -> KSplit:
+        """The kernel's :class:`KSplit`: the child subtrees of the root (the fingers).
+
+        Joints are in depth-first order, so every subtree is a contiguous joint range
+        starting at a joint whose parent is the root.  With the root pose given, the
+        cost is a sum over the chains (markers on the root add a constant), so the
+        normal matrix of the joints is block-diagonal by chain.  ``on`` with a fixed
+        root only.
+        """
+        nj = self.n_joints
+        cj = np.array([int(j) for j in np.flatnonzero(self.jparent < 0)] + [nj], np.int64)
+        groups = [np.flatnonzero((self.mjoint >= a) & (self.mjoint < b))
+                  for a, b in zip(cj[:-1], cj[1:], strict=True)]
+        cm = np.concatenate([[0], np.cumsum([len(g) for g in groups])]).astype(np.int64)
+        cmidx = (np.concatenate(groups) if groups else np.zeros(0)).astype(np.int64)
+        depth = int(np.diff(cj).max()) if len(cj) > 1 else 1
+        return KSplit(self.r0 == 0 and nj > 0, cj, cm, cmidx, depth)
 
     def to_joint(self, q_dof: np.ndarray) -> np.ndarray:
         """Angles (..., n_dof) in model DoF order -> (..., nj) in packed joint order."""

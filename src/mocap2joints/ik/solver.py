@@ -219,16 +219,48 @@ def _cold_starts(model, pk) -> np.ndarray:
 
 
 def _solve(pk, Xz, W, valid, partial, q_warm, starts, config, Q, C, resid, iters, conv, det,
-           trace=None) -> float:
+           trace=None, split=True) -> float:
     """Run the compiled solver on one block (outputs written in place); wall time [s]."""
     settings = K.KSettings(int(config.max_iter), float(config.tol_step), float(config.tol_cost),
                            float(config.damping), int(config.restarts),
                            float(config.max_rms_mm) * 1e-3, float(config.max_marker_mm) * 1e-3)
+    args = (K.KFrames(Xz, W, valid, partial), q_warm, starts, pk.kernel_tree, pk.kernel_markers,
+            settings, K.KOut(Q, C, resid, iters, conv, det),
+            K.KTrace(*trace) if trace is not None else K.empty_trace(pk.n_joints),
+            pk.split if split else pk.split._replace(on=False))
+    _announce_compile(args)
     t0 = _time.perf_counter()
-    K.solve_batch(K.KFrames(Xz, W, valid, partial), q_warm, starts, pk.kernel_tree,
-                  pk.kernel_markers, settings, K.KOut(Q, C, resid, iters, conv, det),
-                  K.KTrace(*trace) if trace is not None else K.empty_trace(pk.n_joints))
+    K.solve_batch(*args)
     return _time.perf_counter() - t0
+
+
+def _kernel_cached(args, disp=None) -> bool:
+    """The compiled kernel (``disp``: default the IK kernel) for ``args`` is ready.
+
+    Ready: loaded in this process or in numba's disk cache for these argument types.
+    Cheap (the argument types and one small index file); on any doubt it says True.
+    """
+    disp = K.solve_batch if disp is None else disp
+    try:
+        import numba
+
+        sig = tuple(numba.typeof(a) for a in args)
+        if sig in disp.overloads:
+            return True
+        cache = getattr(disp, "_cache", None)
+        if cache is None or not hasattr(cache, "_cache_file"):
+            return True
+        key = cache._index_key(sig, disp.targetctx.codegen())  # type: ignore[attr-defined]
+        return key in cache._cache_file._load_index()
+    except Exception:  # noqa: BLE001 - numba internals changed: say nothing
+        return True
+
+
+def _announce_compile(args) -> None:
+    """One warning line (the CLI shows it on stderr) before numba compiles the kernel."""
+    if not _kernel_cached(args):
+        log.warning("compiling the IK kernel with numba: once per installation (about "
+                    "15-60 s); later runs load it from numba's cache")
 
 
 class IKStream:
@@ -261,6 +293,7 @@ class IKStream:
         self._starts = _cold_starts(model, pk)
         self._done = 0
         self._elapsed = 0.0
+        self._split = True  # per-chain solve first (False: whole-tree attempts only)
         n, M = model.n_dof, model.n_markers
         # np.empty/np.zeros: pages become resident only when a block writes them
         self.angles = np.empty((T, n))
@@ -292,7 +325,7 @@ class IKStream:
         res_mm = self.residuals_mm[s:e]
         self._elapsed += _solve(pk, Xz, W, valid, partial, self._q_warm, self._starts,
                                 self.config, Q, C, res_mm, self.iterations[s:e],
-                                self.converged[s:e], det)
+                                self.converged[s:e], det, split=self._split)
         res_mm *= 1e3  # [m] -> [mm]
         r0 = pk.r0
         angles = self.angles[s:e]
@@ -378,6 +411,18 @@ def solve_ik(model, markers: np.ndarray, /, *, config: IKConfig | None = None, w
     X = _check_markers(model, markers)
     stream = IKStream(model, X.shape[0], config=config, weights=weights, q0=q0,
                       free_root=free_root)
+    stream.solve(0, X)
+    return stream.result()
+
+
+def _solve_ik_whole(model, markers: np.ndarray, /, **kwargs) -> IKResult:
+    """:func:`solve_ik` without the per-chain solve: every frame by the whole-tree LM.
+
+    The reference of the tests and benchmarks for the per-chain solve (same optimum).
+    """
+    X = _check_markers(model, markers)
+    stream = IKStream(model, X.shape[0], **kwargs)
+    stream._split = False
     stream.solve(0, X)
     return stream.result()
 

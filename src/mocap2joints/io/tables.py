@@ -157,23 +157,48 @@ def _meta_lines(table: JointAngleTable, angle_units: str) -> list[str]:
     ]
 
 
-def _cell_text(values: np.ndarray, dtype: str, fmt: str) -> list[str]:
-    if dtype == "str":
-        return [str(x) for x in values]
-    if dtype == "bool":
-        return ["True" if x else "False" for x in values]
-    if dtype.startswith(("i", "u")):
-        return [str(int(x)) for x in values]
-    arr = np.asarray(values, dtype=float)
-    txt = np.char.mod(fmt, np.nan_to_num(arr, nan=0.0))
-    return np.where(np.isnan(arr), "", txt).tolist()
-
-
 #: Rows formatted / converted at a time by the writers (bounded temporaries).
 WRITE_ROWS = 1 << 16
 
 
+def _csv_quote(text: str) -> str:
+    """A cell as :mod:`csv` writes it (QUOTE_MINIMAL, ``"`` doubled)."""
+    if any(c in text for c in ',"\r\n'):
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _csv_column(values: np.ndarray, dtype: str, fmt: str) -> tuple[str, list]:
+    """(printf conversion, Python values) of one column chunk for :func:`_csv_rows`.
+
+    Float columns without NaN are formatted by the row's format string itself (one C
+    call per row); a float column with NaN cells is formatted here (NaN: empty cell).
+    """
+    if dtype == "str":
+        return "%s", [_csv_quote(str(x)) for x in values]
+    if dtype == "bool":
+        return "%s", ["True" if x else "False" for x in np.asarray(values).tolist()]
+    if dtype.startswith(("i", "u")):
+        return "%d", np.asarray(values).astype(np.int64).tolist()
+    arr = np.asarray(values, dtype=float)
+    if np.isnan(arr).any():
+        return "%s", ["" if x != x else fmt % x for x in arr.tolist()]
+    return fmt, arr.tolist()
+
+
+def _csv_rows(columns: list[tuple[str, list]]) -> str:
+    """Text of the rows (each line ends with a newline), one format string per row."""
+    fmt = ",".join(conv for conv, _ in columns) + "\n"
+    return "".join([fmt % row for row in zip(*(vals for _, vals in columns), strict=True)])
+
+
 def _write_csv(path, table, schema, cols, scale) -> None:
+    """The CSV text: comment lines, header (:mod:`csv`), rows formatted a row at a time.
+
+    Cells are what :mod:`csv` writes for the ``%`` formatting of every value (angles and
+    times ``%.9f``, other floats ``%.10g``, NaN empty, bools ``True``/``False``), so the
+    bytes are those of a per-cell writer, for any set of quality columns.
+    """
     units = {name: unit for name, _, unit in cols}
     dtypes = _col_dtypes(schema, cols)
     lines = _meta_lines(table, schema["angle_units"]) + [
@@ -189,11 +214,11 @@ def _write_csv(path, table, schema, cols, scale) -> None:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow([name for name, _, _ in cols])
         for s in range(0, table.n_frames, WRITE_ROWS):
-            texts = []
+            chunk = []
             for (name, values, _), fmt in zip(cols, fmts, strict=True):
                 v = values[s:s + WRITE_ROWS]
-                texts.append(_cell_text(v * scale if name in dofs else v, dtypes[name], fmt))
-            w.writerows(zip(*texts, strict=True))
+                chunk.append(_csv_column(v * scale if name in dofs else v, dtypes[name], fmt))
+            fh.write(_csv_rows(chunk))
 
 
 def _col_dtypes(schema, cols) -> dict[str, str]:

@@ -20,7 +20,7 @@ from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import MarkerSetError, ModelError
 from mocap2joints.kinematics.markerset import MarkerSet, load_markerset
 from mocap2joints.kinematics.tree import KinematicTree, build_tree
-from mocap2joints.kinematics.urdf import parse_urdf
+from mocap2joints.kinematics.urdf import urdf_outline
 
 __all__ = ["HandModel", "KinematicTree", "load_model"]
 
@@ -56,12 +56,12 @@ class HandModel:
         if prism:
             raise ModelError(f"{self.source}: prismatic joints are not supported: "
                              f"{', '.join(prism)}")
-        robot = parse_urdf(urdf_text, source=self.source)
-        file_order = [j.name for j in robot.robot.joints if j.type in ("revolute", "continuous")]
+        robot = urdf_outline(urdf_text, source=self.source)
+        file_order = [j[0] for j in robot.joints if j[1] in ("revolute", "continuous")]
         names = tuple(DOF_NAMES) if set(file_order) == set(DOF_NAMES) else tuple(file_order)
         self.model = model
-        children = {j.child for j in robot.robot.joints}
-        roots = [lk.name for lk in robot.robot.links if lk.name not in children]
+        children = {j[3] for j in robot.joints}
+        roots = [lk for lk in robot.links if lk not in children]
         if len(roots) != 1:
             raise ModelError(f"{self.source}: expected one root link, found {roots}")
         self.root_link: str = roots[0]
@@ -75,7 +75,7 @@ class HandModel:
             raise ModelError(f"{self.source}: every revolute joint needs finite limits "
                              "lower < upper")
         self.lower, self.upper = lo, hi
-        self._joint_names = tuple(j.name for j in robot.robot.joints)
+        self._joint_names = tuple(j[0] for j in robot.joints)
         self._attach_markers()
 
     # ------------------------------------------------------------------ setup

@@ -12,13 +12,58 @@ from __future__ import annotations
 
 import io
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
-import yourdfpy
 
 from mocap2joints.errors import ModelError
 
-__all__ = ["parse_urdf", "write_urdf", "robot_to_urdf", "with_joint_translations", "stable"]
+if TYPE_CHECKING:  # yourdfpy (and trimesh under it) load only to build or write a URDF
+    import yourdfpy
+
+__all__ = ["parse_urdf", "write_urdf", "robot_to_urdf", "with_joint_translations", "stable",
+           "UrdfOutline", "urdf_outline"]
+
+
+class UrdfOutline(NamedTuple):
+    """Names of a URDF's links and joints (file order): what model loading needs.
+
+    Attributes
+    ----------
+    links : tuple of str
+    joints : tuple of (name, type, parent link, child link)
+    """
+
+    links: tuple[str, ...]
+    joints: tuple[tuple[str, str, str, str], ...]
+
+
+def urdf_outline(text: str, *, source: str = "<urdf>") -> UrdfOutline:
+    """Links and joints of URDF XML text, read with lxml (no yourdfpy import: fast).
+
+    Raises
+    ------
+    ModelError
+        Not XML with a ``<robot>`` root, or a joint without a name, type, parent or child.
+    """
+    from lxml import etree
+
+    try:
+        root = etree.fromstring(text.encode())
+    except etree.XMLSyntaxError as exc:
+        raise ModelError(f"{source}: not valid URDF XML: {exc}") from None
+    if root.tag != "robot":
+        raise ModelError(f"{source}: a URDF's root element is <robot>, got <{root.tag}>")
+    links = tuple(str(lk.get("name")) for lk in root.findall("link"))
+    joints = []
+    for j in root.findall("joint"):
+        parent, child = j.find("parent"), j.find("child")
+        name, kind = j.get("name"), j.get("type")
+        if name is None or kind is None or parent is None or child is None:
+            raise ModelError(f"{source}: joint {name or '(unnamed)'} needs a name, a type, "
+                             "a <parent link=...> and a <child link=...>")
+        joints.append((str(name), str(kind), str(parent.get("link")), str(child.get("link"))))
+    return UrdfOutline(links, tuple(joints))
 
 
 def stable(x):
@@ -34,6 +79,8 @@ def parse_urdf(text: str, *, source: str = "<urdf>") -> yourdfpy.URDF:
     ModelError
         The text is not a URDF yourdfpy can read (naming ``source``).
     """
+    import yourdfpy
+
     buf = io.BytesIO(text.encode())
     buf.name = "<string>"  # type: ignore[attr-defined]
     try:
@@ -55,6 +102,8 @@ def write_urdf(urdf: yourdfpy.URDF) -> str:
 def robot_to_urdf(name: str, links: Sequence[yourdfpy.Link],
                   joints: Sequence[yourdfpy.Joint]) -> str:
     """URDF XML text of a robot given as yourdfpy links and joints."""
+    import yourdfpy
+
     robot = yourdfpy.Robot(name=name, links=list(links), joints=list(joints))
     return write_urdf(yourdfpy.URDF(robot=robot, build_scene_graph=False, load_meshes=False))
 

@@ -21,7 +21,6 @@ import logging
 from typing import Literal
 
 import numpy as np
-from scipy import signal
 
 from mocap2joints.config import FilterConfig
 from mocap2joints.errors import ConfigError
@@ -170,6 +169,8 @@ def _butter_sos(rate_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
                           f"(below Nyquist at {rate_hz:g} Hz), got {cutoff_hz}")
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
         raise ConfigError(f"Butterworth order must be a positive integer, got {order!r}")
+    from scipy import signal  # scipy.signal loads in ~0.7 s: only for Butterworth
+
     return signal.butter(int(order), cutoff_hz, btype="low", fs=rate_hz, output="sos")
 
 
@@ -182,12 +183,14 @@ def _padlen(sos: np.ndarray) -> int:
 
 def _butterworth(a: np.ndarray, sos: np.ndarray) -> tuple[np.ndarray, int, int]:
     """Filter columns of ``a`` (T, K) per measured segment; also count short segments."""
+    from scipy.signal import sosfiltfilt
+
     pad = _padlen(sos)
     out = a.copy()
     valid = np.isfinite(a)
     whole = valid.all(axis=0)
     if a.shape[0] > pad and whole.any():
-        out[:, whole] = signal.sosfiltfilt(sos, a[:, whole], axis=0)
+        out[:, whole] = sosfiltfilt(sos, a[:, whole], axis=0)
     n_short = 0
     samples_short = 0
     partial = np.flatnonzero(~whole | (a.shape[0] <= pad))
@@ -200,7 +203,7 @@ def _butterworth(a: np.ndarray, sos: np.ndarray) -> tuple[np.ndarray, int, int]:
         _, start, stop = find_runs(valid[:, cols[:1]])
         for s, e in zip(start, stop, strict=True):
             if e - s > pad:
-                out[s:e, cols] = signal.sosfiltfilt(sos, a[s:e, cols], axis=0)
+                out[s:e, cols] = sosfiltfilt(sos, a[s:e, cols], axis=0)
             else:
                 n_short += len(cols)
                 samples_short += int(e - s) * len(cols)
@@ -339,7 +342,9 @@ def chunk_margin(config: FilterConfig, rate_hz: float) -> int:
     if config.kind == "moving_average":
         return int(config.window_for(rate_hz)) // 2
     sos = _butter_sos(rate_hz, config.cutoff_hz, config.order)
-    _, poles, _ = signal.sos2zpk(sos)
+    from scipy.signal import sos2zpk
+
+    _, poles, _ = sos2zpk(sos)
     r = float(np.max(np.abs(poles)))
     decay = int(np.ceil(np.log(TRANSIENT_TOL) / np.log(r))) if 0 < r < 1 else 0
     return _padlen(sos) + decay

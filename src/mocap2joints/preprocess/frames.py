@@ -82,17 +82,17 @@ def kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None = None):
     cd = (W[..., None] * d0).sum(1) / safe[:, None]
     A = s0 - cs[:, None]
     B = d0 - cd[:, None]
-    Hm = np.einsum("tk,tki,tkj->tij", W, A, B)
+    Hm = np.matmul((W[..., None] * A).transpose(0, 2, 1), B)  # sum_k w_k a_k b_k^T
     U, _, Vt = np.linalg.svd(Hm)
-    d = np.sign(np.linalg.det(np.einsum("tji,tkj->tik", Vt, U)))
+    V = Vt.transpose(0, 2, 1)
+    Ut = U.transpose(0, 2, 1)
+    d = np.sign(np.linalg.det(np.matmul(V, Ut)))
     d = np.where(d == 0, 1.0, d)
-    D = np.zeros((T, 3, 3))
-    D[:, 0, 0] = 1
-    D[:, 1, 1] = 1
-    D[:, 2, 2] = d
-    R = np.einsum("tji,tjk,tlk->til", Vt, D, U)  # V D U^T
-    t = cd - np.einsum("tij,tj->ti", R, cs)
-    res = np.einsum("tij,tkj->tki", R, s0) + t[:, None] - d0
+    D = np.ones((T, 1, 3))
+    D[:, 0, 2] = d
+    R = np.matmul(V * D, Ut)  # V diag(1, 1, d) U^T
+    t = cd - np.matmul(R, cs[..., None])[..., 0]
+    res = np.matmul(s0, R.transpose(0, 2, 1)) + t[:, None] - d0
     rms = np.sqrt((W * (res**2).sum(2)).sum(1) / safe)
     bad = n_used < 3
     R[bad] = np.nan
@@ -103,7 +103,7 @@ def kabsch(src: np.ndarray, dst: np.ndarray, w: np.ndarray | None = None):
 
 def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply per-frame transforms ``T`` (T, 4, 4) to points (T, M, 3)."""
-    return np.einsum("tij,tmj->tmi", T[:, :3, :3], points) + T[:, None, :3, 3]
+    return np.matmul(points, T[:, :3, :3].transpose(0, 2, 1)) + T[:, None, :3, 3]
 
 
 def register_palm(traj: MarkerTrajectories, palm_names, palm_model_points: np.ndarray,

@@ -58,7 +58,6 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from mocap2joints.config import GapConfig
 from mocap2joints.trajectories import MarkerTrajectories
@@ -278,6 +277,8 @@ def _weights(length: int, offsets: tuple[int, ...], cubic: bool) -> np.ndarray:
     n_right = off.size - n_left
     j = np.arange(length, dtype=float)
     if cubic and n_left >= 2 and n_right >= 2:
+        from scipy.interpolate import CubicSpline  # ~0.4 s to import: only when needed
+
         w = CubicSpline(off, np.eye(off.size), bc_type="not-a-knot")(j)
         return np.ascontiguousarray(w)
     # Linear between the samples bounding the gap (offsets -1 and length).
