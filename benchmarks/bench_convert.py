@@ -13,6 +13,12 @@
 
 The numba kernel is compiled (and cached) by a warm-up conversion first, so the timed
 runs measure the steady state.  Run: ``python benchmarks/bench_convert.py [--skip-memory]``.
+
+Side by side: ``--baseline-src DIR`` (e.g. another checkout's ``src``) runs the same
+conversions with that code too, interleaved (``--repeats`` rounds, medians), and prints
+ours / baseline ratios of the child's CPU time (user + sys) as well as wall times, the
+start-up of a tiny trial, peak memory against the 96k-frame marker array, and the load
+average: on a shared machine absolute figures are depressed, ratios much less.
 """
 
 from __future__ import annotations
@@ -76,24 +82,87 @@ def motion(n_frames: int, seed: int = 0):
     return MarkerTrajectories(X, model.markerset.labels, RATE)
 
 
-def run_convert(trial: Path, out: Path) -> tuple[float, int, dict]:
-    """Wall time [s], child peak RSS [bytes], JSON summary of one ``convert`` process."""
+def run_convert(trial: Path, out: Path, src: str | None = None,
+                extra: tuple[str, ...] = ()) -> tuple[float, int, dict]:
+    """Wall time [s], child peak RSS [bytes], JSON summary of one ``convert`` process.
+
+    ``src``: run that source tree (PYTHONPATH; its numba cache in a temporary folder).
+    The child's CPU time [s] is in the summary under ``"_cpu_s"``.
+    """
     # VmHWM (peak resident set of this process) starts afresh at exec, unlike ru_maxrss,
     # which Linux carries over from the parent.
     cmd = [sys.executable, "-c",
            "import sys; from mocap2joints.cli import main; rc = main(sys.argv[1:]); "
            "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]; "
            "print('MAXRSS', hwm.split()[1]); sys.exit(rc)",
-           "convert", str(trial), "-o", str(out), "--no-plots"]
+           "convert", str(trial), "-o", str(out), "--no-plots", "--force", *extra]
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = src
+        env["NUMBA_CACHE_DIR"] = _BASELINE_CACHE
+    c0 = os.times()
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     wall = time.perf_counter() - t0
+    c1 = os.times()
+    cpu = (c1.children_user - c0.children_user) + (c1.children_system - c0.children_system)
     if proc.returncode != 0:
         raise SystemExit(f"convert failed: {proc.stderr.strip()}")
     rss = next(int(line.split()[1]) for line in proc.stdout.splitlines()
                if line.startswith("MAXRSS")) * 1024
     summary = json.loads(out.with_suffix(".summary.json").read_text())
+    summary["_cpu_s"] = cpu
     return wall, rss, summary
+
+
+_BASELINE_CACHE = tempfile.mkdtemp(prefix="m2j_baseline_numba_")
+
+
+def side_by_side(args, tmp: Path) -> None:
+    """Ours vs ``--baseline-src``, interleaved rounds, medians of CPU and wall time."""
+    from mocap2joints.io import write_markers
+
+    tiny = tmp / "tiny.trc"
+    write_markers(tiny, motion(200, seed=1))
+    trc = tmp / "trial.trc"
+    traj = motion(args.frames)
+    array_bytes = traj.positions.nbytes
+    write_markers(trc, traj)
+    del traj
+    runs = {"ours": None, "baseline": args.baseline_src}
+    for src in runs.values():  # warm-up: JIT compile + cache for both trees
+        run_convert(tiny, tmp / "tiny.csv", src)
+    rec: dict = {(who, case): [] for who in runs for case in ("tiny", "csv", "parquet")}
+    rss: dict = {}
+    for _ in range(args.repeats):
+        for who, src in runs.items():
+            for case, trial, out in (("tiny", tiny, tmp / "t.csv"), ("csv", trc, tmp / "a.csv"),
+                                     ("parquet", trc, tmp / "a.parquet")):
+                wall, peak, s = run_convert(trial, out, src)
+                rec[who, case].append((wall, s["_cpu_s"]))
+                if case == "parquet":
+                    rss[who] = max(rss.get(who, 0), peak)
+    med = {k: (float(np.median([w for w, _ in v])), float(np.median([c for _, c in v])))
+           for k, v in rec.items()}
+    la = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"side by side ({args.repeats} interleaved rounds, medians; load average {la} on "
+          f"{os.cpu_count()} CPUs); baseline = {args.baseline_src}")
+    print(f"  {'case':34s} {'ours wall':>9s} {'ours CPU':>9s} {'base wall':>9s} "
+          f"{'base CPU':>9s} {'CPU ratio':>9s} {'ours frames/s (CPU)':>20s}")
+    for case, label, n in (("tiny", "convert, 200-frame trial (start-up)", 0),
+                           ("csv", f"convert {args.frames} frames -> CSV", args.frames),
+                           ("parquet", f"convert {args.frames} frames -> Parquet", args.frames)):
+        (ow, oc), (bw, bc) = med["ours", case], med["baseline", case]
+        fps = f"{n / oc:,.0f}" if n else "-"
+        print(f"  {label:34s} {ow:8.2f}s {oc:8.2f}s {bw:8.2f}s {bc:8.2f}s {bc / oc:8.2f}x "
+              f"{fps:>20s}")
+    print(f"  peak RSS, {args.frames} frames -> Parquet: ours {rss['ours'] / 2**20:.0f} MiB = "
+          f"{rss['ours'] / array_bytes:.1f}x the {array_bytes / 2**20:.0f} MiB marker array; "
+          f"baseline {rss['baseline'] / 2**20:.0f} MiB = {rss['baseline'] / array_bytes:.1f}x")
+    (_, oc_csv), (_, oc_pq), (ow_tiny, _) = med["ours", "csv"], med["ours", "parquet"], med["ours", "tiny"]
+    print(f"  targets: Parquet >= 30,000 frames/s ({args.frames / oc_pq:,.0f} CPU), CSV >= 25,000 "
+          f"({args.frames / oc_csv:,.0f} CPU), tiny trial <= 1 s ({ow_tiny:.2f} s wall), peak "
+          f"<= 4x ({rss['ours'] / array_bytes:.1f}x)")
 
 
 def main() -> None:
@@ -101,10 +170,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=96_000)
     ap.add_argument("--memory-frames", type=int, default=int(3600 * RATE))
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--baseline-src", help="source tree to compare with, side by side")
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
     from mocap2joints.io import write_markers
 
     print(f"machine: {machine()}")
+    if args.baseline_src:
+        with tempfile.TemporaryDirectory() as tmp:
+            side_by_side(args, Path(tmp))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         tiny = tmp / "tiny.trc"

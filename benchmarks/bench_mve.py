@@ -84,6 +84,23 @@ def main() -> None:
           f"(extrapolated to {args.readings:,}: {args.readings / rate_loop:.1f} s)")
     print(f"speed-up  : {rate_vec / rate_loop:.0f}x; max |difference| {err:.2e} rad")
     print(f"target    : >= 10 million readings/s -> {'met' if rate_vec >= 1e7 else 'NOT met'}")
+    # predict (into a preallocated output) vs the floor: one bare GEMM into a buffer,
+    # interleaved, medians of CPU time
+    buf = np.empty((args.readings, n))
+    KT = np.ascontiguousarray(est.gain_.T)
+    tp, tg = [], []
+    for _ in range(args.repeat):
+        c0 = time.process_time()
+        est.predict(Y, out=buf)
+        tp.append(time.process_time() - c0)
+        c0 = time.process_time()
+        np.matmul(Y, KT, out=buf)
+        tg.append(time.process_time() - c0)
+    r = float(np.median(tp) / np.median(tg))
+    print(f"floor     : predict(Y, out=buf) {np.median(tp) * 1e3:.1f} ms vs one matmul into "
+          f"a preallocated buffer {np.median(tg) * 1e3:.1f} ms (median CPU of {args.repeat}, "
+          f"interleaved): {r:.2f}x  [target <= 1.5x: {'met' if r <= 1.5 else 'NOT met'}]; "
+          f"load average {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -181,6 +181,11 @@ def test_predict_is_vectorised_and_checks_shapes(rng):
         np.testing.assert_allclose(X, est.offset_ + Y @ est.gain_.T, atol=1e-14)
         with pytest.raises(DimensionError, match=r"expected \(N, 5\)"):
             est.predict(Y[:, :4])
+        buf = np.full((100, N_DOF), np.nan)  # preallocated output: the same numbers in it
+        assert est.predict(Y, out=buf) is buf
+        np.testing.assert_array_equal(buf, X)
+        with pytest.raises(DimensionError, match="out has shape"):
+            est.predict(Y, out=np.empty((99, N_DOF)))
     with pytest.raises(ConfigError, match="valid: mve, pdfmax, conditional, pinv"):
         make_estimator("kalman", H_S)
     with pytest.raises(DimensionError, match="n = 15"):

@@ -154,13 +154,16 @@ class _Affine:
         return self
 
     # ------------------------------------------------------------ prediction
-    def predict(self, Y, /) -> np.ndarray:
+    def predict(self, Y, /, *, out: np.ndarray | None = None) -> np.ndarray:
         """Estimate postures from readings.
 
         Parameters
         ----------
         Y : array_like, shape (N, m) or (m,)
             One reading per row [reading units].  NaN propagates to that row.
+        out : ndarray, shape (N, n) or (n,), optional
+            Preallocated float64 output (written in place and returned): one GEMM into
+            it, no temporary.
 
         Returns
         -------
@@ -173,7 +176,14 @@ class _Affine:
         if Y.shape[-1:] != (self.n_features_in_,) or Y.ndim > 2:
             raise DimensionError(f"readings have shape {Y.shape}, expected (N, "
                                  f"{self.n_features_in_}) (one reading per row)")
-        out = Y @ self._gain_T
+        if out is not None:
+            shape = Y.shape[:-1] + (self._gain_T.shape[1],)
+            if out.shape != shape or out.dtype != np.float64:
+                raise DimensionError(f"out has shape {out.shape} and dtype {out.dtype}, "
+                                     f"expected {shape} float64")
+            np.matmul(Y, self._gain_T, out=out)
+        else:
+            out = Y @ self._gain_T
         out += self.offset_
         return out
 
