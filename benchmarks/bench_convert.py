@@ -95,7 +95,9 @@ def run_convert(trial: Path, out: Path, src: str | None = None,
            "import sys; from mocap2joints.cli import main; rc = main(sys.argv[1:]); "
            "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]; "
            "print('MAXRSS', hwm.split()[1]); sys.exit(rc)",
-           "convert", str(trial), "-o", str(out), "--no-plots", "--force", *extra]
+           "convert", str(trial), "-o", str(out), "--no-plots", *extra]
+    for old in (out, out.with_suffix(".summary.json")):  # convert never overwrites
+        old.unlink(missing_ok=True)
     env = dict(os.environ)
     if src is not None:
         env["PYTHONPATH"] = src
