@@ -383,3 +383,24 @@ def test_spike_detection_small_temporaries_and_fast(rng):
     assert 40 <= report.total <= 50  # (random frames may coincide or sit 1-2 apart)
     assert peak < 2 * n_t * 3 * 8, f"peak {peak / 1e6:.1f} MB"
     assert elapsed < 5.0, f"remove_spikes took {elapsed:.1f} s"
+
+
+def test_cubic_weights_are_scipys_not_a_knot_spline(rng):
+    # the gap filler builds the not-a-knot spline itself (scipy.interpolate costs
+    # ~0.4 s to import); scipy's CubicSpline of the unit vectors is the oracle
+    from mocap2joints.preprocess.gaps import _weights
+
+    for _ in range(300):
+        n_left, n_right, length = rng.integers(2, 5), rng.integers(2, 5), int(rng.integers(1, 40))
+        left = -1 - np.sort(rng.choice(np.arange(0, 12), n_left, replace=False))[::-1] + 0
+        left[-1] = -1
+        left = np.unique(left)
+        right = np.unique(np.concatenate([[length], length + rng.choice(np.arange(1, 12),
+                                                                         n_right - 1,
+                                                                         replace=False)]))
+        off = tuple(int(v) for v in np.concatenate([left, right]))
+        if len(off) < 4 or sum(v < 0 for v in off) < 2:
+            continue
+        ref = CubicSpline(np.array(off, float), np.eye(len(off)), bc_type="not-a-knot")(
+            np.arange(length, dtype=float))
+        np.testing.assert_allclose(_weights(length, off, True), ref, rtol=0, atol=1e-12)

@@ -277,16 +277,51 @@ def _weights(length: int, offsets: tuple[int, ...], cubic: bool) -> np.ndarray:
     n_right = off.size - n_left
     j = np.arange(length, dtype=float)
     if cubic and n_left >= 2 and n_right >= 2:
-        from scipy.interpolate import CubicSpline  # ~0.4 s to import: only when needed
-
-        w = CubicSpline(off, np.eye(off.size), bc_type="not-a-knot")(j)
-        return np.ascontiguousarray(w)
+        return _not_a_knot_weights(off, n_left - 1, j)
     # Linear between the samples bounding the gap (offsets -1 and length).
     w = np.zeros((length, off.size))
     a = (j + 1.0) / (length + 1.0)
     w[:, n_left - 1] = 1.0 - a
     w[:, n_left] = a
     return w
+
+
+def _not_a_knot_weights(x: np.ndarray, i: int, xe: np.ndarray) -> np.ndarray:
+    """Weights (len(xe), n) of the not-a-knot cubic spline through knots ``x`` (n >= 4).
+
+    The spline of values ``y`` at ``xe`` (all inside ``[x[i], x[i+1]]``) is ``W @ y``:
+    the slopes solve the spline's tridiagonal system with not-a-knot ends (third
+    derivative continuous at ``x[1]`` and ``x[n-2]``), as in
+    :class:`scipy.interpolate.CubicSpline` (not imported: ~0.4 s), applied to the unit
+    vectors; the interval is then the cubic Hermite of its end values and slopes.
+    """
+    n = x.size
+    h = np.diff(x)
+    Dy = (np.eye(n)[1:] - np.eye(n)[:-1]) / h[:, None]  # slope of each interval, per y
+    A = np.zeros((n, n))
+    B = np.zeros((n, n))
+    for k in range(1, n - 1):  # continuity of the second derivative at interior knots
+        A[k, k - 1] = h[k]
+        A[k, k] = 2.0 * (h[k - 1] + h[k])
+        A[k, k + 1] = h[k - 1]
+        B[k] = 3.0 * (h[k] * Dy[k - 1] + h[k - 1] * Dy[k])
+    d = h[0] + h[1]  # not-a-knot at x[1]
+    A[0, 0], A[0, 1] = h[1], d
+    B[0] = ((h[0] + 2.0 * d) * h[1] * Dy[0] + h[0] ** 2 * Dy[1]) / d
+    d = h[-1] + h[-2]  # not-a-knot at x[n-2]
+    A[-1, -1], A[-1, -2] = h[-2], d
+    B[-1] = ((h[-1] + 2.0 * d) * h[-2] * Dy[-1] + h[-1] ** 2 * Dy[-2]) / d
+    S = np.linalg.solve(A, B)  # slopes at the knots, per unit value
+    hi = h[i]
+    t = (xe - x[i]) / hi
+    h00 = (1.0 + 2.0 * t) * (1.0 - t) ** 2
+    h10 = t * (1.0 - t) ** 2
+    h01 = t * t * (3.0 - 2.0 * t)
+    h11 = t * t * (t - 1.0)
+    W = np.outer(h10 * hi, S[i]) + np.outer(h11 * hi, S[i + 1])
+    W[:, i] += h00
+    W[:, i + 1] += h01
+    return np.ascontiguousarray(W)
 
 
 def _seconds_to_samples(seconds: float, rate_hz: float) -> int:
