@@ -54,10 +54,11 @@ class InProcess:
         """Nothing to release."""
 
 
-#: Modules the forkserver imports before forking workers (saves an import per worker).
+#: Modules the forkserver imports before forking workers (saves an import per worker);
+#: ``ik.warm`` loads the compiled IK kernel there once, so no worker loads it itself.
 _PRELOAD = ("mocap2joints.dataset.tasks", "mocap2joints.pipeline", "mocap2joints.calibration.fit",
             "mocap2joints.io", "mocap2joints.io.tables", "mocap2joints.statics",
-            "mocap2joints.calibration.subject")
+            "mocap2joints.calibration.subject", "mocap2joints.ik.warm")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 _CRASH = "the worker process died while running this task (crash, os._exit or out of memory)"
