@@ -24,10 +24,12 @@ average: on a shared machine absolute figures are depressed, ratios much less.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -118,6 +120,7 @@ def run_convert(trial: Path, out: Path, src: str | None = None,
 
 
 _BASELINE_CACHE = tempfile.mkdtemp(prefix="m2j_baseline_numba_")
+atexit.register(shutil.rmtree, _BASELINE_CACHE, ignore_errors=True)
 
 
 def side_by_side(args, tmp: Path) -> None:
