@@ -29,7 +29,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._bundles import KFrames, KMarkers, KOut, KSettings, KTrace, KTree, empty_trace
+from mocap2joints.ik._bundles import (
+    KFrames,
+    KMarkers,
+    KOut,
+    KSettings,
+    KSplit,
+    KTrace,
+    KTree,
+    empty_trace,
+)
+from mocap2joints.ik._chain import chain_frames
 from mocap2joints.ik._kinematics import (
     cost,
     exp_left,
@@ -45,7 +55,7 @@ from mocap2joints.ik._linalg import ltl, ltl_solve, sym_mv, undetermined
 from mocap2joints.ik._packing import PackedTree, pack_tree
 
 __all__ = ["PackedTree", "pack_tree", "solve_batch", "KFrames", "KMarkers", "KOut", "KSettings",
-           "KTrace", "KTree", "empty_trace"]
+           "KSplit", "KTrace", "KTree", "empty_trace"]
 
 LAMBDA_MAX = 1e12      # damping this large without a descent step: stationary (stop)
 BOUND_EPS = 1e-12      # a joint this close to a bound [rad] is on it
@@ -350,8 +360,12 @@ def _any_positive(w):
 
 
 @njit(cache=True)
-def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
+def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
     """Solve every frame; warm start from the previous frame, cold restarts if needed.
+
+    With ``split.on`` (a fixed root) runs of frames are solved chain by chain
+    (:func:`mocap2joints.ik._chain.chain_frames`); a frame that solve cannot settle goes
+    through the whole-tree attempts (warm start, then cold restarts), as without it.
 
     Parameters
     ----------
@@ -364,7 +378,10 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
         Written in place: ``Q`` (warm value for undetermined joints), ``C`` root
         correction, ``resid`` [m] (NaN where missing), ``iters``, ``conv``, ``det``.
     trace : KTrace
-        Debug trace of frame 0's first attempt (empty arrays: off).
+        Debug trace of frame 0's first attempt (empty arrays: off; on: frame 0 is
+        solved by the whole tree).
+    split : KSplit
+        The chains of the tree.
 
     The bundles are unpacked once per block (see :func:`_lm`).
     """
@@ -379,7 +396,12 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
     Rw, ow, aw, Y, Jc, H, g, A = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g, ws.A
     q, Rc, tc, fixed, fixed2 = ws.q, ws.Rc, ws.tc, ws.fixed, ws.fixed2
     no_trace = KTrace(np.zeros(0), np.zeros((0, nj)), np.zeros(0, np.int8))
-    for t in range(T):
+    t = 0
+    while t < T:
+        if split.on and not partial[t] and not (t == 0 and trace.cost.shape[0] > 0):
+            t = chain_frames(t, frames, q_warm, tree, mk, cfg, split, out)
+            if t >= T:
+                break
         meas, w = meas_all[t], w_all[t]
         iters[t] = 0
         conv[t] = False
@@ -390,6 +412,7 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
         if not _any_positive(w):
             Q[t, :] = q_warm
             C[t, :, :] = np.nan
+            t += 1
             continue
         # determination at the warm start
         q[:] = q_warm
@@ -410,3 +433,4 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace):
             conv[t] = ok
             q_warm[:] = q
         _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid[t], Y)
+        t += 1
