@@ -141,9 +141,14 @@ def test_realistic_profile_against_truth(seed):
         d = _diff_deg(res.table.angles, clean.table.angles)
         n_sw += int(sw.sum())
         n_ok += int((d[sw].max(axis=1) <= 1.0).sum())
-        zeros = sum(z["length_frames"] for z in t.artefacts["zeros"])
+        # every injected 0,0,0 sample counted as lost, on its marker, and nothing else
+        zeros: dict[str, int] = {}
+        for z in t.artefacts["zeros"]:
+            zeros[z["marker"]] = zeros.get(z["marker"], 0) + z["length_frames"]
         assert res.summary["status"] == "ok"
-        assert zeros == 0 or res.summary["robust"] is not None
+        assert res.summary["lost_samples"]["zero"] == zeros
+        assert res.summary["lost_samples"]["out_of_range"] == {}
+        assert res.summary["lost_samples"]["total"] == sum(zeros.values())
     assert n_sw > 0 and n_ok / n_sw >= 0.95, (n_ok, n_sw)
 
 
