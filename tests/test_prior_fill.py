@@ -81,15 +81,26 @@ def test_conditional_fill_is_the_conditional_gaussian(rng):
 
 
 def test_fully_visible_data_is_not_biased_by_the_prior(ds, prior_file):
+    """Every marker in every frame (0.5 mm noise): ``--prior`` changes nothing."""
     trial = ds.by_role("grasp")[0]
     subj = subject_of(ds, trial)
-    plain = process_markers(trial.markers, subj)
-    withp = process_markers(trial.markers, subj, settings=replace(
+    rng = np.random.default_rng(7)
+    pos = trial.clean + rng.normal(0.0, 0.5e-3, trial.clean.shape)
+    assert np.isfinite(pos).all()  # fully visible: no gap for the prior to fill
+    markers = trial.markers.replace(positions=pos)
+    plain = process_markers(markers, subj)
+    withp = process_markers(markers, subj, settings=replace(
         Settings(), posterior=PosteriorConfig(prior=str(prior_file))))
-    both = plain.table.quality["converged"]
-    diff = np.rad2deg(withp.table.angles[both] - plain.table.angles[both])
-    assert np.sqrt(np.nanmean(diff**2)) < 0.1
-    assert withp.table.quality["prior_filled"][both].sum() == 0
+    # the pipeline determined every DoF in every frame, with and without the prior
+    assert np.isfinite(plain.table.angles).all() and np.isfinite(withp.table.angles).all()
+    assert plain.table.quality["converged"].all()
+    assert withp.table.quality["prior_filled"].sum() == 0
+    assert withp.summary["posterior"]["prior_filled_dof_frames"] == 0
+    # determined DoFs keep their marker-only solution exactly ...
+    np.testing.assert_array_equal(withp.table.angles, plain.table.angles)
+    # ... so the issue's bound (RMS < 0.1 deg) holds with room to spare
+    diff = np.rad2deg(withp.table.angles - plain.table.angles)
+    assert np.sqrt(np.mean(diff**2)) < 0.1
 
 
 @pytest.mark.parametrize("finger,dofs", [("I", ("IA", "IM", "IP")), ("R", ("RA", "RM", "RP"))])
