@@ -66,15 +66,39 @@ def test_rerun_resumes_the_batch(demo, capsys):
     assert again.headline == demo.headline
 
 
-def test_the_designed_glove_beats_H_s_on_its_criterion_and_is_reported(demo):
+def _trace_posterior(P, S, r):
+    """Oracle: tr(P_o - P_o[:, S] (P_o[S, S] + r I)^-1 P_o[S, :]) by an explicit inverse."""
+    S = list(S)
+    A = np.linalg.inv(P[np.ix_(S, S)] + r * np.eye(len(S)))
+    return float(np.trace(P - P[:, S] @ A @ P[S, :]))
+
+
+def test_the_designed_glove_is_the_brute_force_optimum_and_beats_H_s(demo):
+    """Every 5-subset of the prior's 15 DoFs (3003) scored one by one: the design is the best."""
+    import itertools
+
     design = json.loads((demo.out_dir / "glove_design.json").read_text())
     prior = load_prior(demo.out_dir / "prior.npz")
-    from mocap2joints.synergy.design import design_glove
-
+    P, dofs = np.asarray(prior.covariance), tuple(prior.dofs)
+    n = len(dofs)
+    assert n == 15
     for key, noise in (("noise_0deg", 0.0), ("noise_7deg", 7.0)):
         rec = design[key]
-        assert rec["designed"]["sensors"] == list(design_glove(prior, sensors=5,
-                                                               noise_deg=noise).sensors)
+        r = np.deg2rad(noise) ** 2
+        scores = {S: _trace_posterior(P, S, r) for S in itertools.combinations(range(n), 5)}
+        assert len(scores) == 3003
+        best = min(scores.values())
+        chosen = tuple(sorted(dofs.index(d) for d in rec["designed"]["sensors"]))
+        assert len(chosen) == 5
+        # the design attains the oracle's minimum (to rounding: exact ties may rank either way)
+        np.testing.assert_allclose(scores[chosen], best, rtol=1e-9)
+        # the reported predicted RMS error is sqrt(trace / n) of that subset [deg]
+        np.testing.assert_allclose(rec["designed"]["predicted_rmse_deg"],
+                                   np.rad2deg(np.sqrt(best / n)), rtol=1e-9)
+        h_s = tuple(dofs.index(d) for d in rec["H_s"]["sensors"])
+        np.testing.assert_allclose(rec["H_s"]["predicted_rmse_deg"],
+                                   np.rad2deg(np.sqrt(scores[tuple(sorted(h_s))] / n)),
+                                   rtol=1e-9)
         assert rec["designed"]["predicted_rmse_deg"] <= rec["H_s"]["predicted_rmse_deg"]
         assert rec["designed"]["predicted_rmse_deg"] <= rec["random_median"][
             "predicted_rmse_deg"]
