@@ -151,8 +151,11 @@ def test_24_gaussian_postures_no_longer_read_as_non_normal():
         rejected += prior.mardia.p < 0.05
     assert np.median(chi_r2) < 0.5  # the paper's check: Gaussian data look non-normal
     assert np.median(beta_r2) > 0.85
-    # Mardia with its simulated null: the level holds (binomial(60, 0.05): mean 3, sd 1.7)
-    assert rejected <= 8
+    # Mardia with its simulated null holds its level: at a true 5 % level the rejections are
+    # binomial(60, 0.05) (mean 3); P(>= 10) = 0.0007, so <= 9 is the 99.9 % upper bound
+    # (a true level of 10 % would exceed it with probability 0.07; measured: 2 of 60)
+    assert stats.binom(n_seeds, 0.05).sf(9) < 1e-3
+    assert rejected <= 9
 
 
 def test_mardia_detects_heavy_tails():
