@@ -8,7 +8,8 @@ angles of the converted trial within 1.5 deg RMS and every DoF within 2.5 deg RM
 (measured 0.88 and <= 1.71 deg: 0.5 mm over 20-45 mm lever arms is ~1 deg); static
 postures within 1 deg RMS and 3 deg at worst (measured 0.31 and 0.85 deg: the static
 mean averages 50 samples).  Recomputed quantities (prior moments, eq. 17 least
-squares, pose errors) agree to rounding.
+squares, pose errors, the glove design's brute-force optimum, paired tests, Holm's
+adjustment, bootstrap means) agree to rounding.
 """
 
 import json
@@ -62,6 +63,9 @@ def test_tour_runs_as_written(tmp_path, monkeypatch, capsys):
     postures = _check_batch(tmp_path / "out", truth)
     _check_prior_and_groundtruth(tmp_path, postures)
     _check_glove_and_estimates(tmp_path)
+    _check_design_glove(tmp_path)
+    _check_convert_with_prior(tmp_path, truth)
+    _check_paired_evaluation(tmp_path)
 
 
 # ---------------------------------------------------------------- what the tour wrote
@@ -170,3 +174,118 @@ def _check_glove_and_estimates(tmp_path):
         mean_err[method] = per_pose.mean()
     assert mean_err["mve"] < mean_err["pinv"]  # the paper's ordering
     assert (tmp_path / "eval" / "report.md").is_file()
+
+
+def _check_design_glove(tmp_path):
+    """design-glove: one-hot H of the brute-force trace(P_p) optimum, and its JSON."""
+    import itertools
+
+    prior = np.load(tmp_path / "prior.npz")
+    P, dofs = prior["covariance"], list(prior["dofs"])
+    header, rows = _csv(tmp_path / "H_design.csv")
+    assert header == ["sensor", *dofs] and "# units: rad" in (tmp_path / "H_design.csv").read_text()
+    H = np.array([r[1:] for r in rows], float)
+    sensors = [r[0] for r in rows]
+    assert H.shape == (5, 15) and np.array_equal(H.sum(axis=1), np.ones(5))
+    assert set(np.unique(H)) == {0.0, 1.0}
+    assert [dofs[j] for j in np.argmax(H, axis=1)] == sensors  # each row reads its DoF
+
+    def trace(S):  # noise-free MVE posterior (eq. 16), by an explicit inverse
+        S = list(S)
+        return float(np.trace(P - P[:, S] @ np.linalg.inv(P[np.ix_(S, S)]) @ P[S, :]))
+
+    scores = {S: trace(S) for S in itertools.combinations(range(15), 5)}
+    best = min(scores.values())
+    chosen = tuple(sorted(dofs.index(d) for d in sensors))
+    np.testing.assert_allclose(scores[chosen], best, rtol=1e-9)
+    info = json.loads((tmp_path / "H_design.json").read_text())
+    assert info["sensors"] == sensors and info["criterion"] == "trace"
+    assert info["noise_deg"] == 0.0 and info["subsets_evaluated"] == len(scores) == 3003
+    np.testing.assert_allclose(info["value"], best, rtol=1e-9)  # [rad^2]
+    np.testing.assert_allclose(info["trace_deg2"], np.rad2deg(np.rad2deg(best)), rtol=1e-9)
+    np.testing.assert_allclose(info["expected_rmse_deg"], np.rad2deg(np.sqrt(best / 15)),
+                               rtol=1e-9)
+    sd = info["expected_sd_deg"]
+    assert sorted(sd) == sorted(dofs)
+    assert all(sd[d] < 1e-3 for d in sensors)  # noise-free: a measured DoF is known
+    assert all(0 < sd[d] < 90 for d in dofs if d not in sensors)
+    h_s = tuple(sorted(dofs.index(d) for d in info["paper_H_s"]["sensors"]))
+    np.testing.assert_allclose(info["paper_H_s"]["value"], scores[h_s], rtol=1e-9)
+    assert info["paper_H_s"]["value"] >= info["value"]
+
+
+def _check_convert_with_prior(tmp_path, truth):
+    """convert --prior on a validation trial: prior_filled counts, sd columns, accuracy."""
+    header, rows = _csv(tmp_path / "v001.csv")
+    text = (tmp_path / "v001.csv").read_text()
+    dofs = header[1:16]
+    assert '"prior_filled": "count"' in text and '"sd_IM": "deg"' in text
+    assert [f"sd_{d}" for d in dofs] == [h for h in header if h.startswith("sd_")]
+    col = {h: np.array([float(r[i]) if r[i] else np.nan for r in rows])
+           for i, h in enumerate(header) if h in dofs or h.startswith("sd_")}
+    filled = [r[header.index("prior_filled")] for r in rows]
+    assert all(v.isdigit() for v in filled)  # an integer count per frame
+    filled_n = np.array(filled, int)
+    assert filled_n.min() >= 0 and filled_n.max() <= 15
+    summary = json.loads((tmp_path / "v001.summary.json").read_text())
+    assert summary["posterior"]["prior_filled_dof_frames"] == int(filled_n.sum())
+    assert summary["posterior"]["prior_filled_frames"] == int((filled_n > 0).sum())
+    # with the prior nothing is left empty (the palm is registered in every frame)
+    est = np.column_stack([col[d] for d in dofs])
+    assert np.isfinite(est).all()
+    sd = np.column_stack([col[f"sd_{d}"] for d in dofs])  # [deg]
+    assert np.isfinite(sd).all() and (sd > 0).all() and np.median(sd) < 5
+    noise = summary["posterior"]["marker_noise_mm"]
+    assert 0.25 < noise < 0.75  # the sample's 0.5 mm marker noise, from the residuals
+    th, trows = _csv(truth / "S2_v001.csv")
+    true = np.array(trows, float)[:, [th.index(d) for d in dofs]]
+    err = est - true  # [deg]
+    assert np.sqrt(np.mean(err**2)) < 1.5 and np.all(np.sqrt(np.mean(err**2, axis=0)) < 2.5)
+
+
+def _holm(p):
+    """Holm step-down adjusted p-values, by the definition (independent of statistics.holm)."""
+    m = len(p)
+    order = sorted(range(m), key=lambda i: p[i])
+    rank = {i: k for k, i in enumerate(order)}
+    return [max(min(1.0, (m - k) * p[order[k]]) for k in range(rank[i] + 1)) for i in range(m)]
+
+
+def _check_paired_evaluation(tmp_path):
+    """evaluate --paired --correction holm: paired tests, Holm p-values, bootstrap CIs."""
+    from scipy import stats
+
+    out = tmp_path / "eval_paired"
+    eh, erows = _csv(out / "pose_errors.csv")
+    assert eh == ["id", "mve", "pinv"]
+    assert erows == _csv(tmp_path / "eval" / "pose_errors.csv")[1]  # the same errors
+    e = {m: np.array([float(r[eh.index(m)]) for r in erows]) for m in ("mve", "pinv")}
+    th, (trow,) = _csv(out / "pose_tests.csv")
+    t = dict(zip(th, trow, strict=True))
+    assert (t["method_a"], t["method_b"]) == ("mve", "pinv")
+    assert t["test"] in ("T_paired", "W")
+    ref = stats.ttest_rel(e["mve"], e["pinv"]) if t["test"] == "T_paired" else stats.wilcoxon(
+        e["mve"], e["pinv"])
+    np.testing.assert_allclose(float(t["statistic"]), ref.statistic, rtol=1e-9)
+    np.testing.assert_allclose(float(t["p"]), ref.pvalue, rtol=1e-9)
+    assert t["significant"] == str(ref.pvalue < 0.05)
+    dh, drows = _csv(out / "dof_tests.csv")
+    assert [r[0] for r in drows] == list(np.load(tmp_path / "gt.npz")["dofs"])
+    p = [float(r[dh.index("p")]) for r in drows]
+    adj = [float(r[dh.index("p_adjusted")]) for r in drows]
+    assert all(0 <= v <= 1 for v in p) and all(a >= v for a, v in zip(adj, p, strict=True))
+    np.testing.assert_allclose(adj, _holm(p), rtol=1e-12)
+    assert [r[dh.index("significant")] for r in drows] == [str(a < 0.05) for a in adj]
+    assert {r[dh.index("test")] for r in drows} <= {"T_paired", "W"}
+    bh, brows = _csv(out / "bootstrap_ci.csv")
+    assert bh == ["quantity", "estimate_deg", "ci_low_deg", "ci_high_deg", "level", "n_boot",
+                  "seed"]
+    b = {r[0]: [float(v) for v in r[1:]] for r in brows}
+    want = {"mean mve": e["mve"].mean(), "mean pinv": e["pinv"].mean(),
+            "mve - pinv": (e["mve"] - e["pinv"]).mean()}
+    assert sorted(b) == sorted(want)
+    for q, est in want.items():
+        val, lo, hi, level, n_boot, _seed = b[q]
+        np.testing.assert_allclose(val, est, rtol=1e-12)
+        assert lo < val < hi and level == 0.95 and n_boot == 10000
+    assert b["mve - pinv"][2] < 0  # MVE's paired advantage excludes zero
