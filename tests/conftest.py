@@ -52,3 +52,19 @@ def tiny_markerset(with_l2=True):
     return MarkerSet(("A", "B", "C"), tuple(ms))
 
 
+
+
+@pytest.fixture
+def one_line_exit(capsys):
+    """Run the CLI in-process: ``one_line_exit(argv, code=2)`` checks the exit code and that
+    stderr is a single line, and returns that line."""
+    from mocap2joints.cli import main
+
+    def run(argv, code=2):
+        rc = main([str(a) for a in argv])
+        err = capsys.readouterr().err.strip()
+        assert rc == code, err
+        assert len(err.splitlines()) == 1, err
+        return err
+
+    return run

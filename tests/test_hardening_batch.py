@@ -23,14 +23,6 @@ from mocap2joints.errors import DatasetError, OutputError
 from mocap2joints.io.atomic import atomic_path, sweep_temporaries
 
 
-def one_line_exit(argv, capsys, code=2):
-    rc = main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip()
-    assert rc == code, err
-    assert len(err.splitlines()) == 1, err
-    return err
-
-
 @pytest.fixture
 def dataset(tmp_path):
     root = tmp_path / "DS"
@@ -47,10 +39,10 @@ def _snapshot(root):
 
 
 @pytest.mark.parametrize("where", ["same", "parent", "trials"])
-def test_output_overlapping_the_dataset_is_refused(dataset, capsys, where):
+def test_output_overlapping_the_dataset_is_refused(dataset, one_line_exit, where):
     out = {"same": dataset, "parent": dataset.parent, "trials": dataset / "trials"}[where]
     before = _snapshot(dataset)
-    err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0", "--force"], capsys)
+    err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0", "--force"])
     assert "overlaps the dataset" in err or "holds the input" in err
     assert _snapshot(dataset) == before
 
@@ -63,11 +55,11 @@ def test_output_inside_the_dataset_without_inputs_is_fine(dataset):
     check_output_folder(dataset / "out", ds.root, [t.file for t in ds.trials], force=False)
 
 
-def test_foreign_summary_csv_is_not_overwritten(dataset, tmp_path, capsys):
+def test_foreign_summary_csv_is_not_overwritten(dataset, tmp_path, one_line_exit):
     out = tmp_path / "results"
     out.mkdir()
     (out / "summary.csv").write_text("my thesis numbers\n")
-    err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0"], capsys)
+    err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0"])
     assert "summary.csv" in err and "--force" in err
     assert (out / "summary.csv").read_text() == "my thesis numbers\n"
     assert sorted(p.name for p in out.iterdir()) == ["summary.csv"]
@@ -85,12 +77,12 @@ def test_a_batch_folder_is_recognised_by_its_run_record(dataset, tmp_path):
     check_output_folder(out, dataset, [], force=False)  # a resume, not an overwrite
 
 
-def test_second_batch_into_a_locked_folder_is_refused(dataset, tmp_path, capsys):
+def test_second_batch_into_a_locked_folder_is_refused(dataset, tmp_path, one_line_exit):
     out = tmp_path / "out"
     out.mkdir()
     with BatchLock(out, dataset=dataset):
         assert (out / "run.json").is_file()  # the run record exists from the start
-        err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0"], capsys)
+        err = one_line_exit(["batch", dataset, "-o", out, "--jobs", "0"])
         assert f"pid {os.getpid()}" in err and "another batch" in err
     assert not (out / LOCK_NAME).exists()
     with BatchLock(out, dataset=dataset):  # released: the next run may take it
@@ -162,8 +154,8 @@ def test_per_task_timeout_fails_that_task_alone():
     assert elapsed < 20  # not re-run in isolation for another full limit
 
 
-def test_bad_timeout_is_a_config_error(dataset, tmp_path, capsys):
-    err = one_line_exit(["batch", dataset, "-o", tmp_path / "o", "--timeout", "-5"], capsys)
+def test_bad_timeout_is_a_config_error(dataset, tmp_path, one_line_exit):
+    err = one_line_exit(["batch", dataset, "-o", tmp_path / "o", "--timeout", "-5"])
     assert "timeout" in err
 
 
@@ -233,12 +225,12 @@ def test_interrupt_during_pool_startup_is_one_line(tmp_path):
     assert err.strip().splitlines() == ["mocap2joints model: interrupted"], err
 
 
-def test_batch_and_calibrate_into_a_path_that_is_a_file(dataset, tmp_path, capsys):
+def test_batch_and_calibrate_into_a_path_that_is_a_file(dataset, tmp_path, one_line_exit):
     plain = tmp_path / "plain.txt"
     plain.write_text("notes")
-    err = one_line_exit(["batch", dataset, "-o", plain, "--jobs", "0"], capsys)
+    err = one_line_exit(["batch", dataset, "-o", plain, "--jobs", "0"])
     assert "is a file" in err
-    err = one_line_exit(["calibrate", dataset / "trials" / "S_ref.csv", "-o", plain], capsys)
+    err = one_line_exit(["calibrate", dataset / "trials" / "S_ref.csv", "-o", plain])
     assert "is a file, not a folder" in err
     assert plain.read_text() == "notes"
 

@@ -21,15 +21,6 @@ SAMPLE_TRIAL = sample_data_dir() / "trials" / "S1_g001.c3d"
 MARKERS = model_path(DEFAULT_MARKERSET).read_text()
 
 
-def one_line_exit(argv, capsys, code=2):
-    """Run the CLI in-process; check the exit code and a single stderr line."""
-    rc = main([str(a) for a in argv])
-    err = capsys.readouterr().err.strip()
-    assert rc == code, err
-    assert len(err.splitlines()) == 1, err
-    return err
-
-
 def _bomb(levels=9):
     lines = ['l0: &l0 ["x", "x", "x", "x", "x", "x", "x", "x", "x"]']
     for i in range(1, levels):
@@ -50,9 +41,9 @@ def test_yaml_alias_bomb_is_refused_fast_and_small(tmp_path):
     assert time.perf_counter() - t0 < 2.0 and peak < 20 * 2**20
 
 
-def test_manifest_alias_bomb(tmp_path, capsys):
+def test_manifest_alias_bomb(tmp_path, one_line_exit):
     (tmp_path / "manifest.yaml").write_text(_bomb() + "trials: []\n")
-    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"])
     assert "expands to more than" in err and not (tmp_path / "out").exists()
 
 
@@ -82,10 +73,10 @@ def test_duplicate_marker_key_is_an_error_naming_both_lines(tmp_path):
     assert "duplicate key 'I1'" in msg and f"line {i + 1}" in msg and f"line {i + 2}" in msg
 
 
-def test_duplicate_manifest_key(tmp_path, capsys):
+def test_duplicate_manifest_key(tmp_path, one_line_exit):
     (tmp_path / "manifest.yaml").write_text(
         "- {subject: S, trial: S_r, file: r.c3d, role: reference, role: grasp}\n")
-    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"])
     assert "duplicate key 'role'" in err
 
 
@@ -104,7 +95,7 @@ def test_yaml_syntax_error_is_one_line_with_its_place(tmp_path):
     ("offset", "[.nan, 0, 0]", "finite numbers"),
     ("offset", "[1e400, 0, 0]", "finite numbers"),
 ])
-def test_bad_marker_numbers_exit_2(tmp_path, capsys, field, value, words):
+def test_bad_marker_numbers_exit_2(tmp_path, one_line_exit, field, value, words):
     lines = MARKERS.splitlines()
     i = next(k for k, ln in enumerate(lines) if ln.strip().startswith("I1:"))
     name, spec = lines[i].split(":", 1)
@@ -117,22 +108,20 @@ def test_bad_marker_numbers_exit_2(tmp_path, capsys, field, value, words):
         lines[i] = f"{name}: {spec}, {field}: {value}}}"
     f = tmp_path / "ms.yaml"
     f.write_text("\n".join(lines) + "\n")
-    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"],
-                        capsys)
+    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"])
     assert words in err and "I1" in err and not (tmp_path / "o.csv").exists()
 
 
-def test_non_utf8_yaml(tmp_path, capsys):
+def test_non_utf8_yaml(tmp_path, one_line_exit):
     f = tmp_path / "ms.yaml"
     f.write_bytes(MARKERS.replace("# ", "# caf\xe9 ", 1).encode("cp1252"))
-    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"],
-                        capsys)
+    err = one_line_exit(["convert", SAMPLE_TRIAL, "--markers", f, "-o", tmp_path / "o.csv"])
     assert "not UTF-8" in err and "0xe9" in err
 
 
-def test_non_utf8_manifest_yaml(tmp_path, capsys):
+def test_non_utf8_manifest_yaml(tmp_path, one_line_exit):
     (tmp_path / "manifest.yaml").write_bytes("- {subject: S\xe9}\n".encode("cp1252"))
-    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"], capsys)
+    err = one_line_exit(["batch", tmp_path, "-o", tmp_path / "out", "--jobs", "0"])
     assert "not UTF-8" in err
 
 
@@ -156,15 +145,15 @@ PARAMS = model_path("hand_params.yaml").read_text()
     ("limits_deg: [-15, 75]", "limits_deg: 7", "malformed field"),
     ("axis: [-1, 0, 0]", "axis: [-1e300, 0, 0]", "three finite numbers"),
 ])
-def test_bad_hand_params_exit_2(tmp_path, capsys, old, new, words):
+def test_bad_hand_params_exit_2(tmp_path, one_line_exit, old, new, words):
     assert old in PARAMS
     f = tmp_path / "p.yaml"
     f.write_text(PARAMS.replace(old, new, 1))
-    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"], capsys)
+    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"])
     assert words in err and not (tmp_path / "h.urdf").exists()
 
 
-def test_hand_params_huge_length(tmp_path, capsys):
+def test_hand_params_huge_length(tmp_path, one_line_exit):
     import re
 
     m = re.search(r"(\w+): (0\.\d+)", PARAMS.split("lengths:", 1)[1])
@@ -172,17 +161,17 @@ def test_hand_params_huge_length(tmp_path, capsys):
     f = tmp_path / "p.yaml"
     head, tail = PARAMS.split("lengths:", 1)
     f.write_text(head + "lengths:" + tail.replace(m.group(0), f"{m.group(1)}: 1e300", 1))
-    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"], capsys)
+    err = one_line_exit(["model", f, "-o", tmp_path / "h.urdf"])
     assert "segment lengths must be in (0, 1] m" in err
 
 
-def test_unknown_format_error_names_the_cli_option(tmp_path, capsys):
+def test_unknown_format_error_names_the_cli_option(tmp_path, capsys, one_line_exit):
     import shutil
 
     f = tmp_path / "trial.dat"
     shutil.copy(sample_data_dir() / "trials" / "S1_g003.trc", f)
     (tmp_path / "odd.dat").write_text("hello\n")
-    err = one_line_exit(["inspect", tmp_path / "odd.dat"], capsys)
+    err = one_line_exit(["inspect", tmp_path / "odd.dat"])
     assert "--input-format" in err and "fmt=" not in err.split("--input-format")[0]
     assert main(["inspect", str(f), "--input-format", "trc", "--json"]) == 0
     assert '"format": "trc"' in capsys.readouterr().out
@@ -207,7 +196,7 @@ def test_escaping_warnings_are_printed_as_one_line(capsys, monkeypatch, tmp_path
     assert warnings.showwarning.__name__ != "one_line_warning"  # restored after main
 
 
-def test_postures_with_an_extreme_angle(tmp_path, capsys):
+def test_postures_with_an_extreme_angle(tmp_path, one_line_exit):
     from mocap2joints.conventions import DOF_NAMES
 
     cells = [[f"t{i}", *(str(5.0 * ((i * 7 + k) % 11)) for k in range(15))] for i in range(20)]
@@ -215,5 +204,5 @@ def test_postures_with_an_extreme_angle(tmp_path, capsys):
     rows = [",".join(c) for c in cells]
     f = tmp_path / "postures.csv"
     f.write_text("# units: deg\ntrial," + ",".join(DOF_NAMES) + "\n" + "\n".join(rows) + "\n")
-    err = one_line_exit(["prior", f, "-o", tmp_path / "p.npz"], capsys)
+    err = one_line_exit(["prior", f, "-o", tmp_path / "p.npz"])
     assert "not plausible" in err and "line 10" in err and "column TM" in err
