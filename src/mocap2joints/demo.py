@@ -38,6 +38,7 @@ from mocap2joints.evaluation.report import (
     write_report,
 )
 from mocap2joints.evaluation.statistics import evaluate_methods
+from mocap2joints.gaussian import condition_on
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.postures import read_postures
 from mocap2joints.synergy.estimators import make_estimator
@@ -315,7 +316,7 @@ def _posterior_section(data: Path, batch_dir: Path, prior_path: Path, ids, setti
         u = [i for i, d in enumerate(DOF_NAMES) if d[0] == finger]
         d = [i for i in range(len(DOF_NAMES)) if i not in u]
         mu, P = prior.mean, prior.covariance
-        G = P[np.ix_(u, d)] @ np.linalg.inv(P[np.ix_(d, d)])
+        G = condition_on(P, d).gain[u]  # P_ud P_dd^-1
         tr = truth[occ]
         oracle = mu[u] + (tr[:, d] - mu[d]) @ G.T
         fill.append((np.mean((res.table.angles[occ][:, u] - tr[:, u]) ** 2),

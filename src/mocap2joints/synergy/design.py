@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mocap2joints.errors import ConfigError, DimensionError
+from mocap2joints.gaussian import condition_on, whiten
 
 __all__ = ["GloveDesign", "design_glove", "selection_criterion", "CRITERIA",
            "MAX_EXHAUSTIVE_SUBSETS"]
@@ -93,12 +94,14 @@ def _batch_values(P: np.ndarray, subsets: np.ndarray, r: float, criterion: str) 
         _, ld0 = np.linalg.slogdet(P)
         out = ld0 + K * math.log(r) - ld
         return np.where(sign > 0, out, np.inf)
-    M = P[:, subsets].transpose(1, 0, 2)  # (B, n, K) = P_o[:, S]
+    # tr P_p = tr P_o - ||W||_F^2 with W = L^-1 P_o[S, :], A = L L^T (gaussian.whiten)
     try:
-        X = np.linalg.solve(A, M.transpose(0, 2, 1))  # (B, K, n)
-    except np.linalg.LinAlgError:  # one singular block: fall back to one by one
+        _, W = whiten(A, P[subsets])  # (B, K, n)
+    except np.linalg.LinAlgError:  # a block not positive definite: one by one
+        if B == 1:  # readings of linearly dependent DoFs: not a usable glove
+            return np.array([np.inf])
         return np.array([_batch_values(P, s[None], r, criterion)[0] for s in subsets])
-    return np.trace(P) - np.einsum("bnk,bkn->b", M, X)
+    return np.trace(P) - np.einsum("bkn,bkn->b", W, W)
 
 
 def selection_criterion(covariance, measured: Sequence[int], /, *, noise_var: float = 0.0,
@@ -126,9 +129,7 @@ def selection_criterion(covariance, measured: Sequence[int], /, *, noise_var: fl
 
 
 def _posterior_sd(P: np.ndarray, S: Sequence[int], r: float) -> np.ndarray:
-    S = list(S)
-    A = P[np.ix_(S, S)] + r * np.eye(len(S))
-    Pp = P - P[:, S] @ np.linalg.solve(A, P[S, :])
+    Pp = condition_on(P, list(S), noise_var=r).covariance
     return np.sqrt(np.clip(np.diag(Pp), 0.0, None))
 
 

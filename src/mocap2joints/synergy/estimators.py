@@ -32,6 +32,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from mocap2joints.errors import ConfigError, DimensionError, EstimatorError, NotFittedError
+from mocap2joints.gaussian import condition_on, linear_update
 from mocap2joints.synergy.glove import selection_indices
 
 __all__ = ["Pinv", "PdfMax", "Conditional", "MVE", "make_estimator", "ESTIMATORS"]
@@ -139,6 +140,14 @@ class _Affine:
     def _fit(self, mean, cov, H):
         raise NotImplementedError
 
+    def _cholesky(self, what: str):
+        """``S -> L`` for :mod:`mocap2joints.gaussian`: checked (:func:`_chol`), condition kept."""
+        def factor(S: np.ndarray) -> np.ndarray:
+            L, self.condition_number_ = _chol(S, what=what, regularisation=self.regularisation,
+                                              max_condition=self.max_condition)
+            return L
+        return factor
+
     def _set(self, H, mean, gain, posterior_cov):
         n, m = H.shape[1], H.shape[0]
         self.H_ = H
@@ -241,16 +250,8 @@ class MVE(_Affine):
     def _fit(self, mean, cov, H):
         R = _as_R(self.R, H.shape[0])
         self.R_ = R
-        HP = H @ cov  # (m, n) = H P_o
-        S = HP @ H.T + R
-        S = 0.5 * (S + S.T)
-        L, self.condition_number_ = _chol(S, what="H P_o H^T + R",
-                                          regularisation=self.regularisation,
-                                          max_condition=self.max_condition)
-        W = solve_triangular(L, HP, lower=True)  # L^-1 H P_o
-        KT = solve_triangular(L.T, W, lower=False)  # S^-1 H P_o = K^T
-        P_p = cov - W.T @ W
-        return self._set(H, mean, KT.T, 0.5 * (P_p + P_p.T))
+        up = linear_update(cov, H, R, cholesky=self._cholesky("H P_o H^T + R"))
+        return self._set(H, mean, up.gain, up.covariance)
 
     def __repr__(self) -> str:
         r = "0" if self.R is None else "R"
@@ -293,18 +294,13 @@ class Conditional(_Affine):
                                  "of the identity); use --method mve for a calibrated glove")
         n, m = H.shape[1], H.shape[0]
         rest = np.setdiff1d(np.arange(n), idx)
-        P11 = cov[np.ix_(idx, idx)]
-        P21 = cov[np.ix_(rest, idx)]
-        L, self.condition_number_ = _chol(P11, what="P_o11 (prior covariance of the "
-                                          "measured DoFs)", regularisation=self.regularisation,
-                                          max_condition=self.max_condition)
-        W = solve_triangular(L, P21.T, lower=True)  # L^-1 P_o12
+        up = condition_on(cov, idx, cholesky=self._cholesky(
+            "P_o11 (prior covariance of the measured DoFs)"))
         K = np.zeros((n, m))
         K[idx, np.arange(m)] = 1.0
-        K[rest] = solve_triangular(L.T, W, lower=False).T  # P_o21 P_o11^-1
+        K[rest] = up.gain[rest]  # P_o21 P_o11^-1
         P_p = np.zeros((n, n))
-        P22 = cov[np.ix_(rest, rest)] - W.T @ W
-        P_p[np.ix_(rest, rest)] = 0.5 * (P22 + P22.T)
+        P_p[np.ix_(rest, rest)] = up.covariance[np.ix_(rest, rest)]
         return self._set(H, mean, K, P_p)
 
 

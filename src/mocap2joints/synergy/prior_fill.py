@@ -27,9 +27,9 @@ import logging
 from typing import Any
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from mocap2joints.errors import ConfigError, FileFormatError
+from mocap2joints.gaussian import condition_on
 from mocap2joints.ik.uncertainty import estimate_marker_noise, frame_covariances, used_weights
 
 __all__ = ["conditional_fill", "regularise", "BLOCK_FRAMES"]
@@ -96,20 +96,20 @@ def conditional_fill(angles, determined, mean, cov, /, *, lower=None, upper=None
     for k, pat in enumerate(patterns):
         rows = rows_all[np.asarray(inverse).ravel() == k]
         d, u = np.flatnonzero(pat), np.flatnonzero(~pat)
-        c = cho_factor(cov[np.ix_(d, d)], lower=True)
-        G = cho_solve(c, cov[np.ix_(d, u)]).T  # (u, d) = P_ud P_dd^-1
+        post = condition_on(cov, d)
+        G = post.gain[u]  # (u, d) = P_ud P_dd^-1
         xu = mean[u] + (X[np.ix_(rows, d)] - mean[d]) @ G.T
         if lower is not None and upper is not None:
             xu = np.clip(xu, np.asarray(lower)[u], np.asarray(upper)[u])
         X[np.ix_(rows, u)] = xu
         was[np.ix_(rows, u)] = True
         if out_cov is not None:
-            cond = cov[np.ix_(u, u)] - G @ cov[np.ix_(d, u)]
+            cond = post.covariance[np.ix_(u, u)]  # P_uu - G P_du
             factor = np.ones(len(rows))
             if n_postures is not None and n_postures > d.size + 1:
                 N = float(n_postures)
                 dx = X[np.ix_(rows, d)] - mean[d]
-                m = np.einsum("ri,ri->r", dx, cho_solve(c, dx.T).T)
+                m = post.mahalanobis_squared(dx)
                 factor = (N - 1) / (N - d.size - 1) * (1 + 1 / N + m / (N - 1))
             S = out_cov[np.ix_(rows, d, d)]  # (r, d, d)
             GS = np.einsum("ij,rjk->rik", G, S)
