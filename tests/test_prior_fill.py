@@ -8,10 +8,10 @@ import pytest
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.cli import main
 from mocap2joints.config import FilterConfig, PosteriorConfig, Settings
+from mocap2joints.ik.posterior import conditional_fill
 from mocap2joints.io import read_angle_table, write_markers
 from mocap2joints.kinematics.model import HandModel
 from mocap2joints.pipeline import process_markers
-from mocap2joints.synergy.prior_fill import conditional_fill
 from mocap2joints.synergy.priors import fit_prior, save_prior
 from mocap2joints.synth import synthesize
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from conftest import random_postures
 
+from mocap2joints.ik.posterior import estimate_marker_noise, frame_covariances, used_weights
 from mocap2joints.ik.solver import solve_ik
-from mocap2joints.ik.uncertainty import estimate_marker_noise, frame_covariances, used_weights
 
 
 @pytest.mark.parametrize("free_root", [False, True])

@@ -455,7 +455,7 @@ class PosteriorConfig:
         Path of a prior (``PRIOR.npz`` or ``.mat``) in the output's angle convention
         (relative to the subject's reference pose, as ``mocap2joints prior`` writes
         it).  DoFs the markers do not determine in a frame are filled from the
-        conditional Gaussian given the determined ones (:mod:`mocap2joints.synergy.prior_fill`).
+        conditional Gaussian given the determined ones (:mod:`mocap2joints.ik.posterior`).
     prior_sha256 : str or None
         SHA-256 of the prior file (part of the batch stamp; checked when read).
     uncertainty : bool

@@ -13,8 +13,10 @@ by Cholesky and only triangular solves follow; nothing is explicitly inverted.
 
 Used by the estimators (:mod:`mocap2joints.synergy.estimators`), the prior fill of
 the IK stage (:mod:`mocap2joints.ik.posterior`), the glove design
-(:mod:`mocap2joints.synergy.design`) and the demo's oracle.  This module depends on
-numpy and scipy only, so every stage may import it.
+(:mod:`mocap2joints.synergy.design`) and the demo's oracle.  Also here: the pooled
+noise covariance of repeated readings (:func:`estimate_noise_covariance`, used by
+the dataset stage and the glove models).  This module depends on numpy, scipy and
+:mod:`mocap2joints.errors` only, so every stage may import it.
 """
 
 from __future__ import annotations
@@ -25,7 +27,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_triangular
 
-__all__ = ["GaussianUpdate", "linear_update", "condition_on", "whiten"]
+from mocap2joints.errors import DimensionError, EstimatorError
+
+__all__ = ["GaussianUpdate", "linear_update", "condition_on", "whiten",
+           "estimate_noise_covariance"]
 
 Cholesky = Callable[[np.ndarray], np.ndarray]
 
@@ -147,3 +152,51 @@ def condition_on(cov, observed: Sequence[int] | np.ndarray, /, *, noise_var: flo
     if noise_var:
         S = S + float(noise_var) * np.eye(d.size)
     return _update(P, P[d, :], S, cholesky)
+
+
+def estimate_noise_covariance(readings_list, /) -> np.ndarray:
+    """Pooled noise covariance ``R`` from repeated readings of static postures.
+
+    ``R = sum_k sum_t (y_kt - ybar_k)(y_kt - ybar_k)^T / sum_k (T_k - 1)``: the
+    fluctuations about each posture's own mean, pooled with ``T_k - 1`` degrees of
+    freedom per posture (paper section 5.1).
+
+    Parameters
+    ----------
+    readings_list : sequence of array_like, each shape (T_k, m)
+        Readings of posture k, one row per sample [reading units].  Rows with NaN
+        are dropped.
+
+    Returns
+    -------
+    ndarray, shape (m, m)
+        [reading units^2].
+
+    Raises
+    ------
+    DimensionError
+        Postures with different numbers of sensors.
+    EstimatorError
+        No posture with at least 2 samples.
+    """
+    blocks = [np.atleast_2d(np.asarray(r, float)) for r in readings_list]
+    if not blocks:
+        raise EstimatorError("no readings given to estimate the noise covariance")
+    m = blocks[0].shape[1]
+    bad = [k for k, b in enumerate(blocks) if b.ndim != 2 or b.shape[1] != m]
+    if bad:
+        raise DimensionError(f"postures {bad} do not have {m} sensor columns like posture 0")
+    S = np.zeros((m, m))
+    dof = 0
+    for b in blocks:
+        b = b[~np.isnan(b).any(axis=1)]
+        if b.shape[0] < 2:
+            continue
+        D = b - b.mean(axis=0)
+        S += D.T @ D
+        dof += b.shape[0] - 1
+    if dof == 0:
+        raise EstimatorError("every posture has fewer than 2 valid samples; the noise "
+                             "covariance needs repeated readings of the same posture")
+    R = S / dof
+    return 0.5 * (R + R.T)

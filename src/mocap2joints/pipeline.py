@@ -272,8 +272,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     at_limit = ik.at_limits & ik.determined
     posterior: dict[str, Any] = {}
     extra_quality: dict[str, np.ndarray] = {}
-    if settings.posterior.active:  # --prior / --uncertainty (synergy.prior_fill)
-        from mocap2joints.synergy.prior_fill import regularise
+    if settings.posterior.active:  # --prior / --uncertainty (ik.posterior)
+        from mocap2joints.ik.posterior import regularise
 
         if settings.posterior.prior is not None and not subject.calibrated:
             log.warning("--prior with an uncalibrated model: the angles are model angles, "

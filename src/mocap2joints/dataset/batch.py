@@ -539,7 +539,7 @@ def _write_postures(path: Path, items, role: str, left_out: Sequence[str] = ()) 
 
 
 def _write_glove(out: Path, items) -> None:
-    from mocap2joints.synergy.glove import estimate_noise_covariance
+    from mocap2joints.gaussian import estimate_noise_covariance
 
     static, noise = out / "glove_static.csv", out / "glove_noise.csv"
     if not items:

@@ -19,6 +19,7 @@ import numpy as np
 
 from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.errors import DimensionError, EstimatorError
+from mocap2joints.gaussian import estimate_noise_covariance  # (moved upstream; kept here)
 
 __all__ = [
     "selection_matrix",
@@ -207,54 +208,6 @@ def calibrate_glove(X, Y, /, *, offset: bool = False) -> GloveCalibration:
     return GloveCalibration(H=H, offset=b, residuals=res,
                             rms=np.sqrt(np.mean(res**2, axis=1)), rank=rank, condition=cond,
                             n_postures=N)
-
-
-def estimate_noise_covariance(readings_list, /) -> np.ndarray:
-    """Pooled noise covariance ``R`` from repeated readings of static postures.
-
-    ``R = sum_k sum_t (y_kt - ybar_k)(y_kt - ybar_k)^T / sum_k (T_k - 1)``: the
-    fluctuations about each posture's own mean, pooled with ``T_k - 1`` degrees of
-    freedom per posture (paper section 5.1).
-
-    Parameters
-    ----------
-    readings_list : sequence of array_like, each shape (T_k, m)
-        Readings of posture k, one row per sample [reading units].  Rows with NaN
-        are dropped.
-
-    Returns
-    -------
-    ndarray, shape (m, m)
-        [reading units^2].
-
-    Raises
-    ------
-    DimensionError
-        Postures with different numbers of sensors.
-    EstimatorError
-        No posture with at least 2 samples.
-    """
-    blocks = [np.atleast_2d(np.asarray(r, float)) for r in readings_list]
-    if not blocks:
-        raise EstimatorError("no readings given to estimate the noise covariance")
-    m = blocks[0].shape[1]
-    bad = [k for k, b in enumerate(blocks) if b.ndim != 2 or b.shape[1] != m]
-    if bad:
-        raise DimensionError(f"postures {bad} do not have {m} sensor columns like posture 0")
-    S = np.zeros((m, m))
-    dof = 0
-    for b in blocks:
-        b = b[~np.isnan(b).any(axis=1)]
-        if b.shape[0] < 2:
-            continue
-        D = b - b.mean(axis=0)
-        S += D.T @ D
-        dof += b.shape[0] - 1
-    if dof == 0:
-        raise EstimatorError("every posture has fewer than 2 valid samples; the noise "
-                             "covariance needs repeated readings of the same posture")
-    R = S / dof
-    return 0.5 * (R + R.T)
 
 
 def simulate_selection_glove(X, /, *, dofs: Sequence[str] = DOF_NAMES,
