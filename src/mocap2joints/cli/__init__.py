@@ -133,17 +133,18 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
         print(f"mocap2joints {args.command}: error: {' '.join(str(exc).split())}",
               file=sys.stderr)
         return EXIT_BAD_INPUT
-    except OSError as exc:  # the environment: read-only folder, full disk, path is a file
-        if debug:
-            raise
-        print(f"mocap2joints {args.command}: error: {_os_error(exc)}", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except BrokenPipeError:  # e.g. `mocap2joints inspect FILE | head`: the reader left
+        # (before OSError: BrokenPipeError is one of its subclasses)
         import os
 
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error while Python flushes stdout
         return EXIT_OK
+    except OSError as exc:  # the environment: read-only folder, full disk, path is a file
+        if debug:
+            raise
+        print(f"mocap2joints {args.command}: error: {_os_error(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"mocap2joints {args.command}: interrupted", file=sys.stderr)
         return 130
