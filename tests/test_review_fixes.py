@@ -5,8 +5,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-
 import mocap2joints
 from mocap2joints.io import write_markers
 from mocap2joints.trajectories import MarkerTrajectories
@@ -33,3 +31,25 @@ def test_reader_leaving_the_pipe_is_not_an_error(tmp_path, rng):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 0, err
     assert err == ""
+
+
+def test_every_reader_can_be_named_on_the_command_line(tmp_path, rng, capsys):
+    import json
+
+    from mocap2joints.cli import build_parser, main
+    from mocap2joints.io.markers import ALIASES, FORMATS
+
+    parser = build_parser()
+    for cmd in ("inspect", "convert", "calibrate"):
+        sub = parser._subparsers._group_actions[0].choices[cmd]  # type: ignore[union-attr]
+        action = sub._option_string_actions["--input-format"]
+        assert set(action.choices) == set(FORMATS) | set(ALIASES), cmd
+        assert sub._option_string_actions["--keep-zeros"] is not None
+    traj = MarkerTrajectories(rng.normal(size=(30, 3, 3)) * 0.1, ("A", "B", "C"), 100.0)
+    for fmt in ("motive", "nexus", "vicon", "optitrack"):
+        path = tmp_path / f"{fmt}.export"  # an extension that tells nothing
+        write_markers(path, traj, fmt=fmt)
+        assert main(["inspect", str(path), "--input-format", fmt, "--json"]) == 0
+        info = json.loads(capsys.readouterr().out)
+        assert info["format"] == ALIASES.get(fmt, fmt)
+        assert info["n_frames"] == 30

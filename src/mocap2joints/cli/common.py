@@ -21,11 +21,19 @@ def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> No
 
 
 def add_input_format_option(p: argparse.ArgumentParser) -> None:
-    """``--input-format``: the marker file format when the extension does not tell."""
+    """``--input-format``: the marker file format when the extension does not tell.
+
+    The choices are the readers of :data:`mocap2joints.io.markers.FORMATS` and their
+    :data:`~mocap2joints.io.markers.ALIASES`, so a new reader is accepted here at once.
+    """
+    from mocap2joints.io.markers import ALIASES, FORMATS
+
+    names = list(FORMATS)
+    aliases = ", ".join(f"{a}={f}" for a, f in ALIASES.items())
     p.add_argument("--input-format", metavar="FORMAT", default=None,
-                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
+                   choices=(*names, *ALIASES),
                    help="format of the recording when its extension does not tell "
-                   "(c3d, trc, qualisys/tsv, csv)")
+                   f"({', '.join(names)}; also {aliases})")
 
 
 def add_processing_options(p: argparse.ArgumentParser) -> None:

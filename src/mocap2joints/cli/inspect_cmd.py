@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
+from mocap2joints.cli.common import add_input_format_option, add_keep_zeros_option
+
 HELP = "show format, rate, frames, units, marker labels and missing fractions of a recording"
 
 #: Keys of the ``--json`` object, in this order.
 KEYS = ("format", "rate_hz", "n_frames", "units", "markers", "missing_fraction", "lost_samples")
 
-#: The accepted length units as listed in the help (= ``conventions.LENGTH_UNITS``; kept
-#: literal so that ``--help`` imports no numpy; a test checks they agree).
+#: The accepted length units as listed in the help (= ``conventions.LENGTH_UNITS``; a
+#: test checks they agree).
 INPUT_UNITS_HELP = "m, cm, mm, um, in"
 
 #: Unit the coordinates are read in when ``--input-units`` is not given: ``inspect``
@@ -25,15 +27,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="recording (.c3d, .trc, .tsv Qualisys, .csv: wide table, OptiTrack "
                    "Motive or Vicon Nexus export)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p.add_argument("--input-format", metavar="FORMAT", default=None,
-                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
-                   help="format of the recording when its extension does not tell")
+    add_input_format_option(p)
     p.add_argument("--input-units", default=None, metavar="U",
                    help=f"length unit of the file's coordinates ({INPUT_UNITS_HELP}) when the "
                    "file does not state it or states it wrongly; only checked and echoed, "
                    "since inspect prints no positions")
-    p.add_argument("--keep-zeros", action="store_true",
-                   help="count exact 0,0,0 samples as positions, not lost samples")
+    add_keep_zeros_option(p)
 
 
 def summary(path, *, input_units: str | None = None, keep_zeros: bool = False,

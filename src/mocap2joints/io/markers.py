@@ -23,7 +23,7 @@ from mocap2joints.io.qualisys import read_qualisys, write_qualisys
 from mocap2joints.io.trc import read_trc, write_trc
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["FORMATS", "detect_format", "read_markers", "write_markers"]
+__all__ = ["ALIASES", "FORMATS", "detect_format", "read_markers", "write_markers"]
 
 #: format -> (reader, writer, extension)
 FORMATS = {
@@ -34,7 +34,9 @@ FORMATS = {
     "motive": (read_motive, write_motive, ".csv"),
     "nexus": (read_nexus, write_nexus, ".csv"),
 }
-_ALIASES = {"tsv": "qualisys", "qtm": "qualisys", "optitrack": "motive", "vicon": "nexus"}
+#: other names accepted for a format (``fmt=``, ``--input-format``)
+ALIASES = {"tsv": "qualisys", "qtm": "qualisys", "optitrack": "motive", "vicon": "nexus"}
+_ALIASES = ALIASES
 #: extension -> format written (and read unless the content says otherwise): the first
 #: format registered with that extension
 _BY_EXT: dict[str, str] = {}
@@ -171,8 +173,8 @@ def write_markers(
         Target file.
     traj : MarkerTrajectories
         Positions [m].
-    fmt : {"c3d", "trc", "qualisys", "csv"}, optional
-        Format; default from the extension.
+    fmt : str, optional
+        A key of :data:`FORMATS` or :data:`ALIASES`; default from the extension.
     units : str
         Length unit written (default ``"mm"``; Qualisys TSV is always mm).  Text
         formats write enough decimals for 1 nm resolution.
