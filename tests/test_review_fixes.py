@@ -53,3 +53,47 @@ def test_every_reader_can_be_named_on_the_command_line(tmp_path, rng, capsys):
         info = json.loads(capsys.readouterr().out)
         assert info["format"] == ALIASES.get(fmt, fmt)
         assert info["n_frames"] == 30
+
+
+def _with_gaps(rng, n=40):
+    import numpy as np
+
+    pos = rng.normal(size=(n, 3, 3)) * 0.1
+    lost = {"A": 0, "B": 3, "C": 7}
+    for j, k in enumerate(lost.values()):
+        pos[rng.permutation(n)[:k], j] = np.nan
+    return MarkerTrajectories(pos, ("A", "B", "C"), 100.0), {m: k for m, k in lost.items() if k}
+
+
+def test_qualisys_zeros_are_counted_and_keep_zeros_keeps_them(tmp_path, rng):
+    import numpy as np
+
+    from mocap2joints.io import read_markers
+
+    traj, lost = _with_gaps(rng)
+    path = tmp_path / "t.tsv"
+    write_markers(path, traj)  # QTM writes a missing sample as 0, 0, 0
+    got = read_markers(path)
+    assert got.meta["lost_samples"]["zero"] == lost
+    assert got.meta["lost_samples"]["total"] == sum(lost.values())
+    np.testing.assert_array_equal(np.isnan(got.positions), np.isnan(traj.positions))
+    kept = read_markers(path, keep_zeros=True)
+    assert kept.meta["lost_samples"]["total"] == 0
+    assert not np.isnan(kept.positions).any()
+    np.testing.assert_array_equal(kept.positions[np.isnan(traj.positions)], 0.0)
+
+
+def test_c3d_negative_residuals_are_lost_samples_even_with_keep_zeros(tmp_path, rng):
+    import numpy as np
+
+    from mocap2joints.io import read_markers
+
+    traj, lost = _with_gaps(rng)
+    path = tmp_path / "t.c3d"
+    write_markers(path, traj)  # missing: zero coordinates with residual -1
+    for keep in (False, True):
+        got = read_markers(path, keep_zeros=keep)
+        assert got.meta["lost_samples"]["invalid"] == lost
+        assert got.meta["lost_samples"]["zero"] == {}
+        assert got.meta["lost_samples"]["total"] == sum(lost.values())
+        np.testing.assert_array_equal(np.isnan(got.positions), np.isnan(traj.positions))

@@ -398,15 +398,15 @@ def _fmt(v: float | None) -> str:
 
 
 def _lost_summary(lost: dict[str, Any] | None, file_labels: dict[str, str]) -> dict[str, Any]:
-    """Lost samples (exact zeros, out of range) per marker-set marker, from the reader's count."""
+    """Lost samples (exact zeros, out of range, invalid) per marker-set marker, from the reader's count."""
     if not lost:
-        return {"zero": {}, "out_of_range": {}, "total": 0}
+        return {"zero": {}, "out_of_range": {}, "invalid": {}, "total": 0}
     by_label = {lab: name for name, lab in file_labels.items()}
     out: dict[str, Any] = {}
-    for kind in ("zero", "out_of_range"):
+    for kind in ("zero", "out_of_range", "invalid"):  # invalid: C3D residual < 0
         out[kind] = {by_label.get(lab, lab): n for lab, n in lost.get(kind, {}).items()
                      if lab in by_label}
-    out["total"] = int(sum(out["zero"].values()) + sum(out["out_of_range"].values()))
+    out["total"] = int(sum(sum(out[k].values()) for k in ("zero", "out_of_range", "invalid")))
     out["keep_zeros"] = lost.get("keep_zeros", False)
     return out
 

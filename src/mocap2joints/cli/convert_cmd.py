@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
           f"{s['gaps_filled_samples']} marker samples filled, "
-          f"{(s.get('lost_samples') or {}).get('total', 0)} lost (0,0,0 or out of range)"
+          f"{(s.get('lost_samples') or {}).get('total', 0)} lost (0,0,0, out of range or flagged invalid)"
           + (f", {s['posterior']['prior_filled_dof_frames']} DoF-frames from the prior"
              if "prior_filled_dof_frames" in s.get("posterior", {}) else "")
           + f", quality {s.get('status', 'ok')} -> {out}")

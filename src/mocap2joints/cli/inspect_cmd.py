@@ -42,7 +42,8 @@ def summary(path, *, input_units: str | None = None, keep_zeros: bool = False,
     ``units`` is the length unit *as stated in the file* (``None`` when it states
     none); ``input_units`` (validated) does not change it.  ``format`` is the
     exporter recognised; ``lost_samples`` counts, per marker, samples written as
-    exact ``0,0,0`` (unless ``keep_zeros``) or beyond the coordinate bound, which are
+    exact ``0,0,0`` (unless ``keep_zeros``), beyond the coordinate bound or flagged
+    invalid by the file (C3D negative residual, whatever ``keep_zeros``), which are
     missing (and so part of ``missing_fraction``).
     """
     from mocap2joints.io import read_markers
@@ -58,7 +59,7 @@ def summary(path, *, input_units: str | None = None, keep_zeros: bool = False,
         "markers": list(traj.names),
         "missing_fraction": traj.missing_fraction(),
         "lost_samples": {"zero": lost.get("zero", {}), "out_of_range": lost.get("out_of_range", {}),
-                         "total": int(lost.get("total", 0))},
+                         "invalid": lost.get("invalid", {}), "total": int(lost.get("total", 0))},
         "ignored": dict(traj.meta.get("ignored") or {}),
     }
 
@@ -99,4 +100,7 @@ def _lost_line(lost: dict) -> str:
     if not lost["total"]:
         return "0"
     z, f = sum(lost["zero"].values()), sum(lost["out_of_range"].values())
-    return f"{lost['total']} ({z} exact 0,0,0, {f} beyond the coordinate bound; read as missing)"
+    bad = sum(lost["invalid"].values())
+    flagged = f", {bad} flagged invalid by the file (C3D residual < 0)" if bad else ""
+    return (f"{lost['total']} ({z} exact 0,0,0, {f} beyond the coordinate bound{flagged}; "
+            "read as missing)")

@@ -4,7 +4,10 @@ Reading: positions from ``data["points"]`` (4, M, T), labels from ``POINT:LABELS
 rate from ``POINT:RATE``, units from ``POINT:UNITS``.  A sample is missing when
 ezc3d returns ``NaN`` or when its residual (``data["meta_points"]["residuals"]``) is
 negative, the C3D convention for an invalid point (its coordinates are then usually
-zeros).  ``time = (first_frame + arange(T)) / rate`` with ezc3d's 0-based first frame.
+zeros).  Negative-residual samples are lost samples whatever ``keep_zeros`` says (the
+system itself flagged them): :func:`~mocap2joints.io.lost.mark_lost_samples` counts them
+as ``"invalid"`` (from ``meta["lost_invalid"]``).  ``time = (first_frame + arange(T)) /
+rate`` with ezc3d's 0-based first frame.
 
 Writing: ``POINT`` data as 32-bit floats (``POINT:SCALE = -1``) in ``units``
 (default mm), residual ``-1`` and zero coordinates for missing samples, ``0``
@@ -145,7 +148,13 @@ def trajectories_from_ezc3d(
     residuals = c3d["data"].get("meta_points", {}).get("residuals")
     if residuals is not None and np.size(residuals):
         res = np.asarray(residuals, dtype=float).reshape(-1, n_markers, n_frames)[0].T
-        invalid |= res < 0
+        flagged = res < 0
+        invalid |= flagged
+        # counted by io.lost.mark_lost_samples as "invalid", --keep-zeros or not
+        meta_invalid = {lab: int(n) for lab, n in zip(labels, flagged.sum(axis=0), strict=True)
+                        if n}
+    else:
+        meta_invalid = {}
     xyz[invalid] = np.nan
     dup = sorted({n for n in labels if labels.count(n) > 1})
     if dup:
@@ -153,6 +162,7 @@ def trajectories_from_ezc3d(
                               "POINT:LABELS; relabel the trial", path=path)
     meta = base_meta(path, "c3d", found_units or None, unit, n_frames,
                      "argument" if units is not None else "file")
+    meta["lost_invalid"] = meta_invalid
     meta.update(first_frame=first, analog_rate_hz=float(c3d["header"]["analogs"].get(
         "frame_rate", 0.0)))
     time = (first + np.arange(n_frames)) / rate

@@ -13,7 +13,10 @@ frames to nonsense.  :func:`mark_lost_samples` runs after every reader (in
 * **out of range**: some coordinate farther than :data:`MAX_COORDINATE_M` from the
   capture origin.  The bound is loose on purpose (10 km: capture volumes are tens of
   metres; a millimetre file read as metres stays well inside it, so that the unit
-  check downstream can say which unit the file probably uses).
+  check downstream can say which unit the file probably uses);
+* **invalid**: samples the file itself flags as invalid and the reader already set
+  missing (C3D: a negative residual), counted from ``meta["lost_invalid"]``; lost
+  whatever ``keep_zeros`` says.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ def mark_lost_samples(traj: MarkerTrajectories, /, *, keep_zeros: bool = False,
     -------
     MarkerTrajectories
         ``traj`` with ``meta["lost_samples"]`` set: ``{"zero": {marker: n},
-        "out_of_range": {marker: n}, "total": n, "keep_zeros": bool,
+        "out_of_range": {marker: n}, "invalid": {marker: n}, "total": n, "keep_zeros": bool,
         "max_coordinate_m": float}`` (markers with ``n > 0`` only, file labels).
     """
     pos = traj.positions
@@ -72,10 +75,12 @@ def mark_lost_samples(traj: MarkerTrajectories, /, *, keep_zeros: bool = False,
             far += big.sum(axis=0)
         if big.any():
             blk[big] = np.nan
+    invalid = {n: int(c) for n, c in (traj.meta.pop("lost_invalid", None) or {}).items() if c}
     report: dict[str, Any] = {
         "zero": {n: int(c) for n, c in zip(traj.names, zero, strict=True) if c},
         "out_of_range": {n: int(c) for n, c in zip(traj.names, far, strict=True) if c},
-        "total": int(zero.sum() + far.sum()),
+        "invalid": invalid,
+        "total": int(zero.sum() + far.sum() + sum(invalid.values())),
         "keep_zeros": bool(keep_zeros),
         "max_coordinate_m": float(max_coordinate_m),
     }

@@ -187,9 +187,8 @@ def read_qualisys(
                               f"{n_rows} data rows (truncated file?)", path=path,
                               line=where["NO_OF_FRAMES"], column=2)
     xyz = body.arrays["xyz"].reshape(n_rows, m, 3)
-    for s in range(0, n_rows, 1 << 16):  # a 0, 0, 0 triple is QTM's missing sample
-        blk = xyz[s:s + (1 << 16)]
-        blk[(blk == 0.0).all(axis=2)] = np.nan
+    # a 0, 0, 0 triple is QTM's missing sample: left to io.lost.mark_lost_samples, which
+    # counts it (and keeps it as a position with --keep-zeros)
     xyz *= scale
     if time_col is not None:
         t = body.arrays["time"][:, 0]
