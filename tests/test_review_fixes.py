@@ -97,3 +97,28 @@ def test_c3d_negative_residuals_are_lost_samples_even_with_keep_zeros(tmp_path, 
         assert got.meta["lost_samples"]["zero"] == {}
         assert got.meta["lost_samples"]["total"] == sum(lost.values())
         np.testing.assert_array_equal(np.isnan(got.positions), np.isnan(traj.positions))
+
+
+def test_design_glove_and_view_never_replace_an_existing_output_without_force(tmp_path, rng,
+                                                                               capsys):
+    from test_design import prior_of, synergy_gaussian
+
+    from mocap2joints.cli import main
+    from mocap2joints.synergy.priors import save_prior
+
+    save_prior(tmp_path / "p.npz", prior_of(rng, *synergy_gaussian(rng), n=200))
+    argv = ["design-glove", "--prior", str(tmp_path / "p.npz"), "--sensors", "2", "-o",
+            str(tmp_path / "H.csv")]
+    assert main(argv) == 0
+    first = (tmp_path / "H.json").read_bytes()
+    (tmp_path / "H.json").write_text("mine")
+    capsys.readouterr()
+    assert main(argv) == 2
+    assert "exists" in capsys.readouterr().err and (tmp_path / "H.json").read_text() == "mine"
+    assert main([*argv, "--force"]) == 0 and (tmp_path / "H.json").read_bytes() == first
+    page = tmp_path / "view.html"
+    page.write_text("mine")
+    trial = _trial(tmp_path, rng)
+    assert main(["view", str(trial), "-o", str(page)]) == 2
+    err = capsys.readouterr().err
+    assert "exists" in err and "--force" in err and page.read_text() == "mine"

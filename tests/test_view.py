@@ -232,7 +232,8 @@ def test_cli_wrong_angle_table_keeps_the_old_page(artefact_trial, tmp_path, caps
                       JointAngleTable(np.zeros((5, len(dofs))), dofs, np.arange(5) / 48.0))
     out = tmp_path / "v.html"
     out.write_text("old page")
-    assert main(_args(artefact_trial, out, "--angles", str(tmp_path / "other.csv"))) == 2
+    assert main(_args(artefact_trial, out, "--angles", str(tmp_path / "other.csv"),
+                     "--force")) == 2
     err = capsys.readouterr().err.strip()
     assert "5 frames" in err and "270" in err and "\n" not in err
     assert out.read_text() == "old page"

@@ -25,6 +25,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="selection H.csv to write (the ranking goes to the same name .json)")
 
 
+def ranking_path(out):
+    """The ranking JSON written beside the selection ``out`` (same name, ``.json``)."""
+    from pathlib import Path
+
+    out = Path(out)
+    side = out.with_suffix(".json")
+    return out.with_name(out.name + ".json") if side == out else side
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``design-glove``, for :func:`mocap2joints.cli.common.guard_outputs`.
+
+    The inputs include the prior's JSON sidecar: ``-o p.csv`` beside ``p.npz`` would
+    otherwise replace ``p.json`` by the ranking.
+    """
+    from mocap2joints.synergy.priors import sidecar_path
+
+    return [args.prior, sidecar_path(args.prior)], [args.output, ranking_path(args.output)]
+
+
 def design_record(design, prior_path: str) -> dict:
     """JSON-ready record of a :class:`~mocap2joints.synergy.design.GloveDesign`."""
     import numpy as np
@@ -79,17 +99,7 @@ def run(args: argparse.Namespace) -> int:
         rec["paper_H_s"] = {"sensors": list(DEFAULT_GLOVE_DOFS), "value": selection_criterion(
             prior.covariance, idx, noise_var=np.deg2rad(d.noise_deg) ** 2,
             criterion=d.criterion)}
-    side = out.with_suffix(".json")
-    if side == out:
-        side = out.with_name(out.name + ".json")
-    from mocap2joints.errors import ConfigError
-    from mocap2joints.synergy.priors import sidecar_path
-
-    inputs = {Path(args.prior).resolve(), sidecar_path(args.prior).resolve()}
-    for target in (out, side):
-        if target.resolve() in inputs:
-            raise ConfigError(f"-o {out}: would overwrite the prior or its sidecar "
-                              f"({target}); choose another output name")
+    side = ranking_path(out)
     write_H(out, d.H, sensors=d.sensors, dofs=d.dofs, comments=[
         "units: rad", f"selection glove designed by `mocap2joints design-glove` from "
         f"{Path(args.prior).name}: readings = the joint angles [rad], gain 1; criterion "

@@ -57,3 +57,8 @@ def run(args: argparse.Namespace) -> int:
           f"{args.fps:g} fps" + (f", {conv:.1f}% converged" if conv is not None else "")
           + f" -> {out} ({size / 1e6:.1f} MB)")
     return 0
+
+
+def io_paths(args: argparse.Namespace) -> tuple[list, list]:
+    """(inputs, outputs) of ``view``, for :func:`mocap2joints.cli.common.guard_outputs`."""
+    return ([args.trial, args.angles, args.model, args.markers, args.subject], [args.output])
