@@ -119,6 +119,16 @@ def run_cli(argv: list[str], *, inputs, timeout_s: float = 20.0,
     return res
 
 
+def _problem_list(lines: list[str]) -> bool:
+    """Whether stderr is an invalid manifest's documented form.
+
+    That is ``...: N problems:``, then N indented lines (one per problem).
+    """
+    m = re.search(r": (\d+) problems:$", lines[0]) if lines else None
+    return bool(m) and int(m.group(1)) == len(lines) - 1 >= 2 and all(
+        ln.startswith("  ") and ln.strip() for ln in lines[1:])
+
+
 def _judge(res: Outcome, before, inputs, sane) -> None:
     lines = res.stderr.strip().splitlines()
     if res.code is None:
@@ -127,7 +137,7 @@ def _judge(res: Outcome, before, inputs, sane) -> None:
         res.problems.append(f"killed by signal {-res.code}")
     elif res.code not in (0, 1, 2):
         res.problems.append(f"exit {res.code}: {res.stderr.strip()[:300]}")
-    elif res.code in (1, 2) and len(lines) != 1:
+    elif res.code in (1, 2) and len(lines) != 1 and not _problem_list(lines):
         res.problems.append(f"exit {res.code} with {len(lines)} stderr lines: "
                             f"{res.stderr.strip()[:300]!r}")
     elif res.code == 0 and sane is not None:

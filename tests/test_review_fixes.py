@@ -122,3 +122,33 @@ def test_design_glove_and_view_never_replace_an_existing_output_without_force(tm
     assert main(["view", str(trial), "-o", str(page)]) == 2
     err = capsys.readouterr().err
     assert "exists" in err and "--force" in err and page.read_text() == "mine"
+
+
+def test_bad_manifest_lists_one_problem_per_line(tmp_path, capsys):
+    from fuzzing import Outcome, _judge
+
+    from mocap2joints.cli import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "r.c3d").write_text("placeholder\n")
+    (data / "manifest.csv").write_text("subject,trial,file,role\nS,S_r,r.c3d,reference\n"
+                                       "S,S_g,gone.c3d,grasp\nS,S_h,also gone.c3d,grip\n")
+    assert main(["batch", str(data), "-o", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert lines[0].startswith("mocap2joints batch: error: ") and lines[0].endswith(
+        f"{len(lines) - 1} problems:")
+    assert len(lines) == 4  # gone.c3d (line 3), also gone.c3d and the role 'grip' (line 4)
+    assert lines[1].startswith("  line 3:") and "gone.c3d" in lines[1]
+    assert all(ln.startswith("  line 4:") for ln in lines[2:])
+    assert not (tmp_path / "out").exists()
+    # the fuzz judge takes this form, and only this one, as a clean refusal
+    ok = Outcome("manifest", 2, err)
+    _judge(ok, {}, [], None)
+    assert ok.problems == []
+    for bad in (err.replace(" 3 problems:", " 2 problems:"), "a\nb\n",
+                lines[0] + "\nnot indented\n"):
+        res = Outcome("other", 2, bad)
+        _judge(res, {}, [], None)
+        assert res.problems, bad

@@ -92,6 +92,22 @@ def _os_error(exc: OSError) -> str:
     return f"{where}: {reason} ({hint})"
 
 
+def _message(exc: Exception) -> str:
+    """The error as printed: one line, or a manifest's problem list.
+
+    An invalid manifest (a :class:`DatasetError` with several problems) prints its
+    summary line, then one indented line per problem.
+    """
+    from mocap2joints.errors import DatasetError
+
+    first = " ".join(str(exc).split())
+    problems = getattr(exc, "problems", ()) if isinstance(exc, DatasetError) else ()
+    if len(problems) < 2:
+        return first
+    head = " ".join(str(exc).splitlines()[0].split())
+    return head + "".join(f"\n  {' '.join(p.split())}" for p in problems)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     parser = build_parser()
@@ -130,8 +146,7 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except Mocap2JointsError as exc:
         if debug:
             raise
-        print(f"mocap2joints {args.command}: error: {' '.join(str(exc).split())}",
-              file=sys.stderr)
+        print(f"mocap2joints {args.command}: error: {_message(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BrokenPipeError:  # e.g. `mocap2joints inspect FILE | head`: the reader left
         # (before OSError: BrokenPipeError is one of its subclasses)
