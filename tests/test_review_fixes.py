@@ -152,3 +152,30 @@ def test_bad_manifest_lists_one_problem_per_line(tmp_path, capsys):
         res = Outcome("other", 2, bad)
         _judge(res, {}, [], None)
         assert res.problems, bad
+
+
+def test_conflicting_options_are_refused_in_one_line(tmp_path, capsys):
+    from mocap2joints.cli import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    out = tmp_path / "out"
+    cases = [
+        (["batch", data, "-o", out, "--jobs", "0", "--timeout", "5"], "--timeout"),
+        (["batch", data, "-o", out, "--scheduler", "tcp://127.0.0.1:1", "--timeout", "5"],
+         "--timeout"),
+        (["batch", data, "-o", out, "--no-filter", "--window", "0.1"], "--no-filter"),
+        (["batch", data, "-o", out, "--no-filter", "--filter", "butterworth"], "--no-filter"),
+        (["convert", tmp_path / "t.trc", "-o", out / "t.csv", "--no-filter", "--window", "0.1"],
+         "--no-filter"),
+        (["evaluate", "--truth", tmp_path / "gt.npz", "--estimate", f"a={tmp_path / 'a.csv'}",
+          "--bootstrap", "500", "-o", out], "--paired"),
+        (["evaluate", "--truth", tmp_path / "gt.npz", "--estimate", f"a={tmp_path / 'a.csv'}",
+          "--seed", "3", "-o", out], "--paired"),
+    ]
+    for argv, word in cases:
+        assert main([str(a) for a in argv]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "ConfigError" not in err, err
+        assert word in err and "error:" in err, (argv, err)
+        assert not out.exists()

@@ -45,6 +45,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the batch; exit code 1 when any trial failed."""
     from mocap2joints.dataset.batch import run_batch
+    from mocap2joints.errors import ConfigError
+
+    if args.timeout is not None and (args.jobs == 0 or args.scheduler):
+        where = "--jobs 0 (in this process)" if args.jobs == 0 else "--scheduler (Dask)"
+        raise ConfigError(f"--timeout applies to local worker processes only, not with {where}; "
+                          "drop --timeout or run with --jobs N >= 1")
 
     report = run_batch(args.dataset, args.output, settings=settings_from_args(args),
                        jobs=args.jobs, scheduler=args.scheduler, force=args.force,

@@ -43,7 +43,7 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
                    "does not state its unit, and overrides the file's when given (batch: for "
                    "trials whose manifest 'units' cell is blank)")
     p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
-    p.add_argument("--filter", choices=("moving_average", "butterworth"), default="moving_average",
+    p.add_argument("--filter", choices=("moving_average", "butterworth"), default=None,
                    help="pre-filter kind (default: moving_average)")
     p.add_argument("--window", type=float, metavar="S", default=None,
                    help="moving-average window [s] (default 0.05, rounded to an odd sample count)")
@@ -85,10 +85,16 @@ def settings_from_args(args: argparse.Namespace):
     from dataclasses import replace
 
     from mocap2joints.config import Settings
+    from mocap2joints.errors import ConfigError
 
     s = Settings()
     f = s.filter
     if getattr(args, "no_filter", False):
+        given = [o for o, v in (("--filter", getattr(args, "filter", None)),
+                                ("--window", getattr(args, "window", None))) if v is not None]
+        if given:
+            raise ConfigError(f"--no-filter with {' and '.join(given)}: the pre-filter is "
+                              "either off or configured; drop one of them")
         f = replace(f, kind="none")
     else:
         if getattr(args, "filter", None):

@@ -29,9 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--correction", choices=("none", "holm"), default="none",
                    help="adjust the per-DoF p-values of each comparison across DoFs (holm: "
                         "Holm's step-down; default none, as in the paper)")
-    p.add_argument("--bootstrap", type=int, default=10_000, metavar="N",
+    p.add_argument("--bootstrap", type=int, default=None, metavar="N",
                    help="bootstrap resamples for --paired (default 10000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed of the bootstrap of --paired (default 0)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("-o", "--output", required=True, help="output directory")
 
@@ -55,15 +56,22 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--estimate {item!r} is not NAME=FILE (e.g. mve=mve.csv)")
         named.append((name.strip(), Path(path.strip())))
     measured = tuple(s.strip() for s in (args.measured or "").split(",") if s.strip())
-    if args.bootstrap < 100:
+    given = [o for o, v in (("--bootstrap", args.bootstrap), ("--seed", args.seed))
+             if v is not None]
+    if given and not args.paired:
+        raise ConfigError(f"{' and '.join(given)} without --paired: only the paired comparison "
+                          "bootstraps; add --paired or drop them")
+    n_boot = 10_000 if args.bootstrap is None else args.bootstrap
+    seed = 0 if args.seed is None else args.seed
+    if n_boot < 100:
         raise ConfigError(f"--bootstrap {args.bootstrap}: use at least 100 resamples")
     if not 0 < args.alpha < 1:
         raise ConfigError(f"--alpha {args.alpha}: must be in (0, 1)")
     X, estimates, ids, dofs = read_evaluation_inputs(args.truth, named)
     ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
-                          config=EvaluationConfig(alpha=args.alpha, seed=args.seed),
+                          config=EvaluationConfig(alpha=args.alpha, seed=seed),
                           paired=args.paired, correction=args.correction,
-                          n_boot=args.bootstrap)
+                          n_boot=n_boot)
     prior = load_prior(args.prior) if args.prior else None
     model, zero = None, None
     if args.subject:
