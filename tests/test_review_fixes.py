@@ -179,3 +179,71 @@ def test_conflicting_options_are_refused_in_one_line(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and "ConfigError" not in err, err
         assert word in err and "error:" in err, (argv, err)
         assert not out.exists()
+
+
+def test_internal_error_is_one_line(monkeypatch, tmp_path, rng, capsys):
+    from mocap2joints.cli import inspect_cmd, main
+
+    def broken(*a, **k):
+        raise RuntimeError("first\n  second\tthird")
+
+    monkeypatch.setattr(inspect_cmd, "summary", broken)
+    assert main(["inspect", str(_trial(tmp_path, rng))]) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "RuntimeError: first second third" in err
+
+
+def test_uncalibrated_prior_warning_is_printed_once(tmp_path, rng, capsys, caplog):
+    from test_design import prior_of, synergy_gaussian
+
+    from mocap2joints.cli import main
+    from mocap2joints.kinematics.model import load_model
+    from mocap2joints.synergy.priors import save_prior
+    from mocap2joints.synth import synthesize
+
+    prior = prior_of(rng, *synergy_gaussian(rng), n=200)
+    assert prior.dofs == load_model().dof_names
+    save_prior(tmp_path / "p.npz", prior)
+    trial = synthesize(3, "sample").by_role("grasp")[0]
+    path = tmp_path / "g.trc"
+    m = trial.markers
+    write_markers(path, MarkerTrajectories(m.positions[:60], m.names, m.rate_hz))
+    assert main(["convert", str(path), "--prior", str(tmp_path / "p.npz"), "--no-plots",
+                 "-o", str(tmp_path / "g.csv")]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    warned = [ln for ln in err if "uncalibrated" in ln]
+    # the library's log record would reach the logging handlers (stderr outside pytest)
+    assert not [r for r in caplog.records if "uncalibrated" in r.getMessage()]
+    assert len(warned) == 1, err
+    assert warned[0].startswith("mocap2joints convert: warning:") and "--prior" in warned[0]
+
+
+def test_demo_view_skipped_is_not_reported_by_the_library(monkeypatch, tmp_path, caplog):
+    from mocap2joints import demo
+    from mocap2joints.config import Settings
+    from mocap2joints.evaluation import view
+
+    monkeypatch.setattr(view, "plotly_available", lambda: False)
+    with caplog.at_level("DEBUG"):
+        path, (title, text, _) = demo._view_section(tmp_path, tmp_path, Settings())
+    assert path is None and "Skipped" in text  # the report says so, the CLI prints it once
+    assert not [r for r in caplog.records if "skipped" in r.getMessage()]
+
+
+def test_readme_names_the_poor_line_as_batch_prints_it():
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    src = (Path(__file__).resolve().parents[1] / "src/mocap2joints/cli/batch_cmd.py").read_text()
+    assert 'print(f"POOR {trial}: {why}"' in src
+    assert "`POOR <trial>: <reasons>`" in readme
+
+
+def test_one_line_is_the_cli_form_for_every_kind_of_error():
+    from mocap2joints.errors import ConfigError, one_line
+
+    assert one_line(ConfigError("bad\n  value")) == "bad value"
+    assert one_line(PermissionError(13, "Permission denied", "/x/t.csv")) == (
+        "/x/t.csv: Permission denied (check the folder's permissions or choose another output)")
+    assert one_line(OSError(28, "No space left on device", "o.csv")).endswith(
+        "(free some space and re-run)")
+    assert one_line(ValueError("a\nb")) == "ValueError: a b"
+    assert one_line(KeyError()) == "KeyError"

@@ -188,7 +188,7 @@ def _view_section(batch_dir: Path, out: Path, settings: Settings):
 
     title = "Interactive view of one trial"
     if not plotly_available():
-        log.warning("demo: view skipped (plotly is not installed: pip install 'mocap2joints[viz]')")
+        # no log line: the report says so and `mocap2joints demo` prints it once
         return None, (title, "Skipped: plotly is not installed "
                       "(`pip install 'mocap2joints[viz]'` adds it).", [])
     records = []

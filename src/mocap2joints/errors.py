@@ -27,6 +27,7 @@ __all__ = [
     "NotFittedError",
     "StaticPostureError",
     "DimensionError",
+    "one_line",
 ]
 
 
@@ -149,3 +150,37 @@ class StaticPostureError(Mocap2JointsError, ValueError):
 
 class DimensionError(Mocap2JointsError, ValueError):
     """Array shapes or names do not match (message names both sides)."""
+
+
+def _os_hint(errno_: int | None) -> str:
+    import errno
+
+    return {errno.ENOSPC: "free some space and re-run",
+            errno.EDQUOT: "free some space and re-run",
+            errno.EACCES: "check the folder's permissions or choose another output",
+            errno.EPERM: "check the folder's permissions or choose another output",
+            errno.EROFS: "choose an output on a writable file system",
+            errno.ENOTDIR: "a part of the path is a file, not a folder",
+            errno.EEXIST: "a part of the path is a file, not a folder"}.get(errno_ or 0,
+                                                                             "check the path")
+
+
+def one_line(exc: BaseException | str) -> str:
+    """An exception (or a message) as the one line shown to a user.
+
+    * a library error (:class:`Mocap2JointsError`) or a plain string: its text with
+      every run of whitespace (newlines included) made one space;
+    * an :class:`OSError` from the environment (read-only folder, full disk, path is
+      a file): ``FILE: REASON (what to do)``, e.g. ``out/t.csv: Permission denied
+      (check the folder's permissions or choose another output)``;
+    * anything else: ``TypeName: text``.
+    """
+    if isinstance(exc, str):
+        return " ".join(exc.split())
+    text = " ".join(str(exc).split())
+    if isinstance(exc, Mocap2JointsError):
+        return text or type(exc).__name__
+    if isinstance(exc, OSError) and exc.strerror:
+        where = exc.filename if exc.filename is not None else "a file"
+        return f"{where}: {' '.join(exc.strerror.split())} ({_os_hint(exc.errno)})"
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

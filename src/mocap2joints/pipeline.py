@@ -277,7 +277,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
 
         if settings.posterior.prior is not None and not subject.calibrated:
             log.warning("--prior with an uncalibrated model: the angles are model angles, "
-                        "the prior should be relative to a reference pose (use --subject)")
+                        "the prior should be relative to a reference pose (use --subject)",
+                        extra={"uncalibrated_prior": True})  # convert prints its own, once
         angles, extra_quality, posterior = regularise(model, ik, angles, subject.zero_offsets,
                                                       settings.posterior,
                                                       frames_ok=ik.converged & palm_ok)

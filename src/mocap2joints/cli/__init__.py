@@ -75,37 +75,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _os_error(exc: OSError) -> str:
-    """An operating-system error as one line: the file, the reason, what to do."""
-    import errno
-
-    where = exc.filename if exc.filename is not None else "a file"
-    reason = exc.strerror or type(exc).__name__
-    hint = {errno.ENOSPC: "free some space and re-run",
-            errno.EDQUOT: "free some space and re-run",
-            errno.EACCES: "check the folder's permissions or choose another output",
-            errno.EPERM: "check the folder's permissions or choose another output",
-            errno.EROFS: "choose an output on a writable file system",
-            errno.ENOTDIR: "a part of the path is a file, not a folder",
-            errno.EEXIST: "a part of the path is a file, not a folder"}.get(exc.errno or 0,
-                                                                             "check the path")
-    return f"{where}: {reason} ({hint})"
-
-
 def _message(exc: Exception) -> str:
     """The error as printed: one line, or a manifest's problem list.
 
     An invalid manifest (a :class:`DatasetError` with several problems) prints its
     summary line, then one indented line per problem.
     """
-    from mocap2joints.errors import DatasetError
+    from mocap2joints.errors import DatasetError, one_line
 
-    first = " ".join(str(exc).split())
-    problems = getattr(exc, "problems", ()) if isinstance(exc, DatasetError) else ()
+    problems = exc.problems if isinstance(exc, DatasetError) else ()
     if len(problems) < 2:
-        return first
-    head = " ".join(str(exc).splitlines()[0].split())
-    return head + "".join(f"\n  {' '.join(p.split())}" for p in problems)
+        return one_line(exc)
+    head = one_line(str(exc).splitlines()[0])
+    return head + "".join(f"\n  {one_line(p)}" for p in problems)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,9 +101,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
 
+    from mocap2joints.errors import one_line
+
     def one_line_warning(message, category, filename, lineno, file=None, line=None):
         # a warning that escapes the library (numpy on extreme values...) stays one line
-        print(f"mocap2joints {args.command}: warning: {' '.join(str(message).split())} "
+        print(f"mocap2joints {args.command}: warning: {one_line(str(message))} "
               f"({category.__name__})", file=sys.stderr)
 
     shown = warnings.showwarning
@@ -134,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace, debug: bool) -> int:
     """Run the subcommand, mapping exceptions to exit codes and one-line messages."""
-    from mocap2joints.errors import Mocap2JointsError
+    from mocap2joints.errors import Mocap2JointsError, one_line
 
     try:
         if args._io_paths is not None:
@@ -158,7 +142,7 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except OSError as exc:  # the environment: read-only folder, full disk, path is a file
         if debug:
             raise
-        print(f"mocap2joints {args.command}: error: {_os_error(exc)}", file=sys.stderr)
+        print(f"mocap2joints {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print(f"mocap2joints {args.command}: interrupted", file=sys.stderr)
@@ -166,6 +150,6 @@ def _run(args: argparse.Namespace, debug: bool) -> int:
     except Exception as exc:  # noqa: BLE001 - last-resort, one line unless --debug
         if debug:
             raise
-        print(f"mocap2joints {args.command}: internal error: {type(exc).__name__}: {exc} "
+        print(f"mocap2joints {args.command}: internal error: {one_line(exc)} "
               "(re-run with --debug for a traceback and please report it)", file=sys.stderr)
         return EXIT_INTERNAL

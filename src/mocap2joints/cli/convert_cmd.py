@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -54,8 +55,14 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() == ".mot" and args.units == "rad":
         raise ConfigError("--units rad is not possible for .mot: OpenSim motion files are degrees")
     subject = subject_from_args(args)
-    result = process_trial(args.trial, subject, settings=settings_from_args(args),
-                           input_units=args.input_units, fmt=args.input_format)
+    settings = settings_from_args(args)
+    quiet = _DropRecord("uncalibrated_prior")  # said once below, with the uncalibrated warning
+    logging.getLogger("mocap2joints.pipeline").addFilter(quiet)
+    try:
+        result = process_trial(args.trial, subject, settings=settings,
+                               input_units=args.input_units, fmt=args.input_format)
+    finally:
+        logging.getLogger("mocap2joints.pipeline").removeFilter(quiet)
     write_angle_table(out, result.table, units=args.units)
     summary_path, png = outputs_for(out)
     summary = {"trial": str(args.trial), "output": str(out), "angle_units": args.units,
@@ -71,8 +78,9 @@ def run(args: argparse.Namespace) -> int:
     if subject is not None and not subject.calibrated:
         print("mocap2joints convert: warning: no --subject: the model is uncalibrated (nominal "
               "segment lengths and marker offsets; angles are model angles, not relative to a "
-              "reference pose); run `mocap2joints calibrate` on a reference trial first",
-              file=sys.stderr)
+              "reference pose" + ("; --prior's angles should be relative to one" if args.prior
+                                  else "") + "); run `mocap2joints calibrate` on a reference "
+              "trial first", file=sys.stderr)
     print(f"{args.trial}: {s['frames']} frames, {s['converged_pct']:.1f}% converged, "
           f"RMS residual p50 {_mm(r['p50'])} mm / p95 {_mm(r['p95'])} mm, "
           f"{s['gaps_filled_samples']} marker samples filled, "
@@ -88,6 +96,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"mocap2joints convert: warning: DoFs held at a joint limit (share of frames): "
               f"{held}", file=sys.stderr)
     return 0
+
+
+class _DropRecord(logging.Filter):
+    """Drops log records carrying the attribute ``key`` (a warning the CLI words itself)."""
+
+    def __init__(self, key: str):
+        super().__init__()
+        self.key = key
+
+    def filter(self, record: logging.LogRecord) -> bool:  # noqa: D102
+        return not getattr(record, self.key, False)
 
 
 def _mm(v: float | None) -> str:

@@ -20,19 +20,11 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.config import Settings
-from mocap2joints.errors import Mocap2JointsError
+from mocap2joints.errors import one_line  # re-exported (batch, runners)
 from mocap2joints.io.files import remove_file, write_json
 
 __all__ = ["calibrate_subject_task", "convert_trial_task", "read_glove", "glove_static",
            "subject_digest", "one_line"]
-
-def one_line(exc: BaseException) -> str:
-    """An exception as one line (the type name is added for non-library errors)."""
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    if isinstance(exc, Mocap2JointsError):
-        return text
-    return f"{type(exc).__name__}: {text}"
-
 
 def subject_digest(subject_dir: str | Path) -> str:
     """SHA-256 over a subject folder's files (names and contents; not ``stamp.json``)."""

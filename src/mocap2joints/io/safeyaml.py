@@ -20,6 +20,8 @@ from typing import Any
 
 import yaml
 
+from mocap2joints.errors import one_line
+
 __all__ = ["MAX_NODES", "MAX_DEPTH", "MAX_BYTES", "load_yaml"]
 
 #: Nodes a YAML input may expand to, aliases followed (the bundled 19-marker set has ~150).
@@ -83,7 +85,7 @@ def _expanded_size(root: yaml.Node, limit: int) -> int:
 def _where(exc: yaml.YAMLError) -> str:
     mark = getattr(exc, "problem_mark", None)
     problem = getattr(exc, "problem", None) or str(exc)
-    text = " ".join(str(problem).split())
+    text = one_line(str(problem))
     if mark is not None:
         return f"line {mark.line + 1}, column {mark.column + 1}: {text}"
     return text
@@ -118,7 +120,7 @@ def load_yaml(path: str | Path, /, *, error: Callable[[str], Exception],
     try:
         raw = path.read_bytes()
     except OSError as exc:
-        raise error(f"cannot read {what} {path}: {exc.strerror}") from None
+        raise error(f"cannot read {what}: {one_line(exc)}") from None
     if len(raw) > MAX_BYTES:
         raise error(f"{path}: {len(raw)} bytes is too large for a {what} "
                     f"(limit {MAX_BYTES})")
