@@ -138,7 +138,7 @@ def test_motive_truncated_is_an_error(tmp_path):
 def test_motive_round_trip(tmp_path, rng, version, units):
     traj = random_traj(rng)
     p = tmp_path / "w.csv"
-    write_motive(p, traj, units=units or "mm", version=version)
+    write_motive(p, traj, units=units or "mm", version=version, rigid_body=True, unlabelled=1)
     back = read_markers(p, units=None if units else "mm")
     assert back.names == tuple(f"hand:{n}" for n in traj.names)
     np.testing.assert_array_equal(back.missing, traj.missing)
@@ -206,7 +206,7 @@ def test_nexus_bad_cell_names_line_and_column(tmp_path):
 def test_nexus_round_trip(tmp_path, rng):
     traj = random_traj(rng, rate=480.0)
     p = tmp_path / "n.csv"
-    write_nexus(p, traj, units="mm")
+    write_nexus(p, traj, units="mm", devices=True)
     back = read_markers(p)
     assert back.names == tuple(f"S1:{n}" for n in traj.names)
     np.testing.assert_array_equal(back.missing, traj.missing)

@@ -247,3 +247,17 @@ def test_one_line_is_the_cli_form_for_every_kind_of_error():
         "(free some space and re-run)")
     assert one_line(ValueError("a\nb")) == "ValueError: a b"
     assert one_line(KeyError()) == "KeyError"
+
+
+def test_library_writers_invent_no_devices_rigid_bodies_or_unlabelled_markers(tmp_path, rng):
+    from mocap2joints.io import read_markers
+
+    traj = MarkerTrajectories(rng.normal(size=(20, 3, 3)) * 0.1, ("A", "B", "C"), 100.0)
+    for fmt in ("motive", "nexus"):
+        path = tmp_path / f"{fmt}.csv"
+        write_markers(path, traj, fmt=fmt)
+        text = path.read_text()
+        assert "Devices" not in text and "Force Plate" not in text
+        assert "Rigid Body" not in text and "Unlabeled" not in text
+        back = read_markers(path)
+        assert not back.meta.get("ignored") and back.n_markers == 3

@@ -226,8 +226,8 @@ def read_motive(
 
 
 def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",
-                 version: str = "1.23", asset: str = "hand", rigid_body: bool = True,
-                 unlabelled: int = 1) -> None:
+                 version: str = "1.23", asset: str = "hand", rigid_body: bool = False,
+                 unlabelled: int = 0) -> None:
     """Write a Motive-style CSV export (atomically): for tests and synthetic data.
 
     Parameters
@@ -246,9 +246,11 @@ def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = 
         Asset (skeleton / marker set) name prefixed to the labels.
     rigid_body : bool
         Add a rigid body (rotation + position, all-NaN mean-error column) before the
-        markers, as Motive exports by default.
+        markers, as Motive exports by default.  Off by default: the file then holds
+        only ``traj`` (the synthetic data switch it on to look like real exports).
     unlabelled : int
-        Unlabelled marker columns added after the labelled ones (empty cells).
+        Unlabelled marker columns added after the labelled ones (empty cells;
+        default none).
     """
     scale, dec = writer_units(path, units)
     word = {v: k for k, v in _UNITS.items()}.get(units)

@@ -178,12 +178,13 @@ def read_nexus(
 
 
 def write_nexus(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",
-                subject: str = "S1", devices: bool = True) -> None:
+                subject: str = "S1", devices: bool = False) -> None:
     """Write a Nexus-style CSV export (atomically): for tests and synthetic data.
 
     Frames are numbered from 1 (times are not written: Nexus has none); lost samples
-    are empty cells.  ``devices`` adds a small ``Devices`` block before the
-    trajectories (ignored by the reader, as in real exports).
+    are empty cells.  ``devices=True`` adds a small invented ``Devices`` (force
+    plate) block before the trajectories, as real exports have (ignored by the
+    reader); off by default so that the file holds only ``traj``.
     """
     scale, dec = writer_units(path, units)
     t_n, m_n = traj.n_frames, traj.n_markers

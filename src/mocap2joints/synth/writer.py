@@ -233,6 +233,8 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
         ``out_dir`` is not empty (or is a file) and ``force`` is false.
     """
     from mocap2joints.io import write_markers
+    from mocap2joints.io.motive import write_motive
+    from mocap2joints.io.nexus import write_nexus
     from mocap2joints.io.trc import write_trc
 
     out = Path(out_dir)
@@ -260,6 +262,10 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
         path.parent.mkdir(parents=True, exist_ok=True)
         if t.fmt == "trc_comma":  # a TRC re-saved comma-separated by a spreadsheet
             write_trc(path, t.markers, units="mm", sep=",")
+        elif t.fmt == "motive":  # as Motive exports: a rigid body, an unlabelled marker
+            write_motive(path, t.markers, units="mm", rigid_body=True, unlabelled=1)
+        elif t.fmt == "nexus":  # as Nexus exports: a force-plate Devices block first
+            write_nexus(path, t.markers, units="mm", devices=True)
         else:
             write_markers(path, t.markers, fmt=t.fmt, units="mm")
         written.append(path)
