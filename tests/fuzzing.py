@@ -6,7 +6,8 @@ swapped / deleted / duplicated, a number replaced by an extreme or invalid token
 and one command run on it.  The contract checked for every case:
 
 * exit code 0 (and the command's sanity check holds), or 1 / 2 with exactly one
-  line on stderr;
+  line on stderr (an invalid manifest: its documented form, ``...: N problems:``
+  then N indented lines, one per problem);
 * never exit 3 (internal error), a signal, a hang (a per-case time limit) or a
   RuntimeWarning (turned into an error while the case runs);
 * every input file is byte-identical afterwards.
@@ -251,6 +252,9 @@ def make_seeds(d: Path) -> Path:
     from mocap2joints.conventions import DOF_NAMES
     from mocap2joints.io import read_markers, write_markers
     from mocap2joints.io.glove import write_H, write_R, write_readings
+    from mocap2joints.io.motive import write_motive
+    from mocap2joints.io.nexus import write_nexus
+    from mocap2joints.io.trc import write_trc
     from mocap2joints.resources import DEFAULT_MARKERSET, model_path, sample_data_dir
     from mocap2joints.synergy.priors import fit_prior, save_prior
     from mocap2joints.trajectories import MarkerTrajectories
@@ -263,6 +267,10 @@ def make_seeds(d: Path) -> Path:
                                rate_hz=traj.rate_hz, time=traj.time[:n].copy(), meta={})
     for fmt, ext in (("trc", ".trc"), ("qualisys", ".tsv"), ("csv", ".csv")):
         write_markers(d / f"m{ext}", short, **({} if fmt == "qualisys" else {"units": "mm"}))
+    # the other exporters, as they really look (the readers skip the extra blocks)
+    write_motive(d / "m_motive.csv", short, units="mm", rigid_body=True, unlabelled=1)
+    write_nexus(d / "m_nexus.csv", short, units="mm", devices=True)
+    write_trc(d / "m_trc_comma.csv", short, units="mm", sep=",")  # re-saved by a spreadsheet
     shutil.copy(SAMPLE / "trials" / "S1_g001.c3d", d / "m.c3d")
     shutil.copy(model_path(DEFAULT_MARKERSET), d / "markers.yaml")
     shutil.copy(model_path(), d / "hand.urdf")
@@ -301,10 +309,15 @@ def make_seeds(d: Path) -> Path:
 
 
 #: Every fuzz target: what is mutated and which command reads it.
-TARGETS = ("trc", "qualisys", "csv", "c3d", "convert", "markerset", "urdf", "params",
-           "manifest_csv", "manifest_yaml", "H", "R", "readings", "postures")
+TARGETS = ("trc", "qualisys", "csv", "c3d", "motive", "nexus", "trc_comma", "convert",
+           "markerset", "urdf", "params", "manifest_csv", "manifest_yaml", "H", "R", "readings",
+           "prior_npz", "postures")
+#: targets whose mutated file is a recording read by ``inspect`` in this process
+_INSPECTED = ("trc", "qualisys", "csv", "motive", "nexus", "trc_comma")
 SEED = 20261215
 _SEED_FILE = {"convert": "m.trc", "trc": "m.trc", "qualisys": "m.tsv", "csv": "m.csv", "c3d": "m.c3d",
+              "motive": "m_motive.csv", "nexus": "m_nexus.csv", "trc_comma": "m_trc_comma.csv",
+              "prior_npz": "PRIOR.npz",
               "markerset": "markers.yaml", "urdf": "hand.urdf", "params": "params.yaml",
               "manifest_csv": "ds/manifest.csv", "manifest_yaml": "manifest.yaml",
               "H": "H.csv", "R": "R.csv", "readings": "readings.csv",
@@ -335,7 +348,7 @@ def run_target(kind: str, seeds: Path, n: int, work: Path, seed: int = SEED) -> 
     if kind == "c3d":
         files = [f for f, _ in todo]
         return run_subprocess_batch(files, lambda f: ["inspect", str(f), "--json"])
-    if kind in ("trc", "qualisys", "csv"):
+    if kind in _INSPECTED:
         return [run_cli(["inspect", f, "--json"], inputs=[f], sane=sane_inspect, what=w)
                 for f, w in todo]
     if kind == "convert":  # a mutated recording through the whole pipeline
@@ -352,32 +365,27 @@ def run_target(kind: str, seeds: Path, n: int, work: Path, seed: int = SEED) -> 
         return [run_cli(["model", f, "-o", work / "h.urdf", "--force"], inputs=[f], what=w)
                 for f, w in todo]
     if kind in ("manifest_csv", "manifest_yaml"):
-        from mocap2joints.dataset import batch
-
-        def stop(*_a, **_k):  # a valid mutated manifest stops after the checks
-            raise batch.Mocap2JointsError("stopped after the checks (fuzz)")
-
+        # a valid mutated manifest stops right after the manifest checks: the output
+        # "folder" is a file, which the batch refuses next (public behaviour, exit 2)
         name = "manifest.csv" if kind == "manifest_csv" else "manifest.yaml"
-        saved, batch._run_locked = batch._run_locked, stop  # type: ignore[assignment]
+        stop = work / "not-a-folder"
+        stop.write_text("")
         results = []
-        try:
-            for f, w in todo:
-                case = work / "case"
-                if case.exists():
-                    shutil.rmtree(case)
-                shutil.copytree(seeds / "ds" / "trials", case / "trials")
-                shutil.copy(f, case / name)
-                inputs = [case / name, *sorted((case / "trials").iterdir())]
-                results.append(run_cli(["batch", case, "-o", work / "out", "--jobs", "0", "-q",
-                                        "--force"], inputs=inputs, what=w))
-        finally:
-            batch._run_locked = saved  # type: ignore[assignment]
+        for f, w in todo:
+            case = work / "case"
+            if case.exists():
+                shutil.rmtree(case)
+            shutil.copytree(seeds / "ds" / "trials", case / "trials")
+            shutil.copy(f, case / name)
+            inputs = [case / name, *sorted((case / "trials").iterdir())]
+            results.append(run_cli(["batch", case, "-o", stop, "--jobs", "0", "-q", "--force"],
+                                   inputs=inputs, what=w))
         return results
     results = []
-    for f, w in todo:  # H, R, readings
+    for f, w in todo:  # H, R, readings, the prior (.npz, without its sidecar)
         files = {"H": seeds / "H.csv", "R": seeds / "R.csv", "readings": seeds / "readings.csv",
-                 kind: f}
-        argv = ["estimate", files["readings"], "--prior", seeds / "PRIOR.npz", "--H", files["H"],
+                 "prior_npz": seeds / "PRIOR.npz", kind: f}
+        argv = ["estimate", files["readings"], "--prior", files["prior_npz"], "--H", files["H"],
                 "--R", files["R"], "-o", out, "--force"]
         results.append(run_cli(argv, inputs=list(files.values()), sane=sane_table(out), what=w))
     return results
