@@ -21,11 +21,19 @@ def add_model_options(p: argparse.ArgumentParser, *, subject: bool = True) -> No
 
 
 def add_input_format_option(p: argparse.ArgumentParser) -> None:
-    """``--input-format``: the marker file format when the extension does not tell."""
+    """``--input-format``: the marker file format when the extension does not tell.
+
+    The choices are the readers of :data:`mocap2joints.io.markers.FORMATS` and their
+    :data:`~mocap2joints.io.markers.ALIASES`, so a new reader is accepted here at once.
+    """
+    from mocap2joints.io.markers import ALIASES, FORMATS
+
+    names = list(FORMATS)
+    aliases = ", ".join(f"{a}={f}" for a, f in ALIASES.items())
     p.add_argument("--input-format", metavar="FORMAT", default=None,
-                   choices=("c3d", "trc", "qualisys", "tsv", "csv"),
+                   choices=(*names, *ALIASES),
                    help="format of the recording when its extension does not tell "
-                   "(c3d, trc, qualisys/tsv, csv)")
+                   f"({', '.join(names)}; also {aliases})")
 
 
 def add_processing_options(p: argparse.ArgumentParser) -> None:
@@ -35,7 +43,7 @@ def add_processing_options(p: argparse.ArgumentParser) -> None:
                    "does not state its unit, and overrides the file's when given (batch: for "
                    "trials whose manifest 'units' cell is blank)")
     p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
-    p.add_argument("--filter", choices=("moving_average", "butterworth"), default="moving_average",
+    p.add_argument("--filter", choices=("moving_average", "butterworth"), default=None,
                    help="pre-filter kind (default: moving_average)")
     p.add_argument("--window", type=float, metavar="S", default=None,
                    help="moving-average window [s] (default 0.05, rounded to an odd sample count)")
@@ -77,10 +85,16 @@ def settings_from_args(args: argparse.Namespace):
     from dataclasses import replace
 
     from mocap2joints.config import Settings
+    from mocap2joints.errors import ConfigError
 
     s = Settings()
     f = s.filter
     if getattr(args, "no_filter", False):
+        given = [o for o, v in (("--filter", getattr(args, "filter", None)),
+                                ("--window", getattr(args, "window", None))) if v is not None]
+        if given:
+            raise ConfigError(f"--no-filter with {' and '.join(given)}: the pre-filter is "
+                              "either off or configured; drop one of them")
         f = replace(f, kind="none")
     else:
         if getattr(args, "filter", None):
