@@ -308,3 +308,54 @@ def test_angles_of_another_subject_or_model_are_refused(artefact_trial, tmp_path
         V.build_view(path, uncal, angles=table)
     with pytest.raises(V.ConfigError, match="another model"):
         V.build_view(path, Subject(load_model(), subject.zero_offsets), angles=table)
+
+
+def test_angles_of_another_trial_are_refused(artefact_trial, tmp_path):
+    """Same frame count, model and subject, but converted from another file: an error."""
+    import shutil
+
+    subject, path = artefact_trial["subject"], artefact_trial["path"]
+    from mocap2joints.pipeline import process_trial
+
+    write_angle_table(tmp_path / "a.csv", process_trial(path, subject).table)  # as convert
+    other = tmp_path / "other.trc"
+    shutil.copy(path, other)  # identical frames: only the recorded source tells them apart
+    table = read_angle_table(tmp_path / "a.csv")
+    assert table.meta["source"] is not None
+    with pytest.raises(V.ConfigError, match="converted from trial.trc, not from other.trc"):
+        V.build_view(other, subject, angles=table)
+
+
+def test_zero_triples_are_missing_unless_kept(artefact_trial, tmp_path):
+    """The view reads like convert: exact 0,0,0 samples are lost unless --keep-zeros."""
+    from mocap2joints.io import write_markers
+
+    trial, subject = artefact_trial["trial"], artefact_trial["subject"]
+    pos = artefact_trial["positions"].copy()
+    k = trial.markers.names.index("M3")
+    pos[10:13, k] = 0.0  # Vicon's lost-sample triple, three frames of one fingertip
+    path = tmp_path / "zeros.trc"
+    write_markers(path, trial.markers.replace(positions=pos))
+    fr = [int(np.argmin(np.abs(V.decimate(pos.shape[0], trial.markers.rate_hz, 1000) - f)))
+          for f in (10, 11, 12)]
+    lost = V.build_view(path, subject, fps=1000).state[fr, k]
+    kept = V.build_view(path, subject, fps=1000, settings=replace(
+        Settings(), gaps=replace(Settings().gaps, keep_zeros=True))).state[fr, k]
+    # lost: filled (or missing); kept: read as positions at the lab origin, which robust IK
+    # then rejects as far off the hand
+    assert np.isin(lost, [V.STATE_CODES["filled"], V.STATE_CODES["missing"]]).all(), lost
+    assert (kept == V.STATE_CODES["rejected"]).all(), kept
+
+
+def test_a_trial_with_no_usable_frame_is_an_error(artefact_trial, tmp_path):
+    """As convert: no frame converged, nothing to draw (an error, not an empty page)."""
+    from mocap2joints.errors import NoUsableFramesError
+    from mocap2joints.io import write_markers
+
+    trial, subject = artefact_trial["trial"], artefact_trial["subject"]
+    pos = artefact_trial["positions"].copy()
+    pos[:] = np.nan  # every marker lost in every frame
+    path = tmp_path / "all_lost.trc"
+    write_markers(path, trial.markers.replace(positions=pos))
+    with pytest.raises(NoUsableFramesError):
+        V.build_view(path, subject)

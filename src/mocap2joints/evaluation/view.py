@@ -33,7 +33,7 @@ import numpy as np
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import Settings
-from mocap2joints.errors import ConfigError, DimensionError
+from mocap2joints.errors import ConfigError, DimensionError, NoUsableFramesError
 from mocap2joints.io.files import json_default
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import smooth
@@ -200,7 +200,7 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     settings = settings or Settings()
     model = subject.model
     ms = model.markerset
-    raw = read_markers(trial, units=input_units)
+    raw = read_markers(trial, units=input_units, keep_zeros=settings.gaps.keep_zeros)
     if raw.n_frames == 0:
         raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
@@ -209,6 +209,8 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         result, given = None, angles
     else:
         result, given = process_markers(raw, subject, settings=settings), None
+        if result.summary["status"] == "failed":  # as convert: nothing to draw
+            raise NoUsableFramesError(result.summary["quality"]["reasons"][0], path=trial)
 
     # What the pipeline's preprocessing did to each sample (same functions, settings).
     matched, _extras = match_labels(ms, raw)
@@ -475,6 +477,11 @@ def _check_angles(angles: JointAngleTable, raw: MarkerTrajectories, subject: Sub
         raise DimensionError(
             f"--angles: the table has {angles.n_frames} frames, {trial} has {raw.n_frames}; "
             "give the table converted from this trial")
+    source = Path(str(angles.meta.get("source") or ""))  # the recording convert read
+    if source.suffix.lower() in (".c3d", ".trc", ".tsv", ".csv") and source.name != Path(trial).name:
+        raise ConfigError(
+            f"--angles: the table was converted from {source.name}, not from "
+            f"{Path(trial).name}; give the table converted from this trial")
     digest = angles.meta.get("model_digest")
     if digest and digest != model.digest:
         raise ConfigError(
