@@ -15,7 +15,7 @@ import pytest
 
 from mocap2joints.angles import JointAngleTable
 from mocap2joints.conventions import DOF_NAMES
-from mocap2joints.errors import ConfigError, FileFormatError
+from mocap2joints.errors import ConfigError, FileFormatError, UnitsError
 from mocap2joints.io import read_angle_table, write_angle_table
 
 ANGLE_TOL_RAD = np.deg2rad(5e-10) * 1.2
@@ -100,8 +100,10 @@ def test_csv_in_radians(tmp_path, rng):
     df = pd.read_csv(path, comment="#")
     np.testing.assert_allclose(df[list(DOF_NAMES)].to_numpy(), table.angles, atol=5e-10 * 1.01)
     assert_tables_equal(table, read_angle_table(path), angle_tol=5e-10 * 1.01)
-    with pytest.raises(ConfigError, match="angle unit"):
+    # an unknown angle unit is a UnitsError wherever it is found (tables, H/readings files)
+    with pytest.raises(UnitsError, match="unknown angle unit 'grad'"):
         write_angle_table(tmp_path / "g.csv", table, units="grad")
+    assert not (tmp_path / "g.csv").exists()
 
 
 def test_parquet_metadata(tmp_path, rng):

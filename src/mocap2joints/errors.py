@@ -22,6 +22,8 @@ __all__ = [
     "IKError",
     "NoUsableFramesError",
     "DatasetError",
+    "WorkerCrashed",
+    "TaskTimeout",
     "OutputError",
     "EstimatorError",
     "NotFittedError",
@@ -118,6 +120,14 @@ class DatasetError(Mocap2JointsError):
     def __init__(self, message: str, *, problems: tuple[str, ...] = ()):
         super().__init__(message)
         self.problems = tuple(problems)
+
+
+class WorkerCrashed(Mocap2JointsError):
+    """A batch worker process died while running a task."""
+
+
+class TaskTimeout(Mocap2JointsError):
+    """A task ran longer than the batch's per-task time limit; its worker was killed."""
 
 
 class OutputError(Mocap2JointsError):

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
 from mocap2joints.dataset.tasks import one_line
-from mocap2joints.errors import ConfigError, Mocap2JointsError
+from mocap2joints.errors import ConfigError, TaskTimeout, WorkerCrashed
 
 if TYPE_CHECKING:
     from concurrent.futures import ProcessPoolExecutor
@@ -38,14 +38,6 @@ log = logging.getLogger("mocap2joints.dataset.batch")
 
 #: ``(key, function, args)``; keys are ``("subject", name)`` or ``("trial", id)``.
 Call = tuple[tuple[str, str], Callable[..., dict], tuple]
-
-
-class WorkerCrashed(Mocap2JointsError):
-    """A worker process died while running a task."""
-
-
-class TaskTimeout(Mocap2JointsError):
-    """A task ran longer than the batch's per-task time limit; its worker was killed."""
 
 
 # ------------------------------------------------------------ worker side

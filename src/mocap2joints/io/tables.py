@@ -30,6 +30,7 @@ from mocap2joints.angles import JointAngleTable
 from mocap2joints.errors import ConfigError, FileFormatError
 from mocap2joints.io._common import parse_numeric, read_lines
 from mocap2joints.io.atomic import atomic_path
+from mocap2joints.io.commentcsv import angle_unit
 from mocap2joints.io.files import json_default
 
 __all__ = ["write_angle_table", "read_angle_table", "TABLE_FORMATS"]
@@ -48,12 +49,8 @@ def _dumps(obj: Any) -> str:
 
 
 def _angle_scale(units: str) -> float:
-    u = units.strip().lower()
-    if u in ("deg", "degree", "degrees"):
-        return 180.0 / math.pi
-    if u in ("rad", "radian", "radians"):
-        return 1.0
-    raise ConfigError(f"unknown angle unit {units!r} (valid: deg, rad)")
+    """Table value per radian; an unknown unit is a :class:`UnitsError`."""
+    return 180.0 / math.pi if angle_unit(units) == "deg" else 1.0
 
 
 def _suffix(path: Path) -> str:
