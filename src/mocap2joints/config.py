@@ -136,10 +136,13 @@ class FilterConfig:
 
     Attributes
     ----------
-    kind : {"moving_average", "butterworth", "none"}
+    kind : str
+        A name in the filter registry
+        :data:`mocap2joints.preprocess.filtering.FILTERS`; built in:
         ``"moving_average"``: centred moving average (the paper's filter);
         ``"butterworth"``: forward-backward (zero-phase) Butterworth low-pass;
-        ``"none"``: no filtering.
+        ``"none"``: no filtering.  More with
+        :func:`~mocap2joints.preprocess.filtering.register_filter`.
     window_s : float
         Moving-average window [s]; rounded to the nearest odd number of samples.
     window_samples : int or None
@@ -153,7 +156,7 @@ class FilterConfig:
         Butterworth cut-off [Hz] and order.
     """
 
-    kind: Literal["moving_average", "butterworth", "none"] = "moving_average"
+    kind: str = "moving_average"
     window_s: float = 0.05
     window_samples: int | None = None
     edge: Literal["shrink", "nan"] = "shrink"
@@ -162,8 +165,11 @@ class FilterConfig:
     order: int = 4
 
     def __post_init__(self):
-        _check(self.kind in ("moving_average", "butterworth", "none"),
-               f"filter kind must be moving_average, butterworth or none, got {self.kind!r}")
+        # the registry loads numpy, never scipy (filtering imports scipy lazily)
+        from mocap2joints.preprocess.filtering import FILTERS
+
+        _check(isinstance(self.kind, str) and self.kind in FILTERS,
+               f"unknown filter kind {self.kind!r} (valid: {', '.join(FILTERS)})")
         _check_reals(self, "window_s", "min_fraction", "cutoff_hz")
         if self.window_samples is not None:
             _check(_is_int(self.window_samples) and self.window_samples >= 1

@@ -37,14 +37,21 @@ def add_input_format_option(p: argparse.ArgumentParser) -> None:
 
 
 def add_processing_options(p: argparse.ArgumentParser) -> None:
-    """Gap, filter, palm and unit options."""
+    """Gap, filter, palm and unit options.
+
+    The ``--filter`` choices are the kinds of
+    :data:`mocap2joints.preprocess.filtering.FILTERS` (but ``"none"``: ``--no-filter``).
+    """
     p.add_argument("--input-units", metavar="UNIT",
                    help="length unit of the recording(s): m, cm, mm, um or in; needed when a file "
                    "does not state its unit, and overrides the file's when given (batch: for "
                    "trials whose manifest 'units' cell is blank)")
     p.add_argument("--no-filter", action="store_true", help="disable the moving-average pre-filter")
-    p.add_argument("--filter", choices=("moving_average", "butterworth"), default=None,
-                   help="pre-filter kind (default: moving_average)")
+    from mocap2joints.preprocess.filtering import FILTERS
+
+    kinds = [k for k in FILTERS if k != "none"]  # "none" is --no-filter
+    p.add_argument("--filter", choices=kinds, default=None,
+                   help=f"pre-filter kind: {', '.join(kinds)} (default: moving_average)")
     p.add_argument("--window", type=float, metavar="S", default=None,
                    help="moving-average window [s] (default 0.05, rounded to an odd sample count)")
     p.add_argument("--max-gap", type=float, metavar="S", default=None,

@@ -13,12 +13,19 @@ Missing data is never invented: wherever the input sample is ``NaN`` the output 
 ``NaN``, and a measured sample whose window holds too few measured samples is
 ``NaN`` too.  A trailing (causal) average would delay the signal by ``h`` samples;
 neither filter here does.
+
+Filter kinds are a registry, :data:`FILTERS` (name -> :class:`FilterKind`): the
+``kind`` of :class:`~mocap2joints.config.FilterConfig`, the command line's
+``--filter`` choices, :func:`smooth` and :func:`chunk_margin` all read it, so a new
+filter is one :func:`register_filter` call.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import Literal
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
@@ -27,7 +34,8 @@ from mocap2joints.errors import ConfigError
 from mocap2joints.preprocess.gaps import find_runs
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["moving_average", "butterworth", "smooth", "chunk_margin", "unfiltered_segments"]
+__all__ = ["moving_average", "butterworth", "smooth", "chunk_margin", "unfiltered_segments",
+           "FILTERS", "FilterKind", "register_filter"]
 
 log = logging.getLogger(__name__)
 
@@ -252,6 +260,77 @@ def butterworth(
     return np.moveaxis(out.reshape(moved), 0, axis)
 
 
+#: A filter implementation: ``fn(positions, *, rate_hz, config) -> (positions, meta)``,
+#: positions (T, M, 3) [m] with ``NaN`` = missing; ``meta`` describes the filter
+#: (written to ``meta["filter"]`` after ``"kind"``).  Returning the input array itself
+#: means "unchanged".
+FilterFn = Callable[..., tuple[np.ndarray, dict[str, Any]]]
+
+
+@dataclass(frozen=True)
+class FilterKind:
+    """One registered filter kind (see :func:`register_filter`).
+
+    Attributes
+    ----------
+    fn : callable
+        ``fn(positions, *, rate_hz, config) -> (positions, meta)``.
+    margin : callable
+        ``margin(config, rate_hz) -> int``: context [samples] each side of a block of
+        frames so that filtering block + margins gives, inside the block, the output of
+        filtering the whole recording (see :func:`chunk_margin`).
+    """
+
+    fn: FilterFn
+    margin: Callable[[FilterConfig, float], int]
+
+
+#: The filter kinds by name: ``FilterConfig.kind``, ``--filter``, :func:`smooth` and
+#: :func:`chunk_margin` are built from it.
+FILTERS: dict[str, FilterKind] = {}
+
+
+def register_filter(name: str, fn: FilterFn,
+                    margin: int | Callable[[FilterConfig, float], int]) -> None:
+    """Register a filter kind under ``name``.
+
+    Parameters
+    ----------
+    name : str
+        The ``kind`` of :class:`~mocap2joints.config.FilterConfig` (and ``--filter``
+        choice of commands whose parser is built afterwards).
+    fn : callable
+        ``fn(positions, *, rate_hz, config) -> (positions, meta)``: positions
+        (T, M, 3) [m], ``NaN`` = missing (it must stay ``NaN``: data is never
+        invented); ``meta`` a JSON-serialisable dict describing the filter, stored in
+        ``meta["filter"]`` with ``"kind": name`` first.
+    margin : int or callable
+        Context [samples] the filter needs each side of a block of frames (the
+        half-length of a finite kernel), or ``margin(config, rate_hz) -> int``.
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not a non-empty identifier-like string or is already registered.
+    """
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ConfigError(f"filter name must be an identifier-like string, got {name!r}")
+    if name in FILTERS:
+        raise ConfigError(f"filter {name!r} is already registered "
+                          f"(registered: {', '.join(FILTERS)})")
+    if not callable(fn):
+        raise ConfigError(f"filter {name!r}: fn must be callable, got {fn!r}")
+    if callable(margin):
+        get_margin = margin
+    elif isinstance(margin, (int, np.integer)) and not isinstance(margin, bool) and margin >= 0:
+        def get_margin(config: FilterConfig, rate_hz: float, _m: int = int(margin)) -> int:
+            return _m
+    else:
+        raise ConfigError(f"filter {name!r}: margin must be a sample count >= 0 or a "
+                          f"callable, got {margin!r}")
+    FILTERS[name] = FilterKind(fn=fn, margin=get_margin)
+
+
 def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajectories:
     """Apply the configured zero-lag filter to marker positions.
 
@@ -260,9 +339,10 @@ def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajec
     traj : MarkerTrajectories
         Positions (T, M, 3) [m]; ``NaN`` = missing.
     config : FilterConfig
-        ``kind`` ``"moving_average"`` (window ``config.window_for(rate_hz)`` samples,
-        ``edge``, ``min_fraction``), ``"butterworth"`` (``cutoff_hz``, ``order``) or
-        ``"none"`` (identity).
+        ``kind`` names an entry of :data:`FILTERS`: ``"moving_average"`` (window
+        ``config.window_for(rate_hz)`` samples, ``edge``, ``min_fraction``),
+        ``"butterworth"`` (``cutoff_hz``, ``order``), ``"none"`` (identity) or one
+        added with :func:`register_filter`.
 
     Returns
     -------
@@ -270,38 +350,54 @@ def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajec
         A copy with filtered positions; ``meta["filter"]`` describes the filter.
         Samples that became missing (window too empty) lose their ``filled`` flag.
     """
+    pos, info = _lookup(config.kind).fn(traj.positions, rate_hz=traj.rate_hz, config=config)
     meta = dict(traj.meta)
-    if config.kind == "none":
-        meta["filter"] = {"kind": "none"}
+    meta["filter"] = {"kind": config.kind, **info}
+    if pos is traj.positions:  # unchanged (e.g. "none")
         return traj.replace(meta=meta)
-    if config.kind == "moving_average":
-        w = config.window_for(traj.rate_hz)
-        pos = moving_average(traj.positions, window=w, axis=0, edge=config.edge,
-                             min_fraction=config.min_fraction)
-        meta["filter"] = {
-            "kind": "moving_average",
-            "window_samples": int(w),
-            "window_s": w / traj.rate_hz,
-            "edge": config.edge,
-            "min_fraction": config.min_fraction,
-            "zero_lag": True,
-        }
-    else:
-        sos = _butter_sos(traj.rate_hz, config.cutoff_hz, config.order)
-        a, moved = _as_columns(traj.positions, 0)
-        out, n_short, samples_short = _butterworth(a, sos)
-        pos = out.reshape(moved)
-        meta["filter"] = {
-            "kind": "butterworth",
-            "cutoff_hz": config.cutoff_hz,
-            "order": config.order,
-            "zero_lag": True,
-            "padlen_samples": _padlen(sos),
-            "short_segments_unfiltered": n_short // 3,
-            "samples_unfiltered": samples_short // 3,
-        }
     missing = np.isnan(pos[:, :, 0])
     return traj.replace(positions=pos, filled=traj.filled & ~missing, meta=meta)
+
+
+def _lookup(kind: str) -> FilterKind:
+    try:
+        return FILTERS[kind]
+    except KeyError:
+        raise ConfigError(f"unknown filter kind {kind!r} (valid: {', '.join(FILTERS)})") from None
+
+
+def _smooth_none(positions: np.ndarray, *, rate_hz: float,
+                 config: FilterConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    return positions, {}
+
+
+def _smooth_moving_average(positions: np.ndarray, *, rate_hz: float,
+                           config: FilterConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    w = config.window_for(rate_hz)
+    pos = moving_average(positions, window=w, axis=0, edge=config.edge,
+                         min_fraction=config.min_fraction)
+    return pos, {
+        "window_samples": int(w),
+        "window_s": w / rate_hz,
+        "edge": config.edge,
+        "min_fraction": config.min_fraction,
+        "zero_lag": True,
+    }
+
+
+def _smooth_butterworth(positions: np.ndarray, *, rate_hz: float,
+                        config: FilterConfig) -> tuple[np.ndarray, dict[str, Any]]:
+    sos = _butter_sos(rate_hz, config.cutoff_hz, config.order)
+    a, moved = _as_columns(positions, 0)
+    out, n_short, samples_short = _butterworth(a, sos)
+    return out.reshape(moved), {
+        "cutoff_hz": config.cutoff_hz,
+        "order": config.order,
+        "zero_lag": True,
+        "padlen_samples": _padlen(sos),
+        "short_segments_unfiltered": n_short // 3,
+        "samples_unfiltered": samples_short // 3,
+    }
 
 
 #: Butterworth chunk margin: the boundary transient decays below this fraction.
@@ -312,7 +408,8 @@ def chunk_margin(config: FilterConfig, rate_hz: float) -> int:
     """Context [samples] each side of a block of frames for block-wise :func:`smooth`.
 
     Filtering block + margins gives, inside the block, the output of filtering the
-    whole recording:
+    whole recording.  The margin is the registered one of ``config.kind``
+    (:data:`FILTERS`); for the built-in kinds:
 
     * ``"none"``: 0.
     * ``"moving_average"``: the half window ``h`` -- every window inside the block
@@ -337,10 +434,14 @@ def chunk_margin(config: FilterConfig, rate_hz: float) -> int:
     int
         Margin [samples].
     """
-    if config.kind == "none":
-        return 0
-    if config.kind == "moving_average":
-        return int(config.window_for(rate_hz)) // 2
+    return int(_lookup(config.kind).margin(config, rate_hz))
+
+
+def _margin_moving_average(config: FilterConfig, rate_hz: float) -> int:
+    return int(config.window_for(rate_hz)) // 2
+
+
+def _margin_butterworth(config: FilterConfig, rate_hz: float) -> int:
     sos = _butter_sos(rate_hz, config.cutoff_hz, config.order)
     from scipy.signal import sos2zpk
 
@@ -348,6 +449,11 @@ def chunk_margin(config: FilterConfig, rate_hz: float) -> int:
     r = float(np.max(np.abs(poles)))
     decay = int(np.ceil(np.log(TRANSIENT_TOL) / np.log(r))) if 0 < r < 1 else 0
     return _padlen(sos) + decay
+
+
+register_filter("moving_average", _smooth_moving_average, _margin_moving_average)
+register_filter("butterworth", _smooth_butterworth, _margin_butterworth)
+register_filter("none", _smooth_none, 0)
 
 
 def unfiltered_segments(valid: np.ndarray, /, *, rate_hz: float,
