@@ -25,7 +25,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from mocap2joints.errors import DimensionError, EstimatorError
 
@@ -61,6 +60,8 @@ def whiten(S, B, /, *, cholesky: Cholesky | None = None) -> tuple[np.ndarray, np
     B = np.asarray(B, float)
     L = (cholesky or np.linalg.cholesky)(S)
     if S.ndim == 2:
+        from scipy.linalg import solve_triangular  # (lazy: the CLI's --help stays instant)
+
         return L, solve_triangular(L, B, lower=True)
     return L, np.linalg.solve(L, B)  # stacked: batched solve of the triangular factors
 
@@ -88,12 +89,16 @@ class GaussianUpdate:
 
     def mahalanobis_squared(self, residuals, /) -> np.ndarray:
         """``r^T S^-1 r`` for each row ``r`` of ``residuals`` (N, m) (e.g. ``y - H mu``)."""
+        from scipy.linalg import solve_triangular
+
         Z = solve_triangular(self.factor, np.asarray(residuals, float).T, lower=True)
         return np.einsum("ij,ij->j", Z, Z)
 
 
 def _update(cov: np.ndarray, HP: np.ndarray, S: np.ndarray,
             cholesky: Cholesky | None) -> GaussianUpdate:
+    from scipy.linalg import solve_triangular
+
     L, W = whiten(0.5 * (S + S.T), HP, cholesky=cholesky)
     KT = solve_triangular(L.T, W, lower=False)  # S^-1 H P = K^T
     post = cov - W.T @ W

@@ -21,8 +21,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     noise.add_argument("--noise-sd", type=float, default=None,
                        help="white noise sd of every reading, in readings units (mve only: an "
                             "error with another --method; R = sd^2 I)")
-    p.add_argument("--method", choices=("mve", "pdfmax", "conditional", "pinv"),
-                   default="mve", help="estimator (default mve)")
+    from mocap2joints.synergy.estimators import ESTIMATORS  # numpy only: --help stays instant
+
+    p.add_argument("--method", choices=list(ESTIMATORS), default="mve",
+                   help=f"estimator: {', '.join(ESTIMATORS)} (default mve)")
     p.add_argument("--readings-units", choices=("deg", "rad"), default=None,
                    help="for a selection H only: units of the readings (and of --R/--noise-sd) "
                         "when READINGS.csv has no '# units:' comment (default: that comment, "

@@ -29,7 +29,6 @@ from __future__ import annotations
 import logging
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from mocap2joints.errors import ConfigError, DimensionError, EstimatorError, NotFittedError
 from mocap2joints.gaussian import condition_on, linear_update
@@ -212,6 +211,8 @@ class Pinv(_Affine):
     needs_prior = False
 
     def _fit(self, mean, cov, H):
+        from scipy.linalg import solve_triangular  # (lazy: the CLI's --help stays instant)
+
         L, self.condition_number_ = _chol(H @ H.T, what="H H^T",
                                           regularisation=self.regularisation,
                                           max_condition=self.max_condition)
@@ -314,6 +315,8 @@ class Conditional(_Affine):
         return self._set(H, mean, K, P_p)
 
 
+#: The estimators by name: :func:`make_estimator` and the ``--method`` choices of
+#: ``mocap2joints estimate`` are built from it.
 ESTIMATORS: dict[str, type[_Affine]] = {
     "mve": MVE,
     "pdfmax": PdfMax,
@@ -328,7 +331,9 @@ def make_estimator(name: str, H, R=None, *, regularisation: float | None = None,
 
     Parameters
     ----------
-    name : {"mve", "pdfmax", "conditional", "pinv"}
+    name : str
+        A key of :data:`ESTIMATORS`: ``"mve"``, ``"pdfmax"``, ``"conditional"``,
+        ``"pinv"`` (case and surrounding blanks ignored).
     H : array_like, shape (m, n)
     R : array_like, optional
         Noise covariance [reading units^2]; only ``mve`` takes it.
