@@ -115,3 +115,25 @@ def test_registered_filter_blockwise_pipeline_equals_whole(binomial3, hand, rng)
     finally:
         filtering.FILTERS[NAME] = orig
     assert np.nanmax(np.abs(whole.table.angles - short.table.angles)) > 0
+
+
+def test_whole_meta_is_counted_over_the_recording_not_the_first_block(hand, rng):
+    """A filter's whole-recording statistics (Butterworth: short runs) see every block."""
+    def frames(valid, *, rate_hz, config):
+        return {"frames": int(valid.shape[0]), "measured": int(valid.sum())}
+
+    register_filter("counted", _binomial3, 1, whole_meta=frames)
+    try:
+        traj = trial(hand, rng, n=800)
+        s = Settings()
+        settings = replace(s, filter=FilterConfig(kind="counted"), palm=PalmConfig("kabsch"),
+                           robust=replace(s.robust, repair_swaps=False, reject_outliers=False))
+        subject = Subject.from_model(hand)
+        whole = process_markers(traj, subject, settings=settings, chunk_frames=10_000)
+        blocks = process_markers(traj, subject, settings=settings, chunk_frames=150)
+    finally:
+        FILTERS.pop("counted")
+    meta = blocks.table.meta["filter"]
+    assert meta["kind"] == "counted" and meta["taps"] == [0.25, 0.5, 0.25]
+    assert meta["frames"] == 800
+    assert whole.table.meta["filter"] == meta

@@ -35,7 +35,7 @@ from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
-from mocap2joints.preprocess.filtering import chunk_margin, smooth, unfiltered_segments
+from mocap2joints.preprocess.filtering import FILTERS, chunk_margin, smooth
 from mocap2joints.preprocess.frames import register_palm
 from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
 from mocap2joints.preprocess.plausibility import check_scale
@@ -216,8 +216,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     rejected = np.zeros((n_t, n_m), dtype=bool)
     unresolved = np.zeros(n_t, dtype=bool)
     n_filled = np.zeros(n_t, dtype=np.int32)
-    butter = settings.filter.kind == "butterworth"
-    valid = np.zeros((n_t, n_m), dtype=bool) if butter else None
+    whole_meta = FILTERS[settings.filter.kind].whole_meta  # e.g. Butterworth's short runs
+    valid = np.zeros((n_t, n_m), dtype=bool) if whole_meta is not None else None
     filter_meta: dict[str, Any] = {}
     t_palm = t_ik = 0.0
     for s in range(0, max(n_t, 1), chunk):
@@ -251,7 +251,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         X = in_palm.positions[core]
         palm_ok[s:e] = palm.ok[core]
         n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
-        if valid is not None:  # butterworth
+        if valid is not None:  # counted over the whole recording below
             valid[s:e] = np.isfinite(in_hand.positions[core, :, 0])
         del palm, in_palm, in_hand
         t2 = time.perf_counter()
@@ -262,9 +262,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         t_ik += time.perf_counter() - t2
         t_palm += t2 - t1
     del markers  # an owned recording is released here, before the outputs are assembled
-    if valid is not None:  # butterworth
-        n_short, n_samples = unfiltered_segments(valid, rate_hz=rate, config=settings.filter)
-        filter_meta.update(short_segments_unfiltered=n_short, samples_unfiltered=n_samples)
+    if valid is not None and whole_meta is not None:
+        filter_meta.update(whole_meta(valid, rate_hz=rate, config=settings.filter))
         del valid
     timing["palm_filter"] = t_palm
     timing["ik"] = t_ik

@@ -279,10 +279,16 @@ class FilterKind:
         ``margin(config, rate_hz) -> int``: context [samples] each side of a block of
         frames so that filtering block + margins gives, inside the block, the output of
         filtering the whole recording (see :func:`chunk_margin`).
+    whole_meta : callable or None
+        ``whole_meta(valid, *, rate_hz, config) -> dict``: the entries of ``meta``
+        that count over the whole recording (``valid``: (T, M) bool, the measured
+        input samples), which a block-wise run (:mod:`mocap2joints.pipeline`) takes
+        from here instead of from its first block; ``None``: none.
     """
 
     fn: FilterFn
     margin: Callable[[FilterConfig, float], int]
+    whole_meta: Callable[..., dict[str, Any]] | None = None
 
 
 #: The filter kinds by name: ``FilterConfig.kind``, ``--filter``, :func:`smooth` and
@@ -291,7 +297,8 @@ FILTERS: dict[str, FilterKind] = {}
 
 
 def register_filter(name: str, fn: FilterFn,
-                    margin: int | Callable[[FilterConfig, float], int]) -> None:
+                    margin: int | Callable[[FilterConfig, float], int], *,
+                    whole_meta: Callable[..., dict[str, Any]] | None = None) -> None:
     """Register a filter kind under ``name``.
 
     Parameters
@@ -307,6 +314,8 @@ def register_filter(name: str, fn: FilterFn,
     margin : int or callable
         Context [samples] the filter needs each side of a block of frames (the
         half-length of a finite kernel), or ``margin(config, rate_hz) -> int``.
+    whole_meta : callable, optional
+        See :attr:`FilterKind.whole_meta` (Butterworth: the unfiltered short runs).
 
     Raises
     ------
@@ -328,7 +337,7 @@ def register_filter(name: str, fn: FilterFn,
     else:
         raise ConfigError(f"filter {name!r}: margin must be a sample count >= 0 or a "
                           f"callable, got {margin!r}")
-    FILTERS[name] = FilterKind(fn=fn, margin=get_margin)
+    FILTERS[name] = FilterKind(fn=fn, margin=get_margin, whole_meta=whole_meta)
 
 
 def smooth(traj: MarkerTrajectories, /, *, config: FilterConfig) -> MarkerTrajectories:
@@ -451,11 +460,6 @@ def _margin_butterworth(config: FilterConfig, rate_hz: float) -> int:
     return _padlen(sos) + decay
 
 
-register_filter("moving_average", _smooth_moving_average, _margin_moving_average)
-register_filter("butterworth", _smooth_butterworth, _margin_butterworth)
-register_filter("none", _smooth_none, 0)
-
-
 def unfiltered_segments(valid: np.ndarray, /, *, rate_hz: float,
                         config: FilterConfig) -> tuple[int, int]:
     """Measured runs the Butterworth filter leaves unfiltered (no longer than its padding).
@@ -479,3 +483,15 @@ def unfiltered_segments(valid: np.ndarray, /, *, rate_hz: float,
     _, start, stop = find_runs(valid)
     short = stop - start <= pad
     return int(short.sum()), int((stop - start)[short].sum())
+
+
+def _whole_meta_butterworth(valid: np.ndarray, *, rate_hz: float,
+                            config: FilterConfig) -> dict[str, Any]:
+    n_short, n_samples = unfiltered_segments(valid, rate_hz=rate_hz, config=config)
+    return {"short_segments_unfiltered": n_short, "samples_unfiltered": n_samples}
+
+
+register_filter("moving_average", _smooth_moving_average, _margin_moving_average)
+register_filter("butterworth", _smooth_butterworth, _margin_butterworth,
+                whole_meta=_whole_meta_butterworth)
+register_filter("none", _smooth_none, 0)
