@@ -59,3 +59,27 @@ def test_window_column_errors_name_the_line(tmp_path, rows, message):
     with pytest.raises(DatasetError, match=message) as ei:
         load_dataset(tmp_path)
     assert "line " in str(ei.value)
+
+
+@pytest.mark.parametrize("rows, message, line", [
+    ("s01,s01_ref,t.trc,reference,sinister\n", "unknown side 'sinister'", 2),
+    ("s01,s01_ref,t.trc,reference,left\ns01,s01_g,t.trc,grasp,right\n", "conflicting sides", 3),
+])
+def test_side_column_errors_name_the_line(tmp_path, rows, message, line):
+    (tmp_path / "t.trc").write_text("x")
+    (tmp_path / "manifest.csv").write_text("subject,trial,file,role,side\n" + rows)
+    with pytest.raises(DatasetError, match=message) as ei:
+        load_dataset(tmp_path)
+    assert f"line {line}:" in str(ei.value)
+
+
+def test_side_column_is_per_subject_default_right(tmp_path):
+    (tmp_path / "t.trc").write_text("x")
+    (tmp_path / "manifest.csv").write_text(
+        "subject,trial,file,role,side\n"
+        "s01,s01_ref,t.trc,reference,\ns01,s01_g,t.trc,grasp,left\n"
+        "s02,s02_ref,t.trc,reference,\n")
+    ds = load_dataset(tmp_path)
+    assert ds.subject("s01").side == "left" and ds.subject("s02").side == "right"
+    assert {t.trial: t.side for t in ds.trials} == {"s01_ref": "left", "s01_g": "left",
+                                                    "s02_ref": "right"}

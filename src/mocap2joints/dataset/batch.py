@@ -329,9 +329,12 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
                  "model_sha256": sha(sub.model or _bundled("model")),
                  "markerset_sha256": sha(sub.markerset or _bundled("markerset")),
                  "settings_digest": sdig, "version": __version__}
+        if sub.side != "right":  # right-hand stamps stay those of earlier versions
+            stamp["side"] = sub.side
         status[sub.name] = {"dir": sdir, "stamp": stamp, "status": "reused", "error": None}
         old = read_json(sdir / "stamp.json") or {}
         if (not force and all(old.get(k) == v for k, v in stamp.items())
+                and old.get("side", "right") == sub.side
                 and all((sdir / f).is_file() for f in _SUBJECT_FILES)):
             status[sub.name]["model_digest"] = old.get("model_digest")
             continue
@@ -339,7 +342,8 @@ def _plan_subjects(ds: Dataset, out: Path, sdict: dict, sdig: str, sha, force: b
         payload = {"name": sub.name, "reference": sub.reference.to_dict(),
                    "rom": [r.to_dict() for r in sub.rom],
                    "model": None if sub.model is None else str(sub.model),
-                   "markerset": None if sub.markerset is None else str(sub.markerset)}
+                   "markerset": None if sub.markerset is None else str(sub.markerset),
+                   "side": sub.side}
         calls.append((("subject", sub.name), calibrate_subject_task,
                       (payload, sdict, str(sdir), stamp)))
     return status, calls

@@ -5,7 +5,7 @@ Manifest
 The dataset folder holds ``manifest.csv`` (or ``manifest.yaml``), one row per
 trial::
 
-    subject,trial,file,role,object,glove,markerset,model,units,window
+    subject,trial,file,role,object,glove,markerset,model,units,window,side
     s01,s01_ref,s01/ref.c3d,reference,,,,,,
     s01,s01_rom,s01/rom.c3d,rom,,,,,,
     s01,s01_g01,s01/mug_1.c3d,grasp,mug,,,,,
@@ -13,6 +13,7 @@ trial::
     s02,s02_ref,s02/ref.trc,reference,,,markers/tipmid.yaml,models/s02.urdf,,
     s03,s03_ref,s03/mug_1.csv,reference,,,,,mm,0:1.5
     s03,s03_g01,s03/mug_1.csv,grasp,mug,,,,mm,
+    s04,s04_ref,s04/ref.c3d,reference,,,,,,,left
     ...
 
 Columns (header names are case-sensitive; blank lines and lines starting with ``#``
@@ -55,6 +56,11 @@ are ignored):
     1 s).  A dataset without a separate static trial lets a reference row point at a
     trial that begins with the hand at rest (the same file as that trial's own row)
     and gives its opening window, e.g. ``0:1``.
+``side`` (optional)
+    ``right`` (default) or ``left``: the subject's hand.  A left hand is calibrated
+    and converted as its mirror image, with the right hand's DoF names and signs (as
+    ``calibrate --side left``).  Per subject, like ``markerset``: a blank cell takes
+    the subject's value given on another row; two different values are an error.
 
 ``manifest.yaml`` holds the same fields as a list of mappings (or a mapping with
 a ``trials:`` list)::
@@ -64,7 +70,8 @@ a ``trials:`` list)::
 
 :func:`load_dataset` checks everything up front (unknown or missing columns, empty
 required cells, missing files, duplicate trial ids, unknown roles and length units,
-subjects without a reference trial or with two, conflicting marker sets / models)
+subjects without a reference trial or with two, unknown sides, conflicting marker
+sets / models / sides)
 and reports every problem at once in one :class:`~mocap2joints.errors.DatasetError`,
 each naming its manifest line.
 """
@@ -89,11 +96,13 @@ __all__ = ["ROLES", "COLUMNS", "TrialSpec", "SubjectSpec", "Dataset", "load_data
 ROLES: tuple[str, ...] = ("reference", "grasp", "validation", "rom")
 #: Manifest columns (the first four are required).
 COLUMNS: tuple[str, ...] = ("subject", "trial", "file", "role", "object", "glove", "markerset",
-                            "model", "units", "window")
+                            "model", "units", "window", "side")
 _REQUIRED = COLUMNS[:4]
 _PATH_COLUMNS = ("file", "glove", "markerset", "model")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 MANIFEST_NAMES = ("manifest.csv", "manifest.yaml", "manifest.yml")
+#: Values of the ``side`` column (blank = ``right``).
+SIDES: tuple[str, ...] = ("right", "left")
 
 
 @dataclass(frozen=True)
@@ -120,6 +129,9 @@ class TrialSpec:
         file's.
     window : (float, float) or None
         Reference rows: the still window ``(start, end)`` [s]; ``None`` = the stillest.
+    side : {"right", "left"} or None
+        The subject's hand side as given on this row (``None`` = blank; after
+        :func:`load_dataset`, the subject's side, default ``right``).
     """
 
     subject: str
@@ -133,6 +145,7 @@ class TrialSpec:
     line: int = 0
     units: str | None = None
     window: tuple[float, float] | None = None
+    side: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain, picklable, JSON-ready dict (paths as strings)."""
@@ -143,6 +156,7 @@ class TrialSpec:
             "markerset": None if self.markerset is None else str(self.markerset),
             "model": None if self.model is None else str(self.model), "line": self.line,
             "units": self.units, "window": None if self.window is None else list(self.window),
+            "side": self.side,
         }
 
     @classmethod
@@ -154,18 +168,20 @@ class TrialSpec:
         w = d.get("window")
         return cls(d["subject"], d["trial"], Path(d["file"]), d["role"], d.get("object"),
                    p("glove"), p("markerset"), p("model"), int(d.get("line", 0)),
-                   d.get("units") or None, None if w is None else (float(w[0]), float(w[1])))
+                   d.get("units") or None, None if w is None else (float(w[0]), float(w[1])),
+                   d.get("side") or None)
 
 
 @dataclass(frozen=True)
 class SubjectSpec:
-    """A subject: its reference trial, ROM trials and (optional) marker set and URDF."""
+    """A subject: its reference trial, ROM trials, (optional) marker set and URDF, and side."""
 
     name: str
     reference: TrialSpec
     markerset: Path | None = None
     model: Path | None = None
     rom: tuple[TrialSpec, ...] = ()
+    side: str = "right"
 
 
 @dataclass(frozen=True)
@@ -261,8 +277,8 @@ def load_dataset(root: str | Path) -> Dataset:
         problems.sort(key=_line_of)
         raise _error(manifest, problems)
     by_name = {s.name: s for s in subjects}
-    trials = [replace(t, markerset=by_name[t.subject].markerset, model=by_name[t.subject].model)
-              for t in trials]
+    trials = [replace(t, markerset=by_name[t.subject].markerset, model=by_name[t.subject].model,
+                      side=by_name[t.subject].side) for t in trials]
     valid = {t.trial: t for t in trials}
     subjects = [replace(s, reference=valid.get(s.reference.trial, s.reference),
                         rom=tuple(valid.get(r.trial, r) for r in s.rom)) for s in subjects]
@@ -370,6 +386,11 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
                 except ConfigError as exc:
                     problems.append(f"line {lineno}: {exc}")
                     bad = True
+        side = row.get("side", "") or None
+        if side is not None and side not in SIDES:
+            problems.append(f"line {lineno}: unknown side {side!r} (valid: {', '.join(SIDES)}; "
+                            "blank = right)")
+            bad = True
         paths: dict[str, Path | None] = {}
         for col in _PATH_COLUMNS:
             value = row.get(col, "")
@@ -385,7 +406,7 @@ def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bo
         ok = not bad and bool(trial and subject and role and paths["file"])
         yield TrialSpec(subject, trial, paths["file"] or Path(), role, row.get("object") or None,
                         paths["glove"], paths["markerset"], paths["model"], lineno, units,
-                        window), ok
+                        window, side), ok
 
 
 def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]:
@@ -413,9 +434,18 @@ def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]
                 problems.append(f"line {max(values.values())}: subject {name!r} has conflicting "
                                 f"{col} files: {listed}; one {col} per subject")
             chosen[col] = next(iter(values), None)
+        sides: dict[str, int] = {}
+        for t in ts:
+            if t.side in SIDES:
+                sides.setdefault(t.side, t.line)
+        if len(sides) > 1:
+            listed = "; ".join(f"{v} (line {ln})" for v, ln in sides.items())
+            problems.append(f"line {max(sides.values())}: subject {name!r} has conflicting "
+                            f"sides: {listed}; one side per subject")
         if len(refs) == 1:
             out.append(SubjectSpec(name, refs[0], chosen["markerset"], chosen["model"],
-                                   tuple(t for t in ts if t.role == "rom")))
+                                   tuple(t for t in ts if t.role == "rom"),
+                                   next(iter(sides), "right")))
     return out
 
 

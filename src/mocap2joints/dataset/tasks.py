@@ -134,7 +134,8 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         ``name``, ``reference`` (a :meth:`TrialSpec.to_dict`; its ``units`` are those
         of the calibration read, ``None`` = the file's; its ``window`` the still window
         [s], ``None`` = the stillest), ``rom`` (list of :meth:`TrialSpec.to_dict`, may be
-        absent), ``model``, ``markerset``.
+        absent), ``model``, ``markerset``, ``side`` (``right`` | ``left``, absent =
+        right: a left hand is read mirrored and its side recorded in the subject folder).
     settings : dict
         :meth:`Settings.to_dict`.
     out_dir : str
@@ -163,14 +164,15 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         model = load_model(subject["model"], subject["markerset"])
         ref_spec = subject["reference"]
         roms = subject.get("rom") or []
+        side = subject.get("side") or "right"
         ref = load_calibration_trial(ref_spec["file"], model, units=ref_spec.get("units"),
-                                     gaps=cfg.gaps)
-        rom = [load_calibration_trial(r["file"], model, units=r.get("units"), gaps=cfg.gaps)
-               for r in roms]
+                                     gaps=cfg.gaps, side=side)
+        rom = [load_calibration_trial(r["file"], model, units=r.get("units"), gaps=cfg.gaps,
+                                      side=side) for r in roms]
         w = ref_spec.get("window")
         result = calibrate(model, ref, rom=rom, window=None if w is None else (w[0], w[1]),
                            config=cfg.calibration)
-        result = replace(result, reference_source=str(ref_spec["file"]),
+        result = replace(result, side=side, reference_source=str(ref_spec["file"]),
                          rom_sources=tuple(str(r["file"]) for r in roms))
         write_subject(result, out, name=subject["name"])
         digest = result.model.digest
