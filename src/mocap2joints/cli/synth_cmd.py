@@ -12,12 +12,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``synth``."""
     p.add_argument("out_dir", metavar="OUT_DIR", help="folder to write (must be empty or new)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--profile", choices=("full", "sample", "realistic"), default="full",
+    p.add_argument("--profile", choices=("full", "sample", "realistic", "subjects"),
+                   default="full",
                    help="full: 480 Hz, 30 grasps, 20 validation (default); sample: the small "
                         "committed dataset (48 Hz, 24 grasps, 18 validation); realistic: 240 Hz, "
                         "6 grasps, 4 validation with label swaps, multi-frame ghosts, occlusion "
                         "bursts and 0,0,0 samples, trials also as Motive CSV, Nexus CSV and "
-                        "comma-separated TRC (truth in truth/trials.json)")
+                        "comma-separated TRC (truth in truth/trials.json); subjects: 50 Hz, "
+                        "3 subjects that look like real ones (sizes 0.85-1.15x, markers "
+                        "misplaced 2 mm, natural rest poses, one left hand: manifest column "
+                        "side), each a reference, a ROM trial (role rom) and --n-grasps grasps")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="marker and glove rate [Hz] (default: the profile's)")
     p.add_argument("--n-grasps", type=int, default=None, metavar="N",

@@ -111,7 +111,14 @@ PROFILES: dict[str, SynthProfile] = {
     "full": SynthProfile("full", 480.0, 30, 20, pre_s=0.5, approach_s=1.0, hold_s=6.0),
     "sample": SynthProfile("sample", 48.0, 24, 18, pre_s=0.0, approach_s=0.6, hold_s=5.0),
     "realistic": SynthProfile("realistic", 240.0, 6, 4, pre_s=0.5, approach_s=1.0, hold_s=5.0),
+    # n_grasps: grasp trials per subject; n_validation unused (no glove subject)
+    "subjects": SynthProfile("subjects", 50.0, 1, 0, pre_s=0.3, approach_s=0.7, hold_s=5.0,
+                             noise_mm=0.3),
 }
+#: ``subjects`` profile: its subjects and their hands (one left-handed subject).
+SUBJECT_SIDES: tuple[tuple[str, str], ...] = (("P1", "right"), ("P2", "right"), ("P3", "left"))
+#: ``subjects`` profile: length of each subject's range-of-motion trial [s].
+ROM_TRIAL_S = 6.0
 #: Profiles whose grasp and validation trials get the artefacts of real captures
 #: (:mod:`mocap2joints.synth.artefacts`: swaps, multi-frame ghosts, occlusion bursts,
 #: zero-filled samples) and are written in every exporter's format.
@@ -136,9 +143,13 @@ class SynthSubject:
         Overall scale; ``segment_factors`` / ``base_factors`` the per-segment / per-chain
         factors (see :mod:`mocap2joints.synth.hands`).
     q_ref : ndarray (n_dof,)
-        True reference ("offset") angles of the extended pose [rad].
+        True reference ("offset") angles of the extended pose [rad] (``subjects``
+        profile: of the natural rest pose).
     glove : GloveModel or None
         The simulated glove worn by this subject.
+    side : {"right", "left"} or None
+        ``subjects`` profile: the subject's hand (a left hand's recordings are the
+        mirror image ``y -> -y`` of a right hand); ``None`` for the other profiles.
     """
 
     name: str
@@ -150,6 +161,7 @@ class SynthSubject:
     base_factors: dict[str, float]
     q_ref: np.ndarray
     glove: GloveModel | None = None
+    side: str | None = None
 
     @cached_property
     def model(self):
@@ -190,9 +202,10 @@ class SynthTrial:
     q : ndarray (T, n_dof)
         True absolute joint angles [rad] (URDF zero = straight).
     T_MC_H : ndarray (T, 4, 4)
-        True palm poses (palm frame -> capture frame) [m].
+        True palm poses (palm frame -> capture frame) [m]; of a left hand: of its
+        right-hand twin, before the mirror.
     clean_H, clean : ndarray (T, M, 3)
-        Noise-free markers in S_H and in S_MC [m].
+        Noise-free markers in S_H and in S_MC [m] (``clean`` of a left hand mirrored).
     markers : MarkerTrajectories
         Measured markers in S_MC (noise, NaN gaps, outliers) [m].
     gaps, outliers : tuple
@@ -364,7 +377,9 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
         ``"full"`` (480 Hz, 30 grasps, 20 validation), ``"sample"`` (48 Hz, 24, 18) or
         ``"realistic"`` (240 Hz, 6, 4, with the artefacts of real captures in every
         grasp and validation trial, and trials written as OptiTrack Motive CSV, Vicon
-        Nexus CSV and comma-separated TRC; :data:`ARTEFACT_PROFILES`).
+        Nexus CSV and comma-separated TRC; :data:`ARTEFACT_PROFILES`) or
+        ``"subjects"`` (50 Hz; subjects that look like real ones, see
+        :func:`_synthesize_subjects`; ``n_grasps`` per subject, ``markerset`` ignored).
     rate_hz, n_grasps, n_validation : optional
         Override the profile's rate [Hz] and trial counts.
     markerset : MarkerSet, optional
@@ -393,9 +408,11 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
                        rate_hz=profile.rate_hz if rate_hz is None else rate_hz,
                        n_grasps=profile.n_grasps if n_grasps is None else n_grasps,
                        n_validation=profile.n_validation if n_validation is None else n_validation)
+    latent = latent or default_latent_model()
+    if prof.name == "subjects":
+        return _synthesize_subjects(seed, prof, latent)
     nominal = load_hand_params()
     ms = markerset if markerset is not None else load_markerset()
-    latent = latent or default_latent_model()
     s1 = _make_subject(seed, "S1", nominal, ms, glove=False)
     s2 = _make_subject(seed, "S2", nominal, ms, glove=True)
     protos = _rng(seed, "objects").standard_normal((len(OBJECTS), len(latent.sd)))
@@ -420,3 +437,73 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
         trials.append(_trial(seed, prof, s2, f"S2_v{i + 1:03d}", "validation", OBJECTS[k],
                              fmt_of("validation", i + 1), latent, protos[k]))
     return SynthDataset(int(seed), prof, latent, {"S1": s1, "S2": s2}, tuple(trials), protos)
+
+
+def _make_realistic(seed: int, name: str, side: str) -> SynthSubject:
+    """A ``subjects``-profile subject (:func:`~mocap2joints.synth.subjects.realistic_subject`)."""
+    from mocap2joints.synth.subjects import realistic_subject
+
+    rs = realistic_subject(_rng(seed, "subject", name), side=side)
+    params = replace(rs.params, name=f"synthetic_subject_{name}")
+    ms = MarkerSet(rs.markerset.palm, rs.markerset.markers,
+                   source=f"synthetic subject {name} true markers")
+    return SynthSubject(name, params, hand_params_to_urdf(params), ms, rs.size_factor,
+                        rs.segment_factors, rs.base_factors, rs.q_ref, None, side)
+
+
+def _rom(seed: int, p: SynthProfile, subject: SynthSubject, trial: str) -> SynthTrial:
+    """A range-of-motion trial (:func:`~mocap2joints.synth.hands.rom_angles`), noise and short gaps."""
+    from mocap2joints.synth.hands import rom_angles
+
+    rng = _rng(seed, "trial", trial)
+    rate = p.rate_hz
+    n = int(round(ROM_TRIAL_S * rate)) + 1
+    time = np.arange(n) / rate
+    q = rom_angles(subject.q_ref, subject.lower, subject.upper, time)
+    T_MC_H = palm_trajectory(rng, time, move_end_s=0.5)
+    clean_H = forward_markers(subject.params, subject.markerset, q)
+    clean = np.einsum("tij,tmj->tmi", T_MC_H[:, :3, :3], clean_H) + T_MC_H[:, None, :3, 3]
+    ms = subject.markerset
+    finger = np.array([i for i, m in enumerate(ms.markers) if m.name not in ms.palm], int)
+    pos, gaps, outliers = corrupt_markers(
+        rng, clean, ms.labels, finger, rate_hz=rate, noise_sd=p.noise_mm * 1e-3,
+        n_short=int(rng.integers(1, 4)), n_long=0, long_end=0, n_outliers=0)
+    traj = MarkerTrajectories(pos, ms.labels, rate, time=time, frame="S_MC", meta={
+        "synthetic": True, "subject": subject.name, "trial": trial, "units": "m",
+        "source": f"mocap2joints synth (seed {seed})"})
+    frames = static_window_frames(n, rate, window_s=min(p.static_window_s, float(time[-1])),
+                                  n_samples=p.static_samples)
+    return SynthTrial(trial, subject.name, "rom", "", "c3d", q, q - subject.q_ref, T_MC_H,
+                      clean_H, clean, traj, gaps, outliers, 0.0, float(time[-1]), frames)
+
+
+def _mirrored(t: SynthTrial) -> SynthTrial:
+    """A left hand's trial: the capture-frame markers reflected ``y -> -y``."""
+    m = np.array([1.0, -1.0, 1.0])
+    return replace(t, clean=t.clean * m, markers=t.markers.replace(positions=t.markers.positions * m))
+
+
+def _synthesize_subjects(seed: int, p: SynthProfile, latent: LatentPostureModel) -> SynthDataset:
+    """The ``subjects`` profile: subjects that look like real ones (SYNTHETIC).
+
+    Subjects :data:`SUBJECT_SIDES` (``P3`` left-handed) from
+    :func:`~mocap2joints.synth.subjects.realistic_subject`: sizes 0.85-1.15 x,
+    per-segment and per-chain spread, bases shifted +-3 mm, every marker (palm
+    included) misplaced by U(-2, 2) mm per coordinate, a natural rest pose (thumb TM
+    30-50 deg, finger MCPs 0-35 deg).  Each has a reference trial (at rest, with
+    tremor), a range-of-motion trial (role ``rom``, :data:`ROM_TRIAL_S`) and
+    ``p.n_grasps`` grasp trials.
+    """
+    protos = _rng(seed, "objects").standard_normal((len(OBJECTS), len(latent.sd)))
+    subjects: dict[str, SynthSubject] = {}
+    trials: list[SynthTrial] = []
+    for k, (name, side) in enumerate(SUBJECT_SIDES):
+        s = subjects[name] = _make_realistic(seed, name, side)
+        own = [_trial(seed, p, s, f"{name}_ref", "reference", "", "trc", latent, None),
+               _rom(seed, p, s, f"{name}_rom")]
+        for i in range(p.n_grasps):
+            j = (k * p.n_grasps + i) % len(OBJECTS)
+            own.append(_trial(seed, p, s, f"{name}_g{i + 1:03d}", "grasp", OBJECTS[j], "c3d",
+                              latent, protos[j]))
+        trials += [_mirrored(t) for t in own] if side == "left" else own
+    return SynthDataset(int(seed), p, latent, subjects, tuple(trials), protos)

@@ -16,7 +16,7 @@ capture-frame marker) of a right hand.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -56,6 +56,9 @@ class RealisticSubject:
         True rest-pose angles [rad].
     size_factor : float
     side : {"right", "left"}
+    segment_factors, base_factors : dict
+        Per-segment / per-chain scale factors drawn on top of ``size_factor`` (bases are
+        then shifted; the true bases are in ``params``).
     """
 
     params: HandParams
@@ -63,6 +66,8 @@ class RealisticSubject:
     q_ref: np.ndarray
     size_factor: float
     side: str = "right"
+    segment_factors: dict = field(default_factory=dict)
+    base_factors: dict = field(default_factory=dict)
 
     @cached_property
     def model(self):
@@ -81,13 +86,14 @@ def realistic_subject(rng: np.random.Generator, *, side: str = "right",
     """Draw a subject (module docstring); ``natural=False``: reference angles 0."""
     nominal = load_hand_params()
     size = float(rng.uniform(*REALISTIC_SIZE_RANGE))
-    params, _, _ = scale_hand(nominal, rng, size_factor=size)
+    params, seg_f, base_f = scale_hand(nominal, rng, size_factor=size)
     params = shift_bases(params, rng)
     ms = scale_markerset(load_markerset(), nominal, params, size_factor=size)
     if misplacement_m > 0:
         ms = misplace_markers(ms, rng, half_range_m=misplacement_m)
     q_ref = draw_natural_reference(rng) if natural else np.zeros(len(DOF_NAMES))
-    return RealisticSubject(replace(params, name="synthetic_realistic"), ms, q_ref, size, side)
+    return RealisticSubject(replace(params, name="synthetic_realistic"), ms, q_ref, size, side,
+                            seg_f, base_f)
 
 
 def _to_capture(subject: RealisticSubject, XH: np.ndarray, rng: np.random.Generator,
