@@ -49,3 +49,24 @@ def test_subjects_profile_dataset_calibrates_every_subject(tmp_path):
         assert np.sqrt(np.nanmean(err ** 2)) < 1.5, r["trial"]
         assert np.isfinite(err).mean() > 0.99, r["trial"]
 
+
+
+def test_subjects_profile_without_noise_gives_the_model_error(tmp_path):
+    """Noise-free markers: what is left is calibration (model) error, the left hand alike."""
+    from dataclasses import replace
+
+    from mocap2joints.synth import PROFILES, synthesize, write_dataset
+
+    ds = synthesize(0, replace(PROFILES["subjects"], noise_mm=0.0))
+    write_dataset(ds, tmp_path / "ds")
+    rep = run_batch(tmp_path / "ds", tmp_path / "out", jobs=0, progress=False)
+    assert rep.failed == 0 and rep.subjects_calibrated == len(SUBJECT_SIDES)
+    for t in ds.trials:
+        table = read_angle_table(tmp_path / "out" / "trials" / f"{t.trial}.csv")
+        err = np.rad2deg(table.angles - t.q_rel)
+        # measured RMS, seeds 0-2: 0.04-0.24 deg on reference and grasp trials (seed 0:
+        # 0.04-0.07), 0.17-0.19 deg on ROM trials (fast motion through the filters), left
+        # subject P3 alike; the calibration README reports median 0.05 deg on clean
+        # markers.  (Seed 3's P1 is weaker: ROM 0.41, grasp 1.08 deg; see CHANGELOG.)
+        limit = 0.35 if t.role == "rom" else 0.3
+        assert np.sqrt(np.nanmean(err ** 2)) < limit, t.trial
