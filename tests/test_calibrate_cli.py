@@ -94,3 +94,17 @@ def test_calibrate_cli_bad_window_and_options(tmp_path, capsys):
     cal = json.loads((tmp_path / "s2" / "calibration.json").read_text())
     assert cal["settings"]["calibration"]["marker_sd_mm"] == 0.3
     assert cal["reference_angles"]["prior"] == "extended"
+
+
+def test_calibrate_never_writes_over_its_reference_trial(tmp_path, capsys):
+    """The output guard sees REFERENCE_TRIAL and --rom (not the --reference prior name)."""
+    out = tmp_path / "subj"
+    out.mkdir()
+    ref = out / "calibration.json"  # a trial file where an output will be written
+    ref.write_text("x")
+    rom = out / "model.urdf"
+    rom.write_text("y")
+    for argv in ([str(ref)], [str(tmp_path / "none.trc"), "--rom", str(rom)]):
+        assert main(["calibrate", *argv, "-o", str(out), "--force"]) == 2
+        assert "is the input" in capsys.readouterr().err
+    assert ref.read_text() == "x" and rom.read_text() == "y"

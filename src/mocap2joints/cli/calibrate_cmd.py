@@ -86,5 +86,5 @@ def io_paths(args: argparse.Namespace) -> tuple[list, list]:
     from mocap2joints.calibration.subject import CALIBRATION_FILE, MARKERS_FILE, MODEL_FILE
 
     out = Path(args.output)
-    return ([args.reference, args.model, args.markers],
+    return ([args.reference_trial, *args.rom, args.model, args.markers],
             [out / MODEL_FILE, out / MARKERS_FILE, out / CALIBRATION_FILE])
