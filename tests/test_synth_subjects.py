@@ -49,6 +49,14 @@ def test_subjects_profile_dataset_calibrates_every_subject(tmp_path):
         assert np.sqrt(np.nanmean(err ** 2)) < 1.5, r["trial"]
         assert np.isfinite(err).mean() > 0.99, r["trial"]
 
+    # the side is part of the subject's stamp: changing it re-calibrates that subject only
+    text = (ds / "manifest.csv").read_text()
+    (ds / "manifest.csv").write_text(text.replace(",left\n", ",right\n"))
+    rep = run_batch(ds, tmp_path / "out", jobs=0, progress=False)
+    assert rep.subjects_calibrated == 1
+    cal = json.loads((tmp_path / "out" / "subjects" / "P3" / "calibration.json").read_text())
+    assert cal["side"] == "right"
+
 
 
 def test_subjects_profile_without_noise_gives_the_model_error(tmp_path):
