@@ -359,11 +359,18 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     again = _solve(model, X[zone_f], ik, _q0(base.angles[zone_f]))
     res2 = np.where(np.isfinite(X[zone_f, :, 0]), again.residuals_mm, np.nan)
     thr2 = _thresholds(res2, fmask, cfg)
-    dev2 = np.where(fmask[None, :], _temporal_deviation(X, zone_f, cfg.median_frames), 0.0)
     with np.errstate(invalid="ignore"):
-        # off its own trajectory and with a raised residual (both evidences: a fast
-        # motion sampled slowly also leaves the running median, but fits)
-        far = (dev2 >= cfg.outlier_mm) & (res2 > 0.5 * thr2[:, None])
+        raised = (res2 > 0.5 * thr2[:, None]) & fmask[None, :]
+    # the running median only where a residual is raised: elsewhere no marker can be an
+    # outlier (out2 below needs a residual above half the threshold), so its rows are unused
+    cand = np.flatnonzero(raised.any(axis=1))
+    dev2 = np.zeros(res2.shape)
+    if cand.size:
+        dev2[cand] = np.where(fmask[None, :],
+                              _temporal_deviation(X, zone_f[cand], cfg.median_frames), 0.0)
+    # off its own trajectory and with a raised residual (both evidences: a fast motion
+    # sampled slowly also leaves the running median, but fits)
+    far = (dev2 >= cfg.outlier_mm) & raised
     far[swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
     with np.errstate(invalid="ignore"):
         out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
