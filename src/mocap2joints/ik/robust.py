@@ -356,8 +356,17 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     for d in range(-h, h + 1):
         zone[np.clip(seeds + d, 0, T - 1)] = True
     zone_f = np.flatnonzero(zone)
-    again = _solve(model, X[zone_f], ik, _q0(base.angles[zone_f]))
-    res2 = np.where(np.isfinite(X[zone_f, :, 0]), again.residuals_mm, np.nan)
+    # re-solve only the zone's runs of frames that hold a first-pass repair: elsewhere the
+    # markers are those of the detection solve, whose fit stands (a re-solve there would
+    # differ by the solver's tolerance only, ~1e-7 mm)
+    res_z, ang_z = base.residuals_mm[zone_f], base.angles[zone_f]
+    run_id = np.cumsum(np.r_[True, np.diff(zone_f) > 1])
+    hit = np.unique(run_id[swapped[zone_f] | rejected[zone_f].any(axis=1)])
+    redo = np.flatnonzero(np.isin(run_id, hit))
+    if redo.size:
+        again = _solve(model, X[zone_f[redo]], ik, _q0(ang_z[redo]))
+        res_z[redo], ang_z[redo] = again.residuals_mm, again.angles
+    res2 = np.where(np.isfinite(X[zone_f, :, 0]), res_z, np.nan)
     thr2 = _thresholds(res2, fmask, cfg)
     with np.errstate(invalid="ignore"):
         raised = (res2 > 0.5 * thr2[:, None]) & fmask[None, :]
@@ -376,5 +385,5 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
     sel = np.flatnonzero(out2.any(axis=1))
     unresolved[zone_f[sel]] = False  # decided again below
-    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], again.angles[sel], dev2[sel])
+    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], ang_z[sel], dev2[sel])
     return X, report
