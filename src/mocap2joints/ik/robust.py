@@ -356,18 +356,34 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     for d in range(-h, h + 1):
         zone[np.clip(seeds + d, 0, T - 1)] = True
     zone_f = np.flatnonzero(zone)
-    again = _solve(model, X[zone_f], ik, _q0(base.angles[zone_f]))
-    res2 = np.where(np.isfinite(X[zone_f, :, 0]), again.residuals_mm, np.nan)
+    # re-solve only the zone's runs of frames that hold a first-pass repair: elsewhere the
+    # markers are those of the detection solve, whose fit stands (a re-solve there would
+    # differ by the solver's tolerance only, ~1e-7 mm)
+    res_z, ang_z = base.residuals_mm[zone_f], base.angles[zone_f]
+    run_id = np.cumsum(np.r_[True, np.diff(zone_f) > 1])
+    hit = np.unique(run_id[swapped[zone_f] | rejected[zone_f].any(axis=1)])
+    redo = np.flatnonzero(np.isin(run_id, hit))
+    if redo.size:
+        again = _solve(model, X[zone_f[redo]], ik, _q0(ang_z[redo]))
+        res_z[redo], ang_z[redo] = again.residuals_mm, again.angles
+    res2 = np.where(np.isfinite(X[zone_f, :, 0]), res_z, np.nan)
     thr2 = _thresholds(res2, fmask, cfg)
-    dev2 = np.where(fmask[None, :], _temporal_deviation(X, zone_f, cfg.median_frames), 0.0)
     with np.errstate(invalid="ignore"):
-        # off its own trajectory and with a raised residual (both evidences: a fast
-        # motion sampled slowly also leaves the running median, but fits)
-        far = (dev2 >= cfg.outlier_mm) & (res2 > 0.5 * thr2[:, None])
+        raised = (res2 > 0.5 * thr2[:, None]) & fmask[None, :]
+    # the running median only where a residual is raised: elsewhere no marker can be an
+    # outlier (out2 below needs a residual above half the threshold), so its rows are unused
+    cand = np.flatnonzero(raised.any(axis=1))
+    dev2 = np.zeros(res2.shape)
+    if cand.size:
+        dev2[cand] = np.where(fmask[None, :],
+                              _temporal_deviation(X, zone_f[cand], cfg.median_frames), 0.0)
+    # off its own trajectory and with a raised residual (both evidences: a fast motion
+    # sampled slowly also leaves the running median, but fits)
+    far = (dev2 >= cfg.outlier_mm) & raised
     far[swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
     with np.errstate(invalid="ignore"):
         out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
     sel = np.flatnonzero(out2.any(axis=1))
     unresolved[zone_f[sel]] = False  # decided again below
-    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], again.angles[sel], dev2[sel])
+    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], ang_z[sel], dev2[sel])
     return X, report
