@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mocap2joints.ik._kinematics import joint_frame
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
 
 __all__ = ["chain_frames"]
@@ -119,37 +120,7 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                     p = jparent[j]
                     if p < 0:
                         p = nj
-                    m00 = Rw[p, 0, 0] * Rp[j, 0, 0] + Rw[p, 0, 1] * Rp[j, 1, 0] + Rw[p, 0, 2] * Rp[j, 2, 0]
-                    m01 = Rw[p, 0, 0] * Rp[j, 0, 1] + Rw[p, 0, 1] * Rp[j, 1, 1] + Rw[p, 0, 2] * Rp[j, 2, 1]
-                    m02 = Rw[p, 0, 0] * Rp[j, 0, 2] + Rw[p, 0, 1] * Rp[j, 1, 2] + Rw[p, 0, 2] * Rp[j, 2, 2]
-                    m10 = Rw[p, 1, 0] * Rp[j, 0, 0] + Rw[p, 1, 1] * Rp[j, 1, 0] + Rw[p, 1, 2] * Rp[j, 2, 0]
-                    m11 = Rw[p, 1, 0] * Rp[j, 0, 1] + Rw[p, 1, 1] * Rp[j, 1, 1] + Rw[p, 1, 2] * Rp[j, 2, 1]
-                    m12 = Rw[p, 1, 0] * Rp[j, 0, 2] + Rw[p, 1, 1] * Rp[j, 1, 2] + Rw[p, 1, 2] * Rp[j, 2, 2]
-                    m20 = Rw[p, 2, 0] * Rp[j, 0, 0] + Rw[p, 2, 1] * Rp[j, 1, 0] + Rw[p, 2, 2] * Rp[j, 2, 0]
-                    m21 = Rw[p, 2, 0] * Rp[j, 0, 1] + Rw[p, 2, 1] * Rp[j, 1, 1] + Rw[p, 2, 2] * Rp[j, 2, 1]
-                    m22 = Rw[p, 2, 0] * Rp[j, 0, 2] + Rw[p, 2, 1] * Rp[j, 1, 2] + Rw[p, 2, 2] * Rp[j, 2, 2]
-                    for a in range(3):
-                        ow[j, a] = (Rw[p, a, 0] * tp[j, 0] + Rw[p, a, 1] * tp[j, 1]
-                                    + Rw[p, a, 2] * tp[j, 2] + ow[p, a])
-                    x, y, z = ax[j, 0], ax[j, 1], ax[j, 2]
-                    w0 = m00 * x + m01 * y + m02 * z
-                    w1 = m10 * x + m11 * y + m12 * z
-                    w2 = m20 * x + m21 * y + m22 * z
-                    aw[j, 0] = w0
-                    aw[j, 1] = w1
-                    aw[j, 2] = w2
-                    co = np.cos(qt[j])
-                    si = np.sin(qt[j])
-                    vc = 1.0 - co
-                    Rw[j, 0, 0] = co * m00 + si * (m01 * z - m02 * y) + vc * w0 * x
-                    Rw[j, 0, 1] = co * m01 + si * (m02 * x - m00 * z) + vc * w0 * y
-                    Rw[j, 0, 2] = co * m02 + si * (m00 * y - m01 * x) + vc * w0 * z
-                    Rw[j, 1, 0] = co * m10 + si * (m11 * z - m12 * y) + vc * w1 * x
-                    Rw[j, 1, 1] = co * m11 + si * (m12 * x - m10 * z) + vc * w1 * y
-                    Rw[j, 1, 2] = co * m12 + si * (m10 * y - m11 * x) + vc * w1 * z
-                    Rw[j, 2, 0] = co * m20 + si * (m21 * z - m22 * y) + vc * w2 * x
-                    Rw[j, 2, 1] = co * m21 + si * (m22 * x - m20 * z) + vc * w2 * y
-                    Rw[j, 2, 2] = co * m22 + si * (m20 * y - m21 * x) + vc * w2 * z
+                    joint_frame(j, p, qt[j], Rp, tp, ax, Rw, ow, aw)
                 Ft = 0.0
                 for i in range(m0, m1):
                     k = cmidx[i]

@@ -39,6 +39,48 @@ def workspace(tree, mk):
                  np.zeros(3), np.zeros(nj), np.eye(3), np.zeros(3))
 
 
+@njit(cache=True, inline="always")
+def joint_frame(j, p, qj, Rp, tp, ax, Rw, ow, aw):
+    """Frame of joint ``j`` at angle ``qj`` from its parent's frame ``p`` (world axis too).
+
+    Writes ``Rw[j]``, ``ow[j]``, ``aw[j]`` (the one place the joint update is written: the
+    whole-tree FK and the per-chain solver both call it; inlined by numba).
+    """
+    # M = R_parent @ Rp_j ; o_j = R_parent @ tp_j + o_parent
+    m00 = Rw[p, 0, 0] * Rp[j, 0, 0] + Rw[p, 0, 1] * Rp[j, 1, 0] + Rw[p, 0, 2] * Rp[j, 2, 0]
+    m01 = Rw[p, 0, 0] * Rp[j, 0, 1] + Rw[p, 0, 1] * Rp[j, 1, 1] + Rw[p, 0, 2] * Rp[j, 2, 1]
+    m02 = Rw[p, 0, 0] * Rp[j, 0, 2] + Rw[p, 0, 1] * Rp[j, 1, 2] + Rw[p, 0, 2] * Rp[j, 2, 2]
+    m10 = Rw[p, 1, 0] * Rp[j, 0, 0] + Rw[p, 1, 1] * Rp[j, 1, 0] + Rw[p, 1, 2] * Rp[j, 2, 0]
+    m11 = Rw[p, 1, 0] * Rp[j, 0, 1] + Rw[p, 1, 1] * Rp[j, 1, 1] + Rw[p, 1, 2] * Rp[j, 2, 1]
+    m12 = Rw[p, 1, 0] * Rp[j, 0, 2] + Rw[p, 1, 1] * Rp[j, 1, 2] + Rw[p, 1, 2] * Rp[j, 2, 2]
+    m20 = Rw[p, 2, 0] * Rp[j, 0, 0] + Rw[p, 2, 1] * Rp[j, 1, 0] + Rw[p, 2, 2] * Rp[j, 2, 0]
+    m21 = Rw[p, 2, 0] * Rp[j, 0, 1] + Rw[p, 2, 1] * Rp[j, 1, 1] + Rw[p, 2, 2] * Rp[j, 2, 1]
+    m22 = Rw[p, 2, 0] * Rp[j, 0, 2] + Rw[p, 2, 1] * Rp[j, 1, 2] + Rw[p, 2, 2] * Rp[j, 2, 2]
+    for a in range(3):
+        ow[j, a] = (Rw[p, a, 0] * tp[j, 0] + Rw[p, a, 1] * tp[j, 1] + Rw[p, a, 2] * tp[j, 2]
+                    + ow[p, a])
+    x, y, z = ax[j, 0], ax[j, 1], ax[j, 2]
+    w0 = m00 * x + m01 * y + m02 * z
+    w1 = m10 * x + m11 * y + m12 * z
+    w2 = m20 * x + m21 * y + m22 * z
+    aw[j, 0] = w0
+    aw[j, 1] = w1
+    aw[j, 2] = w2
+    c = np.cos(qj)
+    s = np.sin(qj)
+    v = 1.0 - c
+    # R_j = M Rot(a, q) = c M + s (rows m_i x a) + (1 - c) (M a) a^T
+    Rw[j, 0, 0] = c * m00 + s * (m01 * z - m02 * y) + v * w0 * x
+    Rw[j, 0, 1] = c * m01 + s * (m02 * x - m00 * z) + v * w0 * y
+    Rw[j, 0, 2] = c * m02 + s * (m00 * y - m01 * x) + v * w0 * z
+    Rw[j, 1, 0] = c * m10 + s * (m11 * z - m12 * y) + v * w1 * x
+    Rw[j, 1, 1] = c * m11 + s * (m12 * x - m10 * z) + v * w1 * y
+    Rw[j, 1, 2] = c * m12 + s * (m10 * y - m11 * x) + v * w1 * z
+    Rw[j, 2, 0] = c * m20 + s * (m21 * z - m22 * y) + v * w2 * x
+    Rw[j, 2, 1] = c * m21 + s * (m22 * x - m20 * z) + v * w2 * y
+    Rw[j, 2, 2] = c * m22 + s * (m20 * y - m21 * x) + v * w2 * z
+
+
 @njit(cache=True)
 def fk(q, Rc, tc, tree, ws):
     """Joint frames in the marker frame: ws.Rw/ow (nj+1) (slot nj = root ``C``), world axes."""
@@ -57,39 +99,7 @@ def fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw):
         p = jparent[j]
         if p < 0:
             p = nj
-        # M = R_parent @ Rp_j ; o_j = R_parent @ tp_j + o_parent
-        m00 = Rw[p, 0, 0] * Rp[j, 0, 0] + Rw[p, 0, 1] * Rp[j, 1, 0] + Rw[p, 0, 2] * Rp[j, 2, 0]
-        m01 = Rw[p, 0, 0] * Rp[j, 0, 1] + Rw[p, 0, 1] * Rp[j, 1, 1] + Rw[p, 0, 2] * Rp[j, 2, 1]
-        m02 = Rw[p, 0, 0] * Rp[j, 0, 2] + Rw[p, 0, 1] * Rp[j, 1, 2] + Rw[p, 0, 2] * Rp[j, 2, 2]
-        m10 = Rw[p, 1, 0] * Rp[j, 0, 0] + Rw[p, 1, 1] * Rp[j, 1, 0] + Rw[p, 1, 2] * Rp[j, 2, 0]
-        m11 = Rw[p, 1, 0] * Rp[j, 0, 1] + Rw[p, 1, 1] * Rp[j, 1, 1] + Rw[p, 1, 2] * Rp[j, 2, 1]
-        m12 = Rw[p, 1, 0] * Rp[j, 0, 2] + Rw[p, 1, 1] * Rp[j, 1, 2] + Rw[p, 1, 2] * Rp[j, 2, 2]
-        m20 = Rw[p, 2, 0] * Rp[j, 0, 0] + Rw[p, 2, 1] * Rp[j, 1, 0] + Rw[p, 2, 2] * Rp[j, 2, 0]
-        m21 = Rw[p, 2, 0] * Rp[j, 0, 1] + Rw[p, 2, 1] * Rp[j, 1, 1] + Rw[p, 2, 2] * Rp[j, 2, 1]
-        m22 = Rw[p, 2, 0] * Rp[j, 0, 2] + Rw[p, 2, 1] * Rp[j, 1, 2] + Rw[p, 2, 2] * Rp[j, 2, 2]
-        for a in range(3):
-            ow[j, a] = (Rw[p, a, 0] * tp[j, 0] + Rw[p, a, 1] * tp[j, 1] + Rw[p, a, 2] * tp[j, 2]
-                        + ow[p, a])
-        x, y, z = ax[j, 0], ax[j, 1], ax[j, 2]
-        w0 = m00 * x + m01 * y + m02 * z
-        w1 = m10 * x + m11 * y + m12 * z
-        w2 = m20 * x + m21 * y + m22 * z
-        aw[j, 0] = w0
-        aw[j, 1] = w1
-        aw[j, 2] = w2
-        c = np.cos(q[j])
-        s = np.sin(q[j])
-        v = 1.0 - c
-        # R_j = M Rot(a, q) = c M + s (rows m_i x a) + (1 - c) (M a) a^T
-        Rw[j, 0, 0] = c * m00 + s * (m01 * z - m02 * y) + v * w0 * x
-        Rw[j, 0, 1] = c * m01 + s * (m02 * x - m00 * z) + v * w0 * y
-        Rw[j, 0, 2] = c * m02 + s * (m00 * y - m01 * x) + v * w0 * z
-        Rw[j, 1, 0] = c * m10 + s * (m11 * z - m12 * y) + v * w1 * x
-        Rw[j, 1, 1] = c * m11 + s * (m12 * x - m10 * z) + v * w1 * y
-        Rw[j, 1, 2] = c * m12 + s * (m10 * y - m11 * x) + v * w1 * z
-        Rw[j, 2, 0] = c * m20 + s * (m21 * z - m22 * y) + v * w2 * x
-        Rw[j, 2, 1] = c * m21 + s * (m22 * x - m20 * z) + v * w2 * y
-        Rw[j, 2, 2] = c * m22 + s * (m20 * y - m21 * x) + v * w2 * z
+        joint_frame(j, p, q[j], Rp, tp, ax, Rw, ow, aw)
 
 
 @njit(cache=True)
