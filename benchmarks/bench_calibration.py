@@ -49,7 +49,6 @@ from mocap2joints.calibration.trials import mirror  # noqa: E402
 from mocap2joints.config import CalibrationConfig, PalmConfig  # noqa: E402
 from mocap2joints.ik.solver import solve_ik  # noqa: E402
 from mocap2joints.kinematics.model import load_model  # noqa: E402
-from mocap2joints.kinematics.parametric import ParametricView  # noqa: E402
 from mocap2joints.preprocess.frames import register_palm  # noqa: E402
 from mocap2joints.synth.hands import draw_reference_angles  # noqa: E402
 from mocap2joints.synth.subjects import (  # noqa: E402
@@ -57,6 +56,7 @@ from mocap2joints.synth.subjects import (  # noqa: E402
     realistic_subject,
     reference_trial,
     rom_trial,
+    true_parameters,
 )
 
 FREE_ROOT = os.environ.get("FREE_ROOT", "1") == "1"
@@ -73,18 +73,6 @@ def rms_deg(a, b):
     return float(np.rad2deg(np.sqrt(np.mean((a - b) ** 2))))
 
 
-def truth(subject):
-    m = subject.model
-    v = ParametricView(m, tie_along=False)
-    out = {f"{j}.length": v.L0[k] for k, j in enumerate(v.len_joint)}
-    out.update({f"{j}.base.{'xyz'[a]}": v.B0[b, a] for b, j in enumerate(v.base_joint)
-                for a in range(3)})
-    out.update({v.coef_label[c]: v.coef0[mk, d] for c, (mk, d) in enumerate(v.coef_index)})
-    off = m.markerset.offsets
-    out.update({f"{m.marker_names[k]}.{'xyz'[a]}": off[k, a] for k in m.markerset.palm_indices
-                for a in range(3)})
-    return out
-
 
 def one_seed(seed: int) -> dict:
     nominal = load_model()
@@ -99,7 +87,7 @@ def one_seed(seed: int) -> dict:
     r_rom = calibrate(nominal, ref, rom=[rom])
     out["rom_s"] = time.perf_counter() - t
     out["rom"] = rms_deg(angles(r_rom.model, r_rom.zero_offsets, post), q_rel)
-    tv = truth(subj)
+    tv = true_parameters(subj)
     out["len_err_mm"] = max(abs(p["fitted"] - tv[p["name"]]) * 1e3 for p in r_rom.parameters
                             if p["kind"] == "length" and "distal" not in p["name"])
     inside = []

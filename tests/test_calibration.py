@@ -35,7 +35,13 @@ from mocap2joints.kinematics.markerset import MarkerSet, MarkerSpec, load_marker
 from mocap2joints.kinematics.model import HandModel, load_model
 from mocap2joints.kinematics.parametric import ParametricView
 from mocap2joints.preprocess.frames import register_palm
-from mocap2joints.synth.subjects import posture_frames, realistic_subject, reference_trial, rom_trial
+from mocap2joints.synth.subjects import (
+    posture_frames,
+    realistic_subject,
+    reference_trial,
+    rom_trial,
+    true_parameters,
+)
 from mocap2joints.trajectories import MarkerTrajectories
 
 EXT = CalibrationConfig(reference="extended")
@@ -135,19 +141,6 @@ def pipeline_angles(model, zero, traj):
 def rms_deg(a, b):
     return float(np.rad2deg(np.sqrt(np.mean((a - b) ** 2))))
 
-
-def true_parameters(subject):
-    """Every shared parameter's true value, by name (from the true model's own geometry)."""
-    m = subject.model
-    v = ParametricView(m, tie_along=False)
-    out = {f"{j}.length": v.L0[k] for k, j in enumerate(v.len_joint)}
-    out.update({f"{j}.base.{'xyz'[a]}": v.B0[b, a] for b, j in enumerate(v.base_joint)
-                for a in range(3)})
-    out.update({v.coef_label[c]: v.coef0[mk, d] for c, (mk, d) in enumerate(v.coef_index)})
-    off = m.markerset.offsets
-    out.update({f"{m.marker_names[k]}.{'xyz'[a]}": off[k, a] for k in m.markerset.palm_indices
-                for a in range(3)})
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -37,7 +37,7 @@ from mocap2joints.synth.hands import (
 )
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["RealisticSubject", "realistic_subject", "reference_trial", "rom_trial",
+__all__ = ["RealisticSubject", "realistic_subject", "true_parameters", "reference_trial", "rom_trial",
            "rest_then_rom_trial", "posture_frames", "MIRROR"]
 
 #: Mirror of the capture frame that turns a right hand into a left one (``y -> -y``).
@@ -164,3 +164,24 @@ def posture_frames(subject: RealisticSubject, rng: np.random.Generator, n: int, 
     names = tuple(m.name for m in subject.markerset.markers)
     X = _to_capture(subject, subject.markers_H(Q), rng, noise_m)
     return MarkerTrajectories(X, names, 50.0, meta={"synthetic": True}), Q - subject.q_ref
+
+
+def true_parameters(subject: RealisticSubject) -> dict[str, float]:
+    """Every shared calibration parameter's true value, by its ``calibration.json`` name.
+
+    Read from the true model's own geometry (:class:`ParametricView` of ``subject.model``):
+    segment lengths, chain bases, the markers' coefficients and the palm markers' offsets
+    [m] -- the oracle calibration is compared against.
+    """
+    from mocap2joints.kinematics.parametric import ParametricView
+
+    m = subject.model
+    v = ParametricView(m, tie_along=False)
+    out = {f"{j}.length": v.L0[k] for k, j in enumerate(v.len_joint)}
+    out.update({f"{j}.base.{'xyz'[a]}": v.B0[b, a] for b, j in enumerate(v.base_joint)
+                for a in range(3)})
+    out.update({v.coef_label[c]: v.coef0[mk, d] for c, (mk, d) in enumerate(v.coef_index)})
+    off = m.markerset.offsets
+    out.update({f"{m.marker_names[k]}.{'xyz'[a]}": off[k, a] for k in m.markerset.palm_indices
+                for a in range(3)})
+    return {k: float(val) for k, val in out.items()}
