@@ -225,6 +225,65 @@ def make_trajectories(
         raise FileFormatError(str(exc), path=path, line=line) from None
 
 
+def stated_rate(override: float | None, token: str, *, path: str | Path, line: int,
+                column: int, what: str) -> float:
+    """The sampling rate [Hz]: the caller's ``override``, else the file's ``token``.
+
+    Raises
+    ------
+    FileFormatError
+        When the file's rate is not a number or not positive (naming line and column).
+    """
+    if override is not None:
+        return override
+    rate = parse_float(token, path=path, line=line, column=column, what=what)
+    if rate <= 0:
+        raise FileFormatError(f"{what} must be positive, got {rate}", path=path, line=line,
+                              column=column)
+    return rate
+
+
+def check_frame_count(stated: int, n_rows: int, *, what: str, path: str | Path,
+                      line: int | None, column: int | None = None) -> None:
+    """Refuse a body whose ``n_rows`` data rows disagree with the ``stated`` frame count."""
+    if n_rows != stated:
+        raise FileFormatError(f"{what} says {stated} but the file holds {n_rows} data rows "
+                              "(truncated file?)", path=path, line=line, column=column)
+
+
+def scaled_xyz(xyz: np.ndarray, n_markers: int, scale: float) -> np.ndarray:
+    """Rows of X/Y/Z cells (T, 3 M) as positions (T, M, 3) [m], scaled in place."""
+    pos = xyz.reshape(xyz.shape[0], n_markers, 3)
+    pos *= scale
+    return pos
+
+
+def marker_recording(
+    path: str | Path,
+    fmt: str,
+    *,
+    positions: np.ndarray,
+    names: list[str] | tuple[str, ...],
+    rate_hz: float,
+    time: np.ndarray | None,
+    units_found: str | None,
+    units_used: str,
+    units_given: str | None,
+    units_default_source: str = "file",
+    **extra: Any,
+) -> MarkerTrajectories:
+    """The reader's result: :func:`base_meta` plus the format's ``extra`` keys, validated.
+
+    ``units_source`` is ``"argument"`` when the caller gave ``units_given``, else
+    ``units_default_source``.
+    """
+    source = "argument" if units_given is not None else units_default_source
+    meta = base_meta(path, fmt, units_found, units_used, positions.shape[0], source)
+    meta.update(extra)
+    return make_trajectories(path, positions=positions, names=names, rate_hz=rate_hz,
+                             time=time, meta=meta)
+
+
 def base_meta(path: str | Path, fmt: str, units: str | None, units_used: str,
               n_frames: int, units_source: str) -> dict[str, Any]:
     """The ``meta`` keys every reader sets."""

@@ -27,16 +27,16 @@ import numpy as np
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import (
-    base_meta,
     check_rate,
     format_rows,
-    make_trajectories,
-    parse_float,
+    marker_recording,
     resolve_units,
+    scaled_xyz,
+    stated_rate,
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
-from mocap2joints.io.stream import TextHead, check_increasing, read_body
+from mocap2joints.io.stream import NumericBody, TextHead, check_increasing, read_body
 from mocap2joints.io.timecheck import check_time_matches_rate
 from mocap2joints.trajectories import MarkerTrajectories
 
@@ -88,6 +88,38 @@ def read_csv_markers(
     path = Path(path)
     rate_override = check_rate(rate_hz)
     text = TextHead(path)
+    comments, i = _comments(text)
+    head = text.line(i)
+    if head is None:
+        raise FileFormatError("no header row (time, NAME_x, NAME_y, NAME_z, ...)", path=path,
+                              line=i + 1)
+    hline = i + 1
+    sep = "," if "," in head else "\t" if "\t" in head else ";" if ";" in head else ","
+    hdr = [c.strip() for c in _split(head, sep)]
+    time_col, order, cols, ignored = _marker_columns(hdr, path, hline)
+    units_found, units_line = comments.get("units", (None, None))
+    unit, scale = resolve_units(path, units_found or None, units, line=units_line)
+    groups = {"xyz": cols} if time_col is None else {"time": [time_col], "xyz": cols}
+    rate_from_time = rate_override is None and "rate_hz" not in comments
+    body = read_body(path, offset=text.offset(i + 1), first_line=i + 2, sep=sep,
+                     n_fields=len(hdr), names=hdr, groups=groups, comment="#",
+                     split=lambda ln: _split(ln, sep), encoding=text.encoding,
+                     required=frozenset({time_col} if time_col is not None else ()),
+                     decimals_col=time_col if rate_from_time else None)
+    pos = scaled_xyz(body.arrays["xyz"], len(order), scale)
+    t: np.ndarray | None = None
+    if time_col is not None:
+        t = body.arrays["time"][:, 0]
+        check_increasing(path, t, body, column=time_col + 1, what="time")
+    rate = _rate(path, rate_override, comments, t, time_col, body, hline)
+    return marker_recording(
+        path, "csv", positions=pos, names=order, rate_hz=rate, time=t,
+        units_found=units_found or None, units_used=unit, units_given=units,
+        ignored_columns=ignored, comments={k: v for k, (v, _) in comments.items()})
+
+
+def _comments(text: TextHead) -> tuple[dict[str, tuple[str, int]], int]:
+    """The ``# key: value`` comments (value, 1-based line) and the 0-based header line."""
     comments: dict[str, tuple[str, int]] = {}
     i = 0
     while (line := text.line(i)) is not None and (not line.strip()
@@ -96,13 +128,12 @@ def read_csv_markers(
         if mt:
             comments[mt["key"].strip().lower()] = (mt["value"], i + 1)
         i += 1
-    if line is None:
-        raise FileFormatError("no header row (time, NAME_x, NAME_y, NAME_z, ...)", path=path,
-                              line=i + 1)
-    hline = i + 1
-    head = line
-    sep = "," if "," in head else "\t" if "\t" in head else ";" if ";" in head else ","
-    hdr = [c.strip() for c in _split(head, sep)]
+    return comments, i
+
+
+def _marker_columns(hdr: list[str], path: Path,
+                    hline: int) -> tuple[int | None, list[str], list[int], list[str]]:
+    """The time column, the markers (in order), their X/Y/Z columns and the ignored columns."""
     time_col = None
     order: list[str] = []
     axes: dict[str, dict[str, int]] = {}
@@ -139,46 +170,28 @@ def read_csv_markers(
             first = min(axes[name].values())
             raise FileFormatError(f"marker {name!r} lacks its {', '.join(lack)} column(s)",
                                   path=path, line=hline, column=first + 1)
-    units_found, units_line = comments.get("units", (None, None))
-    unit, scale = resolve_units(path, units_found or None, units, line=units_line)
+    return time_col, order, [axes[n][a] for n in order for a in "xyz"], ignored
 
-    cols = [axes[n][a] for n in order for a in "xyz"]
-    groups = {"xyz": cols} if time_col is None else {"time": [time_col], "xyz": cols}
-    rate_from_time = rate_override is None and "rate_hz" not in comments
-    body = read_body(path, offset=text.offset(i + 1), first_line=i + 2, sep=sep,
-                     n_fields=len(hdr), names=hdr, groups=groups, comment="#",
-                     split=lambda ln: _split(ln, sep), encoding=text.encoding,
-                     required=frozenset({time_col} if time_col is not None else ()),
-                     decimals_col=time_col if rate_from_time else None)
-    n_rows = body.n_rows
-    pos = body.arrays["xyz"].reshape(n_rows, len(order), 3)
-    pos *= scale
-    t: np.ndarray | None = None
-    if time_col is not None:
-        t = body.arrays["time"][:, 0]
-        check_increasing(path, t, body, column=time_col + 1, what="time")
+
+def _rate(path: Path, rate_override: float | None, comments: dict[str, tuple[str, int]],
+          t: np.ndarray | None, time_col: int | None, body: NumericBody, hline: int) -> float:
+    """Sampling rate [Hz]: ``rate_hz=``, else ``# rate_hz:``, else the uniform times.
+
+    A ``# rate_hz:`` comment must agree with the time column, when there is one.
+    """
     if rate_override is not None:
-        rate = rate_override
-    elif "rate_hz" in comments:
+        return rate_override
+    if "rate_hz" in comments:
         value, rate_line = comments["rate_hz"]
-        rate = parse_float(value, path=path, line=rate_line, column=1, what="rate_hz")
-        if rate <= 0:
-            raise FileFormatError(f"rate_hz must be positive, got {rate}", path=path,
-                                  line=rate_line, column=1)
+        rate = stated_rate(None, value, path=path, line=rate_line, column=1, what="rate_hz")
         if t is not None and time_col is not None:  # the comment and the times must agree
             check_time_matches_rate(path, t, rate, body, column=time_col + 1,
                                     what_time="time", what_rate="# rate_hz:")
-    elif t is None or time_col is None:  # t is None exactly when time_col is
+        return rate
+    if t is None or time_col is None:  # t is None exactly when time_col is
         raise FileFormatError("no 'time' column and no '# rate_hz:' comment; pass rate_hz "
                               "(--rate)", path=path, line=hline)
-    else:
-        rate = _uniform_rate(path, t, 15 if body.exponent else body.decimals, body, time_col)
-    meta = base_meta(path, "csv", units_found or None, unit, n_rows,
-                     "argument" if units is not None else "file")
-    meta.update(ignored_columns=ignored,
-                comments={k: v for k, (v, _) in comments.items()})
-    return make_trajectories(path, positions=pos, names=order, rate_hz=rate, time=t,
-                             meta=meta)
+    return _uniform_rate(path, t, 15 if body.exponent else body.decimals, body, time_col)
 
 
 def _uniform_rate(path, t: np.ndarray, decimals: int, body, time_col: int) -> float:

@@ -33,12 +33,13 @@ from pathlib import Path
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import (
-    base_meta,
+    check_frame_count,
     check_rate,
     format_rows,
-    make_trajectories,
-    parse_float,
+    marker_recording,
     resolve_units,
+    scaled_xyz,
+    stated_rate,
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
@@ -94,16 +95,58 @@ def read_motive(
     path = Path(path)
     rate_override = check_rate(rate_hz)
     head = TextHead(path)
+    cells, header = _header_pairs(head, path)
+    rows, frame_line, axes = _label_rows(head, path)
+    keyed, qty = _keyed_rows(rows, path, frame_line)
+    order, cols, ignored = _marker_columns(path, axes, keyed, qty)
+    unit_word = header.get("Length Units")
+    found_units = _UNITS.get(unit_word.strip().lower(), unit_word) if unit_word else None
+    unit, scale = resolve_units(path, found_units, units, line=1)
+    rate_key = next((k for k in ("Export Frame Rate", "Capture Frame Rate") if header.get(k)),
+                    None)
+    if rate_override is None and rate_key is None:
+        raise FileFormatError("Motive CSV header states no Export/Capture Frame Rate; pass "
+                              "rate_hz (--rate)", path=path, line=1)
+    rate = stated_rate(rate_override, header.get(rate_key or "", ""), path=path, line=1,
+                       column=cells.index(rate_key) + 2 if rate_key else 0,
+                       what=rate_key or "")
+    names_row = keyed["name"][1]
+    col_names = [f"{_cell(names_row, k) or axes[k]} {axes[k]}" for k in range(len(axes))]
+    body = read_body(path, offset=head.offset(frame_line + 1), first_line=frame_line + 2,
+                     sep=",", n_fields=len(axes), names=col_names, required=frozenset({0, 1}),
+                     encoding=head.encoding,
+                     groups={"frame": [0], "time": [1], "xyz": cols})
+    total = header.get("Total Exported Frames")
+    if total and total.isdigit():
+        check_frame_count(int(total), body.n_rows, what="Total Exported Frames", path=path,
+                          line=1, column=cells.index("Total Exported Frames") + 2)
+    t = body.arrays["time"][:, 0]
+    check_increasing(path, t, body, column=2, what="Time (Seconds)")
+    return marker_recording(
+        path, "motive", positions=scaled_xyz(body.arrays["xyz"], len(order), scale),
+        names=order, rate_hz=rate, time=t, units_found=found_units, units_used=unit,
+        units_given=units, format_version=header.get("Format Version", ""),
+        take_name=header.get("Take Name"), header=header, ignored=ignored,
+        first_frame=body.first_int("frame"))
+
+
+def _cell(row: list[str], j: int) -> str:
+    return row[j] if j < len(row) else ""
+
+
+def _header_pairs(head: TextHead, path: Path) -> tuple[list[str], dict[str, str]]:
+    """The first row's cells and its ``key,value`` pairs."""
     first = head.line(0)
     if first is None or not is_motive(first):
         raise FileFormatError("not a Motive CSV export: the first row does not start with "
                               "'Format Version'", path=path, line=1)
     cells = _cells(first.lstrip("\ufeff"))
-    header = {cells[i]: cells[i + 1] if i + 1 < len(cells) else ""
-              for i in range(0, len(cells), 2) if cells[i]}
-    version = header.get("Format Version", "")
+    return cells, {cells[i]: cells[i + 1] if i + 1 < len(cells) else ""
+                   for i in range(0, len(cells), 2) if cells[i]}
 
-    # label rows, quantity row, axis row ("Frame,Time (Seconds),...")
+
+def _label_rows(head: TextHead, path: Path) -> tuple[list[tuple[int, list[str]]], int, list[str]]:
+    """The non-blank rows above the axis row, its 0-based line and its cells."""
     rows: list[tuple[int, list[str]]] = []
     frame_line = None
     for i in range(1, _MAX_HEADER_LINES):
@@ -124,7 +167,12 @@ def read_motive(
         raise FileFormatError(f"second cell of the Frame row must be the time, got "
                               f"{axes[1] if len(axes) > 1 else ''!r}", path=path,
                               line=frame_line + 1, column=2)
-    labelled: dict[str, list[str]] = {}
+    return rows, frame_line, axes
+
+
+def _keyed_rows(rows: list[tuple[int, list[str]]], path: Path,
+                frame_line: int) -> tuple[dict[str, tuple[int, list[str]]], list[str]]:
+    """The Type / Name / ID / Parent rows by keyword, and the quantity row."""
     keyed = {}
     plain = []
     for i, c in rows:
@@ -143,27 +191,28 @@ def read_motive(
         if k not in keyed:
             raise FileFormatError(f"Motive CSV lacks the {k.capitalize()} row", path=path,
                                   line=qty_line + 1)
+    return keyed, qty
+
+
+def _marker_columns(path: Path, axes: list[str], keyed: dict[str, tuple[int, list[str]]],
+                    qty: list[str]) -> tuple[list[str], list[int], dict[str, list[str]]]:
+    """Labelled markers (in order), their X/Y/Z columns, and what was ignored by kind."""
     types, names_row = keyed["type"][1], keyed["name"][1]
-
-    def cell(row: list[str], j: int) -> str:
-        return row[j] if j < len(row) else ""
-
-    first_data = 3 if len(axes) > 2 and axes[2].lower() == "timecode" else 2
     ignored: dict[str, list[str]] = {}
     order: list[str] = []
     cols: list[int] = []
-    j = first_data
+    j = 3 if len(axes) > 2 and axes[2].lower() == "timecode" else 2
     while j < len(axes):
-        typ, qn = cell(types, j), cell(qty, j).lower()
+        typ, qn = _cell(types, j), _cell(qty, j).lower()
         if axes[j].upper() == "X" and qn == "position" and \
                 [a.upper() for a in axes[j:j + 3]] == ["X", "Y", "Z"]:
-            name = next((cell(names_row, k) for k in range(j, j + 3) if cell(names_row, k)), "")
+            name = next((_cell(names_row, k) for k in range(j, j + 3) if _cell(names_row, k)),
+                        "")
             kind = typ.lower()
             if kind == "marker" and name and not name.lower().startswith("unlabeled"):
-                if name in labelled:
+                if name in order:
                     raise FileFormatError(f"marker {name!r} appears twice", path=path,
                                           line=keyed["name"][0] + 1, column=j + 1)
-                labelled[name] = []
                 order.append(name)
                 cols += [j, j + 1, j + 2]
             else:
@@ -173,7 +222,7 @@ def read_motive(
             j += 3
             continue
         if typ and qn != "position":
-            label = cell(names_row, j) or f"column {j + 1}"
+            label = _cell(names_row, j) or f"column {j + 1}"
             group = f"{typ.lower()} {qn or 'values'}"
             if label not in ignored.get(group, []):
                 ignored.setdefault(group, []).append(label)
@@ -183,46 +232,7 @@ def read_motive(
         raise FileFormatError(f"Motive CSV has no labelled marker positions (Type 'Marker', "
                               f"Position X/Y/Z; found {found}); label the markers in Motive "
                               "and export them", path=path, line=keyed["type"][0] + 1)
-
-    unit_word = header.get("Length Units")
-    found_units = _UNITS.get(unit_word.strip().lower(), unit_word) if unit_word else None
-    unit, scale = resolve_units(path, found_units, units, line=1)
-    rate_key = next((k for k in ("Export Frame Rate", "Capture Frame Rate") if header.get(k)),
-                    None)
-    if rate_override is not None:
-        rate = rate_override
-    elif rate_key is None:
-        raise FileFormatError("Motive CSV header states no Export/Capture Frame Rate; pass "
-                              "rate_hz (--rate)", path=path, line=1)
-    else:
-        rate = parse_float(header[rate_key], path=path, line=1,
-                           column=cells.index(rate_key) + 2, what=rate_key)
-        if rate <= 0:
-            raise FileFormatError(f"{rate_key} must be positive, got {rate}", path=path,
-                                  line=1, column=cells.index(rate_key) + 2)
-
-    n_fields = len(axes)
-    col_names = [f"{cell(names_row, k) or axes[k]} {axes[k]}" for k in range(n_fields)]
-    body = read_body(path, offset=head.offset(frame_line + 1), first_line=frame_line + 2,
-                     sep=",", n_fields=n_fields, names=col_names, required=frozenset({0, 1}),
-                     encoding=head.encoding,
-                     groups={"frame": [0], "time": [1], "xyz": cols})
-    n_rows = body.n_rows
-    total = header.get("Total Exported Frames")
-    if total and total.isdigit() and int(total) != n_rows:
-        raise FileFormatError(f"Total Exported Frames says {total} but the file holds {n_rows} "
-                              "data rows (truncated file?)", path=path, line=1,
-                              column=cells.index("Total Exported Frames") + 2)
-    t = body.arrays["time"][:, 0]
-    check_increasing(path, t, body, column=2, what="Time (Seconds)")
-    pos = body.arrays["xyz"].reshape(n_rows, len(order), 3)
-    pos *= scale
-    meta = base_meta(path, "motive", found_units, unit, n_rows,
-                     "argument" if units is not None else "file")
-    meta.update(format_version=version, take_name=header.get("Take Name"), header=header,
-                ignored=ignored,
-                first_frame=int(body.arrays["frame"][0, 0]) if n_rows else None)
-    return make_trajectories(path, positions=pos, names=order, rate_hz=rate, time=t, meta=meta)
+    return order, cols, ignored
 
 
 def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",

@@ -30,13 +30,13 @@ import numpy as np
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import (
-    base_meta,
     check_rate,
     format_rows,
-    make_trajectories,
-    parse_float,
+    marker_recording,
     parse_numeric,
     resolve_units,
+    scaled_xyz,
+    stated_rate,
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
@@ -88,6 +88,33 @@ def read_nexus(
     path = Path(path)
     rate_override = check_rate(rate_hz)
     head = TextHead(path)
+    blocks, start = _find_block(head, path)
+    rate_line, label_line, axis_line, unit_line = (head.line(start + k) for k in range(1, 5))
+    if rate_line is None or label_line is None or axis_line is None:
+        raise FileFormatError("truncated Trajectories block header", path=path, line=start + 1)
+    rate = stated_rate(rate_override, _first_cell(rate_line), path=path, line=start + 2,
+                       column=1, what="Trajectories rate")
+    axes = [c.strip() for c in axis_line.split(",")]
+    order, cols = _marker_columns(path, label_line, axes, start)
+    has_units = unit_line is not None and not _first_cell(unit_line) and \
+        any(c.strip() for c in unit_line.split(","))
+    found_units = _units_row(path, unit_line, cols, start) if has_units else None
+    unit, scale = resolve_units(path, found_units, units, line=start + 5)
+    rows: list[tuple[int, list[str]]] = []
+    k = start + (5 if has_units else 4)
+    while (line := head.line(k)) is not None and line.strip(",\t "):
+        rows.append((k + 1, line.split(",")))
+        k += 1
+    frame, xyz = _parse_rows(path, rows, axes, order, cols)
+    return marker_recording(
+        path, "nexus", positions=scaled_xyz(np.ascontiguousarray(xyz), len(order), scale),
+        names=order, rate_hz=rate, time=(frame - 1.0) / rate, units_found=found_units,
+        units_used=unit, units_given=units, blocks=blocks,
+        first_frame=int(frame[0]) if rows else None)
+
+
+def _find_block(head: TextHead, path: Path) -> tuple[list[str], int]:
+    """The blocks' names and the 0-based line of the ``Trajectories`` block's name."""
     blocks: list[str] = []
     start = None
     i = 0
@@ -104,19 +131,13 @@ def read_nexus(
         raise FileFormatError("Nexus CSV without a 'Trajectories' block (found blocks: "
                               f"{', '.join(blocks) or 'none'}); export the trajectories",
                               path=path, line=1)
-    rate_line, label_line, axis_line, unit_line = (head.line(start + k) for k in range(1, 5))
-    if rate_line is None or label_line is None or axis_line is None:
-        raise FileFormatError("truncated Trajectories block header", path=path, line=start + 1)
-    rate_cell = _first_cell(rate_line)
-    if rate_override is not None:
-        rate = rate_override
-    else:
-        rate = parse_float(rate_cell, path=path, line=start + 2, column=1, what="Trajectories rate")
-        if rate <= 0:
-            raise FileFormatError(f"Trajectories rate must be positive, got {rate}", path=path,
-                                  line=start + 2, column=1)
+    return blocks, start
+
+
+def _marker_columns(path: Path, label_line: str, axes: list[str],
+                    start: int) -> tuple[list[str], list[int]]:
+    """Marker labels (in order) and their X/Y/Z columns."""
     labels = [c.strip() for c in label_line.split(",")]
-    axes = [c.strip() for c in axis_line.split(",")]
     if len(axes) < 2 or axes[0].lower() != "frame" or axes[1].lower() != "sub frame":
         raise FileFormatError("Trajectories block: expected a 'Frame,Sub Frame,X,Y,Z,...' row",
                               path=path, line=start + 4, column=1)
@@ -137,24 +158,23 @@ def read_nexus(
     if not order:
         raise FileFormatError("Trajectories block has no X/Y/Z marker columns", path=path,
                               line=start + 4, column=3)
+    return order, cols
+
+
+def _units_row(path: Path, unit_line: str | None, cols: list[int], start: int) -> str | None:
+    """The one length unit the units row gives the marker columns (``None``: none)."""
+    ucells = [c.strip() for c in (unit_line or "").split(",")]
+    used = {ucells[k] for k in cols if k < len(ucells) and ucells[k]}
+    if len(used) > 1:
+        raise FileFormatError(f"Trajectories block mixes length units {sorted(used)}",
+                              path=path, line=start + 5)
+    return used.pop() if used else None
+
+
+def _parse_rows(path: Path, rows: list[tuple[int, list[str]]], axes: list[str],
+                order: list[str], cols: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Frame numbers (T,), checked to increase, and the X/Y/Z cells (T, 3 M) of ``rows``."""
     n_fields = len(axes)
-    has_units = unit_line is not None and not _first_cell(unit_line) and \
-        any(c.strip() for c in unit_line.split(","))
-    found_units = None
-    if has_units and unit_line is not None:
-        ucells = [c.strip() for c in unit_line.split(",")]
-        used = {ucells[k] for k in cols if k < len(ucells) and ucells[k]}
-        if len(used) > 1:
-            raise FileFormatError(f"Trajectories block mixes length units {sorted(used)}",
-                                  path=path, line=start + 5)
-        found_units = used.pop() if used else None
-    unit, scale = resolve_units(path, found_units, units, line=start + 5)
-    first = start + (5 if has_units else 4)
-    rows: list[tuple[int, list[str]]] = []
-    k = first
-    while (line := head.line(k)) is not None and line.strip(",\t "):
-        rows.append((k + 1, line.split(",")))
-        k += 1
     names = ["Frame", "Sub Frame"] + list(axes[2:])
     for m, name in enumerate(order):
         for a in range(3):
@@ -167,14 +187,7 @@ def read_nexus(
         b = int(np.flatnonzero(np.diff(frame) <= 0)[0]) + 1
         raise FileFormatError(f"Frame does not increase ({frame[b - 1]:g} then {frame[b]:g})",
                               path=path, line=rows[b][0], column=1)
-    n_rows = len(rows)
-    pos = np.ascontiguousarray(xyz).reshape(n_rows, len(order), 3)
-    pos *= scale
-    t = (frame - 1.0) / rate
-    meta = base_meta(path, "nexus", found_units, unit, n_rows,
-                     "argument" if units is not None else "file")
-    meta.update(blocks=blocks, first_frame=int(frame[0]) if n_rows else None)
-    return make_trajectories(path, positions=pos, names=order, rate_hz=rate, time=t, meta=meta)
+    return frame, xyz
 
 
 def write_nexus(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",

@@ -25,19 +25,23 @@ rows hold either ``Frame Time x y z ...`` or only ``x y z ...`` (older QTM).
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from mocap2joints.errors import FileFormatError, UnitsError
 from mocap2joints.io._common import (
-    base_meta,
+    check_frame_count,
     check_rate,
     format_rows,
     is_number,
-    make_trajectories,
+    marker_recording,
     parse_float,
     resolve_units,
+    scaled_xyz,
+    stated_rate,
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
@@ -78,6 +82,69 @@ def read_qualisys(
     path = Path(path)
     rate_override = check_rate(rate_hz)
     text = TextHead(path)
+    hdr = _read_header(text, path)
+    names = [n for n in hdr.fields["MARKER_NAMES"] if n]
+    n_frames_hdr = _check_header(hdr, path, names, needs_rate=rate_override is None)
+    rate = stated_rate(rate_override, hdr.value("FREQUENCY"), path=path,
+                       line=hdr.where.get("FREQUENCY", 0), column=2, what="FREQUENCY")
+    data_included = hdr.fields.get("DATA_INCLUDED", ["3D"])[0]
+    if data_included and data_included.upper() != "3D":
+        raise FileFormatError(f"DATA_INCLUDED is {data_included!r}; only 3D exports are "
+                              "marker trajectories", path=path, line=hdr.where["DATA_INCLUDED"],
+                              column=2)
+    unit, scale = resolve_units(path, "mm", units)
+    lay = _layout(text, path, hdr.end, names)
+    groups = {"xyz": lay.cols}
+    if lay.frame_col is not None:
+        groups["frame"] = [lay.frame_col]
+    if lay.time_col is not None:
+        groups["time"] = [lay.time_col]
+    used = {c for g in groups.values() for c in g}
+    body = read_body(path, offset=text.offset(lay.data_start), first_line=lay.data_start + 1,
+                     sep="\t", n_fields=lay.n_fields, names=lay.names,
+                     required=frozenset(c for c in (lay.frame_col, lay.time_col) if c is not None),
+                     groups=groups, encoding=text.encoding,
+                     check=tuple(c for c in range(lay.n_fields) if c not in used))
+    n_rows = body.n_rows
+    check_frame_count(n_frames_hdr, n_rows, what="NO_OF_FRAMES", path=path,
+                      line=hdr.where["NO_OF_FRAMES"], column=2)
+    # a 0, 0, 0 triple is QTM's missing sample: left to io.lost.mark_lost_samples, which
+    # counts it (and keeps it as a position with --keep-zeros)
+    xyz = scaled_xyz(body.arrays["xyz"], len(names), scale)
+    if lay.time_col is not None:
+        t = body.arrays["time"][:, 0]
+    else:
+        t = np.arange(n_rows) / rate
+    check_increasing(path, t, body, column=(lay.time_col or 0) + 1, what="Time")
+    if lay.time_col is not None and rate_override is None:
+        check_time_matches_rate(path, t, rate, body, column=lay.time_col + 1,
+                                what_rate="FREQUENCY")
+    types = [c for c in hdr.fields.get("TRAJECTORY_TYPES", []) if c]
+    return marker_recording(
+        path, "qualisys", positions=xyz, names=names, rate_hz=rate, time=t, units_found="mm",
+        units_used=unit, units_given=units, units_default_source="format",
+        trajectory_types=dict(zip(names, types, strict=False)) if types else {},
+        events=hdr.events,
+        first_frame=body.first_int("frame") if lay.frame_col is not None else None,
+        header={k: " ".join(v) for k, v in hdr.fields.items() if k != "MARKER_NAMES"})
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The ``KEY value ...`` lines: values by key, their 1-based lines, the events."""
+
+    fields: dict[str, list[str]]
+    where: dict[str, int]
+    events: list[tuple[str, int, float]]
+    end: int  # 0-based line after the header
+
+    def value(self, key: str) -> str:
+        """First value of ``key`` (``""`` when absent)."""
+        return (self.fields.get(key) or [""])[0]
+
+
+def _read_header(text: TextHead, path: Path) -> _Header:
+    """Parse the header lines up to the column header or the first data row."""
     header: dict[str, list[str]] = {}
     where: dict[str, int] = {}
     events: list[tuple[str, int, float]] = []
@@ -106,8 +173,13 @@ def read_qualisys(
     if "MARKER_NAMES" not in header:
         raise FileFormatError("not a Qualisys TSV 3D export: no MARKER_NAMES line", path=path,
                               line=i + 1)
-    names = [n for n in header["MARKER_NAMES"] if n]
-    for key in ("NO_OF_FRAMES", "NO_OF_MARKERS") + (() if rate_override else ("FREQUENCY",)):
+    return _Header(header, where, events, i)
+
+
+def _check_header(hdr: _Header, path: Path, names: list[str], *, needs_rate: bool) -> int:
+    """Check the required keys and ``NO_OF_MARKERS``; return ``NO_OF_FRAMES``."""
+    header, where = hdr.fields, hdr.where
+    for key in ("NO_OF_FRAMES", "NO_OF_MARKERS") + (("FREQUENCY",) if needs_rate else ()):
         if key not in header or not header[key] or not header[key][0]:
             raise FileFormatError(f"header lacks {key}", path=path, line=where.get(key))
 
@@ -118,98 +190,61 @@ def read_qualisys(
     if n_markers_hdr != len(names):
         raise FileFormatError(f"NO_OF_MARKERS says {n_markers_hdr} but MARKER_NAMES lists "
                               f"{len(names)}", path=path, line=where["MARKER_NAMES"])
-    rate = rate_override if rate_override is not None else num("FREQUENCY")
-    if rate <= 0:
-        raise FileFormatError(f"FREQUENCY must be positive, got {rate}", path=path,
-                              line=where["FREQUENCY"], column=2)
-    data_included = header.get("DATA_INCLUDED", ["3D"])[0]
-    if data_included and data_included.upper() != "3D":
-        raise FileFormatError(f"DATA_INCLUDED is {data_included!r}; only 3D exports are "
-                              "marker trajectories", path=path, line=where["DATA_INCLUDED"],
-                              column=2)
-    unit, scale = resolve_units(path, "mm", units)
+    return n_frames_hdr
 
-    m = len(names)
+
+class _Layout(NamedTuple):
+    """Where the body starts (0-based line) and which of its columns hold what."""
+
+    data_start: int
+    n_fields: int
+    names: list[str]
+    cols: list[int]
+    frame_col: int | None
+    time_col: int | None
+
+
+def _layout(text: TextHead, path: Path, end: int, names: list[str]) -> _Layout:
+    """The body's columns, from the column header (``Frame Time P1 X ...``) if any."""
     col_names = [f"{n} {a}" for n in names for a in "XYZ"]
-    j = i  # the first non-blank line after the header: column header or first data row
+    j = end  # the first non-blank line after the header: column header or first data row
     while (line := text.line(j)) is not None and not line.strip():
         j += 1
     first_cells = line.split("\t") if line is not None else None
-    frame_col: int | None
-    time_col: int | None
     if first_cells is not None and first_cells[0].strip().lower() == "frame":
-        hline, hcells = j + 1, first_cells
-        data_start = j + 1
-        hdr = [c.strip() for c in hcells]
-        lookup = {c: j for j, c in enumerate(hdr) if c}
-        frame_col, time_col = lookup.get("Frame"), lookup.get("Time")
-        cols = []
-        known = set(col_names) | {"Frame", "Time"}
-        stray = [j for j, c in enumerate(hdr) if c and c not in known]
-        for cname in col_names:
-            if cname not in lookup:
-                raise FileFormatError(f"column header lacks {cname!r} (MARKER_NAMES and the "
-                                      "column header disagree)", path=path, line=hline,
-                                      column=(stray[0] if stray else len(hdr)) + 1)
-            cols.append(lookup[cname])
-        n_fields = max(lookup.values()) + 1
-        all_names = list(hdr)
+        return _layout_from_column_header(path, j, first_cells, col_names)
+    m = len(names)
+    first = list(first_cells) if first_cells is not None else []
+    while first and not first[-1].strip():
+        first.pop()
+    if len(first) == 3 * m + 2:
+        frame_col, time_col, off = 0, 1, 2
+    elif len(first) == 3 * m or first_cells is None:
+        frame_col, time_col, off = None, None, 0
     else:
-        first = list(first_cells) if first_cells is not None else []
-        while first and not first[-1].strip():
-            first.pop()
-        if len(first) == 3 * m + 2:
-            frame_col, time_col, off = 0, 1, 2
-        elif len(first) == 3 * m or first_cells is None:
-            frame_col, time_col, off = None, None, 0
-        else:
-            raise FileFormatError(f"data rows have {len(first)} values; expected {3 * m} "
-                                  f"or {3 * m + 2} for {m} markers", path=path,
-                                  line=j + 1)
-        data_start = j
-        cols = list(range(off, off + 3 * m))
-        n_fields = off + 3 * m
-        all_names = (["Frame", "Time"] if off else []) + col_names
-    required = frozenset(c for c in (frame_col, time_col) if c is not None)
-    groups = {"xyz": cols}
-    if frame_col is not None:
-        groups["frame"] = [frame_col]
-    if time_col is not None:
-        groups["time"] = [time_col]
-    used = {c for g in groups.values() for c in g}
-    body = read_body(path, offset=text.offset(data_start), first_line=data_start + 1,
-                     sep="\t", n_fields=n_fields, names=all_names, required=required,
-                     groups=groups, check=tuple(c for c in range(n_fields) if c not in used),
-                     encoding=text.encoding)
-    n_rows = body.n_rows
-    if n_rows != n_frames_hdr:
-        raise FileFormatError(f"NO_OF_FRAMES says {n_frames_hdr} but the file holds "
-                              f"{n_rows} data rows (truncated file?)", path=path,
-                              line=where["NO_OF_FRAMES"], column=2)
-    xyz = body.arrays["xyz"].reshape(n_rows, m, 3)
-    # a 0, 0, 0 triple is QTM's missing sample: left to io.lost.mark_lost_samples, which
-    # counts it (and keeps it as a position with --keep-zeros)
-    xyz *= scale
-    if time_col is not None:
-        t = body.arrays["time"][:, 0]
-    else:
-        t = np.arange(n_rows) / rate
-    check_increasing(path, t, body, column=(time_col or 0) + 1, what="Time")
-    if time_col is not None and rate_override is None:
-        check_time_matches_rate(path, t, rate, body, column=time_col + 1,
-                                what_rate="FREQUENCY")
-    meta = base_meta(path, "qualisys", "mm", unit, n_rows,
-                     "argument" if units is not None else "format")
-    types = [c for c in header.get("TRAJECTORY_TYPES", []) if c]
-    meta.update(
-        trajectory_types=dict(zip(names, types, strict=False)) if types else {},
-        events=events,
-        first_frame=int(body.arrays["frame"][0, 0]) if frame_col is not None and n_rows
-        else None,
-        header={k: " ".join(v) for k, v in header.items() if k != "MARKER_NAMES"},
-    )
-    return make_trajectories(path, positions=xyz, names=names, rate_hz=rate, time=t,
-                             meta=meta)
+        raise FileFormatError(f"data rows have {len(first)} values; expected {3 * m} "
+                              f"or {3 * m + 2} for {m} markers", path=path,
+                              line=j + 1)
+    return _Layout(j, off + 3 * m, (["Frame", "Time"] if off else []) + col_names,
+                   list(range(off, off + 3 * m)), frame_col, time_col)
+
+
+def _layout_from_column_header(path: Path, j: int, hcells: list[str],
+                               col_names: list[str]) -> _Layout:
+    """The body's columns named by the column header on 0-based line ``j``."""
+    hdr = [c.strip() for c in hcells]
+    lookup = {c: k for k, c in enumerate(hdr) if c}
+    cols = []
+    known = set(col_names) | {"Frame", "Time"}
+    stray = [k for k, c in enumerate(hdr) if c and c not in known]
+    for cname in col_names:
+        if cname not in lookup:
+            raise FileFormatError(f"column header lacks {cname!r} (MARKER_NAMES and the "
+                                  "column header disagree)", path=path, line=j + 1,
+                                  column=(stray[0] if stray else len(hdr)) + 1)
+        cols.append(lookup[cname])
+    return _Layout(j + 1, max(lookup.values()) + 1, list(hdr), cols, lookup.get("Frame"),
+                   lookup.get("Time"))
 
 
 def write_qualisys(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm") -> None:

@@ -19,6 +19,7 @@ import mmap
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -225,6 +226,10 @@ class NumericBody:
     first_line: int
     _kept_before_skip: np.ndarray  # per skipped line: data rows before it
 
+    def first_int(self, group: str) -> int | None:
+        """The first row's value of ``group`` as an integer (``None`` without rows)."""
+        return int(self.arrays[group][0, 0]) if self.n_rows else None
+
     def line_of(self, row: int) -> int:
         """1-based line number of data row ``row`` (0-based)."""
         k = int(np.searchsorted(self._kept_before_skip, row, side="right"))
@@ -289,6 +294,48 @@ def _byte_classes(sep: str) -> tuple[bytes, np.ndarray]:
     return _TABLES[sep]
 
 
+class _Lines(NamedTuple):
+    """Byte positions in a block: line feeds, line starts, separators, spaces.
+
+    ``s0[i]`` / ``s1[i]``: index in ``seps`` of the first separator at or after the
+    start / the end of line ``i``.
+    """
+
+    nl: np.ndarray
+    starts: np.ndarray
+    seps: np.ndarray
+    s0: np.ndarray
+    s1: np.ndarray
+    spaces: np.ndarray
+
+    @classmethod
+    def of(cls, buf: np.ndarray, sep: str) -> _Lines:
+        """Positions in ``buf`` (bytes ending with a line feed)."""
+        nl = np.flatnonzero(buf == 10)
+        starts = np.empty_like(nl)
+        starts[0] = 0
+        starts[1:] = nl[:-1] + 1
+        seps = np.flatnonzero(buf == ord(sep))
+        return cls(nl, starts, seps, np.searchsorted(seps, starts), np.searchsorted(seps, nl),
+                   np.flatnonzero(buf == 32))
+
+
+def _cells_fit(lines: _Lines, kept: np.ndarray, n_cells: np.ndarray, n_fields: int) -> bool:
+    """Whether every kept line has ``n_fields`` cells, extra trailing ones blank."""
+    if (n_cells < n_fields).any():
+        return False
+    long = n_cells > n_fields
+    if long.any():  # extra trailing cells must be blank
+        nl, seps, s0, s1, spaces = lines.nl, lines.seps, lines.s0, lines.s1, lines.spaces
+        li = kept[long]
+        p = seps[s0[li] + n_fields - 1]
+        tail_sep = s1[li] - (s0[li] + n_fields)
+        tail_space = np.searchsorted(spaces, nl[li]) - np.searchsorted(spaces, p)
+        if (nl[li] - p - 1 - tail_sep - tail_space > 0).any():
+            return False
+    return True
+
+
 def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], required_pos,
                 na: frozenset[str], decimals_col: int | None):
     """Parse one block without Python objects per cell (``None``: use the precise parser).
@@ -311,29 +358,16 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     cls = table[buf] if chunk.translate(None, plain) else None  # (usually all plain)
     if cls is not None and (cls == 2).any():
         return None
-    nl = np.flatnonzero(buf == 10)
-    starts = np.empty_like(nl)
-    starts[0] = 0
-    starts[1:] = nl[:-1] + 1
-    seps = np.flatnonzero(buf == ord(sep))
-    s0 = np.searchsorted(seps, starts)
-    s1 = np.searchsorted(seps, nl)
-    spaces = np.flatnonzero(buf == 32)
+    lines = _Lines.of(buf, sep)
+    nl, starts, seps, s0, s1, spaces = (lines.nl, lines.starts, lines.seps, lines.s0,
+                                        lines.s1, lines.spaces)
     n_space = np.searchsorted(spaces, nl) - np.searchsorted(spaces, starts)
     n_ws = n_space + (s1 - s0 if sep == "\t" else 0)
     keep = nl - starts > n_ws  # not a blank line
     kept = np.flatnonzero(keep)
     n_cells = s1[kept] - s0[kept] + 1
-    if (n_cells < n_fields).any():
+    if not _cells_fit(lines, kept, n_cells, n_fields):
         return None
-    long = n_cells > n_fields
-    if long.any():  # extra trailing cells must be blank
-        li = kept[long]
-        p = seps[s0[li] + n_fields - 1]
-        tail_sep = s1[li] - (s0[li] + n_fields)
-        tail_space = np.searchsorted(spaces, nl[li]) - np.searchsorted(spaces, p)
-        if (nl[li] - p - 1 - tail_sep - tail_space > 0).any():
-            return None
     other = np.flatnonzero(cls == 1) if cls is not None else ()
     if len(other):  # letters etc. are fine only in columns that are not parsed
         line = np.searchsorted(nl, other)
@@ -361,28 +395,32 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
         return None
     dec = (False, 0)
     if decimals_col is not None:
-        c = decimals_col
-        base = s0[kept]
-        cs = starts[kept] if c == 0 else seps[base + c - 1] + 1
-        last = n_cells - 1 == c
-        ce = nl[kept].copy()
-        if (~last).any():
-            ce[~last] = seps[base[~last] + c]
-        if spaces.size:
-            dec = token_decimals(chunk[a:b].decode("ascii") for a, b in zip(cs, ce,
-                                                                           strict=True))
-        else:
-            ex = np.flatnonzero((buf == ord("e")) | (buf == ord("E")))
-            if (np.searchsorted(ex, ce) > np.searchsorted(ex, cs)).any():
-                dec = (True, 0)
-            else:
-                dots = np.flatnonzero(buf == ord("."))
-                i = np.searchsorted(dots, cs)
-                has = i < dots.size
-                dot = dots[np.minimum(i, max(dots.size - 1, 0))] if dots.size else cs
-                has &= dot < ce
-                dec = (False, int((ce - dot - 1)[has].max(initial=0)))
+        dec = _column_decimals(chunk, buf, decimals_col, lines=lines, kept=kept,
+                               n_cells=n_cells)
     return nl.size, int(kept.size), skipped, vals, dec
+
+
+def _column_decimals(chunk: bytes, buf: np.ndarray, c: int, *, lines: _Lines, kept: np.ndarray,
+                     n_cells: np.ndarray) -> tuple[bool, int]:
+    """:func:`token_decimals` of column ``c`` of the ``kept`` lines, from byte positions."""
+    starts, nl, seps, s0, spaces = lines.starts, lines.nl, lines.seps, lines.s0, lines.spaces
+    base = s0[kept]
+    cs = starts[kept] if c == 0 else seps[base + c - 1] + 1
+    last = n_cells - 1 == c
+    ce = nl[kept].copy()
+    if (~last).any():
+        ce[~last] = seps[base[~last] + c]
+    if spaces.size:
+        return token_decimals(chunk[a:b].decode("ascii") for a, b in zip(cs, ce, strict=True))
+    ex = np.flatnonzero((buf == ord("e")) | (buf == ord("E")))
+    if (np.searchsorted(ex, ce) > np.searchsorted(ex, cs)).any():
+        return True, 0
+    dots = np.flatnonzero(buf == ord("."))
+    i = np.searchsorted(dots, cs)
+    has = i < dots.size
+    dot = dots[np.minimum(i, max(dots.size - 1, 0))] if dots.size else cs
+    has &= dot < ce
+    return False, int((ce - dot - 1)[has].max(initial=0))
 
 
 def _precise_block(chunk: bytes, line0: int, *, encoding: str, split, comment: str | None,
@@ -488,13 +526,7 @@ def read_body(
     split = split or (lambda line: line.split(sep))
     use = [c for cols in groups.values() for c in cols] + [c for c in check]
     required_pos = [k for k, c in enumerate(use) if c in required]
-    capacity = _count_lines(path, offset)
-    out = {g: releasable_empty((capacity, len(cols))) for g, cols in groups.items()}
-    where = {}
-    k = 0
-    for g, cols in groups.items():
-        where[g] = slice(k, k + len(cols))
-        k += len(cols)
+    out = _Output(groups, _count_lines(path, offset))
     rows = 0
     line0 = first_line
     skips: list[np.ndarray] = []
@@ -509,19 +541,39 @@ def read_body(
         n_lines, n, skipped, vals, (ex, d) = res
         if skipped.size:
             skips.append(rows + skipped - np.arange(skipped.size))
-        for g, arr in out.items():
-            if rows + n > arr.shape[0]:  # more lines than counted (exotic line ends)
-                grown = releasable_empty((max(rows + n, 2 * arr.shape[0]), arr.shape[1]))
-                grown[:rows] = arr[:rows]
-                out[g] = arr = grown
-            arr[rows:rows + n] = vals[:, where[g]]
+        out.store(rows, vals)
         exponent = exponent or ex
         decimals = max(decimals, d)
         rows += n
         line0 += n_lines
-    out = {g: arr[:rows] for g, arr in out.items()}  # rows never written cost no memory
     kept_before = np.concatenate(skips) if skips else np.zeros(0, np.int64)
-    return NumericBody(out, rows, exponent, decimals, first_line, kept_before)
+    return NumericBody(out.arrays(rows), rows, exponent, decimals, first_line, kept_before)
+
+
+class _Output:
+    """The preallocated arrays of :func:`read_body`, one per column group."""
+
+    def __init__(self, groups: dict[str, list[int]], capacity: int):
+        self._out = {g: releasable_empty((capacity, len(cols))) for g, cols in groups.items()}
+        self._where = {}
+        k = 0
+        for g, cols in groups.items():
+            self._where[g] = slice(k, k + len(cols))
+            k += len(cols)
+
+    def store(self, rows: int, vals: np.ndarray) -> None:
+        """Write the values (n, all groups' columns) of a block from row ``rows`` on."""
+        n = vals.shape[0]
+        for g, arr in self._out.items():
+            if rows + n > arr.shape[0]:  # more lines than counted (exotic line ends)
+                grown = releasable_empty((max(rows + n, 2 * arr.shape[0]), arr.shape[1]))
+                grown[:rows] = arr[:rows]
+                self._out[g] = arr = grown
+            arr[rows:rows + n] = vals[:, self._where[g]]
+
+    def arrays(self, rows: int) -> dict[str, np.ndarray]:
+        """The first ``rows`` rows of each group (rows never written cost no memory)."""
+        return {g: arr[:rows] for g, arr in self._out.items()}
 
 
 def check_increasing(path: str | Path, t: np.ndarray, body: NumericBody, *, column: int,

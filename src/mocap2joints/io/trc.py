@@ -19,17 +19,20 @@ or ``NumMarkers`` disagreeing with the data is an error naming the header line.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import (
-    base_meta,
+    check_frame_count,
     check_rate,
     format_rows,
     is_number,
-    make_trajectories,
+    marker_recording,
     parse_float,
     resolve_units,
+    scaled_xyz,
+    stated_rate,
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
@@ -99,74 +102,89 @@ def read_trc(
     rate_override = check_rate(rate_hz)
     head = TextHead(path)
     sep = _separator(head)
-    k = _find(head, 0, "DataRate", sep)
-    key_line, val_line = (head.line(k), head.line(k + 1)) if k is not None else (None, None)
-    if k is None or key_line is None or val_line is None:
-        raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
-                              path=path, line=1)
-    keys = [c.strip() for c in key_line.split(sep)]
-    vals = [c.strip() for c in val_line.split(sep)]
-    header = dict(zip(keys, vals, strict=False))
-    for key in ("DataRate", "NumFrames", "NumMarkers"):
-        if key not in keys:
-            raise FileFormatError(f"TRC header lacks {key!r}", path=path, line=k + 1)
-        if keys.index(key) >= len(vals) or not vals[keys.index(key)]:
-            raise FileFormatError(f"TRC header gives no value for {key!r}", path=path,
-                                  line=k + 2, column=keys.index(key) + 1)
-
-    def num(key: str) -> float:
-        return parse_float(header[key], path=path, line=k + 2, column=keys.index(key) + 1,
-                           what=key)
-
-    n_frames_hdr, n_markers_hdr = int(num("NumFrames")), int(num("NumMarkers"))
-    rate = rate_override if rate_override is not None else num("DataRate")
-    if rate <= 0:
-        raise FileFormatError(f"DataRate must be positive, got {rate}", path=path, line=k + 2,
-                              column=keys.index("DataRate") + 1)
-    check_plausible_rate(rate, path=path, what="DataRate", line=k + 2,
-                         column=keys.index("DataRate") + 1)
-    found_units = header.get("Units") or None
-    unit, scale = resolve_units(path, found_units, units, line=k + 2,
-                                column=keys.index("Units") + 1 if "Units" in keys else None)
-
-    f = _find(head, k + 2, "Frame#", sep)
-    name_line, coord_line = (head.line(f), head.line(f + 1)) if f is not None else (None, None)
-    if f is None or name_line is None or coord_line is None:
-        raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
-                              line=k + 3)
-    name_cells = name_line.split(sep)
-    names = [c.strip() for c in name_cells[2:] if c.strip()]
-    if len(names) != n_markers_hdr:
-        raise FileFormatError(f"NumMarkers says {n_markers_hdr} but the Frame# row names "
-                              f"{len(names)} markers", path=path, line=f + 1)
-    coord = [c.strip() for c in coord_line.split(sep)[2:] if c.strip()]
-    if len(coord) != 3 * len(names):
-        raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
-                              f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)
+    hdr = _Header.read(head, path, sep)
+    rate = stated_rate(rate_override, hdr.values.get("DataRate", ""), path=path,
+                       line=hdr.line + 1, column=hdr.column("DataRate"), what="DataRate")
+    check_plausible_rate(rate, path=path, what="DataRate", line=hdr.line + 1,
+                         column=hdr.column("DataRate"))
+    found_units = hdr.values.get("Units") or None
+    unit, scale = resolve_units(path, found_units, units, line=hdr.line + 1,
+                                column=hdr.column("Units") if "Units" in hdr.keys else None)
+    f, names = _marker_names(head, path, sep, hdr)
     n_fields = 2 + 3 * len(names)
     col_names = ["Frame#", "Time"] + [f"{n} {a}" for n in names for a in "XYZ"]
     body = read_body(path, offset=head.offset(f + 2), first_line=f + 3, sep=sep,
                      n_fields=n_fields, names=col_names, required=frozenset({0, 1}),
                      encoding=head.encoding,
                      groups={"frame": [0], "time": [1], "xyz": list(range(2, n_fields))})
-    n_rows = body.n_rows
-    if n_rows != n_frames_hdr:
-        raise FileFormatError(f"NumFrames says {n_frames_hdr} but the file holds {n_rows} "
-                              "data rows (truncated file?)", path=path, line=k + 2,
-                              column=keys.index("NumFrames") + 1)
+    check_frame_count(hdr.n_frames, body.n_rows, what="NumFrames", path=path,
+                      line=hdr.line + 1, column=hdr.column("NumFrames"))
     t = body.arrays["time"][:, 0]
     check_increasing(path, t, body, column=2, what="Time")
     if rate_override is None:  # an explicit rate_hz overrides the file's rate and its times
         check_time_matches_rate(path, t, rate, body, column=2)
-    pos = body.arrays["xyz"].reshape(n_rows, len(names), 3)
-    pos *= scale
-    meta = base_meta(path, "trc", found_units, unit, n_rows,
-                     "argument" if units is not None else "file")
-    meta.update(separator="comma" if sep == "," else "tab",
-                first_frame=int(body.arrays["frame"][0, 0]) if n_rows else None,
-                header={key: header[key] for key in keys if key in header and key})
-    return make_trajectories(path, positions=pos, names=names, rate_hz=rate, time=t,
-                             meta=meta)
+    return marker_recording(
+        path, "trc", positions=scaled_xyz(body.arrays["xyz"], len(names), scale), names=names,
+        rate_hz=rate, time=t, units_found=found_units, units_used=unit, units_given=units,
+        separator="comma" if sep == "," else "tab", first_frame=body.first_int("frame"),
+        header={key: hdr.values[key] for key in hdr.keys if key in hdr.values and key})
+
+
+@dataclass(frozen=True)
+class _Header:
+    """The ``DataRate NumFrames ...`` line (0-based ``line``) and the values below it."""
+
+    line: int
+    keys: list[str]
+    values: dict[str, str]
+    n_frames: int
+    n_markers: int
+
+    def column(self, key: str) -> int:
+        """1-based column of ``key``."""
+        return self.keys.index(key) + 1
+
+    @classmethod
+    def read(cls, head: TextHead, path: Path, sep: str) -> _Header:
+        """Find and check the header; ``NumFrames`` and ``NumMarkers`` as numbers."""
+        k = _find(head, 0, "DataRate", sep)
+        key_line, val_line = (head.line(k), head.line(k + 1)) if k is not None else (None, None)
+        if k is None or key_line is None or val_line is None:
+            raise FileFormatError("not a TRC file: no 'DataRate NumFrames ...' header line",
+                                  path=path, line=1)
+        keys = [c.strip() for c in key_line.split(sep)]
+        vals = [c.strip() for c in val_line.split(sep)]
+        for key in ("DataRate", "NumFrames", "NumMarkers"):
+            if key not in keys:
+                raise FileFormatError(f"TRC header lacks {key!r}", path=path, line=k + 1)
+            if keys.index(key) >= len(vals) or not vals[keys.index(key)]:
+                raise FileFormatError(f"TRC header gives no value for {key!r}", path=path,
+                                      line=k + 2, column=keys.index(key) + 1)
+        values = dict(zip(keys, vals, strict=False))
+
+        def num(key: str) -> int:
+            return int(parse_float(values[key], path=path, line=k + 2,
+                                   column=keys.index(key) + 1, what=key))
+
+        return cls(k + 1, keys, values, num("NumFrames"), num("NumMarkers"))
+
+
+def _marker_names(head: TextHead, path: Path, sep: str, hdr: _Header) -> tuple[int, list[str]]:
+    """0-based line of the ``Frame#`` row and the marker names it gives (checked)."""
+    f = _find(head, hdr.line + 1, "Frame#", sep)
+    name_line, coord_line = (head.line(f), head.line(f + 1)) if f is not None else (None, None)
+    if f is None or name_line is None or coord_line is None:
+        raise FileFormatError("TRC header lacks the 'Frame#  Time  <names>' row", path=path,
+                              line=hdr.line + 2)
+    names = [c.strip() for c in name_line.split(sep)[2:] if c.strip()]
+    if len(names) != hdr.n_markers:
+        raise FileFormatError(f"NumMarkers says {hdr.n_markers} but the Frame# row names "
+                              f"{len(names)} markers", path=path, line=f + 1)
+    coord = [c.strip() for c in coord_line.split(sep)[2:] if c.strip()]
+    if len(coord) != 3 * len(names):
+        raise FileFormatError(f"coordinate row has {len(coord)} labels, expected "
+                              f"{3 * len(names)} (X1 Y1 Z1 ...)", path=path, line=f + 2)
+    return f, names
 
 
 def write_trc(path: str | Path, traj: MarkerTrajectories, /, *, units: str = "mm",
