@@ -460,57 +460,15 @@ def fill_gaps(
     filled_mask = traj.filled.copy()
 
     if fill.any():
-        # Context fully measured and inside the recording?  Neighbouring runs of
-        # the same marker bound the measured stretch around each run.
-        same_prev = np.r_[False, col[1:] == col[:-1]]
-        same_next = np.r_[col[:-1] == col[1:], False]
-        prev_stop = np.where(same_prev, np.r_[0, stop[:-1]], 0)
-        next_start = np.where(same_next, np.r_[start[1:], n_t], n_t)
-        n_sup = ctx if cubic else 1
-        regular = fill & (start - n_sup >= prev_stop) & (stop + n_sup <= next_start)
-        irregular = fill & ~regular
+        regular = fill & _full_support(col, start, stop, n_t, ctx if cubic else 1)
+        _fill_regular(traj.positions, pos, filled_mask, col[regular], start[regular],
+                      length[regular], n_sup=ctx if cubic else 1, cubic=cubic)
+        _fill_irregular(traj.positions, pos, filled_mask, missing, col, start, stop,
+                        np.flatnonzero(fill & ~regular), ctx=ctx, cubic=cubic)
 
-        # Regular gaps: full support, layout depends on the length only.
-        offs = np.r_[np.arange(-n_sup, 0), np.arange(n_sup)]
-        for L in np.unique(length[regular]):
-            sel = np.flatnonzero(regular & (length == L))
-            L = int(L)
-            support = tuple(int(o) for o in np.r_[offs[:n_sup], offs[n_sup:] + L])
-            w = _weights(L, support, cubic)
-            rows = start[sel, None] + np.asarray(support)[None, :]
-            cols = col[sel, None]
-            vals = np.einsum("ln,gnc->glc", w, traj.positions[rows, cols])
-            out_rows = start[sel, None] + np.arange(L)[None, :]
-            pos[out_rows, cols] = vals
-            filled_mask[out_rows, cols] = True
-
-        # Irregular gaps (another gap or a recording end within the context).
-        for r in np.flatnonzero(irregular):
-            m, s, e, L = int(col[r]), int(start[r]), int(stop[r]), int(length[r])
-            # Only cubic gaps can be irregular: linear support is the two
-            # bounding samples, which are always measured.
-            lo, hi = max(0, s - ctx), min(n_t, e + ctx)
-            left = np.flatnonzero(~missing[lo:s, m]) + lo
-            right = np.flatnonzero(~missing[e:hi, m]) + e
-            idx = np.r_[left, right]
-            w = _weights(L, tuple(int(i) for i in idx - s), cubic)
-            pos[s:e, m] = w @ traj.positions[idx, m]
-            filled_mask[s:e, m] = True
-
-    stats = []
-    for m, name in enumerate(traj.names):
-        here = col == m
-        unfilled = here & ~fill
-        stats.append(MarkerGapStats(
-            name=name,
-            n_gaps=int(here.sum()),
-            n_filled_gaps=int((here & fill).sum()),
-            samples_filled=int(length[here & fill].sum()),
-            samples_unfilled=int(length[unfilled].sum()),
-            longest_unfilled_gap_s=float(length[unfilled].max(initial=0) / rate),
-        ))
-    report = GapReport(markers=tuple(stats), method=config.method, max_gap_samples=max_n,
-                       context_samples=ctx, rate_hz=rate, spikes=spikes)
+    report = GapReport(markers=_marker_stats(traj.names, col, length, fill, rate),
+                       method=config.method, max_gap_samples=max_n, context_samples=ctx,
+                       rate_hz=rate, spikes=spikes)
     log.debug("filled %d of %d gaps (%d samples) in %d markers x %d frames",
               report.n_filled_gaps, report.n_gaps, report.samples_filled, n_m, n_t)
     meta = dict(traj.meta)
@@ -524,3 +482,69 @@ def fill_gaps(
         "spikes_removed": report.spikes_removed,
     }
     return traj.replace(positions=pos, filled=filled_mask, meta=meta), report
+
+
+def _full_support(col: np.ndarray, start: np.ndarray, stop: np.ndarray, n_t: int,
+                  n_sup: int) -> np.ndarray:
+    """Per run: whether its ``n_sup`` context samples on each side are measured.
+
+    Neighbouring runs of the same marker bound the measured stretch around each run.
+    """
+    same_prev = np.r_[False, col[1:] == col[:-1]]
+    same_next = np.r_[col[:-1] == col[1:], False]
+    prev_stop = np.where(same_prev, np.r_[0, stop[:-1]], 0)
+    next_start = np.where(same_next, np.r_[start[1:], n_t], n_t)
+    return (start - n_sup >= prev_stop) & (stop + n_sup <= next_start)
+
+
+def _fill_regular(src: np.ndarray, pos: np.ndarray, filled_mask: np.ndarray, col: np.ndarray,
+                  start: np.ndarray, length: np.ndarray, *, n_sup: int, cubic: bool) -> None:
+    """Fill gaps with full support, all gaps of one length at once (same weights)."""
+    offs = np.r_[np.arange(-n_sup, 0), np.arange(n_sup)]
+    for L in np.unique(length):
+        sel = np.flatnonzero(length == L)
+        L = int(L)
+        support = tuple(int(o) for o in np.r_[offs[:n_sup], offs[n_sup:] + L])
+        w = _weights(L, support, cubic)
+        rows = start[sel, None] + np.asarray(support)[None, :]
+        cols = col[sel, None]
+        vals = np.einsum("ln,gnc->glc", w, src[rows, cols])
+        out_rows = start[sel, None] + np.arange(L)[None, :]
+        pos[out_rows, cols] = vals
+        filled_mask[out_rows, cols] = True
+
+
+def _fill_irregular(src: np.ndarray, pos: np.ndarray, filled_mask: np.ndarray,
+                    missing: np.ndarray, col: np.ndarray, start: np.ndarray, stop: np.ndarray,
+                    runs: np.ndarray, *, ctx: int, cubic: bool) -> None:
+    """Fill gaps with another gap or a recording end within the context, one by one."""
+    n_t = missing.shape[0]
+    for r in runs:
+        m, s, e = int(col[r]), int(start[r]), int(stop[r])
+        # Only cubic gaps can be irregular: linear support is the two
+        # bounding samples, which are always measured.
+        lo, hi = max(0, s - ctx), min(n_t, e + ctx)
+        left = np.flatnonzero(~missing[lo:s, m]) + lo
+        right = np.flatnonzero(~missing[e:hi, m]) + e
+        idx = np.r_[left, right]
+        w = _weights(e - s, tuple(int(i) for i in idx - s), cubic)
+        pos[s:e, m] = w @ src[idx, m]
+        filled_mask[s:e, m] = True
+
+
+def _marker_stats(names: tuple[str, ...], col: np.ndarray, length: np.ndarray,
+                  fill: np.ndarray, rate: float) -> tuple[MarkerGapStats, ...]:
+    """Per-marker gap counts of the runs (``fill``: the runs filled)."""
+    stats = []
+    for m, name in enumerate(names):
+        here = col == m
+        unfilled = here & ~fill
+        stats.append(MarkerGapStats(
+            name=name,
+            n_gaps=int(here.sum()),
+            n_filled_gaps=int((here & fill).sum()),
+            samples_filled=int(length[here & fill].sum()),
+            samples_unfilled=int(length[unfilled].sum()),
+            longest_unfilled_gap_s=float(length[unfilled].max(initial=0) / rate),
+        ))
+    return tuple(stats)
