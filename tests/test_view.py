@@ -15,6 +15,9 @@ from view_fixtures import INDEX_GONE, PALM_GONE, make_artefact_trial  # noqa: E4
 from mocap2joints.cli import main  # noqa: E402
 from mocap2joints.config import PalmConfig, Settings  # noqa: E402
 from mocap2joints.evaluation import view as V  # noqa: E402
+from mocap2joints.evaluation import view_page as VP  # noqa: E402
+from mocap2joints.evaluation import view_skeleton as VS  # noqa: E402
+from mocap2joints.evaluation import view_trial as VT  # noqa: E402
 from mocap2joints.io import read_angle_table, write_angle_table  # noqa: E402
 from mocap2joints.pipeline import process_markers  # noqa: E402
 
@@ -169,7 +172,7 @@ def test_payload_round_trip(built, rng):
     assert np.nanmax(np.abs(meas - 1e3 * built.measured)) <= p["measured"]["scale"] / 2 + 1e-9
     # a range beyond int16 at 0.05 mm gets a coarser scale, never wraps around
     big = rng.normal(0, 1, (50, 3)) * 1e4
-    enc = V._i16(big, resolution=0.05)
+    enc = VP.encode_i16(big, resolution=0.05)
     assert enc["scale"] > 0.05 and np.abs(_decode_i16(enc) - big).max() <= enc["scale"] / 2 + 1e-9
 
 
@@ -177,9 +180,9 @@ def test_bands_merge_beyond_the_limit():
     t = np.arange(100) / 10.0
     conv = np.ones(100, bool)
     conv[[3, 4, 10, 50, 51, 52]] = False
-    bands, gap = V._bands(t, conv)
+    bands, gap = VT.time_bands(t, conv)
     assert bands == [[0.3, 0.5], [1.0, 1.1], [5.0, 5.3]] and gap == 0.0
-    bands, gap = V._bands(t, conv, limit=2)  # the two closest runs merge
+    bands, gap = VT.time_bands(t, conv, limit=2)  # the two closest runs merge
     assert bands == [[0.3, 1.1], [5.0, 5.3]] and gap == pytest.approx(0.5)
 
 
@@ -276,13 +279,13 @@ def test_view_of_a_mot_table(artefact_trial, tmp_path):
 def test_forward_kinematics_is_the_models_and_masks_undetermined_chains(hand, rng):
     from conftest import random_postures
 
-    links, tips, _bones, point_dofs, marker_dofs = V._skeleton(hand)
+    links, tips, _bones, point_dofs, marker_dofs = VS.skeleton(hand)
     Q = random_postures(hand, 20, rng)
-    markers, points = V._forward(hand, Q, links, tips, point_dofs, marker_dofs)
+    markers, points = VS.forward(hand, Q, links, tips, point_dofs, marker_dofs)
     np.testing.assert_allclose(markers, hand.marker_positions_many(Q), atol=1e-12)
     ip = hand.dof_names.index("IP")
     Q[5:, ip] = np.nan
-    m2, p2 = V._forward(hand, Q, links, tips, point_dofs, marker_dofs)
+    m2, p2 = VS.forward(hand, Q, links, tips, point_dofs, marker_dofs)
     below_ip = [i for i, s in enumerate(hand.markerset.markers)
                 if s.link in ("index_middle", "index_distal")]
     assert below_ip and np.isnan(m2[5:, below_ip]).all()
