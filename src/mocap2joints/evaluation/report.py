@@ -367,6 +367,24 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
     ev = evaluation
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    md = _write_tables(out, ev)
+    intro = ""
+    if sources:
+        intro = "Inputs: " + ", ".join(f"{k} = `{v}`" for k, v in sources.items()) + "."
+    figs: list[Path] = []
+    if figures:
+        figs.append(plot_dof_errors(ev, out / "dof_errors.png"))
+    sections: list[tuple[str, str, list[Path]]] = [("Reconstruction errors", md, figs)]
+    if prior is not None:
+        sections.append(_prior_section(prior, out, figures=figures))
+    if figures and model is not None and X_true is not None and estimates:
+        sections.append(_hands_section(ev, out, model, X_true, estimates, zero_offsets))
+    return write_report(out, sections, title="Hand pose reconstruction: evaluation",
+                        intro=intro)
+
+
+def _write_tables(out: Path, ev) -> str:
+    """Write the evaluation's CSV tables and ``tables.md``; return the Markdown."""
     note = "# angles in degrees (errors are absolute joint-angle errors)\n"
     for name, df, index in (("per_dof", ev.per_dof, False), ("dof_tests", ev.dof_tests, False),
                             ("pose_summary", ev.summary, False),
@@ -378,43 +396,41 @@ def write_evaluation_report(out_dir: str | Path, evaluation, /, *, X_true=None,
         atomic_write_text(out / f"{name}.csv", note + df.to_csv(index=index))
     md = tables_to_markdown(ev)
     atomic_write_text(out / "tables.md", md)
-    sections: list[tuple[str, str, list[Path]]] = []
-    intro = ""
-    if sources:
-        intro = "Inputs: " + ", ".join(f"{k} = `{v}`" for k, v in sources.items()) + "."
-    figs: list[Path] = []
-    if figures:
-        figs.append(plot_dof_errors(ev, out / "dof_errors.png"))
-    sections.append(("Reconstruction errors", md, figs))
-    if prior is not None:
-        n_txt = "an unknown number of" if prior.n_postures is None else str(prior.n_postures)
-        body = (f"{n_txt} postures, {prior.n_dof} DoFs; the first three synergies "
-                f"explain {100 * float(np.sum(prior.explained_variance_ratio[:3])):.1f}% of "
-                "the variance; ")
-        has_qq = np.asarray(prior.mahalanobis).size > 0
-        if has_qq:
-            body += normality_text(prior)
-        else:
-            body += "the prior file holds no postures, so no normality check."
-        sections.append(("Prior normality", body,
-                         [plot_qq(prior, out / "prior_qq.png")] if figures and has_qq else []))
-    if figures and model is not None and X_true is not None and estimates:
-        picks = _pick_poses(ev.pose_errors[ev.reference])
-        ids = [str(ev.pose_errors.index[i]) for i in picks]
-        # pose_errors holds only the poses without NaN: map its rows back to X_true's
-        Xt = np.atleast_2d(np.asarray(X_true, float))
-        ok = np.isfinite(Xt).all(axis=1)
-        for E in estimates.values():
-            ok &= np.isfinite(np.asarray(E, float)).all(axis=1)
-        rows = [int(np.flatnonzero(ok)[i]) for i in picks]
-        # the tables are relative to the reference pose; the model draws absolute angles
-        zero = np.zeros(Xt.shape[1]) if zero_offsets is None else np.asarray(zero_offsets, float)
-        hands = plot_hands(model, Xt + zero, {k: np.asarray(v, float) + zero
-                                              for k, v in estimates.items()},
-                           out / "hands.png", poses=rows, labels=[f"id {i}" for i in ids])
-        sections.append(("Reconstructed hands",
-                         f"Best, median and worst pose of `{ev.reference}` (ids "
-                         f"{', '.join(ids)}): true hand in black, estimates dashed.",
-                         [hands]))
-    return write_report(out, sections, title="Hand pose reconstruction: evaluation",
-                        intro=intro)
+    return md
+
+
+def _prior_section(prior, out: Path, *, figures: bool) -> tuple[str, str, list[Path]]:
+    """The report's "Prior normality" section (and its Q-Q plot)."""
+    n_txt = "an unknown number of" if prior.n_postures is None else str(prior.n_postures)
+    body = (f"{n_txt} postures, {prior.n_dof} DoFs; the first three synergies "
+            f"explain {100 * float(np.sum(prior.explained_variance_ratio[:3])):.1f}% of "
+            "the variance; ")
+    has_qq = np.asarray(prior.mahalanobis).size > 0
+    if has_qq:
+        body += normality_text(prior)
+    else:
+        body += "the prior file holds no postures, so no normality check."
+    return ("Prior normality", body,
+            [plot_qq(prior, out / "prior_qq.png")] if figures and has_qq else [])
+
+
+def _hands_section(ev, out: Path, model, X_true, estimates: Mapping[str, np.ndarray],
+                   zero_offsets) -> tuple[str, str, list[Path]]:
+    """The "Reconstructed hands" section: best, median and worst pose of the reference."""
+    picks = _pick_poses(ev.pose_errors[ev.reference])
+    ids = [str(ev.pose_errors.index[i]) for i in picks]
+    # pose_errors holds only the poses without NaN: map its rows back to X_true's
+    Xt = np.atleast_2d(np.asarray(X_true, float))
+    ok = np.isfinite(Xt).all(axis=1)
+    for E in estimates.values():
+        ok &= np.isfinite(np.asarray(E, float)).all(axis=1)
+    rows = [int(np.flatnonzero(ok)[i]) for i in picks]
+    # the tables are relative to the reference pose; the model draws absolute angles
+    zero = np.zeros(Xt.shape[1]) if zero_offsets is None else np.asarray(zero_offsets, float)
+    hands = plot_hands(model, Xt + zero, {k: np.asarray(v, float) + zero
+                                          for k, v in estimates.items()},
+                       out / "hands.png", poses=rows, labels=[f"id {i}" for i in ids])
+    return ("Reconstructed hands",
+            f"Best, median and worst pose of `{ev.reference}` (ids "
+            f"{', '.join(ids)}): true hand in black, estimates dashed.",
+            [hands])
