@@ -75,12 +75,9 @@ import platform
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
-
-import numpy as np
 
 from mocap2joints import __version__
 from mocap2joints.config import Settings
@@ -88,13 +85,14 @@ from mocap2joints.conventions import LENGTH_UNITS, length_scale
 from mocap2joints.dataset.guard import BatchLock, check_output_folder
 from mocap2joints.dataset.manifest import Dataset, TrialSpec, load_dataset
 from mocap2joints.dataset.runners import Call, WorkerCrashed, make_runner
+from mocap2joints.dataset.summary import aggregate, trial_paths
 from mocap2joints.dataset.tasks import (
     calibrate_subject_task,
     convert_trial_task,
     one_line,
     subject_digest,
 )
-from mocap2joints.errors import Mocap2JointsError, UnitsError
+from mocap2joints.errors import UnitsError
 from mocap2joints.io.atomic import sweep_temporaries
 from mocap2joints.io.files import read_json, remove_file, sha256_file, write_json
 
@@ -275,7 +273,7 @@ def _run_locked(ds: Dataset, out: Path, settings: Settings, *, jobs, scheduler, 
              for p in sweep_temporaries(d, recursive=False)]
     if stale:
         log.info("removed %d temporary files left by interrupted workers", len(stale))
-    rows = _aggregate(ds, out, skipped, accept_poor=accept_poor)
+    rows = aggregate(ds, out, skipped, accept_poor=accept_poor)
     counts = {"trials": len(ds.trials), "done": sum(r["status"] == "ok" for r in rows),
               "skipped": len(skipped), "failed": sum(r["status"] == "failed" for r in rows)}
     failures = tuple((r["trial"], r["error"] or "failed") for r in rows if r["status"] == "failed")
@@ -357,7 +355,7 @@ def _plan_trials(ds: Dataset, out: Path, subject: str, st: dict, sdict: dict, sd
     for t in ds.trials:
         if t.subject != subject:
             continue
-        paths = _trial_paths(out, t)
+        paths = trial_paths(out, t)
         stamp = {"input_sha256": sha(t.file), "input_units": t.units,
                  "glove_sha256": sha(t.glove), "subject_digest": st["digest"],
                  "settings_digest": sdig, "version": __version__}
@@ -376,10 +374,6 @@ def _plan_trials(ds: Dataset, out: Path, subject: str, st: dict, sdict: dict, sd
                         {k: str(v) for k, v in paths.items()}, stamp))))
     calls.sort(key=lambda c: -c[0])  # longest first: less idle time at the end
     return [c for _, c in calls]
-
-
-def _trial_paths(out: Path, t: TrialSpec) -> dict[str, Path]:
-    return {"csv": out / "trials" / f"{t.trial}.csv", "json": out / "trials" / f"{t.trial}.json"}
 
 
 def _write_failed(t: TrialSpec, paths: dict[str, Path], stamp: dict, error: str) -> None:
@@ -443,7 +437,7 @@ def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force:
             if res["status"] != "ok":
                 if "trial" not in res:  # the worker never wrote its record
                     t = by_id[name]
-                    _write_failed(t, _trial_paths(out, t), stamps[name], res["error"])
+                    _write_failed(t, trial_paths(out, t), stamps[name], res["error"])
                 log.warning("trial %s failed: %s", name, res["error"])
             frames += int(res.get("frames") or 0)
             bar.update(1)
@@ -451,137 +445,6 @@ def _execute(ds: Dataset, out: Path, runner, sdict: dict, sdig: str, sha, force:
     if skipped:
         log.info("%d trial(s) unchanged since the last run: skipped", len(skipped))
     return status, skipped, frames
-
-
-# -------------------------------------------------------------- aggregates
-_SUMMARY_COLUMNS = ("trial", "subject", "role", "status", "frames", "converged_pct", "rms_p50_mm",
-                    "rms_p95_mm", "rms_max_mm", "gaps_filled", "error", "quality",
-                    "quality_reasons")
-
-
-def _cell(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, float):
-        return "" if not np.isfinite(v) else repr(float(v))
-    return str(v)
-
-
-def _write_csv(path: Path, header, rows, comments=()) -> None:
-    import csv
-    import io
-
-    from mocap2joints.io.atomic import atomic_write_text
-
-    buf = io.StringIO()
-    for c in comments:
-        buf.write(f"# {c}\n")
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows([[_cell(v) for v in r] for r in rows])
-    atomic_write_text(path, buf.getvalue())
-
-
-def _aggregate(ds: Dataset, out: Path, skipped: set[str], *, accept_poor: bool = False
-               ) -> list[dict]:
-    """Rebuild summary.csv, the posture tables and the glove files from the trial JSONs.
-
-    Trials of quality ``poor`` are left out of the posture and glove tables unless
-    ``accept_poor``.
-    """
-    rows: list[dict] = []
-    left_out: dict[str, list[str]] = {"grasp": [], "validation": []}
-    postures: dict[str, list[tuple[TrialSpec, dict]]] = {"grasp": [], "validation": []}
-    glove: list[tuple[TrialSpec, dict]] = []
-    for t in ds.trials:
-        rec = read_json(_trial_paths(out, t)["json"]) or {
-            "status": "failed", "error": "no trial record was written"}
-        s = rec.get("summary") or {}
-        rms = s.get("residual_rms_mm") or {}
-        status = "skipped" if t.trial in skipped else rec.get("status", "failed")
-        rows.append({"trial": t.trial, "subject": t.subject, "role": t.role, "status": status,
-                     "frames": s.get("frames"), "converged_pct": s.get("converged_pct"),
-                     "rms_p50_mm": rms.get("p50"), "rms_p95_mm": rms.get("p95"),
-                     "rms_max_mm": rms.get("max"), "gaps_filled": s.get("gaps_filled_samples"),
-                     "error": rec.get("error"), "quality": _quality_of(rec),
-                     "quality_reasons": "; ".join(_reasons_of(rec)) or None})
-        if status == "failed" or "static_posture" not in rec or t.role not in postures:
-            continue
-        if rows[-1]["quality"] == "poor" and not accept_poor:
-            left_out[t.role].append(t.trial)
-            continue
-        postures[t.role].append((t, rec["static_posture"]))
-        if t.role == "validation" and "glove_static" in rec:
-            glove.append((t, rec["glove_static"]))
-    _write_csv(out / "summary.csv", _SUMMARY_COLUMNS,
-               [[r[c] for c in _SUMMARY_COLUMNS] for r in rows])
-    for role, name in (("grasp", "postures.csv"), ("validation", "validation_postures.csv")):
-        _write_postures(out / name, postures[role], role, left_out[role])
-    _write_glove(out, glove)
-    return rows
-
-
-def _quality_of(rec: dict) -> str:
-    """A trial record's quality: ``ok`` / ``poor`` / ``failed``."""
-    if rec.get("status") != "ok":
-        return "failed"
-    return "poor" if rec.get("quality") == "poor" else "ok"
-
-
-def _reasons_of(rec: dict) -> list[str]:
-    return [str(r) for r in rec.get("quality_reasons") or []]
-
-
-def _write_postures(path: Path, items, role: str, left_out: Sequence[str] = ()) -> None:
-    from mocap2joints.conventions import DOF_NAMES
-
-    dofs: list[str] = []
-    for _, p in items:
-        dofs += [d for d in p["mean"] if d not in dofs]
-    dofs = dofs or list(DOF_NAMES)
-    rows = [[t.trial, t.subject, t.object,
-             *[p["mean"].get(d) for d in dofs], p["n_used"]] for t, p in items]
-    _write_csv(path, ["trial", "subject", "object", *dofs, "n_used"], rows, [
-        "units: deg",
-        f"static postures of the {role} trials: mean of the samples equally spaced over the "
-        "final window of each hold, relative to the subject's reference pose",
-        *([f"left out (quality poor; batch --accept-poor keeps them): {', '.join(left_out)}"]
-          if left_out else [])])
-
-
-def _write_glove(out: Path, items) -> None:
-    from mocap2joints.gaussian import estimate_noise_covariance
-
-    static, noise = out / "glove_static.csv", out / "glove_noise.csv"
-    if not items:
-        remove_file(static)
-        remove_file(noise)
-        return
-    sensors = list(items[0][1]["sensors"])
-    same = all(g["sensors"] == sensors for _, g in items)
-    if not same:
-        log.warning("validation glove files name different sensors; glove_noise.csv not written")
-        for _, g in items:
-            sensors += [s for s in g["sensors"] if s not in sensors]
-    units = items[0][1].get("units", "reading units")
-    rows = [[t.trial, *[dict(zip(g["sensors"], g["mean"], strict=True)).get(s) for s in sensors]]
-            for t, g in items]
-    _write_csv(static, ["trial", *sensors], rows, [
-        f"units: {units}",
-        "glove readings averaged over the same static samples as the validation postures"])
-    if not same:
-        remove_file(noise)
-        return
-    try:
-        R = estimate_noise_covariance([np.asarray(g["samples"], float) for _, g in items])
-    except Mocap2JointsError as exc:
-        log.warning("glove noise covariance not written: %s", exc)
-        remove_file(noise)
-        return
-    _write_csv(noise, ["sensor", *sensors], [[s, *map(float, r)] for s, r in zip(sensors, R,
-                                                                              strict=True)],
-               [f"units: ({units})^2",
-                "R: pooled covariance of the static glove samples about their trial means"])
 
 
 # -------------------------------------------------------------- provenance
