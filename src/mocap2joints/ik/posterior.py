@@ -296,43 +296,16 @@ def regularise(model, ik, angles, zero_offsets, config, /, *, frames_ok=None
     summary : dict
         JSON-ready: marker noise used, DoF-frames filled, what the sd includes.
     """
-    from mocap2joints.io.files import sha256_file
-    from mocap2joints.io.priorfile import read_n_postures, read_prior_arrays
-
     names = tuple(model.dof_names)
     T, n = angles.shape
-    mean = cov = None
-    n_post = None
-    if config.prior is not None:
-        if config.prior_sha256 is not None and sha256_file(config.prior) != config.prior_sha256:
-            raise FileFormatError("the prior file changed since the run started (SHA-256 "
-                                  "mismatch); re-run", path=config.prior)
-        dofs, p_mean, p_cov, data = read_prior_arrays(config.prior)
-        n_post = read_n_postures(data, config.prior)
-        mean, cov = _prior_in_model_order(dofs, p_mean, p_cov, names)
+    mean, cov, n_post = _read_prior(config, names)
     want_sd = config.prior is not None or config.uncertainty or \
         config.marker_noise_mm is not None
-    root = ik.root_pose
-    n_vars = ik.determined.sum(axis=1) + (6 * ik.root_determined if root is not None and
-                                          ik.root_determined is not None else 0)
-    w_model = np.asarray(model.markerset.weights, float)
     summary: dict[str, Any] = {}
     sigma = float("nan")
     if want_sd:
-        if config.marker_noise_mm is not None:
-            sigma, source = float(config.marker_noise_mm) * 1e-3, "given (--marker-noise-mm)"
-        else:
-            ok = ik.converged if frames_ok is None else np.asarray(frames_ok, bool)
-            sigma, dof = estimate_marker_noise(ik.residuals_mm, w_model, n_vars, ok)
-            source = f"estimated from the residuals of the converged frames ({dof} dof)"
-        summary["marker_noise_mm"] = None if not np.isfinite(sigma) else sigma * 1e3
-        summary["marker_noise_source"] = source
-        summary["sd"] = ("posterior sd of each angle: IK Gauss-Newton information at the "
-                         "solution with the marker noise above" + (
-                             " and, for DoFs filled from the prior, the prior's conditional "
-                             "spread" if mean is not None else "") +
-                         "; excludes model error, soft-tissue motion, marker placement, "
-                         "filter correlation and wrong IK branches")
+        sigma = _marker_noise(model, ik, config, frames_ok, summary,
+                              with_prior=mean is not None)
     zero = np.asarray(zero_offsets, float)
     lo, hi = model.lower - zero, model.upper - zero
     out = np.array(angles, float)
@@ -342,21 +315,11 @@ def regularise(model, ik, angles, zero_offsets, config, /, *, frames_ok=None
     if want_sd and not usable:
         log.warning("no marker noise estimate (no converged frame with spare degrees of "
                     "freedom): sd columns are NaN; pass --marker-noise-mm")
+    prior = (mean, cov, n_post) if mean is not None and cov is not None else None
     for s in range(0, T, BLOCK_FRAMES):
         e = min(T, s + BLOCK_FRAMES)
-        det = ik.determined[s:e]
-        ikc = None
-        if usable:
-            W = used_weights(ik.residuals_mm[s:e], w_model)
-            ikc = frame_covariances(model, ik.angles[s:e], det, W, sigma,
-                                    root_pose=None if root is None else root[s:e])
-        if mean is not None and cov is not None:
-            x, was, ikc = conditional_fill(out[s:e], det, mean, cov, lower=lo, upper=hi,
-                                           ik_cov=ikc, n_postures=n_post)
-            out[s:e] = x
-            filled[s:e] = was.sum(axis=1)
-        if sd is not None and ikc is not None:
-            sd[s:e] = np.sqrt(np.clip(np.diagonal(ikc, axis1=1, axis2=2), 0.0, None))
+        _regularise_block(model, ik, slice(s, e), out, filled, sd, sigma=sigma if usable
+                          else None, prior=prior, lower=lo, upper=hi)
     quality: dict[str, np.ndarray] = {}
     if mean is not None:
         quality["prior_filled"] = filled
@@ -367,3 +330,65 @@ def regularise(model, ik, angles, zero_offsets, config, /, *, frames_ok=None
         for j, d in enumerate(names):
             quality[f"sd_{d}"] = sd[:, j]
     return out, quality, summary
+
+
+def _read_prior(config, names: tuple[str, ...]
+                ) -> tuple[np.ndarray | None, np.ndarray | None, int | None]:
+    """Mean, covariance (in ``names`` order) and posture count of ``config.prior``, if any."""
+    from mocap2joints.io.files import sha256_file
+    from mocap2joints.io.priorfile import read_n_postures, read_prior_arrays
+
+    if config.prior is None:
+        return None, None, None
+    if config.prior_sha256 is not None and sha256_file(config.prior) != config.prior_sha256:
+        raise FileFormatError("the prior file changed since the run started (SHA-256 "
+                              "mismatch); re-run", path=config.prior)
+    dofs, p_mean, p_cov, data = read_prior_arrays(config.prior)
+    n_post = read_n_postures(data, config.prior)
+    mean, cov = _prior_in_model_order(dofs, p_mean, p_cov, names)
+    return mean, cov, n_post
+
+
+def _marker_noise(model, ik, config, frames_ok, summary: dict[str, Any], *,
+                  with_prior: bool) -> float:
+    """Marker noise sd [m] (given or estimated); what it is goes into ``summary``."""
+    if config.marker_noise_mm is not None:
+        sigma, source = float(config.marker_noise_mm) * 1e-3, "given (--marker-noise-mm)"
+    else:
+        root = ik.root_pose
+        n_vars = ik.determined.sum(axis=1) + (6 * ik.root_determined if root is not None and
+                                              ik.root_determined is not None else 0)
+        w_model = np.asarray(model.markerset.weights, float)
+        ok = ik.converged if frames_ok is None else np.asarray(frames_ok, bool)
+        sigma, dof = estimate_marker_noise(ik.residuals_mm, w_model, n_vars, ok)
+        source = f"estimated from the residuals of the converged frames ({dof} dof)"
+    summary["marker_noise_mm"] = None if not np.isfinite(sigma) else sigma * 1e3
+    summary["marker_noise_source"] = source
+    summary["sd"] = ("posterior sd of each angle: IK Gauss-Newton information at the "
+                     "solution with the marker noise above" + (
+                         " and, for DoFs filled from the prior, the prior's conditional "
+                         "spread" if with_prior else "") +
+                     "; excludes model error, soft-tissue motion, marker placement, "
+                     "filter correlation and wrong IK branches")
+    return sigma
+
+
+def _regularise_block(model, ik, frames: slice, out: np.ndarray, filled: np.ndarray,
+                      sd: np.ndarray | None, *, sigma: float | None, prior: tuple | None,
+                      lower: np.ndarray, upper: np.ndarray) -> None:
+    """Fill (with a ``prior``) and sd (with a usable ``sigma``) of one block of frames, in place."""
+    det = ik.determined[frames]
+    root = ik.root_pose
+    ikc = None
+    if sigma is not None:
+        W = used_weights(ik.residuals_mm[frames], np.asarray(model.markerset.weights, float))
+        ikc = frame_covariances(model, ik.angles[frames], det, W, sigma,
+                                root_pose=None if root is None else root[frames])
+    if prior is not None:
+        mean, cov, n_post = prior
+        x, was, ikc = conditional_fill(out[frames], det, mean, cov, lower=lower, upper=upper,
+                                       ik_cov=ikc, n_postures=n_post)
+        out[frames] = x
+        filled[frames] = was.sum(axis=1)
+    if sd is not None and ikc is not None:
+        sd[frames] = np.sqrt(np.clip(np.diagonal(ikc, axis1=1, axis2=2), 0.0, None))
