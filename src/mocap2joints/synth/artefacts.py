@@ -46,6 +46,30 @@ def chains_of(markerset, /) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
+class _Placer:
+    """Random placement of artefacts that never overlap (nor touch) another on a marker."""
+
+    def __init__(self, rng: np.random.Generator, n_markers: int, n_frames: int):
+        self.rng = rng
+        self.busy = np.zeros((n_markers, n_frames), bool)
+        self.T = n_frames
+
+    def place(self, markers, length: int, lo: int = 1, hi: int | None = None) -> int | None:
+        """A free start frame for ``length`` frames of ``markers`` (``None``: none found)."""
+        hi = self.T - 1 if hi is None else hi
+        if hi - length < lo:
+            return None
+        for _ in range(50):
+            s = int(self.rng.integers(lo, hi - length + 1))
+            if all(_free(self.busy[m], s, s + length) for m in markers):
+                return s
+        return None
+
+    def take(self, markers, s: int, length: int) -> None:
+        """Mark frames ``s .. s + length - 1`` of ``markers`` busy."""
+        self.busy[list(markers), s:s + length] = True
+
+
 def _free(busy: np.ndarray, s: int, e: int) -> bool:
     return not busy[max(s - 1, 0):e + 1].any()
 
@@ -78,20 +102,19 @@ def inject_artefacts(rng: np.random.Generator, pos: np.ndarray, names: tuple[str
     """
     T, M = pos.shape[:2]
     finger = np.flatnonzero(chains >= 0)
-    busy = np.zeros((M, T), bool)
-    out: dict[str, list[dict[str, Any]]] = {"swaps": [], "ghosts": [], "bursts": [], "zeros": []}
+    placer = _Placer(rng, M, T)
+    return {"swaps": _swaps(placer, pos, names, chains, finger, rate_hz),
+            "ghosts": _ghosts(placer, pos, names, finger),
+            "bursts": _bursts(placer, pos, names, finger, rate_hz, hold),
+            "zeros": _zeros(placer, pos, names, finger)}
 
-    def place(markers, length, lo=1, hi=None):
-        hi = T - 1 if hi is None else hi
-        if hi - length < lo:
-            return None
-        for _ in range(50):
-            s = int(rng.integers(lo, hi - length + 1))
-            if all(_free(busy[m], s, s + length) for m in markers):
-                return s
-        return None
 
-    for _ in range(int(rng.integers(1, 3))):  # swaps
+def _swaps(placer: _Placer, pos: np.ndarray, names: tuple[str, ...], chains: np.ndarray,
+           finger: np.ndarray, rate_hz: float) -> list[dict[str, Any]]:
+    """1-2 label swaps within a finger or between neighbouring fingers."""
+    rng, T = placer.rng, pos.shape[0]
+    out = []
+    for _ in range(int(rng.integers(1, 3))):
         i = int(rng.choice(finger))
         same = [j for j in finger if chains[j] == chains[i] and j != i]
         near = [j for j in finger if abs(chains[j] - chains[i]) == 1]
@@ -99,33 +122,49 @@ def inject_artefacts(rng: np.random.Generator, pos: np.ndarray, names: tuple[str
         j = int(rng.choice(pool))
         length = max(1, int(round(rng.uniform(*SWAP_S) * rate_hz)))
         length = min(length, T // 3)
-        s = place((i, j), length)
+        s = placer.place((i, j), length)
         if s is None:
             continue
-        busy[[i, j], s:s + length] = True
+        placer.take((i, j), s, length)
         pos[s:s + length, [i, j]] = pos[s:s + length, [j, i]]
-        out["swaps"].append({"markers": [names[i], names[j]], "start_frame": s,
-                             "length_frames": length})
-    for _ in range(int(rng.integers(1, 4))):  # multi-frame ghosts
+        out.append({"markers": [names[i], names[j]], "start_frame": s,
+                    "length_frames": length})
+    return out
+
+
+def _ghosts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
+            finger: np.ndarray) -> list[dict[str, Any]]:
+    """1-3 multi-frame ghosts: a marker displaced by a constant vector."""
+    rng = placer.rng
+    out = []
+    for _ in range(int(rng.integers(1, 4))):
         m = int(rng.choice(finger))
         length = int(rng.integers(GHOST_FRAMES[0], GHOST_FRAMES[1] + 1))
-        s = place((m,), length)
+        s = placer.place((m,), length)
         if s is None:
             continue
         d = rng.standard_normal(3)
         d *= rng.uniform(*GHOST_MM) * 1e-3 / np.linalg.norm(d)
-        busy[m, s:s + length] = True
+        placer.take((m,), s, length)
         pos[s:s + length, m] += d
-        out["ghosts"].append({"marker": names[m], "start_frame": s, "length_frames": length,
-                              "displacement_mm": [float(v * 1e3) for v in d],
-                              "magnitude_mm": float(np.linalg.norm(d) * 1e3)})
+        out.append({"marker": names[m], "start_frame": s, "length_frames": length,
+                    "displacement_mm": [float(v * 1e3) for v in d],
+                    "magnitude_mm": float(np.linalg.norm(d) * 1e3)})
+    return out
+
+
+def _bursts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...], finger: np.ndarray,
+            rate_hz: float, hold: tuple[int, int]) -> list[dict[str, Any]]:
+    """1-2 occlusion bursts in the hold: short gaps repeated within :data:`BURST_S`."""
+    rng = placer.rng
+    out = []
     span = max(2, int(round(BURST_S * rate_hz)))
-    for _ in range(int(rng.integers(1, 3))):  # occlusion bursts in the hold
+    for _ in range(int(rng.integers(1, 3))):
         m = int(rng.choice(finger))
-        s = place((m,), span, lo=hold[0], hi=hold[1])
+        s = placer.place((m,), span, lo=hold[0], hi=hold[1])
         if s is None:
             continue
-        busy[m, s:s + span] = True
+        placer.take((m,), s, span)
         gaps = []
         f = s
         while f < s + span:
@@ -134,14 +173,22 @@ def inject_artefacts(rng: np.random.Generator, pos: np.ndarray, names: tuple[str
             pos[f:f + length, m] = np.nan
             gaps.append([f, length])
             f += length + int(rng.integers(2, 8))
-        out["bursts"].append({"marker": names[m], "gaps": gaps})
-    for _ in range(int(rng.integers(1, 4))):  # lost samples written as 0,0,0
+        out.append({"marker": names[m], "gaps": gaps})
+    return out
+
+
+def _zeros(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
+           finger: np.ndarray) -> list[dict[str, Any]]:
+    """1-3 runs of lost samples written as ``0,0,0``."""
+    rng = placer.rng
+    out = []
+    for _ in range(int(rng.integers(1, 4))):
         m = int(rng.choice(finger))
         length = int(rng.integers(ZERO_FRAMES[0], ZERO_FRAMES[1] + 1))
-        s = place((m,), length)
+        s = placer.place((m,), length)
         if s is None:
             continue
-        busy[m, s:s + length] = True
+        placer.take((m,), s, length)
         pos[s:s + length, m] = 0.0
-        out["zeros"].append({"marker": names[m], "start_frame": s, "length_frames": length})
+        out.append({"marker": names[m], "start_frame": s, "length_frames": length})
     return out

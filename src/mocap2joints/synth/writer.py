@@ -286,23 +286,8 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     ConfigError
         ``out_dir`` is not empty (or is a file) and ``force`` is false.
     """
-    from mocap2joints.io import write_markers
-    from mocap2joints.io.motive import write_motive
-    from mocap2joints.io.nexus import write_nexus
-    from mocap2joints.io.trc import write_trc
-
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"synth output {out} exists and is not a folder; choose a folder")
-    if out.is_dir() and any(out.iterdir()):
-        if not force:
-            raise ConfigError(f"synth output folder {out} is not empty; choose an empty or new "
-                              "folder, or pass --force to overwrite")
-        if not _is_synthetic_dataset(out):
-            # --force deletes stale trial files: only ever in a folder synth itself made
-            raise ConfigError(f"synth output folder {out} is not empty and is not a synthetic "
-                              "dataset written by `mocap2joints synth` (no truth/dataset.json "
-                              "saying synthetic); refusing to overwrite it even with --force")
+    _check_target(out, force=force)
     command = command or f"mocap2joints.synth.synthesize({ds.seed}, {ds.profile.name!r})"
     written: list[Path] = []
 
@@ -314,14 +299,7 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     for t in ds.trials:
         path = out / t.file
         path.parent.mkdir(parents=True, exist_ok=True)
-        if t.fmt == "trc_comma":  # a TRC re-saved comma-separated by a spreadsheet
-            write_trc(path, t.markers, units="mm", sep=",")
-        elif t.fmt == "motive":  # as Motive exports: a rigid body, an unlabelled marker
-            write_motive(path, t.markers, units="mm", rigid_body=True, unlabelled=1)
-        elif t.fmt == "nexus":  # as Nexus exports: a force-plate Devices block first
-            write_nexus(path, t.markers, units="mm", devices=True)
-        else:
-            write_markers(path, t.markers, fmt=t.fmt, units="mm")
+        _write_recording(path, t)
         written.append(path)
         text(f"truth/{t.trial}.csv", _truth_csv(t))
         if t.glove is not None:
@@ -334,12 +312,7 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
         text(f"{base}/truth.json", json.dumps(_subject_truth(s), indent=2) + "\n")
     trials = {t.trial: _trial_truth(ds, t) for t in ds.trials}
     text("truth/trials.json", json.dumps(trials, indent=1) + "\n")
-    meta = {"synthetic": True, "seed": ds.seed, "command": command, "version": __version__,
-            "profile": asdict(ds.profile), "dof_names": list(DOF_NAMES),
-            "units": {"angles": "deg in tables, rad where named", "lengths": "m (mm in "
-                      "recordings)", "time": "s", "glove": "V (arbitrary)"},
-            "latent_model": ds.latent.to_dict(), "objects": list(OBJECTS)}
-    text("truth/dataset.json", json.dumps(meta, indent=2) + "\n")
+    text("truth/dataset.json", json.dumps(_dataset_meta(ds, command), indent=2) + "\n")
     text("manifest.csv", _manifest(ds))
     text("README.md", _readme(ds, command))
     done = {p.resolve() for p in written}
@@ -349,6 +322,47 @@ def write_dataset(ds: SynthDataset, out_dir: str | Path, /, *, force: bool = Fal
     size = sum(p.stat().st_size for p in written)
     log.info("synth: wrote %d files (%.1f MB) to %s", len(written), size / 1e6, out)
     return {"files": len(written), "bytes": int(size)}
+
+
+def _check_target(out: Path, *, force: bool) -> None:
+    """Refuse a target that is a file, or a non-empty folder (unless ``force`` on a dataset)."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"synth output {out} exists and is not a folder; choose a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise ConfigError(f"synth output folder {out} is not empty; choose an empty or new "
+                              "folder, or pass --force to overwrite")
+        if not _is_synthetic_dataset(out):
+            # --force deletes stale trial files: only ever in a folder synth itself made
+            raise ConfigError(f"synth output folder {out} is not empty and is not a synthetic "
+                              "dataset written by `mocap2joints synth` (no truth/dataset.json "
+                              "saying synthetic); refusing to overwrite it even with --force")
+
+
+def _write_recording(path: Path, t) -> None:
+    """Write trial ``t``'s markers in its format, as that capture system exports them."""
+    from mocap2joints.io import write_markers
+    from mocap2joints.io.motive import write_motive
+    from mocap2joints.io.nexus import write_nexus
+    from mocap2joints.io.trc import write_trc
+
+    if t.fmt == "trc_comma":  # a TRC re-saved comma-separated by a spreadsheet
+        write_trc(path, t.markers, units="mm", sep=",")
+    elif t.fmt == "motive":  # as Motive exports: a rigid body, an unlabelled marker
+        write_motive(path, t.markers, units="mm", rigid_body=True, unlabelled=1)
+    elif t.fmt == "nexus":  # as Nexus exports: a force-plate Devices block first
+        write_nexus(path, t.markers, units="mm", devices=True)
+    else:
+        write_markers(path, t.markers, fmt=t.fmt, units="mm")
+
+
+def _dataset_meta(ds: SynthDataset, command: str) -> dict:
+    """``truth/dataset.json``: how the dataset was made."""
+    return {"synthetic": True, "seed": ds.seed, "command": command, "version": __version__,
+            "profile": asdict(ds.profile), "dof_names": list(DOF_NAMES),
+            "units": {"angles": "deg in tables, rad where named", "lengths": "m (mm in "
+                      "recordings)", "time": "s", "glove": "V (arbitrary)"},
+            "latent_model": ds.latent.to_dict(), "objects": list(OBJECTS)}
 
 
 def _is_synthetic_dataset(folder: Path) -> bool:
