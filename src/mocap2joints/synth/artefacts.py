@@ -17,6 +17,7 @@ same marker, and recorded (frames, markers, magnitudes) for ``truth/trials.json`
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -68,6 +69,22 @@ class _Placer:
     def take(self, markers, s: int, length: int) -> None:
         """Mark frames ``s .. s + length - 1`` of ``markers`` busy."""
         self.busy[list(markers), s:s + length] = True
+
+    def runs(self, finger: np.ndarray, most: int, length_of: Callable[[], int],
+             lo: int = 1, hi: int | None = None) -> Iterator[tuple[int, int, int]]:
+        """1 to ``most`` runs ``(marker, start, length)`` on one finger marker each, taken.
+
+        The number of runs, each marker and then ``length_of()`` are drawn in this order;
+        a run that finds no free place is dropped.
+        """
+        for _ in range(int(self.rng.integers(1, most + 1))):
+            m = int(self.rng.choice(finger))
+            length = length_of()
+            s = self.place((m,), length, lo=lo, hi=hi)
+            if s is None:
+                continue
+            self.take((m,), s, length)
+            yield m, s, length
 
 
 def _free(busy: np.ndarray, s: int, e: int) -> bool:
@@ -137,15 +154,10 @@ def _ghosts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
     """1-3 multi-frame ghosts: a marker displaced by a constant vector."""
     rng = placer.rng
     out = []
-    for _ in range(int(rng.integers(1, 4))):
-        m = int(rng.choice(finger))
-        length = int(rng.integers(GHOST_FRAMES[0], GHOST_FRAMES[1] + 1))
-        s = placer.place((m,), length)
-        if s is None:
-            continue
+    for m, s, length in placer.runs(
+            finger, 3, lambda: int(rng.integers(GHOST_FRAMES[0], GHOST_FRAMES[1] + 1))):
         d = rng.standard_normal(3)
         d *= rng.uniform(*GHOST_MM) * 1e-3 / np.linalg.norm(d)
-        placer.take((m,), s, length)
         pos[s:s + length, m] += d
         out.append({"marker": names[m], "start_frame": s, "length_frames": length,
                     "displacement_mm": [float(v * 1e3) for v in d],
@@ -159,12 +171,7 @@ def _bursts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...], finger: np
     rng = placer.rng
     out = []
     span = max(2, int(round(BURST_S * rate_hz)))
-    for _ in range(int(rng.integers(1, 3))):
-        m = int(rng.choice(finger))
-        s = placer.place((m,), span, lo=hold[0], hi=hold[1])
-        if s is None:
-            continue
-        placer.take((m,), s, span)
+    for m, s, _span in placer.runs(finger, 2, lambda: span, lo=hold[0], hi=hold[1]):
         gaps = []
         f = s
         while f < s + span:
@@ -182,13 +189,8 @@ def _zeros(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
     """1-3 runs of lost samples written as ``0,0,0``."""
     rng = placer.rng
     out = []
-    for _ in range(int(rng.integers(1, 4))):
-        m = int(rng.choice(finger))
-        length = int(rng.integers(ZERO_FRAMES[0], ZERO_FRAMES[1] + 1))
-        s = placer.place((m,), length)
-        if s is None:
-            continue
-        placer.take((m,), s, length)
+    for m, s, length in placer.runs(
+            finger, 3, lambda: int(rng.integers(ZERO_FRAMES[0], ZERO_FRAMES[1] + 1))):
         pos[s:s + length, m] = 0.0
         out.append({"marker": names[m], "start_frame": s, "length_frames": length})
     return out
