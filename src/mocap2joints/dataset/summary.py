@@ -42,18 +42,10 @@ def _cell(v) -> str:
 
 
 def _write_csv(path: Path, header, rows, comments=()) -> None:
-    import csv
-    import io
-
     from mocap2joints.io.atomic import atomic_write_text
+    from mocap2joints.io.commentcsv import csv_text
 
-    buf = io.StringIO()
-    for c in comments:
-        buf.write(f"# {c}\n")
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows([[_cell(v) for v in r] for r in rows])
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_text(path, csv_text(header, [[_cell(v) for v in r] for r in rows], comments))
 
 
 def aggregate(ds: Dataset, out: Path, skipped: set[str], *, accept_poor: bool = False
