@@ -1,6 +1,7 @@
 """The demo: the whole chain on the bundled synthetic sample."""
 
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -15,7 +16,10 @@ from mocap2joints.synergy.priors import load_prior
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    return run_demo(out, jobs=2, progress=False)
+    with warnings.catch_warnings():  # the demo never uses the deprecated column-oriented API
+        warnings.filterwarnings("error", message=".*is deprecated; use ",
+                                category=DeprecationWarning)
+        return run_demo(out, jobs=2, progress=False)
 
 
 def test_report_has_every_section_and_figure(demo):
@@ -48,15 +52,15 @@ def test_glove_experiment_is_out_of_sample(demo):
     prior = load_prior(demo.out_dir / "prior.npz")
     est = _glove_loo(gt, prior)("mve")
     i = 3
-    keep = np.arange(gt.X.shape[1]) != i
-    cal = calibrate_glove(gt.X[:, keep], gt.Y[:, keep], offset=True)
+    keep = np.arange(gt.postures.shape[0]) != i
+    cal = calibrate_glove(postures=gt.postures[keep], readings=gt.readings[keep], offset=True)
     manual = make_estimator("mve", cal.H, gt.R).fit(prior).predict(
-        (gt.Y[:, i] - cal.offset)[None, :])[0]
+        (gt.readings[i] - cal.offset)[None, :])[0]
     np.testing.assert_allclose(est[i], manual, atol=1e-12)
     # ... and differs from the in-sample calibration (the posture is not in its own fit)
-    cal_all = calibrate_glove(gt.X, gt.Y, offset=True)
+    cal_all = calibrate_glove(postures=gt.postures, readings=gt.readings, offset=True)
     insample = make_estimator("mve", cal_all.H, gt.R).fit(prior).predict(
-        (gt.Y[:, i] - cal_all.offset)[None, :])[0]
+        (gt.readings[i] - cal_all.offset)[None, :])[0]
     assert np.abs(est[i] - insample).max() > 1e-6
 
 

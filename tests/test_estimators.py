@@ -269,7 +269,7 @@ def test_cli_estimate_with_a_calibrated_glove(rng, tmp_path):
     assert main([*args, "-o", str(tmp_path / "x.csv")]) == 2
     assert not (tmp_path / "x.csv").exists()
     # ground truth written for the evaluation stage reads back
-    write_ground_truth(tmp_path / "GT.npz", GroundTruth(X=X.T, dofs=DOF_NAMES,
+    write_ground_truth(tmp_path / "GT.npz", GroundTruth(postures=X, dofs=DOF_NAMES,
                                                         ids=np.arange(30).astype(str)))
 
 

@@ -150,7 +150,7 @@ def test_cli_evaluate_end_to_end(simulated, tmp_path):
 
     prior, X, est = simulated
     ids = np.array([f"g{i}" for i in range(54)])
-    write_ground_truth(tmp_path / "GT.npz", GroundTruth(X=X.T, dofs=DOF_NAMES, ids=ids))
+    write_ground_truth(tmp_path / "GT.npz", GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids))
     save_prior(tmp_path / "PRIOR.npz", prior)
     order = np.arange(54)[::-1]  # rows shuffled: aligned back by id
     for m, E in est.items():

@@ -41,8 +41,8 @@ def test_selection_matrix_reads_the_named_dofs(rng):
 def test_calibration_recovers_a_known_H_exactly_without_noise(rng):
     H = rng.normal(size=(5, N_DOF))
     for N in (N_DOF, 54):
-        X = rng.uniform(-0.3, 1.2, size=(N_DOF, N))
-        cal = calibrate_glove(X, H @ X)
+        X = rng.uniform(-0.3, 1.2, size=(N_DOF, N)).T  # one posture per row
+        cal = calibrate_glove(postures=X, readings=X @ H.T)
         np.testing.assert_allclose(cal.H, H, atol=1e-9 * cal.condition)
         assert cal.rank == N_DOF and cal.n_postures == N
         assert np.max(cal.rms) < 1e-9
@@ -51,44 +51,63 @@ def test_calibration_recovers_a_known_H_exactly_without_noise(rng):
 def test_calibration_with_noise_is_within_the_least_squares_uncertainty(rng):
     H = rng.normal(size=(5, N_DOF))
     N, sigma = 200, 0.05
-    X = rng.uniform(-0.3, 1.2, size=(N_DOF, N))
-    Y = H @ X + rng.normal(0, sigma, size=(5, N))
-    cal = calibrate_glove(X, Y)
-    # oracle: ordinary least squares Y^T = X^T H^T
-    np.testing.assert_allclose(cal.H, np.linalg.lstsq(X.T, Y.T, rcond=None)[0].T, atol=1e-10)
-    # each row of H_hat ~ N(h, sigma^2 (X X^T)^-1): 5-sigma per element
-    se = sigma * np.sqrt(np.diag(np.linalg.inv(X @ X.T)))
+    X = rng.uniform(-0.3, 1.2, size=(N_DOF, N)).T  # rows = postures
+    Y = X @ H.T + rng.normal(0, sigma, size=(5, N)).T
+    cal = calibrate_glove(postures=X, readings=Y)
+    # oracle: ordinary least squares Y = X H^T
+    np.testing.assert_allclose(cal.H, np.linalg.lstsq(X, Y, rcond=None)[0].T, atol=1e-10)
+    # each row of H_hat ~ N(h, sigma^2 (X^T X)^-1): 5-sigma per element
+    se = sigma * np.sqrt(np.diag(np.linalg.inv(X.T @ X)))
     assert np.max(np.abs(cal.H - H) / se) < 5
     # residual variance ~ sigma^2 chi2(N - n)/(N - n); rms over N: compare with 5 sd
     dof = N - N_DOF
-    s2 = np.sum(cal.residuals**2, axis=1) / dof
+    assert cal.reading_residuals.shape == (N, 5)
+    np.testing.assert_allclose(cal.reading_residuals, Y - X @ cal.H.T, atol=1e-12)
+    s2 = np.sum(cal.reading_residuals**2, axis=0) / dof
     assert np.all(np.abs(s2 / sigma**2 - 1) < 5 * np.sqrt(2 / dof))
 
 
 def test_calibration_with_offset_recovers_H_and_the_offset(rng):
     H = rng.normal(size=(5, N_DOF))
     b = rng.uniform(0.5, 1.5, 5)
-    X = rng.uniform(-0.3, 1.2, size=(N_DOF, 40))
-    Y = H @ X + b[:, None]
-    cal = calibrate_glove(X, Y, offset=True)
+    X = rng.uniform(-0.3, 1.2, size=(N_DOF, 40)).T
+    Y = X @ H.T + b
+    cal = calibrate_glove(postures=X, readings=Y, offset=True)
     np.testing.assert_allclose(cal.H, H, atol=1e-9 * cal.condition)
     np.testing.assert_allclose(cal.offset, b, atol=1e-9 * cal.condition)
     # without the offset the paper's model cannot explain such readings
-    assert np.min(calibrate_glove(X, Y).rms) > 1e-3
+    assert np.min(calibrate_glove(postures=X, readings=Y).rms) > 1e-3
     with pytest.raises(EstimatorError, match="at least 16 postures"):
-        calibrate_glove(X[:, :15], Y[:, :15], offset=True)
+        calibrate_glove(postures=X[:15], readings=Y[:15], offset=True)
 
 
 def test_calibration_needs_enough_varied_postures(rng):
-    X = rng.normal(size=(N_DOF, 14))
+    X = rng.normal(size=(14, N_DOF))
     with pytest.raises(EstimatorError, match="at least 15 postures.*N = 14"):
-        calibrate_glove(X, rng.normal(size=(5, 14)))
-    X = rng.normal(size=(N_DOF, 30))
-    X[3] = X[2]  # two DoFs always move together: H not identifiable
+        calibrate_glove(postures=X, readings=rng.normal(size=(14, 5)))
+    X = rng.normal(size=(30, N_DOF))
+    X[:, 3] = X[:, 2]  # two DoFs always move together: H not identifiable
     with pytest.raises(EstimatorError, match="span only 14 of 15"):
-        calibrate_glove(X, rng.normal(size=(5, 30)))
+        calibrate_glove(postures=X, readings=rng.normal(size=(30, 5)))
     with pytest.raises(DimensionError):
-        calibrate_glove(X, rng.normal(size=(5, 29)))
+        calibrate_glove(postures=X, readings=rng.normal(size=(29, 5)))
+    with pytest.raises(TypeError, match="needs postures"):
+        calibrate_glove(postures=X)
+
+
+def test_deprecated_column_oriented_calibration_still_works_and_warns(rng):
+    H = rng.normal(size=(5, N_DOF))
+    X = rng.uniform(-0.3, 1.2, size=(30, N_DOF))
+    Y = X @ H.T + rng.normal(0, 0.01, size=(30, 5))
+    new = calibrate_glove(postures=X, readings=Y, offset=True)
+    with pytest.warns(DeprecationWarning, match=r"calibrate_glove\(postures=X.T"):
+        old = calibrate_glove(X.T, Y.T, offset=True)  # the old orientation: columns
+    np.testing.assert_array_equal(old.H, new.H)
+    np.testing.assert_array_equal(old.offset, new.offset)
+    with pytest.warns(DeprecationWarning, match="reading_residuals"):
+        np.testing.assert_array_equal(old.residuals, new.reading_residuals.T)
+    with pytest.raises(TypeError, match="not both"):
+        calibrate_glove(X.T, Y.T, postures=X)
 
 
 def test_noise_covariance_is_the_pooled_within_posture_covariance(rng):
@@ -170,11 +189,11 @@ def test_cli_calibrate_glove(rng, tmp_path):
     from mocap2joints.cli import main
 
     H = rng.normal(size=(5, N_DOF))
-    X = rng.uniform(-0.3, 1.2, size=(N_DOF, 20))
+    X = rng.uniform(-0.3, 1.2, size=(N_DOF, 20)).T  # rows = postures
     sensors = tuple(f"g{i}" for i in range(5))
     ids = np.array([f"p{i}" for i in range(20)])
-    write_ground_truth(tmp_path / "GT.npz", GroundTruth(X=X, dofs=DOF_NAMES, ids=ids,
-                                                        Y=H @ X, sensors=sensors))
+    write_ground_truth(tmp_path / "GT.npz", GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids,
+                                                        readings=X @ H.T, sensors=sensors))
     assert main(["calibrate-glove", str(tmp_path / "GT.npz"), "-o", str(tmp_path / "H.csv")]) == 0
     H2, s2, b2 = read_H(tmp_path / "H.csv")
     np.testing.assert_allclose(H2, H, atol=1e-8)
@@ -182,15 +201,16 @@ def test_cli_calibrate_glove(rng, tmp_path):
     rep = json.loads((tmp_path / "H.json").read_text())
     assert rep["n_postures"] == 20 and set(rep["rms"]) == set(sensors)
     assert set(rep["residuals"]["g0"]) == set(ids)
-    write_ground_truth(tmp_path / "off.npz", GroundTruth(X=X, dofs=DOF_NAMES, ids=ids,
-                                                         Y=H @ X + 0.7, sensors=sensors))
+    write_ground_truth(tmp_path / "off.npz", GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids,
+                                                         readings=X @ H.T + 0.7,
+                                                         sensors=sensors))
     assert main(["calibrate-glove", str(tmp_path / "off.npz"), "--offset", "-o",
                  str(tmp_path / "Hoff.csv")]) == 0
     H3, _, b3 = read_H(tmp_path / "Hoff.csv")
     np.testing.assert_allclose(H3, H, atol=1e-8)
     np.testing.assert_allclose(b3, 0.7, atol=1e-8)
-    write_ground_truth(tmp_path / "few.npz", GroundTruth(X=X[:, :10], dofs=DOF_NAMES,
-                                                         ids=ids[:10], Y=(H @ X)[:, :10],
+    write_ground_truth(tmp_path / "few.npz", GroundTruth(postures=X[:10], dofs=DOF_NAMES,
+                                                         ids=ids[:10], readings=(X @ H.T)[:10],
                                                          sensors=sensors))
     assert main(["calibrate-glove", str(tmp_path / "few.npz"), "-o",
                  str(tmp_path / "H2.csv")]) == 2

@@ -49,10 +49,11 @@ def _batch_dir(tmp_path, rng, *, n=6, glove_missing=(), nan_posture=(), shuffle_
 def test_pairs_columns_by_trial(tmp_path, rng):
     ids, X, Y, R = _batch_dir(tmp_path, rng)
     gt = build_ground_truth(tmp_path)
-    assert gt.X.shape == (15, 6) and gt.Y.shape == (3, 6) and gt.R.shape == (3, 3)
+    assert gt.postures.shape == (6, 15) and gt.readings.shape == (6, 3)
+    assert gt.R.shape == (3, 3)
     assert gt.ids == tuple(ids) and gt.dofs == DOF_NAMES and gt.sensors == SENSORS
-    np.testing.assert_allclose(gt.X, X.T, rtol=1e-14)
-    np.testing.assert_allclose(gt.Y, Y.T, rtol=1e-14)
+    np.testing.assert_allclose(gt.postures, X, rtol=1e-14)
+    np.testing.assert_allclose(gt.readings, Y, rtol=1e-14)
     np.testing.assert_allclose(gt.R, R, rtol=1e-14)
     assert gt.excluded == ()
     assert gt.meta["units"]["X"] == "rad" and gt.meta["units"]["Y"] == "V"
@@ -62,13 +63,13 @@ def test_radian_tables_and_no_glove(tmp_path, rng):
     ids, X, _, _ = _batch_dir(tmp_path, rng, units="rad", noise=False)
     (tmp_path / "glove_static.csv").unlink()
     gt = build_ground_truth(tmp_path)
-    np.testing.assert_allclose(gt.X, X.T, rtol=1e-12)
-    assert gt.Y is None and gt.R is None and gt.sensors is None
+    np.testing.assert_allclose(gt.postures, X, rtol=1e-12)
+    assert gt.readings is None and gt.R is None and gt.sensors is None
     npz, side = write_ground_truth_files(gt, tmp_path / "gt_out")
     assert (npz.name, side.name) == ("gt_out.npz", "gt_out.json")
     with np.load(npz, allow_pickle=False) as z:
         assert set(z.files) == {"X", "dofs", "ids"}
-        np.testing.assert_array_equal(z["X"], gt.X)
+        np.testing.assert_array_equal(z["X"], gt.postures.T)  # the file: one per column
 
 
 def test_unpaired_postures_excluded_and_reported(tmp_path, rng):
@@ -76,8 +77,8 @@ def test_unpaired_postures_excluded_and_reported(tmp_path, rng):
     gt = build_ground_truth(tmp_path)
     keep = [0, 3, 5]
     assert gt.ids == tuple(ids[i] for i in keep)
-    np.testing.assert_allclose(gt.X, X[keep].T, rtol=1e-14)
-    np.testing.assert_allclose(gt.Y, Y[keep].T, rtol=1e-14)
+    np.testing.assert_allclose(gt.postures, X[keep], rtol=1e-14)
+    np.testing.assert_allclose(gt.readings, Y[keep], rtol=1e-14)
     reasons = dict(gt.excluded)
     assert set(reasons) == {ids[1], ids[2], ids[4]}
     assert "no glove reading" in reasons[ids[1]] and "IA" in reasons[ids[2]]
@@ -94,8 +95,8 @@ def test_cli_writes_npz_and_sidecar(tmp_path, rng, capsys):
     assert main(["groundtruth", str(tmp_path), "-o", str(tmp_path / "gt" / "GT.npz")]) == 0
     assert "excluded V00" in capsys.readouterr().out
     back = read_ground_truth(tmp_path / "gt" / "GT.npz")
-    np.testing.assert_allclose(back.X, X[1:].T, rtol=1e-14)
-    np.testing.assert_allclose(back.Y, Y[1:].T, rtol=1e-14)
+    np.testing.assert_allclose(back.postures, X[1:], rtol=1e-14)
+    np.testing.assert_allclose(back.readings, Y[1:], rtol=1e-14)
     assert tuple(back.ids) == tuple(ids[1:])
     with np.load(tmp_path / "gt" / "GT.npz", allow_pickle=False) as z:
         np.testing.assert_allclose(z["R"], R)
@@ -122,3 +123,74 @@ def test_bad_inputs(tmp_path, rng):
     (tmp_path / "glove_static.csv").write_text("# units: V\nsensor,G1\nV00,1.0\n")
     with pytest.raises(FileFormatError, match="first column must be 'trial'"):
         build_ground_truth(tmp_path)
+
+
+def test_the_file_keeps_columns_and_the_api_holds_rows(tmp_path, rng):
+    from mocap2joints.io.postures import GroundTruth, read_ground_truth, write_ground_truth
+
+    # N == n == m: orientation can not be told from the shapes, only from the names
+    X, Y = rng.normal(size=(15, 15)), rng.normal(size=(15, 15))
+    ids = np.array([f"p{i}" for i in range(15)])
+    sensors = tuple(f"g{i}" for i in range(15))
+    write_ground_truth(tmp_path / "GT.npz", GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids,
+                                                        readings=Y, sensors=sensors))
+    with np.load(tmp_path / "GT.npz", allow_pickle=False) as z:
+        np.testing.assert_array_equal(z["X"], X.T)  # file: one posture per column
+        np.testing.assert_array_equal(z["Y"], Y.T)
+    back = read_ground_truth(tmp_path / "GT.npz")
+    np.testing.assert_array_equal(back.postures, X)
+    np.testing.assert_array_equal(back.readings, Y)
+
+
+def test_deprecated_column_aliases_of_ground_truth_still_work_and_warn(tmp_path, rng):
+    from dataclasses import replace
+
+    from mocap2joints.dataset.groundtruth import GroundTruthSet
+    from mocap2joints.io.postures import GroundTruth, read_ground_truth, write_ground_truth
+
+    X, Y = rng.normal(size=(7, 15)), rng.normal(size=(7, 3))  # rows = postures
+    ids = np.array([f"p{i}" for i in range(7)])
+    new = GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids, readings=Y, sensors=SENSORS)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruth\(postures=, readings="):
+        old = GroundTruth(X=X.T, dofs=DOF_NAMES, ids=ids, Y=Y.T, sensors=SENSORS)
+    np.testing.assert_array_equal(old.postures, new.postures)
+    np.testing.assert_array_equal(old.readings, new.readings)
+    with pytest.warns(DeprecationWarning, match="positional"):
+        pos = GroundTruth(X.T, DOF_NAMES, ids, Y.T, SENSORS)
+    np.testing.assert_array_equal(pos.postures, X)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruth\.postures"):
+        np.testing.assert_array_equal(new.X, X.T)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruth\.readings"):
+        np.testing.assert_array_equal(new.Y, Y.T)
+    with pytest.raises(TypeError, match="not both"), pytest.warns(DeprecationWarning):
+        GroundTruth(X=X.T, postures=X, dofs=DOF_NAMES, ids=ids)
+    with pytest.raises(TypeError, match="needs postures"):
+        GroundTruth(dofs=DOF_NAMES, ids=ids)
+    write_ground_truth(tmp_path / "GT.npz", old)  # the deprecated object writes the same file
+    np.testing.assert_array_equal(read_ground_truth(tmp_path / "GT.npz").postures, X)
+    assert replace(new, ids=ids[::-1]).ids[0] == "p6"  # dataclasses.replace keeps working
+
+    gs = GroundTruthSet(postures=X, dofs=DOF_NAMES, ids=tuple(ids), readings=Y, sensors=SENSORS)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruthSet\.postures"):
+        np.testing.assert_array_equal(gs.X, X.T)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruthSet\.readings"):
+        np.testing.assert_array_equal(gs.Y, Y.T)
+    with pytest.warns(DeprecationWarning, match=r"GroundTruthSet\(postures=, readings="):
+        gs_old = GroundTruthSet(X=X.T, dofs=DOF_NAMES, ids=tuple(ids), Y=Y.T, sensors=SENSORS)
+    np.testing.assert_array_equal(gs_old.readings, Y)
+    assert gs_old.excluded == () and gs_old.meta == {}
+
+
+def test_building_and_writing_never_uses_the_deprecated_aliases(tmp_path, rng):
+    import warnings
+
+    from mocap2joints.cli import main
+
+    _batch_dir(tmp_path, rng)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        gt = build_ground_truth(tmp_path)
+        write_ground_truth_files(gt, tmp_path / "GT.npz")
+        assert main(["groundtruth", str(tmp_path), "-o", str(tmp_path / "cli.npz")]) == 0
+        assert main(["calibrate-glove", str(tmp_path / "cli.npz"), "-o",
+                     str(tmp_path / "H.csv")]) == 2  # 6 postures < 15 DoFs: refused, no warning

@@ -116,7 +116,7 @@ def test_cli_estimate_and_evaluate_accept_a_minimal_prior(rng, tmp_path, capsys)
     from mocap2joints.io.postures import read_estimates
 
     np.testing.assert_allclose(read_estimates(tmp_path / "paper.mat.csv").X, ref, atol=1e-9)
-    write_ground_truth(tmp_path / "gt.npz", GroundTruth(X=X.T, dofs=full.dofs,
+    write_ground_truth(tmp_path / "gt.npz", GroundTruth(postures=X, dofs=full.dofs,
                                                           ids=np.arange(12).astype(str)))
     assert main(["evaluate", "--truth", str(tmp_path / "gt.npz"), "--estimate",
                  f"mve={tmp_path / 'paper.mat.csv'}", "--prior", str(tmp_path / "paper.mat"),

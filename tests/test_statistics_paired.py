@@ -100,7 +100,7 @@ def test_evaluate_paired_with_holm(rng):
 def test_cli_evaluate_paired(rng, tmp_path, capsys):
     X, est = _pair_of_methods(rng)
     ids = [f"p{i}" for i in range(len(X))]
-    write_ground_truth(tmp_path / "gt.npz", GroundTruth(X=X.T, dofs=DOF_NAMES,
+    write_ground_truth(tmp_path / "gt.npz", GroundTruth(postures=X, dofs=DOF_NAMES,
                                                           ids=np.array(ids)))
     args = ["evaluate", "--truth", str(tmp_path / "gt.npz"), "--no-figures"]
     for name, E in est.items():

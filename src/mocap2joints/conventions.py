@@ -30,7 +30,7 @@ palm frame (``p_H = T_H_MC @ p_MC``).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +38,8 @@ import numpy as np
 __all__ = [
     "DofConvention",
     "CANONICAL_HAND",
+    "default_dofs",
+    "dofs_of_columns",
     "DOF_NAMES",
     "FINGERS",
     "FINGER_DOFS",
@@ -153,3 +155,26 @@ def length_scale(unit: str) -> float:
 
 #: The canonical 15-DoF hand (the bundled model's convention).
 CANONICAL_HAND = DofConvention(DOF_NAMES, dict(FINGER_DOFS), FLEXION_DOFS, True)
+
+
+def default_dofs(dofs: Sequence[str] | None = None, /) -> tuple[str, ...]:
+    """DoF names given by the caller, else the canonical hand's (the documented default).
+
+    Functions whose data carries no DoF names (a bare array) take
+    ``dofs: Sequence[str] | None = None`` and resolve it here: ``None`` means the
+    canonical 15-DoF hand :data:`CANONICAL_HAND`.  Pass a model's
+    ``convention.names`` (or a prior's ``dofs``) for any other hand.
+    """
+    return CANONICAL_HAND.names if dofs is None else tuple(dofs)
+
+
+def dofs_of_columns(columns: Iterable[str], /) -> tuple[str, ...]:
+    """DoF names of a table from its DoF columns (a file header).
+
+    Canonical names, all or some, give the canonical order (all 15: a missing one is
+    then the caller's error to report); any other names are a custom model's
+    joints, kept in file order.
+    """
+    cols = tuple(columns)
+    canonical = CANONICAL_HAND.names
+    return canonical if set(cols) <= set(canonical) else cols

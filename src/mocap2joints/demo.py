@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.config import CalibrationConfig, EvaluationConfig, Settings
-from mocap2joints.conventions import DOF_NAMES
 from mocap2joints.dataset.batch import run_batch
 from mocap2joints.dataset.groundtruth import build_ground_truth, write_ground_truth_files
 from mocap2joints.errors import DatasetError
@@ -100,24 +99,57 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
     batch = run_batch(data, batch_dir, settings=settings, jobs=jobs, progress=progress)
     if batch.failed:
         log.warning("%d trials failed; see %s", batch.failed, batch_dir / "summary.csv")
+    # 3. prior from the grasp postures; 4. ground truth -------------------------
+    prior, qq = _demo_prior(batch_dir, out, data, settings)
+    gt = build_ground_truth(batch_dir)
+    write_ground_truth_files(gt, out / "groundtruth.npz")
+    X = gt.postures  # (N, n) rows = postures [rad]
+    if X.shape[0] < 2:
+        raise DatasetError(f"only {X.shape[0]} validation postures in {data}; need several")
+    # 5-6. estimate + evaluate -----------------------------------------------
+    sections, headline = _evaluate_experiments(_experiments(gt, prior, ev_cfg), gt, out,
+                                               batch_dir, ev_cfg)
+    # 7-8. beyond the paper: glove design, prior-regularised IK -----------------
+    sections += _beyond_the_paper(data, batch_dir, out, prior, gt, settings)
+    # report -----------------------------------------------------------------
+    view_path, view_section = _view_section(batch_dir, out, settings)
+    head = [_batch_section(batch, batch_dir), view_section, _truth_section(data, batch_dir),
+            ("Prior (postural synergies)", _prior_text(prior), [qq])]
+    intro = (f"Dataset: `{data}`{' (**synthetic**)' if _is_synthetic(data) else ''}. "
+             "All angles in degrees; errors are absolute joint-angle errors. "
+             f"Prior: {prior.n_postures} grasp postures; ground truth: {X.shape[0]} "
+             f"validation postures. Simulated noise seed {ev_cfg.seed}.")
+    report = write_report(out, [s for s in head if s] + sections,
+                          title="mocap2joints demo: motion capture -> synergy prior -> MVE",
+                          intro=intro)
+    atomic_write_text(out / "headline.json", json.dumps(
+        {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
+    return DemoResult(out, report, headline, view_path)
 
-    # 3. prior from the grasp postures ---------------------------------------
+
+def _demo_prior(batch_dir: Path, out: Path, data: Path, settings: Settings):
+    """Fit and save the prior of the grasp postures (``out/prior.npz``) and its Q-Q plot.
+
+    The DoF names come from the postures table (a custom model's joints flow through).
+    """
     Xp, _ids, pmeta = read_postures(batch_dir / "postures.csv")
     prior = fit_prior(Xp, dofs=pmeta["dofs"], config=settings.prior)
     save_prior(out / "prior.npz", prior, {"postures": str(batch_dir / "postures.csv"),
                                           "dataset": str(data)})
-    qq = plot_qq(prior, out / "prior_qq.png")
+    return prior, plot_qq(prior, out / "prior_qq.png")
 
-    # 4. ground truth --------------------------------------------------------
-    gt = build_ground_truth(batch_dir)
-    write_ground_truth_files(gt, out / "groundtruth.npz")
-    X = gt.X.T  # (N, n) rows = postures [rad]
-    if X.shape[0] < 2:
-        raise DatasetError(f"only {X.shape[0]} validation postures in {data}; need several")
 
+def _experiments(gt, prior, ev_cfg: EvaluationConfig) -> list[tuple]:
+    """The glove experiments: ``(title, key, method -> estimates (N, n), measured, note)``.
+
+    The simulated selection glove reads ``ev_cfg.glove_dofs`` of the ground truth's
+    DoFs, noise-free and with ``ev_cfg.noise_deg`` (seeded by ``ev_cfg.seed``); the
+    low-cost glove experiment runs when the ground truth has paired readings.
+    """
+    X = gt.postures
     rng = np.random.default_rng(ev_cfg.seed)
     measured = tuple(ev_cfg.glove_dofs)
-    Hs = selection_matrix(measured, DOF_NAMES)
+    Hs = selection_matrix(measured, gt.dofs)
     sd = np.deg2rad(ev_cfg.noise_deg)
 
     def fixed(H, Y, R):
@@ -133,17 +165,26 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         (f"Simulated glove H_s, {ev_cfg.noise_deg:g} deg noise (paper Table 2)", "sim_noisy",
          fixed(Hs, Yn, sd**2 * np.eye(len(measured))), measured, ""),
     ]
-    if gt.Y is not None:
+    if gt.readings is not None:
         experiments.append(("Low-cost glove, H_g by eq. 17, leave-one-out (paper Table 3)",
                             "glove", _glove_loo(gt, prior), (), _glove_note(gt)))
+    return experiments
 
-    # 5-6. estimate + evaluate -----------------------------------------------
+
+def _evaluate_experiments(experiments, gt, out: Path, batch_dir: Path,
+                          ev_cfg: EvaluationConfig) -> tuple[list[tuple[str, str, list]],
+                                                             dict[str, Any]]:
+    """Estimate with MVE and Pinv, evaluate and write each experiment's report folder.
+
+    Returns the report sections and the headline numbers (degrees).
+    """
+    X = gt.postures
     sections: list[tuple[str, str, list]] = []
     headline: dict[str, Any] = {}
     subject = _validation_subject(batch_dir, gt.ids)
     for title, key, estimate, meas, note in experiments:
         est = {m: estimate(m) for m in ("mve", "pinv")}
-        ev = evaluate_methods(X, est, dofs=DOF_NAMES, measured=meas, ids=gt.ids, config=ev_cfg)
+        ev = evaluate_methods(X, est, dofs=gt.dofs, measured=meas, ids=gt.ids, config=ev_cfg)
         sub = out / key
         write_evaluation_report(sub, ev, X_true=X, estimates=est,
                                 model=subject.model if subject else None,
@@ -156,34 +197,24 @@ def run_demo(out_dir: str | Path, /, *, dataset: str | Path | None = None,
         body += f"\nDetails, CSV tables and figures: [{key}/report.md]({key}/report.md)\n"
         figs = [p for p in (sub / "dof_errors.png", sub / "hands.png") if p.exists()]
         sections.append((title, body, figs))
+    return sections, headline
 
-    # 7. glove design: where should the 5 sensors go? ----------------------------
-    design_section, design = _design_section(prior, X, measured, ev_cfg.noise_deg, ev_cfg.seed)
-    sections.append(design_section)
+
+def _beyond_the_paper(data: Path, batch_dir: Path, out: Path, prior, gt,
+                      settings: Settings) -> list[tuple]:
+    """Glove design and prior-regularised IK sections (their JSON records written)."""
+    ev_cfg = settings.evaluation
+    design_section, design = _design_section(prior, gt.postures, tuple(ev_cfg.glove_dofs),
+                                             ev_cfg.noise_deg, ev_cfg.seed)
+    sections = [design_section]
     atomic_write_text(out / "glove_design.json", json.dumps(
         {"units": "deg", **design}, indent=2) + "\n")
-
-    # 8. prior-regularised IK and per-frame sd on validation trials -------------
     post = _posterior_section(data, batch_dir, out / "prior.npz", gt.ids, settings)
     if post is not None:
         sections.append(post[0])
         atomic_write_text(out / "prior_ik.json", json.dumps(
             {"units": "deg", **post[1]}, indent=2) + "\n")
-
-    # report -----------------------------------------------------------------
-    view_path, view_section = _view_section(batch_dir, out, settings)
-    head = [_batch_section(batch, batch_dir), view_section, _truth_section(data, batch_dir),
-            ("Prior (postural synergies)", _prior_text(prior), [qq])]
-    intro = (f"Dataset: `{data}`{' (**synthetic**)' if _is_synthetic(data) else ''}. "
-             "All angles in degrees; errors are absolute joint-angle errors. "
-             f"Prior: {prior.n_postures} grasp postures; ground truth: {X.shape[0]} "
-             f"validation postures. Simulated noise seed {ev_cfg.seed}.")
-    report = write_report(out, [s for s in head if s] + sections,
-                          title="mocap2joints demo: motion capture -> synergy prior -> MVE",
-                          intro=intro)
-    atomic_write_text(out / "headline.json", json.dumps(
-        {"units": "deg (mse: deg^2)", **headline}, indent=2) + "\n")
-    return DemoResult(out, report, headline, view_path)
+    return sections
 
 
 def _view_section(batch_dir: Path, out: Path, settings: Settings):
@@ -309,9 +340,10 @@ def _posterior_section(data: Path, batch_dir: Path, prior_path: Path, ids, setti
         if not (truth_csv.is_file() and files and info.is_file()):
             continue
         subject = load_subject(batch_dir / "subjects" / json.loads(info.read_text())["subject"])
-        truth = np.deg2rad(np.loadtxt(truth_csv, delimiter=",", comments="#", skiprows=3)[:, 1:])
+        dofs = tuple(subject.model.dof_names)
+        truth = _truth_angles(truth_csv, dofs)
         traj = read_markers(files[0])
-        if truth.shape[0] != traj.n_frames or tuple(subject.model.dof_names) != DOF_NAMES:
+        if truth is None or truth.shape[0] != traj.n_frames or dofs != tuple(prior.dofs):
             continue
         rate = traj.rate_hz
         occ = slice(int(2 * rate), int(3 * rate))
@@ -322,8 +354,8 @@ def _posterior_section(data: Path, batch_dir: Path, prior_path: Path, ids, setti
         pos[occ, hidden] = np.nan
         res = process_markers(traj.replace(positions=pos), subject, settings=replace(
             settings, posterior=PosteriorConfig(prior=str(prior_path))))
-        u = [i for i, d in enumerate(DOF_NAMES) if d[0] == finger]
-        d = [i for i in range(len(DOF_NAMES)) if i not in u]
+        u = [i for i, d in enumerate(dofs) if d[0] == finger]
+        d = [i for i in range(len(dofs)) if i not in u]
         mu, P = prior.mean, prior.covariance
         G = condition_on(P, d).gain[u]  # P_ud P_dd^-1
         tr = truth[occ]
@@ -332,7 +364,7 @@ def _posterior_section(data: Path, batch_dir: Path, prior_path: Path, ids, setti
                      np.mean((oracle - tr[:, u]) ** 2), np.mean((mu[u] - tr[:, u]) ** 2)))
         plain = process_markers(traj, subject, settings=replace(
             settings, posterior=PosteriorConfig(uncertainty=True)))
-        sd = np.column_stack([plain.table.quality[f"sd_{n}"] for n in DOF_NAMES])
+        sd = np.column_stack([plain.table.quality[f"sd_{n}"] for n in dofs])
         z = np.abs(plain.table.angles - truth) / sd
         inside.append(z[np.isfinite(z)] <= 2)
         rows.append(str(tid))
@@ -360,26 +392,27 @@ def _glove_loo(gt, prior):
     Each posture is estimated with ``H_g`` calibrated (eq. 17, with a per-sensor offset)
     on all the other postures, so no posture is reconstructed with a matrix fitted to it.
     """
-    X, Y = gt.X, gt.Y  # (n, N), (m, N)
-    N = X.shape[1]
+    X, Y = gt.postures, gt.readings  # (N, n), (N, m): one posture per row
+    N = X.shape[0]
 
     def estimate(method):
-        out = np.empty((N, X.shape[0]))
+        out = np.empty((N, X.shape[1]))
         for i in range(N):
             keep = np.arange(N) != i
-            cal = calibrate_glove(X[:, keep], Y[:, keep], offset=True)
+            cal = calibrate_glove(postures=X[keep], readings=Y[keep], offset=True)
             R = gt.R if gt.R is not None else np.diag(cal.rms**2)
             est = make_estimator(method, cal.H, R if method == "mve" else None).fit(prior)
-            out[i] = est.predict((Y[:, i] - cal.offset)[None, :])[0]
+            out[i] = est.predict((Y[i] - cal.offset)[None, :])[0]
         return out
 
     return estimate
 
 
 def _glove_note(gt) -> str:
-    cal = calibrate_glove(gt.X, gt.Y, offset=True)
-    return (f"Each of the {gt.X.shape[1]} postures is reconstructed with H_g calibrated on the "
-            f"other {gt.X.shape[1] - 1} (eq. 17 with a constant offset per sensor, which the "
+    cal = calibrate_glove(postures=gt.postures, readings=gt.readings, offset=True)
+    N = gt.postures.shape[0]
+    return (f"Each of the {N} postures is reconstructed with H_g calibrated on the "
+            f"other {N - 1} (eq. 17 with a constant offset per sensor, which the "
             "synthetic glove has; the offset is subtracted before estimation), so the figures "
             "are out of sample. In-sample calibration RMS residual per sensor (all postures): "
             f"{', '.join(f'{v:.3g}' for v in cal.rms)} (reading units). R comes from the "
@@ -448,38 +481,56 @@ def _truth_section(data: Path, batch_dir: Path):
     if not truth_file.is_file():
         return None
     truth = json.loads(truth_file.read_text())
-    rows = []
+    rows, dofs = [], None
     for name in ("postures.csv", "validation_postures.csv"):
         path = batch_dir / name
         if not path.is_file():
             continue
-        X, ids, _ = read_postures(path)
+        X, ids, meta = read_postures(path)
+        if dofs is not None and tuple(meta["dofs"]) != dofs:
+            continue  # tables of different DoFs cannot share one column table
         for x, tid in zip(X, ids if ids is not None else [], strict=False):
             t = truth.get(str(tid)) if isinstance(truth, dict) else None
-            static = _truth_static(t)
+            static = _truth_static(t, meta["dofs"])
             if static is not None:
                 rows.append(np.rad2deg(x) - static)
-    if not rows:
+                dofs = tuple(meta["dofs"])
+    if not rows or dofs is None:
         return None
     err = np.abs(np.array(rows))
     per_dof = np.nanmean(err, axis=0)
     worst = ", ".join(f"{d} {v:.2f}" for d, v in
-                      sorted(zip(DOF_NAMES, per_dof, strict=True), key=lambda p: -p[1])[:3])
+                      sorted(zip(dofs, per_dof, strict=True), key=lambda p: -p[1])[:3])
     body = (f"Static postures of {len(rows)} grasp/validation trials against the generator's "
             f"true static postures: mean absolute error {np.nanmean(err):.2f} deg over all "
             f"DoFs (max {np.nanmax(err):.2f} deg); worst DoFs (mean): {worst} deg. "
             "This is the motion-capture pipeline's own error, before any glove.")
-    table = "| " + " | ".join(DOF_NAMES) + " |\n|" + "---|" * len(DOF_NAMES) + "\n| " + \
+    table = "| " + " | ".join(dofs) + " |\n|" + "---|" * len(dofs) + "\n| " + \
         " | ".join(f"{v:.2f}" for v in per_dof) + " |\n"
     return ("Pipeline accuracy on the synthetic truth", body + "\n\n" + table, [])
 
 
-def _truth_static(t) -> np.ndarray | None:
+def _truth_static(t, dofs) -> np.ndarray | None:
     """True static posture [deg] of one trial of ``truth/trials.json`` (synth's layout)."""
     v = t.get("static_posture_deg") if isinstance(t, dict) else None
     if not isinstance(v, dict):
         return None
     try:
-        return np.array([float(v[d]) for d in DOF_NAMES])
+        return np.array([float(v[d]) for d in dofs])
     except (KeyError, TypeError, ValueError):
         return None
+
+
+def _truth_angles(path: Path, dofs) -> np.ndarray | None:
+    """True joint angles [rad] of ``truth/<trial>.csv`` in the order ``dofs``.
+
+    The file (synth's layout): ``#`` comment lines, a header ``time,<DoF>,...``, one
+    row per frame in degrees.  ``None`` when its DoFs are not ``dofs``.
+    """
+    with open(path) as fh:
+        lines = (line for line in fh if not line.startswith("#"))
+        header = next(lines, "").strip().split(",")[1:]
+    if sorted(header) != sorted(dofs):
+        return None
+    A = np.loadtxt(path, delimiter=",", comments="#", skiprows=3, ndmin=2)[:, 1:]
+    return np.deg2rad(A[:, [header.index(d) for d in dofs]])

@@ -30,10 +30,10 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints.synergy.glove import calibrate_glove
 
     gt = read_ground_truth(args.ground_truth)
-    if gt.Y is None or gt.sensors is None:  # read_ground_truth sets both or neither
+    if gt.readings is None or gt.sensors is None:  # read_ground_truth sets both or neither
         raise FileFormatError("no glove readings Y in the ground truth; calibration needs "
                               "paired readings", path=args.ground_truth)
-    cal = calibrate_glove(gt.X, gt.Y, offset=args.offset)
+    cal = calibrate_glove(postures=gt.postures, readings=gt.readings, offset=args.offset)
     out = Path(args.output)
     write_H(out, cal.H, sensors=gt.sensors, dofs=gt.dofs,
             offset=cal.offset if args.offset else None,
@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         "units": "readings (rms, residuals); H maps rad -> readings",
         "rms": dict(zip(gt.sensors, map(float, cal.rms), strict=True)),
         "residuals": {s: dict(zip(map(str, gt.ids), map(float, r), strict=True))
-                      for s, r in zip(gt.sensors, cal.residuals, strict=True)},
+                      for s, r in zip(gt.sensors, cal.reading_residuals.T, strict=True)},
     }
     side = out.with_suffix(".json")
     atomic_write_text(side, json.dumps(report, indent=2) + "\n")

@@ -24,10 +24,12 @@ def run(args: argparse.Namespace) -> int:
 
     gt = build_ground_truth(args.batch_dir, strict=args.strict)
     npz, side = write_ground_truth_files(gt, args.output)
-    glove = (f", Y {gt.Y.shape[0]}x{gt.Y.shape[1]} ({', '.join(gt.sensors or ())})"
-             if gt.Y is not None else ", no glove readings")
+    # shapes as in the file: one posture per column (the transpose of the rows held here)
+    (N, n), Y = gt.postures.shape, gt.readings
+    glove = (f", Y {Y.shape[1]}x{Y.shape[0]} ({', '.join(gt.sensors or ())})"
+             if Y is not None else ", no glove readings")
     noise = ", R" if gt.R is not None else ""
-    print(f"X {gt.X.shape[0]}x{gt.X.shape[1]} [rad]{glove}{noise} -> {npz} (+ {side.name})")
+    print(f"X {n}x{N} [rad]{glove}{noise} -> {npz} (+ {side.name})")
     for trial, reason in gt.excluded:
         print(f"excluded {trial}: {reason}")
     return 0

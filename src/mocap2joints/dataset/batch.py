@@ -533,12 +533,12 @@ def _reasons_of(rec: dict) -> list[str]:
 
 
 def _write_postures(path: Path, items, role: str, left_out: Sequence[str] = ()) -> None:
-    from mocap2joints.conventions import DOF_NAMES
+    from mocap2joints.conventions import default_dofs
 
     dofs: list[str] = []
     for _, p in items:
         dofs += [d for d in p["mean"] if d not in dofs]
-    dofs = dofs or list(DOF_NAMES)
+    dofs = dofs or list(default_dofs())  # no posture: the canonical header
     rows = [[t.trial, t.subject, t.object,
              *[p["mean"].get(d) for d in dofs], p["n_used"]] for t, p in items]
     _write_csv(path, ["trial", "subject", "object", *dofs, "n_used"], rows, [

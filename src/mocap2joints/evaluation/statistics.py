@@ -48,7 +48,7 @@ import pandas as pd
 from scipy import stats
 
 from mocap2joints.config import EvaluationConfig
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import default_dofs
 from mocap2joints.errors import DimensionError
 
 __all__ = [
@@ -421,7 +421,7 @@ def _test_row(c: Comparison) -> dict:
 
 
 def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
-                     dofs: Sequence[str] = DOF_NAMES, measured: Sequence[str] = (),
+                     dofs: Sequence[str] | None = None, measured: Sequence[str] = (),
                      reference: str | None = None, ids: Sequence | np.ndarray | None = None,
                      config: EvaluationConfig | None = None, paired: bool = False,
                      correction: str = "none", n_boot: int = 10_000,
@@ -434,8 +434,8 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
         True postures as rows [rad].
     estimates : mapping name -> array_like, shape (N, n)
         Estimated postures [rad], rows matching ``X_true``.
-    dofs : sequence of str
-        Column names (length n).
+    dofs : sequence of str, optional
+        Column names (length n); default: the canonical hand.
     measured : sequence of str
         DoFs read by the glove (starred in the tables).
     reference : str, optional
@@ -467,7 +467,58 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     if correction not in CORRECTIONS:
         raise DimensionError(f"correction {correction!r}: use one of {', '.join(CORRECTIONS)}")
     test_fn = compare_paired if paired else compare
-    dofs = tuple(dofs)
+    dofs = default_dofs(dofs)
+    X, est, ref, ids_arr = _checked_inputs(X_true, estimates, dofs, measured, reference, ids)
+    methods = tuple(est)
+    ok = np.isfinite(X).all(axis=1)
+    for E in est.values():
+        ok &= np.isfinite(E).all(axis=1)
+    n_excl = int(np.sum(~ok))
+    if n_excl:
+        log.warning("evaluation: %d poses with NaN in the truth or an estimate are excluded",
+                    n_excl)
+    if ok.sum() < 4:
+        raise DimensionError(f"only {int(ok.sum())} usable poses; the tests need at least 4")
+    Xd = np.rad2deg(X[ok])
+    Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
+    abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
+    others = [m for m in methods if m != ref]
+    tests = {"alpha": cfg.alpha, "p_floor": cfg.p_floor}
+
+    per_dof, dof_tests = _per_dof_rows(abs_err, dofs, measured, ref, others, test_fn, tests)
+    pose = {m: abs_err[m].mean(axis=1) for m in methods}
+    summary = [{"method": m, "mean_deg": pose[m].mean(), "sd_deg": pose[m].std(ddof=1),
+                "max_deg": pose[m].max(), "mse_deg2": mse(Xd, Ed[m]),
+                "n_poses": int(ok.sum())} for m in methods]
+    pose_tests = [{"method_a": ref, "method_b": o,
+                   **_test_row(test_fn(pose[ref], pose[o], **tests))} for o in others]
+    pe = pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id"))
+    dt = pd.DataFrame(dof_tests, columns=["dof", "measured", "method_a", "method_b",
+                                          *_TEST_COLUMNS])
+    if correction == "holm":
+        _holm_adjust(dt, others, alpha=cfg.alpha, p_floor=cfg.p_floor)
+    boot = bootstrap_ci(pose, reference=ref, n_boot=n_boot, level=level, seed=cfg.seed) \
+        if paired else pd.DataFrame()
+    procedure = ("paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
+                 "signed-rank (W)" if paired else
+                 "Lilliefors + Levene(mean) -> T_eq / T_neq / U")
+    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=dt,
+        summary=pd.DataFrame(summary), pose_tests=pd.DataFrame(
+        pose_tests, columns=["method_a", "method_b", *_TEST_COLUMNS]),
+        pose_errors=pe, methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
+        n_excluded=n_excl, meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
+                                 "sd": "sample sd (ddof=1)", "tests": procedure,
+                                 "paired": paired, "correction": correction},
+        bootstrap=boot)
+
+
+#: Columns of a test result row (:func:`_test_row`) in the test tables.
+_TEST_COLUMNS = ("test", "symbol", "statistic", "p", "p_reported", "p_text", "significant")
+
+
+def _checked_inputs(X_true, estimates: Mapping[str, np.ndarray], dofs: tuple[str, ...],
+                    measured: Sequence[str], reference: str | None, ids):
+    """Validate :func:`evaluate_methods`' inputs: truth, estimates, reference and ids."""
     X = np.atleast_2d(np.asarray(X_true, float))
     if X.ndim != 2 or X.shape[1] != len(dofs):
         raise DimensionError(f"X_true has shape {X.shape}, expected (N, {len(dofs)})")
@@ -489,72 +540,44 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     ids_arr = np.arange(X.shape[0]) if ids is None else np.asarray(ids)
     if ids_arr.shape != (X.shape[0],):
         raise DimensionError(f"{ids_arr.size} ids for {X.shape[0]} poses")
-    ok = np.isfinite(X).all(axis=1)
-    for E in est.values():
-        ok &= np.isfinite(E).all(axis=1)
-    n_excl = int(np.sum(~ok))
-    if n_excl:
-        log.warning("evaluation: %d poses with NaN in the truth or an estimate are excluded",
-                    n_excl)
-    if ok.sum() < 4:
-        raise DimensionError(f"only {int(ok.sum())} usable poses; the tests need at least 4")
-    Xd = np.rad2deg(X[ok])
-    Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
-    abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
-    others = [m for m in methods if m != ref]
+    return X, est, ref, ids_arr
 
+
+def _per_dof_rows(abs_err: Mapping[str, np.ndarray], dofs: Sequence[str],
+                  measured: Sequence[str], ref: str, others: Sequence[str], test_fn,
+                  tests: Mapping[str, float]) -> tuple[list[dict], list[dict]]:
+    """Per-DoF error statistics of each method, and ``ref`` tested against the others."""
     per_dof, dof_tests = [], []
     for j, dof in enumerate(dofs):
         meas = dof in measured
-        for m in methods:
+        for m in abs_err:
             e = abs_err[m][:, j]
             per_dof.append({"dof": dof, "measured": meas, "method": m, "mean_deg": e.mean(),
                             "sd_deg": e.std(ddof=1), "max_deg": e.max()})
         for o in others:
-            c = test_fn(abs_err[ref][:, j], abs_err[o][:, j], alpha=cfg.alpha,
-                        p_floor=cfg.p_floor)
+            c = test_fn(abs_err[ref][:, j], abs_err[o][:, j], **tests)
             dof_tests.append({"dof": dof, "measured": meas, "method_a": ref, "method_b": o,
                               **_test_row(c)})
-    pose = {m: abs_err[m].mean(axis=1) for m in methods}
-    summary = [{"method": m, "mean_deg": pose[m].mean(), "sd_deg": pose[m].std(ddof=1),
-                "max_deg": pose[m].max(), "mse_deg2": mse(Xd, Ed[m]),
-                "n_poses": int(ok.sum())} for m in methods]
-    pose_tests = [{"method_a": ref, "method_b": o,
-                   **_test_row(test_fn(pose[ref], pose[o], alpha=cfg.alpha,
-                                       p_floor=cfg.p_floor))} for o in others]
-    pe = pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id"))
-    dof_cols = ["dof", "measured", "method_a", "method_b", "test", "symbol", "statistic", "p",
-                "p_reported", "p_text", "significant"]
-    dt = pd.DataFrame(dof_tests, columns=dof_cols)
-    if correction == "holm":
-        dt["p_adjusted"] = np.nan
-        for o in others:
-            rows = (dt.method_b == o).to_numpy()
-            adj = holm(dt.loc[rows, "p"].to_numpy(float))
-            dt.loc[rows, "p_adjusted"] = adj
-            tested = np.isfinite(adj)
-            sig = [bool(v < cfg.alpha) if t else None for v, t in zip(adj, tested, strict=True)]
-            dt.loc[rows, "significant"] = pd.Series(sig, index=dt.index[rows], dtype=object)
-            rep = np.where(adj < cfg.p_floor, 0.0, adj)
-            dt.loc[rows, "p_reported"] = np.where(tested, rep, np.nan)
-            dt.loc[rows, "p_text"] = [
-                t if not ok_ else f"{'0' if r == 0 else f'{r:.4f}'} {TEST_SYMBOLS[k]}".strip()
-                for t, ok_, r, k in zip(dt.loc[rows, "p_text"], tested, rep,
-                                        dt.loc[rows, "test"], strict=True)]
-    boot = bootstrap_ci(pose, reference=ref, n_boot=n_boot, level=level, seed=cfg.seed) \
-        if paired else pd.DataFrame()
-    procedure = ("paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
-                 "signed-rank (W)" if paired else
-                 "Lilliefors + Levene(mean) -> T_eq / T_neq / U")
-    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=dt,
-        summary=pd.DataFrame(summary), pose_tests=pd.DataFrame(
-        pose_tests, columns=["method_a", "method_b", "test", "symbol", "statistic", "p",
-                             "p_reported", "p_text", "significant"]),
-        pose_errors=pe, methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
-        n_excluded=n_excl, meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
-                                 "sd": "sample sd (ddof=1)", "tests": procedure,
-                                 "paired": paired, "correction": correction},
-        bootstrap=boot)
+    return per_dof, dof_tests
+
+
+def _holm_adjust(dt: pd.DataFrame, others: Sequence[str], *, alpha: float,
+                 p_floor: float) -> None:
+    """Holm-adjust the per-DoF p-values of each comparison in place (``p_adjusted``)."""
+    dt["p_adjusted"] = np.nan
+    for o in others:
+        rows = (dt.method_b == o).to_numpy()
+        adj = holm(dt.loc[rows, "p"].to_numpy(float))
+        dt.loc[rows, "p_adjusted"] = adj
+        tested = np.isfinite(adj)
+        sig = [bool(v < alpha) if t else None for v, t in zip(adj, tested, strict=True)]
+        dt.loc[rows, "significant"] = pd.Series(sig, index=dt.index[rows], dtype=object)
+        rep = np.where(adj < p_floor, 0.0, adj)
+        dt.loc[rows, "p_reported"] = np.where(tested, rep, np.nan)
+        dt.loc[rows, "p_text"] = [
+            t if not ok_ else f"{'0' if r == 0 else f'{r:.4f}'} {TEST_SYMBOLS[k]}".strip()
+            for t, ok_, r, k in zip(dt.loc[rows, "p_text"], tested, rep,
+                                    dt.loc[rows, "test"], strict=True)]
 
 
 def format_mean_sd(mean: float, sd: float) -> str:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import default_dofs, dofs_of_columns
 from mocap2joints.errors import DimensionError, FileFormatError
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.commentcsv import (
@@ -37,8 +37,12 @@ __all__ = ["read_H", "read_R", "read_readings", "write_H", "write_R", "write_rea
 
 # --------------------------------------------------------------------------- H and R
 def write_H(path: str | Path, H, /, *, sensors: Sequence[str],
-            dofs: Sequence[str] = DOF_NAMES, offset=None, comments: Sequence[str] = ()) -> None:
-    """Write ``H`` (m, n) [readings/rad] and an optional ``offset`` (m,) as ``H.csv``."""
+            dofs: Sequence[str] | None = None, offset=None, comments: Sequence[str] = ()) -> None:
+    """Write ``H`` (m, n) [readings/rad] and an optional ``offset`` (m,) as ``H.csv``.
+
+    ``dofs`` names the columns of ``H`` (default: the canonical hand).
+    """
+    dofs = default_dofs(dofs)
     H = np.asarray(H, float)
     if H.shape != (len(sensors), len(dofs)):
         raise DimensionError(f"H has shape {H.shape}, expected ({len(sensors)} sensors, "
@@ -55,9 +59,16 @@ def write_H(path: str | Path, H, /, *, sensors: Sequence[str],
         f"H maps joint angles [rad] to glove readings: {model}", *comments]))
 
 
-def read_H(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES
+def read_H(path: str | Path, /, *, dofs: Sequence[str] | None = None
            ) -> tuple[np.ndarray, tuple[str, ...], np.ndarray]:
     """Read ``H.csv``.
+
+    Parameters
+    ----------
+    dofs : sequence of str, optional
+        Column order wanted (a prior's ``dofs``; a missing or extra DoF column is an
+        error).  Default: the file's DoF columns, in canonical order when they are
+        canonical names, else in file order (a custom model's joints).
 
     Returns
     -------
@@ -73,7 +84,9 @@ def read_H(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES
     if not t.header or t.header[0] != "sensor":
         raise FileFormatError(f"first column must be 'sensor', got {t.header[:1]}", path=t.path,
                               line=1)
-    check_names([h for h in t.header[1:] if h != "offset"], dofs, what="H DoF", path=t.path)
+    cols = [h for h in t.header[1:] if h != "offset"]
+    dofs = dofs_of_columns(cols) if dofs is None else tuple(dofs)
+    check_names(cols, dofs, what="H DoF", path=t.path)
     if not t.rows:
         raise FileFormatError("no sensor rows", path=t.path)
     sensors = tuple(t.text_column("sensor"))

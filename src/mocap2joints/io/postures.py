@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import default_dofs, dofs_of_columns
+from mocap2joints.deprecation import legacy_rows, warn_deprecated
 from mocap2joints.errors import DimensionError, FileFormatError, UnitsError
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.commentcsv import (
@@ -65,7 +66,7 @@ class Estimates:
     meta: dict = field(default_factory=dict)
 
 
-def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, ids=None,
+def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] | None = None, ids=None,
                     sd=None, units: str = "deg", method: str | None = None,
                     comments: Sequence[str] = ()) -> None:
     """Write estimated postures (atomic).
@@ -76,9 +77,12 @@ def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, 
         [rad]; written in ``units``.
     sd : array_like, shape (n,) or (N, n), optional
         Posterior sd [rad], written as ``sd_<DoF>`` columns in ``units``.
+    dofs : sequence of str, optional
+        Column names of ``X`` (a prior's ``dofs``); default: the canonical hand.
     units : {"deg", "rad"}
     """
     u = angle_unit(units)
+    dofs = default_dofs(dofs)
     X = np.atleast_2d(np.asarray(X, float))
     if X.shape[1] != len(dofs):
         raise DimensionError(f"X has {X.shape[1]} columns, {len(dofs)} DoFs")
@@ -99,14 +103,20 @@ def write_estimates(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, 
     atomic_write_text(path, csv_text(header, rows, notes))
 
 
-def read_estimates(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES) -> Estimates:
-    """Read an estimates CSV written by :func:`write_estimates` (needs ``# units``)."""
+def read_estimates(path: str | Path, /, *, dofs: Sequence[str] | None = None) -> Estimates:
+    """Read an estimates CSV written by :func:`write_estimates` (needs ``# units``).
+
+    ``dofs``: the DoF columns expected, in the order wanted (any other is an error);
+    default: the file's, in canonical order when they are canonical names (all 15
+    then required), else in file order (a custom model's joints).
+    """
     t = read_comment_table(path)
     if "units" not in t.meta:
         raise UnitsError("no '# units: deg|rad' comment header; angle units are never "
                          "guessed", path=t.path)
     u = angle_unit(t.meta["units"], path=t.path)
     cols = [h for h in t.header if h != "id" and not h.startswith("sd_")]
+    dofs = dofs_of_columns(cols) if dofs is None else tuple(dofs)
     check_names(cols, dofs, what="estimate DoF", path=t.path)
     conv = np.deg2rad if u == "deg" else (lambda a: a)
     X = conv(np.column_stack([t.column(d, allow_nan=True) for d in dofs]))
@@ -120,10 +130,14 @@ def read_estimates(path: str | Path, /, *, dofs: Sequence[str] = DOF_NAMES) -> E
 
 
 # --------------------------------------------------------------------------- postures
-def write_postures(path: str | Path, X, /, *, dofs: Sequence[str] = DOF_NAMES, ids=None,
+def write_postures(path: str | Path, X, /, *, dofs: Sequence[str] | None = None, ids=None,
                    units: str = "deg") -> None:
-    """Write static postures (N, n) [rad] as a table in ``units`` (atomic)."""
+    """Write static postures (N, n) [rad] as a table in ``units`` (atomic).
+
+    ``dofs`` names the columns of ``X`` (default: the canonical hand).
+    """
     u = angle_unit(units)
+    dofs = default_dofs(dofs)
     X = np.atleast_2d(np.asarray(X, float))
     if X.shape[1] != len(dofs):
         raise DimensionError(f"X has {X.shape[1]} columns, {len(dofs)} DoFs")
@@ -190,7 +204,7 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
             raise DimensionError(f"{path}: no DoF columns (only {', '.join(t.header)})")
         # canonical names (all or some: then the rest is missing, an error below) ->
         # canonical order; any other names are a custom model's joints, in file order
-        dofs = tuple(DOF_NAMES) if set(cols) <= set(DOF_NAMES) else tuple(cols)
+        dofs = dofs_of_columns(cols)
     check_names(cols, dofs, what="posture DoF", path=path)
     X = np.column_stack([t.column(d, allow_nan=True) for d in dofs]) if t.rows else \
         np.zeros((0, len(dofs)))
@@ -220,29 +234,69 @@ def _check_angles(X: np.ndarray, t, dofs, units: str) -> None:
 
 
 # ------------------------------------------------------------------------ ground truth
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class GroundTruth:
-    """Contents of ``GT.npz``.
+    """Contents of ``GT.npz``, one posture per row.
+
+    Construct with keywords: ``GroundTruth(postures=..., dofs=..., ids=...,
+    readings=..., sensors=..., R=...)``.  The column-oriented ``X=`` / ``Y=``
+    keywords (and positional arguments, which follow the old order ``X, dofs, ids,
+    Y, sensors, R``) still work but are deprecated: they transpose and emit a
+    :class:`DeprecationWarning`.
 
     Attributes
     ----------
-    X : ndarray, shape (n, N)
-        Ground-truth postures as columns [rad] (paper orientation).
+    postures : ndarray, shape (N, n)
+        Ground-truth postures, one per row [rad].
     dofs : tuple of str
+        Column names of ``postures``.
     ids : ndarray of str, shape (N,)
-    Y : ndarray, shape (m, N), or None
-        Paired glove readings [reading units].
+    readings : ndarray, shape (N, m), or None
+        Paired glove readings, row ``i`` of posture ``i`` [reading units].
     sensors : tuple of str or None
+        Column names of ``readings``.
     R : ndarray, shape (m, m), or None
         Glove noise covariance [reading units^2].
+    X, Y : ndarray, shape (n, N) and (m, N)
+        Deprecated: ``postures.T`` and ``readings.T`` (one posture per column, the
+        layout of the file).
     """
 
-    X: np.ndarray
+    postures: np.ndarray
     dofs: tuple[str, ...]
     ids: np.ndarray
-    Y: np.ndarray | None = None
+    readings: np.ndarray | None = None
     sensors: tuple[str, ...] | None = None
     R: np.ndarray | None = None
+
+    def __init__(self, *args, postures=None, dofs: Sequence[str] | None = None, ids=None,
+                 readings=None, sensors: Sequence[str] | None = None, R=None, X=None, Y=None
+                 ) -> None:
+        kw = legacy_rows("GroundTruth", args, ("X", "dofs", "ids", "Y", "sensors", "R"),
+                         {"postures": postures, "dofs": dofs, "ids": ids, "readings": readings,
+                          "sensors": sensors, "R": R, "X": X, "Y": Y},
+                         {"X": "postures", "Y": "readings"})
+        if kw["postures"] is None or kw["dofs"] is None or kw["ids"] is None:
+            raise TypeError("GroundTruth() needs postures= (N, n), dofs= and ids=")
+        for name in ("postures", "ids", "readings", "R"):
+            object.__setattr__(self, name, kw[name])
+        object.__setattr__(self, "dofs", tuple(kw["dofs"]))
+        s = kw["sensors"]
+        object.__setattr__(self, "sensors", None if s is None else tuple(s))
+
+    @property
+    def X(self) -> np.ndarray:
+        """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
+        warn_deprecated("GroundTruth.X (one posture per column)",
+                        "GroundTruth.postures (N, n), one posture per row", stacklevel=2)
+        return self.postures.T
+
+    @property
+    def Y(self) -> np.ndarray | None:
+        """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
+        warn_deprecated("GroundTruth.Y (one posture per column)",
+                        "GroundTruth.readings (N, m), one posture per row", stacklevel=2)
+        return None if self.readings is None else self.readings.T
 
 
 def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
@@ -250,10 +304,12 @@ def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
     from mocap2joints.io.atomic import atomic_path
 
     # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
-    arrays: dict[str, Any] = {"X": gt.X, "dofs": np.array(gt.dofs, dtype=np.str_),
+    # the file keeps the paper's orientation: one posture per column
+    arrays: dict[str, Any] = {"X": np.ascontiguousarray(gt.postures.T),
+                              "dofs": np.array(gt.dofs, dtype=np.str_),
                               "ids": np.asarray(gt.ids).astype(np.str_)}
-    if gt.Y is not None:
-        arrays["Y"] = gt.Y
+    if gt.readings is not None:
+        arrays["Y"] = np.ascontiguousarray(gt.readings.T)
         arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)
     if gt.R is not None:
         arrays["R"] = gt.R
@@ -262,7 +318,11 @@ def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
 
 
 def read_ground_truth(path: str | Path, /) -> GroundTruth:
-    """Read ``GT.npz`` (``X`` (n, N) rad, ``dofs``, ``ids``; optional ``Y``, ``sensors``, ``R``)."""
+    """Read ``GT.npz`` (``X`` (n, N) rad, ``dofs``, ``ids``; optional ``Y``, ``sensors``, ``R``).
+
+    The file holds one posture per column; the returned :class:`GroundTruth` holds
+    them as rows (``postures`` (N, n), ``readings`` (N, m)).
+    """
     from mocap2joints.io.npz import float_array, read_npz, str_array
 
     path = Path(path)
@@ -296,7 +356,8 @@ def read_ground_truth(path: str | Path, /) -> GroundTruth:
         if R.shape != (Y.shape[0], Y.shape[0]):
             raise DimensionError(f"{path}: R has shape {R.shape}, expected {Y.shape[0]} x "
                                  f"{Y.shape[0]} for the sensors of Y")
-    return GroundTruth(X=X, dofs=dofs, ids=ids, Y=Y, sensors=sensors, R=R)
+    return GroundTruth(postures=X.T, dofs=dofs, ids=ids, readings=None if Y is None else Y.T,
+                       sensors=sensors, R=R)
 
 
 def read_evaluation_inputs(truth: str | Path, estimates: Sequence[tuple[str, str | Path]], /
@@ -324,7 +385,7 @@ def read_evaluation_inputs(truth: str | Path, estimates: Sequence[tuple[str, str
         Unknown, duplicate or mismatching ids, or wrong row counts (named).
     """
     gt = read_ground_truth(truth)
-    Xt = gt.X.T
+    Xt = gt.postures
     gt_ids = [str(i) for i in gt.ids]
     pos = {i: k for k, i in enumerate(gt_ids)}
     if len(pos) != len(gt_ids):

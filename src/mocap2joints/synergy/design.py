@@ -172,6 +172,31 @@ def design_glove(prior, /, *, sensors: int, candidates: Sequence[str] | None = N
     """
     dofs = tuple(prior.dofs)
     P = np.asarray(prior.covariance, float)
+    cand, K = _checked_design_args(dofs, sensors, candidates, noise_deg, criterion)
+    ci = np.array(sorted(dofs.index(c) for c in cand), dtype=np.intp)
+    r = math.radians(noise_deg) ** 2
+    if math.comb(len(ci), K) <= max_subsets:
+        search, seen = "exhaustive", _exhaustive(P, ci, K, r, criterion)
+    else:
+        search, seen = "greedy+swap", _greedy_swap(P, ci, K, r, criterion, restarts)
+    ranked = sorted(seen.items(), key=lambda kv: (kv[1], kv[0]))
+    if search == "greedy+swap":
+        ranked = [kv for kv in ranked if len(kv[0]) == K]
+    best_idx, best_val = ranked[0]
+    names = tuple(dofs[i] for i in best_idx)
+    H = np.zeros((K, len(dofs)))
+    H[np.arange(K), list(best_idx)] = 1.0
+    return GloveDesign(sensors=names, H=H, criterion=criterion, noise_deg=float(noise_deg),
+                       value=float(best_val), posterior_sd=_posterior_sd(P, best_idx, r),
+                       runners_up=[(tuple(dofs[i] for i in s), float(v))
+                                   for s, v in ranked[:max(top, 1)]],
+                       search=search, n_evaluated=len(seen), dofs=dofs,
+                       candidates=tuple(dofs[i] for i in ci))
+
+
+def _checked_design_args(dofs: tuple[str, ...], sensors, candidates: Sequence[str] | None,
+                         noise_deg, criterion: str) -> tuple[tuple[str, ...], int]:
+    """Validate :func:`design_glove`'s settings; the candidate DoFs and K."""
     if criterion not in CRITERIA:
         raise ConfigError(f"--criterion {criterion!r}: use one of {', '.join(CRITERIA)}")
     if not (isinstance(noise_deg, (int, float)) and math.isfinite(noise_deg)
@@ -192,60 +217,55 @@ def design_glove(prior, /, *, sensors: int, candidates: Sequence[str] | None = N
             or not 1 <= sensors <= len(cand):
         raise ConfigError(f"--sensors {sensors!r}: must be 1..{len(cand)} (the number of "
                           "candidate DoFs)")
-    K = int(sensors)
-    ci = np.array(sorted(dofs.index(c) for c in cand), dtype=np.intp)
-    r = math.radians(noise_deg) ** 2
-    n_sub = math.comb(len(ci), K)
+    return cand, int(sensors)
+
+
+def _exhaustive(P: np.ndarray, ci: np.ndarray, K: int, r: float, criterion: str
+                ) -> dict[tuple[int, ...], float]:
+    """Criterion of every K-subset of the candidate indices ``ci``, in batches."""
     seen: dict[tuple[int, ...], float] = {}
-    if n_sub <= max_subsets:
-        search = "exhaustive"
-        it = itertools.combinations(ci.tolist(), K)
+    it = itertools.combinations(ci.tolist(), K)
+    while True:
+        chunk = list(itertools.islice(it, _BATCH))
+        if not chunk:
+            return seen
+        vals = _batch_values(P, np.asarray(chunk, dtype=np.intp), r, criterion)
+        seen.update(zip(chunk, vals.tolist(), strict=True))
+
+
+def _greedy_swap(P: np.ndarray, ci: np.ndarray, K: int, r: float, criterion: str,
+                 restarts: int) -> dict[tuple[int, ...], float]:
+    """Greedy forward selection, then swap refinement from it and ``restarts`` seeded starts.
+
+    Returns every subset evaluated (of sizes 1..K) with its criterion.
+    """
+    seen: dict[tuple[int, ...], float] = {}
+
+    def evaluate(subsets: list[tuple[int, ...]]) -> np.ndarray:
+        new = [s for s in subsets if s not in seen]
+        if new:
+            v = _batch_values(P, np.asarray(new, dtype=np.intp), r, criterion)
+            seen.update(zip(new, v.tolist(), strict=True))
+        return np.array([seen[s] for s in subsets])
+
+    def refine(chosen: tuple[int, ...]) -> tuple[int, ...]:
+        """Best single exchange while it lowers the criterion (a swap-local optimum)."""
+        evaluate([chosen])
         while True:
-            chunk = list(itertools.islice(it, _BATCH))
-            if not chunk:
-                break
-            vals = _batch_values(P, np.asarray(chunk, dtype=np.intp), r, criterion)
-            seen.update(zip(chunk, vals.tolist(), strict=True))
-    else:
-        search = "greedy+swap"
+            swaps = [tuple(sorted({*chosen} - {a} | {int(b)}))
+                     for a in chosen for b in ci if b not in chosen]
+            v = evaluate(swaps)
+            j = int(np.argmin(v))
+            if not v[j] < seen[chosen] - 1e-15 * abs(seen[chosen]):
+                return chosen
+            chosen = swaps[j]
 
-        def evaluate(subsets: list[tuple[int, ...]]) -> np.ndarray:
-            new = [s for s in subsets if s not in seen]
-            if new:
-                v = _batch_values(P, np.asarray(new, dtype=np.intp), r, criterion)
-                seen.update(zip(new, v.tolist(), strict=True))
-            return np.array([seen[s] for s in subsets])
-
-        def refine(chosen: tuple[int, ...]) -> tuple[int, ...]:
-            """Best single exchange while it lowers the criterion (a swap-local optimum)."""
-            evaluate([chosen])
-            while True:
-                swaps = [tuple(sorted({*chosen} - {a} | {int(b)}))
-                         for a in chosen for b in ci if b not in chosen]
-                v = evaluate(swaps)
-                j = int(np.argmin(v))
-                if not v[j] < seen[chosen] - 1e-15 * abs(seen[chosen]):
-                    return chosen
-                chosen = swaps[j]
-
-        chosen: tuple[int, ...] = ()
-        for _ in range(K):  # greedy forward selection
-            opts = [tuple(sorted((*chosen, int(c)))) for c in ci if c not in chosen]
-            chosen = opts[int(np.argmin(evaluate(opts)))]
-        refine(chosen)
-        starts = np.random.default_rng(0)  # fixed seed: the design is deterministic
-        for _ in range(restarts):
-            refine(tuple(sorted(int(c) for c in starts.choice(ci, K, replace=False))))
-    ranked = sorted(seen.items(), key=lambda kv: (kv[1], kv[0]))
-    if search == "greedy+swap":
-        ranked = [kv for kv in ranked if len(kv[0]) == K]
-    best_idx, best_val = ranked[0]
-    names = tuple(dofs[i] for i in best_idx)
-    H = np.zeros((K, len(dofs)))
-    H[np.arange(K), list(best_idx)] = 1.0
-    return GloveDesign(sensors=names, H=H, criterion=criterion, noise_deg=float(noise_deg),
-                       value=float(best_val), posterior_sd=_posterior_sd(P, best_idx, r),
-                       runners_up=[(tuple(dofs[i] for i in s), float(v))
-                                   for s, v in ranked[:max(top, 1)]],
-                       search=search, n_evaluated=len(seen), dofs=dofs,
-                       candidates=tuple(dofs[i] for i in ci))
+    chosen: tuple[int, ...] = ()
+    for _ in range(K):  # greedy forward selection
+        opts = [tuple(sorted((*chosen, int(c)))) for c in ci if c not in chosen]
+        chosen = opts[int(np.argmin(evaluate(opts)))]
+    refine(chosen)
+    starts = np.random.default_rng(0)  # fixed seed: the design is deterministic
+    for _ in range(restarts):
+        refine(tuple(sorted(int(c) for c in starts.choice(ci, K, replace=False))))
+    return seen

@@ -2,7 +2,8 @@
 
 * a *selection* glove measures some DoFs directly (``H`` rows are canonical basis
   vectors; the paper's simulated ``H_s`` measures TM, IM, MM, RM, LM);
-* a real glove is *calibrated* from paired postures (paper eq. 17);
+* a real glove is *calibrated* from paired postures (paper eq. 17), given one
+  posture per row like every posture matrix of the Python API;
 * its noise covariance ``R`` is estimated from repeated readings of static postures
   (paper section 5.1).
 
@@ -17,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import default_dofs
+from mocap2joints.deprecation import warn_deprecated
 from mocap2joints.errors import DimensionError, EstimatorError
 from mocap2joints.gaussian import estimate_noise_covariance  # (moved upstream; kept here)
 
@@ -32,15 +34,15 @@ __all__ = [
 ]
 
 
-def selection_matrix(measured: Sequence[str], dofs: Sequence[str] = DOF_NAMES) -> np.ndarray:
+def selection_matrix(measured: Sequence[str], dofs: Sequence[str] | None = None) -> np.ndarray:
     """Selection matrix of the DoFs ``measured``.
 
     Parameters
     ----------
     measured : sequence of str
         Measured DoFs, length m; row ``i`` of ``H`` reads ``measured[i]``.
-    dofs : sequence of str
-        All DoFs (column order), length n.
+    dofs : sequence of str, optional
+        All DoFs (column order), length n; default: the canonical hand.
 
     Returns
     -------
@@ -52,7 +54,7 @@ def selection_matrix(measured: Sequence[str], dofs: Sequence[str] = DOF_NAMES) -
     DimensionError
         Unknown, duplicated or no measured DoFs (named, with the valid names).
     """
-    dofs = tuple(dofs)
+    dofs = default_dofs(dofs)
     measured = tuple(measured)
     if not measured:
         raise DimensionError("no measured DoFs given (e.g. TM,IM,MM,RM,LM)")
@@ -89,15 +91,16 @@ def selection_indices(H, /) -> np.ndarray | None:
     return idx if len(set(idx.tolist())) == len(idx) else None
 
 
-def parse_H_spec(spec: str, dofs: Sequence[str] = DOF_NAMES) -> tuple[np.ndarray, tuple[str, ...]]:
+def parse_H_spec(spec: str, dofs: Sequence[str] | None = None
+                 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Parse ``"selection:TM,IM,MM,RM,LM"`` into a selection matrix.
 
     Parameters
     ----------
     spec : str
         ``"selection:"`` followed by comma-separated DoF names.
-    dofs : sequence of str
-        Column order of ``H``.
+    dofs : sequence of str, optional
+        Column order of ``H`` (a prior's ``dofs``); default: the canonical hand.
 
     Returns
     -------
@@ -129,43 +132,62 @@ class GloveCalibration:
     offset : ndarray, shape (m,)
         Reading at ``x = 0`` [reading units]; zeros unless fitted (``offset=True``).
         Readings are modelled as ``y = H x + offset``.
-    residuals : ndarray, shape (m, N)
-        ``Y - H X - offset`` for the calibration postures [reading units].
+    reading_residuals : ndarray, shape (N, m)
+        ``y_i - H x_i - offset`` of each calibration posture, one per row [reading units].
     rms : ndarray, shape (m,)
         RMS residual per sensor [reading units].
     rank : int
-        Numerical rank of the design (``X``, or ``[X; 1]`` with an offset).
+        Numerical rank of the design (the postures, with a column of ones with an
+        offset).
     condition : float
         2-norm condition number of that design.
     n_postures : int
         ``N``.
+    residuals : ndarray, shape (m, N)
+        Deprecated: ``reading_residuals.T`` (one posture per column).
     """
 
     H: np.ndarray
     offset: np.ndarray
-    residuals: np.ndarray
+    reading_residuals: np.ndarray
     rms: np.ndarray
     rank: int
     condition: float
     n_postures: int
 
+    @property
+    def residuals(self) -> np.ndarray:
+        """Deprecated: ``reading_residuals.T``, shape (m, N), one posture per column."""
+        warn_deprecated("GloveCalibration.residuals (one posture per column)",
+                        "GloveCalibration.reading_residuals (N, m), one posture per row",
+                        stacklevel=2)
+        return self.reading_residuals.T
 
-def calibrate_glove(X, Y, /, *, offset: bool = False) -> GloveCalibration:
+
+def calibrate_glove(X=None, Y=None, /, *, postures=None, readings=None,
+                    offset: bool = False) -> GloveCalibration:
     """Least-squares measurement matrix from paired postures (paper eq. 17).
 
-    Solves ``Y = H X`` as ``H_g = Y ((X^T)^+)^T``, the ``H`` minimising
-    ``||Y - H X||_F``.  With ``offset=True`` the affine model ``Y = H X + b 1^T``
-    is fitted instead (the same formula applied to ``[X; 1^T]``), for sensors whose
-    reading is not 0 at ``x = 0`` (not in the paper).
+    With the postures as rows ``X_r`` (N, n) and the readings as rows ``Y_r`` (N, m),
+    solves ``Y_r = X_r H^T`` in the least-squares sense: the ``H`` minimising
+    ``||Y_r - X_r H^T||_F``, which is the paper's ``H_g = Y ((X^T)^+)^T`` with
+    ``X = X_r^T``, ``Y = Y_r^T``.  With ``offset=True`` the affine model
+    ``y = H x + b`` is fitted instead (the same formula with a column of ones
+    appended to ``X_r``), for sensors whose reading is not 0 at ``x = 0`` (not in
+    the paper).
 
     Parameters
     ----------
-    X : array_like, shape (n, N)
-        Ground-truth postures **as columns** (the paper's orientation) [rad].
-    Y : array_like, shape (m, N)
-        Glove readings of the same postures, as columns [reading units].
+    postures : array_like, shape (N, n)
+        Ground-truth postures, one per row [rad].
+    readings : array_like, shape (N, m)
+        Glove readings of the same postures, one per row [reading units].
     offset : bool
         Also fit a constant reading per sensor (needs ``N >= n + 1``).
+    X, Y : array_like, shape (n, N) and (m, N), positional only
+        Deprecated: the same data with one posture per *column* (the paper's
+        orientation); emits a :class:`DeprecationWarning`.  Pass ``postures=`` and
+        ``readings=`` instead.
 
     Returns
     -------
@@ -174,16 +196,41 @@ def calibrate_glove(X, Y, /, *, offset: bool = False) -> GloveCalibration:
     Raises
     ------
     DimensionError
-        ``X`` and ``Y`` do not have the same number of columns N.
+        ``postures`` and ``readings`` do not have the same number of rows N.
     EstimatorError
         ``N < n`` (``n + 1`` with offset), NaN in the data, or a rank-deficient design
         (``H`` not identifiable).
+    TypeError
+        Both the deprecated positional and the keyword arrays, or neither.
     """
-    X = np.asarray(X, float)
-    Y = np.asarray(Y, float)
-    if X.ndim != 2 or Y.ndim != 2 or X.shape[1] != Y.shape[1]:
-        raise DimensionError(f"X {X.shape} and Y {Y.shape} must be (n, N) and (m, N) with "
-                             "one column per posture")
+    if X is not None or Y is not None:
+        if postures is not None or readings is not None:
+            raise TypeError("calibrate_glove(): pass postures=/readings= (one posture per "
+                            "row) or the deprecated positional X, Y (one per column), not both")
+        warn_deprecated("calibrate_glove(X, Y) with one posture per column",
+                        "calibrate_glove(postures=X.T, readings=Y.T) with one posture per row")
+        postures = None if X is None else np.asarray(X, float).T
+        readings = None if Y is None else np.asarray(Y, float).T
+    if postures is None or readings is None:
+        raise TypeError("calibrate_glove() needs postures= (N, n) and readings= (N, m)")
+    Xr = np.asarray(postures, float)
+    Yr = np.asarray(readings, float)
+    if Xr.ndim != 2 or Yr.ndim != 2 or Xr.shape[0] != Yr.shape[0]:
+        raise DimensionError(f"postures {Xr.shape} and readings {Yr.shape} must be (N, n) and "
+                             "(N, m) with one row per posture")
+    H, b, res, rank, cond = _least_squares_glove(np.ascontiguousarray(Xr.T),
+                                                 np.ascontiguousarray(Yr.T), offset=offset)
+    return GloveCalibration(H=H, offset=b, reading_residuals=res.T,
+                            rms=np.sqrt(np.mean(res**2, axis=1)), rank=rank, condition=cond,
+                            n_postures=Xr.shape[0])
+
+
+def _least_squares_glove(X: np.ndarray, Y: np.ndarray, *, offset: bool):
+    """Eq. 17 on postures ``X`` (n, N) and readings ``Y`` (m, N) as columns.
+
+    Returns ``H`` (m, n), ``offset`` (m,), residuals (m, N), rank and condition number
+    of the design.
+    """
     n, N = X.shape
     D = np.vstack([X, np.ones((1, N))]) if offset else X
     k = D.shape[0]
@@ -204,13 +251,10 @@ def calibrate_glove(X, Y, /, *, offset: bool = False) -> GloveCalibration:
                              "varied postures")
     G = Y @ np.linalg.pinv(D.T).T  # eq. 17 on the (augmented) design
     H, b = (G[:, :n], G[:, n]) if offset else (G, np.zeros(Y.shape[0]))
-    res = Y - H @ X - b[:, None]
-    return GloveCalibration(H=H, offset=b, residuals=res,
-                            rms=np.sqrt(np.mean(res**2, axis=1)), rank=rank, condition=cond,
-                            n_postures=N)
+    return H, b, Y - H @ X - b[:, None], rank, cond
 
 
-def simulate_selection_glove(X, /, *, dofs: Sequence[str] = DOF_NAMES,
+def simulate_selection_glove(X, /, *, dofs: Sequence[str] | None = None,
                              measured: Sequence[str], noise_sd_rad: float = 0.0,
                              rng: np.random.Generator | None = None) -> np.ndarray:
     """Readings of a simulated selection glove: ``y = H_s x + v``, ``v ~ N(0, sd^2 I)``.
@@ -219,8 +263,8 @@ def simulate_selection_glove(X, /, *, dofs: Sequence[str] = DOF_NAMES,
     ----------
     X : array_like, shape (N, n)
         True postures as rows [rad].
-    dofs : sequence of str
-        Column names of ``X``.
+    dofs : sequence of str, optional
+        Column names of ``X``; default: the canonical hand.
     measured : sequence of str
         Measured DoFs (paper: TM, IM, MM, RM, LM).
     noise_sd_rad : float

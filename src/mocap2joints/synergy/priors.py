@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.config import PriorConfig
-from mocap2joints.conventions import DOF_NAMES
+from mocap2joints.conventions import default_dofs
 from mocap2joints.errors import DimensionError, EstimatorError, FileFormatError
 from mocap2joints.io.atomic import atomic_path, atomic_write_text
 from mocap2joints.io.priorfile import SINGULAR_RCOND
@@ -176,7 +177,8 @@ def _synergies(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.clip(w, 0.0, None), V * signs
 
 
-def fit_prior(X, /, *, dofs=DOF_NAMES, config: PriorConfig | None = None) -> Prior:
+def fit_prior(X, /, *, dofs: Sequence[str] | None = None,
+              config: PriorConfig | None = None) -> Prior:
     """Fit the Gaussian prior ``N(mu_o, P_o)`` to static postures.
 
     Parameters
@@ -184,8 +186,10 @@ def fit_prior(X, /, *, dofs=DOF_NAMES, config: PriorConfig | None = None) -> Pri
     X : array_like, shape (N, n)
         One posture per row [rad] (the transpose of the paper's ``n x N`` ``X``).
         Rows containing NaN (failed postures) are excluded and counted.
-    dofs : sequence of str
-        Column names, length n.
+    dofs : sequence of str, optional
+        Column names, length n (a model's ``convention.names``, a postures table's
+        ``meta["dofs"]``); default: the canonical hand
+        (:func:`~mocap2joints.conventions.default_dofs`).
     config : PriorConfig, optional
         ``shrinkage=None`` (default): ``P_o = np.cov(X, rowvar=False)`` (N - 1);
         ``"ledoit-wolf"``: see :func:`ledoit_wolf`.
@@ -203,7 +207,7 @@ def fit_prior(X, /, *, dofs=DOF_NAMES, config: PriorConfig | None = None) -> Pri
         shrinkage (the message suggests ``--shrinkage ledoit-wolf``).
     """
     config = config or PriorConfig()
-    dofs = tuple(dofs)
+    dofs = default_dofs(dofs)
     X = np.asarray(X, float)
     if X.ndim != 2 or X.shape[1] != len(dofs):
         raise DimensionError(f"postures have shape {X.shape}, expected (N, {len(dofs)}) "
