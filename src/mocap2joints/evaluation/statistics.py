@@ -470,15 +470,8 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     dofs = default_dofs(dofs)
     X, est, ref, ids_arr = _checked_inputs(X_true, estimates, dofs, measured, reference, ids)
     methods = tuple(est)
-    ok = np.isfinite(X).all(axis=1)
-    for E in est.values():
-        ok &= np.isfinite(E).all(axis=1)
+    ok = _usable_poses(X, est)
     n_excl = int(np.sum(~ok))
-    if n_excl:
-        log.warning("evaluation: %d poses with NaN in the truth or an estimate are excluded",
-                    n_excl)
-    if ok.sum() < 4:
-        raise DimensionError(f"only {int(ok.sum())} usable poses; the tests need at least 4")
     Xd = np.rad2deg(X[ok])
     Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
     abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
@@ -541,6 +534,20 @@ def _checked_inputs(X_true, estimates: Mapping[str, np.ndarray], dofs: tuple[str
     if ids_arr.shape != (X.shape[0],):
         raise DimensionError(f"{ids_arr.size} ids for {X.shape[0]} poses")
     return X, est, ref, ids_arr
+
+
+def _usable_poses(X: np.ndarray, est: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Poses finite in the truth and every estimate (the others are logged as excluded)."""
+    ok = np.isfinite(X).all(axis=1)
+    for E in est.values():
+        ok &= np.isfinite(E).all(axis=1)
+    n_excl = int(np.sum(~ok))
+    if n_excl:
+        log.warning("evaluation: %d poses with NaN in the truth or an estimate are excluded",
+                    n_excl)
+    if ok.sum() < 4:
+        raise DimensionError(f"only {int(ok.sum())} usable poses; the tests need at least 4")
+    return ok
 
 
 def _per_dof_rows(abs_err: Mapping[str, np.ndarray], dofs: Sequence[str],
