@@ -194,3 +194,4 @@ def test_building_and_writing_never_uses_the_deprecated_aliases(tmp_path, rng):
         assert main(["groundtruth", str(tmp_path), "-o", str(tmp_path / "cli.npz")]) == 0
         assert main(["calibrate-glove", str(tmp_path / "cli.npz"), "-o",
                      str(tmp_path / "H.csv")]) == 2  # 6 postures < 15 DoFs: refused, no warning
+

@@ -10,7 +10,8 @@ Output: ``GT.npz`` (no pickles; the file keeps the paper's orientation, the Pyth
 API holds rows: :attr:`GroundTruthSet.postures` is ``X.T``) with
 
 * ``X`` (n, N) [rad]: one validation posture per *column* (the paper's ``X_g``),
-  rows in the canonical DoF order ``TR TA TM TI IA IM IP MM MP RA RM RP LA LM LP``;
+  rows in the order of ``dofs``: the canonical ``TR TA TM TI IA IM IP MM MP RA RM RP
+  LA LM LP`` for the canonical hand, a custom model's joints in the table's order;
 * ``dofs`` (n,), ``ids`` (N,): DoF names and the trial id of each column;
 * ``Y`` (m, N) and ``sensors`` (m,) when ``glove_static.csv`` exists: the glove
   reading of the same trial in the same column as ``X``;

@@ -304,12 +304,13 @@ def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:
     from mocap2joints.io.atomic import atomic_path
 
     # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
-    # the file keeps the paper's orientation: one posture per column
-    arrays: dict[str, Any] = {"X": np.ascontiguousarray(gt.postures.T),
+    # the file keeps the paper's orientation: one posture per column (the transposed view
+    # is written as it lies in memory, so the bytes are those of the column-oriented API)
+    arrays: dict[str, Any] = {"X": gt.postures.T,
                               "dofs": np.array(gt.dofs, dtype=np.str_),
                               "ids": np.asarray(gt.ids).astype(np.str_)}
     if gt.readings is not None:
-        arrays["Y"] = np.ascontiguousarray(gt.readings.T)
+        arrays["Y"] = gt.readings.T
         arrays["sensors"] = np.array(gt.sensors or (), dtype=np.str_)
     if gt.R is not None:
         arrays["R"] = gt.R
