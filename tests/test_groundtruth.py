@@ -186,12 +186,14 @@ def test_building_and_writing_never_uses_the_deprecated_aliases(tmp_path, rng):
 
     from mocap2joints.cli import main
 
-    _batch_dir(tmp_path, rng)
+    _batch_dir(tmp_path, rng, n=20)  # 20 postures: enough for H of 15 DoFs
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
         gt = build_ground_truth(tmp_path)
         write_ground_truth_files(gt, tmp_path / "GT.npz")
         assert main(["groundtruth", str(tmp_path), "-o", str(tmp_path / "cli.npz")]) == 0
         assert main(["calibrate-glove", str(tmp_path / "cli.npz"), "-o",
-                     str(tmp_path / "H.csv")]) == 2  # 6 postures < 15 DoFs: refused, no warning
+                     str(tmp_path / "H.csv")]) == 0
+        assert main(["calibrate-glove", str(tmp_path / "cli.npz"), "--offset", "-o",
+                     str(tmp_path / "H1.csv")]) == 0
 
