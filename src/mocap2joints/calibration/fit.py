@@ -119,7 +119,7 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     geom = Geometry(free_view, tied_view)
     chains = _chain_labels(model, free_view)
     ref = _reference(model, reference, config, chains["marker"], window)
-    rom_sel = _rom_frames(model, rom, ref.target, config)
+    rom_sel = _rom_frames(model, rom, ref.target, config, chains["marker"])
     flex = {model.dof_names[i] for i in _flexion_dofs(model, free_view)}
     mu_ref, sd_ref = PR.reference_prior(model.dof_names, flex, model.lower, model.upper,
                                         config.reference)
@@ -273,8 +273,8 @@ class _RomSelection:
     held_info: list
 
 
-def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
-                config: CalibrationConfig) -> _RomSelection:
+def _rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: CalibrationConfig,
+                chain_of_marker: list) -> _RomSelection:
     """Register ROM frames, keep the complete ones, pick diverse frames and held-out ones."""
     ms = model.markerset
     M = model.n_markers
@@ -294,10 +294,11 @@ def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
         z = np.zeros((0, M, 3))
         return _RomSelection(z, z, [], [])
     X = np.concatenate(pool)
-    finger = np.setdiff1d(np.arange(M), ms.palm_indices)
-    feat = X[:, finger].reshape(len(X), -1)
-    ref_feat = np.nan_to_num(ref_target[finger].ravel())
-    order = _farthest_points(feat, ref_feat, config.rom_frames + config.holdout_frames)
+    groups = [np.flatnonzero(np.array(chain_of_marker) == c)
+              for c in dict.fromkeys(chain_of_marker) if c != "palm"]
+    feats = [X[:, g].reshape(len(X), -1) for g in groups]
+    starts = [np.nan_to_num(ref_target[g].ravel()) for g in groups]
+    order = _farthest_points(feats, starts, config.rom_frames + config.holdout_frames)
     R, H = config.rom_frames, config.holdout_frames
     stride = max(2, (R + H) // max(H, 1))
     held_pos = set(range(1, len(order), stride)) if H else set()
@@ -308,18 +309,37 @@ def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
                          [info[i] for i in held_idx])
 
 
-def _farthest_points(feat: np.ndarray, start: np.ndarray, k: int) -> np.ndarray:
-    """Greedy farthest-point order of the rows of ``feat`` (NaN coordinates ignored)."""
-    F = np.nan_to_num(feat)
-    valid = np.isfinite(feat)
-    d = np.sqrt(np.sum(valid * (F - start) ** 2, axis=1))
+def _farthest_points(feats: list[np.ndarray], starts: list[np.ndarray], k: int) -> np.ndarray:
+    """Greedy farthest-point order of the frames, taking turns between the chains.
+
+    ``feats[c]`` (N, d_c) are chain ``c``'s registered markers in every frame and
+    ``starts[c]`` its reference; NaN coordinates are ignored.  In turn, each chain picks
+    the frame whose markers of that chain are farthest from the reference and from every
+    frame picked so far (by any chain), so that every chain's own motion is sampled along
+    its arcs: a chain's lengths and joint centres are determined only by the frames in
+    which that chain moves, and one order over all markers favours the chain with the
+    largest excursions (the thumb circle).  A chain that no longer moves (every
+    remaining distance zero) gives up its turn.
+    """
+    N = len(feats[0]) if feats else 0
+    valid = [np.isfinite(f) for f in feats]
+    F = [np.nan_to_num(f) for f in feats]
+    d = np.array([np.sqrt(np.sum(v * (f - s0) ** 2, axis=1))
+                  for f, v, s0 in zip(F, valid, starts, strict=True)]).reshape(len(F), N)
     out: list[int] = []
-    for _ in range(min(k, len(F))):
-        i = int(np.argmax(d))
+    c = 0
+    while len(out) < min(k, N) and len(F):
+        if not np.any(d > 1e-12):
+            break
+        if d[c].max() <= 1e-12:
+            c = (c + 1) % len(F)
+            continue
+        i = int(np.argmax(d[c]))
         out.append(i)
-        di = np.sqrt(np.sum(valid * valid[i] * (F - F[i]) ** 2, axis=1))
-        d = np.minimum(d, di)
-        d[out] = -1.0
+        for j, (f, v) in enumerate(zip(F, valid, strict=True)):
+            d[j] = np.minimum(d[j], np.sqrt(np.sum(v * v[i] * (f - f[i]) ** 2, axis=1)))
+        d[:, out] = -1.0
+        c = (c + 1) % len(F)
     return np.array(out, int)
 
 

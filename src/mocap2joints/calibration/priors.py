@@ -18,8 +18,12 @@ Reference-pose angles ``q_ref`` (they become the zero of every output angle):
   42-46 deg, index MCP near 30 deg): :data:`NATURAL_REFERENCE_DEG`, mean and sd per DoF;
 * ``extended``: the paper's straight pose, 0 +- :data:`EXTENDED_SD_DEG` deg.
 
-Angles of range-of-motion frames have a flat prior (sd :data:`ROM_ANGLE_SD` rad, only
-to keep the normal matrix regular).  Joint limits are bounds, lengths are bounded to
+Angles of range-of-motion frames have a flat prior: the joint limits (bounds) and a
+Gaussian of sd :data:`ROM_ANGLE_SD` (10 rad) around mid-range, only to keep the normal
+matrix regular.  It was 1 rad: summed over 30 frames whose angles sit 20-40 deg from
+mid-range, that pulled the zero-angle / marker-offset trade of the single-marker links
+(the middle phalanges, the thumb's proximal and distal) by several degrees, as much
+as a 2 mm marker prior does; at 10 rad the pull is 100 times weaker.  Joint limits are bounds, lengths are bounded to
 ``[0.5, 2] L0``.
 """
 
@@ -35,7 +39,7 @@ LENGTH_SD_REL = 0.08
 BASE_SD_M = 4e-3
 MARKER_SD_MM = 2.0
 EXTENDED_SD_DEG = 5.0
-ROM_ANGLE_SD = 1.0
+ROM_ANGLE_SD = 10.0
 #: Starting data sd per marker coordinate [m] (refined from the residuals).
 SIGMA_DATA = 0.5e-3
 #: Floor of the data sd [m]: below it a residual is noise of the model itself.
