@@ -273,6 +273,117 @@ def _frame_terms(geom: Geometry, s, A, fr: Frames, f: int, q):
     return (r * sw).ravel(), Jy.reshape(-1, Jy.shape[2]), Jz
 
 
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    """The fixed parts of one MAP problem: geometry, shared-variable map, priors, bounds."""
+
+    geom: Geometry
+    s_a: np.ndarray
+    A: np.ndarray
+    z_prior: tuple[np.ndarray, np.ndarray] | None
+    z_bounds: tuple[np.ndarray, np.ndarray]
+    q_bounds: tuple[np.ndarray, np.ndarray]
+
+    @property
+    def nz(self) -> int:
+        """Number of solved shared variables."""
+        return self.A.shape[1]
+
+    def shared(self, z: np.ndarray) -> np.ndarray:
+        """``s = s_a + A z``."""
+        return self.s_a + self.A @ z
+
+
+@dataclass(frozen=True, eq=False)
+class _Normal:
+    """Cost, gradient and Gauss-Newton normal matrix in arrowhead blocks."""
+
+    cost: float
+    Hzz: np.ndarray  # (nz, nz)
+    gz: np.ndarray  # (nz,)
+    Hff: np.ndarray  # (F, ny, ny)
+    Hzf: np.ndarray  # (F, nz, ny)
+    gf: np.ndarray  # (F, ny)
+
+
+def _linearise(pb: _Problem, z: np.ndarray, fr: Frames) -> _Normal:
+    """Cost and its Gauss-Newton blocks at ``(z, fr)`` (data, angle priors, shared prior)."""
+    geom, A, nz = pb.geom, pb.A, pb.nz
+    F, n = fr.n_frames, geom.n
+    ny = n + N_POSE
+    s = pb.shared(z)
+    cost = 0.0
+    Hzz = np.zeros((nz, nz))
+    gz = np.zeros(nz)
+    Hff = np.zeros((F, ny, ny))
+    Hzf = np.zeros((F, nz, ny))
+    gf = np.zeros((F, ny))
+    for f in range(F):
+        r, Jy, Jz = _frame_terms(geom, s, A, fr, f, fr.q0[f])
+        rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
+        cost += 0.5 * (r @ r + rp @ rp)
+        Hff[f] = Jy.T @ Jy
+        Hff[f, :n, :n] += np.diag(1.0 / fr.prior_sd[f] ** 2)
+        gf[f] = Jy.T @ r
+        gf[f, :n] += rp / fr.prior_sd[f]
+        if nz:
+            Hzf[f] = Jz.T @ Jy
+            Hzz += Jz.T @ Jz
+            gz += Jz.T @ r
+    if pb.z_prior is not None and nz:
+        mu, sd = pb.z_prior
+        rz = (s - mu) / sd
+        Jpz = A / sd[:, None]
+        cost += 0.5 * rz @ rz
+        Hzz += Jpz.T @ Jpz
+        gz += Jpz.T @ rz
+    return _Normal(float(cost), Hzz, gz, Hff, Hzf, gf)
+
+
+def _cost(pb: _Problem, z: np.ndarray, fr: Frames) -> float:
+    """The MAP objective at ``(z, fr)`` (without derivatives)."""
+    s = pb.shared(z)
+    c = 0.0
+    for f in range(fr.n_frames):
+        P = pb.geom.evaluate(s, fr.q0[f])
+        w = fr.weight[f]
+        use = w > 0
+        d = (P @ fr.R[f].T + fr.t[f] - np.nan_to_num(fr.target[f]))[use]
+        c += 0.5 * float(np.sum(w[use, None] * d * d))
+        rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
+        c += 0.5 * float(rp @ rp)
+    if pb.z_prior is not None and pb.nz:
+        rz = (s - pb.z_prior[0]) / pb.z_prior[1]
+        c += 0.5 * float(rz @ rz)
+    return c
+
+
+def _trial_step(pb: _Problem, z: np.ndarray, fr: Frames, nm: _Normal,
+                lam: float) -> tuple[np.ndarray, Frames]:
+    """One damped step, projected onto the bounds (active set: bounds pushed outward)."""
+    n = pb.geom.n
+    zlo, zhi = pb.z_bounds
+    qlo, qhi = pb.q_bounds
+    gq = nm.gf[:, :n]
+    act_z = ((z <= zlo + 1e-12) & (nm.gz > 0)) | ((z >= zhi - 1e-12) & (nm.gz < 0))
+    act_q = ((fr.q0 <= qlo + 1e-12) & (gq > 0)) | ((fr.q0 >= qhi - 1e-12) & (gq < 0))
+    dz, dy = _schur_step(nm.Hzz, nm.gz, nm.Hff, nm.Hzf, nm.gf, lam, act_z, act_q)
+    z_new = np.clip(z + dz, zlo, zhi)
+    q_new = np.clip(fr.q0 + dy[:, :n], qlo, qhi)
+    R_new = np.stack([rotvec_matrix(dy[f, n:n + 3]) @ fr.R[f] for f in range(fr.n_frames)])
+    return z_new, Frames(fr.target, fr.weight, q_new, fr.prior_mean, fr.prior_sd, R_new,
+                         fr.t + dy[:, n + 3:])
+
+
+def _residuals(pb: _Problem, z: np.ndarray, fr: Frames) -> np.ndarray:
+    """Data residuals ``R P + t - m`` (F, M, 3) [m] (NaN where not measured)."""
+    s = pb.shared(z)
+    res = np.full(fr.target.shape, np.nan)
+    for f in range(fr.n_frames):
+        res[f] = pb.geom.evaluate(s, fr.q0[f]) @ fr.R[f].T + fr.t[f] - fr.target[f]
+    return res
+
+
 def solve_bundle(geom: Geometry, frames: Frames, *, s_a: np.ndarray, A: np.ndarray,
                  z0: np.ndarray, z_prior: tuple[np.ndarray, np.ndarray] | None,
                  z_bounds: tuple[np.ndarray, np.ndarray], q_bounds: tuple[np.ndarray, np.ndarray],
@@ -303,83 +414,22 @@ def solve_bundle(geom: Geometry, frames: Frames, *, s_a: np.ndarray, A: np.ndarr
     -------
     BundleResult
     """
-    F, n = frames.n_frames, geom.n
-    ny = n + 6
-    nz = A.shape[1]
-    zlo, zhi = z_bounds
-    qlo, qhi = q_bounds
-    z = np.clip(np.asarray(z0, float), zlo, zhi)
-    Q = np.clip(frames.q0.astype(float), qlo, qhi)
-    R = frames.R.copy()
-    t = frames.t.copy()
-    fr = Frames(frames.target, frames.weight, Q, frames.prior_mean, frames.prior_sd, R, t)
-
-    def linearise(z, fr):
-        s = s_a + A @ z
-        cost = 0.0
-        Hzz = np.zeros((nz, nz))
-        gz = np.zeros(nz)
-        Hff = np.zeros((F, ny, ny))
-        Hzf = np.zeros((F, nz, ny))
-        gf = np.zeros((F, ny))
-        for f in range(F):
-            r, Jy, Jz = _frame_terms(geom, s, A, fr, f, fr.q0[f])
-            rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
-            cost += 0.5 * (r @ r + rp @ rp)
-            Hff[f] = Jy.T @ Jy
-            Hff[f, :n, :n] += np.diag(1.0 / fr.prior_sd[f] ** 2)
-            gf[f] = Jy.T @ r
-            gf[f, :n] += rp / fr.prior_sd[f]
-            if nz:
-                Hzf[f] = Jz.T @ Jy
-                Hzz += Jz.T @ Jz
-                gz += Jz.T @ r
-        if z_prior is not None and nz:
-            mu, sd = z_prior
-            rz = (s - mu) / sd
-            Jpz = A / sd[:, None]
-            cost += 0.5 * rz @ rz
-            Hzz += Jpz.T @ Jpz
-            gz += Jpz.T @ rz
-        return cost, Hzz, gz, Hff, Hzf, gf
-
-    def cost_of(z, fr):
-        s = s_a + A @ z
-        c = 0.0
-        for f in range(F):
-            P = geom.evaluate(s, fr.q0[f])
-            w = fr.weight[f]
-            use = w > 0
-            d = (P @ fr.R[f].T + fr.t[f] - np.nan_to_num(fr.target[f]))[use]
-            c += 0.5 * float(np.sum(w[use, None] * d * d))
-            rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
-            c += 0.5 * float(rp @ rp)
-        if z_prior is not None and nz:
-            rz = (s - z_prior[0]) / z_prior[1]
-            c += 0.5 * float(rz @ rz)
-        return c
-
+    pb = _Problem(geom, s_a, A, z_prior, z_bounds, q_bounds)
+    z = np.clip(np.asarray(z0, float), *z_bounds)
+    fr = Frames(frames.target, frames.weight, np.clip(frames.q0.astype(float), *q_bounds),
+                frames.prior_mean, frames.prior_sd, frames.R.copy(), frames.t.copy())
     lam = 1e-3
     it = 0
     converged = False
-    cost, Hzz, gz, Hff, Hzf, gf = linearise(z, fr)
+    nm = _linearise(pb, z, fr)
     for _ in range(max_iter):
         it += 1
-        # active sets (bounds with the gradient pointing outward)
-        act_z = ((z <= zlo + 1e-12) & (gz > 0)) | ((z >= zhi - 1e-12) & (gz < 0))
-        act_q = ((fr.q0 <= qlo + 1e-12) & (gf[:, :n] > 0)) | ((fr.q0 >= qhi - 1e-12)
-                                                              & (gf[:, :n] < 0))
-        dz, dy = _schur_step(Hzz, gz, Hff, Hzf, gf, lam, act_z, act_q)
-        z_new = np.clip(z + dz, zlo, zhi)
-        q_new = np.clip(fr.q0 + dy[:, :n], qlo, qhi)
-        R_new = np.stack([rotvec_matrix(dy[f, n:n + 3]) @ fr.R[f] for f in range(F)])
-        fr_new = Frames(fr.target, fr.weight, q_new, fr.prior_mean, fr.prior_sd, R_new,
-                        fr.t + dy[:, n + 3:])
-        c_new = cost_of(z_new, fr_new)
-        if c_new < cost:
-            rel = (cost - c_new) / max(cost, 1e-300)
+        z_new, fr_new = _trial_step(pb, z, fr, nm, lam)
+        c_new = _cost(pb, z_new, fr_new)
+        if c_new < nm.cost:
+            rel = (nm.cost - c_new) / max(nm.cost, 1e-300)
             z, fr = z_new, fr_new
-            cost, Hzz, gz, Hff, Hzf, gf = linearise(z, fr)
+            nm = _linearise(pb, z, fr)
             lam = max(lam / 3.0, 1e-9)
             if rel < tol:
                 converged = True
@@ -389,14 +439,9 @@ def solve_bundle(geom: Geometry, frames: Frames, *, s_a: np.ndarray, A: np.ndarr
             if lam > 1e10:
                 converged = True  # no descent left at machine precision
                 break
-    cov_z, sd_q = _laplace(Hzz, Hff, Hzf, n)
-    s = s_a + A @ z
-    res = np.full(frames.target.shape, np.nan)
-    for f in range(F):
-        P = geom.evaluate(s, fr.q0[f])
-        d = P @ fr.R[f].T + fr.t[f] - frames.target[f]
-        res[f] = d
-    return BundleResult(z, fr.q0, fr.R, fr.t, cov_z, sd_q, res, float(cost), it, converged)
+    cov_z, sd_q = _laplace(nm.Hzz, nm.Hff, nm.Hzf, geom.n)
+    return BundleResult(z, fr.q0, fr.R, fr.t, cov_z, sd_q, _residuals(pb, z, fr), nm.cost, it,
+                        converged)
 
 
 def _schur_step(Hzz, gz, Hff, Hzf, gf, lam, act_z, act_q):

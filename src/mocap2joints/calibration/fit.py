@@ -51,7 +51,7 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.calibration import priors as PR
-from mocap2joints.calibration.bundle import Frames, Geometry, solve_bundle
+from mocap2joints.calibration.bundle import BundleResult, Frames, Geometry, solve_bundle
 from mocap2joints.calibration.result import CalibrationResult
 from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
@@ -107,6 +107,16 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     CalibrationError
         Trial not still, palm not registrable, markers missing or misnamed, bad window.
     """
+    _check_names(model, reference, rom)
+    pb = _setup(model, reference, rom, window, config)
+    scale, fr = _prefit_scale(pb)
+    prior = _shared_prior(pb.geom, pb.s_a + scale * pb.s_b, scale, config)
+    res, sigma = _map_fit(pb, fr, prior)
+    return _result(pb, res, sigma, scale, prior)
+
+
+def _check_names(model: HandModel, reference: MarkerTrajectories, rom) -> None:
+    """Every trial's markers must be the marker set's, in its order."""
     for i, tr in enumerate([reference, *rom]):
         if tuple(tr.names) != model.marker_names:
             what = "reference trial" if i == 0 else f"ROM trial {i}"
@@ -114,9 +124,44 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                 f"{what} markers {', '.join(tr.names)} do not match the marker set "
                 f"{', '.join(model.marker_names)}; select/rename them first "
                 "(markerset.match_labels)")
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """Everything the fit needs before solving: geometry, data, angle priors, start."""
+
+    model: HandModel
+    config: CalibrationConfig
+    geom: Geometry
+    chains: dict[str, list]
+    ref: _Reference
+    rom: _RomSelection
+    targets: np.ndarray  # (F, M, 3): the reference mean, then the ROM frames [m]
+    measured: np.ndarray  # (F, M) bool
+    mu_ref: np.ndarray  # (n_dof,) reference-angle prior [rad]
+    sd_ref: np.ndarray
+    mu_q: np.ndarray  # (F, n_dof) angle priors of every frame [rad]
+    sd_q: np.ndarray
+    q_init: np.ndarray  # (F, n_dof) start [rad]
+    s_a: np.ndarray  # (p,) the scaled nominal hand is s_a + k s_b
+    s_b: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        """Frames in the fit (the reference first)."""
+        return len(self.targets)
+
+    @property
+    def w_marker(self) -> np.ndarray:
+        """Marker weights (M,) of the marker set."""
+        return self.model.markerset.weights
+
+
+def _setup(model: HandModel, reference: MarkerTrajectories, rom, window,
+           config: CalibrationConfig) -> _Setup:
+    """Reference window, ROM frames, angle priors and starting angles (steps 1-2)."""
     free_view = ParametricView(model, tie_along=False)
-    tied_view = ParametricView(model, tie_along=True)
-    geom = Geometry(free_view, tied_view)
+    geom = Geometry(free_view, ParametricView(model, tie_along=True))
     chains = _chain_labels(model, free_view)
     ref = _reference(model, reference, config, chains["marker"], window)
     rom_sel = _rom_frames(model, rom, ref.target, config, chains["marker"])
@@ -124,58 +169,83 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     mu_ref, sd_ref = PR.reference_prior(model.dof_names, flex, model.lower, model.upper,
                                         config.reference)
     targets = np.concatenate([ref.target[None], rom_sel.fit])
-    measured = np.isfinite(targets[..., 0])
     F = len(targets)
-    w_marker = model.markerset.weights
     mu_q = np.vstack([mu_ref, np.broadcast_to((model.lower + model.upper) / 2,
                                               (F - 1, model.n_dof))])
     sd_q = np.vstack([sd_ref, np.full((F - 1, model.n_dof), PR.ROM_ANGLE_SD)])
-    q_init = _initial_angles(model, targets, mu_ref)
-    # 1. uniform hand-size pre-fit
     s_a, s_b = geom.scaled(1.0)
-    sigma = np.full(F, PR.SIGMA_DATA)
-    sigma[0] = max(ref.sem_m, PR.SIGMA_MIN)
-    frames = Frames(targets, _weights(measured, w_marker, sigma), q_init, mu_q, sd_q)
-    pre = solve_bundle(geom, frames, s_a=s_a, A=s_b[:, None], z0=np.ones(1), z_prior=None,
-                       z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
+    return _Setup(model, config, geom, chains, ref, rom_sel, targets,
+                  np.isfinite(targets[..., 0]), mu_ref, sd_ref, mu_q, sd_q,
+                  _initial_angles(model, targets, mu_ref), s_a, s_b)
+
+
+def _start_sigma(pb: _Setup) -> np.ndarray:
+    """Starting data sds (F,) [m]: the reference's window scatter, ``SIGMA_DATA`` else."""
+    sigma = np.full(pb.n_frames, PR.SIGMA_DATA)
+    sigma[0] = max(pb.ref.sem_m, PR.SIGMA_MIN)
+    return sigma
+
+
+def _prefit_scale(pb: _Setup) -> tuple[float, Frames]:
+    """Uniform hand size ``k`` (step 3) and the frames started at its poses."""
+    model = pb.model
+    frames = Frames(pb.targets, _weights(pb.measured, pb.w_marker, _start_sigma(pb)), pb.q_init,
+                    pb.mu_q, pb.sd_q)
+    pre = solve_bundle(pb.geom, frames, s_a=pb.s_a, A=pb.s_b[:, None], z0=np.ones(1),
+                       z_prior=None, z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
                        q_bounds=(model.lower, model.upper), max_iter=60)
-    scale = float(pre.z[0])
-    # 2. MAP fit (repeated while the data sds, re-estimated from the residuals, change)
-    mu_s, sd_s, lo_s, hi_s = _shared_prior(geom, s_a + scale * s_b, scale, config)
-    enabled = _enabled(geom, config)
-    sd_s_eff = np.where(enabled, sd_s, sd_s * 1e-6)  # switched-off groups: held at the prior
-    P = np.eye(geom.p)
-    fr = Frames(targets, frames.weight, pre.q, mu_q, sd_q, pre.R, pre.t)
+    return float(pre.z[0]), Frames(pb.targets, frames.weight, pre.q, pb.mu_q, pb.sd_q, pre.R,
+                                   pre.t)
+
+
+def _map_fit(pb: _Setup, fr: Frames, prior) -> tuple[BundleResult, np.ndarray]:
+    """MAP fit (step 4), repeated while the data sds re-estimated from the residuals change.
+
+    Returns the last solution and the data sds (F,) [m] it was solved with.
+    """
+    mu_s, sd_s, lo_s, hi_s = prior
+    sd_eff = _effective_sd(pb, sd_s)
+    sigma = _start_sigma(pb)
     res = None
     for _ in range(3):
-        res = solve_bundle(geom, fr, s_a=np.zeros(geom.p), A=P, z0=mu_s if res is None else res.z,
-                           z_prior=(mu_s, sd_s_eff), z_bounds=(lo_s, hi_s),
-                           q_bounds=(model.lower, model.upper))
-        sig_new = _noise_sd(res, geom, sd_s_eff, w_marker, measured, sigma, ref.sem_m)
+        res = solve_bundle(pb.geom, fr, s_a=np.zeros(pb.geom.p), A=np.eye(pb.geom.p),
+                           z0=mu_s if res is None else res.z, z_prior=(mu_s, sd_eff),
+                           z_bounds=(lo_s, hi_s), q_bounds=(pb.model.lower, pb.model.upper))
+        sig_new = _noise_sd(res, pb.geom, sd_eff, pb.w_marker, pb.measured, sigma, pb.ref.sem_m)
         if np.all(np.abs(sig_new - sigma) <= 0.2 * sigma):
             break
         sigma = sig_new
-        fr = Frames(targets, _weights(measured, w_marker, sigma), res.q, mu_q, sd_q,
-                    res.R, res.t)
-    assert res is not None
+        fr = Frames(pb.targets, _weights(pb.measured, pb.w_marker, sigma), res.q, pb.mu_q,
+                    pb.sd_q, res.R, res.t)
+    if res is None:  # pragma: no cover - the loop runs at least once
+        raise CalibrationError("calibration fit did not run")
+    return res, sigma
+
+
+def _effective_sd(pb: _Setup, sd_s: np.ndarray) -> np.ndarray:
+    """Prior sds with the switched-off groups held at their prior mean (sd x 1e-6)."""
+    return np.where(_enabled(pb.geom, pb.config), sd_s, sd_s * 1e-6)
+
+
+def _result(pb: _Setup, res: BundleResult, sigma: np.ndarray, scale: float,
+            prior) -> CalibrationResult:
+    """New model, cross-validation, parameter table and checks (steps 5-7)."""
+    model, geom, config, ref = pb.model, pb.geom, pb.config, pb.ref
+    mu_s, sd_s, lo_s, hi_s = prior
+    F = pb.n_frames
     s = res.z
     sd_post = np.sqrt(np.clip(np.diag(res.cov_z), 0, None))
     q_ref, q_ref_sd = res.q[0], res.sd_q[0]
     new_model = _calibrated_model(model, geom, s)
-    # 3. cross-validation on held-out frames (angles and palm correction only)
     sigma_rom = float(sigma[1]) if F > 1 else PR.SIGMA_DATA
-    held = _held_out(model, new_model, geom, s, rom_sel.held, w_marker, sigma_rom, mu_q[1:2])
-    warnings = _check_flexed(model, free_view, chains, q_ref, config)
-    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled,
-                          q_ref, q_ref_sd, mu_ref, sd_ref, config)
-    flagged = [p["name"] for p in params if p.get("bound")]
-    if flagged:
-        msg = ("parameters at or near a bound: "
-               + ", ".join(f"{p['name']} ({p['bound']})" for p in params if p.get("bound")))
-        log.warning("%s", msg)
-        warnings.append(msg)
-    resid_mm = _marker_rms(res.residuals, measured) * 1e3
-    resid_mm[~measured[0] & ~measured[1:].any(0)] = np.nan
+    held = _held_out(model, new_model, geom, s, pb.rom.held, pb.w_marker, sigma_rom,
+                     pb.mu_q[1:2])
+    warnings = _check_flexed(model, geom.view, pb.chains, q_ref, config)
+    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s,
+                          _enabled(geom, config), q_ref, q_ref_sd, pb.mu_ref, pb.sd_ref, config)
+    warnings += _bound_warning(params)
+    resid_mm = _marker_rms(res.residuals, pb.measured) * 1e3
+    resid_mm[~pb.measured[0] & ~pb.measured[1:].any(0)] = np.nan
     log.info("calibrated %s: hand scale %.3f, %d frames (%d ROM), rms residual %.3f mm",
              model.source, scale, F, F - 1, float(np.sqrt(np.nanmean(resid_mm ** 2))))
     return CalibrationResult(
@@ -187,10 +257,20 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                    "reference: window scatter / residual"),
         nominal_model=model, config=config, palm_rms_mm=ref.palm_rms_mm, n_frames=ref.n_frames,
         outliers=ref.outliers, scale=scale, zero_sd=q_ref_sd.copy(),
-        frames_used=rom_sel.used_info, frames_held=rom_sel.held_info,
-        frame_rms_mm=_frame_rms(res.residuals, measured) * 1e3,
+        frames_used=pb.rom.used_info, frames_held=pb.rom.held_info,
+        frame_rms_mm=_frame_rms(res.residuals, pb.measured) * 1e3,
         heldout_rms_mm=held, warnings=tuple(warnings), iterations=res.iterations,
         converged=res.converged)
+
+
+def _bound_warning(params: list[dict[str, Any]]) -> list[str]:
+    """Warning (list of one message, or empty) naming the parameters at or near a bound."""
+    flagged = [f"{p['name']} ({p['bound']})" for p in params if p.get("bound")]
+    if not flagged:
+        return []
+    msg = "parameters at or near a bound: " + ", ".join(flagged)
+    log.warning("%s", msg)
+    return [msg]
 
 
 def _initial_angles(model: HandModel, targets: np.ndarray, mu_ref: np.ndarray) -> np.ndarray:

@@ -23,8 +23,8 @@ Gaussian of sd :data:`ROM_ANGLE_SD` (10 rad) around mid-range, only to keep the 
 matrix regular.  It was 1 rad: summed over 30 frames whose angles sit 20-40 deg from
 mid-range, that pulled the zero-angle / marker-offset trade of the single-marker links
 (the middle phalanges, the thumb's proximal and distal) by several degrees, as much
-as a 2 mm marker prior does; at 10 rad the pull is 100 times weaker.  Joint limits are bounds, lengths are bounded to
-``[0.5, 2] L0``.
+as a 2 mm marker prior does; at 10 rad the pull is 100 times weaker.  Joint limits
+are bounds, lengths are bounded to ``[0.5, 2] L0``.
 """
 
 from __future__ import annotations
