@@ -451,3 +451,56 @@ def test_tiny_inline_urdf_flexed_reference_and_rom(tmp_path, caplog):
     assert urdf_lengths(res.model.urdf_text, "base")["j2"] == pytest.approx(p["j2.length"]["fitted"])
     sub = load_subject(write_subject(res, tmp_path / "tiny_subject"))
     assert np.allclose(sub.model.marker_positions(q), res.model.marker_positions(q), atol=1e-9)
+
+
+def test_reference_only_leave_one_marker_out_residuals_match_refits(realistic):
+    """Without ROM frames, each marker's residual is predicted as if left out (PRESS).
+
+    Oracle: calibrate again without that marker and predict it from the refitted model
+    at the refitted reference pose (aligned on the other markers).  PRESS is exact for
+    a linear model; the calibration is mildly nonlinear (measured, seed 0: 4.72 / 4.84,
+    2.25 / 2.24, 7.66 / 7.72 mm for T1, M1, L3).
+    """
+    subj, _, _, with_rom, ref_only = realistic[0]
+    assert with_rom.heldout_rms_mm["n_frames"] == 4 and "method" not in with_rom.heldout_rms_mm
+    ho = ref_only.heldout_rms_mm
+    assert ho["method"].startswith("leave-one-marker-out") and ho["rms_mm"] > 1.0
+    # the fitted residuals of one pose say nothing (parameters ~ measurements) ...
+    assert np.nanmax(ref_only.residuals_mm) < 0.05
+    assert "predicted for each marker left out" in ref_only.summary()
+    rng = np.random.default_rng(0)
+    realistic_subject(rng)
+    ref = reference_trial(subj, rng)
+    nominal = load_model()
+    for name in ("T1", "M1", "L3"):
+        k = nominal.marker_names.index(name)
+        pos = ref.positions.copy()
+        pos[:, k] = np.nan
+        rk = calibrate(nominal, ref.replace(positions=pos))
+        P, X = rk.model.marker_positions(rk.zero_offsets), ref_only.reference_markers
+        keep = np.arange(len(X)) != k
+        a, b = P[keep] - P[keep].mean(0), X[keep] - X[keep].mean(0)
+        U, _, Vt = np.linalg.svd(a.T @ b)
+        R = Vt.T @ np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+        pred = (P[k] - P[keep].mean(0)) @ R.T + X[keep].mean(0)
+        refit_mm = np.linalg.norm(pred - X[k]) * 1e3
+        # ... the left-out prediction does (misplacements of ~2 mm), within 10 %
+        assert ho["per_marker_mm"][name] == pytest.approx(refit_mm, rel=0.1), name
+
+
+def test_rom_frames_are_chosen_in_turn_per_chain():
+    """A chain with small excursions still gets its share of the frames."""
+    from mocap2joints.calibration.fit import _farthest_points
+
+    rng = np.random.default_rng(5)
+    n = 40
+    big = np.zeros((2 * n, 3))  # chain A: 30-60 mm excursions in its frames
+    small = np.zeros((2 * n, 3))  # chain B: 2-4 mm in the others
+    big[:n] = rng.uniform(0.03, 0.06, (n, 3))
+    small[n:] = rng.uniform(0.002, 0.004, (n, 3))
+    order = _farthest_points([big, small], [np.zeros(3), np.zeros(3)], 10)
+    assert len(order) == 10 and len(set(order.tolist())) == 10
+    assert np.sum(order >= n) == 5  # one order over all markers would give B none
+    # a chain that never moves gives up its turns
+    still = _farthest_points([big, np.zeros((2 * n, 3))], [np.zeros(3), np.zeros(3)], 10)
+    assert len(still) == 10 and np.all(still < n)

@@ -51,7 +51,13 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.calibration import priors as PR
-from mocap2joints.calibration.bundle import BundleResult, Frames, Geometry, solve_bundle
+from mocap2joints.calibration.bundle import (
+    N_POSE,
+    BundleResult,
+    Frames,
+    Geometry,
+    solve_bundle,
+)
 from mocap2joints.calibration.result import CalibrationResult
 from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
@@ -238,8 +244,9 @@ def _result(pb: _Setup, res: BundleResult, sigma: np.ndarray, scale: float,
     q_ref, q_ref_sd = res.q[0], res.sd_q[0]
     new_model = _calibrated_model(model, geom, s)
     sigma_rom = float(sigma[1]) if F > 1 else PR.SIGMA_DATA
-    held = _held_out(model, new_model, geom, s, pb.rom.held, pb.w_marker, sigma_rom,
-                     pb.mu_q[1:2])
+    held = (_held_out(model, new_model, geom, s, pb.rom.held, pb.w_marker, sigma_rom,
+                      pb.mu_q[1:2]) if len(pb.rom.held) else
+            _leave_one_marker_out(pb, res, sigma, prior))
     warnings = _check_flexed(model, geom.view, pb.chains, q_ref, config)
     params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s,
                           _enabled(geom, config), q_ref, q_ref_sd, pb.mu_ref, pb.sd_ref, config)
@@ -443,6 +450,48 @@ def _held_out(model, new_model, geom, s, held, w_marker, sigma, mu_rom) -> dict[
             "median_frame_rms_mm": float(np.nanmedian(_frame_rms(res.residuals, measured))) * 1e3,
             "per_marker_mm": {n: _num(v) for n, v in zip(model.marker_names, per_marker,
                                                             strict=True)}}
+
+
+def _leave_one_marker_out(pb: _Setup, res: BundleResult, sigma: np.ndarray,
+                          prior) -> dict[str, Any]:
+    """Predicted residual of each reference marker left out of the fit (no held-out frames).
+
+    Without ROM frames nothing is held out, and the fitted residuals of one pose are
+    near 0 whenever the parameters nearly equal the measurements.  Leaving marker ``k``
+    out and predicting it from the rest is, at the optimum, the PRESS residual of the
+    linearised MAP problem, ``e_k = (I - H_kk)^-1 r_k`` with the hat matrix
+    ``H = J (J' J + Lambda)^-1 J'`` (whitened data Jacobian ``J`` of the reference
+    frame with respect to the shared parameters and its pose; prior precision
+    ``Lambda``) -- exact for a linear model (Sherman-Morrison-Woodbury), no refits.
+    A marker the fit follows exactly (``H_kk`` near ``I``) is reported as ``None``.
+    """
+    from mocap2joints.calibration.bundle import _frame_terms
+
+    geom = pb.geom
+    M = pb.model.n_markers
+    q0 = res.q[0]
+    fr = Frames(pb.targets[:1], _weights(pb.measured[:1], pb.w_marker, sigma[:1]), res.q[:1],
+                pb.mu_q[:1], pb.sd_q[:1], res.R[:1], res.t[:1])
+    r, Jy, Jz = _frame_terms(geom, res.z, np.eye(geom.p), fr, 0, q0)
+    sd_z = _effective_sd(pb, prior[1])
+    J = np.hstack([Jz, Jy])
+    lam = np.concatenate([1.0 / sd_z ** 2, 1.0 / pb.sd_q[0] ** 2, np.zeros(N_POSE)])
+    Hinv = np.linalg.pinv(J.T @ J + np.diag(lam))
+    used = np.flatnonzero(fr.weight[0] > 0)
+    sw = np.sqrt(fr.weight[0])
+    per = np.full(M, np.nan)
+    for row, k in enumerate(used):
+        sl = slice(3 * row, 3 * row + 3)
+        Hkk = J[sl] @ Hinv @ J[sl].T
+        A = np.eye(3) - Hkk
+        if np.linalg.cond(A) < 1e8:
+            per[k] = float(np.linalg.norm(np.linalg.solve(A, r[sl]))) / sw[k]
+    with quiet():
+        rms = float(np.sqrt(np.nanmean(per ** 2))) * 1e3 if np.isfinite(per).any() else None
+    return {"n_frames": 0, "method": "leave-one-marker-out (reference only, PRESS)",
+            "rms_mm": rms, "median_frame_rms_mm": None,
+            "per_marker_mm": {n: _num(v * 1e3) for n, v in zip(pb.model.marker_names, per,
+                                                                 strict=True)}}
 
 
 def _num(v) -> float | None:

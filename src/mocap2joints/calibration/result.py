@@ -111,6 +111,8 @@ class CalibrationResult:
                  f"{self.config.reference}, marker sd {self.config.marker_sd_mm:g} mm",
                  f"residual RMS {fit_rms:.2f} mm (fitted frames)"
                  + (f", {ho:.2f} mm held out ({self.heldout_rms_mm['n_frames']} frames)"
+                    if ho is not None and self.heldout_rms_mm.get("n_frames") else
+                    f", {ho:.2f} mm predicted for each marker left out (no ROM trial)"
                     if ho is not None else ", no held-out frames (no ROM trial)"),
                  f"worst markers: {worst}",
                  "flagged (at/near a bound): " + (", ".join(
