@@ -21,7 +21,9 @@ Scenarios (defaults unless stated):
                ``--reference extended``: < 2.5 deg and >= 2.5 x better;
 * ``left``     the ``rom`` subject recorded as a left hand, ``--side left``: the same figure;
 * ``noise``    ``rom`` with 0.3 mm marker noise in the calibration trials: < 0.3 deg extra;
-* coverage of the Laplace 2-sd intervals over every parameter of ``rom``: 90-98 %.
+* coverage of the Laplace 2-sd intervals over every parameter of ``rom``: 90-98 %
+  (noise-free: the errors are the priors' pull only; also reported for ``noise``,
+  where the data carry the noise the sds describe).
 
 Usage::
 
@@ -74,6 +76,16 @@ def rms_deg(a, b):
 
 
 
+def coverage(res, subj, truth) -> float:
+    """Share of parameters whose 2-sd Laplace interval contains the truth."""
+    inside = []
+    for p in res.parameters:
+        v = (subj.q_ref[res.dof_names.index(p["name"])] if p["kind"] == "offset_angle"
+             else truth[p["name"]])
+        inside.append(abs(p["fitted"] - v) <= 2 * p["sd"])
+    return float(np.mean(inside))
+
+
 def one_seed(seed: int) -> dict:
     nominal = load_model()
     out: dict = {}
@@ -83,23 +95,18 @@ def one_seed(seed: int) -> dict:
     rom = rom_trial(subj, rng, rate_hz=20.0)
     post, q_rel = posture_frames(subj, np.random.default_rng(10_000 + seed), 40)
     unc = rms_deg(angles(nominal, np.zeros(15), post), q_rel)
-    t = time.perf_counter()
+    t = time.process_time()
     r_rom = calibrate(nominal, ref, rom=[rom])
-    out["rom_s"] = time.perf_counter() - t
+    out["rom_s"] = time.process_time() - t
     out["rom"] = rms_deg(angles(r_rom.model, r_rom.zero_offsets, post), q_rel)
     tv = true_parameters(subj)
     out["len_err_mm"] = max(abs(p["fitted"] - tv[p["name"]]) * 1e3 for p in r_rom.parameters
                             if p["kind"] == "length" and "distal" not in p["name"])
-    inside = []
-    for p in r_rom.parameters:
-        v = (subj.q_ref[r_rom.dof_names.index(p["name"])] if p["kind"] == "offset_angle"
-             else tv[p["name"]])
-        inside.append(abs(p["fitted"] - v) <= 2 * p["sd"])
-    out["coverage"] = float(np.mean(inside))
+    out["coverage"] = coverage(r_rom, subj, tv)
     out["n_flagged"] = len(r_rom.flagged)
-    t = time.perf_counter()
+    t = time.process_time()
     r_ref = calibrate(nominal, ref)
-    out["ref_s"] = time.perf_counter() - t
+    out["ref_s"] = time.process_time() - t
     out["ref"] = rms_deg(angles(r_ref.model, r_ref.zero_offsets, post), q_rel)
     out["unc"] = unc
     # left hand: the same subject recorded mirrored, calibrated with --side left
@@ -112,6 +119,7 @@ def one_seed(seed: int) -> dict:
     noisy_rom = rom.replace(positions=rom.positions + rng_n.normal(0, 3e-4, rom.positions.shape))
     r_noise = calibrate(nominal, noisy_ref, rom=[noisy_rom])
     out["noise"] = rms_deg(angles(r_noise.model, r_noise.zero_offsets, post), q_rel)
+    out["coverage_noise"] = coverage(r_noise, subj, tv)
     # straight reference
     rng = np.random.default_rng(30_000 + seed)
     for key, mis, cfg in (("ext03", 0.0, CalibrationConfig(reference="extended",
@@ -135,13 +143,14 @@ def main(argv=None) -> int:
     print(f"machine: {cpu_model()}, Python {platform.python_version()}, 1 thread")
     rows = []
     hdr = ("seed", "rom", "ref", "unc", "ext03", "unc", "ext2", "unc", "left", "noise",
-           "len_mm", "cover", "rom_s")
+           "len_mm", "cover", "cov_n", "rom_s")
     print(" ".join(f"{h:>6}" for h in hdr))
     for seed in range(args.first, args.first + args.seeds):
         r = one_seed(seed)
         rows.append(r)
         vals = (seed, r["rom"], r["ref"], r["unc"], r["ext03"], r["ext03_unc"], r["ext2"],
-                r["ext2_unc"], r["left"], r["noise"], r["len_err_mm"], r["coverage"], r["rom_s"])
+                r["ext2_unc"], r["left"], r["noise"], r["len_err_mm"], r["coverage"],
+                r["coverage_noise"], r["rom_s"])
         print(" ".join(f"{v:6.2f}" if isinstance(v, float) else f"{v:6d}" for v in vals),
               flush=True)
 
@@ -162,7 +171,9 @@ def main(argv=None) -> int:
     print(f"locatable segment lengths: max error {col('len_err_mm').max():.2f} mm (target 1)")
     cov = col("coverage")
     print(f"2-sd coverage: mean {cov.mean():.3f}, min {cov.min():.3f} (target 0.90-0.98)")
-    print(f"seconds per calibration: rom {np.median(col('rom_s')):.1f}, "
+    cov = col("coverage_noise")
+    print(f"2-sd coverage, 0.3 mm noise: mean {cov.mean():.3f}, min {cov.min():.3f}")
+    print(f"CPU seconds per calibration: rom {np.median(col('rom_s')):.1f}, "
           f"ref {np.median(col('ref_s')):.1f}")
     return 0
 

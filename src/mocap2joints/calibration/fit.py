@@ -12,9 +12,10 @@ Procedure
    naming markers, fingers and sds).  Gross single-sample outliers are ignored.
 2. **ROM frames.**  Every ROM frame is registered onto the nominal palm markers; frames
    whose palm registration fails or that miss markers are skipped.  Up to
-   ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling of
-   the registered finger markers, starting from the reference); another
-   ``holdout_frames`` frames, chosen the same way from the rest, are held out.
+   ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling,
+   starting from the reference, the chains taking turns, each on its own markers:
+   :func:`_farthest_points`); another ``holdout_frames`` frames, chosen the same way
+   from the rest, are held out.
 3. **Hand size.**  Angles, palm corrections and one uniform scale ``k`` of the nominal
    hand (lengths, bases, along-bone marker places, the palm markers' in-plane places)
    are fitted first, so that small and large hands start alike.
@@ -35,7 +36,8 @@ Procedure
    warning naming the joints and angles (it is the zero of every output angle).
 7. **Cross-validation.**  The held-out frames are fitted with the calibrated geometry
    (angles and palm correction only); their residuals are reported next to those of
-   the frames used.
+   the frames used.  Without ROM frames, each reference marker's leave-one-out
+   prediction error (PRESS residual of the linearised fit) is reported instead.
 
 Output: a new :class:`HandModel` (URDF by :mod:`mocap2joints.kinematics.urdf`, marker
 set with the fitted offsets) and ``zero_offsets = q_ref`` [rad]: the pipeline reports
@@ -115,8 +117,9 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     """
     _check_names(model, reference, rom)
     pb = _setup(model, reference, rom, window, config)
-    scale, fr = _prefit_scale(pb)
-    prior = _shared_prior(pb.geom, pb.s_a + scale * pb.s_b, scale, config)
+    k, fr = _prefit_scale(pb)
+    scale = float(k[0])
+    prior = _shared_prior(pb.geom, pb.s_a + _size_columns(pb) @ k, scale, config)
     res, sigma = _map_fit(pb, fr, prior)
     return _result(pb, res, sigma, scale, prior)
 
@@ -192,16 +195,34 @@ def _start_sigma(pb: _Setup) -> np.ndarray:
     return sigma
 
 
-def _prefit_scale(pb: _Setup) -> tuple[float, Frames]:
-    """Uniform hand size ``k`` (step 3) and the frames started at its poses."""
+def _size_columns(pb: _Setup) -> np.ndarray:
+    """Columns (p, 2) of the two hand sizes: finger lengths, and the palm's breadth.
+
+    Column 0 scales the segment lengths and the along-bone places of markers on
+    terminal links (finger / thumb length), column 1 the chain bases and the palm
+    markers' in-plane places (the palm).  Hand breadth and finger length scale apart
+    across adults (breadth / length ratio about 0.43-0.47, sd about 4 %): with one
+    factor, the palm's layout takes the fingers' size, and the prior centres of the
+    palm markers and bases (which alone fix the palm frame's translation: a shift of
+    all of them is invisible in the data) sit 1-2 mm off, with a posterior sd of 1 mm.
+    """
+    g = pb.geom
+    palm = np.zeros(g.p, bool)
+    palm[g.nL:g.nL + g.nB] = True
+    palm[g.p - 3 * g.n_palm:] = True
+    return np.column_stack([np.where(palm, 0.0, pb.s_b), np.where(palm, pb.s_b, 0.0)])
+
+
+def _prefit_scale(pb: _Setup) -> tuple[np.ndarray, Frames]:
+    """Hand sizes ``k`` (2,) (step 3: :func:`_size_columns`) and the frames started there."""
     model = pb.model
     frames = Frames(pb.targets, _weights(pb.measured, pb.w_marker, _start_sigma(pb)), pb.q_init,
                     pb.mu_q, pb.sd_q)
-    pre = solve_bundle(pb.geom, frames, s_a=pb.s_a, A=pb.s_b[:, None], z0=np.ones(1),
-                       z_prior=None, z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
+    pre = solve_bundle(pb.geom, frames, s_a=pb.s_a, A=_size_columns(pb), z0=np.ones(2),
+                       z_prior=None, z_bounds=(np.full(2, 0.5), np.full(2, 2.0)),
                        q_bounds=(model.lower, model.upper), max_iter=60)
-    return float(pre.z[0]), Frames(pb.targets, frames.weight, pre.q, pb.mu_q, pb.sd_q, pre.R,
-                                   pre.t)
+    return pre.z.copy(), Frames(pb.targets, frames.weight, pre.q, pb.mu_q, pb.sd_q, pre.R,
+                                pre.t)
 
 
 def _map_fit(pb: _Setup, fr: Frames, prior) -> tuple[BundleResult, np.ndarray]:
