@@ -16,9 +16,10 @@ Procedure
    starting from the reference, the chains taking turns, each on its own markers:
    :func:`_farthest_points`); another ``holdout_frames`` frames, chosen the same way
    from the rest, are held out.
-3. **Hand size.**  Angles, palm corrections and one uniform scale ``k`` of the nominal
-   hand (lengths, bases, along-bone marker places, the palm markers' in-plane places)
-   are fitted first, so that small and large hands start alike.
+3. **Hand size.**  Angles, palm corrections and two scales of the nominal hand are
+   fitted first, so that small and large hands start alike: finger length (segment
+   lengths, along-bone places on terminal links; the reported hand scale) and palm
+   breadth (bases, the palm markers' in-plane places; :func:`_size_columns`).
 4. **MAP fit.**  Segment lengths, chain bases, every marker's offset (palm markers
    included: the palm frame is the palm link's, the markers are points on it), the
    reference angles and every frame's angles and palm correction are fitted jointly
@@ -201,8 +202,8 @@ def _size_columns(pb: _Setup) -> np.ndarray:
     Column 0 scales the segment lengths and the along-bone places of markers on
     terminal links (finger / thumb length), column 1 the chain bases and the palm
     markers' in-plane places (the palm).  Hand breadth and finger length scale apart
-    across adults (breadth / length ratio about 0.43-0.47, sd about 4 %): with one
-    factor, the palm's layout takes the fingers' size, and the prior centres of the
+    across adults (the hand index, breadth / length, varies by several percent): with
+    one factor, the palm's layout takes the fingers' size, and the prior centres of the
     palm markers and bases (which alone fix the palm frame's translation: a shift of
     all of them is invisible in the data) sit 1-2 mm off, with a posterior sd of 1 mm.
     """

@@ -1,12 +1,13 @@
 """Anatomical priors of the calibration fit (each with its documented sd).
 
-Shared geometry (centred on the nominal hand scaled by the subject's hand-size factor
-``k``, estimated from the markers before the fit):
+Shared geometry (centred on the nominal hand scaled by the subject's hand-size factors,
+estimated from the markers before the fit: ``k`` for the finger lengths, ``k_palm``
+for the chain bases and the palm markers' in-plane places):
 
 ========================  ==========================================================
 segment length            ``k L0``, sd :data:`LENGTH_SD_REL` x ``k L0`` (8 %: adult
                           phalanx lengths vary about 5-8 % around a size-scaled hand)
-chain base (MCP / CMC)    ``k b0`` per coordinate, sd :data:`BASE_SD_M` (4 mm)
+chain base (MCP / CMC)    ``k_palm b0`` per coordinate, sd :data:`BASE_SD_M` (4 mm)
 marker offset             nominal place (along-bone fraction kept), sd
                           ``--marker-sd-mm`` per coordinate (default 2 mm: markers
                           stuck on by hand; 0.3 mm: placed where the marker set says)
