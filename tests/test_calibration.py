@@ -160,7 +160,7 @@ def realistic():
 
 
 def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
-    # measured (seeds 0-1, 20 ROM frames): 0.23-0.37 deg; locatable lengths within 0.8 mm
+    # measured (seeds 0-1, 20 ROM frames): 0.16-0.23 deg; locatable lengths within 0.75 mm
     for subj, post, q_rel, res, _ in realistic:
         err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
         assert err < 1.0, err
@@ -174,7 +174,7 @@ def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
 
 
 def test_reference_only_reaches_two_degrees_and_beats_uncalibrated(realistic):
-    # measured (seeds 0-1): 1.26-1.82 deg calibrated, 16-22 deg uncalibrated
+    # measured (seeds 0-1): 1.24-1.83 deg calibrated, 16-22 deg uncalibrated
     nominal = load_model()
     for _, post, q_rel, _, res in realistic:
         err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
@@ -197,7 +197,7 @@ def test_flexed_reference_warns_naming_joints_not_refused(realistic, caplog):
 
 
 def test_extended_reference_with_exact_markers(tmp_path):
-    # measured (seeds 3-4): 0.08-0.57 deg vs 12-16 deg uncalibrated
+    # measured (seeds 3-4): 0.09-0.62 deg vs 12-16 deg uncalibrated
     nominal = load_model()
     for seed in (3, 4):
         rng = np.random.default_rng(seed)
