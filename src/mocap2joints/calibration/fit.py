@@ -12,12 +12,14 @@ Procedure
    naming markers, fingers and sds).  Gross single-sample outliers are ignored.
 2. **ROM frames.**  Every ROM frame is registered onto the nominal palm markers; frames
    whose palm registration fails or that miss markers are skipped.  Up to
-   ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling of
-   the registered finger markers, starting from the reference); another
-   ``holdout_frames`` frames, chosen the same way from the rest, are held out.
-3. **Hand size.**  Angles, palm corrections and one uniform scale ``k`` of the nominal
-   hand (lengths, bases, along-bone marker places, the palm markers' in-plane places)
-   are fitted first, so that small and large hands start alike.
+   ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling,
+   starting from the reference, the chains taking turns, each on its own markers:
+   :func:`_farthest_points`); another ``holdout_frames`` frames, chosen the same way
+   from the rest, are held out.
+3. **Hand size.**  Angles, palm corrections and two scales of the nominal hand are
+   fitted first, so that small and large hands start alike: finger length (segment
+   lengths, along-bone places on terminal links; the reported hand scale) and palm
+   breadth (bases, the palm markers' in-plane places; :func:`_size_columns`).
 4. **MAP fit.**  Segment lengths, chain bases, every marker's offset (palm markers
    included: the palm frame is the palm link's, the markers are points on it), the
    reference angles and every frame's angles and palm correction are fitted jointly
@@ -35,7 +37,8 @@ Procedure
    warning naming the joints and angles (it is the zero of every output angle).
 7. **Cross-validation.**  The held-out frames are fitted with the calibrated geometry
    (angles and palm correction only); their residuals are reported next to those of
-   the frames used.
+   the frames used.  Without ROM frames, each reference marker's leave-one-out
+   prediction error (PRESS residual of the linearised fit) is reported instead.
 
 Output: a new :class:`HandModel` (URDF by :mod:`mocap2joints.kinematics.urdf`, marker
 set with the fitted offsets) and ``zero_offsets = q_ref`` [rad]: the pipeline reports
@@ -51,7 +54,13 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.calibration import priors as PR
-from mocap2joints.calibration.bundle import Frames, Geometry, solve_bundle
+from mocap2joints.calibration.bundle import (
+    N_POSE,
+    BundleResult,
+    Frames,
+    Geometry,
+    solve_bundle,
+)
 from mocap2joints.calibration.result import CalibrationResult
 from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
@@ -107,6 +116,17 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
     CalibrationError
         Trial not still, palm not registrable, markers missing or misnamed, bad window.
     """
+    _check_names(model, reference, rom)
+    pb = _setup(model, reference, rom, window, config)
+    k, fr = _prefit_scale(pb)
+    scale = float(k[0])
+    prior = _shared_prior(pb.geom, pb.s_a + _size_columns(pb) @ k, scale, config)
+    res, sigma = _map_fit(pb, fr, prior)
+    return _result(pb, res, sigma, scale, prior)
+
+
+def _check_names(model: HandModel, reference: MarkerTrajectories, rom) -> None:
+    """Every trial's markers must be the marker set's, in its order."""
     for i, tr in enumerate([reference, *rom]):
         if tuple(tr.names) != model.marker_names:
             what = "reference trial" if i == 0 else f"ROM trial {i}"
@@ -114,68 +134,147 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                 f"{what} markers {', '.join(tr.names)} do not match the marker set "
                 f"{', '.join(model.marker_names)}; select/rename them first "
                 "(markerset.match_labels)")
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """Everything the fit needs before solving: geometry, data, angle priors, start."""
+
+    model: HandModel
+    config: CalibrationConfig
+    geom: Geometry
+    chains: dict[str, list]
+    ref: _Reference
+    rom: _RomSelection
+    targets: np.ndarray  # (F, M, 3): the reference mean, then the ROM frames [m]
+    measured: np.ndarray  # (F, M) bool
+    mu_ref: np.ndarray  # (n_dof,) reference-angle prior [rad]
+    sd_ref: np.ndarray
+    mu_q: np.ndarray  # (F, n_dof) angle priors of every frame [rad]
+    sd_q: np.ndarray
+    q_init: np.ndarray  # (F, n_dof) start [rad]
+    s_a: np.ndarray  # (p,) the scaled nominal hand is s_a + k s_b
+    s_b: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        """Frames in the fit (the reference first)."""
+        return len(self.targets)
+
+    @property
+    def w_marker(self) -> np.ndarray:
+        """Marker weights (M,) of the marker set."""
+        return self.model.markerset.weights
+
+
+def _setup(model: HandModel, reference: MarkerTrajectories, rom, window,
+           config: CalibrationConfig) -> _Setup:
+    """Reference window, ROM frames, angle priors and starting angles (steps 1-2)."""
     free_view = ParametricView(model, tie_along=False)
-    tied_view = ParametricView(model, tie_along=True)
-    geom = Geometry(free_view, tied_view)
+    geom = Geometry(free_view, ParametricView(model, tie_along=True))
     chains = _chain_labels(model, free_view)
     ref = _reference(model, reference, config, chains["marker"], window)
-    rom_sel = _rom_frames(model, rom, ref.target, config)
+    rom_sel = _rom_frames(model, rom, ref.target, config, chains["marker"])
     flex = {model.dof_names[i] for i in _flexion_dofs(model, free_view)}
     mu_ref, sd_ref = PR.reference_prior(model.dof_names, flex, model.lower, model.upper,
                                         config.reference)
     targets = np.concatenate([ref.target[None], rom_sel.fit])
-    measured = np.isfinite(targets[..., 0])
     F = len(targets)
-    w_marker = model.markerset.weights
     mu_q = np.vstack([mu_ref, np.broadcast_to((model.lower + model.upper) / 2,
                                               (F - 1, model.n_dof))])
     sd_q = np.vstack([sd_ref, np.full((F - 1, model.n_dof), PR.ROM_ANGLE_SD)])
-    q_init = _initial_angles(model, targets, mu_ref)
-    # 1. uniform hand-size pre-fit
     s_a, s_b = geom.scaled(1.0)
-    sigma = np.full(F, PR.SIGMA_DATA)
-    sigma[0] = max(ref.sem_m, PR.SIGMA_MIN)
-    frames = Frames(targets, _weights(measured, w_marker, sigma), q_init, mu_q, sd_q)
-    pre = solve_bundle(geom, frames, s_a=s_a, A=s_b[:, None], z0=np.ones(1), z_prior=None,
-                       z_bounds=(np.full(1, 0.5), np.full(1, 2.0)),
+    return _Setup(model, config, geom, chains, ref, rom_sel, targets,
+                  np.isfinite(targets[..., 0]), mu_ref, sd_ref, mu_q, sd_q,
+                  _initial_angles(model, targets, mu_ref), s_a, s_b)
+
+
+def _start_sigma(pb: _Setup) -> np.ndarray:
+    """Starting data sds (F,) [m]: the reference's window scatter, ``SIGMA_DATA`` else."""
+    sigma = np.full(pb.n_frames, PR.SIGMA_DATA)
+    sigma[0] = max(pb.ref.sem_m, PR.SIGMA_MIN)
+    return sigma
+
+
+def _size_columns(pb: _Setup) -> np.ndarray:
+    """Columns (p, 2) of the two hand sizes: finger lengths, and the palm's breadth.
+
+    Column 0 scales the segment lengths and the along-bone places of markers on
+    terminal links (finger / thumb length), column 1 the chain bases and the palm
+    markers' in-plane places (the palm).  Hand breadth and finger length scale apart
+    across adults (the hand index, breadth / length, varies by several percent): with
+    one factor, the palm's layout takes the fingers' size, and the prior centres of the
+    palm markers and bases (which alone fix the palm frame's translation: a shift of
+    all of them is invisible in the data) sit 1-2 mm off, with a posterior sd of 1 mm.
+    """
+    g = pb.geom
+    palm = np.zeros(g.p, bool)
+    palm[g.nL:g.nL + g.nB] = True
+    palm[g.p - 3 * g.n_palm:] = True
+    return np.column_stack([np.where(palm, 0.0, pb.s_b), np.where(palm, pb.s_b, 0.0)])
+
+
+def _prefit_scale(pb: _Setup) -> tuple[np.ndarray, Frames]:
+    """Hand sizes ``k`` (2,) (step 3: :func:`_size_columns`) and the frames started there."""
+    model = pb.model
+    frames = Frames(pb.targets, _weights(pb.measured, pb.w_marker, _start_sigma(pb)), pb.q_init,
+                    pb.mu_q, pb.sd_q)
+    pre = solve_bundle(pb.geom, frames, s_a=pb.s_a, A=_size_columns(pb), z0=np.ones(2),
+                       z_prior=None, z_bounds=(np.full(2, 0.5), np.full(2, 2.0)),
                        q_bounds=(model.lower, model.upper), max_iter=60)
-    scale = float(pre.z[0])
-    # 2. MAP fit (repeated while the data sds, re-estimated from the residuals, change)
-    mu_s, sd_s, lo_s, hi_s = _shared_prior(geom, s_a + scale * s_b, scale, config)
-    enabled = _enabled(geom, config)
-    sd_s_eff = np.where(enabled, sd_s, sd_s * 1e-6)  # switched-off groups: held at the prior
-    P = np.eye(geom.p)
-    fr = Frames(targets, frames.weight, pre.q, mu_q, sd_q, pre.R, pre.t)
+    return pre.z.copy(), Frames(pb.targets, frames.weight, pre.q, pb.mu_q, pb.sd_q, pre.R,
+                                pre.t)
+
+
+def _map_fit(pb: _Setup, fr: Frames, prior) -> tuple[BundleResult, np.ndarray]:
+    """MAP fit (step 4), repeated while the data sds re-estimated from the residuals change.
+
+    Returns the last solution and the data sds (F,) [m] it was solved with.
+    """
+    mu_s, sd_s, lo_s, hi_s = prior
+    sd_eff = _effective_sd(pb, sd_s)
+    sigma = _start_sigma(pb)
     res = None
     for _ in range(3):
-        res = solve_bundle(geom, fr, s_a=np.zeros(geom.p), A=P, z0=mu_s if res is None else res.z,
-                           z_prior=(mu_s, sd_s_eff), z_bounds=(lo_s, hi_s),
-                           q_bounds=(model.lower, model.upper))
-        sig_new = _noise_sd(res, geom, sd_s_eff, w_marker, measured, sigma, ref.sem_m)
+        res = solve_bundle(pb.geom, fr, s_a=np.zeros(pb.geom.p), A=np.eye(pb.geom.p),
+                           z0=mu_s if res is None else res.z, z_prior=(mu_s, sd_eff),
+                           z_bounds=(lo_s, hi_s), q_bounds=(pb.model.lower, pb.model.upper))
+        sig_new = _noise_sd(res, pb.geom, sd_eff, pb.w_marker, pb.measured, sigma, pb.ref.sem_m)
         if np.all(np.abs(sig_new - sigma) <= 0.2 * sigma):
             break
         sigma = sig_new
-        fr = Frames(targets, _weights(measured, w_marker, sigma), res.q, mu_q, sd_q,
-                    res.R, res.t)
-    assert res is not None
+        fr = Frames(pb.targets, _weights(pb.measured, pb.w_marker, sigma), res.q, pb.mu_q,
+                    pb.sd_q, res.R, res.t)
+    if res is None:  # pragma: no cover - the loop runs at least once
+        raise CalibrationError("calibration fit did not run")
+    return res, sigma
+
+
+def _effective_sd(pb: _Setup, sd_s: np.ndarray) -> np.ndarray:
+    """Prior sds with the switched-off groups held at their prior mean (sd x 1e-6)."""
+    return np.where(_enabled(pb.geom, pb.config), sd_s, sd_s * 1e-6)
+
+
+def _result(pb: _Setup, res: BundleResult, sigma: np.ndarray, scale: float,
+            prior) -> CalibrationResult:
+    """New model, cross-validation, parameter table and checks (steps 5-7)."""
+    model, geom, config, ref = pb.model, pb.geom, pb.config, pb.ref
+    mu_s, sd_s, lo_s, hi_s = prior
+    F = pb.n_frames
     s = res.z
     sd_post = np.sqrt(np.clip(np.diag(res.cov_z), 0, None))
     q_ref, q_ref_sd = res.q[0], res.sd_q[0]
     new_model = _calibrated_model(model, geom, s)
-    # 3. cross-validation on held-out frames (angles and palm correction only)
     sigma_rom = float(sigma[1]) if F > 1 else PR.SIGMA_DATA
-    held = _held_out(model, new_model, geom, s, rom_sel.held, w_marker, sigma_rom, mu_q[1:2])
-    warnings = _check_flexed(model, free_view, chains, q_ref, config)
-    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled,
-                          q_ref, q_ref_sd, mu_ref, sd_ref, config)
-    flagged = [p["name"] for p in params if p.get("bound")]
-    if flagged:
-        msg = ("parameters at or near a bound: "
-               + ", ".join(f"{p['name']} ({p['bound']})" for p in params if p.get("bound")))
-        log.warning("%s", msg)
-        warnings.append(msg)
-    resid_mm = _marker_rms(res.residuals, measured) * 1e3
-    resid_mm[~measured[0] & ~measured[1:].any(0)] = np.nan
+    held = (_held_out(model, new_model, geom, s, pb.rom.held, pb.w_marker, sigma_rom,
+                      pb.mu_q[1:2]) if len(pb.rom.held) else
+            _leave_one_marker_out(pb, res, sigma, prior))
+    warnings = _check_flexed(model, geom.view, pb.chains, q_ref, config)
+    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s,
+                          _enabled(geom, config), q_ref, q_ref_sd, pb.mu_ref, pb.sd_ref, config)
+    warnings += _bound_warning(params)
+    resid_mm = _marker_rms(res.residuals, pb.measured) * 1e3
+    resid_mm[~pb.measured[0] & ~pb.measured[1:].any(0)] = np.nan
     log.info("calibrated %s: hand scale %.3f, %d frames (%d ROM), rms residual %.3f mm",
              model.source, scale, F, F - 1, float(np.sqrt(np.nanmean(resid_mm ** 2))))
     return CalibrationResult(
@@ -187,10 +286,20 @@ def calibrate(model: HandModel, reference: MarkerTrajectories, /, *,
                    "reference: window scatter / residual"),
         nominal_model=model, config=config, palm_rms_mm=ref.palm_rms_mm, n_frames=ref.n_frames,
         outliers=ref.outliers, scale=scale, zero_sd=q_ref_sd.copy(),
-        frames_used=rom_sel.used_info, frames_held=rom_sel.held_info,
-        frame_rms_mm=_frame_rms(res.residuals, measured) * 1e3,
+        frames_used=pb.rom.used_info, frames_held=pb.rom.held_info,
+        frame_rms_mm=_frame_rms(res.residuals, pb.measured) * 1e3,
         heldout_rms_mm=held, warnings=tuple(warnings), iterations=res.iterations,
         converged=res.converged)
+
+
+def _bound_warning(params: list[dict[str, Any]]) -> list[str]:
+    """Warning (list of one message, or empty) naming the parameters at or near a bound."""
+    flagged = [f"{p['name']} ({p['bound']})" for p in params if p.get("bound")]
+    if not flagged:
+        return []
+    msg = "parameters at or near a bound: " + ", ".join(flagged)
+    log.warning("%s", msg)
+    return [msg]
 
 
 def _initial_angles(model: HandModel, targets: np.ndarray, mu_ref: np.ndarray) -> np.ndarray:
@@ -273,8 +382,8 @@ class _RomSelection:
     held_info: list
 
 
-def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
-                config: CalibrationConfig) -> _RomSelection:
+def _rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: CalibrationConfig,
+                chain_of_marker: list) -> _RomSelection:
     """Register ROM frames, keep the complete ones, pick diverse frames and held-out ones."""
     ms = model.markerset
     M = model.n_markers
@@ -294,10 +403,11 @@ def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
         z = np.zeros((0, M, 3))
         return _RomSelection(z, z, [], [])
     X = np.concatenate(pool)
-    finger = np.setdiff1d(np.arange(M), ms.palm_indices)
-    feat = X[:, finger].reshape(len(X), -1)
-    ref_feat = np.nan_to_num(ref_target[finger].ravel())
-    order = _farthest_points(feat, ref_feat, config.rom_frames + config.holdout_frames)
+    groups = [np.flatnonzero(np.array(chain_of_marker) == c)
+              for c in dict.fromkeys(chain_of_marker) if c != "palm"]
+    feats = [X[:, g].reshape(len(X), -1) for g in groups]
+    starts = [np.nan_to_num(ref_target[g].ravel()) for g in groups]
+    order = _farthest_points(feats, starts, config.rom_frames + config.holdout_frames)
     R, H = config.rom_frames, config.holdout_frames
     stride = max(2, (R + H) // max(H, 1))
     held_pos = set(range(1, len(order), stride)) if H else set()
@@ -308,18 +418,37 @@ def _rom_frames(model: HandModel, rom, ref_target: np.ndarray,
                          [info[i] for i in held_idx])
 
 
-def _farthest_points(feat: np.ndarray, start: np.ndarray, k: int) -> np.ndarray:
-    """Greedy farthest-point order of the rows of ``feat`` (NaN coordinates ignored)."""
-    F = np.nan_to_num(feat)
-    valid = np.isfinite(feat)
-    d = np.sqrt(np.sum(valid * (F - start) ** 2, axis=1))
+def _farthest_points(feats: list[np.ndarray], starts: list[np.ndarray], k: int) -> np.ndarray:
+    """Greedy farthest-point order of the frames, taking turns between the chains.
+
+    ``feats[c]`` (N, d_c) are chain ``c``'s registered markers in every frame and
+    ``starts[c]`` its reference; NaN coordinates are ignored.  In turn, each chain picks
+    the frame whose markers of that chain are farthest from the reference and from every
+    frame picked so far (by any chain), so that every chain's own motion is sampled along
+    its arcs: a chain's lengths and joint centres are determined only by the frames in
+    which that chain moves, and one order over all markers favours the chain with the
+    largest excursions (the thumb circle).  A chain that no longer moves (every
+    remaining distance zero) gives up its turn.
+    """
+    N = len(feats[0]) if feats else 0
+    valid = [np.isfinite(f) for f in feats]
+    F = [np.nan_to_num(f) for f in feats]
+    d = np.array([np.sqrt(np.sum(v * (f - s0) ** 2, axis=1))
+                  for f, v, s0 in zip(F, valid, starts, strict=True)]).reshape(len(F), N)
     out: list[int] = []
-    for _ in range(min(k, len(F))):
-        i = int(np.argmax(d))
+    c = 0
+    while len(out) < min(k, N) and len(F):
+        if not np.any(d > 1e-12):
+            break
+        if d[c].max() <= 1e-12:
+            c = (c + 1) % len(F)
+            continue
+        i = int(np.argmax(d[c]))
         out.append(i)
-        di = np.sqrt(np.sum(valid * valid[i] * (F - F[i]) ** 2, axis=1))
-        d = np.minimum(d, di)
-        d[out] = -1.0
+        for j, (f, v) in enumerate(zip(F, valid, strict=True)):
+            d[j] = np.minimum(d[j], np.sqrt(np.sum(v * v[i] * (f - f[i]) ** 2, axis=1)))
+        d[:, out] = -1.0
+        c = (c + 1) % len(F)
     return np.array(out, int)
 
 
@@ -343,6 +472,48 @@ def _held_out(model, new_model, geom, s, held, w_marker, sigma, mu_rom) -> dict[
             "median_frame_rms_mm": float(np.nanmedian(_frame_rms(res.residuals, measured))) * 1e3,
             "per_marker_mm": {n: _num(v) for n, v in zip(model.marker_names, per_marker,
                                                             strict=True)}}
+
+
+def _leave_one_marker_out(pb: _Setup, res: BundleResult, sigma: np.ndarray,
+                          prior) -> dict[str, Any]:
+    """Predicted residual of each reference marker left out of the fit (no held-out frames).
+
+    Without ROM frames nothing is held out, and the fitted residuals of one pose are
+    near 0 whenever the parameters nearly equal the measurements.  Leaving marker ``k``
+    out and predicting it from the rest is, at the optimum, the PRESS residual of the
+    linearised MAP problem, ``e_k = (I - H_kk)^-1 r_k`` with the hat matrix
+    ``H = J (J' J + Lambda)^-1 J'`` (whitened data Jacobian ``J`` of the reference
+    frame with respect to the shared parameters and its pose; prior precision
+    ``Lambda``) -- exact for a linear model (Sherman-Morrison-Woodbury), no refits.
+    A marker the fit follows exactly (``H_kk`` near ``I``) is reported as ``None``.
+    """
+    from mocap2joints.calibration.bundle import _frame_terms
+
+    geom = pb.geom
+    M = pb.model.n_markers
+    q0 = res.q[0]
+    fr = Frames(pb.targets[:1], _weights(pb.measured[:1], pb.w_marker, sigma[:1]), res.q[:1],
+                pb.mu_q[:1], pb.sd_q[:1], res.R[:1], res.t[:1])
+    r, Jy, Jz = _frame_terms(geom, res.z, np.eye(geom.p), fr, 0, q0)
+    sd_z = _effective_sd(pb, prior[1])
+    J = np.hstack([Jz, Jy])
+    lam = np.concatenate([1.0 / sd_z ** 2, 1.0 / pb.sd_q[0] ** 2, np.zeros(N_POSE)])
+    Hinv = np.linalg.pinv(J.T @ J + np.diag(lam))
+    used = np.flatnonzero(fr.weight[0] > 0)
+    sw = np.sqrt(fr.weight[0])
+    per = np.full(M, np.nan)
+    for row, k in enumerate(used):
+        sl = slice(3 * row, 3 * row + 3)
+        Hkk = J[sl] @ Hinv @ J[sl].T
+        A = np.eye(3) - Hkk
+        if np.linalg.cond(A) < 1e8:
+            per[k] = float(np.linalg.norm(np.linalg.solve(A, r[sl]))) / sw[k]
+    with quiet():
+        rms = float(np.sqrt(np.nanmean(per ** 2))) * 1e3 if np.isfinite(per).any() else None
+    return {"n_frames": 0, "method": "leave-one-marker-out (reference only, PRESS)",
+            "rms_mm": rms, "median_frame_rms_mm": None,
+            "per_marker_mm": {n: _num(v * 1e3) for n, v in zip(pb.model.marker_names, per,
+                                                                 strict=True)}}
 
 
 def _num(v) -> float | None:
