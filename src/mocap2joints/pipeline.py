@@ -23,23 +23,33 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mocap2joints.angles import JointAngleTable
+from mocap2joints.blocks import (
+    MIN_BLOCK_FRAMES,
+    BlockFlags,
+    block_bounds,
+    clean_block,
+    resolve_jobs,
+    solve_parallel,
+    start_pool,
+)
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import QualityConfig, Settings
 from mocap2joints.errors import ConfigError, NoUsableFramesError
-from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
-from mocap2joints.preprocess.filtering import FILTERS, chunk_margin, smooth
-from mocap2joints.preprocess.frames import register_palm
-from mocap2joints.preprocess.gaps import GapReport, fill_gaps, remove_spikes
+from mocap2joints.preprocess.filtering import FILTERS, chunk_margin
+from mocap2joints.preprocess.gaps import GapReport, SpikeReport, fill_gaps, remove_spikes
 from mocap2joints.preprocess.plausibility import check_scale
 from mocap2joints.trajectories import MarkerTrajectories
+
+if TYPE_CHECKING:
+    from mocap2joints.dataset.runners import LocalPool
 
 __all__ = ["TrialResult", "process_trial", "process_markers", "trial_quality", "CHUNK_FRAMES"]
 
@@ -78,7 +88,7 @@ class TrialResult:
 
 def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings | None = None,
                   input_units: str | None = None, fmt: str | None = None,
-                  chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
+                  chunk_frames: int = CHUNK_FRAMES, jobs: int = 1) -> TrialResult:
     """Read a marker file and convert it to joint angles.
 
     The recording read here belongs to the pipeline: spikes are removed and gaps
@@ -102,6 +112,11 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     chunk_frames : int
         Frames per block of palm registration, filtering and IK (see
         :func:`process_markers`); the result does not depend on it.
+    jobs : int
+        Worker processes solving the blocks in parallel (``convert --jobs``; ``1``:
+        this process only, ``0``: every core); see :func:`process_markers`.  The
+        workers' pool starts before the file is read, so that its start-up overlaps
+        the reading.
 
     Returns
     -------
@@ -118,11 +133,17 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     from mocap2joints.io import read_markers
 
     settings = settings or Settings()
-    t0 = time.perf_counter()
-    box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros,
-                        fmt=fmt)]
-    t_read = time.perf_counter() - t0
-    res = _process(box, subject, settings, chunk_frames, owned=True)
+    jobs = resolve_jobs(jobs)
+    pool = start_pool(jobs) if jobs > 1 else None
+    try:
+        t0 = time.perf_counter()
+        box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros,
+                            fmt=fmt)]
+        t_read = time.perf_counter() - t0
+        res = _process(box, subject, settings, chunk_frames, owned=True, jobs=jobs, pool=pool)
+    finally:
+        if pool is not None:
+            pool.close()
     if res.summary["status"] == "failed":
         raise NoUsableFramesError(res.summary["quality"]["reasons"][0], path=path)
     res.summary["timing_s"]["read"] = t_read
@@ -132,7 +153,7 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
 
 def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
                     settings: Settings | None = None,
-                    chunk_frames: int = CHUNK_FRAMES) -> TrialResult:
+                    chunk_frames: int = CHUNK_FRAMES, jobs: int = 1) -> TrialResult:
     """Convert in-memory capture-frame markers (file labels) to joint angles.
 
     Spikes are removed and gaps filled on the whole recording (``traj`` is not
@@ -146,6 +167,14 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
     angles to the IK's own resolution (~1e-8 rad on weakly determined DoFs, where the
     relative-cost stop may fire one iteration earlier or later).
 
+    With ``jobs > 1`` the blocks (``jobs`` or a multiple of it, at most ``chunk_frames``
+    frames each) are solved in as many worker processes, each IK starting cold a few
+    frames before its block; every seam is checked against the previous block's end
+    and solved again where the two disagree, so the angles are those of the
+    sequential solve within the solver's tolerance (:mod:`mocap2joints.blocks`).  A
+    trial too short for two blocks of :data:`~mocap2joints.blocks.MIN_BLOCK_FRAMES`
+    is solved in this process.  ``summary["parallel"]`` says what was done.
+
     Parameters
     ----------
     traj : MarkerTrajectories
@@ -156,32 +185,109 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
         Gap, filter, palm and IK settings.
     chunk_frames : int
         Frames per block (>= 1).
+    jobs : int
+        Worker processes (``1``: this process only; ``0``: every core).
 
     Returns
     -------
     TrialResult
     """
-    return _process([traj], subject, settings, chunk_frames, owned=False)
+    jobs = resolve_jobs(jobs)
+    pool = start_pool(jobs) if jobs > 1 else None
+    try:
+        return _process([traj], subject, settings, chunk_frames, owned=False, jobs=jobs,
+                        pool=pool)
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings | None,
-             chunk_frames: int, *, owned: bool) -> TrialResult:
-    """Run the pipeline on the recording in ``box``.
+             chunk_frames: int, *, owned: bool, jobs: int = 1,
+             pool: LocalPool | None = None) -> TrialResult:
+    """Run the pipeline on the recording in ``box``: clean, solve block by block, assemble.
 
     ``box`` holds the only reference this function keeps to the recording (popped,
-    so an ``owned`` recording is freed as soon as it is no longer needed).
+    so an ``owned`` recording is freed as soon as it is no longer needed).  With
+    ``jobs > 1`` the blocks are solved in ``pool`` (:mod:`mocap2joints.blocks`).
     """
     settings = settings or Settings()
+    chunk = _check_chunk(chunk_frames)
+    t = time.perf_counter()
+    markers, rec = _clean_recording(box.pop(), subject, settings, owned=owned)
+    timing: dict[str, float] = {"gaps": time.perf_counter() - t}
+    n_t, n_m = markers.n_frames, markers.n_markers
+    whole_meta = FILTERS[settings.filter.kind].whole_meta  # e.g. Butterworth's short runs
+    flags = BlockFlags.empty(n_t, n_m, with_valid=whole_meta is not None)
+    margin = _block_margin(settings, rec.rate)
+    bounds = block_bounds(n_t, jobs, min(chunk, max(1, -(-n_t // jobs))))
+    parallel: dict[str, Any] | None = None
+    if jobs > 1 and len(bounds) > 1 and bounds[0][1] >= MIN_BLOCK_FRAMES:
+        if pool is None:
+            raise ConfigError("jobs > 1 needs a worker pool (blocks.start_pool)")
+        t = time.perf_counter()
+        ik, filter_meta, parallel = solve_parallel(markers, subject.model, settings, flags, pool,
+                                                   bounds, margin=margin)
+        timing["blocks"] = time.perf_counter() - t
+        parallel["jobs"] = jobs
+    else:
+        if jobs > 1:
+            log.info("%s: %d frames: too short for %d jobs (blocks of at least %d frames); "
+                     "solved in one process", rec.source, n_t, jobs, MIN_BLOCK_FRAMES)
+            parallel = {"jobs": jobs, "blocks": 1}
+        ik, filter_meta, steps = _solve_sequential(markers, subject.model, settings, flags, chunk,
+                                                   margin, own=rec.own)
+        timing.update(steps)
+    del markers  # an owned recording is released here, before the outputs are assembled
+    if flags.valid is not None and whole_meta is not None:
+        filter_meta.update(whole_meta(flags.valid, rate_hz=rec.rate, config=settings.filter))
+        flags.valid = None
+    res = _assemble(ik, flags, filter_meta, rec, subject, settings, timing)
+    if parallel is not None:
+        res.summary["parallel"] = parallel
+    return res
+
+
+def _block_margin(settings: Settings, rate_hz: float) -> int:
+    """Frames of context each side of a block: the filter's, plus the robust repairs' reach."""
+    margin = chunk_margin(settings.filter, rate_hz)
+    if settings.robust.enabled:  # the repairs look this far around a frame (running median
+        margin += 2 * (settings.robust.median_frames // 2) + 2  # and the zone around it),
+        # and refill rejected samples as gaps (a gap's length and its fit context)
+        margin += int(np.ceil((settings.gaps.max_gap_s + settings.gaps.context_s) * rate_hz)) + 2
+    return margin
+
+
+def _check_chunk(chunk_frames: Any) -> int:
     if isinstance(chunk_frames, bool) or not isinstance(chunk_frames, (int, np.integer)) \
             or chunk_frames < 1:
         raise ConfigError(f"chunk_frames must be a positive number of frames, got "
                           f"{chunk_frames!r}")
-    chunk = int(chunk_frames)
-    model = subject.model
-    ms = model.markerset
-    timing: dict[str, float] = {}
-    t = time.perf_counter()
-    traj = box.pop()
+    return int(chunk_frames)
+
+
+@dataclass(frozen=True)
+class _Recording:
+    """What the cleaning of the whole recording keeps besides the markers."""
+
+    src_meta: dict[str, Any]
+    times: np.ndarray
+    rate: float
+    extras: tuple[str, ...]
+    file_labels: dict[str, str]
+    spikes: SpikeReport
+    gaps: GapReport
+    own: bool  # the markers' array is ours (may be cleaned in place and released)
+
+    @property
+    def source(self) -> str:
+        return str(self.src_meta.get("source", "recording"))
+
+
+def _clean_recording(traj: MarkerTrajectories, subject: Subject, settings: Settings, *,
+                     owned: bool) -> tuple[MarkerTrajectories, _Recording]:
+    """Marker-set labels, scale check, mirror (left hand), spikes out, gaps filled (S_MC)."""
+    ms = subject.model.markerset
     src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
     markers, extras = match_labels(ms, traj)
     check_scale(markers, ms.palm, ms.offsets[ms.palm_indices])
@@ -190,85 +296,56 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         from mocap2joints.calibration.trials import mirror
 
         markers = mirror(markers)
+    source = src_meta.get("source", "recording")
     if extras:
-        log.info("%s: ignoring markers not in the marker set: %s",
-                 src_meta.get("source", "recording"), ", ".join(extras))
+        log.info("%s: ignoring markers not in the marker set: %s", source, ", ".join(extras))
     for kind, items in (src_meta.get("ignored") or {}).items():  # e.g. Motive rigid bodies
-        log.info("%s: ignoring %s: %s", src_meta.get("source", "recording"), kind,
-                 ", ".join(items))
+        log.info("%s: ignoring %s: %s", source, kind, ", ".join(items))
     # clean in place when the array is ours: read here, or a copy made by the selection
     own = owned or not np.may_share_memory(markers.positions, traj.positions)
     del traj
     markers, spikes = remove_spikes(markers, config=settings.gaps, inplace=own)
     own = own or spikes.total > 0  # (then remove_spikes made a copy)
     markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own, spikes=spikes)
-    timing["gaps"] = time.perf_counter() - t
+    return markers, _Recording(src_meta, times, rate, tuple(extras), file_labels, spikes,
+                               gap_report, own)
 
-    n_t, n_m = markers.n_frames, markers.n_markers
-    margin = chunk_margin(settings.filter, rate)
-    if settings.robust.enabled:  # the repairs look this far around a frame (running median
-        margin += 2 * (settings.robust.median_frames // 2) + 2  # and the zone around it),
-        margin += int(np.ceil((settings.gaps.max_gap_s + settings.gaps.context_s) * rate)) + 2
+
+def _solve_sequential(markers: MarkerTrajectories, model, settings: Settings, flags: BlockFlags,
+                      chunk: int, margin: int, *, own: bool
+                      ) -> tuple[IKResult, dict[str, Any], dict[str, float]]:
+    """Clean and solve the blocks in order, the IK warm start carried from block to block.
+
+    Returns the IK result, the filter's description and the time of the cleaning
+    (``palm_filter``) and IK (``ik``) steps [s].
+    """
+    n_t = markers.n_frames
     stream = IKStream(model, n_t, config=settings.ik, free_root=settings.palm.method == "joint")
-    palm_ok = np.zeros(n_t, dtype=bool)
-    swapped = np.zeros(n_t, dtype=bool)
-    swap_pair = np.full((n_t, 2), -1, dtype=np.int64)
-    rejected = np.zeros((n_t, n_m), dtype=bool)
-    unresolved = np.zeros(n_t, dtype=bool)
-    n_filled = np.zeros(n_t, dtype=np.int32)
-    whole_meta = FILTERS[settings.filter.kind].whole_meta  # e.g. Butterworth's short runs
-    valid = np.zeros((n_t, n_m), dtype=bool) if whole_meta is not None else None
     filter_meta: dict[str, Any] = {}
     t_palm = t_ik = 0.0
-    for s in range(0, max(n_t, 1), chunk):
+    for s in range(0, max(n_t, 1), chunk):  # (the loop always runs once)
         t1 = time.perf_counter()
         e = min(n_t, s + chunk)
         lo, hi = max(0, s - margin), min(n_t, e + margin)
-        core = slice(s - lo, e - lo)
-        palm = register_palm(markers.slice_frames(lo, hi), ms.palm,
-                             ms.offsets[ms.palm_indices], config=settings.palm,
-                             weights=ms.weights[ms.palm_indices])
-        in_hand = palm.markers
-        if settings.robust.enabled:  # outliers and swaps out before the filter smears them
-            fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
-                                        ik_config=settings.ik, filled=in_hand.filled)
-            in_hand = in_hand.replace(positions=fixed)
-            if rep.rejected.any():  # a rejected sample is a removed spike: filled, flagged
-                refill, _ = fill_gaps(in_hand, config=settings.gaps)
-                take = rep.rejected & ~refill.missing
-                pos = in_hand.positions
-                pos[take] = refill.positions[take]
-                in_hand = in_hand.replace(positions=pos, filled=in_hand.filled | take)
-                del refill, take, pos
-            swapped[s:e] = rep.swapped[core]
-            swap_pair[s:e] = rep.swap_pair[core]
-            rejected[s:e] = rep.rejected[core]
-            unresolved[s:e] = rep.unresolved[core]
-            del fixed, rep
-        in_palm = smooth(in_hand, config=settings.filter)
-        if s == 0:  # (the loop always runs once)
-            filter_meta = dict(in_palm.meta.get("filter") or {})
-        X = in_palm.positions[core]
-        palm_ok[s:e] = palm.ok[core]
-        n_filled[s:e] = (in_palm.filled[core] & np.isfinite(X[:, :, 0])).sum(axis=1)
-        if valid is not None:  # counted over the whole recording below
-            valid[s:e] = np.isfinite(in_hand.positions[core, :, 0])
-        del palm, in_palm, in_hand
+        blk = clean_block(model, settings, markers.slice_frames(lo, hi), slice(s - lo, e - lo),
+                          with_valid=flags.valid is not None)
+        if s == 0:
+            filter_meta = blk.filter_meta
+        flags.put(s, blk.flags)
         t2 = time.perf_counter()
-        stream.solve(s, X)
-        del X
+        stream.solve(s, blk.markers)
+        del blk
         if own:  # frames before the next block's margin are no longer needed
             release_rows(markers.positions, e - margin)
         t_ik += time.perf_counter() - t2
         t_palm += t2 - t1
-    del markers  # an owned recording is released here, before the outputs are assembled
-    if valid is not None and whole_meta is not None:
-        filter_meta.update(whole_meta(valid, rate_hz=rate, config=settings.filter))
-        del valid
-    timing["palm_filter"] = t_palm
-    timing["ik"] = t_ik
-    ik = stream.result()
+    return stream.result(), filter_meta, {"palm_filter": t_palm, "ik": t_ik}
 
+
+def _assemble(ik: IKResult, flags: BlockFlags, filter_meta: dict[str, Any], rec: _Recording,
+              subject: Subject, settings: Settings, timing: dict[str, float]) -> TrialResult:
+    """Angles relative to the reference pose, quality columns, meta and the summary."""
+    model = subject.model
     angles = ik.angles - subject.zero_offsets[None, :]
     # the projected solver holds a DoF the markers push past its range exactly at the limit:
     # a constant at a limit is a flag, not a measurement (undetermined DoFs are NaN, not held)
@@ -284,23 +361,44 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                         extra={"uncalibrated_prior": True})  # convert prints its own, once
         angles, extra_quality, posterior = regularise(model, ik, angles, subject.zero_offsets,
                                                       settings.posterior,
-                                                      frames_ok=ik.converged & palm_ok)
+                                                      frames_ok=ik.converged & flags.palm_ok)
     quality = {
         "rms_mm": ik.rms_mm,
         "max_mm": ik.max_mm,
-        "converged": ik.converged & palm_ok & ~unresolved,
-        "filled": n_filled,
-        "palm_ok": palm_ok,
+        "converged": ik.converged & flags.palm_ok & ~flags.unresolved,
+        "filled": flags.n_filled,
+        "palm_ok": flags.palm_ok,
         "iterations": ik.iterations,
         "worst_marker": ik.worst_marker,
         "at_limit": at_limit.sum(axis=1).astype(np.int32),
-        "rejected": rejected.sum(axis=1).astype(np.int32),
-        "swapped": swapped,
+        "rejected": flags.rejected.sum(axis=1).astype(np.int32),
+        "swapped": flags.swapped,
         **extra_quality,
     }
-    meta = {
-        "source": src_meta.get("source"),
-        "format": src_meta.get("format"),
+    table = JointAngleTable(angles, model.dof_names, rec.times, quality,
+                            _table_meta(rec, subject, settings, filter_meta, posterior, flags))
+    summary = _summary(table, ik, rec.gaps, flags.palm_ok, rec.extras, timing)
+    summary["lost_samples"] = _lost_summary(rec.src_meta.get("lost_samples"), rec.file_labels)
+    summary["robust"] = _robust_summary(settings, model.marker_names, rec.times, flags.swapped,
+                                        flags.swap_pair, flags.rejected, flags.unresolved)
+    summary["at_limit_frames"] = int((quality["at_limit"] > 0).sum())
+    summary["at_limit_dofs"] = _limit_summary(at_limit, model.dof_names, settings.quality)
+    summary["calibrated"] = bool(subject.calibrated)
+    _judge(summary, settings, n_converged=int(quality["converged"].sum()),
+           n_frames=table.n_frames, n_palm_flagged=int((~flags.palm_ok).sum()))
+    if posterior:
+        summary["posterior"] = posterior
+    return TrialResult(table, ik, rec.gaps, rec.extras, summary)
+
+
+def _table_meta(rec: _Recording, subject: Subject, settings: Settings,
+                filter_meta: dict[str, Any], posterior: dict[str, Any], flags: BlockFlags
+                ) -> dict[str, Any]:
+    """The angle table's metadata (source, zero, filter, robust flags...)."""
+    model = subject.model
+    return {
+        "source": rec.src_meta.get("source"),
+        "format": rec.src_meta.get("format"),
         "quality_units": {"rms_mm": "mm", "max_mm": "mm", "time": "s"},
         "zero": "angles are relative to the subject's reference pose (q - zero_offsets)"
         if subject.calibrated else "angles are model angles (no reference-pose calibration)",
@@ -308,28 +406,25 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         "subject": subject.name,
         "model_digest": model.digest,
         "marker_names": list(model.marker_names),
-        "spikes": spikes.to_dict(),
+        "spikes": rec.spikes.to_dict(),
         "filter": filter_meta or None,
         "palm_method": settings.palm.method,
-        "rate_hz": rate,
+        "rate_hz": rec.rate,
         **({"posterior": posterior} if posterior else {}),
-        **({"robust_flags": _robust_flags(model.marker_names, swapped, swap_pair, rejected)}
+        **({"robust_flags": _robust_flags(model.marker_names, flags.swapped, flags.swap_pair,
+                                          flags.rejected)}
            if settings.robust.enabled else {}),
     }
-    table = JointAngleTable(angles, model.dof_names, times, quality, meta)
-    summary = _summary(table, ik, gap_report, palm_ok, extras, timing)
-    summary["lost_samples"] = _lost_summary(src_meta.get("lost_samples"), file_labels)
-    summary["robust"] = _robust_summary(settings, model.marker_names, times, swapped, swap_pair,
-                                        rejected, unresolved)
-    n_conv = int(quality["converged"].sum())
-    summary["at_limit_frames"] = int((quality["at_limit"] > 0).sum())
-    summary["at_limit_dofs"] = _limit_summary(at_limit, model.dof_names, settings.quality)
-    summary["calibrated"] = bool(subject.calibrated)
+
+
+def _judge(summary: dict[str, Any], settings: Settings, *, n_converged: int, n_frames: int,
+           n_palm_flagged: int) -> None:
+    """Set ``summary["status"]`` and ``summary["quality"]`` (``failed``: no frame converged)."""
     status, reasons = trial_quality(summary, settings.quality)
-    if n_conv == 0:  # process_trial raises NoUsableFramesError with the first reason
+    if n_converged == 0:  # process_trial raises NoUsableFramesError with the first reason
         status = "failed"
-        reasons.insert(0, f"no usable frame: 0 of {n_t} frames converged "
-                       f"({int((~palm_ok).sum())} without a registered palm; RMS residual p50 "
+        reasons.insert(0, f"no usable frame: 0 of {n_frames} frames converged "
+                       f"({n_palm_flagged} without a registered palm; RMS residual p50 "
                        f"{_fmt(summary['residual_rms_mm']['p50'])} mm); check the marker labels, "
                        "the length units and the marker set")
     summary["status"] = status
@@ -338,9 +433,6 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                               "min_converged_pct": settings.quality.min_converged_pct,
                               "max_rms_p50_mm": settings.quality.max_rms_p50_mm,
                               "max_rms_p95_mm": settings.quality.max_rms_p95_mm}}
-    if posterior:
-        summary["posterior"] = posterior
-    return TrialResult(table, ik, gap_report, tuple(extras), summary)
 
 
 def _robust_summary(settings: Settings, names, times: np.ndarray, swapped: np.ndarray,

@@ -33,6 +33,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", required=True, metavar="OUT",
                    help="output table: OUT.csv, OUT.parquet or OUT.mot")
     p.add_argument("--no-plots", action="store_true", help="do not write the residual PNG")
+    p.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                   help="worker processes solving blocks of a long trial in parallel (default 1; "
+                   "0 = all cores); the angles equal the one-process result within the solver's "
+                   "tolerance (trials shorter than two blocks of 1000 frames run in one process)")
 
 
 def outputs_for(out: Path) -> tuple[Path, Path]:
@@ -49,6 +53,8 @@ def run(args: argparse.Namespace) -> int:
     from mocap2joints.pipeline import process_trial
 
     out = Path(args.output)
+    if args.jobs < 0:
+        raise ConfigError(f"--jobs must be >= 0 (1 = one process, 0 = all cores), got {args.jobs}")
     if out.suffix.lower() not in (".csv", ".parquet", ".mot"):
         raise ConfigError(f"output {out}: unknown table format {out.suffix!r} "
                           "(use .csv, .parquet or .mot)")
@@ -60,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     logging.getLogger("mocap2joints.pipeline").addFilter(quiet)
     try:
         result = process_trial(args.trial, subject, settings=settings,
-                               input_units=args.input_units, fmt=args.input_format)
+                               input_units=args.input_units, fmt=args.input_format,
+                               jobs=args.jobs)
     finally:
         logging.getLogger("mocap2joints.pipeline").removeFilter(quiet)
     write_angle_table(out, result.table, units=args.units)

@@ -279,17 +279,27 @@ class IKStream:
         Frames T of the whole recording.
     config, weights, q0, free_root
         As in :func:`solve_ik` (``weights`` of shape (T, M) are sliced per block).
+    warm_state : ndarray, optional
+        Instead of ``q0``: the :attr:`warm_state` of another stream, which this one
+        continues exactly (the next frames of a recording solved elsewhere).
     """
 
     def __init__(self, model, n_frames: int, /, *, config: IKConfig | None = None,
-                 weights=None, q0=None, free_root: bool = False):
+                 weights=None, q0=None, free_root: bool = False,
+                 warm_state: np.ndarray | None = None):
         self.model = model
         self.config = config or IKConfig()
         self.free_root = bool(free_root)
         self.n_frames = T = int(n_frames)
         self._pk = pk = _packed(model, self.free_root)
         self._w = _check_weights(model, weights, T)
-        self._q_warm = pk.to_joint(_check_q0(model, q0))
+        if warm_state is None:
+            self._q_warm = pk.to_joint(_check_q0(model, q0))
+        else:
+            self._q_warm = np.array(warm_state, dtype=float)
+            if self._q_warm.shape != (pk.n_joints,) or not np.isfinite(self._q_warm).all():
+                raise DimensionError(f"warm_state must be {pk.n_joints} finite values (an "
+                                     f"IKStream.warm_state), got shape {self._q_warm.shape}")
         self._starts = _cold_starts(model, pk)
         self._done = 0
         self._elapsed = 0.0
@@ -307,6 +317,15 @@ class IKStream:
         self.determined = np.empty((T, n), np.bool_)
         self.root_pose = np.empty((T, 4, 4)) if self.free_root else None
         self.root_determined = np.empty(T, np.bool_) if self.free_root else None
+
+    @property
+    def warm_state(self) -> np.ndarray:
+        """The warm start of the next frame (a copy; packed joint order [rad]).
+
+        Includes the values of DoFs held while undetermined, so a stream created with
+        ``warm_state=`` continues this one exactly.
+        """
+        return self._q_warm.copy()
 
     def solve(self, start: int, markers: np.ndarray, /) -> None:
         """Solve frames ``start : start + len(markers)`` (markers (n, M, 3) [m], S_H)."""

@@ -1,0 +1,155 @@
+"""``convert --jobs``: blocks solved in parallel == the sequential solve.
+
+Oracle: the same trial solved in one process (``jobs=1``), and the injected artefacts
+(synthetic truth).  Tolerance on the angles: 1e-6 rad.  Each block's IK starts cold
+120 frames before the block and every seam is checked against the previous block's
+end (warm starts within 1e-7 rad, else re-solved); from such a start the bounded LM
+stops within its own tolerance of the sequential optimum (step 1e-10 rad; the
+relative-cost stop leaves ~1e-8 rad on weakly determined DoFs, test_pipeline_chunks),
+so 1e-6 rad has two orders of margin.  Residuals then agree to 1e-3 mm (1e-6 rad on a
+0.2 m lever is 2e-4 mm).  Flags (converged, palm, filled, swapped, rejected) must be
+identical.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import mocap2joints.blocks as blocks
+from mocap2joints.calibration.subject import Subject
+from mocap2joints.config import PalmConfig, Settings
+from mocap2joints.errors import ConfigError
+from mocap2joints.io import write_markers
+from mocap2joints.pipeline import process_markers
+from mocap2joints.trajectories import MarkerTrajectories
+
+RATE = 480.0
+N = 4800
+CHUNK = 1200  # with jobs=2: 4 blocks, seams at 1200, 2400 and 3600
+SWAP = (2350, 2450)  # across the seam at 2400
+GHOST = (1198, 1203)  # across the seam at 1200
+DARK = (3590, 3615)  # nothing measured across the seam at 3600
+
+
+def trial(model, seed):
+    """Moving palm, smooth finger motion, 0.5 mm noise; a swap, a ghost and a dark
+    stretch across the seams; returns the trajectories and the swapped pair."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(N) / RATE
+    mid, amp = 0.5 * (model.lower + model.upper), 0.3 * (model.upper - model.lower)
+    Q = mid + amp * np.sin(2 * np.pi * rng.uniform(0.2, 1.0, model.n_dof) * t[:, None]
+                           + rng.uniform(0, 6, model.n_dof))
+    P_H = model.marker_positions_many(Q)
+    R = Rotation.from_rotvec(0.3 * np.sin(2 * np.pi * 0.3 * t)[:, None] * [0.3, 0.5, 0.8])
+    trans = np.stack([0.3 + 0.05 * np.sin(t), 0.02 * np.cos(t), 1.0 + 0.01 * t], axis=1)
+    X = np.einsum("tij,tmj->tmi", R.as_matrix(), P_H) + trans[:, None]
+    X += rng.normal(0.0, 0.5e-3, X.shape)
+    names = list(model.marker_names)
+    i, j = names.index("I3"), names.index("M3")  # neighbouring fingertips
+    X[SWAP[0]:SWAP[1], [i, j]] = X[SWAP[0]:SWAP[1], [j, i]]
+    g = names.index("R3")
+    d = np.array([0.3, -0.8, 0.5])
+    X[GHOST[0]:GHOST[1], g] += 25e-3 * d / np.linalg.norm(d)
+    X[DARK[0]:DARK[1]] = np.nan
+    return MarkerTrajectories(X, model.markerset.labels, RATE), (i, j), g
+
+
+def _same_nan(a, b, atol):
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    ok = ~np.isnan(a)
+    assert np.abs(a[ok] - b[ok]).max(initial=0.0) <= atol
+
+
+def assert_parallel_equals_sequential(seq, par):
+    _same_nan(seq.table.angles, par.table.angles, 1e-6)  # [rad]
+    for k in ("converged", "palm_ok", "filled", "swapped", "rejected", "at_limit"):
+        np.testing.assert_array_equal(seq.table.quality[k], par.table.quality[k], err_msg=k)
+    for k in ("rms_mm", "max_mm"):
+        _same_nan(seq.table.quality[k], par.table.quality[k], 1e-3)  # [mm]
+    np.testing.assert_array_equal(seq.ik.determined, par.ik.determined)
+    assert seq.summary["robust"] == par.summary["robust"]
+    assert seq.table.meta == par.table.meta
+    assert seq.summary["converged_pct"] == par.summary["converged_pct"]
+
+
+@pytest.mark.parametrize(("seed", "palm"), [(1, "joint"), (2, "joint"), (3, "kabsch")])
+def test_parallel_blocks_equal_sequential(hand, seed, palm):
+    traj, pair, ghost = trial(hand, seed)
+    settings = replace(Settings(), palm=PalmConfig(method=palm))
+    sub = Subject.from_model(hand)
+    seq = process_markers(traj, sub, settings=settings, chunk_frames=CHUNK)
+    par = process_markers(traj, sub, settings=settings, chunk_frames=CHUNK, jobs=2)
+    info = par.summary["parallel"]
+    assert info["jobs"] == 2 and info["blocks"] == 4 and info["block_frames"] == CHUNK
+    assert "parallel" not in seq.summary
+    assert_parallel_equals_sequential(seq, par)
+    # the artefacts across the seams were found (synthetic truth), the same on both sides
+    sw = par.table.quality["swapped"]
+    assert sw[SWAP[0]:SWAP[1]].mean() >= 0.9 and sw[:SWAP[0] - 30].sum() == 0
+    assert par.summary["robust"]["swaps"][0]["markers"] == [hand.marker_names[k] for k in pair]
+    assert par.table.quality["rejected"][GHOST[0]:GHOST[1]].min() >= 1
+    assert np.isnan(par.table.angles[DARK[0]:DARK[1]]).all()
+    assert par.table.quality["converged"].mean() > 0.9
+
+
+def test_seams_solved_again_without_overlap(hand, monkeypatch):
+    """No overlap: every cold start is caught at its seam and the block re-solved from
+    the previous block's end -- then the result is the sequential one bit for bit."""
+    traj, _, _ = trial(hand, 4)
+    sub = Subject.from_model(hand)
+    monkeypatch.setattr(blocks, "OVERLAP_FRAMES", 0)
+    seq = process_markers(traj, sub, chunk_frames=CHUNK)
+    par = process_markers(traj, sub, chunk_frames=CHUNK, jobs=2)
+    assert par.summary["parallel"]["blocks_solved_again"] == [1, 2, 3]
+    np.testing.assert_array_equal(seq.table.angles, par.table.angles)
+    np.testing.assert_array_equal(seq.ik.iterations, par.ik.iterations)
+    for k in ("converged", "filled", "swapped", "rejected"):
+        np.testing.assert_array_equal(seq.table.quality[k], par.table.quality[k], err_msg=k)
+
+
+def test_short_trial_runs_in_one_process(hand):
+    traj, _, _ = trial(hand, 5)
+    short = traj.slice_frames(0, 1500)  # < 2 blocks of MIN_BLOCK_FRAMES
+    sub = Subject.from_model(hand)
+    res = process_markers(short, sub, jobs=2)
+    assert res.summary["parallel"] == {"jobs": 2, "blocks": 1}
+    np.testing.assert_array_equal(res.table.angles, process_markers(short, sub).table.angles)
+
+
+def test_block_bounds():
+    assert blocks.block_bounds(10, 2, 3) == [(0, 3), (3, 6), (6, 9), (9, 10)]
+    assert blocks.block_bounds(96_000, 2, 50_000) == [(0, 48_000), (48_000, 96_000)]
+    b = blocks.block_bounds(1_728_000, 2, 50_000)
+    assert len(b) == 36 and b[-1][1] == 1_728_000
+    assert all(e - s == 48_000 for s, e in b)
+
+
+@pytest.mark.parametrize("bad", [-1, 2.5, True, "2"])
+def test_bad_jobs_rejected(hand, bad):
+    X = hand.marker_positions_many(np.tile(hand.neutral(), (10, 1)))
+    traj = MarkerTrajectories(X, hand.markerset.labels, RATE)
+    with pytest.raises(ConfigError, match="jobs must be"):
+        process_markers(traj, Subject.from_model(hand), jobs=bad)
+
+
+def test_cli_jobs(hand, tmp_path, one_line_exit, capsys):
+    import json
+
+    from mocap2joints.cli import main
+
+    traj, _, _ = trial(hand, 7)
+    path = tmp_path / "t.trc"
+    write_markers(path, traj.slice_frames(0, 2400))
+    err = one_line_exit(["convert", path, "-o", tmp_path / "bad.csv", "--jobs", "-1"])
+    assert "--jobs must be >= 0" in err and not (tmp_path / "bad.csv").exists()
+    for jobs, out in (("1", "one.csv"), ("2", "two.csv"), ("0", "all.csv")):
+        assert main(["convert", str(path), "-o", str(tmp_path / out), "--no-plots",
+                     "--jobs", jobs]) == 0
+    capsys.readouterr()
+    one = json.loads((tmp_path / "one.summary.json").read_text())
+    two = json.loads((tmp_path / "two.summary.json").read_text())
+    assert "parallel" not in one and two["parallel"]["blocks"] == 2
+    assert one["frames"] == two["frames"] == 2400
+    assert one["converged_pct"] == two["converged_pct"]
