@@ -14,6 +14,12 @@
 The numba kernel is compiled (and cached) by a warm-up conversion first, so the timed
 runs measure the steady state.  Run: ``python benchmarks/bench_convert.py [--skip-memory]``.
 
+Parallel: ``--jobs-frames N`` converts an N-frame trial (default: one hour at 480 Hz)
+with ``--jobs 1`` and ``--jobs 2`` in interleaved rounds and prints the wall times,
+their ratio (target >= 1.7x on 2 cores for a one-hour trial), the serial stages
+(read, gaps) of each, and the load average before and after: the ratio only means
+something on an idle machine.
+
 Side by side: ``--baseline-src DIR`` (e.g. another checkout's ``src``) runs the same
 conversions with that code too, interleaved (``--repeats`` rounds, medians), and prints
 ours / baseline ratios of the child's CPU time (user + sys) as well as wall times, the
@@ -170,6 +176,58 @@ def side_by_side(args, tmp: Path) -> None:
           f"<= 4x ({rss['ours'] / array_bytes:.1f}x)")
 
 
+def jobs_side_by_side(args, tmp: Path) -> None:
+    """``--jobs 1`` vs ``--jobs 2`` on one trial, interleaved rounds, wall medians."""
+    from mocap2joints.io import write_markers
+
+    n = args.jobs_frames
+    tiny = tmp / "tiny.trc"
+    write_markers(tiny, motion(200, seed=1))
+    run_convert(tiny, tmp / "tiny.csv")  # warm-up: JIT compile + cache
+    trc = tmp / "jobs.trc"
+    write_markers(trc, motion(n, seed=3))
+    la0 = os.getloadavg()
+    rec: dict[int, list] = {1: [], 2: []}
+    for _ in range(args.repeats):
+        for jobs in (1, 2):
+            wall, _, s = run_convert(trc, tmp / f"jobs{jobs}.{args.jobs_format}", None,
+                                     ("--jobs", str(jobs)))
+            rec[jobs].append((wall, s))
+    la1 = os.getloadavg()
+    med = {j: float(np.median([w for w, _ in v])) for j, v in rec.items()}
+    print(f"convert --jobs 2 vs --jobs 1: {n} frames ({n / RATE / 60:.1f} min at {RATE:g} Hz) "
+          f"-> {args.jobs_format}, {args.repeats} interleaved round(s), wall medians; load "
+          f"average {', '.join(f'{x:.1f}' for x in la0)} before, "
+          f"{', '.join(f'{x:.1f}' for x in la1)} after, on {os.cpu_count()} CPUs")
+    for j in (1, 2):
+        s = rec[j][-1][1]
+        steps = ", ".join(f"{k} {v:.1f}" for k, v in s["timing_s"].items())
+        runs = ", ".join(f"{w:.1f}" for w, _ in rec[j])
+        par = s.get("parallel") or {}
+        extra = (f"; {par['blocks']} blocks of {par['block_frames']}, seams re-solved "
+                 f"{len(par['blocks_solved_again'])}" if par.get("blocks", 1) > 1 else "")
+        print(f"  --jobs {j}: wall {med[j]:7.2f} s ({n / med[j]:8,.0f} frames/s)  runs [{runs}] s;"
+              f" steps [s]: {steps}{extra}")
+    print(f"  ratio --jobs 2 / --jobs 1 (wall): {med[1] / med[2]:.2f}x  [target >= 1.7x on 2 idle "
+          f"cores, one-hour trial]")
+    # CPU time is what a shared machine does not distort: with sched_autogroup every session
+    # gets an equal share of the cores however many processes it runs, so on a busy machine
+    # the wall ratio says little.  --jobs 1 CPU is the whole process; --jobs 2's parent CPU
+    # excludes the workers (children of the forkserver), whose CPU the summary reports.
+    c1 = float(np.median([s["_cpu_s"] for _, s in rec[1]]))
+    par = [s for _, s in rec[2]]
+    parent = float(np.median([s["_cpu_s"] for s in par]))
+    workers = [float(np.median(w)) for w in zip(*[s["parallel"]["worker_cpu_s"] for s in par],
+                                                  strict=True)]
+    crit = parent + max(workers)
+    auto = Path("/proc/sys/kernel/sched_autogroup_enabled")
+    ag = auto.read_text().strip() if auto.exists() else "n/a"
+    print(f"  CPU [s] (medians): --jobs 1 {c1:.1f}; --jobs 2 parent {parent:.1f} + workers "
+          f"[{', '.join(f'{w:.1f}' for w in workers)}] (sum {parent + sum(workers):.1f}); "
+          f"critical path parent + busiest worker {crit:.1f} -> {c1 / crit:.2f}x on idle cores "
+          f"(projection from CPU times; sched_autogroup_enabled={ag})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=96_000)
@@ -177,10 +235,18 @@ def main() -> None:
     ap.add_argument("--skip-memory", action="store_true")
     ap.add_argument("--baseline-src", help="source tree to compare with, side by side")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--jobs-frames", type=int, default=None, nargs="?", const=int(3600 * RATE),
+                    help="compare --jobs 2 with --jobs 1 on a trial of this many frames "
+                    "(default one hour at 480 Hz)")
+    ap.add_argument("--jobs-format", choices=("parquet", "csv"), default="parquet")
     args = ap.parse_args()
     from mocap2joints.io import write_markers
 
     print(f"machine: {machine()}")
+    if args.jobs_frames:
+        with tempfile.TemporaryDirectory() as tmp:
+            jobs_side_by_side(args, Path(tmp))
+        return
     if args.baseline_src:
         with tempfile.TemporaryDirectory() as tmp:
             side_by_side(args, Path(tmp))

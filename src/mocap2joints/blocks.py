@@ -37,6 +37,7 @@ both sides of it (the robust repairs look no farther than that margin).
 from __future__ import annotations
 
 import logging
+import os
 import pickle
 import time
 import uuid
@@ -80,8 +81,6 @@ def resolve_jobs(jobs: Any) -> int:
         raise ConfigError(f"jobs must be a whole number >= 0 (1 = one process, 0 = all cores), "
                           f"got {jobs!r}")
     if jobs == 0:
-        import os
-
         return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
             else os.cpu_count() or 1
     return int(jobs)
@@ -227,7 +226,7 @@ def _solve_block(model, settings: Settings, window: MarkerTrajectories, first: i
     Cold: the IK starts from the neutral pose at ``first`` (the overlap ``first:start``
     is solved, then dropped); with ``warm_state``: it continues that state at ``start``.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     blk = clean_block(model, settings, window, slice(first, stop), with_valid=with_valid)
     t1 = time.perf_counter()
     seam = start - first
@@ -247,7 +246,8 @@ def _solve_block(model, settings: Settings, window: MarkerTrajectories, first: i
         ik = stream.result()
     return {"flags": blk.flags.tail(seam), "ik": ik, "seam_state": seam_state,
             "end_state": stream.warm_state, "filter_meta": blk.filter_meta,
-            "clean_s": t1 - t0, "ik_s": time.perf_counter() - t1}
+            "clean_s": t1 - t0, "ik_s": time.perf_counter() - t1,
+            "cpu_s": time.process_time() - c0, "pid": os.getpid()}
 
 
 _WORKER_MODEL: dict[str, Any] = {}
@@ -317,7 +317,8 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     out = _IKOut(n_t)
     states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     filter_meta: dict[str, Any] = {}
-    worker = {"palm_filter": 0.0, "ik": 0.0}
+    worker = {"palm_filter": 0.0, "ik": 0.0, "cpu": 0.0}
+    per_worker: dict[int, float] = {}
     try:
         for (_, key), res in pool.run(calls):
             if isinstance(res, BaseException):
@@ -330,6 +331,8 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
                 filter_meta = res["filter_meta"]
             worker["palm_filter"] += res["clean_s"]
             worker["ik"] += res["ik_s"]
+            worker["cpu"] += res["cpu_s"]
+            per_worker[res["pid"]] = per_worker.get(res["pid"], 0.0) + res["cpu_s"]
     except KeyboardInterrupt:
         pool.abort()
         raise
@@ -351,5 +354,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
                  "end (the cold start had not converged to it)", len(again), len(bounds))
     info = {"blocks": len(bounds), "block_frames": bounds[0][1] - bounds[0][0],
             "overlap_frames": OVERLAP_FRAMES, "blocks_solved_again": again,
-            "worker_s": worker}
+            "worker_s": worker, "worker_cpu_s": sorted(per_worker.values(), reverse=True),
+            "units": {"worker_s": "s, summed over blocks (wall of each stage; cpu: CPU time)",
+                      "worker_cpu_s": "s, CPU time of each worker process"}}
     return out.result(), filter_meta, info

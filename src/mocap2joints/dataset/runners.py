@@ -166,10 +166,14 @@ class InProcess:
 
 
 #: Modules the forkserver imports before forking workers (saves an import per worker);
-#: ``ik.warm`` loads the compiled IK kernel there once, so no worker loads it itself.
+#: ``ik.warm`` loads the compiled IK kernel there once, so no worker loads it itself.  The
+#: third-party readers the package imports lazily (URDF for every subject, C3D, the text
+#: parser) are preloaded too: otherwise every worker paid ~1 s of CPU importing them in
+#: its first task (measured with benchmarks/bench_batch.py), before its first trial.
 _PRELOAD = ("mocap2joints.dataset.tasks", "mocap2joints.pipeline", "mocap2joints.calibration.fit",
             "mocap2joints.io", "mocap2joints.io.tables", "mocap2joints.statics",
-            "mocap2joints.calibration.subject", "mocap2joints.ik.warm")
+            "mocap2joints.calibration.subject", "mocap2joints.ik.warm",
+            "yourdfpy", "ezc3d", "pandas")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                 "NUMBA_NUM_THREADS")
 _CRASH = "the worker process died while running this task (crash, os._exit or out of memory)"

@@ -148,7 +148,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     -------
     dict
         ``subject``, ``status`` (``ok`` / ``failed``), ``error``, ``model_digest``,
-        ``seconds``.
+        ``seconds`` (wall), ``cpu_s`` (CPU time of the task) [s].
     """
     from dataclasses import replace
 
@@ -156,7 +156,7 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
     from mocap2joints.calibration.trials import load_calibration_trial
     from mocap2joints.kinematics.model import load_model
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = Path(out_dir)
     remove_file(out / "stamp.json")
     try:
@@ -178,10 +178,11 @@ def calibrate_subject_task(subject: dict, settings: dict, out_dir: str, stamp: d
         digest = result.model.digest
         write_json(out / "stamp.json", {**stamp, "model_digest": digest})
         return {"subject": subject["name"], "status": "ok", "error": None,
-                "model_digest": digest, "seconds": time.perf_counter() - t0}
+                "model_digest": digest, "seconds": time.perf_counter() - t0,
+                "cpu_s": time.process_time() - c0}
     except Exception as exc:  # noqa: BLE001 - reported per subject, the batch goes on
         return {"subject": subject["name"], "status": "failed", "error": one_line(exc),
-                "seconds": time.perf_counter() - t0}
+                "seconds": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
 def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
@@ -205,7 +206,8 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     Returns
     -------
     dict
-        Small: ``trial``, ``status``, ``quality``, ``error``, ``frames``, ``seconds``.
+        Small: ``trial``, ``status``, ``quality``, ``error``, ``frames``, ``seconds``
+        (wall) and ``cpu_s`` (CPU time of the task) [s].
         The JSON (written last) holds everything else: ``status`` ``ok`` means
         converted (the resume test), ``quality`` is ``ok``, ``poor`` (with
         ``quality_reasons``) or ``failed``.
@@ -215,7 +217,7 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     from mocap2joints.pipeline import process_trial
     from mocap2joints.statics import static_posture
 
-    t0, started = time.perf_counter(), time.time()
+    t0, c0, started = time.perf_counter(), time.process_time(), time.time()
     csv_path, json_path = Path(out["csv"]), Path(out["json"])
     remove_file(json_path)  # the JSON is the commit record: retract it first, then the old table
     remove_file(csv_path)
@@ -250,6 +252,7 @@ def convert_trial_task(trial: dict, subject_dir: str, settings: dict, out: dict,
     write_json(json_path, record)
     frames = (record.get("summary") or {}).get("frames", 0)
     return {"trial": trial["trial"], "status": record["status"], "error": record["error"],
-            "quality": record.get("quality"), "frames": frames, "seconds": record["seconds"]}
+            "quality": record.get("quality"), "frames": frames, "seconds": record["seconds"],
+            "cpu_s": time.process_time() - c0}
 
 
