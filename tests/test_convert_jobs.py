@@ -153,3 +153,25 @@ def test_cli_jobs(hand, tmp_path, one_line_exit, capsys):
     assert "parallel" not in one and two["parallel"]["blocks"] == 2
     assert one["frames"] == two["frames"] == 2400
     assert one["converged_pct"] == two["converged_pct"]
+
+
+def test_ik_stream_warm_state_continues_exactly(hand):
+    """A stream created from another's warm_state continues it bit for bit."""
+    from mocap2joints.errors import DimensionError
+    from mocap2joints.ik.solver import IKStream
+
+    traj, _, _ = trial(hand, 8)
+    X = traj.positions[:400] - traj.positions[:400, :1]  # any frame will do for the solver
+    one = IKStream(hand, 400, free_root=True)
+    one.solve(0, X)
+    a = IKStream(hand, 150, free_root=True)
+    a.solve(0, X[:150])
+    b = IKStream(hand, 250, free_root=True, warm_state=a.warm_state)
+    b.solve(0, X[150:])
+    whole = one.result().angles
+    np.testing.assert_array_equal(whole, np.concatenate([a.result().angles, b.result().angles]))
+    cold = IKStream(hand, 250, free_root=True)  # a cold start is not the same (can fail)
+    cold.solve(0, X[150:])
+    assert not np.array_equal(whole[150:], cold.result().angles)
+    with pytest.raises(DimensionError, match="warm_state"):
+        IKStream(hand, 10, warm_state=np.zeros(3))
