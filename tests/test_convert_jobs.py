@@ -144,13 +144,15 @@ def test_cli_jobs(hand, tmp_path, one_line_exit, capsys):
     write_markers(path, traj.slice_frames(0, 2400))
     err = one_line_exit(["convert", path, "-o", tmp_path / "bad.csv", "--jobs", "-1"])
     assert "--jobs must be >= 0" in err and not (tmp_path / "bad.csv").exists()
-    for jobs, out in (("1", "one.csv"), ("2", "two.csv"), ("0", "all.csv")):
+    for jobs, out in (("1", "one.csv"), ("2", "two.csv"), ("0", "zero.csv")):
         assert main(["convert", str(path), "-o", str(tmp_path / out), "--no-plots",
                      "--jobs", jobs]) == 0
     capsys.readouterr()
     one = json.loads((tmp_path / "one.summary.json").read_text())
     two = json.loads((tmp_path / "two.summary.json").read_text())
-    assert "parallel" not in one and two["parallel"]["blocks"] == 2
+    zero = json.loads((tmp_path / "zero.summary.json").read_text())
+    assert "parallel" not in one and "parallel" not in zero  # 0 = this process, as for batch
+    assert two["parallel"]["blocks"] == 2
     assert one["frames"] == two["frames"] == 2400
     assert one["converged_pct"] == two["converged_pct"]
 

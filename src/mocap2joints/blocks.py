@@ -76,14 +76,15 @@ MIN_BLOCK_FRAMES = 1000
 
 
 def resolve_jobs(jobs: Any) -> int:
-    """Worker processes for ``jobs`` (``0``: every core this process may use)."""
+    """Worker processes for ``jobs``: ``0`` and ``1`` both solve in this process.
+
+    ``0`` means "in this process", as it does for ``batch --jobs``; give the number of
+    cores (``os.cpu_count()``) to use them all.
+    """
     if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 0:
-        raise ConfigError(f"jobs must be a whole number >= 0 (1 = one process, 0 = all cores), "
-                          f"got {jobs!r}")
-    if jobs == 0:
-        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
-            else os.cpu_count() or 1
-    return int(jobs)
+        raise ConfigError(f"jobs must be a whole number >= 0 (0 or 1 = this process, "
+                          f"N = N worker processes), got {jobs!r}")
+    return max(int(jobs), 1)
 
 
 def start_pool(jobs: int) -> LocalPool:

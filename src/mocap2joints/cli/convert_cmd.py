@@ -35,8 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write the residual PNG")
     p.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
                    help="worker processes solving blocks of a long trial in parallel (default 1; "
-                   "0 = all cores); the angles equal the one-process result within the solver's "
-                   "tolerance (trials shorter than two blocks of 1000 frames run in one process)")
+                   "0 = in this process, as for batch); the angles equal the one-process "
+                   "result within the solver's tolerance (trials shorter than two blocks of 1000 "
+                   "frames run in one process)")
 
 
 def outputs_for(out: Path) -> tuple[Path, Path]:
@@ -54,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     if args.jobs < 0:
-        raise ConfigError(f"--jobs must be >= 0 (1 = one process, 0 = all cores), got {args.jobs}")
+        raise ConfigError(f"--jobs must be >= 0 (0 or 1 = this process, N = N worker "
+                          f"processes), got {args.jobs}")
     if out.suffix.lower() not in (".csv", ".parquet", ".mot"):
         raise ConfigError(f"output {out}: unknown table format {out.suffix!r} "
                           "(use .csv, .parquet or .mot)")
