@@ -2,8 +2,9 @@
 
 Not public API.  A reader parses its header line by line from a :class:`TextHead`
 and hands the body to :func:`read_body`, which fills preallocated arrays
-(:func:`releasable_empty`) block by block: each block of text goes through pandas'
-C parser after a vectorised structure check, and a block it cannot vouch for is
+(:func:`releasable_empty`) block by block: each block of text goes through a
+compiled exact parser of plain decimals (:mod:`._numparse`; pandas' C parser where it
+declines) after a vectorised structure check, and a block it cannot vouch for is
 re-parsed cell by cell by :func:`~mocap2joints.io._common.parse_numeric`, which
 gives the values and errors (exact line and column) of reading the whole file line
 by line.  Lines are those of ``str.splitlines`` on the decoded text, as when the
@@ -24,6 +25,7 @@ import numpy as np
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import NA_TOKENS, parse_numeric
+from mocap2joints.io._numparse import parse_block
 
 __all__ = ["BLOCK_BYTES", "NumericBody", "TextHead", "check_increasing", "read_body",
            "release_rows", "releasable_empty", "token_decimals"]
@@ -298,8 +300,6 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     Returns ``(n_lines, n_rows, skipped line indices, values (n_rows, len(use)),
     (exponent, decimals))``.
     """
-    import pandas as pd
-
     if b"\r" in chunk:
         if chunk.count(b"\r") != chunk.count(b"\r\n"):
             return None  # lone carriage returns: line ends the precise parser handles
@@ -343,18 +343,22 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     skipped = np.flatnonzero(~keep)
     if not kept.size:
         return nl.size, 0, skipped, np.empty((0, len(use))), (False, 0)
-    data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
     ucols = sorted(set(use))
-    try:
-        df = pd.read_csv(io.BytesIO(data), sep=sep, header=None,
-                         names=list(range(int(n_cells.max()))), usecols=ucols,
-                         dtype=np.float64, na_values=sorted(na), keep_default_na=False,
-                         quoting=csv.QUOTE_NONE, engine="c", skip_blank_lines=False)
-    except (ValueError, TypeError, OverflowError):
-        return None
-    if len(df) != kept.size:
-        return None
-    vals = df.to_numpy(dtype=np.float64)
+    vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells, compiled
+    if vals is None:  # a cell off the exact path: pandas' C parser for this block
+        import pandas as pd
+
+        data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
+        try:
+            df = pd.read_csv(io.BytesIO(data), sep=sep, header=None,
+                             names=list(range(int(n_cells.max()))), usecols=ucols,
+                             dtype=np.float64, na_values=sorted(na), keep_default_na=False,
+                             quoting=csv.QUOTE_NONE, engine="c", skip_blank_lines=False)
+        except (ValueError, TypeError, OverflowError):
+            return None
+        if len(df) != kept.size:
+            return None
+        vals = df.to_numpy(dtype=np.float64)
     if ucols != use:
         vals = vals[:, [ucols.index(c) for c in use]]
     if required_pos and np.isnan(vals[:, required_pos]).any():
