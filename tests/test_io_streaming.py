@@ -299,6 +299,7 @@ def test_chunked_writers_equal_one_piece(tmp_path, rng, monkeypatch, ext):
     one = tmp_path / f"one{ext}"
     write_angle_table(one, tab)
     monkeypatch.setattr(tables, "WRITE_ROWS", 97)  # 11 pieces
+    monkeypatch.setattr(tables, "CSV_ROWS", 97)
     many = tmp_path / f"many{ext}"
     write_angle_table(many, tab)
     if ext != ".parquet":

@@ -46,8 +46,8 @@ __all__ = ["TrialResult", "process_trial", "process_markers", "trial_quality", "
 log = logging.getLogger(__name__)
 
 #: Frames per block of palm registration, filtering and IK (the temporaries of one
-#: block: ~50 MB at 19 markers).
-CHUNK_FRAMES = 50_000
+#: block: ~20 MB at 19 markers; 50,000 before issue 12: same output, +40 MB peak).
+CHUNK_FRAMES = 20_000
 
 
 @dataclass(frozen=True, eq=False)

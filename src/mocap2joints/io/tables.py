@@ -166,8 +166,12 @@ def _meta_lines(table: JointAngleTable, angle_units: str) -> list[str]:
     ]
 
 
-#: Rows formatted / converted at a time by the writers (bounded temporaries).
+#: Rows converted at a time by the Parquet (one row group each) and .mot writers
+#: (bounded temporaries).
 WRITE_ROWS = 1 << 16
+#: Rows formatted at a time by the CSV writer: its temporaries are Python floats and
+#: text (~1 KB per row at 30 columns), so fewer rows than a Parquet row group.
+CSV_ROWS = 1 << 14
 
 
 def _csv_quote(text: str) -> str:
@@ -223,10 +227,10 @@ def _write_csv(path, table, schema, cols, scale) -> None:
         fh.write("\n".join(lines) + "\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow([name for name, _, _ in cols])
-        for s in range(0, table.n_frames, WRITE_ROWS):
+        for s in range(0, table.n_frames, CSV_ROWS):
             chunk = []
             for (name, values, _), fmt in zip(cols, fmts, strict=True):
-                v = values[s:s + WRITE_ROWS]
+                v = values[s:s + CSV_ROWS]
                 chunk.append(_csv_column(v * scale if name in dofs else v, dtypes[name], fmt))
             fh.write(_csv_rows(chunk))
 

@@ -108,13 +108,14 @@ def moving_average(
     if n_t == 0 or a.shape[1] == 0:
         return np.moveaxis(a.reshape(moved), 0, axis).copy()
     h = int(window) // 2
-    # Work on contiguous time series (K, T), a few columns at a time.
-    cols = np.ascontiguousarray(a.T)
-    out = np.empty_like(cols)
+    # Work on contiguous time series (K, T), a few columns at a time (each block copied
+    # in and written back: no full-size transposed copy of the input).
+    out = np.empty(a.shape)
     block = max(1, _BLOCK_VALUES // max(n_t, 1))
-    for j in range(0, cols.shape[0], block):
-        out[j:j + block] = _moving_average_rows(cols[j:j + block], h, edge, min_fraction)
-    return np.moveaxis(out.T.reshape(moved), 0, axis)
+    for j in range(0, a.shape[1], block):
+        cols = np.ascontiguousarray(a[:, j:j + block].T)
+        out[:, j:j + block] = _moving_average_rows(cols, h, edge, min_fraction).T
+    return np.moveaxis(out.reshape(moved), 0, axis)
 
 
 _BLOCK_VALUES = 1 << 19  # columns are processed in blocks of about this many samples

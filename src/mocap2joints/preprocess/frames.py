@@ -140,9 +140,10 @@ def register_palm(traj: MarkerTrajectories, palm_names, palm_model_points: np.nd
     T[ok, :3, :3] = R[ok]
     T[ok, :3, 3] = t[ok]
     T[ok, 3] = (0, 0, 0, 1)
-    pos = np.full_like(traj.positions, np.nan)
-    if ok.any():
-        pos[ok] = apply_transform(T[ok], traj.positions[ok])
+    # every frame at once: a flagged frame's transform is NaN, so are its markers (no
+    # subset copies of the positions: one output array, transformed in place)
+    pos = np.matmul(traj.positions, T[:, :3, :3].transpose(0, 2, 1))
+    pos += T[:, None, :3, 3]
     markers = traj.replace(positions=pos, frame="S_H")
     return PalmRegistration(T, rms_mm, ok, reason, markers)
 
