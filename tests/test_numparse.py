@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-import mocap2joints.io.stream as stream
+import mocap2joints.io._numparse as numparse
 from mocap2joints.io._common import NA_TOKENS
 from mocap2joints.io._numparse import parse_block
 
@@ -81,7 +81,7 @@ def test_file_reads_the_same_as_with_pandas(tmp_path, monkeypatch):
     path = tmp_path / "t.trc"
     write_markers(path, MarkerTrajectories(X, ("A", "B", "C", "D", "E"), 200.0))
     ours = read_markers(path).positions
-    monkeypatch.setattr(stream, "parse_block", lambda *a, **k: None)
+    monkeypatch.setattr(numparse, "parse_block", lambda *a, **k: None)
     theirs = read_markers(path).positions
     assert np.array_equal(ours.view(np.int64), theirs.view(np.int64))
     assert np.isnan(ours[100:140, 2]).all()

@@ -25,7 +25,6 @@ import numpy as np
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import NA_TOKENS, parse_numeric
-from mocap2joints.io._numparse import parse_block
 
 __all__ = ["BLOCK_BYTES", "NumericBody", "TextHead", "check_increasing", "read_body",
            "release_rows", "releasable_empty", "token_decimals"]
@@ -343,6 +342,8 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     skipped = np.flatnonzero(~keep)
     if not kept.size:
         return nl.size, 0, skipped, np.empty((0, len(use))), (False, 0)
+    from mocap2joints.io._numparse import parse_block  # numba: not for --help / the parser
+
     ucols = sorted(set(use))
     vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells, compiled
     if vals is None:  # a cell off the exact path: pandas' C parser for this block
