@@ -19,6 +19,11 @@ conversions with that code too, interleaved (``--repeats`` rounds, medians), and
 ours / baseline ratios of the child's CPU time (user + sys) as well as wall times, the
 start-up of a tiny trial, peak memory against the 96k-frame marker array, and the load
 average: on a shared machine absolute figures are depressed, ratios much less.
+
+Peak memory is the child's VmHWM (max resident set of the whole process: interpreter,
+imports, kernel, data), printed as a multiple of the marker array and, minus the
+same figure of a 200-frame convert to the same format (the import baseline), as what
+the trial itself costs.
 """
 
 from __future__ import annotations
@@ -137,16 +142,16 @@ def side_by_side(args, tmp: Path) -> None:
     runs = {"ours": None, "baseline": args.baseline_src}
     for src in runs.values():  # warm-up: JIT compile + cache for both trees
         run_convert(tiny, tmp / "tiny.csv", src)
-    rec: dict = {(who, case): [] for who in runs for case in ("tiny", "csv", "parquet")}
+    cases = (("tiny", tiny, tmp / "t.csv"), ("tiny_pq", tiny, tmp / "t.parquet"),
+             ("csv", trc, tmp / "a.csv"), ("parquet", trc, tmp / "a.parquet"))
+    rec: dict = {(who, case): [] for who in runs for case, _, _ in cases}
     rss: dict = {}
     for _ in range(args.repeats):
         for who, src in runs.items():
-            for case, trial, out in (("tiny", tiny, tmp / "t.csv"), ("csv", trc, tmp / "a.csv"),
-                                     ("parquet", trc, tmp / "a.parquet")):
+            for case, trial, out in cases:
                 wall, peak, s = run_convert(trial, out, src)
                 rec[who, case].append((wall, s["_cpu_s"]))
-                if case == "parquet":
-                    rss[who] = max(rss.get(who, 0), peak)
+                rss[who, case] = max(rss.get((who, case), 0), peak)
     med = {k: (float(np.median([w for w, _ in v])), float(np.median([c for _, c in v])))
            for k, v in rec.items()}
     la = ", ".join(f"{x:.1f}" for x in os.getloadavg())
@@ -155,19 +160,35 @@ def side_by_side(args, tmp: Path) -> None:
     print(f"  {'case':34s} {'ours wall':>9s} {'ours CPU':>9s} {'base wall':>9s} "
           f"{'base CPU':>9s} {'CPU ratio':>9s} {'ours frames/s (CPU)':>20s}")
     for case, label, n in (("tiny", "convert, 200-frame trial (start-up)", 0),
+                           ("tiny_pq", "  the same -> Parquet", 0),
                            ("csv", f"convert {args.frames} frames -> CSV", args.frames),
                            ("parquet", f"convert {args.frames} frames -> Parquet", args.frames)):
         (ow, oc), (bw, bc) = med["ours", case], med["baseline", case]
         fps = f"{n / oc:,.0f}" if n else "-"
         print(f"  {label:34s} {ow:8.2f}s {oc:8.2f}s {bw:8.2f}s {bc:8.2f}s {bc / oc:8.2f}x "
               f"{fps:>20s}")
-    print(f"  peak RSS, {args.frames} frames -> Parquet: ours {rss['ours'] / 2**20:.0f} MiB = "
-          f"{rss['ours'] / array_bytes:.1f}x the {array_bytes / 2**20:.0f} MiB marker array; "
-          f"baseline {rss['baseline'] / 2**20:.0f} MiB = {rss['baseline'] / array_bytes:.1f}x")
-    (_, oc_csv), (_, oc_pq), (ow_tiny, _) = med["ours", "csv"], med["ours", "parquet"], med["ours", "tiny"]
+    # Peak memory = max resident set (VmHWM) of the whole convert process; the import
+    # baseline = the same of a 200-frame convert to the same format (interpreter, every
+    # module imported, the IK kernel loaded); the trial's own memory is the difference.
+    mib = 2 ** 20
+    print(f"  peak memory (max RSS of the whole process) vs the {array_bytes / mib:.1f} MiB "
+          f"float64 marker array of {args.frames} frames; import baseline = max RSS of the "
+          "200-frame convert to the same format:")
+    ratio = {}
+    for case, base in (("csv", "tiny"), ("parquet", "tiny_pq")):
+        for who in runs:
+            peak, b = rss[who, case], rss[who, base]
+            ratio[who, case] = (peak / array_bytes, (peak - b) / array_bytes)
+            print(f"    {case:8s} {who:8s}: peak {peak / mib:5.0f} MiB = "
+                  f"{peak / array_bytes:4.1f}x; baseline {b / mib:4.0f} MiB; "
+                  f"peak - baseline {(peak - b) / mib:4.0f} MiB = {(peak - b) / array_bytes:.2f}x")
+    (_, oc_csv), (_, oc_pq), (ow_tiny, oc_tiny) = (med["ours", "csv"], med["ours", "parquet"],
+                                                   med["ours", "tiny"])
     print(f"  targets: Parquet >= 30,000 frames/s ({args.frames / oc_pq:,.0f} CPU), CSV >= 25,000 "
-          f"({args.frames / oc_csv:,.0f} CPU), tiny trial <= 1 s ({ow_tiny:.2f} s wall), peak "
-          f"<= 4x ({rss['ours'] / array_bytes:.1f}x)")
+          f"({args.frames / oc_csv:,.0f} CPU), tiny trial <= 1 s ({oc_tiny:.2f} s CPU, "
+          f"{ow_tiny:.2f} s wall), peak <= 4x (Parquet {ratio['ours', 'parquet'][0]:.1f}x whole "
+          f"process, {ratio['ours', 'parquet'][1]:.2f}x above the baseline; CSV "
+          f"{ratio['ours', 'csv'][0]:.1f}x / {ratio['ours', 'csv'][1]:.2f}x)")
 
 
 def main() -> None:

@@ -1,6 +1,7 @@
 """Streamed marker readers (block-wise fast parser) and chunked table writers.
 
-The fast path parses blocks with pandas' C parser after a vectorised structure check;
+The fast path parses blocks with the compiled exact parser (io._numparse; pandas' C
+parser for a block it declines) after a vectorised structure check;
 anything it cannot vouch for is re-parsed cell by cell.  Oracles: Python ``float`` of
 every generated token (values must be bit-identical), and the same file read with the
 fast path disabled (same values, same errors, same line numbers).
