@@ -443,8 +443,9 @@ def read_body(
     (:func:`mocap2joints.io._numparse.parse_block`; pandas' C parser for a block it
     declines), after a vectorised check of its structure (cells per line, blank
     trailing cells, characters), so no Python object is made per cell and the memory
-    used is the output plus about one block.  A block the check or the C parser rejects -- or whose values could differ from Python's
-    ``float`` of the stripped cell -- is parsed again cell by cell with
+    used is the output plus about one block.  A block the check or the parsers
+    reject -- or whose values could differ from Python's ``float`` of the stripped
+    cell -- is parsed again cell by cell with
     :func:`parse_numeric`, which gives the same values and the same errors (naming
     line and column) as reading the whole file line by line.
 
