@@ -108,3 +108,18 @@ def test_convert_imports_no_heavy_optional_module(tmp_path):
                           check=False)
     assert proc.returncode == 0, proc.stderr
     assert "LOADED []" in proc.stdout, proc.stdout
+
+
+def test_read_only_process_loads_no_numba(tmp_path):
+    """Reading alone (``inspect``) parses with pandas: numba's import costs more there."""
+    from mocap2joints.io import write_markers
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    trc = tmp_path / "r.trc"
+    write_markers(trc, MarkerTrajectories(np.ones((50, 2, 3)), ("A", "B"), 100.0))
+    code = ("import sys; from mocap2joints.io import read_markers; "
+            f"x = read_markers({str(trc)!r}).positions; "
+            "print('NUMBA', 'numba' in sys.modules, float(x.sum()))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert "NUMBA False 300.0" in out, out

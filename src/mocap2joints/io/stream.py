@@ -4,7 +4,9 @@ Not public API.  A reader parses its header line by line from a :class:`TextHead
 and hands the body to :func:`read_body`, which fills preallocated arrays
 (:func:`releasable_empty`) block by block: each block of text goes through a
 compiled exact parser of plain decimals (:mod:`._numparse`; pandas' C parser where it
-declines) after a vectorised structure check, and a block it cannot vouch for is
+declines, and in a process that has not loaded numba: a read-only command such as
+``inspect`` pays less for pandas' import than for numba's, a command that runs the IK
+has numba loaded already) after a vectorised structure check, and a block it cannot vouch for is
 re-parsed cell by cell by :func:`~mocap2joints.io._common.parse_numeric`, which
 gives the values and errors (exact line and column) of reading the whole file line
 by line.  Lines are those of ``str.splitlines`` on the decoded text, as when the
@@ -18,6 +20,7 @@ import csv
 import io
 import mmap
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -342,11 +345,13 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     skipped = np.flatnonzero(~keep)
     if not kept.size:
         return nl.size, 0, skipped, np.empty((0, len(use))), (False, 0)
-    from mocap2joints.io._numparse import parse_block  # numba: not for --help / the parser
-
     ucols = sorted(set(use))
-    vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells, compiled
-    if vals is None:  # a cell off the exact path: pandas' C parser for this block
+    vals = None
+    if "numba" in sys.modules:  # a process that runs the IK: no pandas import (see above)
+        from mocap2joints.io._numparse import parse_block
+
+        vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells
+    if vals is None:  # a cell off the exact path, or no numba loaded: pandas' C parser
         import pandas as pd
 
         data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
@@ -441,12 +446,12 @@ def read_body(
     The file is read from byte ``offset`` on in blocks of about ``block_bytes``; each
     block is parsed by a compiled parser of plain decimal cells, exact by construction
     (:func:`mocap2joints.io._numparse.parse_block`; pandas' C parser for a block it
-    declines), after a vectorised check of its structure (cells per line, blank
-    trailing cells, characters), so no Python object is made per cell and the memory
-    used is the output plus about one block.  A block the check or the parsers
-    reject -- or whose values could differ from Python's ``float`` of the stripped
-    cell -- is parsed again cell by cell with
-    :func:`parse_numeric`, which gives the same values and the same errors (naming
+    declines, or when numba is not loaded: see the module docstring), after a
+    vectorised check of its structure (cells per line, blank trailing cells,
+    characters), so no Python object is made per cell and the memory used is the
+    output plus about one block.  A block the check or the parsers reject -- or whose
+    values could differ from Python's ``float`` of the stripped cell -- is parsed again
+    cell by cell with :func:`parse_numeric`, which gives the same values and the same errors (naming
     line and column) as reading the whole file line by line.
 
     Parameters
