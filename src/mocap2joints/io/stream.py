@@ -2,8 +2,11 @@
 
 Not public API.  A reader parses its header line by line from a :class:`TextHead`
 and hands the body to :func:`read_body`, which fills preallocated arrays
-(:func:`releasable_empty`) block by block: each block of text goes through pandas'
-C parser after a vectorised structure check, and a block it cannot vouch for is
+(:func:`releasable_empty`) block by block: each block of text goes through a
+compiled exact parser of plain decimals (:mod:`._numparse`; pandas' C parser where it
+declines, and in a process that has not loaded numba: a read-only command such as
+``inspect`` pays less for pandas' import than for numba's, a command that runs the IK
+has numba loaded already) after a vectorised structure check, and a block it cannot vouch for is
 re-parsed cell by cell by :func:`~mocap2joints.io._common.parse_numeric`, which
 gives the values and errors (exact line and column) of reading the whole file line
 by line.  Lines are those of ``str.splitlines`` on the decoded text, as when the
@@ -17,6 +20,7 @@ import csv
 import io
 import mmap
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -345,8 +349,6 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     Returns ``(n_lines, n_rows, skipped line indices, values (n_rows, len(use)),
     (exponent, decimals))``.
     """
-    import pandas as pd
-
     if b"\r" in chunk:
         if chunk.count(b"\r") != chunk.count(b"\r\n"):
             return None  # lone carriage returns: line ends the precise parser handles
@@ -377,18 +379,26 @@ def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], requir
     skipped = np.flatnonzero(~keep)
     if not kept.size:
         return nl.size, 0, skipped, np.empty((0, len(use))), (False, 0)
-    data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
     ucols = sorted(set(use))
-    try:
-        df = pd.read_csv(io.BytesIO(data), sep=sep, header=None,
-                         names=list(range(int(n_cells.max()))), usecols=ucols,
-                         dtype=np.float64, na_values=sorted(na), keep_default_na=False,
-                         quoting=csv.QUOTE_NONE, engine="c", skip_blank_lines=False)
-    except (ValueError, TypeError, OverflowError):
-        return None
-    if len(df) != kept.size:
-        return None
-    vals = df.to_numpy(dtype=np.float64)
+    vals = None
+    if "numba" in sys.modules:  # a process that runs the IK: no pandas import (see above)
+        from mocap2joints.io._numparse import parse_block
+
+        vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells
+    if vals is None:  # a cell off the exact path, or no numba loaded: pandas' C parser
+        import pandas as pd
+
+        data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
+        try:
+            df = pd.read_csv(io.BytesIO(data), sep=sep, header=None,
+                             names=list(range(int(n_cells.max()))), usecols=ucols,
+                             dtype=np.float64, na_values=sorted(na), keep_default_na=False,
+                             quoting=csv.QUOTE_NONE, engine="c", skip_blank_lines=False)
+        except (ValueError, TypeError, OverflowError):
+            return None
+        if len(df) != kept.size:
+            return None
+        vals = df.to_numpy(dtype=np.float64)
     if ucols != use:
         vals = vals[:, [ucols.index(c) for c in use]]
     if required_pos and np.isnan(vals[:, required_pos]).any():
@@ -472,12 +482,14 @@ def read_body(
     """Parse the numeric rows of a delimited text file into preallocated float64 arrays.
 
     The file is read from byte ``offset`` on in blocks of about ``block_bytes``; each
-    block is parsed by pandas' C parser after a vectorised check of its structure
-    (cells per line, blank trailing cells, characters), so no Python object is made
-    per cell and the memory used is the output plus about one block.  A block the
-    check or the C parser rejects -- or whose values could differ from Python's
-    ``float`` of the stripped cell -- is parsed again cell by cell with
-    :func:`parse_numeric`, which gives the same values and the same errors (naming
+    block is parsed by a compiled parser of plain decimal cells, exact by construction
+    (:func:`mocap2joints.io._numparse.parse_block`; pandas' C parser for a block it
+    declines, or when numba is not loaded: see the module docstring), after a
+    vectorised check of its structure (cells per line, blank trailing cells,
+    characters), so no Python object is made per cell and the memory used is the
+    output plus about one block.  A block the check or the parsers reject -- or whose
+    values could differ from Python's ``float`` of the stripped cell -- is parsed again
+    cell by cell with :func:`parse_numeric`, which gives the same values and the same errors (naming
     line and column) as reading the whole file line by line.
 
     Parameters
