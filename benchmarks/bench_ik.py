@@ -1,25 +1,36 @@
-"""IK throughput on one core: the numba kernel vs a per-frame scipy + Pinocchio baseline.
+"""IK throughput on one core: the numba kernel vs a previous implementation and a scipy baseline.
 
 Data: the bundled 15-DoF hand with 19 markers, a smooth synthetic motion (sums of
-sinusoids inside the joint limits, 480 Hz) with 0.5 mm isotropic marker noise.
+sinusoids inside the joint limits, 480 Hz), noise-free and with 0.5 mm isotropic marker
+noise.
 
-* kernel:   ``solve_ik`` (warm start from the previous frame, default IKConfig), timed
-            after the JIT warm-up; the compile time is reported separately (a fresh
-            numba cache directory is used unless ``--use-cache``).
-* per-chain vs whole tree: ``solve_ik`` (fixed palm: each finger its own LM) against
-            the whole-tree LM (``_solve_ik_whole``) on the same frames, noise-free and
-            at 0.5 mm, interleaved repetitions, median CPU time (time.process_time);
-            the largest angle difference between the two is printed (target <= 1e-6
-            rad), and the load average, since a shared machine depresses absolute
-            figures (the ratios, measured side by side, hold up better).
-* baseline: ``scipy.optimize.least_squares`` per frame (TRF with bounds, 2-point
-            finite-difference Jacobian, default tolerances, warm start) on a Python
-            residual built from ``HandModel.marker_positions`` (Pinocchio FK).  Only
-            ``--baseline-frames`` frames are timed; frames/s is extrapolated from them.
+* side by side (``--baseline-src DIR``, e.g. the ``src`` of an export of ``main``): two
+            worker processes, one importing this tree, one ``DIR``, solve the same
+            frames with ``solve_ik`` (fixed palm and joint palm, noise-free and 0.5 mm),
+            interleaved (``--repeats`` rounds, the order of the two alternating),
+            medians of the CPU time of each call (time.process_time, Python wrapper
+            included); ratios ours / baseline, the largest angle difference between
+            the two (same optimum: <= 1e-6 rad), and the accuracy of each on an
+            independent reference hand: markers from the NumPy FK of the bundled hand
+            parameters (:func:`mocap2joints.synth.hands.forward_markers`, not the
+            kernel's FK), moved through the lab by a moving palm pose, 0.5 mm noise on
+            every marker, Kabsch palm registration, then the fixed palm and the joint
+            palm (joint RMS error against the truth [deg]).
+* per-chain / arrowhead vs whole tree: ``solve_ik`` against the whole-tree LM
+            (``_solve_ik_whole``) of this tree on the same frames, interleaved, medians;
+            the largest angle difference (target <= 1e-6 rad).
+* scipy:    ``scipy.optimize.least_squares`` per frame (TRF with bounds, 2-point
+            finite-difference Jacobian, warm start) on a Python residual built from
+            ``HandModel.marker_positions`` (Pinocchio FK); only ``--scipy-frames``
+            frames are timed and frames/s extrapolated (0: skipped).
+
+The machine, the thread settings and the load average are printed: on a shared
+machine absolute figures are depressed, ratios measured side by side much less.
 
 Usage::
 
-    PYTHONPATH=src python benchmarks/bench_ik.py [--frames 20000] [--baseline-frames 300]
+    git archive main | tar -x -C /tmp/main_src    # the previous implementation
+    PYTHONPATH=src python benchmarks/bench_ik.py --baseline-src /tmp/main_src/src
 """
 
 from __future__ import annotations
@@ -30,12 +41,20 @@ for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MK
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
+import shutil  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from _machine import cpu_model  # noqa: E402
+
+CASES = (("fixed palm, noise-free", False, False), ("fixed palm, 0.5 mm", True, False),
+         ("joint palm, noise-free", False, True), ("joint palm, 0.5 mm", True, True))
+NOISE_M = 0.5e-3
 
 
 def smooth_motion(model, T, rng, rate=480.0):
@@ -50,67 +69,200 @@ def smooth_motion(model, T, rng, rate=480.0):
     return model.lower + (model.upper - model.lower) * (0.5 + 0.45 * Q)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=20000)
-    ap.add_argument("--baseline-frames", type=int, default=300)
-    ap.add_argument("--repeats", type=int, default=5, help="kernel timing: best of N runs")
-    ap.add_argument("--use-cache", action="store_true",
-                    help="keep numba's on-disk cache (compile time then = cache load)")
-    args = ap.parse_args(argv)
-    if not args.use_cache:
-        os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="m2j_numba_")
-
-    import numba
+def data(T):
+    """Model, true angles, noise-free and noisy palm-frame markers (seeded)."""
     import numpy as np
-    import scipy
-    from scipy.optimize import least_squares
 
-    from mocap2joints.config import IKConfig
-    from mocap2joints.ik.solver import _solve_ik_whole, solve_ik
     from mocap2joints.kinematics.model import load_model
 
     hand = load_model()
     rng = np.random.default_rng(0)
-    T = args.frames
     Q = smooth_motion(hand, T, rng)
-    X = hand.marker_positions_many(Q) + rng.normal(0, 0.5e-3, (T, hand.n_markers, 3))
-    cfg = IKConfig()
-
-    # ---------------------------------------------------------------- kernel
-    t0 = time.perf_counter()
-    solve_ik(hand, X[:5], config=cfg, q0=Q[0])
-    solve_ik(hand, X[:5], config=cfg, q0=Q[0], free_root=True)
-    compile_s = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(args.repeats):
-        res = solve_ik(hand, X, config=cfg, q0=Q[0])
-        best = min(best, res.elapsed_s)
-    k_fps = T / best
-    k_err = np.degrees(np.sqrt(np.mean((res.angles - Q) ** 2)))
-    best_fr = np.inf
-    for _ in range(max(1, args.repeats // 2)):
-        res_fr = solve_ik(hand, X, config=cfg, q0=Q[0], free_root=True)
-        best_fr = min(best_fr, res_fr.elapsed_s)
-
-    # ------------------------------------------------ per-chain vs whole tree
     P = hand.marker_positions_many(Q)
-    side = []
-    for label, D, fr in (("fixed palm, noise-free", P, False), ("fixed palm, 0.5 mm", X, False),
-                         ("joint palm, noise-free", P, True), ("joint palm, 0.5 mm", X, True)):
+    X = P + rng.normal(0, NOISE_M, P.shape)
+    return hand, Q, P, X
+
+
+def reference_hand_markers(hand, T, rate=480.0):
+    """Truth (T, n_dof) and Kabsch-registered markers of the independent reference hand."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from mocap2joints.kinematics.handparams import load_hand_params
+    from mocap2joints.preprocess.frames import register_palm
+    from mocap2joints.synth.hands import forward_markers
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    rng = np.random.default_rng(1)
+    Q = smooth_motion(hand, T, rng, rate)
+    P = forward_markers(load_hand_params(), hand.markerset, Q, tuple(hand.dof_names))
+    t = np.arange(T) / rate
+    R = Rotation.from_rotvec(np.deg2rad(40) * np.sin(2 * np.pi * 0.1 * t)[:, None]
+                             * np.array([0.3, 0.5, 0.8])).as_matrix()
+    trans = np.stack([0.3 + 0.1 * np.sin(2 * np.pi * 0.07 * t),
+                      0.05 * np.cos(2 * np.pi * 0.05 * t), 1.0 + 0.0 * t], axis=1)
+    X = np.einsum("tij,tmj->tmi", R, P) + trans[:, None] + rng.normal(0, NOISE_M, P.shape)
+    pidx = hand.markerset.palm_indices
+    reg = register_palm(MarkerTrajectories(X, hand.marker_names, rate), hand.markerset.palm,
+                        hand.markerset.offsets[pidx])
+    return Q, reg.markers.positions
+
+
+def worker(T: int, out_dir: str) -> int:
+    """Serve timing requests on stdin (one JSON line each) for the tree on ``sys.path``."""
+    import numpy as np
+
+    import mocap2joints
+    from mocap2joints.ik.solver import solve_ik
+
+    hand, Q, P, X = data(T)
+    solve_ik(hand, X[:5], q0=Q[0])
+    solve_ik(hand, X[:5], q0=Q[0], free_root=True)
+    print(json.dumps({"ready": str(Path(mocap2joints.__file__).parent)}), flush=True)
+    for line in sys.stdin:
+        req = json.loads(line)
+        if req["cmd"] == "quit":
+            break
+        if req["cmd"] == "solve":
+            _, noisy, fr = CASES[req["case"]]
+            c0 = time.process_time()
+            res = solve_ik(hand, X if noisy else P, q0=Q[0], free_root=fr)
+            cpu = time.process_time() - c0
+            np.save(Path(out_dir) / f"angles{req['case']}.npy", res.angles)
+            print(json.dumps({"cpu": cpu, "iters": float(res.iterations.mean()),
+                              "conv": float(res.converged.mean())}), flush=True)
+        elif req["cmd"] == "accuracy":
+            Qr, Xr = reference_hand_markers(hand, req["frames"])
+            rms = {}
+            for name, fr in (("fixed", False), ("joint", True)):
+                res = solve_ik(hand, Xr, q0=Qr[0], free_root=fr)
+                rms[name] = float(np.degrees(np.sqrt(np.nanmean((res.angles - Qr) ** 2))))
+            print(json.dumps(rms), flush=True)
+    return 0
+
+
+class Worker:
+    """A worker process importing the tree ``src`` (None: this one)."""
+
+    def __init__(self, src: str | None, T: int, use_cache: bool):
+        self.dir = tempfile.mkdtemp(prefix="m2j_bench_ik_")
+        env = dict(os.environ)
+        here = str(Path(__file__).resolve().parents[1] / "src")
+        env["PYTHONPATH"] = src or here
+        if not use_cache:
+            env["NUMBA_CACHE_DIR"] = os.path.join(self.dir, "numba")
+        self.p = subprocess.Popen([sys.executable, __file__, "--worker", "--frames", str(T),
+                                   "--out", self.dir], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True, env=env)
+        self.where = self.ask(None)["ready"]
+
+    def ask(self, req):
+        assert self.p.stdin is not None and self.p.stdout is not None
+        if req is not None:
+            self.p.stdin.write(json.dumps(req) + "\n")
+            self.p.stdin.flush()
+        line = self.p.stdout.readline()
+        if not line:
+            raise SystemExit(f"bench worker ({self.where if hasattr(self, 'where') else '?'}) "
+                             "died")
+        return json.loads(line)
+
+    def angles(self, case):
+        import numpy as np
+
+        return np.load(Path(self.dir) / f"angles{case}.npy")
+
+    def close(self):
+        try:
+            self.ask({"cmd": "quit"})
+        except (SystemExit, json.JSONDecodeError, BrokenPipeError):
+            pass
+        self.p.wait(timeout=30)
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def side_by_side(args):
+    """Ours vs ``--baseline-src``: interleaved rounds in two workers, medians."""
+    import numpy as np
+
+    T = args.frames
+    ours = Worker(None, T, args.use_cache)
+    base = Worker(args.baseline_src, T, args.use_cache)
+    try:
+        rec = {(who, c): [] for who in ("ours", "base") for c in range(len(CASES))}
+        info = {}
+        for r in range(args.repeats):
+            for c in range(len(CASES)):
+                pair = (("ours", ours), ("base", base))
+                for who, wk in pair if r % 2 == 0 else pair[::-1]:
+                    ans = wk.ask({"cmd": "solve", "case": c})
+                    rec[who, c].append(ans["cpu"])
+                    info[who, c] = ans
+        diffs = [float(np.nanmax(np.abs(ours.angles(c) - base.angles(c))))
+                 for c in range(len(CASES))]
+        acc = {who: wk.ask({"cmd": "accuracy", "frames": args.accuracy_frames})
+               for who, wk in (("ours", ours), ("base", base))}
+    finally:
+        ours.close()
+        base.close()
+    print(f"side by side: ours ({ours.where}) vs baseline ({base.where}); {T} frames per call, "
+          f"median CPU time of {args.repeats} interleaved rounds (solve_ik, wrapper included)")
+    print(f"  {'case':24s} {'ratio':>6s} {'ours fr/s':>10s} {'base fr/s':>10s} "
+          f"{'ours it/fr':>10s} {'base it/fr':>10s} {'max |dq| [rad]':>15s}")
+    ratio = {}
+    for c, (label, _, _) in enumerate(CASES):
+        fo, fb = T / np.median(rec["ours", c]), T / np.median(rec["base", c])
+        ratio[label] = fo / fb
+        print(f"  {label:24s} {fo / fb:5.2f}x {fo:10,.0f} {fb:10,.0f} "
+              f"{info['ours', c]['iters']:10.2f} {info['base', c]['iters']:10.2f} "
+              f"{diffs[c]:15.1e}")
+    print(f"  accuracy, independent reference hand ({args.accuracy_frames} frames, Kabsch palm, "
+          f"0.5 mm on every marker), joint RMS error: ours joint palm {acc['ours']['joint']:.3f}"
+          f" deg, fixed palm {acc['ours']['fixed']:.3f} deg; baseline joint palm "
+          f"{acc['base']['joint']:.3f} deg, fixed palm {acc['base']['fixed']:.3f} deg")
+    jp = min(ratio["joint palm, noise-free"], ratio["joint palm, 0.5 mm"])
+    print(f"  target: joint palm >= 2x the baseline ({'met' if jp >= 2.0 else 'NOT met'}: "
+          f"{jp:.2f}x); same optimum <= 1e-6 rad "
+          f"({'met' if max(diffs) <= 1e-6 else 'NOT met'}: {max(diffs):.1e})")
+
+
+def oracle(args, hand, Q, P, X):
+    """solve_ik vs this tree's whole-tree LM (the reference of the split solvers)."""
+    import numpy as np
+
+    from mocap2joints.ik.solver import _solve_ik_whole, solve_ik
+
+    T = args.frames
+    print("  solve_ik (per-chain with a fixed palm, arrowhead with the joint palm) vs this tree's "
+          f"whole-tree LM, median CPU time of {args.repeats} interleaved runs:")
+    print(f"  {'case':24s} {'solve_ik':>11s} {'whole tree':>11s} {'ratio':>6s} "
+          f"{'max |dq| [rad]':>15s}")
+    worst = 0.0
+    for label, noisy, fr in CASES:
+        D = X if noisy else P
         ta, tb = [], []
         for _ in range(args.repeats):  # interleaved: both see the same machine load
             c0 = time.process_time()
-            ra = solve_ik(hand, D, config=cfg, q0=Q[0], free_root=fr)
+            ra = solve_ik(hand, D, q0=Q[0], free_root=fr)
             ta.append(time.process_time() - c0)
             c0 = time.process_time()
-            rb = _solve_ik_whole(hand, D, config=cfg, q0=Q[0], free_root=fr)
+            rb = _solve_ik_whole(hand, D, q0=Q[0], free_root=fr)
             tb.append(time.process_time() - c0)
         diff = float(np.nanmax(np.abs(ra.angles - rb.angles)))
-        side.append((label, T / np.median(ta), T / np.median(tb), diff))
+        worst = max(worst, diff)
+        fa, fb = T / np.median(ta), T / np.median(tb)
+        print(f"  {label:24s} {fa:11,.0f} {fb:11,.0f} {fa / fb:5.2f}x {diff:15.1e}")
+    print(f"  same optimum as the whole tree <= 1e-6 rad: {'met' if worst <= 1e-6 else 'NOT met'}")
 
-    # -------------------------------------------------------------- baseline
-    nb = min(args.baseline_frames, T)
+
+def scipy_baseline(args, hand, Q, X):
+    """Per-frame scipy least_squares + Pinocchio FK on the first frames."""
+    import numpy as np
+    from scipy.optimize import least_squares
+
+    from mocap2joints.ik.solver import solve_ik
+
+    nb = min(args.scipy_frames, args.frames)
     lo, hi = hand.lower, hand.upper
     q = np.clip(Q[0], lo + 1e-9, hi - 1e-9)
     Qb = np.empty((nb, hand.n_dof))
@@ -121,46 +273,58 @@ def main(argv=None) -> int:
                             bounds=(lo, hi), method="trf")
         q = np.clip(sol.x, lo + 1e-9, hi - 1e-9)
         Qb[i] = sol.x
-    b_s = time.perf_counter() - t0
-    b_fps = nb / b_s
+    b_fps = nb / (time.perf_counter() - t0)
+    res = solve_ik(hand, X[:nb], q0=Q[0])
     b_err = np.degrees(np.sqrt(np.mean((Qb - Q[:nb]) ** 2)))
-    k_err_nb = np.degrees(np.sqrt(np.mean((res.angles[:nb] - Q[:nb]) ** 2)))
-    agree = np.degrees(np.abs(Qb - res.angles[:nb]).max())
+    k_err = np.degrees(np.sqrt(np.mean((res.angles - Q[:nb]) ** 2)))
+    print(f"  scipy least_squares + Pinocchio FK, fixed palm: {b_fps:,.1f} frames/s (timed on "
+          f"{nb} frames), RMS err {b_err:.2f} deg (kernel {k_err:.2f} deg), max |kernel - scipy| "
+          f"{np.degrees(np.abs(Qb - res.angles).max()):.3f} deg")
 
-    # ---------------------------------------------------------------- report
-    print("IK benchmark: 15 DoF, 19 markers, smooth motion at 480 Hz, 0.5 mm noise, 1 core")
-    print(f"  machine : {platform.platform()}; CPU {cpu_model()}; python "
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=20000)
+    ap.add_argument("--repeats", type=int, default=5, help="interleaved rounds (medians)")
+    ap.add_argument("--baseline-src", help="source tree to compare with, side by side")
+    ap.add_argument("--accuracy-frames", type=int, default=5000)
+    ap.add_argument("--scipy-frames", type=int, default=300)
+    ap.add_argument("--use-cache", action="store_true",
+                    help="keep numba's on-disk cache (compile time then = cache load)")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        return worker(args.frames, args.out)
+    if not args.use_cache:
+        os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="m2j_numba_")
+
+    import numba
+    import numpy as np
+    import scipy
+
+    from mocap2joints.ik.solver import solve_ik
+
+    print("IK benchmark: 15 DoF, 19 markers, smooth motion at 480 Hz, 1 core")
+    print(f"  machine : {platform.platform()}; CPU {cpu_model()}; {os.cpu_count()} CPUs; python "
           f"{sys.version.split()[0]}; numpy {np.__version__}; numba {numba.__version__}; "
           f"scipy {scipy.__version__}")
     print(f"  threads : NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']} "
-          f"OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")
-    print(f"  JIT     : {compile_s:.1f} s ({'cache load' if args.use_cache else 'fresh compile'}"
-          ", fixed and free root)")
-    print(f"  {'solver':44s} {'frames':>7s} {'frames/s':>11s} {'ratio':>8s} {'RMS err':>8s}")
-    label = f"numba kernel (warm start, best of {args.repeats})"
-    print(f"  {label:44s} {T:7d} "
-          f"{k_fps:11,.0f} {k_fps / b_fps:8.0f}x {k_err:7.2f}d")
-    print(f"  {'numba kernel, free_root=True':44s} {T:7d} {T / best_fr:11,.0f} "
-          f"{T / best_fr / b_fps:8.0f}x")
-    print(f"  {'scipy least_squares + Pinocchio FK':44s} {nb:7d} {b_fps:11,.1f} {1:8.0f}x "
-          f"{b_err:7.2f}d   (timed on {nb} frames, extrapolated)")
-    print(f"  kernel iterations/frame {res.iterations.mean():.2f}, converged "
-          f"{100 * res.converged.mean():.1f}%; on the baseline's {nb} frames kernel RMS err "
-          f"{k_err_nb:.2f} deg, max |kernel - baseline| {agree:.3f} deg")
-    print(f"  load average (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"on {os.cpu_count()} CPUs")
-    print("  solve_ik (per-chain where the palm is fixed) vs the whole-tree LM, same frames, "
-          f"median CPU time of {args.repeats} interleaved runs (incl. Python wrapper):")
-    print(f"  {'case':26s} {'solve_ik':>11s} {'whole tree':>11s} {'ratio':>6s} "
-          f"{'max |dq| [rad]':>15s}")
-    for label, fa, fb, diff in side:
-        print(f"  {label:26s} {fa:11,.0f} {fb:11,.0f} {fa / fb:5.2f}x {diff:15.1e}")
-    fixed = {lab: fa for lab, fa, _, _ in side}
-    print("  targets on one idle core: fixed palm >= 150,000 noise-free "
-          f"({'met' if fixed['fixed palm, noise-free'] >= 1.5e5 else 'NOT met here'}), "
-          f">= 100,000 at 0.5 mm ({'met' if fixed['fixed palm, 0.5 mm'] >= 1e5 else 'NOT met here'})"
-          "; same optimum <= 1e-6 rad: "
-          f"{'met' if max(d for *_, d in side) <= 1e-6 else 'NOT met'}")
+          f"OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}; load average (1, 5, 15 min) at "
+          f"the start: {', '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    if args.baseline_src:
+        side_by_side(args)
+    hand, Q, P, X = data(args.frames)
+    t0 = time.perf_counter()
+    solve_ik(hand, X[:5], q0=Q[0])
+    solve_ik(hand, X[:5], q0=Q[0], free_root=True)
+    print(f"  JIT     : {time.perf_counter() - t0:.1f} s "
+          f"({'cache load' if args.use_cache else 'fresh compile'}, fixed and joint palm)")
+    oracle(args, hand, Q, P, X)
+    if args.scipy_frames > 0:
+        scipy_baseline(args, hand, Q, X)
+    print(f"  load average (1, 5, 15 min) at the end: "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     return 0
 
 

@@ -10,6 +10,7 @@ two stopping points of a least-squares problem whose conditioning is ~1e3).
 """
 
 import numpy as np
+import pytest
 
 from mocap2joints.ik import _kernel as K
 from mocap2joints.ik.solver import _kernel_inputs, _packed, _solve_ik_whole, solve_ik
@@ -109,3 +110,74 @@ def test_compile_is_announced_once_and_only_on_a_cache_miss(tmp_path, monkeypatc
     with caplog.at_level(logging.WARNING, logger="mocap2joints.ik.solver"):
         solver._announce_compile(())
     assert not caplog.records
+
+
+# ---------------------------------------------------------------- joint palm (free root)
+def _kernel_run(pk, X, weights, q_warm, frames_fn, nv):
+    """Run a split solver directly on a block: (first frame not solved, KOut)."""
+    T, M = X.shape[:2]
+    Xz, W, valid, partial = _kernel_inputs(X, weights)
+    out = K.KOut(np.empty((T, pk.n_joints)), np.empty((T, 3, 4)), np.full((T, M), np.nan),
+                 np.zeros(T, np.int64), np.zeros(T, bool), np.zeros((T, nv), bool))
+    settings = K.KSettings(50, 1e-10, 1e-14, 1e-3, 3, 5e-3, 10e-3)
+    done = frames_fn(0, K.KFrames(Xz, W, valid, partial), q_warm, pk.kernel_tree,
+                     pk.kernel_markers, settings, pk.split, out)
+    return done, out
+
+
+@pytest.mark.parametrize("seed", (3, 17, 29))
+def test_arrowhead_joint_palm_matches_the_whole_tree_on_noisy_frames(hand, seed):
+    """The Schur-complement solve reaches the whole-tree LM's optimum (oracle), frame by frame.
+
+    Noisy frames whose palm frame is itself off by a small rigid motion (as after a
+    Kabsch registration from three noisy palm markers), so the six palm DoFs really move.
+    Both run the same iteration from the same start; only the linear algebra differs,
+    so the angles agree to rounding (measured ~1e-11 rad), far inside 1e-6 rad.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from mocap2joints.ik._palm import palm_frames
+
+    rng = np.random.default_rng(seed)
+    T = 800
+    Q = _smooth_motion(hand, T, rng)
+    P = hand.marker_positions_many(Q)
+    R = Rotation.from_rotvec(rng.normal(0, np.deg2rad(2), (T, 3))).as_matrix()
+    t = rng.normal(0, 1e-3, (T, 3))
+    X = np.einsum("tij,tmj->tmi", R, P) + t[:, None] + rng.normal(0, NOISE_M, P.shape)
+    a = solve_ik(hand, X, q0=Q[0], free_root=True)
+    b = _solve_ik_whole(hand, X, q0=Q[0], free_root=True)
+    _compare(a, b)
+    assert a.converged.all()
+    np.testing.assert_allclose(a.root_pose, b.root_pose, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(a.iterations, b.iterations)  # the same LM, step for step
+    # the kernel really took the arrowhead path: it settles every one of these frames,
+    # and the palm correction it found undoes the rigid motion applied above
+    pk = _packed(hand, True)
+    done, out = _kernel_run(pk, X, np.asarray(hand.markerset.weights, float), pk.to_joint(Q[0]),
+                            palm_frames, pk.n_vars)
+    assert done == T
+    np.testing.assert_allclose(pk.to_dof(out.Q), a.angles, rtol=0, atol=1e-12)
+    left = Rotation.from_matrix(np.einsum("tji,tjk->tik", R, out.C[:, :, :3])).magnitude()
+    applied = Rotation.from_matrix(R).magnitude()  # median ~3.2 deg
+    # what is left is the noise's share (0.5 mm on 20-90 mm lever arms: median ~0.5 deg)
+    assert np.median(left) < 0.25 * np.median(applied)
+
+
+def test_joint_palm_hard_frames_go_to_the_whole_tree_and_match(hand):
+    """Missing markers, a gross outlier, a far jump and per-frame weights, joint palm."""
+    rng = np.random.default_rng(8)
+    T = 500
+    Q = _smooth_motion(hand, T, rng)
+    X = hand.marker_positions_many(Q) + rng.normal(0, NOISE_M, (T, hand.n_markers, 3))
+    X[100:140, 10:13] = np.nan        # every marker of one finger missing for 40 frames
+    X[150:160, 5] = np.nan
+    X[200, 12] += 0.2                 # a 20 cm outlier: no acceptable fit
+    X[300:, :] = hand.marker_positions_many(Q[300:][::-1]) + rng.normal(
+        0, NOISE_M, (T - 300, hand.n_markers, 3))  # a jump: warm start far away
+    weights = rng.uniform(0.5, 2.0, (T, hand.n_markers))
+    for w in (None, weights):
+        a = solve_ik(hand, X, q0=Q[0], weights=w, free_root=True)
+        b = _solve_ik_whole(hand, X, q0=Q[0], weights=w, free_root=True)
+        _compare(a, b)
+        assert not a.converged[200] and (~a.determined[100:140]).any()

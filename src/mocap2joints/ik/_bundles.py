@@ -13,7 +13,8 @@ is a wrong name, not a silently accepted same-shaped array):
 * :class:`KWork` — scratch arrays of one solve (allocated by
   :func:`mocap2joints.ik._kinematics.workspace`, never part of the description);
 * :class:`KSplit` — the tree split into its chains (one per child subtree of the
-  root: the fingers) for the per-chain solve (:mod:`mocap2joints.ik._chain`).
+  root: the fingers) for the per-chain solve (:mod:`mocap2joints.ik._chain`) and the
+  arrowhead joint-palm solve (:mod:`mocap2joints.ik._palm`).
 
 Joints are renumbered in a topological order (``jparent[j] < j``); solver variables
 ``v``: with a free root the first six are the twist of the palm correction, then
@@ -54,7 +55,8 @@ KTrace = namedtuple("KTrace", "cost q acc")
 KWork = namedtuple("KWork", "Rw ow aw Y Jc H g A rhs tmp act delta qt Rt tt S fixed fixed2 "
                             "q Rc tc qbest Rbest tbest")
 
-#: ``on`` bool (use the per-chain solve: fixed root only), chain ``c`` = joints
+#: ``on`` bool (use the split solve: per chain with a fixed root, the arrowhead with a free
+#: root), chain ``c`` = joints
 #: ``cj[c] .. cj[c+1] - 1`` (cj (C+1,) int) carrying the markers
 #: ``cmidx[cm[c] : cm[c+1]]`` (cm (C+1,) int, cmidx int), ``depth`` the most joints of a
 #: chain.

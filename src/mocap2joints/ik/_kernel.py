@@ -53,6 +53,7 @@ from mocap2joints.ik._kinematics import (
 )
 from mocap2joints.ik._linalg import ltl, ltl_solve, sym_mv, undetermined
 from mocap2joints.ik._packing import PackedTree, pack_tree
+from mocap2joints.ik._palm import palm_frames
 
 __all__ = ["PackedTree", "pack_tree", "solve_batch", "KFrames", "KMarkers", "KOut", "KSettings",
            "KSplit", "KTrace", "KTree", "empty_trace"]
@@ -363,9 +364,11 @@ def _any_positive(w):
 def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
     """Solve every frame; warm start from the previous frame, cold restarts if needed.
 
-    With ``split.on`` (a fixed root) runs of frames are solved chain by chain
-    (:func:`mocap2joints.ik._chain.chain_frames`); a frame that solve cannot settle goes
-    through the whole-tree attempts (warm start, then cold restarts), as without it.
+    With ``split.on`` runs of frames are solved by the split solvers: with a fixed root
+    chain by chain (:func:`mocap2joints.ik._chain.chain_frames`), with a free root by the
+    whole-tree LM on the arrowhead normal matrix (:func:`mocap2joints.ik._palm.palm_frames`,
+    Schur complement on the palm).  A frame they cannot settle goes through the
+    whole-tree attempts (warm start, then cold restarts), as without them.
 
     Parameters
     ----------
@@ -399,7 +402,10 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
     t = 0
     while t < T:
         if split.on and not partial[t] and not (t == 0 and trace.cost.shape[0] > 0):
-            t = chain_frames(t, frames, q_warm, tree, mk, cfg, split, out)
+            if r0 == 0:
+                t = chain_frames(t, frames, q_warm, tree, mk, cfg, split, out)
+            else:
+                t = palm_frames(t, frames, q_warm, tree, mk, cfg, split, out)
             if t >= T:
                 break
         meas, w = meas_all[t], w_all[t]

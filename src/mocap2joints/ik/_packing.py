@@ -88,8 +88,8 @@ class PackedTree:
         Joints are in depth-first order, so every subtree is a contiguous joint range
         starting at a joint whose parent is the root.  With the root pose given, the
         cost is a sum over the chains (markers on the root add a constant), so the
-        normal matrix of the joints is block-diagonal by chain.  ``on`` with a fixed
-        root only.
+        normal matrix of the joints is block-diagonal by chain; with a free root it is
+        an arrowhead (the palm coupled to every chain, chains not to each other).
         """
         nj = self.n_joints
         cj = np.array([int(j) for j in np.flatnonzero(self.jparent < 0)] + [nj], np.int64)
@@ -98,7 +98,7 @@ class PackedTree:
         cm = np.concatenate([[0], np.cumsum([len(g) for g in groups])]).astype(np.int64)
         cmidx = (np.concatenate(groups) if groups else np.zeros(0)).astype(np.int64)
         depth = int(np.diff(cj).max()) if len(cj) > 1 else 1
-        return KSplit(self.r0 == 0 and nj > 0, cj, cm, cmidx, depth)
+        return KSplit(nj > 0, cj, cm, cmidx, depth)
 
     def to_joint(self, q_dof: np.ndarray) -> np.ndarray:
         """Angles (..., n_dof) in model DoF order -> (..., nj) in packed joint order."""
