@@ -22,7 +22,8 @@ from numba import njit
 from mocap2joints.ik._bundles import KWork
 
 __all__ = ["workspace", "fk", "fk_arrays", "markers", "markers_arrays", "cost", "column",
-           "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left"]
+           "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left",
+           "joint_frame", "joint_frame_cs", "sincos_step"]
 
 
 @njit(cache=True)
@@ -44,8 +45,34 @@ def joint_frame(j, p, qj, Rp, tp, ax, Rw, ow, aw):
     """Frame of joint ``j`` at angle ``qj`` from its parent's frame ``p`` (world axis too).
 
     Writes ``Rw[j]``, ``ow[j]``, ``aw[j]`` (the one place the joint update is written: the
-    whole-tree FK and the per-chain solver both call it; inlined by numba).
+    whole-tree FK and the split solvers all call it, or :func:`joint_frame_cs`; inlined by
+    numba).
     """
+    joint_frame_cs(j, p, np.cos(qj), np.sin(qj), Rp, tp, ax, Rw, ow, aw)
+
+
+@njit(cache=True, inline="always")
+def sincos_step(c, s, d):
+    """``(cos(q + d), sin(q + d))`` from ``c = cos q``, ``s = sin q``: no libm call for |d| <= 0.05.
+
+    The Taylor series of ``cos d`` and ``sin d`` to the ninth power leave an error below
+    ``0.05^10 / 10! ~ 3e-20`` there, far under the double's rounding; larger steps call
+    ``cos`` and ``sin`` of ``q + d`` through the angle-addition formulas all the same.
+    """
+    if abs(d) <= 0.05:
+        d2 = d * d
+        cd = 1.0 - d2 * (0.5 - d2 * (1.0 / 24.0 - d2 * (1.0 / 720.0 - d2 * (1.0 / 40320.0))))
+        sd = d * (1.0 - d2 * (1.0 / 6.0 - d2 * (1.0 / 120.0 - d2 * (1.0 / 5040.0
+                                                                   - d2 * (1.0 / 362880.0)))))
+    else:
+        cd = np.cos(d)
+        sd = np.sin(d)
+    return c * cd - s * sd, s * cd + c * sd
+
+
+@njit(cache=True, inline="always")
+def joint_frame_cs(j, p, c, s, Rp, tp, ax, Rw, ow, aw):
+    """:func:`joint_frame` given ``c = cos(qj)``, ``s = sin(qj)``."""
     # M = R_parent @ Rp_j ; o_j = R_parent @ tp_j + o_parent
     m00 = Rw[p, 0, 0] * Rp[j, 0, 0] + Rw[p, 0, 1] * Rp[j, 1, 0] + Rw[p, 0, 2] * Rp[j, 2, 0]
     m01 = Rw[p, 0, 0] * Rp[j, 0, 1] + Rw[p, 0, 1] * Rp[j, 1, 1] + Rw[p, 0, 2] * Rp[j, 2, 1]
@@ -66,8 +93,6 @@ def joint_frame(j, p, qj, Rp, tp, ax, Rw, ow, aw):
     aw[j, 0] = w0
     aw[j, 1] = w1
     aw[j, 2] = w2
-    c = np.cos(qj)
-    s = np.sin(qj)
     v = 1.0 - c
     # R_j = M Rot(a, q) = c M + s (rows m_i x a) + (1 - c) (M a) a^T
     Rw[j, 0, 0] = c * m00 + s * (m01 * z - m02 * y) + v * w0 * x

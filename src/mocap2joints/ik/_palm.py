@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._kinematics import exp_left, joint_frame
+from mocap2joints.ik._kinematics import exp_left, joint_frame_cs, sincos_step
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
 
 __all__ = ["palm_frames"]
@@ -94,16 +94,19 @@ def _ut_solve(A, o, n, b):
 
 # ------------------------------------------------------------ kinematics and cost
 @njit(cache=True, inline="always")
-def _fk_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y):
-    """Whole-tree FK (root = the palm correction ``C``), markers ``Y`` and the cost F."""
-    nj = q.shape[0]
+def _fk_cost(cq, sq, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y):
+    """Whole-tree FK (root = the palm correction ``C``), markers ``Y`` and the cost F.
+
+    The joint angles are given by their cosines ``cq`` and sines ``sq``.
+    """
+    nj = cq.shape[0]
     for a in range(3):
         ow[nj, a] = tc[a]
         for b in range(3):
             Rw[nj, a, b] = Rc[a, b]
     for j in range(nj):
         p = jparent[j]
-        joint_frame(j, p if p >= 0 else nj, q[j], Rp, tp, ax, Rw, ow, aw)
+        joint_frame_cs(j, p if p >= 0 else nj, cq[j], sq[j], Rp, tp, ax, Rw, ow, aw)
     F = 0.0
     for k in range(mjoint.shape[0]):
         j = mjoint[k]
@@ -394,7 +397,7 @@ def _acceptable(Y, meas, w, max_rms, max_marker):
     return used > 0 and np.sqrt(ssum / used) <= max_rms and np.sqrt(dmax) <= max_marker
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"reassoc", "contract"})
 def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
     """Solve frames ``t0, t0 + 1, ...`` (free root) until one needs the whole-tree attempts.
 
@@ -435,6 +438,10 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
     Ya = np.zeros((M, 3))  # markers at the accepted pose
     q = np.zeros(nj)
     qt = np.zeros(nj)
+    cq = np.zeros(nj)  # cos and sin of q, then of the trial qt (sincos_step)
+    sq = np.zeros(nj)
+    ct = np.zeros(nj)
+    st = np.zeros(nj)
     Rc = np.eye(3)
     tc = np.zeros(3)
     Rt = np.eye(3)
@@ -463,11 +470,13 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
         w = w_all[t]
         for j in range(nj):
             q[j] = q_warm[j]
+            cq[j] = np.cos(q[j])
+            sq[j] = np.sin(q[j])
         for a in range(3):
             tc[a] = 0.0
             for c in range(3):
                 Rc[a, c] = 1.0 if a == c else 0.0
-        F = _fk_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y)
+        F = _fk_cost(cq, sq, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y)
         Ya[:, :] = Y
         _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
         if not _clearly_determined(H, Hpj, Hpp, act, cj, rhs, A, X, S, dg):
@@ -504,8 +513,10 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 if act[j] and delta[6 + j] != 0.0:  # clamped onto a bound: exactly there
                     x = hi[j] if delta[6 + j] > 0.0 else lo[j]
                 qt[j] = min(max(x, lo[j]), hi[j])
+                ct[j], st[j] = sincos_step(cq[j], sq[j], qt[j] - q[j])
             exp_left(delta, Rc, tc, Rt, tt, Sx)
-            Ft = _fk_cost(qt, Rt, tt, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y)
+            Ft = _fk_cost(ct, st, Rt, tt, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw,
+                          Y)
             it += 1
             if Ft < F:
                 rho = (F - Ft) / pred
@@ -516,6 +527,8 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 Fold = F
                 F = Ft
                 q[:] = qt
+                cq[:] = ct
+                sq[:] = st
                 Rc[:, :] = Rt
                 tc[:] = tt
                 Ya[:, :] = Y
