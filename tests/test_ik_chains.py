@@ -1,4 +1,4 @@
-"""Per-chain IK (fixed palm): the same optimum as the whole-tree solve, frame by frame.
+"""Split IK solves (per chain with a fixed palm, arrowhead with the joint palm) vs the whole tree.
 
 With the palm pose given the cost separates by finger, so the kernel solves each
 chain as its own small LM (ik/_chain.py) and sends only the frames it cannot settle
@@ -6,7 +6,9 @@ chain as its own small LM (ik/_chain.py) and sends only the frames it cannot set
 The oracle is the whole-tree solver itself (``_solve_ik_whole``) on the same frames:
 both minimise the same cost to tol_step = 1e-10 rad from the same warm start, so the
 angles agree far inside 1e-6 rad (measured: ~4e-8 rad at 0.5 mm noise, the gap between
-two stopping points of a least-squares problem whose conditioning is ~1e3).
+two stopping points of a least-squares problem whose conditioning is ~1e3).  The joint
+palm's arrowhead solve (ik/_palm.py) runs the whole tree's iteration itself, with the
+linear algebra arranged by the Schur complement on the palm, so it agrees to rounding.
 """
 
 import numpy as np
