@@ -68,45 +68,49 @@ def test_swap_is_repaired_and_reported(plain, pair):
     assert _diff_deg(off.table.angles, clean.table.angles)[span].max() > 5.0
 
 
-@pytest.mark.parametrize(("frames", "mm"), [(2, 40.0), (4, 25.0), (10, 10.0), (10, 40.0)])
-def test_ghost_is_rejected_and_isolated(plain, frames, mm):
-    """A ghost on a ring marker: the palm and the other fingers stay within 1 deg.
+@pytest.mark.parametrize(("marker", "frames", "mm"),
+                         [("R3", 2, 40.0), ("R3", 4, 25.0), ("R3", 10, 10.0), ("R3", 10, 40.0),
+                          ("L3", 9, 13.0), ("M2", 4, 25.0)])
+def test_ghost_is_rejected_and_isolated(plain, marker, frames, mm):
+    """A ghost on a finger marker: rejected; the palm and the other fingers within 1 deg.
 
     (One-frame ghosts are removed earlier, by the spike filter of the gap step.)  A
-    10 mm ghost stays below the outlier threshold (it leaves 5-6 mm of residual, the
-    threshold is 6 mm) and is not rejected: through the joint palm it then moves the
-    other fingers by up to 1.6 deg (measured), so its bound is 2 deg.  The ghost's own
-    finger is compared where its rejected samples were filled (interpolated over up to
-    4 frames at 120 Hz, flagged: up to 1.2 deg measured, bound 2 deg) or left
-    undetermined (the middle of a 10-frame ghost).
+    10 mm ghost leaves a residual below the outlier threshold (5-6 mm, the threshold
+    is 6 mm) and a 13 mm one on a fingertip is followed by the finger bending: both are
+    found by their jumps off the marker's trajectory and back (ghost segments).  The
+    ghost's own finger is compared where its rejected samples were filled
+    (interpolated over up to 4 frames at 120 Hz, flagged: up to 2.9 deg measured on a
+    4-frame ghost, bound 4 deg) or left undetermined (the middle of a 10-frame ghost).
     """
     t = plain.by_role("grasp")[0]
     sub = subject_of(plain, t.subject)
     names = sub.model.marker_names
-    m = names.index("R3")
+    m = names.index(marker)
     a = int(0.85 * t.markers.n_frames)
     pos = t.markers.positions.copy()
     d = np.array([0.3, -0.8, 0.5])
     pos[a:a + frames, m] += d / np.linalg.norm(d) * mm * 1e-3
     clean = process_markers(t.markers, sub)
     res = process_markers(t.markers.replace(positions=pos), sub)
-    if mm >= 20:
-        assert res.table.quality["rejected"][a:a + frames].min() >= 1
-        assert res.summary["robust"]["rejected_samples"].get("R3", 0) >= frames
+    assert res.table.quality["rejected"][a:a + frames].min() >= 1
+    assert res.summary["robust"]["rejected_samples"].get(marker, 0) >= frames
     near = slice(a - 20, a + frames + 20)
+    assert res.table.quality["converged"][near].all()
     diff = _diff_deg(res.table.angles, clean.table.angles)[near]
-    others = [k for k, dof in enumerate(res.table.dof_names) if dof[0] != "R"]
-    assert diff[:, others].max() <= (1.0 if mm >= 20 else 2.0)
+    others = [k for k, dof in enumerate(res.table.dof_names) if dof[0] != marker[0]]
+    assert diff[:, others].max() <= 1.0
     # palm pose (joint palm correction) within 1 deg of the artefact-free one
     Ra, Rc = res.ik.root_pose[near, :3, :3], clean.ik.root_pose[near, :3, :3]
     cosang = (np.einsum("tij,tij->t", Ra, Rc) - 1.0) / 2.0
-    assert np.degrees(np.arccos(np.clip(cosang, -1, 1))).max() <= (1.0 if mm >= 20 else 2.0)
-    if mm >= 20:  # the ring itself, where determined
-        ring = [k for k, dof in enumerate(res.table.dof_names) if dof[0] == "R"]
-        got = res.table.angles[near][:, ring]
-        ok = np.isfinite(got)
-        assert ok.mean() > 0.5
-        assert _diff_deg(got, clean.table.angles[near][:, ring])[ok].max() <= 2.0
+    assert np.degrees(np.arccos(np.clip(cosang, -1, 1))).max() <= 1.0
+    own = [k for k, dof in enumerate(res.table.dof_names) if dof[0] == marker[0]]
+    got = res.table.angles[near][:, own]  # the ghost's finger itself, where determined
+    ok = np.isfinite(got)
+    assert ok.mean() > 0.5
+    assert _diff_deg(got, clean.table.angles[near][:, own])[ok].max() <= 4.0
+    # without the robust step the ghost moves its finger (the test can fail)
+    off = process_markers(t.markers.replace(positions=pos), sub, settings=NO_REPAIR)
+    assert _diff_deg(off.table.angles, clean.table.angles)[near][:, own].max() > 2.0
 
 
 def _lost(traj):
@@ -177,3 +181,75 @@ def test_realistic_dataset_files_truth_and_batch(tmp_path, capsys):
         assert rec["status"] == "ok" and rec["quality"] == "ok"
         if t.role != "reference" and t.artefacts["swaps"]:
             assert rec["summary"]["robust"]["swaps"]
+
+
+def _smooth_markers(rng, n_frames, rate, n_markers=6):
+    """Fast smooth marker motion [m]: 40 mm sweeps at up to 2 Hz, 0.5 mm noise."""
+    t = np.arange(n_frames) / rate
+    f = rng.uniform(0.5, 2.0, (n_markers, 3))
+    ph = rng.uniform(0, 2 * np.pi, (n_markers, 3))
+    X = 0.04 * np.sin(2 * np.pi * f[None] * t[:, None, None] + ph[None])
+    return X + rng.normal(0.0, 0.5e-3, X.shape)
+
+
+def test_ghost_segments_find_injected_ghosts_and_nothing_else():
+    """Oracle: the injected segments; a fast smooth motion, a step and a long swap have none.
+
+    Noise 0.5 mm per coordinate: a jump's noise is ~0.8 mm per coordinate, so the
+    distance off the trajectory is the injected magnitude within 4 mm.
+    """
+    from mocap2joints.ik.robust import ghost_segments
+
+    rng = np.random.default_rng(7)
+    fingers = np.array([-1, 0, 0, 1, 1, 2])
+    X = _smooth_markers(rng, 4000, 240.0)  # 40 mm at 2 Hz: up to 2 mm per sample
+    off, jumps = ghost_segments(X, fingers, jump_mm=6.0, max_frames=20)
+    assert not off.any() and jumps.size == 0
+    truth = np.zeros(off.shape)
+    for m, (a, n, mm) in enumerate([(0, 0, 0), (500, 1, 30.0), (900, 10, 8.0), (1500, 20, 12.0),
+                                    (2000, 4, 40.0), (2500, 7, 15.0)]):
+        if n:
+            d = rng.standard_normal(3)
+            X[a:a + n, m] += d / np.linalg.norm(d) * mm * 1e-3
+            truth[a:a + n, m] = mm
+    X[3000:, 4] += 0.02  # a step that never comes back: not a ghost
+    X[3300:3330, [1, 2]] = X[3300:3330, [2, 1]]  # a 30-frame swap: longer than max_frames
+    X[100, 0] += 0.05  # the palm marker (chain -1) is never looked at
+    off, jumps = ghost_segments(X, fingers, jump_mm=6.0, max_frames=20)
+    np.testing.assert_array_equal(off > 0, truth > 0)
+    assert np.abs(off - truth)[truth > 0].max() < 4.0
+    assert {3000, 3300, 3330} <= set(jumps.tolist())
+    # a short swap makes a segment on both of its markers
+    Y = _smooth_markers(rng, 600, 240.0)
+    Y[200:212, [1, 2]] = Y[200:212, [2, 1]]
+    off, _ = ghost_segments(Y, fingers, jump_mm=6.0, max_frames=20)
+    assert set(np.flatnonzero(off.any(axis=1))) == set(range(200, 212))
+    assert set(np.flatnonzero(off.any(axis=0))) == {1, 2}
+
+
+def test_no_false_positives_on_a_clean_fast_motion():
+    """A clean 480 Hz trial with every DoF sweeping 70 % of its range: nothing repaired.
+
+    With the palm fixed, the palm markers' 0.5 mm noise puts 2-3 mm of frame-to-frame
+    jitter on the fingertips in the palm frame (the jumps are judged in the capture
+    frame) and detection residuals up to 6 mm on a fingertip (a sample is dropped only
+    on temporal evidence or twice the threshold).  Measured before these rules: 5-10
+    samples rejected on this motion.
+    """
+    from mocap2joints.kinematics.model import load_model
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    model = load_model()
+    rng = np.random.default_rng(3)
+    rate, n = 480.0, 9600
+    t = np.arange(n) / rate
+    mid, amp = 0.5 * (model.lower + model.upper), 0.35 * (model.upper - model.lower)
+    Q = mid + amp * np.sin(2 * np.pi * rng.uniform(0.1, 0.6, model.n_dof) * t[:, None]
+                           + rng.uniform(0, 2 * np.pi, model.n_dof))
+    P = model.marker_positions_many(Q) + np.array([0.3, 0.05, 1.0])
+    P += rng.normal(0.0, 0.5e-3, P.shape)
+    res = process_markers(MarkerTrajectories(P, model.markerset.labels, rate),
+                          Subject.from_model(model))
+    q = res.table.quality
+    assert q["rejected"].sum() == 0 and q["swapped"].sum() == 0
+    assert q["converged"].all()

@@ -231,7 +231,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         in_hand = palm.markers
         if settings.robust.enabled:  # outliers and swaps out before the filter smears them
             fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
-                                        ik_config=settings.ik, filled=in_hand.filled)
+                                        ik_config=settings.ik, filled=in_hand.filled,
+                                        T_H_MC=palm.T_H_MC)
             in_hand = in_hand.replace(positions=fixed)
             if rep.rejected.any():  # a rejected sample is a removed spike: filled, flagged
                 refill, _ = fill_gaps(in_hand, config=settings.gaps)

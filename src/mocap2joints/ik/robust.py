@@ -12,23 +12,32 @@ on the unfiltered palm-frame markers, with the public solver (:func:`solve_ik`):
 2. **Noise level** of a frame: the median residual of its finger markers; a finger
    marker is an *outlier* when its residual exceeds ``max(RobustConfig.outlier_mm,
    RobustConfig.outlier_factor * median)``.
-3. **Hypotheses** for each finger with an outlier, each re-solved and judged on the
+3. **Ghost segments** (:func:`ghost_segments`): a marker that jumps off its own
+   trajectory by more than ``outlier_mm`` and jumps back within ``median_frames - 1``
+   frames (the *jump* of a sample-to-sample step is its difference from the local
+   velocity, the median of the six neighbouring steps: a fast but smooth motion has
+   none) is an outlier over the frames in between, whatever its residual (a ghost on
+   a fingertip that the finger follows by bending leaves a low one).
+4. **Hypotheses** for each finger with an outlier, each re-solved and judged on the
    fingers it touches only (so repairs on different fingers of one frame combine):
    exchanging the finger's worst marker with a partner of the same or a neighbouring
    finger (adjacent chains in the marker set's order) whose residual is at least half
    the threshold (a swap raises both) -- accepted when no outlier is left and their
    worst residual halves; dropping one of the finger's high-residual markers, or the
-   one farthest from its running median over ``median_frames`` (a ghost leaves its
-   own trajectory, a swap does not in mid-span); dropping two of them.
-4. **Choice**: a fitting swap keeps every sample and wins, unless a fitting drop
+   one farthest off its own trajectory; dropping two of them.  A sample is only
+   dropped on evidence: a residual of at least twice the threshold, or a distance of
+   at least ``outlier_mm / 2`` off its trajectory (its ghost segment's jump, else its
+   running median over ``median_frames``); a residual just above the threshold on a
+   sample that stays on its trajectory is the detection solve's noise (the palm
+   markers' jitter, levered to the fingertips), not an artefact.
+5. **Choice**: a fitting swap keeps every sample and wins, unless a fitting drop
    removes a sample that alone left its trajectory while one of the swap's markers did
    not (a ghost) and fits better by :data:`SWAP_MARGIN`.  Among fitting drops the
    sample farthest off its trajectory goes (with the palm fixed the finger's fit alone
    cannot tell a ghost on a tip marker from a bent finger).
-5. **Second pass** around the first one's frames and around sample-to-sample jumps of
-   a finger marker above ``outlier_mm``, on the repaired markers: a marker that left
-   its running median by ``outlier_mm`` with a residual above half the threshold is an
-   outlier too (a ghost the fit partly absorbs).
+6. **Second pass** around the first one's frames and around jumps, on the repaired
+   markers: a marker that left its running median by ``outlier_mm`` with a residual
+   above half the threshold is an outlier too (a ghost the fit partly absorbs).
 
 Samples filled by the gap step are never dropped; frames that no hypothesis fixes are
 ``unresolved`` (the pipeline does not call them converged).  The returned markers have
@@ -46,7 +55,7 @@ import numpy as np
 from mocap2joints.config import IKConfig, RobustConfig
 from mocap2joints.ik.solver import solve_ik
 
-__all__ = ["RepairReport", "marker_fingers", "repair_markers"]
+__all__ = ["RepairReport", "ghost_segments", "marker_fingers", "repair_markers"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,12 +101,106 @@ def marker_fingers(model, /) -> np.ndarray:
     return np.array([order.index(j) if j != 0 else -1 for j in tops], dtype=np.int64)
 
 
-def _partners(fingers: np.ndarray) -> np.ndarray:
-    """(M, M) bool: markers ``i`` and ``j`` may be swapped (same or neighbouring finger)."""
-    fi, fj = fingers[:, None], fingers[None, :]
-    ok = (fi >= 0) & (fj >= 0) & (np.abs(fi - fj) <= 1)
-    np.fill_diagonal(ok, False)
-    return ok
+#: A fitting swap gives way to a fitting drop of a ghost-like sample only when the drop
+#: fits this much better (largest residual ratio).
+SWAP_MARGIN = 1.5
+
+#: A sample is dropped without temporal evidence (off its trajectory) only when its
+#: residual is at least this many times the outlier threshold: the detection solve's
+#: noise (palm jitter levered to a fingertip) reaches the threshold, not twice it.
+GROSS_FACTOR = 2.0
+
+#: Steps on either side whose median is a sample's local velocity (ghost detection).
+VELOCITY_STEPS = 3
+
+
+#: Frames of the centred moving average of the palm pose that defines the *steady*
+#: palm frame (running medians are taken there): 11 frames cut the registration's
+#: jitter 3.3x and follow a palm turning at 20 rad/s^2 within 0.6 mm at 120 Hz.
+STEADY_FRAMES = 11
+
+
+def _rigid_inverse(T_H_MC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` of the palm -> capture transforms (T, 3, 3), (T, 3)."""
+    R = np.swapaxes(T_H_MC[:, :3, :3], 1, 2)
+    return R, -np.einsum("tij,tj->ti", R, T_H_MC[:, :3, 3])
+
+
+def _steady(T_H_MC: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, t)`` palm -> steady palm frame: the pose averaged over ``n`` frames, per frame.
+
+    The rotation average is the moving mean of the rotation matrices projected back
+    on SO(3) (SVD); frames without a registration (NaN) are left out of the means.
+    """
+    T = T_H_MC.shape[0]
+    ok = np.isfinite(T_H_MC[:, :3, :4]).all(axis=(1, 2))
+    A = np.where(ok[:, None, None], T_H_MC[:, :3, :4], 0.0)
+    c = np.cumsum(np.concatenate([np.zeros((1, 3, 4)), A]), axis=0)
+    k = np.cumsum(np.r_[0.0, ok])
+    lo, hi = np.clip(np.arange(T) - n // 2, 0, T), np.clip(np.arange(T) + n // 2 + 1, 0, T)
+    mean = (c[hi] - c[lo]) / np.maximum(k[hi] - k[lo], 1.0)[:, None, None]
+    u, _, vt = np.linalg.svd(mean[:, :, :3])
+    d = np.sign(np.linalg.det(u @ vt))
+    u[:, :, 2] *= d[:, None]
+    Rs, ts = u @ vt, mean[:, :, 3]  # capture -> steady palm frame
+    Ri, ti = _rigid_inverse(np.where(ok[:, None, None], T_H_MC, np.nan))
+    return Rs @ Ri, np.einsum("tij,tj->ti", Rs, ti) + ts
+
+
+def _move(X: np.ndarray, Rt: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+    """Markers (T, M, 3) under per-frame rigid transforms ``x -> R x + t`` (None: as is)."""
+    if Rt is None:
+        return X
+    R, t = Rt
+    return np.einsum("tij,tmj->tmi", R, X) + t[:, None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class _Hand:
+    """What every pass shares: the model, settings and the marker-set structure."""
+
+    model: object
+    ik: IKConfig
+    cfg: RobustConfig
+    fingers: np.ndarray  # (M,) chain of each marker, -1 = palm
+    keep: np.ndarray  # (T, M) samples never dropped (filled by the gap step)
+    to_capture: tuple[np.ndarray, np.ndarray] | None  # palm -> capture frame, per frame
+    to_steady: tuple[np.ndarray, np.ndarray] | None  # palm -> steady palm frame, per frame
+
+    def segments(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Ghost segments of palm-frame markers, their jumps judged in the capture frame.
+
+        In the palm frame every finger marker also carries the palm registration's
+        frame-to-frame jitter (the palm markers' noise levered to the fingertips,
+        2-3 mm per sample on a thumb tip with 0.5 mm marker noise).
+        """
+        return ghost_segments(_move(X, self.to_capture), self.fingers,
+                              jump_mm=self.cfg.outlier_mm, max_frames=self.cfg.median_frames - 1)
+
+    @property
+    def fmask(self) -> np.ndarray:
+        """(M,) bool: finger markers."""
+        return self.fingers >= 0
+
+    @property
+    def n_fingers(self) -> int:
+        """Number of chains."""
+        return int(self.fingers.max()) + 1
+
+    def in_finger(self, c: int) -> np.ndarray:
+        """Marker indices of chain ``c``."""
+        return np.flatnonzero(self.fingers == c)
+
+    def chains(self, markers) -> set[int]:
+        """Chains of some markers."""
+        return {int(self.fingers[m]) for m in markers}
+
+    def partners(self) -> np.ndarray:
+        """(M, M) bool: markers ``i`` and ``j`` may be swapped (same or neighbouring finger)."""
+        fi, fj = self.fingers[:, None], self.fingers[None, :]
+        ok = (fi >= 0) & (fj >= 0) & (np.abs(fi - fj) <= 1)
+        np.fill_diagonal(ok, False)
+        return ok
 
 
 def _thresholds(res: np.ndarray, finger_mask: np.ndarray, cfg: RobustConfig) -> np.ndarray:
@@ -111,11 +214,6 @@ def _thresholds(res: np.ndarray, finger_mask: np.ndarray, cfg: RobustConfig) -> 
     return np.maximum(cfg.outlier_mm, cfg.outlier_factor * np.nan_to_num(med, nan=0.0))
 
 
-#: A fitting swap gives way to a fitting drop of a ghost-like sample only when the drop
-#: fits this much better (largest residual ratio).
-SWAP_MARGIN = 1.5
-
-
 def _apply(X: np.ndarray, key: tuple) -> np.ndarray:
     """Markers of some frames under a hypothesis (a copy)."""
     Xs = X.copy()
@@ -127,11 +225,259 @@ def _apply(X: np.ndarray, key: tuple) -> np.ndarray:
     return Xs
 
 
+def _solve(model, X, ik: IKConfig, q0):
+    return solve_ik(model, X, config=ik, free_root=False, q0=q0)
+
+
+def _q0(angles: np.ndarray):
+    a = angles[0] if angles.shape[0] else None
+    return None if a is None or not np.isfinite(a).all() else a
+
+
 def _refit(model, Xs: np.ndarray, ik: IKConfig, angles: np.ndarray, touched: np.ndarray
            ) -> np.ndarray:
     """Residuals [mm] (n, M) after re-solving, on the ``touched`` markers only (else NaN)."""
     r = _solve(model, Xs, ik, _q0(angles))
     return np.where(np.isfinite(Xs[:, :, 0]) & touched[None, :], r.residuals_mm, np.nan)
+
+
+# --- temporal evidence: jumps, ghost segments, running median ---------------------------
+
+#: An optimal sorting network for six inputs (12 comparators, 5 layers).
+_SORT6 = ((0, 5), (1, 3), (2, 4), (1, 2), (3, 4), (0, 3), (2, 5), (0, 1), (2, 3), (4, 5),
+          (1, 2), (3, 4))
+
+
+def _median6(values: list[np.ndarray]) -> np.ndarray:
+    """Elementwise median of six equally shaped arrays (NaN propagates).
+
+    A sorting network: 24 elementwise min/max, several times faster than
+    ``np.median`` over a stacked axis.
+    """
+    s = [np.array(v, dtype=float) for v in values]
+    for i, j in _SORT6:
+        lo = np.minimum(s[i], s[j])
+        np.maximum(s[i], s[j], out=s[j])
+        s[i] = lo
+    return 0.5 * (s[2] + s[3])
+
+
+def _jumps(X: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Velocity-aware jump [m] (T, len(cols), 3) of each sample-to-sample step.
+
+    ``J[t] = (X[t] - X[t-1]) - v[t]``, ``v[t]`` the per-coordinate median of the
+    :data:`VELOCITY_STEPS` steps on either side (the local velocity; a ghost's own
+    exit step is one of six and does not move the median; at the recording's edges the
+    first / last step stands in for the missing ones).  Zero where a step or its
+    neighbours touch a missing sample, and at ``t = 0``.
+    """
+    T = X.shape[0]
+    out = np.zeros((T, cols.size, 3))
+    if T < 2:
+        return out
+    d = np.diff(X[:, cols], axis=0)  # d[t - 1] = X[t] - X[t-1]
+    n, h = d.shape[0], VELOCITY_STEPS
+    dp = np.pad(d, ((h, h), (0, 0), (0, 0)), mode="edge")  # the edges: their own steps
+    v = _median6([dp[h + o:h + o + n] for o in range(-h, h + 1) if o != 0])
+    out[1:] = np.nan_to_num(d - v, nan=0.0)
+    return out
+
+
+def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: float,
+                   max_frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of finger markers that jumped off their trajectory and back.
+
+    A *jump* is a sample-to-sample step minus the local velocity (the median of the
+    neighbouring steps, :func:`_jumps`).  A marker's ghost segment is ``[a, b)`` when
+    it jumps by more than ``jump_mm`` at ``a`` and back at ``b`` (the second jump
+    undoes at least half of the first), ``1 <= b - a <= max_frames``: the samples in
+    between stand off the trajectory by about the smaller of the two jumps.  A smooth
+    motion, however fast, has no jumps; a label swap of at most ``max_frames`` frames
+    makes a segment on both of its markers.
+
+    Parameters
+    ----------
+    markers : ndarray (T, M, 3)
+        Palm-frame markers [m]; ``NaN`` = missing (no jump next to a missing sample).
+    fingers : ndarray (M,) int
+        Chain of each marker (:func:`marker_fingers`), ``-1`` = palm (skipped).
+    jump_mm : float
+        Least jump [mm].
+    max_frames : int
+        Longest segment [frames].
+
+    Returns
+    -------
+    off_mm : ndarray (T, M)
+        Distance off the trajectory [mm] in ghost segments, 0 elsewhere.
+    jump_frames : ndarray (n,) int
+        Frames ``t`` with a jump of a finger marker into ``t`` (any, paired or not).
+    """
+    X = np.asarray(markers, float)
+    T, M = X.shape[:2]
+    off = np.zeros((T, M))
+    cols = np.flatnonzero(np.asarray(fingers) >= 0)
+    if T < 2 or cols.size == 0:
+        return off, np.zeros(0, np.int64)
+    J = _jumps(X, cols) * 1e3
+    size = np.linalg.norm(J, axis=2)
+    big = size > jump_mm
+    for c in np.flatnonzero(big.any(axis=0)).tolist():
+        at = np.flatnonzero(big[:, c])
+        for n, a in enumerate(at.tolist()):
+            for b in at[n + 1:].tolist():
+                if b - a > max_frames:
+                    break
+                back = np.linalg.norm(J[a, c] + J[b, c])
+                if back < 0.5 * min(size[a, c], size[b, c]):
+                    seg = off[a:b, cols[c]]
+                    np.maximum(seg, min(size[a, c], size[b, c]), out=seg)
+                    break
+    return off, np.flatnonzero(big.any(axis=1))
+
+
+def _running_median_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.ndarray:
+    """Distance [mm] of each marker at ``frames`` from its running median over ``n`` frames.
+
+    A ghost of fewer than ``n / 2`` frames leaves the median on the marker's own
+    trajectory, so its samples stand out; a smooth (locally monotonic) motion keeps
+    the median on the sample itself.
+    """
+    h = n // 2
+    T = X.shape[0]
+    out = np.zeros((frames.size, X.shape[1]))
+    for s in range(0, frames.size, 1024):
+        fr = frames[s:s + 1024]
+        idx = np.clip(fr[:, None] + np.arange(-h, h + 1)[None, :], 0, T - 1)
+        win = X[idx]  # (F, n, M, 3)
+        med = np.median(win, axis=1)  # NaN where a window holds a gap: those redone below
+        gap_f, gap_m = np.nonzero(np.isnan(med).any(axis=2))
+        if gap_f.size:
+            with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
+                warnings.simplefilter("ignore", RuntimeWarning)
+                med[gap_f, gap_m] = np.nanmedian(win[gap_f, :, gap_m], axis=1)
+        d = np.linalg.norm(X[fr] - med, axis=2) * 1e3
+        out[s:s + 1024] = np.nan_to_num(d, nan=0.0)
+    return out
+
+
+def _off_trajectory(hand: _Hand, X: np.ndarray, frames: np.ndarray, seg: np.ndarray
+                    ) -> np.ndarray:
+    """Distance [mm] (F, M) of each finger marker at ``frames`` off its own trajectory.
+
+    Where a marker of a finger is in a ghost segment, the finger's markers get their
+    segment distances (a ghost of up to ``median_frames - 1`` frames: the running
+    median of a long one is half ghost and cannot tell it from its neighbours); else
+    the distance from the running median, taken in the steady palm frame (the
+    registration's jitter would otherwise stand out of it).
+    """
+    dev = np.where(hand.fmask[None, :],
+                   _running_median_deviation(_move(X, hand.to_steady), frames,
+                                             hand.cfg.median_frames), 0.0)
+    s = seg[frames]
+    for c in range(hand.n_fingers):
+        mk = hand.in_finger(c)
+        rows = (s[:, mk] > 0).any(axis=1)
+        dev[np.ix_(rows, mk)] = s[np.ix_(rows, mk)]
+    return dev
+
+
+# --- one repair pass: propose, judge, decide --------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class _Rows:
+    """A pass's frames and what the detection solve says about them (rows aligned)."""
+
+    frames: np.ndarray  # (F,) frame indices
+    res: np.ndarray  # (F, M) residuals [mm], NaN = missing
+    thr: np.ndarray  # (F,) outlier threshold [mm]
+    out: np.ndarray  # (F, M) outliers
+    angles: np.ndarray  # (F, n_dof) detection-solve angles (warm start)
+    dev: np.ndarray  # (F, M) distance off the trajectory [mm]
+
+
+def _drop_candidates(hand: _Hand, rows: _Rows, k: int, mk: np.ndarray, high: np.ndarray
+                     ) -> list[int]:
+    """Markers of one finger that may be dropped in row ``k``, most suspect first.
+
+    The high-residual ones (at most ``max_partners``) and the one farthest off its
+    trajectory, each only on evidence (:data:`GROSS_FACTOR` times the threshold, or
+    half ``outlier_mm`` off its trajectory) and never a gap-filled sample.
+    """
+    cfg, res, dev = hand.cfg, rows.res[k], rows.dev[k]
+    order = mk[high[mk]]
+    order = order[np.argsort(-res[order])][:cfg.max_partners].tolist()
+    top = int(mk[np.argmax(dev[mk])])
+    if dev[top] >= 0.5 * cfg.outlier_mm and top not in order:
+        order.append(top)
+    f = int(rows.frames[k])
+    with np.errstate(invalid="ignore"):
+        return [m for m in order if not hand.keep[f, m]
+                and (res[m] >= GROSS_FACTOR * rows.thr[k] or dev[m] >= 0.5 * cfg.outlier_mm)]
+
+
+def _propose(hand: _Hand, rows: _Rows) -> tuple[dict[tuple, list[int]], list[list[int]]]:
+    """Hypotheses ``("swap", i, j)`` / ``("drop", k)`` / ``("drop2", k, l)`` -> rows.
+
+    Returns the hypotheses with the rows they are tested on, and each row's fingers
+    holding an outlier.
+    """
+    cfg = hand.cfg
+    allowed = hand.partners()
+    hyps: dict[tuple, list[int]] = {}
+    flagged: list[list[int]] = []
+    for k in range(rows.frames.size):
+        fl = sorted(hand.chains(np.flatnonzero(rows.out[k])))
+        flagged.append(fl)
+        with np.errstate(invalid="ignore"):
+            high = hand.fmask & ((rows.res[k] >= 0.5 * rows.thr[k])
+                                 | (rows.dev[k] >= 0.5 * cfg.outlier_mm))
+        for c in fl:
+            mk = hand.in_finger(c)
+            i = int(mk[np.argmax(np.where(rows.out[k, mk], np.nan_to_num(rows.res[k, mk]),
+                                          -np.inf))])
+            if cfg.repair_swaps:
+                partners = np.flatnonzero(allowed[i] & high)
+                by_res = np.argsort(-np.nan_to_num(rows.res[k, partners], nan=-1.0))
+                for j in partners[by_res][:cfg.max_partners].tolist():
+                    hyps.setdefault(("swap", *sorted((i, j))), []).append(k)
+            if cfg.reject_outliers:
+                order = _drop_candidates(hand, rows, k, mk, high)
+                for m in order:
+                    hyps.setdefault(("drop", m), []).append(k)
+                if cfg.max_rejected >= 2:
+                    c3 = sorted(order, key=lambda m: -rows.dev[k, m])[:3]
+                    for a in range(len(c3)):
+                        for b in range(a + 1, len(c3)):
+                            hyps.setdefault(("drop2", *sorted((c3[a], c3[b]))), []).append(k)
+    return hyps, flagged
+
+
+def _judge(hand: _Hand, X: np.ndarray, rows: _Rows, hyps: dict[tuple, list[int]]
+           ) -> list[list[tuple[float, tuple]]]:
+    """Per row, the fitting hypotheses as ``(largest residual [mm], key)``.
+
+    Each hypothesis is re-solved on its rows and judged on the fingers it touches
+    (with the palm fixed a finger's residuals depend on its own markers only): no
+    outlier left there, and for a swap their worst residual at least halved.
+    """
+    base = np.where(hand.fmask[None, :], rows.res, np.nan)
+    options: list[list[tuple[float, tuple]]] = [[] for _ in range(rows.frames.size)]
+    for key, ks in hyps.items():
+        idx = np.array(ks)
+        touched = np.isin(hand.fingers, sorted(hand.chains(key[1:])))
+        rr = _refit(hand.model, _apply(X[rows.frames[idx]], key), hand.ik, rows.angles[idx],
+                    touched)
+        with np.errstate(invalid="ignore"):
+            ok = ~(rr > rows.thr[idx, None]).any(axis=1)
+        mx = np.max(np.where(np.isfinite(rr), rr, -np.inf), axis=1)
+        if key[0] == "swap":
+            before = np.max(np.where(np.isfinite(base[idx]) & touched[None, :], base[idx],
+                                     -np.inf), axis=1)
+            ok &= mx < 0.5 * before
+        for n in np.flatnonzero(ok).tolist():
+            options[int(idx[n])].append((float(mx[n]), key))
+    return options
 
 
 def _ghost_not_swap(swap, drop, dev: np.ndarray, cfg: RobustConfig) -> bool:
@@ -163,43 +509,150 @@ def _best_drop(drops: list, dev: np.ndarray, cfg: RobustConfig):
     return min(drops, key=lambda o: o[0])
 
 
-def _temporal_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.ndarray:
-    """Distance [mm] of each marker at ``frames`` from its running median over ``n`` frames.
+def _choose(hand: _Hand, options: list, c: int, todo: set[int], dev: np.ndarray):
+    """The hypothesis repairing finger ``c`` (touching no finger already repaired), or None."""
+    mine = [o for o in options if c in hand.chains(o[1][1:])
+            and hand.chains(o[1][1:]) <= todo | {c}]
+    swaps = [o for o in mine if o[1][0] == "swap"]
+    drops = [o for o in mine if o[1][0] == "drop"]
+    drops2 = [o for o in mine if o[1][0] == "drop2"]
+    best_swap = min(swaps, key=lambda o: o[0]) if swaps else None
+    best_drop = _best_drop(drops, dev, hand.cfg)
+    if best_swap is not None and not _ghost_not_swap(best_swap, best_drop, dev, hand.cfg):
+        return best_swap[1]
+    if best_drop is not None:
+        return best_drop[1]
+    if drops2:
+        return max(drops2, key=lambda o: dev[o[1][1]] + dev[o[1][2]])[1]
+    return None
 
-    A ghost of fewer than ``n / 2`` frames leaves the median on the marker's own
-    trajectory, so its samples stand out; a smooth (locally monotonic) motion keeps
-    the median on the sample itself.
+
+def _unresolved(hand: _Hand, X: np.ndarray, report: RepairReport, rows: _Rows, k: int, c: int
+                ) -> None:
+    """Finger ``c`` of row ``k`` has an outlier that no hypothesis removes.
+
+    A residual below :data:`GROSS_FACTOR` times the threshold on markers that all stay on
+    their trajectories is the detection solve's noise: left alone.  Otherwise the frame
+    is unresolved (not converged), and a sample far off its own trajectory still goes,
+    so that the filter does not spread it over the neighbouring frames.
     """
-    h = n // 2
-    T = X.shape[0]
-    out = np.zeros((frames.size, X.shape[1]))
-    for s in range(0, frames.size, 1024):
-        fr = frames[s:s + 1024]
-        idx = np.clip(fr[:, None] + np.arange(-h, h + 1)[None, :], 0, T - 1)
-        win = X[idx]  # (F, n, M, 3)
-        med = np.median(win, axis=1)  # NaN where a window holds a gap: those redone below
-        gap_f, gap_m = np.nonzero(np.isnan(med).any(axis=2))
-        if gap_f.size:
-            with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
-                warnings.simplefilter("ignore", RuntimeWarning)
-                med[gap_f, gap_m] = np.nanmedian(win[gap_f, :, gap_m], axis=1)
-        d = np.linalg.norm(X[fr] - med, axis=2) * 1e3
-        out[s:s + 1024] = np.nan_to_num(d, nan=0.0)
-    return out
+    cfg, f, mk = hand.cfg, int(rows.frames[k]), hand.in_finger(c)
+    worst_res = float(np.nanmax(np.r_[rows.res[k, mk], 0.0]))
+    m = int(mk[np.argmax(rows.dev[k, mk])])
+    if worst_res < GROSS_FACTOR * rows.thr[k] and rows.dev[k, m] < 0.5 * cfg.outlier_mm:
+        return
+    if cfg.reject_outliers and rows.dev[k, m] >= cfg.outlier_mm and not hand.keep[f, m]:
+        X[f, m] = np.nan
+        report.rejected[f, m] = True
+    report.unresolved[f] = True
 
 
-def _solve(model, X, ik: IKConfig, q0):
-    return solve_ik(model, X, config=ik, free_root=False, q0=q0)
+def _decide(hand: _Hand, X: np.ndarray, report: RepairReport, rows: _Rows,
+            flagged: list[list[int]], options: list[list[tuple[float, tuple]]]) -> None:
+    """Apply, frame by frame and finger by finger, the chosen hypotheses (writes X, report)."""
+    for k in range(rows.frames.size):
+        f = int(rows.frames[k])
+        todo = set(flagged[k])
+        while todo:
+            c = min(todo)
+            pick = _choose(hand, options[k], c, todo, rows.dev[k])
+            if pick is None:
+                _unresolved(hand, X, report, rows, k, c)
+                todo.discard(c)
+                continue
+            if pick[0] == "swap":
+                a, b = pick[1], pick[2]
+                X[f, [a, b]] = X[f, [b, a]]
+                report.swapped[f] = True
+                report.swap_pair[f] = (a, b)
+            else:
+                X[f, list(pick[1:])] = np.nan
+                report.rejected[f, list(pick[1:])] = True
+            todo -= hand.chains(pick[1:])
 
 
-def _q0(angles: np.ndarray):
-    a = angles[0] if angles.shape[0] else None
-    return None if a is None or not np.isfinite(a).all() else a
+def _run(hand: _Hand, X: np.ndarray, report: RepairReport, rows: _Rows) -> None:
+    """One repair pass on ``rows``: propose, judge, decide (writes X and the report)."""
+    if rows.frames.size == 0:
+        return
+    hyps, flagged = _propose(hand, rows)
+    _decide(hand, X, report, rows, flagged, _judge(hand, X, rows, hyps))
+
+
+# --- the two passes -------------------------------------------------------------------
+
+def _outliers(hand: _Hand, res: np.ndarray, thr: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """(F, M) finger markers above the threshold or in a ghost segment."""
+    with np.errstate(invalid="ignore"):
+        return ((res > thr[:, None]) | (seg >= hand.cfg.outlier_mm)) & hand.fmask[None, :]
+
+
+def _first_pass(hand: _Hand, X: np.ndarray, report: RepairReport, seg: np.ndarray):
+    """Detection solve of every frame, then repairs where an outlier is; the solve."""
+    base = _solve(hand.model, X, hand.ik, None)
+    res = np.where(np.isfinite(X[:, :, 0]), base.residuals_mm, np.nan)
+    thr = _thresholds(res, hand.fmask, hand.cfg)
+    out = _outliers(hand, res, thr, seg)
+    frames = np.flatnonzero(out.any(axis=1))
+    if frames.size:
+        _run(hand, X, report, _Rows(frames, res[frames], thr[frames], out[frames],
+                                    base.angles[frames], _off_trajectory(hand, X, frames, seg)))
+    return base, frames
+
+
+def _zone(seeds: np.ndarray, T: int, h: int) -> np.ndarray:
+    """Frames within ``h`` of a seed."""
+    zone = np.zeros(T, bool)
+    for d in range(-h, h + 1):
+        zone[np.clip(seeds + d, 0, T - 1)] = True
+    return np.flatnonzero(zone)
+
+
+def _second_pass(hand: _Hand, X: np.ndarray, report: RepairReport, base, seeds: np.ndarray,
+                 seg: np.ndarray) -> None:
+    """Repairs again around ``seeds``, on the repaired markers.
+
+    A ghost that the finger's fit absorbs (residual below the threshold) still stands
+    off its own trajectory; the filter would otherwise spread it over the neighbouring
+    frames.
+    """
+    cfg, fmask = hand.cfg, hand.fmask
+    zone_f = _zone(seeds, X.shape[0], cfg.median_frames // 2)
+    # re-solve only the zone's runs of frames that hold a first-pass repair: elsewhere the
+    # markers are those of the detection solve, whose fit stands (a re-solve there would
+    # differ by the solver's tolerance only, ~1e-7 mm)
+    res_z, ang_z = base.residuals_mm[zone_f], base.angles[zone_f]
+    run_id = np.cumsum(np.r_[True, np.diff(zone_f) > 1])
+    hit = np.unique(run_id[report.swapped[zone_f] | report.rejected[zone_f].any(axis=1)])
+    redo = np.flatnonzero(np.isin(run_id, hit))
+    if redo.size:
+        again = _solve(hand.model, X[zone_f[redo]], hand.ik, _q0(ang_z[redo]))
+        res_z[redo], ang_z[redo] = again.residuals_mm, again.angles
+    res2 = np.where(np.isfinite(X[zone_f, :, 0]), res_z, np.nan)
+    thr2 = _thresholds(res2, fmask, cfg)
+    seg2 = hand.segments(X)[0] if redo.size else seg  # the markers changed: again
+    with np.errstate(invalid="ignore"):
+        raised = (res2 > 0.5 * thr2[:, None]) & fmask[None, :]
+    # the trajectory deviation only where a residual is raised or a segment is: elsewhere
+    # no marker can be an outlier (out2 below), so its rows are unused
+    cand = np.flatnonzero(raised.any(axis=1) | (seg2[zone_f] > 0).any(axis=1))
+    dev2 = np.zeros(res2.shape)
+    if cand.size:
+        dev2[cand] = _off_trajectory(hand, X, zone_f[cand], seg2)
+    # off its own trajectory and with a raised residual (both evidences: a fast motion
+    # sampled slowly also leaves the running median, but fits), or in a ghost segment
+    far = (dev2 >= cfg.outlier_mm) & raised
+    far[report.swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
+    out2 = _outliers(hand, res2, thr2, seg2[zone_f]) | (far & fmask[None, :])
+    sel = np.flatnonzero(out2.any(axis=1))
+    report.unresolved[zone_f[sel]] = False  # decided again below
+    _run(hand, X, report, _Rows(zone_f[sel], res2[sel], thr2[sel], out2[sel], ang_z[sel],
+                                dev2[sel]))
 
 
 def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None = None,
-                   ik_config: IKConfig | None = None,
-                   filled: np.ndarray | None = None) -> tuple[np.ndarray, RepairReport]:
+                   ik_config: IKConfig | None = None, filled: np.ndarray | None = None,
+                   T_H_MC: np.ndarray | None = None) -> tuple[np.ndarray, RepairReport]:
     """Reject outlying samples and undo label swaps in palm-frame markers.
 
     Parameters
@@ -215,6 +668,12 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     filled : ndarray (T, M) bool, optional
         Samples filled by the gap step (already flagged, interpolated): never dropped
         (a swap may still exchange them).
+    T_H_MC : ndarray (T, 4, 4), optional
+        Capture -> palm frame transforms of the frames (the palm registration's): ghost
+        jumps are then judged in the capture frame and running medians in a steady palm
+        frame (the pose averaged over :data:`STEADY_FRAMES` frames), free of the
+        registration's jitter (strongly recommended: without them a fingertip's jitter
+        can pass for a jump).
 
     Returns
     -------
@@ -223,167 +682,20 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     report : RepairReport
     """
     cfg = config or RobustConfig()
-    ik = ik_config or IKConfig()
     X = np.array(markers, dtype=float, copy=True)
     T, M = X.shape[:2]
-    swapped = np.zeros(T, bool)
-    pair = np.full((T, 2), -1, np.int64)
-    rejected = np.zeros((T, M), bool)
-    unresolved = np.zeros(T, bool)
-    report = RepairReport(swapped, pair, rejected, unresolved)
+    report = RepairReport(np.zeros(T, bool), np.full((T, 2), -1, np.int64),
+                          np.zeros((T, M), bool), np.zeros(T, bool))
     if T == 0 or not (cfg.repair_swaps or cfg.reject_outliers):
         return X, report
-    fingers = marker_fingers(model)
-    fmask = fingers >= 0
     keep = np.zeros((T, M), bool) if filled is None else np.asarray(filled, bool)
-    def run(frames, res_rows, thr_rows, out_rows, angles_rows, dev):
-        """One repair pass on ``frames`` (rows aligned with it); writes X and the report."""
-        F = frames.size
-        base_rr = np.where(fmask[None, :], res_rows, np.nan)
-        allowed = _partners(fingers)
-        n_fing = int(fingers.max()) + 1
-        in_f = [np.flatnonzero(fingers == c) for c in range(n_fing)]
-        # hypotheses: ("swap", i, j) / ("drop", k) / ("drop2", k, l) -> frames (positions in
-        # `frames`); each is judged on the fingers it touches only (with the palm fixed, a
-        # finger's residuals depend on its own markers), so repairs on different fingers combine
-        hyps: dict[tuple, list[int]] = {}
-        flagged: list[list[int]] = []
-        for k in range(F):
-            fl = sorted({int(fingers[m]) for m in np.flatnonzero(out_rows[k])})
-            flagged.append(fl)
-            with np.errstate(invalid="ignore"):
-                high = fmask & (res_rows[k] >= 0.5 * thr_rows[k])
-            for c in fl:
-                mk = in_f[c]
-                i = int(mk[np.argmax(np.where(out_rows[k, mk], res_rows[k, mk], -np.inf))])
-                if cfg.repair_swaps:
-                    partners = np.flatnonzero(allowed[i] & high)
-                    for jj in partners[np.argsort(-res_rows[k, partners])][:cfg.max_partners].tolist():
-                        hyps.setdefault(("swap", *sorted((i, jj))), []).append(k)
-                if cfg.reject_outliers:
-                    order = mk[high[mk]]
-                    order = order[np.argsort(-res_rows[k, order])][:cfg.max_partners].tolist()
-                    top = int(mk[np.argmax(dev[k, mk])])
-                    if dev[k, top] >= 0.5 * cfg.outlier_mm and top not in order:
-                        order.append(top)
-                    order = [m for m in order if not keep[frames[k], m]]
-                    for m in order:
-                        hyps.setdefault(("drop", m), []).append(k)
-                    if cfg.max_rejected >= 2:
-                        c3 = sorted(order, key=lambda m: -dev[k, m])[:3]
-                        for a in range(len(c3)):
-                            for b in range(a + 1, len(c3)):
-                                hyps.setdefault(("drop2", *sorted((c3[a], c3[b]))), []).append(k)
-        fits: dict[tuple, dict[int, float]] = {}
-        for key, ks in hyps.items():
-            idx = np.array(ks)
-            touched = np.isin(fingers, sorted({int(fingers[m]) for m in key[1:]}))
-            Xs = _apply(X[frames[idx]], key)
-            rr = _refit(model, Xs, ik, angles_rows[idx], touched)
-            with np.errstate(invalid="ignore"):
-                ok = ~(rr > thr_rows[idx, None]).any(axis=1)
-            mx = np.max(np.where(np.isfinite(rr), rr, -np.inf), axis=1)
-            before = np.max(np.where(np.isfinite(base_rr[idx]) & touched[None, :], base_rr[idx],
-                                     -np.inf), axis=1)
-            if key[0] == "swap":
-                ok &= mx < 0.5 * before
-            fits[key] = {int(idx[n]): float(mx[n]) for n in np.flatnonzero(ok).tolist()}
-        by_frame: list[list[tuple[float, tuple]]] = [[] for _ in range(F)]
-        for key, fk in fits.items():
-            for k, mx in fk.items():
-                by_frame[k].append((mx, key))
-        for k in range(F):
-            f = int(frames[k])
-            todo = set(flagged[k])
-            options = by_frame[k]
-            while todo:
-                c = min(todo)
-                mine = [o for o in options if c in {int(fingers[m]) for m in o[1][1:]}
-                        and {int(fingers[m]) for m in o[1][1:]} <= todo | {c}]
-                swaps = [o for o in mine if o[1][0] == "swap"]
-                drops = [o for o in mine if o[1][0] == "drop"]
-                drops2 = [o for o in mine if o[1][0] == "drop2"]
-                pick = None
-                best_swap = min(swaps, key=lambda o: o[0]) if swaps else None
-                best_drop = _best_drop(drops, dev[k], cfg)
-                if best_swap is not None and not _ghost_not_swap(best_swap, best_drop, dev[k], cfg):
-                    pick = best_swap[1]
-                elif best_drop is not None:
-                    pick = best_drop[1]
-                elif drops2:
-                    pick = max(drops2, key=lambda o: dev[k, o[1][1]] + dev[k, o[1][2]])[1]
-                if pick is None:
-                    # unresolved: flagged; a sample far off its own trajectory still goes, so
-                    # that the filter does not spread it over the neighbouring frames
-                    m = int(in_f[c][np.argmax(dev[k, in_f[c]])])
-                    if cfg.reject_outliers and dev[k, m] >= cfg.outlier_mm and not keep[f, m]:
-                        X[f, m] = np.nan
-                        rejected[f, m] = True
-                    unresolved[f] = True
-                    todo.discard(c)
-                    continue
-                if pick[0] == "swap":
-                    a, b = pick[1], pick[2]
-                    X[f, [a, b]] = X[f, [b, a]]
-                    swapped[f] = True
-                    pair[f] = (a, b)
-                else:
-                    X[f, list(pick[1:])] = np.nan
-                    rejected[f, list(pick[1:])] = True
-                todo -= {int(fingers[m]) for m in pick[1:]}
-
-    base = _solve(model, X, ik, None)
-    res = np.where(np.isfinite(X[:, :, 0]), base.residuals_mm, np.nan)
-    thr = _thresholds(res, fmask, cfg)
-    with np.errstate(invalid="ignore"):
-        out = (res > thr[:, None]) & fmask[None, :]
-    frames = np.flatnonzero(out.any(axis=1))
-    if frames.size:
-        dev = np.where(fmask[None, :], _temporal_deviation(X, frames, cfg.median_frames), 0.0)
-        run(frames, res[frames], thr[frames], out[frames], base.angles[frames], dev)
-    # second pass around the first one's frames and around jumps of a finger marker (a
-    # sample-to-sample step above outlier_mm), on the repaired markers: a ghost that the
-    # finger's fit absorbs (residual below the threshold) still stands off its own
-    # trajectory; the filter would otherwise spread it over the neighbouring frames
-    with np.errstate(invalid="ignore"):
-        step = np.linalg.norm(np.diff(X[:, fmask], axis=0), axis=2) * 1e3
-        jumps = np.flatnonzero((step > cfg.outlier_mm).any(axis=1)) + 1
+    pose = None if T_H_MC is None else np.asarray(T_H_MC, float)
+    hand = _Hand(model, ik_config or IKConfig(), cfg, marker_fingers(model), keep,
+                 None if pose is None else _rigid_inverse(pose),
+                 None if pose is None else _steady(pose, STEADY_FRAMES))
+    seg, jumps = hand.segments(X)
+    base, frames = _first_pass(hand, X, report, seg)
     seeds = np.union1d(frames, jumps)
-    if seeds.size == 0:
-        return X, report
-    h = cfg.median_frames // 2
-    zone = np.zeros(T, bool)
-    for d in range(-h, h + 1):
-        zone[np.clip(seeds + d, 0, T - 1)] = True
-    zone_f = np.flatnonzero(zone)
-    # re-solve only the zone's runs of frames that hold a first-pass repair: elsewhere the
-    # markers are those of the detection solve, whose fit stands (a re-solve there would
-    # differ by the solver's tolerance only, ~1e-7 mm)
-    res_z, ang_z = base.residuals_mm[zone_f], base.angles[zone_f]
-    run_id = np.cumsum(np.r_[True, np.diff(zone_f) > 1])
-    hit = np.unique(run_id[swapped[zone_f] | rejected[zone_f].any(axis=1)])
-    redo = np.flatnonzero(np.isin(run_id, hit))
-    if redo.size:
-        again = _solve(model, X[zone_f[redo]], ik, _q0(ang_z[redo]))
-        res_z[redo], ang_z[redo] = again.residuals_mm, again.angles
-    res2 = np.where(np.isfinite(X[zone_f, :, 0]), res_z, np.nan)
-    thr2 = _thresholds(res2, fmask, cfg)
-    with np.errstate(invalid="ignore"):
-        raised = (res2 > 0.5 * thr2[:, None]) & fmask[None, :]
-    # the running median only where a residual is raised: elsewhere no marker can be an
-    # outlier (out2 below needs a residual above half the threshold), so its rows are unused
-    cand = np.flatnonzero(raised.any(axis=1))
-    dev2 = np.zeros(res2.shape)
-    if cand.size:
-        dev2[cand] = np.where(fmask[None, :],
-                              _temporal_deviation(X, zone_f[cand], cfg.median_frames), 0.0)
-    # off its own trajectory and with a raised residual (both evidences: a fast motion
-    # sampled slowly also leaves the running median, but fits)
-    far = (dev2 >= cfg.outlier_mm) & raised
-    far[swapped[zone_f]] = False  # a repaired swap's own edges are not ghosts
-    with np.errstate(invalid="ignore"):
-        out2 = ((res2 > thr2[:, None]) | far) & fmask[None, :]
-    sel = np.flatnonzero(out2.any(axis=1))
-    unresolved[zone_f[sel]] = False  # decided again below
-    run(zone_f[sel], res2[sel], thr2[sel], out2[sel], ang_z[sel], dev2[sel])
+    if seeds.size:
+        _second_pass(hand, X, report, base, seeds, seg)
     return X, report
