@@ -15,7 +15,7 @@ on the unfiltered palm-frame markers, with the public solver (:func:`solve_ik`):
 3. **Ghost segments** (:func:`ghost_segments`): a marker that jumps off its own
    trajectory by more than ``outlier_mm`` and jumps back within ``median_frames - 1``
    frames (the *jump* of a sample-to-sample step is its difference from the local
-   velocity, the median of the six neighbouring steps: a fast but smooth motion has
+   velocity, the median of the four neighbouring steps: a fast but smooth motion has
    none) is an outlier over the frames in between, whatever its residual (a ghost on
    a fingertip that the finger follows by bending leaves a low one).
 4. **Hypotheses** for each finger with an outlier, each re-solved and judged on the
@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -111,7 +112,7 @@ SWAP_MARGIN = 1.5
 GROSS_FACTOR = 2.0
 
 #: Steps on either side whose median is a sample's local velocity (ghost detection).
-VELOCITY_STEPS = 3
+VELOCITY_STEPS = 2
 
 
 #: Frames of the centred moving average of the palm pose that defines the *steady*
@@ -126,11 +127,24 @@ def _rigid_inverse(T_H_MC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, -np.einsum("tij,tj->ti", R, T_H_MC[:, :3, 3])
 
 
+def _orthonormal(A: np.ndarray) -> np.ndarray:
+    """Rotations (T, 3, 3) nearest-ish to near-rotations ``A``: Gram-Schmidt on the rows.
+
+    A mean of rotations a few degrees apart is a rotation to second order; the
+    Gram-Schmidt projection is within that of the SVD's (and an order cheaper).
+    """
+    x = A[:, 0] / np.linalg.norm(A[:, 0], axis=1, keepdims=True)
+    y = A[:, 1] - np.sum(A[:, 1] * x, axis=1, keepdims=True) * x
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
 def _steady(T_H_MC: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """``(R, t)`` palm -> steady palm frame: the pose averaged over ``n`` frames, per frame.
 
     The rotation average is the moving mean of the rotation matrices projected back
-    on SO(3) (SVD); frames without a registration (NaN) are left out of the means.
+    on SO(3) (:func:`_orthonormal`); frames without a registration (NaN) are left out
+    of the means.
     """
     T = T_H_MC.shape[0]
     ok = np.isfinite(T_H_MC[:, :3, :4]).all(axis=(1, 2))
@@ -139,20 +153,20 @@ def _steady(T_H_MC: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     k = np.cumsum(np.r_[0.0, ok])
     lo, hi = np.clip(np.arange(T) - n // 2, 0, T), np.clip(np.arange(T) + n // 2 + 1, 0, T)
     mean = (c[hi] - c[lo]) / np.maximum(k[hi] - k[lo], 1.0)[:, None, None]
-    u, _, vt = np.linalg.svd(mean[:, :, :3])
-    d = np.sign(np.linalg.det(u @ vt))
-    u[:, :, 2] *= d[:, None]
-    Rs, ts = u @ vt, mean[:, :, 3]  # capture -> steady palm frame
+    Rs, ts = _orthonormal(mean[:, :, :3]), mean[:, :, 3]  # capture -> steady palm frame
     Ri, ti = _rigid_inverse(np.where(ok[:, None, None], T_H_MC, np.nan))
     return Rs @ Ri, np.einsum("tij,tj->ti", Rs, ti) + ts
 
 
 def _move(X: np.ndarray, Rt: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
-    """Markers (T, M, 3) under per-frame rigid transforms ``x -> R x + t`` (None: as is)."""
+    """Markers (..., M, 3) under rigid transforms ``x -> R x + t``, R (..., 3, 3), t (..., 3).
+
+    ``None``: the markers as they are.
+    """
     if Rt is None:
         return X
     R, t = Rt
-    return np.einsum("tij,tmj->tmi", R, X) + t[:, None, :]
+    return np.matmul(X, np.swapaxes(R, -1, -2)) + t[..., None, :]
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,8 +178,17 @@ class _Hand:
     cfg: RobustConfig
     fingers: np.ndarray  # (M,) chain of each marker, -1 = palm
     keep: np.ndarray  # (T, M) samples never dropped (filled by the gap step)
-    to_capture: tuple[np.ndarray, np.ndarray] | None  # palm -> capture frame, per frame
-    to_steady: tuple[np.ndarray, np.ndarray] | None  # palm -> steady palm frame, per frame
+    pose: np.ndarray | None  # (T, 4, 4) T_H_MC of the frames
+
+    @cached_property
+    def to_capture(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Palm -> capture frame, per frame (None: no pose given)."""
+        return None if self.pose is None else _rigid_inverse(self.pose)
+
+    @cached_property
+    def to_steady(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Palm -> steady palm frame, per frame (None: no pose given)."""
+        return None if self.pose is None else _steady(self.pose, STEADY_FRAMES)
 
     def segments(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ghost segments of palm-frame markers, their jumps judged in the capture frame.
@@ -243,42 +266,36 @@ def _refit(model, Xs: np.ndarray, ik: IKConfig, angles: np.ndarray, touched: np.
 
 # --- temporal evidence: jumps, ghost segments, running median ---------------------------
 
-#: An optimal sorting network for six inputs (12 comparators, 5 layers).
-_SORT6 = ((0, 5), (1, 3), (2, 4), (1, 2), (3, 4), (0, 3), (2, 5), (0, 1), (2, 3), (4, 5),
-          (1, 2), (3, 4))
+def _median4(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Elementwise median of four equally shaped arrays (NaN propagates).
 
-
-def _median6(values: list[np.ndarray]) -> np.ndarray:
-    """Elementwise median of six equally shaped arrays (NaN propagates).
-
-    A sorting network: 24 elementwise min/max, several times faster than
-    ``np.median`` over a stacked axis.
+    The mean of the two middle values: ``max(min(a, b), min(c, d))`` and
+    ``min(max(a, b), max(c, d))`` (six elementwise operations, several times faster
+    than ``np.median`` over a stacked axis).  One outlier among the four leaves it
+    between the other three.
     """
-    s = [np.array(v, dtype=float) for v in values]
-    for i, j in _SORT6:
-        lo = np.minimum(s[i], s[j])
-        np.maximum(s[i], s[j], out=s[j])
-        s[i] = lo
-    return 0.5 * (s[2] + s[3])
+    lo = np.maximum(np.minimum(a, b), np.minimum(c, d))
+    hi = np.minimum(np.maximum(a, b), np.maximum(c, d))
+    return 0.5 * (lo + hi)
 
 
 def _jumps(X: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Velocity-aware jump [m] (T, len(cols), 3) of each sample-to-sample step.
 
     ``J[t] = (X[t] - X[t-1]) - v[t]``, ``v[t]`` the per-coordinate median of the
-    :data:`VELOCITY_STEPS` steps on either side (the local velocity; a ghost's own
-    exit step is one of six and does not move the median; at the recording's edges the
-    first / last step stands in for the missing ones).  Zero where a step or its
-    neighbours touch a missing sample, and at ``t = 0``.
+    :data:`VELOCITY_STEPS` (2) steps on either side: the local velocity, which a
+    ghost's own exit step (one of the four, for a ghost of one or two frames) does not
+    move; at the recording's edges the first / last step stands in for the missing
+    ones.  Zero where a step or its neighbours touch a missing sample, and at ``t = 0``.
     """
     T = X.shape[0]
     out = np.zeros((T, cols.size, 3))
     if T < 2:
         return out
     d = np.diff(X[:, cols], axis=0)  # d[t - 1] = X[t] - X[t-1]
-    n, h = d.shape[0], VELOCITY_STEPS
-    dp = np.pad(d, ((h, h), (0, 0), (0, 0)), mode="edge")  # the edges: their own steps
-    v = _median6([dp[h + o:h + o + n] for o in range(-h, h + 1) if o != 0])
+    n = d.shape[0]
+    dp = np.pad(d, ((2, 2), (0, 0), (0, 0)), mode="edge")  # the edges: their own steps
+    v = _median4(dp[0:n], dp[1:n + 1], dp[3:n + 3], dp[4:n + 4])
     out[1:] = np.nan_to_num(d - v, nan=0.0)
     return out
 
@@ -336,12 +353,14 @@ def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: floa
     return off, np.flatnonzero(big.any(axis=1))
 
 
-def _running_median_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.ndarray:
+def _running_median_deviation(X: np.ndarray, frames: np.ndarray, n: int,
+                              Rt: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Distance [mm] of each marker at ``frames`` from its running median over ``n`` frames.
 
     A ghost of fewer than ``n / 2`` frames leaves the median on the marker's own
     trajectory, so its samples stand out; a smooth (locally monotonic) motion keeps
-    the median on the sample itself.
+    the median on the sample itself.  ``Rt``: per-frame rigid transforms (T, 3, 3),
+    (T, 3) into the frame where the medians are taken (:func:`_move`).
     """
     h = n // 2
     T = X.shape[0]
@@ -349,14 +368,14 @@ def _running_median_deviation(X: np.ndarray, frames: np.ndarray, n: int) -> np.n
     for s in range(0, frames.size, 1024):
         fr = frames[s:s + 1024]
         idx = np.clip(fr[:, None] + np.arange(-h, h + 1)[None, :], 0, T - 1)
-        win = X[idx]  # (F, n, M, 3)
+        win = _move(X[idx], None if Rt is None else (Rt[0][idx], Rt[1][idx]))  # (F, n, M, 3)
         med = np.median(win, axis=1)  # NaN where a window holds a gap: those redone below
         gap_f, gap_m = np.nonzero(np.isnan(med).any(axis=2))
         if gap_f.size:
             with warnings.catch_warnings():  # all-NaN windows (a long gap): no median, no deviation
                 warnings.simplefilter("ignore", RuntimeWarning)
                 med[gap_f, gap_m] = np.nanmedian(win[gap_f, :, gap_m], axis=1)
-        d = np.linalg.norm(X[fr] - med, axis=2) * 1e3
+        d = np.linalg.norm(win[:, h] - med, axis=2) * 1e3
         out[s:s + 1024] = np.nan_to_num(d, nan=0.0)
     return out
 
@@ -372,8 +391,8 @@ def _off_trajectory(hand: _Hand, X: np.ndarray, frames: np.ndarray, seg: np.ndar
     registration's jitter would otherwise stand out of it).
     """
     dev = np.where(hand.fmask[None, :],
-                   _running_median_deviation(_move(X, hand.to_steady), frames,
-                                             hand.cfg.median_frames), 0.0)
+                   _running_median_deviation(X, frames, hand.cfg.median_frames,
+                                             hand.to_steady), 0.0)
     s = seg[frames]
     for c in range(hand.n_fingers):
         mk = hand.in_finger(c)
@@ -690,9 +709,7 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         return X, report
     keep = np.zeros((T, M), bool) if filled is None else np.asarray(filled, bool)
     pose = None if T_H_MC is None else np.asarray(T_H_MC, float)
-    hand = _Hand(model, ik_config or IKConfig(), cfg, marker_fingers(model), keep,
-                 None if pose is None else _rigid_inverse(pose),
-                 None if pose is None else _steady(pose, STEADY_FRAMES))
+    hand = _Hand(model, ik_config or IKConfig(), cfg, marker_fingers(model), keep, pose)
     seg, jumps = hand.segments(X)
     base, frames = _first_pass(hand, X, report, seg)
     seeds = np.union1d(frames, jumps)
