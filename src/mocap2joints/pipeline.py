@@ -31,7 +31,7 @@ from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import QualityConfig, Settings
 from mocap2joints.errors import ConfigError, NoUsableFramesError
-from mocap2joints.ik.robust import repair_markers
+from mocap2joints.ik.robust import refill_rejected, repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import release_rows
 from mocap2joints.kinematics.markerset import match_labels
@@ -235,12 +235,8 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
                                         T_H_MC=palm.T_H_MC)
             in_hand = in_hand.replace(positions=fixed)
             if rep.rejected.any():  # a rejected sample is a removed spike: filled, flagged
-                refill, _ = fill_gaps(in_hand, config=settings.gaps)
-                take = rep.rejected & ~refill.missing
-                pos = in_hand.positions
-                pos[take] = refill.positions[take]
-                in_hand = in_hand.replace(positions=pos, filled=in_hand.filled | take)
-                del refill, take, pos
+                in_hand = refill_rejected(in_hand, rep.rejected, T_H_MC=palm.T_H_MC,
+                                          config=settings.gaps)
             swapped[s:e] = rep.swapped[core]
             swap_pair[s:e] = rep.swap_pair[core]
             rejected[s:e] = rep.rejected[core]

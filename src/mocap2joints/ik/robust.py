@@ -16,8 +16,11 @@ on the unfiltered palm-frame markers, with the public solver (:func:`solve_ik`):
    trajectory by more than ``outlier_mm`` and jumps back within ``median_frames - 1``
    frames (the *jump* of a sample-to-sample step is its difference from the local
    velocity, the median of the four neighbouring steps: a fast but smooth motion has
-   none) is an outlier over the frames in between, whatever its residual (a ghost on
-   a fingertip that the finger follows by bending leaves a low one).
+   none; judged in the capture frame, free of the palm registration's jitter) is an
+   outlier over the frames in between, whatever its residual (a ghost on a fingertip
+   that the finger follows by bending leaves a low one).  When no marker of its own
+   or a neighbouring finger shares the segment (a swap would), its samples are
+   rejected outright, before the hypotheses.
 4. **Hypotheses** for each finger with an outlier, each re-solved and judged on the
    fingers it touches only (so repairs on different fingers of one frame combine):
    exchanging the finger's worst marker with a partner of the same or a neighbouring
@@ -53,10 +56,13 @@ from functools import cached_property
 
 import numpy as np
 
-from mocap2joints.config import IKConfig, RobustConfig
+from mocap2joints.config import GapConfig, IKConfig, RobustConfig
 from mocap2joints.ik.solver import solve_ik
+from mocap2joints.preprocess.gaps import fill_gaps
+from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["RepairReport", "ghost_segments", "marker_fingers", "repair_markers"]
+__all__ = ["RepairReport", "ghost_segments", "marker_fingers", "refill_rejected",
+           "repair_markers"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,9 +139,10 @@ def _orthonormal(A: np.ndarray) -> np.ndarray:
     A mean of rotations a few degrees apart is a rotation to second order; the
     Gram-Schmidt projection is within that of the SVD's (and an order cheaper).
     """
-    x = A[:, 0] / np.linalg.norm(A[:, 0], axis=1, keepdims=True)
-    y = A[:, 1] - np.sum(A[:, 1] * x, axis=1, keepdims=True) * x
-    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):  # no registration near: NaN
+        x = A[:, 0] / np.linalg.norm(A[:, 0], axis=1, keepdims=True)
+        y = A[:, 1] - np.sum(A[:, 1] * x, axis=1, keepdims=True) * x
+        y /= np.linalg.norm(y, axis=1, keepdims=True)
     return np.stack([x, y, np.cross(x, y)], axis=1)
 
 
@@ -606,6 +613,27 @@ def _outliers(hand: _Hand, res: np.ndarray, thr: np.ndarray, seg: np.ndarray) ->
         return ((res > thr[:, None]) | (seg >= hand.cfg.outlier_mm)) & hand.fmask[None, :]
 
 
+def _drop_lone_ghosts(hand: _Hand, X: np.ndarray, report: RepairReport, seg: np.ndarray
+                      ) -> np.ndarray:
+    """Reject the samples of ghost segments that no possible swap partner shares.
+
+    A marker that jumped off its trajectory and back by ``outlier_mm`` while no marker
+    of its own or a neighbouring finger did is a ghost, whatever the fit says: its
+    samples go before the hypotheses, so that an artefact in the same frames on a
+    neighbouring finger (a swap) is repaired on its own.  A short swap (segments on
+    both of its markers) is left to the hypotheses.  Returns ``seg`` without them.
+    """
+    cfg = hand.cfg
+    on = (seg >= cfg.outlier_mm) & hand.fmask[None, :]
+    if not on.any():
+        return seg
+    shared = (on.astype(np.int64) @ hand.partners().astype(np.int64)) > 0
+    lone = on & ~shared & ~hand.keep & np.isfinite(X[:, :, 0])
+    X[lone] = np.nan
+    report.rejected[lone] = True
+    return np.where(lone, 0.0, seg)
+
+
 def _first_pass(hand: _Hand, X: np.ndarray, report: RepairReport, seg: np.ndarray):
     """Detection solve of every frame, then repairs where an outlier is; the solve."""
     base = _solve(hand.model, X, hand.ik, None)
@@ -711,8 +739,53 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     pose = None if T_H_MC is None else np.asarray(T_H_MC, float)
     hand = _Hand(model, ik_config or IKConfig(), cfg, marker_fingers(model), keep, pose)
     seg, jumps = hand.segments(X)
+    if cfg.reject_outliers:
+        seg = _drop_lone_ghosts(hand, X, report, seg)
     base, frames = _first_pass(hand, X, report, seg)
     seeds = np.union1d(frames, jumps)
     if seeds.size:
         _second_pass(hand, X, report, base, seeds, seg)
     return X, report
+
+
+def refill_rejected(markers: MarkerTrajectories, rejected: np.ndarray, /, *,
+                    T_H_MC: np.ndarray | None = None, config: GapConfig | None = None
+                    ) -> MarkerTrajectories:
+    """Fill the rejected samples like gaps (where short enough) and flag them as filled.
+
+    The fill runs in the capture frame when ``T_H_MC`` is given: in the palm frame the
+    registration's frame-to-frame jitter (2-3 mm on a fingertip) sits on the samples
+    around the gap that the cubic fill fits, and a 10-frame fill there overshot by up
+    to 10 mm (measured: 17 deg on a middle-finger PIP).
+
+    Parameters
+    ----------
+    markers : MarkerTrajectories
+        Palm-frame markers [m] as :func:`repair_markers` returned them (rejected
+        samples ``NaN``).
+    rejected : ndarray (T, M) bool
+        :attr:`RepairReport.rejected`.
+    T_H_MC : ndarray (T, 4, 4), optional
+        Capture -> palm frame transforms of the frames.
+    config : GapConfig, optional
+        Longest gap filled, method and context (the gap step's settings).
+
+    Returns
+    -------
+    MarkerTrajectories
+        A copy: rejected samples filled where the gap allows (and flagged ``filled``);
+        the others left missing.
+    """
+    pos = markers.positions
+    if T_H_MC is None:
+        refill, _ = fill_gaps(markers, config=config or GapConfig())
+        got = refill.positions
+    else:
+        pose = np.asarray(T_H_MC, float)
+        cap = markers.replace(positions=_move(pos, _rigid_inverse(pose)))
+        refill, _ = fill_gaps(cap, config=config or GapConfig())
+        got = _move(refill.positions, (pose[:, :3, :3], pose[:, :3, 3]))
+    take = np.asarray(rejected, bool) & ~refill.missing
+    out = pos.copy()
+    out[take] = got[take]
+    return markers.replace(positions=out, filled=markers.filled | take)
