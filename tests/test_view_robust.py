@@ -122,7 +122,7 @@ def test_angle_table_gives_the_same_flags(robust_trial, tmp_path):
                 "rejected_samples", "rejected_frames", "at_limit_frames"):
         assert given.info[key] == v.info[key], key
     # the markers the IK saw are rebuilt as the pipeline built them (swap exchanged
-    # back, rejected samples refilled in the palm frame): the residuals agree (CSV: 1e-6
+    # back, rejected samples refilled in the capture frame): the residuals agree (CSV: 1e-6
     # deg); without the exchange the swapped markers are 37 mm off, without the refill
     # the ghost's 13 mm (measured by removing each step)
     r, ref = given.residual_mm, v.residual_mm

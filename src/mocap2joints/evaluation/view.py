@@ -34,6 +34,7 @@ from mocap2joints.angles import JointAngleTable
 from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError, DimensionError, NoUsableFramesError
+from mocap2joints.ik.robust import refill_rejected
 from mocap2joints.io.files import json_default
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import smooth
@@ -291,10 +292,14 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     if result is None:
         # the markers the IK saw: palm frame, then the pre-filter, on the whole trial
         # (the filter needs the neighbours of the shown frames)
-        seen = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
-                             config=settings.palm, weights=ms.weights[ms.palm_indices]).markers
+        reg = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
+                            config=settings.palm, weights=ms.weights[ms.palm_indices])
+        seen = reg.markers
         if robust["rejected"].any():  # as the pipeline: rejected samples refilled, flagged
-            seen = _refill_rejected(seen, robust["rejected"], settings)
+            seen = refill_rejected(seen.replace(positions=np.where(
+                robust["rejected"][:, :, None], np.nan, seen.positions)), robust["rejected"],
+                T_H_MC=reg.T_H_MC, config=settings.gaps)
+        del reg
         meas_palm = smooth(seen, config=settings.filter).positions[sel]
         del seen
         # the table has no palm correction: fit it as joint palm estimation does (rigid
@@ -413,18 +418,6 @@ def _unswap(filled: MarkerTrajectories, state: np.ndarray, rej_rows: list, pair:
     back = np.argsort(perm, axis=1)  # file label m is shown as marker back[f, m]
     rows = [(f, int(back[f, m])) for f, m in rej_rows]
     return filled.replace(positions=pos, filled=fl), st, rows, raw
-
-
-def _refill_rejected(markers: MarkerTrajectories, rejected: np.ndarray, settings: Settings
-                     ) -> MarkerTrajectories:
-    """Palm-frame markers with the rejected samples filled where the gap allows (the pipeline's step)."""
-    pos = markers.positions.copy()
-    pos[rejected] = np.nan
-    holed = markers.replace(positions=pos)
-    refill, _ = fill_gaps(holed, config=settings.gaps)
-    take = rejected & ~refill.missing
-    pos[take] = refill.positions[take]
-    return holed.replace(positions=pos, filled=markers.filled | take)
 
 
 def _status(result, table: JointAngleTable, settings: Settings, robust: dict[str, Any]

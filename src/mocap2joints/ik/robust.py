@@ -485,7 +485,9 @@ def _judge(hand: _Hand, X: np.ndarray, rows: _Rows, hyps: dict[tuple, list[int]]
 
     Each hypothesis is re-solved on its rows and judged on the fingers it touches
     (with the palm fixed a finger's residuals depend on its own markers only): no
-    outlier left there, and for a swap their worst residual at least halved.
+    outlier left there, at least one marker left there to judge (dropping a finger's
+    last marker fits nothing: a lone tip marker that the finger cannot reach is
+    unresolved, not rejected), and for a swap their worst residual at least halved.
     """
     base = np.where(hand.fmask[None, :], rows.res, np.nan)
     options: list[list[tuple[float, tuple]]] = [[] for _ in range(rows.frames.size)]
@@ -497,6 +499,7 @@ def _judge(hand: _Hand, X: np.ndarray, rows: _Rows, hyps: dict[tuple, list[int]]
         with np.errstate(invalid="ignore"):
             ok = ~(rr > rows.thr[idx, None]).any(axis=1)
         mx = np.max(np.where(np.isfinite(rr), rr, -np.inf), axis=1)
+        ok &= np.isfinite(mx)  # a drop that leaves its finger no marker fits nothing
         if key[0] == "swap":
             before = np.max(np.where(np.isfinite(base[idx]) & touched[None, :], base[idx],
                                      -np.inf), axis=1)
