@@ -253,3 +253,39 @@ def test_no_false_positives_on_a_clean_fast_motion():
     q = res.table.quality
     assert q["rejected"].sum() == 0 and q["swapped"].sum() == 0
     assert q["converged"].all()
+
+
+def test_refill_rejected_fills_in_the_capture_frame():
+    """Oracle: a smooth capture-frame trajectory; the palm pose jitters 0.6 deg per frame.
+
+    In the palm frame the jitter puts ~1.5 mm per coordinate on a marker 150 mm from
+    the palm: a cubic fill through it is off by several mm; in the capture frame the
+    fill of a 10-frame gap follows the smooth motion within 0.5 mm.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from mocap2joints.config import GapConfig
+    from mocap2joints.ik.robust import refill_rejected
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    rng = np.random.default_rng(11)
+    T, rate = 240, 240.0
+    t = np.arange(T) / rate
+    cap = np.stack([0.15 + 0.02 * np.sin(2 * np.pi * t), 0.01 * np.cos(2 * np.pi * t),
+                    0.002 * t], axis=1)[:, None, :]  # (T, 1, 3) [m]
+    pose = np.tile(np.eye(4), (T, 1, 1))
+    pose[:, :3, :3] = Rotation.from_rotvec(rng.normal(0, np.radians(0.6), (T, 3))).as_matrix()
+    palm = np.einsum("tij,tmj->tmi", pose[:, :3, :3], cap)
+    rejected = np.zeros((T, 1), bool)
+    rejected[100:110] = True
+    holed = palm.copy()
+    holed[rejected] = np.nan
+    traj = MarkerTrajectories(holed, ("I3",), rate)
+    cfg = GapConfig(max_gap_s=0.05)
+    got = refill_rejected(traj, rejected, T_H_MC=pose, config=cfg)
+    assert got.filled[rejected].all() and not got.filled[~rejected].any()
+    err = np.linalg.norm(got.positions[100:110, 0] - palm[100:110, 0], axis=1) * 1e3
+    assert err.max() < 0.5
+    np.testing.assert_array_equal(got.positions[~rejected], palm[~rejected])
+    naive = refill_rejected(traj, rejected, config=cfg)  # the palm frame: jitter in the fit
+    assert (np.linalg.norm(naive.positions[100:110, 0] - palm[100:110, 0], axis=1) * 1e3).max() > 2.0
