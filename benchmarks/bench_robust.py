@@ -12,8 +12,8 @@ setting:
   artefact-free conversion gets right, and the trials holding them);
 * isolation: over the frames of each ghost and swap, the largest change of the palm
   rotation and of the DoFs of the fingers the artefact (and any artefact overlapping
-  it) is not on, against the artefact-free conversion (frames within 1 deg, and the
-  largest change);
+  it, occlusion bursts and ``0,0,0`` samples included) is not on, against the
+  artefact-free conversion (frames within 1 deg, and the largest change);
 * frames converged and the conversion speed.
 
 Then false positives: samples rejected and frames "repaired" by the robust step on
@@ -66,9 +66,14 @@ def _isolation(t, res, clean, r) -> None:
     events = [(s["markers"], s["start_frame"], s["length_frames"]) for s in t.artefacts["swaps"]]
     events += [([g["marker"]], g["start_frame"], g["length_frames"])
                for g in t.artefacts["ghosts"]]
+    # occlusion bursts and 0,0,0 samples are artefacts too (gaps the artefact-free trial
+    # does not have, filled or undetermined): their fingers are not "other fingers"
+    near = list(events) + [([z["marker"]], z["start_frame"], z["length_frames"])
+                           for z in t.artefacts["zeros"]]
+    near += [([b["marker"]], int(f), int(n)) for b in t.artefacts["bursts"] for f, n in b["gaps"]]
     for _markers, s, n in events:
         # the fingers of every artefact overlapping this one (+-10 frames: the filter)
-        own = {m[0] for mk, s2, n2 in events if s2 < s + n + 10 and s < s2 + n2 + 10 for m in mk}
+        own = {m[0] for mk, s2, n2 in near if s2 < s + n + 10 and s < s2 + n2 + 10 for m in mk}
         others = [k for k, name in enumerate(dofs) if name[0] not in own]
         worst = np.maximum(d[s:s + n][:, others].max(axis=1), palm[s:s + n])
         r["iso"] += int(worst.size)

@@ -219,12 +219,15 @@ def test_ghost_segments_find_injected_ghosts_and_nothing_else():
     np.testing.assert_array_equal(off > 0, truth > 0)
     assert np.abs(off - truth)[truth > 0].max() < 4.0
     assert {3000, 3300, 3330} <= set(jumps.tolist())
-    # a short swap makes a segment on both of its markers
-    Y = _smooth_markers(rng, 600, 240.0)
-    Y[200:212, [1, 2]] = Y[200:212, [2, 1]]
+    # a short swap between two fingers makes a segment on both of its markers
+    Y = _smooth_markers(np.random.default_rng(8), 600, 2400.0)  # slow: the pair stays apart
+    assert np.linalg.norm(Y[200:212, 2] - Y[200:212, 3], axis=1).min() > 0.02
+    Y[200:212, [2, 3]] = Y[200:212, [3, 2]]
+    # a whole finger jumping out and back (held postures) is a motion, not a ghost
+    Y[400:410, [3, 4]] += np.array([0.02, 0.0, 0.0])
     off, _ = ghost_segments(Y, fingers, jump_mm=6.0, max_frames=20)
     assert set(np.flatnonzero(off.any(axis=1))) == set(range(200, 212))
-    assert set(np.flatnonzero(off.any(axis=0))) == {1, 2}
+    assert set(np.flatnonzero(off.any(axis=0))) == {2, 3}
 
 
 def test_no_false_positives_on_a_clean_fast_motion():

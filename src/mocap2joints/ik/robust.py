@@ -314,9 +314,11 @@ def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: floa
     A *jump* is a sample-to-sample step minus the local velocity (the median of the
     neighbouring steps, :func:`_jumps`).  A marker's ghost segment is ``[a, b)`` when
     it jumps by more than ``jump_mm`` at ``a`` and back at ``b`` (the second jump
-    undoes at least half of the first), ``1 <= b - a <= max_frames``: the samples in
-    between stand off the trajectory by about the smaller of the two jumps.  A smooth
-    motion, however fast, has no jumps; a label swap of at most ``max_frames`` frames
+    undoes at least half of the first), ``1 <= b - a <= max_frames``, and no other
+    marker of its finger jumps by half ``jump_mm`` at ``a`` or ``b`` (a ghost jumps
+    alone; a whole finger jumping is a motion): the samples in between stand off the
+    trajectory by about the smaller of the two jumps.  A smooth motion, however fast,
+    has no jumps; a label swap of at most ``max_frames`` frames between two fingers
     makes a segment on both of its markers.
 
     Parameters
@@ -346,14 +348,26 @@ def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: floa
     J = _jumps(X, cols) * 1e3
     size = np.linalg.norm(J, axis=2)
     big = size > jump_mm
+    # a ghost jumps alone: the other markers of its finger keep their velocity then (a
+    # whole finger jumping at once is a motion, however abrupt: e.g. held postures)
+    fing = np.asarray(fingers)[cols]
+    alone = np.ones_like(big)
+    for f in np.unique(fing).tolist():
+        mk = np.flatnonzero(fing == f)
+        if mk.size > 1:
+            loud = size[:, mk] >= 0.5 * jump_mm
+            n_loud = loud.sum(axis=1, keepdims=True)
+            alone[:, mk] = (n_loud - loud) == 0
     for c in np.flatnonzero(big.any(axis=0)).tolist():
         at = np.flatnonzero(big[:, c])
         for n, a in enumerate(at.tolist()):
+            if not alone[a, c]:
+                continue
             for b in at[n + 1:].tolist():
                 if b - a > max_frames:
                     break
                 back = np.linalg.norm(J[a, c] + J[b, c])
-                if back < 0.5 * min(size[a, c], size[b, c]):
+                if alone[b, c] and back < 0.5 * min(size[a, c], size[b, c]):
                     seg = off[a:b, cols[c]]
                     np.maximum(seg, min(size[a, c], size[b, c]), out=seg)
                     break
