@@ -223,11 +223,20 @@ def test_outliers_removed_filled_and_reported(ds, profile):
                                             "spikes_removed": len(trial.outliers),
                                             "markers": counts}
         json.dumps(res.summary), json.dumps(res.table.meta)  # JSON-ready
-        # disabled: the outliers stay in, and the pipeline says so
-        off = process_markers(trial.markers, subject, settings=NO_SPIKES)
+        # disabled (and robust IK, which rejects them as one-frame ghosts): the outliers
+        # stay in, and the pipeline says so
+        off = process_markers(trial.markers, subject,
+                              settings=replace(NO_SPIKES, robust=RobustConfig(
+                                  repair_swaps=False, reject_outliers=False)))
         assert off.summary["spikes_removed"] == 0
         assert off.table.meta["spikes"]["max_spike_mm"] is None
         assert not np.array_equal(off.table.angles, res.table.angles, equal_nan=True)
+        # the spike filter alone disabled: robust IK rejects outlier samples only
+        robust_only = process_markers(trial.markers, subject, settings=NO_SPIKES)
+        injected = {(o.marker, o.frame) for o in trial.outliers}
+        got = {(m, f) for m, runs in robust_only.table.meta["robust_flags"]["rejected"].items()
+               for a, b in runs for f in range(a, b)}
+        assert got and got <= injected, (got, injected)
 
 
 @pytest.mark.parametrize("profile, seeds, n_grasps, n_validation",
