@@ -49,11 +49,10 @@ import numpy as np
 
 from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError, IKError
-from mocap2joints.ik.robust import repair_markers
+from mocap2joints.ik.robust import refill_rejected, repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import register_palm
-from mocap2joints.preprocess.gaps import fill_gaps
 from mocap2joints.trajectories import MarkerTrajectories
 
 if TYPE_CHECKING:
@@ -191,15 +190,12 @@ def clean_block(model, settings: Settings, window: MarkerTrajectories, core: sli
     flags = BlockFlags.empty(n, window.n_markers, with_valid=False)
     if settings.robust.enabled:  # outliers and swaps out before the filter smears them
         fixed, rep = repair_markers(model, in_hand.positions, config=settings.robust,
-                                    ik_config=settings.ik, filled=in_hand.filled)
+                                    ik_config=settings.ik, filled=in_hand.filled,
+                                    T_H_MC=palm.T_H_MC)
         in_hand = in_hand.replace(positions=fixed)
         if rep.rejected.any():  # a rejected sample is a removed spike: filled, flagged
-            refill, _ = fill_gaps(in_hand, config=settings.gaps)
-            take = rep.rejected & ~refill.missing
-            pos = in_hand.positions
-            pos[take] = refill.positions[take]
-            in_hand = in_hand.replace(positions=pos, filled=in_hand.filled | take)
-            del refill, take, pos
+            in_hand = refill_rejected(in_hand, rep.rejected, T_H_MC=palm.T_H_MC,
+                                      config=settings.gaps)
         flags.swapped, flags.swap_pair = rep.swapped[core], rep.swap_pair[core]
         flags.rejected, flags.unresolved = rep.rejected[core], rep.unresolved[core]
         del fixed, rep

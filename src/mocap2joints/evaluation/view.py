@@ -42,7 +42,6 @@ from mocap2joints.evaluation.view_trial import (
     TrialView,
     check_angles,
     decimate,
-    refill_rejected,
     rejected_at,
     robust_flags,
     sample_states,
@@ -52,6 +51,7 @@ from mocap2joints.evaluation.view_trial import (
     trial_status,
     unswap,
 )
+from mocap2joints.ik.robust import refill_rejected
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import apply_transform, kabsch, register_palm
@@ -253,10 +253,14 @@ def _table_palm_fit(filled: MarkerTrajectories, ms: Any, robust: dict[str, Any],
     markers, at the table's angles), unless the table (or, for a table that does not
     say, ``settings.palm``) says kabsch: no correction (``None``).
     """
-    seen = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
-                         config=settings.palm, weights=ms.weights[ms.palm_indices]).markers
+    reg = register_palm(filled, ms.palm, ms.offsets[ms.palm_indices],
+                        config=settings.palm, weights=ms.weights[ms.palm_indices])
+    seen = reg.markers
     if robust["rejected"].any():  # as the pipeline: rejected samples refilled, flagged
-        seen = refill_rejected(seen, robust["rejected"], settings)
+        seen = refill_rejected(seen.replace(positions=np.where(
+            robust["rejected"][:, :, None], np.nan, seen.positions)), robust["rejected"],
+            T_H_MC=reg.T_H_MC, config=settings.gaps)
+    del reg
     meas_palm = smooth(seen, config=settings.filter).positions[sel]
     del seen
     if table.meta.get("palm_method", settings.palm.method) == "kabsch":

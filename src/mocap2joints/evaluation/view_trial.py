@@ -23,7 +23,7 @@ from mocap2joints.preprocess.gaps import SpikeReport, fill_gaps, remove_spikes
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["DEFAULT_FPS", "STATE_CODES", "TrialView", "check_angles", "decimate",
-           "refill_rejected", "rejected_at", "robust_flags", "runs_mask", "sample_states",
+           "rejected_at", "robust_flags", "runs_mask", "sample_states",
            "shown_frames", "table_summary", "time_bands", "trial_events", "trial_status",
            "unswap"]
 
@@ -202,18 +202,6 @@ def unswap(filled: MarkerTrajectories, state: np.ndarray, rej_rows: list, pair: 
     back = np.argsort(perm, axis=1)  # file label m is shown as marker back[f, m]
     rows = [(f, int(back[f, m])) for f, m in rej_rows]
     return filled.replace(positions=pos, filled=fl), st, rows, raw
-
-
-def refill_rejected(markers: MarkerTrajectories, rejected: np.ndarray, settings: Settings
-                     ) -> MarkerTrajectories:
-    """Palm-frame markers with the rejected samples filled where the gap allows (the pipeline's step)."""
-    pos = markers.positions.copy()
-    pos[rejected] = np.nan
-    holed = markers.replace(positions=pos)
-    refill, _ = fill_gaps(holed, config=settings.gaps)
-    take = rejected & ~refill.missing
-    pos[take] = refill.positions[take]
-    return holed.replace(positions=pos, filled=markers.filled | take)
 
 
 def trial_status(result, table: JointAngleTable, settings: Settings, robust: dict[str, Any]
