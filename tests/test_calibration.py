@@ -490,7 +490,7 @@ def test_reference_only_leave_one_marker_out_residuals_match_refits(realistic):
 
 def test_rom_frames_are_chosen_in_turn_per_chain():
     """A chain with small excursions still gets its share of the frames."""
-    from mocap2joints.calibration.fit import _farthest_points
+    from mocap2joints.calibration.romframes import farthest_points as _farthest_points
 
     rng = np.random.default_rng(5)
     n = 40

@@ -14,7 +14,7 @@ Procedure
    whose palm registration fails or that miss markers are skipped.  Up to
    ``rom_frames`` frames are chosen for diversity (greedy farthest-point sampling,
    starting from the reference, the chains taking turns, each on its own markers:
-   :func:`_farthest_points`); another ``holdout_frames`` frames, chosen the same way
+   :func:`farthest_points`); another ``holdout_frames`` frames, chosen the same way
    from the rest, are held out.
 3. **Hand size.**  Angles, palm corrections and two scales of the nominal hand are
    fitted first, so that small and large hands start alike: finger length (segment
@@ -61,10 +61,18 @@ from mocap2joints.calibration.bundle import (
     Geometry,
     solve_bundle,
 )
+from mocap2joints.calibration.parameters import (
+    NEAR_BOUND_DEG,
+    chain_labels,
+    check_flexed,
+    flexion_dofs,
+    param_table,
+)
 from mocap2joints.calibration.result import CalibrationResult
+from mocap2joints.calibration.romframes import CAL_PALM, RomSelection, rom_frames
 from mocap2joints.calibration.subject import write_subject
 from mocap2joints.calibration.windows import mean_sd, quiet, reject_outliers, stillest_window
-from mocap2joints.config import CalibrationConfig, PalmConfig
+from mocap2joints.config import CalibrationConfig
 from mocap2joints.conventions import FLEXION_DOFS
 from mocap2joints.errors import CalibrationError
 from mocap2joints.kinematics.model import HandModel
@@ -76,14 +84,7 @@ __all__ = ["CalibrationResult", "calibrate", "write_subject", "FLEXION_DOFS", "N
 
 log = logging.getLogger(__name__)
 
-#: An angle within this of a joint limit [deg] (or within 2 sd) is flagged.
-NEAR_BOUND_DEG = 2.0
-
 _DEFAULT_CONFIG = CalibrationConfig()
-#: Palm registration of calibration frames onto the *nominal* palm markers: a subject's
-#: palm markers sit mm away from them (size, placement) and are fitted, so only gross
-#: failures (rms above 15 mm, a degenerate triangle) reject a frame.
-_CAL_PALM = PalmConfig(max_rms_mm=15.0)
 
 
 # --------------------------------------------------------------------------- calibrate
@@ -145,7 +146,7 @@ class _Setup:
     geom: Geometry
     chains: dict[str, list]
     ref: _Reference
-    rom: _RomSelection
+    rom: RomSelection
     targets: np.ndarray  # (F, M, 3): the reference mean, then the ROM frames [m]
     measured: np.ndarray  # (F, M) bool
     mu_ref: np.ndarray  # (n_dof,) reference-angle prior [rad]
@@ -172,10 +173,10 @@ def _setup(model: HandModel, reference: MarkerTrajectories, rom, window,
     """Reference window, ROM frames, angle priors and starting angles (steps 1-2)."""
     free_view = ParametricView(model, tie_along=False)
     geom = Geometry(free_view, ParametricView(model, tie_along=True))
-    chains = _chain_labels(model, free_view)
+    chains = chain_labels(model, free_view)
     ref = _reference(model, reference, config, chains["marker"], window)
-    rom_sel = _rom_frames(model, rom, ref.target, config, chains["marker"])
-    flex = {model.dof_names[i] for i in _flexion_dofs(model, free_view)}
+    rom_sel = rom_frames(model, rom, ref.target, config, chains["marker"])
+    flex = {model.dof_names[i] for i in flexion_dofs(model, free_view)}
     mu_ref, sd_ref = PR.reference_prior(model.dof_names, flex, model.lower, model.upper,
                                         config.reference)
     targets = np.concatenate([ref.target[None], rom_sel.fit])
@@ -269,8 +270,8 @@ def _result(pb: _Setup, res: BundleResult, sigma: np.ndarray, scale: float,
     held = (_held_out(model, new_model, geom, s, pb.rom.held, pb.w_marker, sigma_rom,
                       pb.mu_q[1:2]) if len(pb.rom.held) else
             _leave_one_marker_out(pb, res, sigma, prior))
-    warnings = _check_flexed(model, geom.view, pb.chains, q_ref, config)
-    params = _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s,
+    warnings = check_flexed(model, geom.view, pb.chains, q_ref, config)
+    params = param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s,
                           _enabled(geom, config), q_ref, q_ref_sd, pb.mu_ref, pb.sd_ref, config)
     warnings += _bound_warning(params)
     resid_mm = _marker_rms(res.residuals, pb.measured) * 1e3
@@ -373,85 +374,7 @@ def _enabled(geom: Geometry, config: CalibrationConfig) -> np.ndarray:
     return en
 
 
-# --------------------------------------------------------------------------- ROM frames
-@dataclass(frozen=True, eq=False)
-class _RomSelection:
-    fit: np.ndarray  # (K, M, 3) registered markers [m]
-    held: np.ndarray  # (H, M, 3)
-    used_info: list  # [{"trial", "frame", "time_s"}]
-    held_info: list
-
-
-def _rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: CalibrationConfig,
-                chain_of_marker: list) -> _RomSelection:
-    """Register ROM frames, keep the complete ones, pick diverse frames and held-out ones."""
-    ms = model.markerset
-    M = model.n_markers
-    pool, info = [], []
-    for ti, tr in enumerate(rom):
-        reg = register_palm(tr, ms.palm, ms.offsets[ms.palm_indices], config=_CAL_PALM,
-                            weights=ms.weights[ms.palm_indices])
-        X = reg.markers.positions
-        ok = reg.ok & (np.isfinite(X[..., 0]).sum(1) >= max(len(ms.palm) + 1, int(0.8 * M)))
-        idx = np.flatnonzero(ok)
-        pool.append(X[idx])
-        info += [{"trial": int(ti), "frame": int(i), "time_s": float(tr.time[i])} for i in idx]
-    if not pool or not sum(len(p) for p in pool):
-        if rom:
-            log.warning("no usable frame in the ROM trials (palm not registrable or markers "
-                        "missing): calibrating on the reference only")
-        z = np.zeros((0, M, 3))
-        return _RomSelection(z, z, [], [])
-    X = np.concatenate(pool)
-    groups = [np.flatnonzero(np.array(chain_of_marker) == c)
-              for c in dict.fromkeys(chain_of_marker) if c != "palm"]
-    feats = [X[:, g].reshape(len(X), -1) for g in groups]
-    starts = [np.nan_to_num(ref_target[g].ravel()) for g in groups]
-    order = _farthest_points(feats, starts, config.rom_frames + config.holdout_frames)
-    R, H = config.rom_frames, config.holdout_frames
-    stride = max(2, (R + H) // max(H, 1))
-    held_pos = set(range(1, len(order), stride)) if H else set()
-    held_pos = set(sorted(held_pos)[:H])
-    fit_idx = np.array([i for k, i in enumerate(order) if k not in held_pos][:R], int)
-    held_idx = np.array([i for k, i in enumerate(order) if k in held_pos], int)
-    return _RomSelection(X[fit_idx], X[held_idx], [info[i] for i in fit_idx],
-                         [info[i] for i in held_idx])
-
-
-def _farthest_points(feats: list[np.ndarray], starts: list[np.ndarray], k: int) -> np.ndarray:
-    """Greedy farthest-point order of the frames, taking turns between the chains.
-
-    ``feats[c]`` (N, d_c) are chain ``c``'s registered markers in every frame and
-    ``starts[c]`` its reference; NaN coordinates are ignored.  In turn, each chain picks
-    the frame whose markers of that chain are farthest from the reference and from every
-    frame picked so far (by any chain), so that every chain's own motion is sampled along
-    its arcs: a chain's lengths and joint centres are determined only by the frames in
-    which that chain moves, and one order over all markers favours the chain with the
-    largest excursions (the thumb circle).  A chain that no longer moves (every
-    remaining distance zero) gives up its turn.
-    """
-    N = len(feats[0]) if feats else 0
-    valid = [np.isfinite(f) for f in feats]
-    F = [np.nan_to_num(f) for f in feats]
-    d = np.array([np.sqrt(np.sum(v * (f - s0) ** 2, axis=1))
-                  for f, v, s0 in zip(F, valid, starts, strict=True)]).reshape(len(F), N)
-    out: list[int] = []
-    c = 0
-    while len(out) < min(k, N) and len(F):
-        if not np.any(d > 1e-12):
-            break
-        if d[c].max() <= 1e-12:
-            c = (c + 1) % len(F)
-            continue
-        i = int(np.argmax(d[c]))
-        out.append(i)
-        for j, (f, v) in enumerate(zip(F, valid, strict=True)):
-            d[j] = np.minimum(d[j], np.sqrt(np.sum(v * v[i] * (f - f[i]) ** 2, axis=1)))
-        d[:, out] = -1.0
-        c = (c + 1) % len(F)
-    return np.array(out, int)
-
-
+# --------------------------------------------------------------------------- held out
 def _held_out(model, new_model, geom, s, held, w_marker, sigma, mu_rom) -> dict[str, Any]:
     """Residuals of held-out frames fitted with the calibrated geometry (pose only)."""
     if not len(held):
@@ -614,7 +537,7 @@ def _register(model: HandModel, avg: np.ndarray, rate_hz: float) -> tuple[np.nda
     """Averaged markers registered onto the model's palm markers: (M, 3) in S_H, rms [mm]."""
     ms = model.markerset
     one = MarkerTrajectories(avg[None], model.marker_names, rate_hz)
-    reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=_CAL_PALM,
+    reg = register_palm(one, ms.palm, ms.offsets[ms.palm_indices], config=CAL_PALM,
                         weights=ms.weights[ms.palm_indices])
     if not reg.ok[0]:
         raise CalibrationError(f"the averaged reference palm markers cannot be registered "
@@ -631,134 +554,3 @@ def _calibrated_model(model: HandModel, geom: Geometry, s: np.ndarray) -> HandMo
     L = s[:geom.nL]
     B = s[geom.nL:geom.nL + geom.nB].reshape(-1, 3)
     return HandModel(geom.view.urdf_text(L, B), new_ms, source=f"{model.source} (calibrated)")
-
-
-# --------------------------------------------------------------------------- report
-def _shared_names(model: HandModel, geom: Geometry) -> tuple[list[str], list[str], list[dict]]:
-    v = geom.view
-    names, kinds, extra = [], [], []
-    for k, j in enumerate(v.len_joint):
-        names.append(f"{j}.length")
-        kinds.append("length")
-        extra.append({"joint": j, "segment": v.len_segment[k]})
-    for j in v.base_joint:
-        for a in "xyz":
-            names.append(f"{j}.base.{a}")
-            kinds.append("base")
-            extra.append({"joint": j, "axis": a})
-    for c, (m, d) in enumerate(v.coef_index):
-        label = v.coef_label[c]
-        tied = d == 0 and geom.tie[m] >= 0
-        names.append(label)
-        kinds.append("marker_offset")
-        e: dict[str, Any] = {"marker": model.marker_names[m],
-                             "direction": "along" if d == 0 else "perp"}
-        if tied:
-            e.update(tied_to=f"{v.len_joint[geom.tie[m]]}.length",
-                     fraction=float(geom.frac[m]),
-                     note="value = fraction x length + placement error; prior, sd and "
-                          "bound flags are of the placement error")
-        extra.append(e)
-    for m in geom.palm_idx:
-        for a in "xyz":
-            names.append(f"{model.marker_names[m]}.{a}")
-            kinds.append("marker_offset")
-            extra.append({"marker": model.marker_names[m], "direction": a, "palm": True})
-    return names, kinds, extra
-
-
-def _bound_flag(value, lo, hi, sd, near) -> str | None:
-    tol = max(near, 2 * sd)
-    if np.isfinite(lo) and value - lo <= tol:
-        return "lower" if value - lo > 1e-9 * max(1.0, abs(lo)) + 1e-12 else "at lower"
-    if np.isfinite(hi) and hi - value <= tol:
-        return "upper" if hi - value > 1e-9 * max(1.0, abs(hi)) + 1e-12 else "at upper"
-    return None
-
-
-def _param_table(model, geom, s, sd_post, mu_s, sd_s, lo_s, hi_s, enabled, q_ref, q_sd, mu_ref,
-                 sd_ref, config) -> list[dict[str, Any]]:
-    names, kinds, extra = _shared_names(model, geom)
-    flags = {"length": "fit_lengths", "base": "fit_lengths", "marker_offset": "fit_markers"}
-    out: list[dict[str, Any]] = []
-    L = s[:geom.nL]
-    near_rad = np.deg2rad(NEAR_BOUND_DEG)
-    for i, lo, hi, mu, sd, q, qs in zip(range(model.n_dof), model.lower, model.upper, mu_ref,
-                                         sd_ref, q_ref, q_sd, strict=True):
-        share = float(np.clip(1 - (qs / sd) ** 2, 0, 1))
-        out.append({"name": model.dof_names[i], "kind": "offset_angle", "unit": "rad",
-                    "prior": {"mean": float(mu), "sd": float(sd), "reference": config.reference},
-                    "nominal": float(mu), "fitted": float(q), "sd": float(qs),
-                    "data_share": share, "identifiable": share >= 0.5, "fixed": False,
-                    "bound": _bound_flag(q, lo, hi, qs, near_rad),
-                    "limits": [float(lo), float(hi)],
-                    "reason": "" if share >= 0.5 else "weakly determined: near its prior"})
-    for j, name in enumerate(names):
-        kind = kinds[j]
-        value = float(s[j])
-        e = extra[j]
-        if "tied_to" in e:
-            m = model.marker_names.index(e["marker"])
-            value_full = float(geom.frac[m] * L[geom.tie[m]] + s[j])
-            e = {**e, "placement_error": value}
-        else:
-            value_full = value
-        share = float(np.clip(1 - (sd_post[j] / sd_s[j]) ** 2, 0, 1)) if enabled[j] else 0.0
-        scale_near = 0.0 if kind != "length" else 0.01 * abs(mu_s[j])
-        d: dict[str, Any] = {
-            "name": name, "kind": kind, "unit": "m",
-            "prior": {"mean": float(mu_s[j]), "sd": float(sd_s[j])},
-            "nominal": float(mu_s[j]) if "tied_to" not in e else
-            float(geom.frac[model.marker_names.index(e["marker"])] * mu_s[geom.tie[
-                model.marker_names.index(e["marker"])]] + mu_s[j]),
-            "fitted": value_full, "sd": float(sd_post[j]) if enabled[j] else 0.0,
-            "data_share": share, "identifiable": share >= 0.5, "fixed": not bool(enabled[j]),
-            "bound": _bound_flag(value, lo_s[j], hi_s[j], sd_post[j], scale_near),
-            "reason": "" if share >= 0.5 else "weakly determined: near its prior", **e}
-        if not enabled[j]:
-            d["reason"] = f"not fitted (CalibrationConfig.{flags[kind]} = False): the prior mean"
-        out.append(d)
-    return out
-
-
-def _chain_labels(model: HandModel, geom: ParametricView) -> dict[str, list]:
-    """Chain label per DoF and per marker (the convention's fingers, else the chain's link)."""
-    label: dict[str | None, str] = {None: "palm"}
-    for d, ch in zip(model.dof_names, geom.dof_chain, strict=True):
-        label.setdefault(ch, model.convention.finger_of(d) or str(ch))
-    links = [geom.links[i] for i in geom.m_link]
-    return {"dof": [label[c] for c in geom.dof_chain],
-            "marker": [label.get(geom.link_chain[k], "palm") for k in links]}
-
-
-def _flexion_dofs(model: HandModel, geom: ParametricView) -> list[int]:
-    """Flexion DoFs: the convention's, else joints parallel to their chain's last joint."""
-    if model.convention.flexion:
-        return [i for i, d in enumerate(model.dof_names) if d in model.convention.flexion]
-    T = model.link_transforms(model.neutral())
-    w = np.array([T[geom.links[c]][:3, :3] @ a for c, a in zip(geom.dof_child, geom.dof_axis,
-                                                                 strict=True)]).reshape(-1, 3)
-    out = []
-    for ch in set(geom.dof_chain):
-        idx = [i for i, c in enumerate(geom.dof_chain) if c == ch]
-        last = w[idx[-1]]
-        out += [i for i in idx if abs(w[i] @ last) > np.cos(np.deg2rad(20))]
-    return sorted(out)
-
-
-def _check_flexed(model, geom, chains, q, config) -> list[str]:
-    """Warning (list of one message, or empty) when the reference pose is flexed."""
-    lim = np.deg2rad(config.max_flexion_deg)
-    bad = [i for i in _flexion_dofs(model, geom) if abs(q[i]) > lim]
-    if not bad:
-        return []
-    by: dict[str, list[str]] = {}
-    for i in bad:
-        by.setdefault(chains["dof"][i], []).append(f"{model.dof_names[i]} "
-                                                   f"{np.rad2deg(q[i]):.1f} deg")
-    what = "; ".join(f"{f}: {', '.join(v)}" for f, v in by.items())
-    msg = (f"reference pose is flexed ({what} beyond max_flexion_deg = "
-           f"{config.max_flexion_deg:g} deg); these angles are the zero of every output angle "
-           f"(--reference {config.reference})")
-    log.warning("%s", msg)
-    return [msg]
