@@ -323,8 +323,11 @@ class RobustConfig:
         Least residual of an outlier [mm] (default 6: with the palm fixed, a clean
         finger marker's residual is the marker noise and soft-tissue motion, 0.5-2 mm
         on the synthetic captures and a median of 2.3-3.3 mm on real ones; ghosts of
-        15-40 mm leave more, one of 10 mm leaves 5-6 mm and may pass; 4 mm repaired
-        fewer swaps, measured).
+        15-40 mm leave more, one of 10 mm leaves 5-6 mm; 4 mm repaired fewer swaps,
+        measured).  It is also the least *jump* off a marker's trajectory that opens a
+        ghost segment (:func:`mocap2joints.ik.evidence.ghost_segments`), which catches
+        ghosts whatever their residual (a 10 mm ghost, or a tip ghost the finger
+        follows by bending).
     outlier_factor : float
         ... and at least this many times the frame's median finger-marker residual
         (default 4: on real captures a fit with a 3 mm median flags only markers
