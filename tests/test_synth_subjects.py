@@ -75,6 +75,7 @@ def test_subjects_profile_without_noise_gives_the_model_error(tmp_path):
         # measured RMS, seeds 0-2: 0.04-0.24 deg on reference and grasp trials (seed 0:
         # 0.04-0.07), 0.17-0.19 deg on ROM trials (fast motion through the filters), left
         # subject P3 alike; the calibration README reports median 0.05 deg on clean
-        # markers.  (Seed 3's P1 is weaker: ROM 0.41, grasp 1.08 deg; see CHANGELOG.)
+        # markers.  (Seed 3's P1 was weaker, grasp 1.08 deg, until ROM frames were picked
+        # per chain: now 0.069 deg; see CHANGELOG.)
         limit = 0.35 if t.role == "rom" else 0.3
         assert np.sqrt(np.nanmean(err ** 2)) < limit, t.trial
