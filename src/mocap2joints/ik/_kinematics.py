@@ -247,7 +247,7 @@ def eye(R):
             R[a, b] = 1.0 if a == b else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def exp_left(xi, Rc, tc, Rout, tout, S):
     """(Rout, tout) = exp(xi^) (Rc, tc), xi = (v, omega); S (2, 3, 3) scratch."""
     wx, wy, wz = xi[3], xi[4], xi[5]

@@ -83,13 +83,13 @@ def _u_solve(A, o, n, B, nr):
 
 
 @njit(cache=True, inline="always")
-def _ut_solve(A, o, n, b):
-    """``b[o:o+n] <- U^-T b[o:o+n]`` (``U`` of :func:`_udu`)."""
+def _ut_solve(A, o, n, B, r):
+    """``B[r, o:o+n] <- U^-T B[r, o:o+n]`` (``U`` of :func:`_udu`; no row view is made)."""
     for i in range(n):
-        s = b[o + i]
+        s = B[r, o + i]
         for k in range(i):
-            s -= A[o + k, o + i] * b[o + k]
-        b[o + i] = s
+            s -= A[o + k, o + i] * B[r, o + k]
+        B[r, o + i] = s
 
 
 # ------------------------------------------------------------ kinematics and cost
@@ -318,23 +318,26 @@ def _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, Z, S, dg)
                 rhs[v] = -g[v]
         if not _eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg) > 0.0:
             return False
-        dp = Z[7]
-        _u_solve(S, 0, 6, Z[7:], 1)
+        for i in range(5, -1, -1):  # the palm: dp = S^-1 Z[7, :6] (row 7 of Z)
+            x = Z[7, i]
+            for k in range(i + 1, 6):
+                x -= S[i, k] * Z[7, k]
+            Z[7, i] = x
         for a in range(6):
-            dp[a] /= S[a, a]
-        _ut_solve(S, 0, 6, dp)
+            Z[7, a] /= S[a, a]
+        _ut_solve(S, 0, 6, Z, 7)
         for a in range(6):
-            delta[a] = dp[a]
+            delta[a] = Z[7, a]
         for j in range(nj):  # dc = U^-T D^-1 (U^-1 bc - U^-1 Hcp dp)
             x = 0.0
             if not act[j]:
                 x = Z[6, j]
                 for c in range(6):
-                    x -= Z[c, j] * dp[c]
+                    x -= Z[c, j] * Z[7, c]
                 x /= A[j, j]
             Z[6, j] = x
         for ch in range(cj.shape[0] - 1):
-            _ut_solve(A, cj[ch], cj[ch + 1] - cj[ch], Z[6])
+            _ut_solve(A, cj[ch], cj[ch + 1] - cj[ch], Z, 6)
         new = False
         for j in range(nj):
             if act[j]:
@@ -477,7 +480,9 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
             for c in range(3):
                 Rc[a, c] = 1.0 if a == c else 0.0
         F = _fk_cost(cq, sq, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y)
-        Ya[:, :] = Y
+        for k in range(M):
+            for a in range(3):
+                Ya[k, a] = Y[k, a]
         _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
         if not _clearly_determined(H, Hpj, Hpp, act, cj, rhs, A, X, S, dg):
             return t
@@ -526,12 +531,17 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 dF = F - Ft
                 Fold = F
                 F = Ft
-                q[:] = qt
-                cq[:] = ct
-                sq[:] = st
-                Rc[:, :] = Rt
-                tc[:] = tt
-                Ya[:, :] = Y
+                for j in range(nj):
+                    q[j] = qt[j]
+                    cq[j] = ct[j]
+                    sq[j] = st[j]
+                for a in range(3):
+                    tc[a] = tt[a]
+                    for c in range(3):
+                        Rc[a, c] = Rt[a, c]
+                for k in range(M):
+                    for a in range(3):
+                        Ya[k, a] = Y[k, a]
                 if F <= ftiny or dF <= tol_cost * Fold:
                     converged = True
                     break

@@ -205,8 +205,12 @@ def _kernel_inputs(X: np.ndarray, w: np.ndarray):
     """Kernel arrays of one block: zeroed markers, weights (0: missing), valid, partial."""
     T, M = X.shape[:2]
     valid = np.isfinite(X).all(axis=2)
-    W = np.ascontiguousarray(np.where(valid, np.broadcast_to(w, (T, M)), 0.0))
-    Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
+    if valid.all():  # no marker missing: no masking (the same arrays, fewer passes)
+        W = np.array(np.broadcast_to(w, (T, M)), dtype=float)
+        Xz = np.ascontiguousarray(X, dtype=float)
+    else:
+        W = np.ascontiguousarray(np.where(valid, np.broadcast_to(w, (T, M)), 0.0))
+        Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
     partial = np.ascontiguousarray((W == 0).any(axis=1))
     return Xz, W, valid, partial
 
@@ -353,13 +357,19 @@ class IKStream:
         determined[...] = pk.to_dof(det[:, r0:])
         angles[~determined] = np.nan
         used = np.isfinite(res_mm) & (W > 0)
-        ru = np.where(used, res_mm, np.nan)
-        n_used = used.sum(axis=1)
-        has = n_used > 0
         rms, mx, worst = self.rms_mm[s:e], self.max_mm[s:e], self.worst_marker[s:e]
-        rms[:] = np.nan
-        mx[:] = np.nan
-        worst[:] = -1
+        if used.all():  # every marker used in every frame: the NaN-free statistics
+            rms[:] = np.sqrt(np.sum(res_mm ** 2, axis=1) / used.shape[1])
+            mx[:] = np.max(res_mm, axis=1)
+            worst[:] = np.argmax(res_mm, axis=1)
+            has = np.zeros(n, np.bool_)
+        else:
+            ru = np.where(used, res_mm, np.nan)
+            n_used = used.sum(axis=1)
+            has = n_used > 0
+            rms[:] = np.nan
+            mx[:] = np.nan
+            worst[:] = -1
         if has.any():
             rms[has] = np.sqrt(np.nansum(ru[has] ** 2, axis=1) / n_used[has])
             mx[has] = np.nanmax(ru[has], axis=1)
