@@ -197,3 +197,31 @@ def test_building_and_writing_never_uses_the_deprecated_aliases(tmp_path, rng):
         assert main(["calibrate-glove", str(tmp_path / "cli.npz"), "--offset", "-o",
                      str(tmp_path / "H1.csv")]) == 0
 
+
+
+def test_deprecation_warnings_point_at_the_callers_line(rng):
+    """Python shows a DeprecationWarning by default only when it is attributed to the
+    user's code (``__main__``): every deprecated spelling must name the caller's file."""
+    from mocap2joints.dataset.groundtruth import GroundTruthSet
+    from mocap2joints.io.postures import GroundTruth
+    from mocap2joints.synergy.glove import calibrate_glove
+
+    X, Y = rng.normal(size=(20, 15)), rng.normal(size=(20, 3))
+    ids = np.array([f"p{i}" for i in range(20)])
+    gt = GroundTruth(postures=X, dofs=DOF_NAMES, ids=ids, readings=Y, sensors=SENSORS)
+    gs = GroundTruthSet(postures=X, dofs=DOF_NAMES, ids=tuple(ids), readings=Y, sensors=SENSORS)
+    cal = calibrate_glove(postures=X, readings=Y)
+    uses = {
+        "GroundTruth.X": lambda: gt.X,
+        "GroundTruth.Y": lambda: gt.Y,
+        "GroundTruthSet.X": lambda: gs.X,
+        "GroundTruthSet.Y": lambda: gs.Y,
+        "GloveCalibration.residuals": lambda: cal.residuals,
+        "GroundTruth(X=...)": lambda: GroundTruth(X=X.T, dofs=DOF_NAMES, ids=ids),
+        "GroundTruthSet(X=...)": lambda: GroundTruthSet(X=X.T, dofs=DOF_NAMES, ids=tuple(ids)),
+        "calibrate_glove(X, Y)": lambda: calibrate_glove(X.T, Y.T),
+    }
+    for what, use in uses.items():
+        with pytest.warns(DeprecationWarning) as rec:
+            use()
+        assert [w.filename for w in rec] == [__file__], what

@@ -49,7 +49,8 @@ import numpy as np
 
 from mocap2joints.config import Settings
 from mocap2joints.errors import ConfigError, IKError
-from mocap2joints.ik.robust import refill_rejected, repair_markers
+from mocap2joints.ik.evidence import refill_rejected
+from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import register_palm

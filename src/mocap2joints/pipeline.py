@@ -114,7 +114,7 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
         :func:`process_markers`); the result does not depend on it.
     jobs : int
         Worker processes solving the blocks in parallel (``convert --jobs``; ``1``:
-        this process only, ``0``: every core); see :func:`process_markers`.  The
+        ``0`` or ``1``: this process only); see :func:`process_markers`.  The
         workers' pool starts before the file is read, so that its start-up overlaps
         the reading.
 
@@ -186,7 +186,7 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
     chunk_frames : int
         Frames per block (>= 1).
     jobs : int
-        Worker processes (``1``: this process only; ``0``: every core).
+        Worker processes (``0`` or ``1``: this process only).
 
     Returns
     -------

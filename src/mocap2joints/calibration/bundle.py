@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Frames", "Geometry", "BundleResult", "solve_bundle", "rotvec_matrix", "N_POSE"]
+__all__ = ["Frames", "Geometry", "BundleResult", "solve_bundle", "frame_terms", "rotvec_matrix", "N_POSE"]
 
 N_POSE = 6  #: per-frame palm correction: rotation increment (3) and translation (3)
 
@@ -253,7 +253,7 @@ class BundleResult:
     converged: bool
 
 
-def _frame_terms(geom: Geometry, s, A, fr: Frames, f: int, q):
+def frame_terms(geom: Geometry, s, A, fr: Frames, f: int, q):
     """Data residual (rows,), Jacobians wrt y_f (rows, n+6) and z (rows, nz) of frame f."""
     P, Jq, Js = geom.evaluate(s, q, jac=True)
     w = fr.weight[f]
@@ -319,7 +319,7 @@ def _linearise(pb: _Problem, z: np.ndarray, fr: Frames) -> _Normal:
     Hzf = np.zeros((F, nz, ny))
     gf = np.zeros((F, ny))
     for f in range(F):
-        r, Jy, Jz = _frame_terms(geom, s, A, fr, f, fr.q0[f])
+        r, Jy, Jz = frame_terms(geom, s, A, fr, f, fr.q0[f])
         rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
         cost += 0.5 * (r @ r + rp @ rp)
         Hff[f] = Jy.T @ Jy

@@ -116,14 +116,14 @@ class GroundTruthSet:
     def X(self) -> np.ndarray:
         """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
         warn_deprecated("GroundTruthSet.X (one posture per column)",
-                        "GroundTruthSet.postures (N, n), one posture per row", stacklevel=2)
+                        "GroundTruthSet.postures (N, n), one posture per row", stacklevel=3)
         return self.postures.T
 
     @property
     def Y(self) -> np.ndarray | None:
         """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
         warn_deprecated("GroundTruthSet.Y (one posture per column)",
-                        "GroundTruthSet.readings (N, m), one posture per row", stacklevel=2)
+                        "GroundTruthSet.readings (N, m), one posture per row", stacklevel=3)
         return None if self.readings is None else self.readings.T
 
 

@@ -51,7 +51,7 @@ from mocap2joints.evaluation.view_trial import (
     trial_status,
     unswap,
 )
-from mocap2joints.ik.robust import refill_rejected
+from mocap2joints.ik.evidence import refill_rejected
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import apply_transform, kabsch, register_palm

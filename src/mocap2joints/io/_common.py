@@ -2,7 +2,7 @@
 
 Not public API.  :func:`parse_numeric` converts rows of text cells at once and, on
 failure, names the exact line and column (the marker readers stream their bodies
-through :mod:`._stream`, which falls back on it); :func:`make_trajectories` turns
+through :mod:`.stream`, which falls back on it); :func:`make_trajectories` turns
 container validation errors into :class:`~mocap2joints.errors.FileFormatError`
 naming the file.
 """

@@ -288,14 +288,14 @@ class GroundTruth:
     def X(self) -> np.ndarray:
         """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
         warn_deprecated("GroundTruth.X (one posture per column)",
-                        "GroundTruth.postures (N, n), one posture per row", stacklevel=2)
+                        "GroundTruth.postures (N, n), one posture per row", stacklevel=3)
         return self.postures.T
 
     @property
     def Y(self) -> np.ndarray | None:
         """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
         warn_deprecated("GroundTruth.Y (one posture per column)",
-                        "GroundTruth.readings (N, m), one posture per row", stacklevel=2)
+                        "GroundTruth.readings (N, m), one posture per row", stacklevel=3)
         return None if self.readings is None else self.readings.T
 
 

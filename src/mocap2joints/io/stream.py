@@ -185,10 +185,6 @@ class TextHead:
             pass
         return self._offsets[min(i, len(self._lines))]
 
-    def n_lines_at_least(self, n: int) -> bool:
-        """Whether the file holds at least ``n`` lines."""
-        return self.line(n - 1) is not None
-
 
 def token_decimals(tokens) -> tuple[bool, int]:
     """Whether some token has an exponent, and the most decimals of the others.

@@ -160,7 +160,7 @@ class GloveCalibration:
         """Deprecated: ``reading_residuals.T``, shape (m, N), one posture per column."""
         warn_deprecated("GloveCalibration.residuals (one posture per column)",
                         "GloveCalibration.reading_residuals (N, m), one posture per row",
-                        stacklevel=2)
+                        stacklevel=3)
         return self.reading_residuals.T
 
 
