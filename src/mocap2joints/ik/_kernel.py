@@ -41,6 +41,7 @@ from mocap2joints.ik._bundles import (
 )
 from mocap2joints.ik._chain import chain_frames
 from mocap2joints.ik._kinematics import (
+    acceptable,
     cost,
     exp_left,
     eye,
@@ -275,23 +276,6 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
 
 # ---------------------------------------------------------------- frames
 @njit(cache=True, inline="always")
-def _acceptable(Y, meas, w, cfg):
-    """RMS residual <= cfg.max_rms and every marker residual <= cfg.max_marker (used markers)."""
-    ssum = 0.0
-    dmax = 0.0
-    wsum = 0
-    for k in range(Y.shape[0]):
-        if w[k] > 0.0:
-            d = 0.0
-            for a in range(3):
-                d += (Y[k, a] - meas[k, a]) ** 2
-            ssum += d
-            dmax = max(dmax, d)
-            wsum += 1
-    return np.sqrt(ssum / wsum) <= cfg.max_rms and np.sqrt(dmax) <= cfg.max_marker
-
-
-@njit(cache=True, inline="always")
 def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
     """Warm start, then cold restarts until an attempt converges; the pose (ws.q, Rc, tc) is the best.
 
@@ -315,7 +299,7 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
         F, it, ok = _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws,
                         trace if att == 0 else no_trace, att == 0)
         total += it
-        ok = ok and _acceptable(Y, meas, w, cfg)
+        ok = ok and acceptable(Y, meas, w, cfg.max_rms, cfg.max_marker)
         if (ok and not best_conv) or (ok == best_conv and F < best):
             best = F
             best_conv = ok

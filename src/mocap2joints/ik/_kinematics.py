@@ -21,7 +21,7 @@ from numba import njit
 
 from mocap2joints.ik._bundles import KWork
 
-__all__ = ["workspace", "fk", "fk_arrays", "markers", "markers_arrays", "cost", "column",
+__all__ = ["acceptable", "workspace", "fk", "fk_arrays", "markers", "markers_arrays", "cost", "column",
            "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left",
            "joint_frame", "joint_frame_cs", "sincos_step"]
 
@@ -277,3 +277,23 @@ def exp_left(xi, Rc, tc, Rout, tout, S):
                    + V[a, 0] * xi[0] + V[a, 1] * xi[1] + V[a, 2] * xi[2])
         for b in range(3):
             Rout[a, b] = R[a, 0] * Rc[0, b] + R[a, 1] * Rc[1, b] + R[a, 2] * Rc[2, b]
+
+
+@njit(cache=True, inline="always")
+def acceptable(Y, meas, w, max_rms, max_marker):
+    """RMS residual <= max_rms and every marker residual <= max_marker [m] (used markers).
+
+    False when no marker is used (``w > 0`` nowhere).
+    """
+    ssum = 0.0
+    dmax = 0.0
+    used = 0
+    for k in range(Y.shape[0]):
+        if w[k] > 0.0:
+            e = 0.0
+            for a in range(3):
+                e += (Y[k, a] - meas[k, a]) ** 2
+            ssum += e
+            dmax = max(dmax, e)
+            used += 1
+    return used > 0 and np.sqrt(ssum / used) <= max_rms and np.sqrt(dmax) <= max_marker

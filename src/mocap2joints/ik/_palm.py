@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._kinematics import exp_left, joint_frame_cs, sincos_step
+from mocap2joints.ik._kinematics import acceptable, exp_left, joint_frame_cs, sincos_step
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
 
 __all__ = ["palm_frames"]
@@ -383,23 +383,6 @@ def _clearly_determined(H, Hpj, Hpp, act, cj, rhs, A, X, S, dg):
 
 
 # ------------------------------------------------------------ frames
-@njit(cache=True, inline="always")
-def _acceptable(Y, meas, w, max_rms, max_marker):
-    """RMS residual <= max_rms and every marker residual <= max_marker [m] (used markers)."""
-    ssum = 0.0
-    dmax = 0.0
-    used = 0
-    for k in range(Y.shape[0]):
-        if w[k] > 0.0:
-            e = 0.0
-            for a in range(3):
-                e += (Y[k, a] - meas[k, a]) ** 2
-            ssum += e
-            dmax = max(dmax, e)
-            used += 1
-    return used > 0 and np.sqrt(ssum / used) <= max_rms and np.sqrt(dmax) <= max_marker
-
-
 @njit(cache=True, fastmath={"reassoc", "contract"})
 def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
     """Solve frames ``t0, t0 + 1, ...`` (free root) until one needs the whole-tree attempts.
@@ -551,7 +534,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 if lam > LAMBDA_MAX:
                     converged = True  # no descent at any step length: stationary
                     break
-        if not converged or not _acceptable(Ya, meas, w, max_rms, max_marker):
+        if not converged or not acceptable(Ya, meas, w, max_rms, max_marker):
             return t
         for j in range(nj):
             Q[t, j] = q[j]
