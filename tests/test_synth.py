@@ -394,3 +394,25 @@ def test_committed_sample_is_reproduced_by_its_command(tmp_path):
     differ = [str(f) for f in files
               if not filecmp.cmp(committed / f, out / f, shallow=False)]
     assert sorted(differ) == ["README.md", "truth/dataset.json"]
+
+
+def test_rom_thumb_flexes_mcp_and_ip_out_of_phase_over_most_of_their_range():
+    """The ROM trial's thumb part flexes TM and TI apart (so both centres are located)."""
+    from mocap2joints.synth.hands import NATURAL_REST_DEG, draw_natural_reference, rom_angles
+
+    rng = np.random.default_rng(4)
+    q_ref = draw_natural_reference(rng)
+    lo = np.deg2rad(np.array([NATURAL_REST_DEG[d][0] for d in DOF_NAMES])) - 1.0
+    hi = q_ref + 1.5
+    t = np.linspace(0.0, 10.0, 1001)
+    q = rom_angles(q_ref, lo, hi, t)
+    thumb = t >= 8.0  # the last of the five parts
+    i, j = DOF_NAMES.index("TM"), DOF_NAMES.index("TI")
+    a, b = q[thumb, i] - q_ref[i], q[thumb, j] - q_ref[j]
+    assert abs(np.corrcoef(a, b)[0, 1]) < 0.3  # in phase (the old trial) it was 1
+    for k, x in ((i, a), (j, b)):  # 85 % of the way to the upper limit, within 1 %
+        assert 0.84 * (hi[k] - q_ref[k]) <= x.max() <= 0.86 * (hi[k] - q_ref[k])
+    # each joint also spends time flexed while the other is near its reference
+    assert np.any((a > 0.5 * a.max()) & (b < 0.1 * b.max()))
+    assert np.any((b > 0.5 * b.max()) & (a < 0.1 * a.max()))
+    assert np.all(q >= lo) and np.all(q <= hi)

@@ -237,8 +237,12 @@ def rom_angles(q_ref: np.ndarray, lower: np.ndarray, upper: np.ndarray, time: np
     The trial is split into equal parts: each finger in turn flexes (MCP and PIP
     together, a raised cosine from the reference to 85 % of the way to the upper
     limit and back) and spreads (abduction +-60 % of the range); then the thumb
-    circles (TR and TA in quadrature around the middle of their ranges, TM and TI
-    flexing and extending).  Angles stay ``margin`` [rad] inside the limits.
+    circles (TR and TA in quadrature around the middle of their ranges) while its MCP
+    (TM) and IP (TI) flex and extend out of phase (raised cosines of 2 and 3 cycles, to
+    85 % of the way to the upper limit), as a ROM protocol flexes each joint: flexed in
+    phase over 60 % of their range, the thumb's joint centres were located weakly
+    (the thumb IP 1-2 mm off with 0.3 mm marker noise).  Angles stay ``margin`` [rad]
+    inside the limits.
     """
     col = {d: i for i, d in enumerate(dof_names)}
     T = len(time)
@@ -268,7 +272,7 @@ def rom_angles(q_ref: np.ndarray, lower: np.ndarray, upper: np.ndarray, time: np
         mid, half = 0.5 * (lower[i] + upper[i]), 0.35 * (upper[i] - lower[i])
         q[active, i] = (q_ref[i] + (mid + half * f(ph[active]) - q_ref[i])
                         * np.sin(np.pi * a[active]) ** 0.5)
-    for d in ("TM", "TI"):
+    for d, cycles in (("TM", 2), ("TI", 3)):  # out of phase: every (TM, TI) combination
         i = col[d]
-        q[active, i] += 0.5 * (1 - np.cos(2 * ph[active])) * 0.6 * (upper[i] - q_ref[i])
+        q[active, i] += 0.5 * (1 - np.cos(cycles * ph[active])) * 0.85 * (upper[i] - q_ref[i])
     return np.clip(q, lower + margin, upper - margin)
