@@ -160,7 +160,8 @@ def realistic():
 
 
 def test_rom_calibration_reaches_one_degree_and_locates_lengths(realistic):
-    # measured (seeds 0-1, 20 ROM frames): 0.16-0.23 deg; locatable lengths within 0.75 mm
+    # measured (seeds 0-1, 20 ROM frames): 0.05-0.15 deg; locatable lengths within 0.16 mm
+    # (0.16-0.23 deg and 0.75 mm when the synthetic thumb flexed its MCP and IP in phase)
     for subj, post, q_rel, res, _ in realistic:
         err = rms_deg(pipeline_angles(res.model, res.zero_offsets, post), q_rel)
         assert err < 1.0, err
