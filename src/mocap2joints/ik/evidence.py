@@ -88,12 +88,19 @@ def _median4(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.n
 
     The mean of the two middle values: ``max(min(a, b), min(c, d))`` and
     ``min(max(a, b), max(c, d))`` (six elementwise operations, several times faster
-    than ``np.median`` over a stacked axis).  One outlier among the four leaves it
-    between the other three.
+    than ``np.median`` over a stacked axis), in two result-sized buffers.  One outlier
+    among the four leaves it between the other three.
     """
-    lo = np.maximum(np.minimum(a, b), np.minimum(c, d))
-    hi = np.minimum(np.maximum(a, b), np.maximum(c, d))
-    return 0.5 * (lo + hi)
+    lo = np.minimum(a, b)
+    tmp = np.minimum(c, d)
+    np.maximum(lo, tmp, out=lo)
+    hi = np.maximum(a, b)
+    np.maximum(c, d, out=tmp)
+    np.minimum(hi, tmp, out=hi)
+    del tmp
+    lo += hi
+    lo *= 0.5
+    return lo
 
 
 def jumps(X: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -107,14 +114,21 @@ def jumps(X: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """
     T = X.shape[0]
     out = np.zeros((T, cols.size, 3))
-    if T < 2:
+    if T < 2 or cols.size == 0:
         return out
-    d = np.diff(X[:, cols], axis=0)  # d[t - 1] = X[t] - X[t-1]
-    n = d.shape[0]
-    dp = np.pad(d, ((2, 2), (0, 0), (0, 0)), mode="edge")  # the edges: their own steps
+    n = T - 1
+    # the steps d[t - 1] = X[t] - X[t-1], padded with the edges' own steps (one array;
+    # contiguous columns are taken as a view, not copied first)
+    sel = X[:, cols[0]:cols[-1] + 1] if np.array_equal(cols, np.arange(cols[0], cols[-1] + 1)) \
+        else X[:, cols]
+    dp = np.empty((n + 4, cols.size, 3))
+    d = dp[2:n + 2]
+    np.subtract(sel[1:], sel[:-1], out=d)
+    dp[:2], dp[n + 2:] = d[0], d[n - 1]
     v = _median4(dp[0:n], dp[1:n + 1], dp[3:n + 3], dp[4:n + 4])
-    out[1:] = np.nan_to_num(d - v, nan=0.0)
-    return out
+    np.subtract(d, v, out=out[1:])
+    del dp, v
+    return np.nan_to_num(out, copy=False, nan=0.0)
 
 
 def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: float,
@@ -155,7 +169,8 @@ def ghost_segments(markers: np.ndarray, fingers: np.ndarray, /, *, jump_mm: floa
     cols = np.flatnonzero(np.asarray(fingers) >= 0)
     if T < 2 or cols.size == 0:
         return off, np.zeros(0, np.int64)
-    J = jumps(X, cols) * 1e3
+    J = jumps(X, cols)
+    J *= 1e3
     size = np.linalg.norm(J, axis=2)
     big = size > jump_mm
     # a ghost jumps alone: the other markers of its finger keep their velocity then (a

@@ -181,14 +181,22 @@ class _Hand:
 
 
 def _thresholds(res: np.ndarray, finger_mask: np.ndarray, cfg: RobustConfig) -> np.ndarray:
-    """Outlier threshold per frame [mm]."""
-    r = np.where(finger_mask[None, :], res, np.nan)
+    """Outlier threshold per frame [mm].
+
+    The median of a frame's finger residuals is taken from the sorted rows (NaN sorts
+    last; the mean of the two middle values of an even count, as ``np.nanmedian``
+    gives it), several times faster than ``np.nanmedian`` on short rows.
+    """
+    r = np.sort(res[:, finger_mask], axis=1)
     n = np.isfinite(r).sum(axis=1)
-    med = np.full(res.shape[0], np.nan)
+    rows = np.arange(r.shape[0])
+    med = np.zeros(r.shape[0])
     has = n > 0
-    if has.any():
-        med[has] = np.nanmedian(r[has], axis=1)
-    return np.maximum(cfg.outlier_mm, cfg.outlier_factor * np.nan_to_num(med, nan=0.0))
+    if r.shape[1] and has.any():
+        lo = r[rows, np.maximum(n - 1, 0) // 2]
+        hi = r[rows, n // 2 - (n == 0)]
+        med = np.where(has, (lo + hi) / 2, 0.0)
+    return np.maximum(cfg.outlier_mm, cfg.outlier_factor * med)
 
 
 def _apply(X: np.ndarray, key: tuple) -> np.ndarray:
