@@ -125,14 +125,19 @@ _QUANT = 2.0**40  # moving-average samples are summed as integer multiples of 1 
 
 
 def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) -> np.ndarray:
-    """NaN-aware centred moving average along axis 1 of ``a`` (K, T), half-width h."""
+    """NaN-aware centred moving average along axis 1 of ``a`` (K, T), half-width h.
+
+    The window sums and counts are differences of cumulative sums, written straight
+    into the output arrays (few full-size temporaries: each costs its page faults).
+    """
     k, n_t = a.shape
     valid = np.isfinite(a)
     zeroed = np.where(valid, a, 0.0)
     exact = np.abs(zeroed).max(initial=0.0) * (2 * h + 1) < 2.0**62 / _QUANT
     if exact:  # exact integer window sums (see moving_average)
         zeroed *= _QUANT
-        cs = np.zeros((k, n_t + 1), dtype=np.int64)
+        cs = np.empty((k, n_t + 1), dtype=np.int64)
+        cs[:, 0] = 0
         np.cumsum(np.rint(zeroed, out=zeroed).astype(np.int64), axis=1, out=cs[:, 1:])
         offset = np.zeros((k, 1))
     else:  # huge values: float sums around each column's mean
@@ -142,7 +147,8 @@ def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) 
         cs = np.zeros((k, n_t + 1))
         np.cumsum(np.where(valid, a - offset, 0.0), axis=1, out=cs[:, 1:])
     del zeroed
-    cn = np.zeros((k, n_t + 1), dtype=np.int64)
+    cn = np.empty((k, n_t + 1), dtype=np.int64)
+    cn[:, 0] = 0
     np.cumsum(valid, axis=1, out=cn[:, 1:])
 
     total = np.zeros((k, n_t), dtype=cs.dtype)
@@ -150,8 +156,8 @@ def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) 
     need = np.full(n_t, min_fraction * (2 * h + 1))
     fits = np.zeros(n_t, dtype=bool)
     if n_t > 2 * h:  # full windows: plain slices
-        total[:, h:n_t - h] = cs[:, 2 * h + 1:] - cs[:, :n_t - 2 * h]
-        n[:, h:n_t - h] = cn[:, 2 * h + 1:] - cn[:, :n_t - 2 * h]
+        np.subtract(cs[:, 2 * h + 1:], cs[:, :n_t - 2 * h], out=total[:, h:n_t - h])
+        np.subtract(cn[:, 2 * h + 1:], cn[:, :n_t - 2 * h], out=n[:, h:n_t - h])
         fits[h:n_t - h] = True
     if edge == "shrink":  # near the ends: symmetric half-width min(h, i, T - 1 - i)
         i = np.flatnonzero(~fits)
@@ -160,7 +166,11 @@ def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) 
         n[:, i] = cn[:, i + half + 1] - cn[:, i - half]
         need[i] = min_fraction * (2 * half + 1)
         fits[i] = True
-    ok = valid & fits & (n >= need - 1e-9) & (n > 0)
+    del cs, cn
+    # measured, inside a window that fits, enough of it measured (n > 0 as well)
+    ok = n >= np.maximum(need - 1e-9, 1e-300)[None, :]
+    ok &= valid
+    ok &= fits[None, :]
     out = np.full((k, n_t), np.nan)
     np.divide(total, n, out=out, where=ok)
     if exact:
