@@ -292,3 +292,39 @@ def test_refill_rejected_fills_in_the_capture_frame():
     np.testing.assert_array_equal(got.positions[~rejected], palm[~rejected])
     naive = refill_rejected(traj, rejected, config=cfg)  # the palm frame: jitter in the fit
     assert (np.linalg.norm(naive.positions[100:110, 0] - palm[100:110, 0], axis=1) * 1e3).max() > 2.0
+
+
+def test_thresholds_and_jumps_match_their_plain_definitions(rng):
+    """The buffered NumPy forms against direct oracles: nanmedian, and a stacked median.
+
+    Thresholds: ``max(outlier_mm, outlier_factor * nanmedian of the finger residuals)``
+    (0 for a frame without any); jumps: each step minus the per-coordinate median of the
+    two steps either side (edges: their own first / last step), 0 next to a gap.
+    Exact equality: both sides do the same floating-point operations per element.
+    """
+    from mocap2joints.ik.evidence import jumps
+    from mocap2joints.ik.robust import _thresholds
+
+    cfg = RobustConfig()
+    fm = np.r_[np.zeros(3, bool), np.ones(16, bool)]
+    for frac in (0.0, 0.3, 0.9, 1.0):
+        res = rng.gamma(2.0, 0.5, (200, 19)) * rng.choice([1.0, 20.0], (200, 19), p=[0.9, 0.1])
+        res[rng.random(res.shape) < frac] = np.nan
+        fin = res[:, fm]
+        has = np.isfinite(fin).any(axis=1)
+        med = np.zeros(200)
+        if has.any():
+            med[has] = np.nanmedian(fin[has], axis=1)
+        want = np.maximum(cfg.outlier_mm, cfg.outlier_factor * med)
+        np.testing.assert_array_equal(_thresholds(res, fm, cfg), want)
+    X = np.cumsum(rng.normal(0.0, 1e-3, (300, 19, 3)), axis=0)
+    X[rng.random((300, 19)) < 0.03] = np.nan
+    for cols in (np.arange(3, 19), np.array([4, 2, 9, 17])):  # contiguous (a view) or not
+        d = np.diff(X[:, cols], axis=0)
+        dp = np.concatenate([d[:1], d[:1], d, d[-1:], d[-1:]])
+        n = d.shape[0]
+        v = np.median(np.stack([dp[0:n], dp[1:n + 1], dp[3:n + 3], dp[4:n + 4]]), axis=0)
+        want = np.zeros((300, cols.size, 3))
+        want[1:] = np.nan_to_num(d - v, nan=0.0)
+        np.testing.assert_allclose(jumps(X, cols), want, rtol=0, atol=1e-18)
+        assert np.isfinite(jumps(X, cols)).all()
