@@ -10,27 +10,373 @@ damping update, active-set box step, the same stopping tests), so it reaches the
 optimum; every chain stops when it has converged and a step costs that chain's
 kinematics only.
 
-It is one function over the frames of a block: numba reference-counts every array
-handed to a call or read from a tuple (an atomic operation per array), which would
-cost more than the arithmetic of a 3-joint chain.  A frame it cannot settle (a missing
-or zero-weight marker, a chain that does not converge, a fit that is not acceptable,
-a doubt about the determination of a joint at the warm start) stops the run: the
-caller solves it with the whole-tree attempts (warm start, then cold restarts) and
-resumes after it, so such frames get exactly the result of the whole-tree solver.
+The steps are small functions: :func:`_chain_lm` the LM of one chain, made of
+:func:`_fk_cost` (its kinematics and cost), :func:`_normal` (its normal equations),
+:func:`_determined` (the determination test at the warm start), :func:`_next_trial`
+(damped steps until one is worth a trial), :func:`_box_step` and :func:`_damped_solve`
+(one box-constrained step).  They take whole arrays and index ranges, never slices.
+Numba reference-counts every array it binds to a name, hands to a function or reads
+from a tuple (an atomic operation each, which would cost more than the arithmetic of a
+3-joint chain); so :func:`chain_frames` allocates the scratch arrays and hands them
+to :func:`_frames`, compiled without numba's reference counting (``_nrt=False``: it
+allocates nothing, the arrays belong to the caller), into which all the steps are
+inlined (``inline="always"``).
+
+A frame it cannot settle (a missing or zero-weight marker, a chain that does not
+converge, a fit that is not acceptable, a doubt about the determination of a joint at
+the warm start) stops the run: the caller solves it with the whole-tree attempts (warm
+start, then cold restarts) and resumes after it, so such frames get exactly the result
+of the whole-tree solver.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._kinematics import joint_frame
+from mocap2joints.ik._kinematics import acceptable, joint_frame
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
 
-__all__ = ["chain_frames"]
+__all__ = ["chain_frames", "ChainWork"]
+
+#: Scratch of :func:`chain_frames`: joint frames Rw (nj+1, 3, 3) / ow (nj+1, 3) (slot nj =
+#: the root, identity), world axes aw (nj, 3), markers Y (M, 3) at the trial and Ya at the
+#: accepted angles q (nj,), trial angles qt (nj,), a marker's columns Jc (depth, 3) and their
+#: variables idx (depth,), normal matrix H and factor A (depth, depth), gradient g, right-hand
+#: side b, step d, held variables act (depth,).
+ChainWork = namedtuple("ChainWork", "Rw ow aw Y Ya q qt Jc idx H A g b d act")
 
 LAMBDA_MAX = 1e12  # as in the whole-tree kernel
 BOUND_EPS = 1e-12
+FTINY = 1e-30      # a cost this small is an exact fit
+
+# outcome of _next_trial
+TRIAL = 0          # a trial point is in qt
+CONVERGED = 1      # a stopping test is met
+GAVE_UP = 2        # no step (iteration limit, or no positive definite damping)
+
+
+@njit(cache=True, inline="always")
+def _fk_cost(j0, j1, m0, m1, qt, meas, w, jparent, Rp, tp, ax, mjoint, moff, cmidx, Rw, ow,
+             aw, Y):
+    """Cost ``0.5 sum w_k ||Y_k - m_k||^2`` of the chain's markers at the angles ``qt``.
+
+    The chain's joints ``j0 .. j1 - 1`` get their frames (``Rw``, ``ow``, ``aw``) and its
+    markers ``cmidx[m0:m1]`` their positions ``Y`` (markers with ``w = 0`` cost nothing).
+    """
+    nj = jparent.shape[0]
+    for j in range(j0, j1):
+        p = jparent[j]
+        if p < 0:
+            p = nj
+        joint_frame(j, p, qt[j], Rp, tp, ax, Rw, ow, aw)
+    Ft = 0.0
+    for i in range(m0, m1):
+        k = cmidx[i]
+        j = mjoint[k]
+        for a in range(3):
+            Y[k, a] = (Rw[j, a, 0] * moff[k, 0] + Rw[j, a, 1] * moff[k, 1]
+                       + Rw[j, a, 2] * moff[k, 2] + ow[j, a])
+        if w[k] > 0.0:
+            d0 = Y[k, 0] - meas[k, 0]
+            d1 = Y[k, 1] - meas[k, 1]
+            d2 = Y[k, 2] - meas[k, 2]
+            Ft += w[k] * (d0 * d0 + d1 * d1 + d2 * d2)
+    return Ft * 0.5
+
+
+@njit(cache=True, inline="always")
+def _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, H, g):
+    """Gauss-Newton system of the chain: ``H = J^T W J`` (dense n x n), ``g = J^T W r``.
+
+    From the kinematics in ``Y``, ``ow``, ``aw``; variable ``v`` is joint ``j0 + v``.  A
+    marker's columns are ``a_j x (y - o_j)`` for the joints from its own up to the root.
+    """
+    for a in range(n):
+        g[a] = 0.0
+        for c in range(n):
+            H[a, c] = 0.0
+    for i in range(m0, m1):
+        k = cmidx[i]
+        wk = w[k]
+        if wk <= 0.0:
+            continue
+        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
+        r0, r1, r2 = y0 - meas[k, 0], y1 - meas[k, 1], y2 - meas[k, 2]
+        nc = 0
+        j = mjoint[k]
+        while j >= 0:
+            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
+            Jc[nc, 0] = aw[j, 1] * e2 - aw[j, 2] * e1
+            Jc[nc, 1] = aw[j, 2] * e0 - aw[j, 0] * e2
+            Jc[nc, 2] = aw[j, 0] * e1 - aw[j, 1] * e0
+            idx[nc] = j - j0
+            nc += 1
+            j = jparent[j]
+        for a in range(nc):
+            va = idx[a]
+            g[va] += wk * (Jc[a, 0] * r0 + Jc[a, 1] * r1 + Jc[a, 2] * r2)
+            for c in range(a, nc):
+                h = wk * (Jc[a, 0] * Jc[c, 0] + Jc[a, 1] * Jc[c, 1] + Jc[a, 2] * Jc[c, 2])
+                vb = idx[c]
+                H[va, vb] += h
+                if vb != va:
+                    H[vb, va] += h
+
+
+@njit(cache=True, inline="always")
+def _accept(j0, j1, m0, m1, cmidx, qt, Y, q, Ya):
+    """Take the trial: angles ``q <- qt`` and the chain's markers ``Ya <- Y``."""
+    for j in range(j0, j1):
+        q[j] = qt[j]
+    for i in range(m0, m1):
+        k = cmidx[i]
+        for a in range(3):
+            Ya[k, a] = Y[k, a]
+
+
+@njit(cache=True, inline="always")
+def _determined(n, H, A, hmax, hmin):
+    """Determination test of the chain at the warm start, as the whole-tree kernel decides it.
+
+    Every diagonal of ``H`` > 0 (and, checked by the caller over all chains, > DIAG_TOL
+    times the largest) and every pivot of the unit-diagonal matrix, in the tree
+    factorisation's order (last variable first), >= RANK_TOL.  ``hmax`` / ``hmin`` are the
+    largest / smallest diagonal so far.  Returns (determined, hmax, hmin); ``A`` is scratch.
+    """
+    for a in range(n):
+        hmax = max(hmax, H[a, a])
+        hmin = min(hmin, H[a, a])
+    if not hmin > 0.0:
+        return False, hmax, hmin
+    for a in range(n):
+        for c in range(n):
+            A[a, c] = H[a, c] / np.sqrt(H[a, a] * H[c, c])
+    for kk in range(n - 1, -1, -1):
+        piv = A[kk, kk]
+        if not piv >= RANK_TOL:
+            return False, hmax, hmin
+        for a in range(kk):
+            f = A[a, kk] / piv
+            for c in range(a + 1):
+                A[a, c] -= f * A[c, kk]
+                A[c, a] = A[a, c]
+    return True, hmax, hmin
+
+
+@njit(cache=True, inline="always")
+def _damped_solve(n, H, act, lam, floor, A, b):
+    """Solve ``(H + lam max(diag H, floor)) x = b`` on the free variables, in place in ``b``.
+
+    Held variables (``act``) get the identity row (their ``b`` is 0).  ``A`` receives the
+    Cholesky factor.  Returns False when the damped free block is not positive definite.
+    """
+    for i in range(n):
+        for j in range(i + 1):
+            if act[i] or act[j]:
+                A[i, j] = 1.0 if i == j else 0.0
+                continue
+            sv = H[i, j]
+            if i == j:
+                sv += lam * max(H[i, i], floor)
+            for kk in range(j):
+                sv -= A[i, kk] * A[j, kk]
+            if i == j:
+                if not sv > 0.0:
+                    return False
+                A[i, i] = np.sqrt(sv)
+            else:
+                A[i, j] = sv / A[j, j]
+    for i in range(n):
+        sv = b[i]
+        for kk in range(i):
+            sv -= A[i, kk] * b[kk]
+        b[i] = sv / A[i, i]
+    for i in range(n - 1, -1, -1):
+        sv = b[i]
+        for kk in range(i + 1, n):
+            sv -= A[kk, i] * b[kk]
+        b[i] = sv / A[i, i]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _box_step(j0, n, q, lo, hi, H, g, lam, act, d, b, A):
+    """Box-constrained damped step ``d`` of the chain (active set, clamp and re-solve).
+
+    Variables on a bound whose gradient points outwards are held; the damped system is
+    solved for the others; a variable whose step would leave its box is moved exactly
+    onto the bound, held, and the rest re-solved, until the step is feasible.  Returns
+    False when the damped matrix is not positive definite.
+    """
+    hd_max = 0.0
+    for v in range(n):
+        hd_max = max(hd_max, H[v, v])
+    floor = 1e-12 * hd_max if hd_max > 0.0 else 1e-30
+    for v in range(n):
+        d[v] = 0.0
+        act[v] = False
+        qv = q[j0 + v]
+        if qv - lo[j0 + v] <= BOUND_EPS and g[v] > 0.0:
+            act[v] = True
+        elif hi[j0 + v] - qv <= BOUND_EPS and g[v] < 0.0:
+            act[v] = True
+    moved = False
+    for _round in range(n + 1):
+        for v in range(n):  # b = -g - H[:, held] d[held] (only clamped moves are nonzero)
+            if act[v]:
+                b[v] = 0.0
+                continue
+            if moved:
+                d[v] = 0.0
+            sv = -g[v]
+            if moved:
+                for u in range(n):
+                    if act[u]:
+                        sv -= H[v, u] * d[u]
+            b[v] = sv
+        if not _damped_solve(n, H, act, lam, floor, A, b):
+            return False
+        new = False
+        for v in range(n):
+            if act[v]:
+                continue
+            x = b[v]
+            qv = q[j0 + v]
+            if qv + x > hi[j0 + v]:
+                x = hi[j0 + v] - qv
+                act[v] = True
+                new = True
+            elif qv + x < lo[j0 + v]:
+                x = lo[j0 + v] - qv
+                act[v] = True
+                new = True
+            d[v] = x
+        if not new:
+            break
+        moved = True
+    return True
+
+
+@njit(cache=True, inline="always")
+def _predicted(n, H, g, d):
+    """(largest |d_v|, decrease of the undamped model ``-(g.d + d.H.d / 2)``) of the step."""
+    smax = 0.0
+    pred = 0.0
+    for v in range(n):
+        smax = max(smax, abs(d[v]))
+        hd = 0.0
+        for u in range(n):
+            hd += H[v, u] * d[u]
+        pred -= d[v] * (g[v] + 0.5 * hd)
+    return smax, pred
+
+
+@njit(cache=True, inline="always")
+def _next_trial(j0, n, q, qt, lo, hi, H, g, F, lam, nu, it, cfg, act, d, b, A):
+    """Damped steps from ``q`` until one is worth a trial, or a stopping test is met.
+
+    Returns (outcome, lam, nu, pred): ``TRIAL`` with the trial angles in ``qt`` (inside
+    the box, clamped moves exactly on their bound) and the model decrease ``pred``;
+    ``CONVERGED`` (negligible step or gain, or no descent at any damping); ``GAVE_UP``
+    (iteration limit, or no damping makes the matrix positive definite).
+    """
+    while it < cfg.max_iter:
+        if not _box_step(j0, n, q, lo, hi, H, g, lam, act, d, b, A):
+            lam, nu = max(lam * nu, 1e-3), nu * 2.0
+            if lam > LAMBDA_MAX:
+                return GAVE_UP, lam, nu, 0.0
+            continue
+        smax, pred = _predicted(n, H, g, d)
+        if smax <= cfg.tol_step or 0.0 < pred <= cfg.tol_cost * F:
+            return CONVERGED, lam, nu, pred
+        if not pred > 0.0:  # no model decrease (a clamped move): damp harder
+            lam, nu = max(lam * nu, 1e-3), nu * 2.0
+            if lam > LAMBDA_MAX:
+                return CONVERGED, lam, nu, pred
+            continue
+        for v in range(n):
+            j = j0 + v
+            x = q[j] + d[v]
+            if act[v] and d[v] != 0.0:  # clamped onto a bound: exactly there
+                x = hi[j] if d[v] > 0.0 else lo[j]
+            qt[j] = min(max(x, lo[j]), hi[j])
+        return TRIAL, lam, nu, pred
+    return GAVE_UP, lam, nu, 0.0
+
+
+@njit(cache=True, inline="always")
+def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
+    """Bounded LM of chain ``ch`` from the angles ``q`` (updated in place).
+
+    ``ws`` (:data:`ChainWork`) holds the angles ``q`` and receives in ``Ya`` the chain's
+    markers at the solution.  Returns (settled, iterations, hmax, hmin): ``settled`` is
+    False when the chain is not clearly determined at the warm start or does not
+    converge; ``hmax`` / ``hmin`` as in :func:`_determined`.
+    """
+    jparent, Rp, tp, ax, lo, hi = tree.jparent, tree.Rp, tree.tp, tree.ax, tree.lo, tree.hi
+    mjoint, moff, cmidx = mk.mjoint, mk.moff, split.cmidx
+    Rw, ow, aw, Y, Ya, q, qt, Jc, idx, H, A, g, b, d, act = ws
+    j0, j1, m0, m1 = split.cj[ch], split.cj[ch + 1], split.cm[ch], split.cm[ch + 1]
+    n = j1 - j0
+    for j in range(j0, j1):
+        qt[j] = q[j]
+    F = _fk_cost(j0, j1, m0, m1, qt, meas, w, jparent, Rp, tp, ax, mjoint, moff, cmidx,
+                 Rw, ow, aw, Y)
+    _accept(j0, j1, m0, m1, cmidx, qt, Y, q, Ya)
+    _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, H, g)
+    ok, hmax, hmin = _determined(n, H, A, hmax, hmin)
+    if not ok:
+        return False, 0, hmax, hmin
+    if F <= FTINY:
+        return True, 0, hmax, hmin
+    lam = cfg.damping
+    nu = 2.0
+    it = 0
+    while True:
+        outcome, lam, nu, pred = _next_trial(j0, n, q, qt, lo, hi, H, g, F, lam, nu, it, cfg,
+                                             act, d, b, A)
+        if outcome != TRIAL:
+            return outcome == CONVERGED, it, hmax, hmin
+        Ft = _fk_cost(j0, j1, m0, m1, qt, meas, w, jparent, Rp, tp, ax, mjoint, moff, cmidx,
+                      Rw, ow, aw, Y)
+        it += 1
+        if Ft < F:  # accepted: Nielsen's damping update from the gain ratio
+            rho = (F - Ft) / pred
+            tt = 2.0 * rho - 1.0
+            lam *= max(1.0 / 3.0, 1.0 - tt * tt * tt)
+            nu = 2.0
+            dF = F - Ft
+            Fold = F
+            F = Ft
+            _accept(j0, j1, m0, m1, cmidx, qt, Y, q, Ya)
+            if F <= FTINY or dF <= cfg.tol_cost * Fold:
+                return True, it, hmax, hmin
+            _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, H, g)
+        else:
+            lam, nu = max(lam * nu, 1e-3 if lam == 0.0 else 0.0), nu * 2.0
+            if lam > LAMBDA_MAX:
+                return True, it, hmax, hmin  # no descent at any step length: stationary
+
+
+@njit(cache=True, inline="always")
+def _write_frame(t, q, meas, Ya, out):
+    """Frame ``t`` of the outputs: angles, identity correction, all determined, residuals [m]."""
+    Q, Cout, resid, det = out.Q, out.C, out.resid, out.det
+    for j in range(q.shape[0]):
+        Q[t, j] = q[j]
+    for v in range(det.shape[1]):
+        det[t, v] = True
+    for a in range(3):
+        for c in range(4):
+            Cout[t, a, c] = 1.0 if a == c else 0.0
+    for k in range(Ya.shape[0]):
+        e = 0.0
+        for a in range(3):
+            e += (Ya[k, a] - meas[k, a]) ** 2
+        resid[t, k] = np.sqrt(e)
 
 
 @njit(cache=True)
@@ -54,41 +400,29 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
         ``out`` as the whole-tree solver would (angles, identity correction, residuals
         [m], iterations summed over the chains, converged, all variables determined).
     """
-    meas_all, w_all, partial = frames.meas, frames.w, frames.partial
-    jparent, Rp, tp, ax, lo, hi = tree.jparent, tree.Rp, tree.tp, tree.ax, tree.lo, tree.hi
-    mjoint, moff = mk.mjoint, mk.moff
-    cj, cm, cmidx = split.cj, split.cm, split.cmidx
-    Q, Cout, resid, iters, conv, det = out.Q, out.C, out.resid, out.iters, out.conv, out.det
-    max_iter, tol_step, tol_cost = cfg.max_iter, cfg.tol_step, cfg.tol_cost
-    max_rms, max_marker = cfg.max_rms, cfg.max_marker
-    T = meas_all.shape[0]
-    nj = jparent.shape[0]
-    M = mjoint.shape[0]
-    C = cj.shape[0] - 1
+    nj = tree.jparent.shape[0]
+    M = mk.mjoint.shape[0]
     D = split.depth
-    Rw = np.zeros((nj + 1, 3, 3))
-    ow = np.zeros((nj + 1, 3))
-    aw = np.zeros((nj, 3))
-    Y = np.zeros((M, 3))
-    Ya = np.zeros((M, 3))  # markers at the accepted angles
-    q = np.zeros(nj)
-    qt = np.zeros(nj)
-    Jc = np.zeros((D, 3))
-    idx = np.zeros(D, np.int64)
-    H = np.zeros((D, D))
-    A = np.zeros((D, D))
-    g = np.zeros(D)
-    b = np.zeros(D)
-    d = np.zeros(D)
-    act = np.zeros(D, np.bool_)
+    ws = ChainWork(np.zeros((nj + 1, 3, 3)), np.zeros((nj + 1, 3)), np.zeros((nj, 3)),
+                   np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(nj), np.zeros(nj),
+                   np.zeros((D, 3)), np.zeros(D, np.int64), np.zeros((D, D)), np.zeros((D, D)),
+                   np.zeros(D), np.zeros(D), np.zeros(D), np.zeros(D, np.bool_))
+    return _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws)
+
+
+@njit(cache=True, _nrt=False)
+def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
+    """:func:`chain_frames` on the scratch arrays ``ws`` (compiled without reference counts)."""
+    meas_all, w_all, partial = frames.meas, frames.w, frames.partial
+    Rw, Ya, q = ws.Rw, ws.Ya, ws.q
+    T = meas_all.shape[0]
+    nj = q.shape[0]
     for a in range(3):
-        for c in range(3):
-            Rw[nj, a, c] = 1.0 if a == c else 0.0
-    for k in range(M):  # markers on the root: where the model puts them, every frame
-        if mjoint[k] < 0:
+        Rw[nj, a, a] = 1.0
+    for k in range(Ya.shape[0]):  # markers on the root: where the model puts them, every frame
+        if mk.mjoint[k] < 0:
             for a in range(3):
-                Ya[k, a] = moff[k, a]
-    ftiny = 1e-30
+                Ya[k, a] = mk.moff[k, a]
     for t in range(t0, T):
         if partial[t]:
             return t
@@ -97,275 +431,20 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
         for j in range(nj):
             q[j] = q_warm[j]
         total = 0
-        hmax = 0.0   # largest diagonal of J^T W J at the warm start (all chains)
+        hmax = 0.0   # largest / smallest diagonal of J^T W J at the warm start (all chains)
         hmin = np.inf
-        for ch in range(C):
-            j0 = cj[ch]
-            j1 = cj[ch + 1]
-            n = j1 - j0
-            m0 = cm[ch]
-            m1 = cm[ch + 1]
-            for j in range(j0, j1):
-                qt[j] = q[j]
-            F = 0.0
-            lam = cfg.damping
-            nu = 2.0
-            it = 0
-            converged = False
-            start = True
-            pred = 0.0
-            while True:
-                # ---- forward kinematics and cost at qt (this chain)
-                for j in range(j0, j1):
-                    p = jparent[j]
-                    if p < 0:
-                        p = nj
-                    joint_frame(j, p, qt[j], Rp, tp, ax, Rw, ow, aw)
-                Ft = 0.0
-                for i in range(m0, m1):
-                    k = cmidx[i]
-                    j = mjoint[k]
-                    for a in range(3):
-                        Y[k, a] = (Rw[j, a, 0] * moff[k, 0] + Rw[j, a, 1] * moff[k, 1]
-                                   + Rw[j, a, 2] * moff[k, 2] + ow[j, a])
-                    if w[k] > 0.0:
-                        d0 = Y[k, 0] - meas[k, 0]
-                        d1 = Y[k, 1] - meas[k, 1]
-                        d2 = Y[k, 2] - meas[k, 2]
-                        Ft += w[k] * (d0 * d0 + d1 * d1 + d2 * d2)
-                Ft *= 0.5
-                # ---- accept or reject the trial (the start point is accepted)
-                if start:
-                    accept = True
-                    F = Ft
-                else:
-                    it += 1
-                    accept = Ft < F
-                    if accept:
-                        rho = (F - Ft) / pred
-                        tt = 2.0 * rho - 1.0
-                        lam *= max(1.0 / 3.0, 1.0 - tt * tt * tt)
-                        nu = 2.0
-                        dF = F - Ft
-                        Fold = F
-                        F = Ft
-                    else:
-                        lam, nu = max(lam * nu, 1e-3 if lam == 0.0 else 0.0), nu * 2.0
-                if accept:
-                    for j in range(j0, j1):
-                        q[j] = qt[j]
-                    for i in range(m0, m1):
-                        k = cmidx[i]
-                        for a in range(3):
-                            Ya[k, a] = Y[k, a]
-                    # normal equations at q (the kinematics just computed)
-                    for a in range(n):
-                        g[a] = 0.0
-                        for c in range(n):
-                            H[a, c] = 0.0
-                    for i in range(m0, m1):
-                        k = cmidx[i]
-                        wk = w[k]
-                        if wk <= 0.0:
-                            continue
-                        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
-                        r0, r1, r2 = y0 - meas[k, 0], y1 - meas[k, 1], y2 - meas[k, 2]
-                        nc = 0
-                        j = mjoint[k]
-                        while j >= 0:
-                            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-                            Jc[nc, 0] = aw[j, 1] * e2 - aw[j, 2] * e1
-                            Jc[nc, 1] = aw[j, 2] * e0 - aw[j, 0] * e2
-                            Jc[nc, 2] = aw[j, 0] * e1 - aw[j, 1] * e0
-                            idx[nc] = j - j0
-                            nc += 1
-                            j = jparent[j]
-                        for a in range(nc):
-                            va = idx[a]
-                            g[va] += wk * (Jc[a, 0] * r0 + Jc[a, 1] * r1 + Jc[a, 2] * r2)
-                            for c in range(a, nc):
-                                h = wk * (Jc[a, 0] * Jc[c, 0] + Jc[a, 1] * Jc[c, 1]
-                                          + Jc[a, 2] * Jc[c, 2])
-                                vb = idx[c]
-                                H[va, vb] += h
-                                if vb != va:
-                                    H[vb, va] += h
-                if start:
-                    start = False
-                    # determination at the warm start, as the whole-tree kernel decides
-                    # it: every diagonal > DIAG_TOL * the largest (checked over all
-                    # chains below) and every pivot of the unit-diagonal matrix, in the
-                    # tree factorisation's order (last variable first), >= RANK_TOL
-                    for a in range(n):
-                        hmax = max(hmax, H[a, a])
-                        hmin = min(hmin, H[a, a])
-                    if not hmin > 0.0:
-                        return t
-                    for a in range(n):
-                        for c in range(n):
-                            A[a, c] = H[a, c] / np.sqrt(H[a, a] * H[c, c])
-                    for kk in range(n - 1, -1, -1):
-                        piv = A[kk, kk]
-                        if not piv >= RANK_TOL:
-                            return t
-                        for a in range(kk):
-                            f = A[a, kk] / piv
-                            for c in range(a + 1):
-                                A[a, c] -= f * A[c, kk]
-                                A[c, a] = A[a, c]
-                    if F <= ftiny:
-                        converged = True
-                        break
-                elif accept:
-                    if F <= ftiny or dF <= tol_cost * Fold:
-                        converged = True
-                        break
-                elif lam > LAMBDA_MAX:
-                    converged = True  # no descent at any step length: stationary
-                    break
-                # ---- damped steps until one is worth a trial (or a stopping test is met)
-                trial = False
-                while it < max_iter:
-                    hd_max = 0.0
-                    for v in range(n):
-                        hd_max = max(hd_max, H[v, v])
-                    floor = 1e-12 * hd_max if hd_max > 0.0 else 1e-30
-                    for v in range(n):
-                        d[v] = 0.0
-                        act[v] = False
-                        qv = q[j0 + v]
-                        if qv - lo[j0 + v] <= BOUND_EPS and g[v] > 0.0:
-                            act[v] = True
-                        elif hi[j0 + v] - qv <= BOUND_EPS and g[v] < 0.0:
-                            act[v] = True
-                    moved = False
-                    spd = True
-                    for _round in range(n + 1):
-                        for v in range(n):
-                            if act[v]:
-                                b[v] = 0.0
-                                continue
-                            if moved:
-                                d[v] = 0.0
-                            sv = -g[v]
-                            if moved:
-                                for u in range(n):
-                                    if act[u]:
-                                        sv -= H[v, u] * d[u]
-                            b[v] = sv
-                        for i in range(n):  # Cholesky A = L L^T of the damped free block
-                            for j in range(i + 1):
-                                if act[i] or act[j]:
-                                    A[i, j] = 1.0 if i == j else 0.0
-                                    continue
-                                sv = H[i, j]
-                                if i == j:
-                                    sv += lam * max(H[i, i], floor)
-                                for kk in range(j):
-                                    sv -= A[i, kk] * A[j, kk]
-                                if i == j:
-                                    if not sv > 0.0:
-                                        spd = False
-                                        break
-                                    A[i, i] = np.sqrt(sv)
-                                else:
-                                    A[i, j] = sv / A[j, j]
-                            if not spd:
-                                break
-                        if not spd:
-                            break
-                        for i in range(n):
-                            sv = b[i]
-                            for kk in range(i):
-                                sv -= A[i, kk] * b[kk]
-                            b[i] = sv / A[i, i]
-                        for i in range(n - 1, -1, -1):
-                            sv = b[i]
-                            for kk in range(i + 1, n):
-                                sv -= A[kk, i] * b[kk]
-                            b[i] = sv / A[i, i]
-                        new = False
-                        for v in range(n):
-                            if act[v]:
-                                continue
-                            x = b[v]
-                            qv = q[j0 + v]
-                            if qv + x > hi[j0 + v]:
-                                x = hi[j0 + v] - qv
-                                act[v] = True
-                                new = True
-                            elif qv + x < lo[j0 + v]:
-                                x = lo[j0 + v] - qv
-                                act[v] = True
-                                new = True
-                            d[v] = x
-                        if not new:
-                            break
-                        moved = True
-                    if not spd:
-                        lam, nu = max(lam * nu, 1e-3), nu * 2.0
-                        if lam > LAMBDA_MAX:
-                            break
-                        continue
-                    smax = 0.0
-                    pred = 0.0
-                    for v in range(n):
-                        smax = max(smax, abs(d[v]))
-                        hd = 0.0
-                        for u in range(n):
-                            hd += H[v, u] * d[u]
-                        pred -= d[v] * (g[v] + 0.5 * hd)
-                    if smax <= tol_step or 0.0 < pred <= tol_cost * F:
-                        converged = True
-                        break
-                    if not pred > 0.0:
-                        lam, nu = max(lam * nu, 1e-3), nu * 2.0
-                        if lam > LAMBDA_MAX:
-                            converged = True
-                            break
-                        continue
-                    for v in range(n):
-                        j = j0 + v
-                        x = q[j] + d[v]
-                        if act[v] and d[v] != 0.0:  # clamped onto a bound: exactly there
-                            x = hi[j] if d[v] > 0.0 else lo[j]
-                        qt[j] = min(max(x, lo[j]), hi[j])
-                    trial = True
-                    break
-                if not trial:
-                    break
+        for ch in range(split.cj.shape[0] - 1):
+            ok, it, hmax, hmin = _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin)
             total += it
-            if not converged:
+            if not ok:
                 return t
         if not hmin > DIAG_TOL * hmax:
             return t
-        # acceptance of the whole frame: RMS and largest residual over the used markers
-        ssum = 0.0
-        dmax = 0.0
-        used = 0
-        for k in range(M):
-            e = 0.0
-            for a in range(3):
-                e += (Ya[k, a] - meas[k, a]) ** 2
-            if w[k] > 0.0:
-                ssum += e
-                dmax = max(dmax, e)
-                used += 1
-        if used == 0 or not (np.sqrt(ssum / used) <= max_rms and np.sqrt(dmax) <= max_marker):
+        if not acceptable(Ya, meas, w, cfg.max_rms, cfg.max_marker):
             return t
         for j in range(nj):
-            Q[t, j] = q[j]
             q_warm[j] = q[j]
-        for v in range(det.shape[1]):
-            det[t, v] = True
-        for a in range(3):
-            for c in range(4):
-                Cout[t, a, c] = 1.0 if a == c else 0.0
-        for k in range(M):
-            e = 0.0
-            for a in range(3):
-                e += (Ya[k, a] - meas[k, a]) ** 2
-            resid[t, k] = np.sqrt(e)
-        iters[t] = total
-        conv[t] = True
+        _write_frame(t, q, meas, Ya, out)
+        out.iters[t] = total
+        out.conv[t] = True
     return T
