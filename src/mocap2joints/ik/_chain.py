@@ -36,7 +36,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._kinematics import acceptable, joint_frame
+from mocap2joints.ik._kinematics import acceptable, fk_joints, marker_at, sq_residual
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
 
 __all__ = ["chain_frames", "ChainWork"]
@@ -66,24 +66,13 @@ def _fk_cost(j0, j1, m0, m1, qt, meas, w, jparent, Rp, tp, ax, mjoint, moff, cmi
     The chain's joints ``j0 .. j1 - 1`` get their frames (``Rw``, ``ow``, ``aw``) and its
     markers ``cmidx[m0:m1]`` their positions ``Y`` (markers with ``w = 0`` cost nothing).
     """
-    nj = jparent.shape[0]
-    for j in range(j0, j1):
-        p = jparent[j]
-        if p < 0:
-            p = nj
-        joint_frame(j, p, qt[j], Rp, tp, ax, Rw, ow, aw)
+    fk_joints(j0, j1, qt, jparent, Rp, tp, ax, Rw, ow, aw)
     Ft = 0.0
     for i in range(m0, m1):
         k = cmidx[i]
-        j = mjoint[k]
-        for a in range(3):
-            Y[k, a] = (Rw[j, a, 0] * moff[k, 0] + Rw[j, a, 1] * moff[k, 1]
-                       + Rw[j, a, 2] * moff[k, 2] + ow[j, a])
+        marker_at(k, mjoint[k], Rw, ow, moff, Y)
         if w[k] > 0.0:
-            d0 = Y[k, 0] - meas[k, 0]
-            d1 = Y[k, 1] - meas[k, 1]
-            d2 = Y[k, 2] - meas[k, 2]
-            Ft += w[k] * (d0 * d0 + d1 * d1 + d2 * d2)
+            Ft += w[k] * sq_residual(k, Y, meas)
     return Ft * 0.5
 
 
@@ -410,7 +399,7 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
     return _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
     """:func:`chain_frames` on the scratch arrays ``ws`` (compiled without reference counts)."""
     meas_all, w_all, partial = frames.meas, frames.w, frames.partial

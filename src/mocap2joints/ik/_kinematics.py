@@ -11,7 +11,10 @@ Functions take the bundles of :mod:`mocap2joints.ik._bundles` (tree, markers,
 workspace); :func:`workspace` allocates the scratch arrays of one solve.  Each has a
 twin ``*_arrays`` on the arrays themselves, for the LM loop, which unpacks its bundles
 once: extracting arrays from a bundle inside the loop costs reference counting on
-every call (a third of the kernel's speed).
+every call (a third of the kernel's speed).  The array twins that inline the small
+helpers (:func:`fk_joints`, :func:`marker_at`, :func:`sq_residual`, shared with the
+per-chain solver) are compiled without numba's reference counting (``_nrt=False``: they
+allocate nothing), so inlining binds no reference-counted names.
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from numba import njit
 
 from mocap2joints.ik._bundles import KWork
 
-__all__ = ["acceptable", "workspace", "fk", "fk_arrays", "markers", "markers_arrays", "cost", "column",
+__all__ = ["acceptable", "workspace", "fk", "fk_arrays", "fk_joints", "markers", "markers_arrays",
+           "marker_at", "sq_residual", "cost", "column",
            "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left",
            "joint_frame", "joint_frame_cs", "sincos_step"]
 
@@ -112,7 +116,7 @@ def fk(q, Rc, tc, tree, ws):
     fk_arrays(q, Rc, tc, tree.jparent, tree.Rp, tree.tp, tree.ax, ws.Rw, ws.ow, ws.aw)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw):
     """:func:`fk` on the arrays (called only through it)."""
     nj = q.shape[0]
@@ -120,7 +124,17 @@ def fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw):
         ow[nj, a] = tc[a]
         for b in range(3):
             Rw[nj, a, b] = Rc[a, b]
-    for j in range(nj):
+    fk_joints(0, nj, q, jparent, Rp, tp, ax, Rw, ow, aw)
+
+
+@njit(cache=True, inline="always")
+def fk_joints(j0, j1, q, jparent, Rp, tp, ax, Rw, ow, aw):
+    """Frames of joints ``j0 .. j1 - 1`` at the angles ``q`` (their parents' frames first).
+
+    A joint without a parent hangs from the root, slot ``nj`` of ``Rw`` / ``ow``.
+    """
+    nj = jparent.shape[0]
+    for j in range(j0, j1):
         p = jparent[j]
         if p < 0:
             p = nj
@@ -133,7 +147,7 @@ def markers(ws, mk):
     markers_arrays(ws.Rw, ws.ow, mk.mjoint, mk.moff, ws.Y)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def markers_arrays(Rw, ow, mjoint, moff, Y):
     """:func:`markers` on the arrays (called only through it)."""
     nj = Rw.shape[0] - 1
@@ -141,21 +155,33 @@ def markers_arrays(Rw, ow, mjoint, moff, Y):
         j = mjoint[k]
         if j < 0:
             j = nj
-        for a in range(3):
-            Y[k, a] = (Rw[j, a, 0] * moff[k, 0] + Rw[j, a, 1] * moff[k, 1]
-                       + Rw[j, a, 2] * moff[k, 2] + ow[j, a])
+        marker_at(k, j, Rw, ow, moff, Y)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def marker_at(k, j, Rw, ow, moff, Y):
+    """Position ``Y[k] = Rw[j] @ moff[k] + ow[j]`` of marker ``k`` carried by frame ``j``."""
+    for a in range(3):
+        Y[k, a] = (Rw[j, a, 0] * moff[k, 0] + Rw[j, a, 1] * moff[k, 1]
+                   + Rw[j, a, 2] * moff[k, 2] + ow[j, a])
+
+
+@njit(cache=True, inline="always")
+def sq_residual(k, Y, meas):
+    """Squared distance ``||Y_k - m_k||^2`` of marker ``k`` to its measurement."""
+    d0 = Y[k, 0] - meas[k, 0]
+    d1 = Y[k, 1] - meas[k, 1]
+    d2 = Y[k, 2] - meas[k, 2]
+    return d0 * d0 + d1 * d1 + d2 * d2
+
+
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def cost(Y, meas, w):
     """0.5 * sum_k w_k ||Y_k - m_k||^2 (markers with w_k = 0 are skipped)."""
     F = 0.0
     for k in range(Y.shape[0]):
         if w[k] > 0.0:
-            d0 = Y[k, 0] - meas[k, 0]
-            d1 = Y[k, 1] - meas[k, 1]
-            d2 = Y[k, 2] - meas[k, 2]
-            F += w[k] * (d0 * d0 + d1 * d1 + d2 * d2)
+            F += w[k] * sq_residual(k, Y, meas)
     return 0.5 * F
 
 
