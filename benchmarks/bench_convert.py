@@ -245,8 +245,24 @@ def jobs_side_by_side(args, tmp: Path) -> None:
     ag = auto.read_text().strip() if auto.exists() else "n/a"
     print(f"  CPU [s] (medians): --jobs 1 {c1:.1f}; --jobs 2 parent {parent:.1f} + workers "
           f"[{', '.join(f'{w:.1f}' for w in workers)}] (sum {parent + sum(workers):.1f}); "
-          f"critical path parent + busiest worker {crit:.1f} -> {c1 / crit:.2f}x on idle cores "
-          f"(projection from CPU times; sched_autogroup_enabled={ag})")
+          f"no overlap at all (parent + busiest worker) {crit:.1f} -> {c1 / crit:.2f}x "
+          f"(sched_autogroup_enabled={ag})")
+    # Idle-core projection of --jobs 2's wall time from CPU times, phase by phase: the
+    # parent's read (its parse threads on both cores: at best half its CPU, at least its
+    # main thread's), the blocks (the workers and the parent's dispatching share the two
+    # cores, at least the busiest worker), and the rest of the parent (start-up, labels,
+    # reports, assembly, writing), serial.
+    pc = {k: float(np.median([s["parallel"]["parent_cpu_s"][k] for s in par]))
+          for k in ("read", "read_main_thread", "blocks")}
+    read_w = max(pc["read_main_thread"], pc["read"] / 2)
+    blocks_w = max(max(workers), (sum(workers) + pc["blocks"]) / 2)
+    serial = parent - pc["read"] - pc["blocks"]
+    proj = serial + read_w + blocks_w
+    print(f"  idle 2-core projection of --jobs 2: serial parent {serial:.1f} + read "
+          f"{read_w:.1f} (CPU {pc['read']:.1f}, main thread {pc['read_main_thread']:.1f}) + "
+          f"blocks {blocks_w:.1f} (workers {sum(workers):.1f} + parent {pc['blocks']:.1f} on 2 "
+          f"cores, busiest worker {max(workers):.1f}) = {proj:.1f} s wall -> {c1 / proj:.2f}x "
+          f"over --jobs 1's {c1:.1f} s CPU  [target >= 1.7x]")
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 import mocap2joints.blocks as blocks
 from mocap2joints.calibration.subject import Subject
-from mocap2joints.config import PalmConfig, Settings
+from mocap2joints.config import PalmConfig, RobustConfig, Settings
 from mocap2joints.errors import ConfigError
 from mocap2joints.io import write_markers
 from mocap2joints.pipeline import process_markers
@@ -33,9 +33,10 @@ GHOST = (1198, 1203)  # across the seam at 1200
 DARK = (3590, 3615)  # nothing measured across the seam at 3600
 
 
-def trial(model, seed):
+def trial(model, seed, *, artefacts=True):
     """Moving palm, smooth finger motion, 0.5 mm noise; a swap, a ghost and a dark
-    stretch across the seams; returns the trajectories and the swapped pair."""
+    stretch across the seams (``artefacts``); returns the trajectories, the swapped
+    pair and the ghost marker."""
     rng = np.random.default_rng(seed)
     t = np.arange(N) / RATE
     mid, amp = 0.5 * (model.lower + model.upper), 0.3 * (model.upper - model.lower)
@@ -47,6 +48,8 @@ def trial(model, seed):
     X = np.einsum("tij,tmj->tmi", R.as_matrix(), P_H) + trans[:, None]
     X += rng.normal(0.0, 0.5e-3, X.shape)
     names = list(model.marker_names)
+    if not artefacts:
+        return MarkerTrajectories(X, model.markerset.labels, RATE), None, None
     i, j = names.index("I3"), names.index("M3")  # neighbouring fingertips
     X[SWAP[0]:SWAP[1], [i, j]] = X[SWAP[0]:SWAP[1], [j, i]]
     g = names.index("R3")
@@ -72,6 +75,12 @@ def assert_parallel_equals_sequential(seq, par):
     assert seq.summary["robust"] == par.summary["robust"]
     assert seq.table.meta == par.table.meta
     assert seq.summary["converged_pct"] == par.summary["converged_pct"]
+    # the workers removed the spikes and filled the gaps of their blocks: the reports of
+    # the whole recording are those of the sequential run
+    assert seq.gaps.to_dict() == par.gaps.to_dict()
+    assert seq.summary["gaps"] == par.summary["gaps"]
+    for a, b in zip(seq.gaps.spikes.frames, par.gaps.spikes.frames, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize(("seed", "palm"), [(1, "joint"), (2, "joint"), (3, "kabsch")])
@@ -177,3 +186,106 @@ def test_ik_stream_warm_state_continues_exactly(hand):
     assert not np.array_equal(whole[150:], cold.result().angles)
     with pytest.raises(DimensionError, match="warm_state"):
         IKStream(hand, 10, warm_state=np.zeros(3))
+
+
+NO_ROBUST = replace(Settings(), robust=RobustConfig(repair_swaps=False, reject_outliers=False))
+
+
+def gappy_trial(model):
+    """Gaps and spikes at the seams of CHUNK blocks (1200, 2400, 3600).
+
+    Default gap settings at 480 Hz: gaps of <= 24 samples are filled; a spike is a
+    single sample > 5 mm off its neighbours' midpoint (20 mm here).
+    """
+    traj, _, _ = trial(model, 11, artefacts=False)
+    X = traj.positions.copy()
+    names = list(model.marker_names)
+    filled = {"M2": (1190, 1210),  # filled, across the seam at 1200
+              "L2": (2391, 2413)}  # filled, across the seam and a block's filter margin
+    long = {"R2": (2300, 2500), "T3": (3580, 3650)}  # not filled, across 2400 / 3600
+    for k, (a, b) in {**filled, **long}.items():
+        X[a:b, names.index(k)] = np.nan
+    spikes = {"I2": 3599, "M1": 3600, "R1": 3601, "T2": 1199}  # at the seams
+    for k, f in spikes.items():
+        X[f, names.index(k)] += [0.02, 0.0, 0.0]
+    return traj.replace(positions=X), filled, long, spikes
+
+
+@pytest.mark.parametrize("settings", [Settings(), NO_ROBUST], ids=["robust", "no_robust"])
+def test_gaps_and_spikes_across_seams(hand, settings):
+    """Workers fill their own block's gaps: a gap or a spike at a seam, filled or too long,
+    gives the whole recording's fill, flags and reports (synthetic truth and jobs=1)."""
+    traj, filled, long, spikes = gappy_trial(hand)
+    sub = Subject.from_model(hand)
+    seq = process_markers(traj, sub, settings=settings, chunk_frames=CHUNK)
+    par = process_markers(traj, sub, settings=settings, chunk_frames=CHUNK, jobs=2)
+    assert par.summary["parallel"]["blocks"] == 4
+    assert_parallel_equals_sequential(seq, par)
+    for k, f in spikes.items():  # every injected spike found, and nothing else
+        np.testing.assert_array_equal(par.gaps.spikes[k], [f])
+    assert par.gaps.spikes_removed == len(spikes)
+    assert par.gaps.samples_filled == sum(b - a for a, b in filled.values()) + len(spikes)
+    for k, (a, b) in long.items():
+        assert par.gaps[k].samples_unfilled == b - a
+        assert par.gaps[k].longest_unfilled_gap_s == pytest.approx((b - a) / RATE)
+
+
+def test_gap_context_is_needed(hand, monkeypatch):
+    """The oracle can fail: without the gap context around a block (fill_reach = 0) the
+    filled gap that runs past block 1's filter margin is cut there and left unfilled."""
+    traj, _, _, _ = gappy_trial(hand)
+    sub = Subject.from_model(hand)
+    monkeypatch.setattr(blocks, "fill_reach", lambda *a, **k: 0)
+    seq = process_markers(traj, sub, settings=NO_ROBUST, chunk_frames=CHUNK)
+    par = process_markers(traj, sub, settings=NO_ROBUST, chunk_frames=CHUNK, jobs=2)
+    lost = seq.table.quality["filled"][2391:2400] - par.table.quality["filled"][2391:2400]
+    assert (lost == 1).all()  # L2's fill, lost in block 1's part of the gap
+
+
+def test_parse_threads_equal_one_thread(tmp_path, monkeypatch):
+    """The parent of --jobs parses in threads: same values, same first error (line, column)."""
+    import mocap2joints.io.stream as stream
+    from mocap2joints.errors import FileFormatError
+    from mocap2joints.io import read_markers
+
+    rng = np.random.default_rng(5)
+    n, names = 6000, ["A", "B", "C"]
+    X = rng.normal(0.0, 0.3, (n, 3, 3))
+    path = tmp_path / "t.trc"
+    write_markers(path, MarkerTrajectories(X, names, RATE))
+    monkeypatch.setattr(stream.read_body, "__kwdefaults__",
+                        {**stream.read_body.__kwdefaults__, "block_bytes": 20_000})
+    one = read_markers(path)
+    with stream.parse_threads(2):
+        two = read_markers(path)
+    np.testing.assert_array_equal(one.positions, two.positions)
+    np.testing.assert_array_equal(one.time, two.time)
+    lines = path.read_text().splitlines()
+    for k in (4000, 5000):  # two bad cells: the first one is reported
+        cells = lines[k].split("\t")
+        cells[4] = "1.2.3"
+        lines[k] = "\t".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FileFormatError) as e1:
+        read_markers(path)
+    with stream.parse_threads(2), pytest.raises(FileFormatError) as e2:
+        read_markers(path)
+    assert (e2.value.line, e2.value.column) == (e1.value.line, e1.value.column) == (4001, 5)
+
+
+def test_cli_jobs_bad_input_leaves_no_output(hand, tmp_path, one_line_exit):
+    """A bad cell late in a long trial: --jobs 2 stops with one line, exit 2, nothing written."""
+    traj, _, _ = trial(hand, 12)
+    path = tmp_path / "bad.trc"
+    write_markers(path, traj)
+    lines = path.read_text().splitlines()
+    k = len(lines) - 100
+    cells = lines[k].split("\t")
+    cells[10] = "x"
+    lines[k] = "\t".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out" / "a.parquet"
+    out.parent.mkdir()
+    err = one_line_exit(["convert", path, "-o", out, "--jobs", "2"])
+    assert f"line {k + 1}" in err and "not a number" in err
+    assert list(out.parent.iterdir()) == []

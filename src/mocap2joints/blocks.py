@@ -54,6 +54,7 @@ from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import register_palm
+from mocap2joints.preprocess.gaps import fill_gaps, fill_reach, remove_spikes
 from mocap2joints.trajectories import MarkerTrajectories
 
 if TYPE_CHECKING:
@@ -216,15 +217,40 @@ def _ik_tail(ik: IKResult, start: int) -> IKResult:
                           if isinstance(getattr(ik, f.name), np.ndarray)})
 
 
+def _fill_window(settings: Settings, raw: MarkerTrajectories, clean: tuple[int, int],
+                 core: tuple[int, int], *, own: bool
+                 ) -> tuple[MarkerTrajectories, tuple[np.ndarray, ...]]:
+    """Spikes out and gaps filled in ``raw``; its frames ``clean`` and the core's spikes.
+
+    ``raw`` reaches :func:`~mocap2joints.preprocess.gaps.fill_reach` frames beyond
+    ``clean`` on each side (or the recording's end), so the samples of ``clean`` are
+    those of the whole recording's spike removal and gap filling.  Returns the spikes
+    removed in frames ``core`` (window indices out: relative to ``core[0]``).
+    """
+    cut, spikes = remove_spikes(raw, config=settings.gaps, inplace=own)
+    cut, _ = fill_gaps(cut, config=settings.gaps, inplace=own or spikes.total > 0)
+    found = tuple(f[(f >= core[0]) & (f < core[1])] - core[0] for f in spikes.frames)
+    return cut.slice_frames(*clean), found
+
+
 def _solve_block(model, settings: Settings, window: MarkerTrajectories, first: int, start: int,
-                 stop: int, with_valid: bool, warm_state: np.ndarray | None = None
-                 ) -> dict[str, Any]:
+                 stop: int, with_valid: bool, warm_state: np.ndarray | None = None, *,
+                 raw: tuple[int, int, bool] | None = None) -> dict[str, Any]:
     """Clean and solve frames ``start:stop`` of ``window`` (window indices).
 
     Cold: the IK starts from the neutral pose at ``first`` (the overlap ``first:start``
     is solved, then dropped); with ``warm_state``: it continues that state at ``start``.
+    ``raw = (lo, hi, own)``: ``window`` still has its spikes and gaps, and frames
+    ``lo:hi`` of it, once they are removed and filled, are the window to clean
+    (``own``: the array may be cleaned in place); the spikes of ``start:stop`` are
+    returned under ``"spikes"``.
     """
     t0, c0 = time.perf_counter(), time.process_time()
+    spikes = None
+    if raw is not None:
+        lo, hi, own = raw
+        window, spikes = _fill_window(settings, window, (lo, hi), (start, stop), own=own)
+        first, start, stop = first - lo, start - lo, stop - lo
     blk = clean_block(model, settings, window, slice(first, stop), with_valid=with_valid)
     t1 = time.perf_counter()
     seam = start - first
@@ -242,7 +268,7 @@ def _solve_block(model, settings: Settings, window: MarkerTrajectories, first: i
         stream.solve(0, blk.markers[seam:])
         seam_state = np.asarray(warm_state, float)
         ik = stream.result()
-    return {"flags": blk.flags.tail(seam), "ik": ik, "seam_state": seam_state,
+    return {"flags": blk.flags.tail(seam), "ik": ik, "seam_state": seam_state, "spikes": spikes,
             "end_state": stream.warm_state, "filter_meta": blk.filter_meta,
             "clean_s": t1 - t0, "ik_s": time.perf_counter() - t1,
             "cpu_s": time.process_time() - c0, "pid": os.getpid()}
@@ -252,13 +278,14 @@ _WORKER_MODEL: dict[str, Any] = {}
 
 
 def _block_task(token: str, payload: bytes, settings: Settings, window: MarkerTrajectories,
-                first: int, start: int, stop: int, with_valid: bool) -> dict[str, Any]:
+                first: int, start: int, stop: int, with_valid: bool,
+                raw: tuple[int, int, bool] | None) -> dict[str, Any]:
     """A worker's block (the model is unpickled once per trial and kept)."""
     model = _WORKER_MODEL.get(token)
     if model is None:
         _WORKER_MODEL.clear()
         model = _WORKER_MODEL[token] = pickle.loads(payload)  # noqa: S301 - our own parent's
-    return _solve_block(model, settings, window, first, start, stop, with_valid)
+    return _solve_block(model, settings, window, first, start, stop, with_valid, raw=raw)
 
 
 class _IKOut:
@@ -291,11 +318,16 @@ class _IKOut:
 
 
 def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags: BlockFlags,
-                   pool: LocalPool, bounds: list[tuple[int, int]], *, margin: int
-                   ) -> tuple[IKResult, dict[str, Any], dict[str, Any]]:
+                   pool: LocalPool, bounds: list[tuple[int, int]], *, margin: int,
+                   raw: bool = False) -> tuple[IKResult, dict[str, Any], dict[str, Any]]:
     """Clean and solve the blocks ``bounds`` in ``pool`` (see the module docstring).
 
-    Each block is cleaned with ``margin`` frames of context on both sides.
+    Each block is cleaned with ``margin`` frames of context on both sides.  With
+    ``raw``, ``markers`` still have their spikes and gaps: each worker removes and
+    fills them on its block with :func:`~mocap2joints.preprocess.gaps.fill_reach`
+    more frames of context, which gives the samples of the whole recording's
+    removal and filling, and the spikes removed (frames per marker, whole recording)
+    are returned in the third item's ``"spike_frames"``.
 
     ``flags`` (whole recording) is filled in.  Returns the IK result of every frame,
     the filter's description and what the parallel solve did (blocks, seams solved
@@ -303,17 +335,25 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     """
     n_t = markers.n_frames
     with_valid = flags.valid is not None
+    reach = fill_reach(settings.gaps, markers.rate_hz) if raw else 0
     token, payload = uuid.uuid4().hex, pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
     windows = []
     for b, (s, e) in enumerate(bounds):
         a = max(0, s - OVERLAP_FRAMES) if b else 0
         lo, hi = max(0, a - margin), min(n_t, e + margin)
-        windows.append((lo, hi, a - lo, s - lo, e - lo))
-    calls = deque((("block", str(b)), _block_task,
-                   (token, payload, settings, markers.slice_frames(lo, hi), a, s, e, with_valid))
-                  for b, (lo, hi, a, s, e) in enumerate(windows))
+        rlo, rhi = max(0, lo - reach), min(n_t, hi + reach)
+        windows.append((rlo, rhi, a - rlo, s - rlo, e - rlo, (lo - rlo, hi - rlo)))
+
+    def task(b: int):
+        rlo, rhi, a, s, e, clean = windows[b]
+        return (("block", str(b)), _block_task,
+                (token, payload, settings, markers.slice_frames(rlo, rhi), a, s, e, with_valid,
+                 (*clean, True) if raw else None))
+
+    calls = deque(task(b) for b in range(len(bounds)))
     out = _IKOut(n_t)
     states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    spikes: dict[int, tuple[np.ndarray, ...]] = {}
     filter_meta: dict[str, Any] = {}
     worker = {"palm_filter": 0.0, "ik": 0.0, "cpu": 0.0}
     per_worker: dict[int, float] = {}
@@ -325,6 +365,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
             flags.put(bounds[b][0], res["flags"])
             out.put(bounds[b][0], res["ik"])
             states[b] = res["seam_state"], res["end_state"]
+            spikes[b] = res["spikes"]
             if b == 0:
                 filter_meta = res["filter_meta"]
             worker["palm_filter"] += res["clean_s"]
@@ -339,9 +380,10 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     for b in range(1, len(bounds)):
         seam, nxt = states[b]
         if np.max(np.abs(seam - end)) > SEAM_TOL_RAD:  # the cold start had not caught up
-            lo, hi, a, s, e = windows[b]
-            res = _solve_block(model, settings, markers.slice_frames(lo, hi), a, s, e,
-                               with_valid, warm_state=end)
+            rlo, rhi, a, s, e, clean = windows[b]
+            res = _solve_block(model, settings, markers.slice_frames(rlo, rhi), a, s, e,
+                               with_valid, warm_state=end,
+                               raw=(*clean, False) if raw else None)
             flags.put(bounds[b][0], res["flags"])
             out.put(bounds[b][0], res["ik"])
             nxt = res["end_state"]
@@ -353,6 +395,11 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     info = {"blocks": len(bounds), "block_frames": bounds[0][1] - bounds[0][0],
             "overlap_frames": OVERLAP_FRAMES, "blocks_solved_again": again,
             "worker_s": worker, "worker_cpu_s": sorted(per_worker.values(), reverse=True),
+            "spike_frames": tuple(np.concatenate([bounds[b][0] + spikes[b][m]
+                                                  for b in range(len(bounds))])
+                                  for m in range(markers.n_markers)) if raw else None,
             "units": {"worker_s": "s, summed over blocks (wall of each stage; cpu: CPU time)",
-                      "worker_cpu_s": "s, CPU time of each worker process"}}
+                      "worker_cpu_s": "s, CPU time of each worker process",
+                      "parent_cpu_s": "s, CPU time of this process while it read the file "
+                      "(all threads; the main thread's alone) and while the blocks were solved"}}
     return out.result(), filter_meta, info

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -41,10 +41,16 @@ from mocap2joints.calibration.subject import Subject
 from mocap2joints.config import QualityConfig, Settings
 from mocap2joints.errors import ConfigError, NoUsableFramesError
 from mocap2joints.ik.solver import IKResult, IKStream
-from mocap2joints.io.stream import release_rows
+from mocap2joints.io.stream import parse_threads, release_rows
 from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import FILTERS, chunk_margin
-from mocap2joints.preprocess.gaps import GapReport, SpikeReport, fill_gaps, remove_spikes
+from mocap2joints.preprocess.gaps import (
+    GapReport,
+    SpikeReport,
+    fill_gaps,
+    remove_spikes,
+    report_gaps,
+)
 from mocap2joints.preprocess.plausibility import check_scale
 from mocap2joints.trajectories import MarkerTrajectories
 
@@ -136,10 +142,12 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     jobs = resolve_jobs(jobs)
     pool = start_pool(jobs) if jobs > 1 else None
     try:
-        t0 = time.perf_counter()
-        box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros,
-                            fmt=fmt)]
+        t0, c0, m0 = time.perf_counter(), time.process_time(), time.thread_time()
+        with parse_threads(jobs):  # the workers have no data yet: the parse uses the cores
+            box = [read_markers(path, units=input_units, keep_zeros=settings.gaps.keep_zeros,
+                                fmt=fmt)]
         t_read = time.perf_counter() - t0
+        cpu_read = {"read": time.process_time() - c0, "read_main_thread": time.thread_time() - m0}
         res = _process(box, subject, settings, chunk_frames, owned=True, jobs=jobs, pool=pool)
     finally:
         if pool is not None:
@@ -147,6 +155,8 @@ def process_trial(path: str | Path, subject: Subject, /, *, settings: Settings |
     if res.summary["status"] == "failed":
         raise NoUsableFramesError(res.summary["quality"]["reasons"][0], path=path)
     res.summary["timing_s"]["read"] = t_read
+    if "parent_cpu_s" in res.summary.get("parallel", {}):
+        res.summary["parallel"]["parent_cpu_s"].update(cpu_read)
     res.summary["timing_s"]["total"] += t_read
     return res
 
@@ -213,22 +223,29 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     """
     settings = settings or Settings()
     chunk = _check_chunk(chunk_frames)
+    n_t = box[0].n_frames
+    bounds = block_bounds(n_t, jobs, min(chunk, max(1, -(-n_t // jobs))))
+    in_pool = jobs > 1 and len(bounds) > 1 and bounds[0][1] >= MIN_BLOCK_FRAMES
+    if in_pool and pool is None:
+        raise ConfigError("jobs > 1 needs a worker pool (blocks.start_pool)")
     t = time.perf_counter()
-    markers, rec = _clean_recording(box.pop(), subject, settings, owned=owned)
+    # in the pool, each worker removes the spikes and fills the gaps of its own block
+    markers, rec = _clean_recording(box.pop(), subject, settings, owned=owned, fill=not in_pool)
     timing: dict[str, float] = {"gaps": time.perf_counter() - t}
-    n_t, n_m = markers.n_frames, markers.n_markers
+    n_m = markers.n_markers
     whole_meta = FILTERS[settings.filter.kind].whole_meta  # e.g. Butterworth's short runs
     flags = BlockFlags.empty(n_t, n_m, with_valid=whole_meta is not None)
     margin = _block_margin(settings, rec.rate)
-    bounds = block_bounds(n_t, jobs, min(chunk, max(1, -(-n_t // jobs))))
     parallel: dict[str, Any] | None = None
-    if jobs > 1 and len(bounds) > 1 and bounds[0][1] >= MIN_BLOCK_FRAMES:
-        if pool is None:
-            raise ConfigError("jobs > 1 needs a worker pool (blocks.start_pool)")
-        t = time.perf_counter()
+    if in_pool and pool is not None:  # (checked above)
+        t, c = time.perf_counter(), time.process_time()
         ik, filter_meta, parallel = solve_parallel(markers, subject.model, settings, flags, pool,
-                                                   bounds, margin=margin)
+                                                   bounds, margin=margin, raw=True)
         timing["blocks"] = time.perf_counter() - t
+        parallel["parent_cpu_s"] = {"blocks": time.process_time() - c}
+        t = time.perf_counter()
+        rec = _reports(markers, rec, parallel.pop("spike_frames"), settings)
+        timing["gaps"] += time.perf_counter() - t
         parallel["jobs"] = jobs
     else:
         if jobs > 1:
@@ -285,8 +302,12 @@ class _Recording:
 
 
 def _clean_recording(traj: MarkerTrajectories, subject: Subject, settings: Settings, *,
-                     owned: bool) -> tuple[MarkerTrajectories, _Recording]:
-    """Marker-set labels, scale check, mirror (left hand), spikes out, gaps filled (S_MC)."""
+                     owned: bool, fill: bool = True) -> tuple[MarkerTrajectories, _Recording]:
+    """Marker-set labels, scale check, mirror (left hand), spikes out, gaps filled (S_MC).
+
+    Without ``fill``, the spikes and gaps are left in (the blocks' workers remove and
+    fill them, :func:`_reports` then reports on them) and the reports are empty.
+    """
     ms = subject.model.markerset
     src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
     markers, extras = match_labels(ms, traj)
@@ -304,11 +325,33 @@ def _clean_recording(traj: MarkerTrajectories, subject: Subject, settings: Setti
     # clean in place when the array is ours: read here, or a copy made by the selection
     own = owned or not np.may_share_memory(markers.positions, traj.positions)
     del traj
+    if not fill:
+        spikes = SpikeReport(markers.names, tuple(np.zeros(0, np.intp) for _ in markers.names),
+                             settings.gaps.max_spike_mm or None)
+        return markers, _Recording(src_meta, times, rate, tuple(extras), file_labels, spikes,
+                                   report_gaps(np.zeros((0, markers.n_markers), bool),
+                                               markers.names, rate, config=settings.gaps,
+                                               spikes=spikes), own)
     markers, spikes = remove_spikes(markers, config=settings.gaps, inplace=own)
     own = own or spikes.total > 0  # (then remove_spikes made a copy)
     markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own, spikes=spikes)
     return markers, _Recording(src_meta, times, rate, tuple(extras), file_labels, spikes,
                                gap_report, own)
+
+
+def _reports(markers: MarkerTrajectories, rec: _Recording, spike_frames: tuple[np.ndarray, ...],
+             settings: Settings) -> _Recording:
+    """``rec`` with the spike and gap reports of ``markers`` (before removal and filling).
+
+    ``spike_frames``: the spikes the blocks removed, per marker (whole recording).
+    """
+    spikes = SpikeReport(markers.names, tuple(np.asarray(f, np.intp) for f in spike_frames),
+                         settings.gaps.max_spike_mm or None)
+    missing = markers.missing
+    for m, f in enumerate(spikes.frames):
+        missing[f, m] = True
+    gaps = report_gaps(missing, markers.names, rec.rate, config=settings.gaps, spikes=spikes)
+    return replace(rec, spikes=spikes, gaps=gaps)
 
 
 def _solve_sequential(markers: MarkerTrajectories, model, settings: Settings, flags: BlockFlags,

@@ -62,8 +62,8 @@ import numpy as np
 from mocap2joints.config import GapConfig
 from mocap2joints.trajectories import MarkerTrajectories
 
-__all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "find_runs",
-           "remove_spikes"]
+__all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "fill_reach", "find_runs",
+           "remove_spikes", "report_gaps"]
 
 log = logging.getLogger(__name__)
 
@@ -466,9 +466,7 @@ def fill_gaps(
         _fill_irregular(traj.positions, pos, filled_mask, missing, col, start, stop,
                         np.flatnonzero(fill & ~regular), ctx=ctx, cubic=cubic)
 
-    report = GapReport(markers=_marker_stats(traj.names, col, length, fill, rate),
-                       method=config.method, max_gap_samples=max_n, context_samples=ctx,
-                       rate_hz=rate, spikes=spikes)
+    report = _report(traj.names, col, length, fill, rate, config, max_n, ctx, spikes)
     log.debug("filled %d of %d gaps (%d samples) in %d markers x %d frames",
               report.n_filled_gaps, report.n_gaps, report.samples_filled, n_m, n_t)
     meta = dict(traj.meta)
@@ -482,6 +480,60 @@ def fill_gaps(
         "spikes_removed": report.spikes_removed,
     }
     return traj.replace(positions=pos, filled=filled_mask, meta=meta), report
+
+
+def report_gaps(missing: np.ndarray, names: tuple[str, ...], rate_hz: float, /, *,
+                config: GapConfig = _DEFAULT, spikes: SpikeReport | None = None) -> GapReport:
+    """The :class:`GapReport` :func:`fill_gaps` gives, from the missing mask alone.
+
+    For a caller that fills the gaps of a recording block by block (``convert --jobs``:
+    each block with enough context that its samples are filled as in the whole
+    recording) and reports on the whole recording.
+
+    Parameters
+    ----------
+    missing : ndarray (T, M) bool
+        Missing samples before filling (spikes removed included).
+    names : tuple of str
+        Marker names.
+    rate_hz : float
+        Sampling rate [Hz].
+    config : GapConfig
+        As for :func:`fill_gaps`.
+    spikes : SpikeReport, optional
+        As for :func:`fill_gaps`.
+
+    Returns
+    -------
+    GapReport
+    """
+    max_n = _seconds_to_samples(config.max_gap_s, rate_hz)
+    ctx = max(1, _seconds_to_samples(config.context_s, rate_hz))
+    col, start, stop = find_runs(missing)
+    length = stop - start
+    fill = (start > 0) & (stop < missing.shape[0]) & (length <= max_n)
+    return _report(tuple(names), col, length, fill, rate_hz, config, max_n, ctx, spikes)
+
+
+def _report(names: tuple[str, ...], col: np.ndarray, length: np.ndarray, fill: np.ndarray,
+            rate: float, config: GapConfig, max_n: int, ctx: int,
+            spikes: SpikeReport | None) -> GapReport:
+    return GapReport(markers=_marker_stats(names, col, length, fill, rate),
+                     method=config.method, max_gap_samples=max_n, context_samples=ctx,
+                     rate_hz=rate, spikes=spikes)
+
+
+def fill_reach(config: GapConfig, rate_hz: float) -> int:
+    """Frames of context around a block that make its spikes and fills those of the whole.
+
+    A sample's spike test looks two samples each side; a filled gap is at most
+    ``max_gap_samples`` long and its support reaches ``context_samples`` further; a
+    gap that runs into the block's context edge is then longer than any filled gap,
+    so it is left unfilled there as in the whole recording.
+    """
+    max_n = _seconds_to_samples(config.max_gap_s, rate_hz)
+    ctx = max(1, _seconds_to_samples(config.context_s, rate_hz))
+    return max_n + ctx + 4
 
 
 def _full_support(col: np.ndarray, start: np.ndarray, stop: np.ndarray, n_t: int,
