@@ -277,7 +277,9 @@ def _write_parquet(path, table, schema, cols, scale) -> None:
             "title": _TITLE}
     pa_schema = pa.schema(fields, metadata={"mocap2joints": _dumps(meta)})
     with atomic_path(path, suffix=".parquet") as tmp:
-        with pq.ParquetWriter(str(tmp), pa_schema) as writer:
+        # no dictionary pages for float columns (unique values: trying costs 8x the write)
+        dict_cols = [f.name for f in fields if not pa.types.is_floating(f.type)]
+        with pq.ParquetWriter(str(tmp), pa_schema, use_dictionary=dict_cols) as writer:
             for s in range(0, table.n_frames, WRITE_ROWS):
                 group = first if s == 0 else arrays(s, min(table.n_frames, s + WRITE_ROWS))
                 first = []  # drop this reference: a row group is freed once written
