@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 RATE = 480.0
+OVERLAP = 120  # frames solved twice before each block but the first (blocks.OVERLAP_FRAMES)
 
 
 def machine() -> str:
@@ -263,6 +264,14 @@ def jobs_side_by_side(args, tmp: Path) -> None:
           f"blocks {blocks_w:.1f} (workers {sum(workers):.1f} + parent {pc['blocks']:.1f} on 2 "
           f"cores, busiest worker {max(workers):.1f}) = {proj:.1f} s wall -> {c1 / proj:.2f}x "
           f"over --jobs 1's {c1:.1f} s CPU  [target >= 1.7x]")
+    # Under load the CPU time of the same work varies from run to run (steal time, caches):
+    # the --jobs 2 run's own work, less what only the parallel run does (dispatching, the
+    # overlap frames solved twice), measured in the same process tree, is the sequential
+    # work at the same inflation as the projection.
+    own = parent + sum(workers) - pc["blocks"] - sum(workers) * OVERLAP / (n / par[0][
+        "parallel"]["blocks"])
+    print(f"  same projection over the --jobs 2 run's own sequential work ({own:.1f} s CPU: "
+          f"parent + workers - dispatching - overlap solved twice): {own / proj:.2f}x")
 
 
 def main() -> None:
