@@ -32,6 +32,13 @@ seam is checked, not assumed.
 The cleaning stages (palm, repairs, filter) of a block see the same margin in both
 modes, so a ghost or a swap that spans a block boundary is repaired the same way on
 both sides of it (the robust repairs look no farther than that margin).
+
+In the parallel solve the workers also remove the spikes and fill the gaps of their
+block (the parent does not clean the whole recording first): with
+:func:`~mocap2joints.preprocess.gaps.fill_reach` more frames of context, a block's
+samples are those of the whole recording's removal and filling, and the parent
+reports on the whole recording from the spikes the workers found
+(:func:`~mocap2joints.preprocess.gaps.report_gaps`).
 """
 
 from __future__ import annotations

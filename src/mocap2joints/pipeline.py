@@ -181,7 +181,9 @@ def process_markers(traj: MarkerTrajectories, subject: Subject, /, *,
     frames each) are solved in as many worker processes, each IK starting cold a few
     frames before its block; every seam is checked against the previous block's end
     and solved again where the two disagree, so the angles are those of the
-    sequential solve within the solver's tolerance (:mod:`mocap2joints.blocks`).  A
+    sequential solve within the solver's tolerance (:mod:`mocap2joints.blocks`); the
+    workers remove the spikes and fill the gaps of their own block, with the context
+    that gives the whole recording's samples, flags and reports.  A
     trial too short for two blocks of :data:`~mocap2joints.blocks.MIN_BLOCK_FRAMES`
     is solved in this process.  ``summary["parallel"]`` says what was done.
 
