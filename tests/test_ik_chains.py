@@ -133,8 +133,11 @@ def test_arrowhead_joint_palm_matches_the_whole_tree_on_noisy_frames(hand, seed)
 
     Noisy frames whose palm frame is itself off by a small rigid motion (as after a
     Kabsch registration from three noisy palm markers), so the six palm DoFs really move.
-    Both run the same iteration from the same start; only the linear algebra differs,
-    so the angles agree to rounding (measured ~1e-11 rad), far inside 1e-6 rad.
+    Both run the same LM from the same start; the arrowhead solve arranges the linear
+    algebra by the Schur complement and takes chord steps near the optimum (the
+    factorisation of an earlier point), so the two stop at different points of the
+    same optimum's tol_step neighbourhood (measured: angles ~4e-8 rad, palm pose ~3e-9),
+    far inside 1e-6 rad.
     """
     from scipy.spatial.transform import Rotation
 
@@ -151,11 +154,11 @@ def test_arrowhead_joint_palm_matches_the_whole_tree_on_noisy_frames(hand, seed)
     b = _solve_ik_whole(hand, X, q0=Q[0], free_root=True)
     _compare(a, b)
     assert a.converged.all()
-    np.testing.assert_allclose(a.root_pose, b.root_pose, rtol=0, atol=1e-9)
-    # the same LM step for step: rounding (~1e-16) can flip a stopping test that sits at
-    # its threshold (steps of 1e-10 rad, gains of 1e-14 F; a few more rejected tail
-    # steps then), rarely: measured on 0-1 % of frames
-    assert (a.iterations != b.iterations).mean() < 0.02
+    # the palm pose to the angles' tolerance (rotation entries [rad], translation [m])
+    np.testing.assert_allclose(a.root_pose, b.root_pose, rtol=0, atol=ANGLE_TOL_RAD)
+    # chord steps converge about as fast as full ones: iterations per frame within 0.5
+    # of the whole tree's on average (measured: +0.0 at 0.5 mm, +0.95 noise-free data)
+    assert a.iterations.mean() <= b.iterations.mean() + 0.5
     # the kernel really took the arrowhead path: it settles every one of these frames,
     # and the palm correction it found undoes the rigid motion applied above
     pk = _packed(hand, True)

@@ -14,13 +14,23 @@ palm columns of the Jacobian at a marker ``y`` are ``[I3, -[y]x]``, so ``Hpp`` i
 formed from the weighted moments ``sum w``, ``sum w y``, ``sum w y y^T`` and the
 couplings from ``sum w J_j`` and ``sum w y x J_j``, instead of pairs of columns.
 
-The iteration is the whole-tree LM of :mod:`mocap2joints.ik._kernel` step for step
-(Marquardt scaling ``H + lambda diag(H)``, Nielsen's damping update, the active-set box
-step, the same stopping tests), only its linear algebra is arranged differently, so it
-stops at the same point (to rounding).  As :mod:`mocap2joints.ik._chain`, a frame it
-cannot settle (a missing or zero-weight marker, a doubt about the determination of a
-variable at the warm start, no convergence, a fit that is not acceptable) stops the
-run: the caller solves it with the whole-tree attempts and resumes after it.
+The iteration is the whole-tree LM of :mod:`mocap2joints.ik._kernel` (Marquardt
+scaling ``H + lambda diag(H)``, Nielsen's damping update, the active-set box step, the
+same stopping tests), with one change: after an accepted step smaller than
+``CHORD_STEP`` the next steps are *chord* steps, ``-(H0 + lambda0 diag(H0))^-1 g`` with
+the gradient ``g`` at the new point but the normal matrix and its factorisation kept
+from the point of that step (only the forward kinematics and the gradient are
+recomputed: no normal matrix, no factorisation).  Near the optimum the normal matrix
+barely moves, so the convergence rate is hardly changed (it is linear anyway with
+noisy markers: the Gauss-Newton matrix lacks the residual's curvature) while a step
+costs about half.  A chord step that does not descend, meets the box, or needs a held
+joint is replaced by the full step at the same point, so the stopping tests are those
+of the whole tree at a point as close to the optimum (tol_step = 1e-10 rad): the
+angles agree with the whole-tree LM's far inside 1e-6 rad.  As
+:mod:`mocap2joints.ik._chain`, a frame it cannot settle (a missing or zero-weight
+marker, a doubt about the determination of a variable at the warm start, no
+convergence, a fit that is not acceptable) stops the run: the caller solves it with
+the whole-tree attempts and resumes after it.
 
 Factorisations eliminate the *last* variable first (``A = U D U^T``, ``U`` unit upper):
 the order of the tree factorisation of :mod:`mocap2joints.ik._linalg`, so the pivots
@@ -42,6 +52,8 @@ BOUND_EPS = 1e-12
 #: The fast path decides "determined" only with this margin over the whole tree's
 #: tolerances; nearer to them the frame goes to the whole tree, which decides exactly.
 MARGIN = 4.0
+#: After an accepted step this small [rad, m] the next steps reuse its factorisation.
+CHORD_STEP = 1e-2
 
 
 # ------------------------------------------------------------ small dense algebra
@@ -73,12 +85,12 @@ def _udu(A, o, n, dg):
 
 
 @njit(cache=True, inline="always")
-def _u_solve(A, o, n, B, nr):
-    """``B[r, o:o+n] <- U^-1 B[r, o:o+n]`` for ``r < nr`` (``U`` of :func:`_udu`)."""
+def _u_solve(A, o, n, B, r0, r1):
+    """``B[r, o:o+n] <- U^-1 B[r, o:o+n]`` for ``r0 <= r < r1`` (``U`` of :func:`_udu`)."""
     for i in range(n - 1, -1, -1):
         for k in range(i + 1, n):
             u = A[o + i, o + k]
-            for r in range(nr):
+            for r in range(r0, r1):
                 B[r, o + i] -= u * B[r, o + k]
 
 
@@ -211,6 +223,31 @@ def _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx):
 
 
 @njit(cache=True, inline="always")
+def _gradient(Y, meas, w, ow, aw, jparent, mjoint, g):
+    """The gradient ``g = J^T W r`` (palm first) alone, as :func:`_normal` computes it."""
+    nj = jparent.shape[0]
+    for v in range(6 + nj):
+        g[v] = 0.0
+    for k in range(Y.shape[0]):
+        wk = w[k]
+        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
+        r0, r1, r2 = wk * (y0 - meas[k, 0]), wk * (y1 - meas[k, 1]), wk * (y2 - meas[k, 2])
+        g[0] += r0
+        g[1] += r1
+        g[2] += r2
+        g[3] += y1 * r2 - y2 * r1
+        g[4] += y2 * r0 - y0 * r2
+        g[5] += y0 * r1 - y1 * r0
+        j = mjoint[k]
+        while j >= 0:
+            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
+            g[6 + j] += ((aw[j, 1] * e2 - aw[j, 2] * e1) * r0
+                         + (aw[j, 2] * e0 - aw[j, 0] * e2) * r1
+                         + (aw[j, 0] * e1 - aw[j, 1] * e0) * r2)
+            j = jparent[j]
+
+
+@njit(cache=True, inline="always")
 def _arrow_mv(H, Hpj, Hpp, cj, x, out):
     """``out = H x`` for the arrowhead matrix (palm first, then the joints)."""
     nj = Hpj.shape[1]
@@ -234,12 +271,14 @@ def _arrow_mv(H, Hpj, Hpp, cj, x, out):
 # ------------------------------------------------------------ the damped step
 @njit(cache=True, inline="always")
 def _eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
-    """Damped Schur complement on the palm: ``S`` (lower triangle) and its right-hand side.
+    """Damped Schur complement on the palm: ``S`` (factorised) and its right-hand side.
 
     Per chain ``c`` (damped block ``A_c = U D U^T``): rows ``Z[0:6]`` <- ``U^-1 Hcp``, row
     ``Z[6]`` <- ``U^-1 bc`` (``bc`` the chain's part of ``rhs``), so that ``Hpc A_c^-1 Hcp
-    = Z^T D^-1 Z``; then ``S = App - sum_c Hpc A_c^-1 Hcp`` and ``Z[7, :6] = bp - sum_c
-    Hpc A_c^-1 bc``.  Held joints (``act``) are dropped (identity rows, no coupling).
+    = Z^T D^-1 Z``; then ``S = App - sum_c Hpc A_c^-1 Hcp`` (factorised in place) and
+    ``Z[7, :6] = bp - sum_c Hpc A_c^-1 bc``.  Held joints (``act``) are dropped
+    (identity rows, no coupling); :func:`_back_substitute` finishes the solve and
+    :func:`_solve_factored` solves again with the factorisation for another ``rhs``.
     Returns the smallest pivot of the unit-diagonal matrix over the chains and the
     palm (> 0: positive definite).
     """
@@ -264,7 +303,7 @@ def _eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
         rmin = min(rmin, _udu(A, j0, n, dg))
         if not rmin > 0.0:
             return rmin
-        _u_solve(A, j0, n, Z, 7)
+        _u_solve(A, j0, n, Z, 0, 7)
     for j in range(nj):
         if act[j]:
             continue
@@ -278,6 +317,60 @@ def _eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
 
 
 @njit(cache=True, inline="always")
+def _back_substitute(A, Z, S, cj, act, delta):
+    """``delta`` (palm first) from the forward half in ``Z[6]``, ``Z[7, :6]`` (held joints: 0).
+
+    ``dp = S^-1 Z[7, :6]``, then ``dc = U^-T D^-1 (U^-1 bc - U^-1 Hcp dp)`` chain by chain.
+    """
+    nj = act.shape[0]
+    for i in range(5, -1, -1):  # the palm: dp = S^-1 Z[7, :6] (row 7 of Z)
+        x = Z[7, i]
+        for k in range(i + 1, 6):
+            x -= S[i, k] * Z[7, k]
+        Z[7, i] = x
+    for a in range(6):
+        Z[7, a] /= S[a, a]
+    _ut_solve(S, 0, 6, Z, 7)
+    for a in range(6):
+        delta[a] = Z[7, a]
+    for j in range(nj):
+        x = 0.0
+        if not act[j]:
+            x = Z[6, j]
+            for c in range(6):
+                x -= Z[c, j] * Z[7, c]
+            x /= A[j, j]
+        Z[6, j] = x
+    for ch in range(cj.shape[0] - 1):
+        _ut_solve(A, cj[ch], cj[ch + 1] - cj[ch], Z, 6)
+    for j in range(nj):
+        delta[6 + j] = Z[6, j]
+
+
+@njit(cache=True, inline="always")
+def _solve_factored(A, Z, S, cj, act, rhs, delta):
+    """``delta`` for another ``rhs`` with the factorisation :func:`_eliminate_chains` left.
+
+    The forward half of that function without the factorisation (``A``, ``Z[0:6]``,
+    ``S`` are read, not changed), then :func:`_back_substitute`.
+    """
+    nj = act.shape[0]
+    for j in range(nj):
+        Z[6, j] = 0.0 if act[j] else rhs[6 + j]
+    for ch in range(cj.shape[0] - 1):
+        _u_solve(A, cj[ch], cj[ch + 1] - cj[ch], Z, 6, 7)
+    for a in range(6):
+        Z[7, a] = rhs[a]
+    for j in range(nj):
+        if act[j]:
+            continue
+        x = Z[6, j] / A[j, j]
+        for a in range(6):
+            Z[7, a] -= Z[a, j] * x
+    _back_substitute(A, Z, S, cj, act, delta)
+
+
+@njit(cache=True, inline="always")
 def _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, Z, S, dg):
     """Box-constrained damped Gauss-Newton step, as the whole-tree ``_kernel._step``.
 
@@ -285,7 +378,8 @@ def _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, Z, S, dg)
     ``(H + lam diag(H)) delta = -g`` is solved for the others by the Schur complement;
     a joint whose step would leave its box is moved exactly onto the bound, held, and
     the rest re-solved with that move accounted for.  The step is left in ``delta``
-    (palm first), the held joints in ``act``.  False: not positive definite.
+    (palm first), the held joints in ``act``, the factorisation of the last solve in
+    ``A``, ``Z[0:6]``, ``S``.  False: not positive definite.
     """
     nj = Hpj.shape[1]
     dmax = 0.0
@@ -318,31 +412,12 @@ def _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, Z, S, dg)
                 rhs[v] = -g[v]
         if not _eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg) > 0.0:
             return False
-        for i in range(5, -1, -1):  # the palm: dp = S^-1 Z[7, :6] (row 7 of Z)
-            x = Z[7, i]
-            for k in range(i + 1, 6):
-                x -= S[i, k] * Z[7, k]
-            Z[7, i] = x
-        for a in range(6):
-            Z[7, a] /= S[a, a]
-        _ut_solve(S, 0, 6, Z, 7)
-        for a in range(6):
-            delta[a] = Z[7, a]
-        for j in range(nj):  # dc = U^-T D^-1 (U^-1 bc - U^-1 Hcp dp)
-            x = 0.0
-            if not act[j]:
-                x = Z[6, j]
-                for c in range(6):
-                    x -= Z[c, j] * Z[7, c]
-                x /= A[j, j]
-            Z[6, j] = x
-        for ch in range(cj.shape[0] - 1):
-            _ut_solve(A, cj[ch], cj[ch + 1] - cj[ch], Z, 6)
+        _back_substitute(A, Z, S, cj, act, tmp)
         new = False
         for j in range(nj):
             if act[j]:
                 continue
-            d = Z[6, j]
+            d = tmp[6 + j]
             if q[j] + d > hi[j]:
                 d = hi[j] - q[j]
                 act[j] = True
@@ -352,9 +427,35 @@ def _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, Z, S, dg)
                 act[j] = True
                 new = True
             delta[6 + j] = d
+        for a in range(6):
+            delta[a] = tmp[a]
         if not new:
             break
         moved = True
+    return True
+
+
+@njit(cache=True, inline="always")
+def _chord_step(q, g, lo, hi, cj, act, delta, rhs, A, Z, S):
+    """The step ``-(H0 + lam0 diag(H0))^-1 g`` with a factorisation kept from an earlier point.
+
+    ``A``, ``Z[0:6]``, ``S`` hold the factorisation of a step with no joint held (see
+    :func:`_step`).  False, ``delta`` undefined, when the box has a say here: a joint on
+    a bound whose gradient points outwards, or a step leaving the box (the caller then
+    takes the full :func:`_step`).
+    """
+    nj = act.shape[0]
+    for j in range(nj):
+        if ((q[j] - lo[j] <= BOUND_EPS and g[6 + j] > 0.0)
+                or (hi[j] - q[j] <= BOUND_EPS and g[6 + j] < 0.0)):
+            return False
+    for v in range(6 + nj):
+        rhs[v] = -g[v]
+    _solve_factored(A, Z, S, cj, act, rhs, delta)
+    for j in range(nj):
+        x = q[j] + delta[6 + j]
+        if x > hi[j] or x < lo[j]:
+            return False
     return True
 
 
@@ -469,16 +570,27 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
         _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
         if not _clearly_determined(H, Hpj, Hpp, act, cj, rhs, A, X, S, dg):
             return t
-        # ---- the whole-tree LM (_kernel._lm), on the arrowhead
+        # ---- the whole-tree LM (_kernel._lm), on the arrowhead, with chord steps
         lam = damping
         nu = 2.0
         it = 0
         converged = F <= ftiny
+        fresh = True  # H, Hpj, Hpp at q; else kept from an earlier point (g is always at q)
+        keep = False  # A, X[0:6], S: a factorisation with no joint held
         while not converged and it < max_iter:
-            if not _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, X, S, dg):
-                lam, nu = max(lam * nu, 1e-3), nu * 2.0
-                if lam > LAMBDA_MAX:
-                    break
+            if fresh:
+                if not _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, X, S,
+                             dg):
+                    lam, nu = max(lam * nu, 1e-3), nu * 2.0
+                    if lam > LAMBDA_MAX:
+                        break
+                    continue
+                keep = True
+                for j in range(nj):
+                    keep = keep and not act[j]
+            elif not _chord_step(q, g, lo, hi, cj, act, delta, rhs, A, X, S):
+                _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
+                fresh = True  # the box has a say: the full step (Y, ow, aw are at q)
                 continue
             smax = 0.0
             for v in range(n):
@@ -491,6 +603,10 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 converged = True
                 break
             if not pred > 0.0:
+                if not fresh:
+                    _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
+                    fresh = True
+                    continue
                 lam, nu = max(lam * nu, 1e-3), nu * 2.0
                 if lam > LAMBDA_MAX:
                     converged = True
@@ -528,12 +644,21 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 if F <= ftiny or dF <= tol_cost * Fold:
                     converged = True
                     break
-                _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
-            else:
+                fresh = not (keep and smax <= CHORD_STEP)
+                if fresh:
+                    _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
+                else:
+                    _gradient(Y, meas, w, ow, aw, jparent, mjoint, g)
+            elif fresh:
                 lam, nu = max(lam * nu, 1e-3 if lam == 0.0 else 0.0), nu * 2.0
                 if lam > LAMBDA_MAX:
                     converged = True  # no descent at any step length: stationary
                     break
+            else:  # a chord step that does not descend: the full step from q
+                _fk_cost(cq, sq, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw,
+                         Y)
+                _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
+                fresh = True
         if not converged or not acceptable(Ya, meas, w, max_rms, max_marker):
             return t
         for j in range(nj):
