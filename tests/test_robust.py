@@ -300,7 +300,8 @@ def test_thresholds_and_jumps_match_their_plain_definitions(rng):
     Thresholds: ``max(outlier_mm, outlier_factor * nanmedian of the finger residuals)``
     (0 for a frame without any); jumps: each step minus the per-coordinate median of the
     two steps either side (edges: their own first / last step), 0 next to a gap.
-    Exact equality: both sides do the same floating-point operations per element.
+    Thresholds are compared for exact equality (the same floating-point operations per
+    element); jumps to 1e-18, below the rounding of their ~1e-3 steps.
     """
     from mocap2joints.ik.evidence import jumps
     from mocap2joints.ik.robust import _thresholds

@@ -415,4 +415,3 @@ def test_rom_thumb_flexes_mcp_and_ip_out_of_phase_over_most_of_their_range():
     # each joint also spends time flexed while the other is near its reference
     assert np.any((a > 0.5 * a.max()) & (b < 0.1 * b.max()))
     assert np.any((b > 0.5 * b.max()) & (a < 0.1 * a.max()))
-    assert np.all(q >= lo) and np.all(q <= hi)

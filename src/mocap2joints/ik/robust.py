@@ -188,13 +188,13 @@ def _thresholds(res: np.ndarray, finger_mask: np.ndarray, cfg: RobustConfig) -> 
     gives it), several times faster than ``np.nanmedian`` on short rows.
     """
     r = np.sort(res[:, finger_mask], axis=1)
-    n = np.isfinite(r).sum(axis=1)
-    rows = np.arange(r.shape[0])
+    n = (~np.isnan(r)).sum(axis=1)
     med = np.zeros(r.shape[0])
     has = n > 0
-    if r.shape[1] and has.any():
-        lo = r[rows, np.maximum(n - 1, 0) // 2]
-        hi = r[rows, n // 2 - (n == 0)]
+    if has.any():  # then r has columns, and the rows without any are masked out
+        rows = np.arange(r.shape[0])
+        lo = r[rows, (n - 1) // 2]  # a row without any reads column -1 or 0: masked
+        hi = r[rows, n // 2]
         med = np.where(has, (lo + hi) / 2, 0.0)
     return np.maximum(cfg.outlier_mm, cfg.outlier_factor * med)
 

@@ -168,7 +168,7 @@ def _moving_average_rows(a: np.ndarray, h: int, edge: str, min_fraction: float) 
         fits[i] = True
     del cs, cn
     # measured, inside a window that fits, enough of it measured (n > 0 as well)
-    ok = n >= np.maximum(need - 1e-9, 1e-300)[None, :]
+    ok = n >= np.maximum(need - 1e-9, 1.0)[None, :]  # counts are whole numbers
     ok &= valid
     ok &= fits[None, :]
     out = np.full((k, n_t), np.nan)

@@ -239,9 +239,8 @@ def rom_angles(q_ref: np.ndarray, lower: np.ndarray, upper: np.ndarray, time: np
     limit and back) and spreads (abduction +-60 % of the range); then the thumb
     circles (TR and TA in quadrature around the middle of their ranges) while its MCP
     (TM) and IP (TI) flex and extend out of phase (raised cosines of 2 and 3 cycles, to
-    85 % of the way to the upper limit), as a ROM protocol flexes each joint: flexed in
-    phase over 60 % of their range, the thumb's joint centres were located weakly
-    (the thumb IP 1-2 mm off with 0.3 mm marker noise).  Angles stay ``margin`` [rad]
+    85 % of the way to the upper limit), as a ROM protocol flexes each joint, so that
+    each joint's centre is located by its own arc.  Angles stay ``margin`` [rad]
     inside the limits.
     """
     col = {d: i for i, d in enumerate(dof_names)}
