@@ -50,7 +50,6 @@ from pathlib import Path
 import numpy as np
 
 RATE = 480.0
-OVERLAP = 120  # frames solved twice before each block but the first (blocks.OVERLAP_FRAMES)
 
 
 def machine() -> str:
@@ -268,8 +267,9 @@ def jobs_side_by_side(args, tmp: Path) -> None:
     # the --jobs 2 run's own work, less what only the parallel run does (dispatching, the
     # overlap frames solved twice), measured in the same process tree, is the sequential
     # work at the same inflation as the projection.
-    own = parent + sum(workers) - pc["blocks"] - sum(workers) * OVERLAP / (n / par[0][
-        "parallel"]["blocks"])
+    info = par[0]["parallel"]  # B blocks: B - 1 overlaps, solved twice by the workers
+    twice = (info["blocks"] - 1) * info["overlap_frames"]
+    own = parent + sum(workers) - pc["blocks"] - sum(workers) * twice / (n + twice)
     print(f"  same projection over the --jobs 2 run's own sequential work ({own:.1f} s CPU: "
           f"parent + workers - dispatching - overlap solved twice): {own / proj:.2f}x")
 

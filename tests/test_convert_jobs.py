@@ -92,6 +92,10 @@ def test_parallel_blocks_equal_sequential(hand, seed, palm):
     par = process_markers(traj, sub, settings=settings, chunk_frames=CHUNK, jobs=2)
     info = par.summary["parallel"]
     assert info["jobs"] == 2 and info["blocks"] == 4 and info["block_frames"] == CHUNK
+    # every cold start caught up with the warm chain within the overlap, the dark stretch
+    # across the seam at 3600 included (measured: seams within 1.3e-15 rad, these seeds
+    # and 16-block 40 s trials): no block is solved again
+    assert info["blocks_solved_again"] == []
     assert "parallel" not in seq.summary
     assert_parallel_equals_sequential(seq, par)
     # the artefacts across the seams were found (synthetic truth), the same on both sides
@@ -230,6 +234,38 @@ def test_gaps_and_spikes_across_seams(hand, settings):
         assert par.gaps[k].longest_unfilled_gap_s == pytest.approx((b - a) / RATE)
 
 
+class InProcessPool:
+    """A pool that runs the calls in this process, in order (as ``LocalPool.run`` yields)."""
+
+    def run(self, calls):
+        for key, fn, args in calls:
+            yield key, fn(*args)
+
+    def abort(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_in_process_pool_leaves_the_markers_alone(hand, monkeypatch):
+    """Run in the parent itself, a block's window is a view of the parent's markers: it is
+    copied before its spikes and gaps are cleaned (else the parent's gap report, made
+    from those markers afterwards, would see them filled)."""
+    import mocap2joints.pipeline as pipeline
+
+    traj, filled, _, spikes = gappy_trial(hand)
+    before = traj.positions.copy()
+    sub = Subject.from_model(hand)
+    seq = process_markers(traj, sub, settings=NO_ROBUST, chunk_frames=CHUNK)
+    monkeypatch.setattr(pipeline, "start_pool", lambda jobs: InProcessPool())
+    par = process_markers(traj, sub, settings=NO_ROBUST, chunk_frames=CHUNK, jobs=2)
+    assert par.summary["parallel"]["blocks"] == 4
+    np.testing.assert_array_equal(traj.positions, before)
+    assert_parallel_equals_sequential(seq, par)
+    assert par.gaps.samples_filled == sum(b - a for a, b in filled.values()) + len(spikes)
+
+
 def test_gap_context_is_needed(hand, monkeypatch):
     """The oracle can fail: without the gap context around a block (fill_reach = 0) the
     filled gap that runs past block 1's filter margin is cut there and left unfilled."""
@@ -244,6 +280,9 @@ def test_gap_context_is_needed(hand, monkeypatch):
 
 def test_parse_threads_equal_one_thread(tmp_path, monkeypatch):
     """The parent of --jobs parses in threads: same values, same first error (line, column)."""
+    import threading
+    import time
+
     import mocap2joints.io.stream as stream
     from mocap2joints.errors import FileFormatError
     from mocap2joints.io import read_markers
@@ -256,8 +295,21 @@ def test_parse_threads_equal_one_thread(tmp_path, monkeypatch):
     monkeypatch.setattr(stream.read_body, "__kwdefaults__",
                         {**stream.read_body.__kwdefaults__, "block_bytes": 20_000})
     one = read_markers(path)
+    fast_block, threads = stream._fast_block, []
+
+    def spy(*args, **kwargs):  # which thread parsed each block
+        threads.append(threading.get_ident())
+        time.sleep(0.01)  # the next block is submitted while this one is parsed
+        return fast_block(*args, **kwargs)
+
+    monkeypatch.setattr(stream, "_fast_block", spy)
     with stream.parse_threads(2):
         two = read_markers(path)
+    assert len(threads) > 4  # (blocks of 20 kB)
+    assert threading.get_ident() not in threads and len(set(threads)) == 2
+    threads.clear()
+    assert read_markers(path).n_frames == n  # without the context: in this thread
+    assert set(threads) == {threading.get_ident()}
     np.testing.assert_array_equal(one.positions, two.positions)
     np.testing.assert_array_equal(one.time, two.time)
     lines = path.read_text().splitlines()

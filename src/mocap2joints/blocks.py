@@ -61,7 +61,7 @@ from mocap2joints.ik.robust import repair_markers
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.preprocess.filtering import smooth
 from mocap2joints.preprocess.frames import register_palm
-from mocap2joints.preprocess.gaps import fill_gaps, fill_reach, remove_spikes
+from mocap2joints.preprocess.gaps import clean_gaps, fill_reach
 from mocap2joints.trajectories import MarkerTrajectories
 
 if TYPE_CHECKING:
@@ -234,30 +234,27 @@ def _fill_window(settings: Settings, raw: MarkerTrajectories, clean: tuple[int, 
     those of the whole recording's spike removal and gap filling.  Returns the spikes
     removed in frames ``core`` (window indices out: relative to ``core[0]``).
     """
-    cut, spikes = remove_spikes(raw, config=settings.gaps, inplace=own)
-    cut, _ = fill_gaps(cut, config=settings.gaps, inplace=own or spikes.total > 0)
+    cut, spikes, _, _ = clean_gaps(raw, config=settings.gaps, inplace=own)
     found = tuple(f[(f >= core[0]) & (f < core[1])] - core[0] for f in spikes.frames)
     return cut.slice_frames(*clean), found
 
 
 def _solve_block(model, settings: Settings, window: MarkerTrajectories, first: int, start: int,
                  stop: int, with_valid: bool, warm_state: np.ndarray | None = None, *,
-                 raw: tuple[int, int, bool] | None = None) -> dict[str, Any]:
+                 raw: tuple[int, int, bool]) -> dict[str, Any]:
     """Clean and solve frames ``start:stop`` of ``window`` (window indices).
 
     Cold: the IK starts from the neutral pose at ``first`` (the overlap ``first:start``
     is solved, then dropped); with ``warm_state``: it continues that state at ``start``.
     ``raw = (lo, hi, own)``: ``window`` still has its spikes and gaps, and frames
     ``lo:hi`` of it, once they are removed and filled, are the window to clean
-    (``own``: the array may be cleaned in place); the spikes of ``start:stop`` are
-    returned under ``"spikes"``.
+    (``own``: the array may be cleaned in place, i.e. it is not the caller's); the
+    spikes of ``start:stop`` are returned under ``"spikes"``.
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    spikes = None
-    if raw is not None:
-        lo, hi, own = raw
-        window, spikes = _fill_window(settings, window, (lo, hi), (start, stop), own=own)
-        first, start, stop = first - lo, start - lo, stop - lo
+    lo, hi, own = raw
+    window, spikes = _fill_window(settings, window, (lo, hi), (start, stop), own=own)
+    first, start, stop = first - lo, start - lo, stop - lo
     blk = clean_block(model, settings, window, slice(first, stop), with_valid=with_valid)
     t1 = time.perf_counter()
     seam = start - first
@@ -285,14 +282,21 @@ _WORKER_MODEL: dict[str, Any] = {}
 
 
 def _block_task(token: str, payload: bytes, settings: Settings, window: MarkerTrajectories,
-                first: int, start: int, stop: int, with_valid: bool,
-                raw: tuple[int, int, bool] | None) -> dict[str, Any]:
-    """A worker's block (the model is unpickled once per trial and kept)."""
+                first: int, start: int, stop: int, with_valid: bool, clean: tuple[int, int],
+                parent_pid: int) -> dict[str, Any]:
+    """A worker's block (the model is unpickled once per trial and kept).
+
+    ``window`` is cleaned in place only in another process than ``parent_pid`` (there
+    it is a copy, unpickled); run in the parent itself, it is a view of the parent's
+    markers and is copied first.
+    """
     model = _WORKER_MODEL.get(token)
     if model is None:
         _WORKER_MODEL.clear()
         model = _WORKER_MODEL[token] = pickle.loads(payload)  # noqa: S301 - our own parent's
-    return _solve_block(model, settings, window, first, start, stop, with_valid, raw=raw)
+    own = os.getpid() != parent_pid
+    return _solve_block(model, settings, window, first, start, stop, with_valid,
+                        raw=(*clean, own))
 
 
 class _IKOut:
@@ -325,16 +329,17 @@ class _IKOut:
 
 
 def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags: BlockFlags,
-                   pool: LocalPool, bounds: list[tuple[int, int]], *, margin: int,
-                   raw: bool = False) -> tuple[IKResult, dict[str, Any], dict[str, Any]]:
+                   pool: LocalPool, bounds: list[tuple[int, int]], *, margin: int
+                   ) -> tuple[IKResult, dict[str, Any], dict[str, Any]]:
     """Clean and solve the blocks ``bounds`` in ``pool`` (see the module docstring).
 
-    Each block is cleaned with ``margin`` frames of context on both sides.  With
-    ``raw``, ``markers`` still have their spikes and gaps: each worker removes and
-    fills them on its block with :func:`~mocap2joints.preprocess.gaps.fill_reach`
-    more frames of context, which gives the samples of the whole recording's
-    removal and filling, and the spikes removed (frames per marker, whole recording)
-    are returned in the third item's ``"spike_frames"``.
+    Each block is cleaned with ``margin`` frames of context on both sides.
+    ``markers`` still have their spikes and gaps (they are not modified): each worker
+    removes and fills them on its block with
+    :func:`~mocap2joints.preprocess.gaps.fill_reach` more frames of context, which
+    gives the samples of the whole recording's removal and filling, and the spikes
+    removed (frames per marker, whole recording) are returned in the third item's
+    ``"spike_frames"``.
 
     ``flags`` (whole recording) is filled in.  Returns the IK result of every frame,
     the filter's description and what the parallel solve did (blocks, seams solved
@@ -342,7 +347,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     """
     n_t = markers.n_frames
     with_valid = flags.valid is not None
-    reach = fill_reach(settings.gaps, markers.rate_hz) if raw else 0
+    reach = fill_reach(settings.gaps, markers.rate_hz)
     token, payload = uuid.uuid4().hex, pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
     windows = []
     for b, (s, e) in enumerate(bounds):
@@ -355,7 +360,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
         rlo, rhi, a, s, e, clean = windows[b]
         return (("block", str(b)), _block_task,
                 (token, payload, settings, markers.slice_frames(rlo, rhi), a, s, e, with_valid,
-                 (*clean, True) if raw else None))
+                 clean, os.getpid()))
 
     calls = deque(task(b) for b in range(len(bounds)))
     out = _IKOut(n_t)
@@ -389,8 +394,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
         if np.max(np.abs(seam - end)) > SEAM_TOL_RAD:  # the cold start had not caught up
             rlo, rhi, a, s, e, clean = windows[b]
             res = _solve_block(model, settings, markers.slice_frames(rlo, rhi), a, s, e,
-                               with_valid, warm_state=end,
-                               raw=(*clean, False) if raw else None)
+                               with_valid, warm_state=end, raw=(*clean, False))
             flags.put(bounds[b][0], res["flags"])
             out.put(bounds[b][0], res["ik"])
             nxt = res["end_state"]
@@ -404,7 +408,7 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
             "worker_s": worker, "worker_cpu_s": sorted(per_worker.values(), reverse=True),
             "spike_frames": tuple(np.concatenate([bounds[b][0] + spikes[b][m]
                                                   for b in range(len(bounds))])
-                                  for m in range(markers.n_markers)) if raw else None,
+                                  for m in range(markers.n_markers)),
             "units": {"worker_s": "s, summed over blocks (wall of each stage; cpu: CPU time)",
                       "worker_cpu_s": "s, CPU time of each worker process",
                       "parent_cpu_s": "s, CPU time of this process while it read the file "

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,16 +42,9 @@ from mocap2joints.config import QualityConfig, Settings
 from mocap2joints.errors import ConfigError, NoUsableFramesError
 from mocap2joints.ik.solver import IKResult, IKStream
 from mocap2joints.io.stream import parse_threads, release_rows
-from mocap2joints.kinematics.markerset import match_labels
 from mocap2joints.preprocess.filtering import FILTERS, chunk_margin
-from mocap2joints.preprocess.gaps import (
-    GapReport,
-    SpikeReport,
-    fill_gaps,
-    remove_spikes,
-    report_gaps,
-)
-from mocap2joints.preprocess.plausibility import check_scale
+from mocap2joints.preprocess.gaps import GapReport
+from mocap2joints.preprocess.recording import Recording, clean_recording, recording_reports
 from mocap2joints.trajectories import MarkerTrajectories
 
 if TYPE_CHECKING:
@@ -232,7 +225,7 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
         raise ConfigError("jobs > 1 needs a worker pool (blocks.start_pool)")
     t = time.perf_counter()
     # in the pool, each worker removes the spikes and fills the gaps of its own block
-    markers, rec = _clean_recording(box.pop(), subject, settings, owned=owned, fill=not in_pool)
+    markers, rec = clean_recording(box.pop(), subject, settings, owned=owned, fill=not in_pool)
     timing: dict[str, float] = {"gaps": time.perf_counter() - t}
     n_m = markers.n_markers
     whole_meta = FILTERS[settings.filter.kind].whole_meta  # e.g. Butterworth's short runs
@@ -242,11 +235,11 @@ def _process(box: list[MarkerTrajectories], subject: Subject, settings: Settings
     if in_pool and pool is not None:  # (checked above)
         t, c = time.perf_counter(), time.process_time()
         ik, filter_meta, parallel = solve_parallel(markers, subject.model, settings, flags, pool,
-                                                   bounds, margin=margin, raw=True)
+                                                   bounds, margin=margin)
         timing["blocks"] = time.perf_counter() - t
         parallel["parent_cpu_s"] = {"blocks": time.process_time() - c}
         t = time.perf_counter()
-        rec = _reports(markers, rec, parallel.pop("spike_frames"), settings)
+        rec = recording_reports(markers, rec, parallel.pop("spike_frames"), settings)
         timing["gaps"] += time.perf_counter() - t
         parallel["jobs"] = jobs
     else:
@@ -285,77 +278,6 @@ def _check_chunk(chunk_frames: Any) -> int:
     return int(chunk_frames)
 
 
-@dataclass(frozen=True)
-class _Recording:
-    """What the cleaning of the whole recording keeps besides the markers."""
-
-    src_meta: dict[str, Any]
-    times: np.ndarray
-    rate: float
-    extras: tuple[str, ...]
-    file_labels: dict[str, str]
-    spikes: SpikeReport
-    gaps: GapReport
-    own: bool  # the markers' array is ours (may be cleaned in place and released)
-
-    @property
-    def source(self) -> str:
-        return str(self.src_meta.get("source", "recording"))
-
-
-def _clean_recording(traj: MarkerTrajectories, subject: Subject, settings: Settings, *,
-                     owned: bool, fill: bool = True) -> tuple[MarkerTrajectories, _Recording]:
-    """Marker-set labels, scale check, mirror (left hand), spikes out, gaps filled (S_MC).
-
-    Without ``fill``, the spikes and gaps are left in (the blocks' workers remove and
-    fill them, :func:`_reports` then reports on them) and the reports are empty.
-    """
-    ms = subject.model.markerset
-    src_meta, times, rate = traj.meta, traj.time, traj.rate_hz
-    markers, extras = match_labels(ms, traj)
-    check_scale(markers, ms.palm, ms.offsets[ms.palm_indices])
-    file_labels = dict(markers.meta.get("file_labels") or {})
-    if subject.side == "left":  # a left hand is converted as its mirror image
-        from mocap2joints.calibration.trials import mirror
-
-        markers = mirror(markers)
-    source = src_meta.get("source", "recording")
-    if extras:
-        log.info("%s: ignoring markers not in the marker set: %s", source, ", ".join(extras))
-    for kind, items in (src_meta.get("ignored") or {}).items():  # e.g. Motive rigid bodies
-        log.info("%s: ignoring %s: %s", source, kind, ", ".join(items))
-    # clean in place when the array is ours: read here, or a copy made by the selection
-    own = owned or not np.may_share_memory(markers.positions, traj.positions)
-    del traj
-    if not fill:
-        spikes = SpikeReport(markers.names, tuple(np.zeros(0, np.intp) for _ in markers.names),
-                             settings.gaps.max_spike_mm or None)
-        return markers, _Recording(src_meta, times, rate, tuple(extras), file_labels, spikes,
-                                   report_gaps(np.zeros((0, markers.n_markers), bool),
-                                               markers.names, rate, config=settings.gaps,
-                                               spikes=spikes), own)
-    markers, spikes = remove_spikes(markers, config=settings.gaps, inplace=own)
-    own = own or spikes.total > 0  # (then remove_spikes made a copy)
-    markers, gap_report = fill_gaps(markers, config=settings.gaps, inplace=own, spikes=spikes)
-    return markers, _Recording(src_meta, times, rate, tuple(extras), file_labels, spikes,
-                               gap_report, own)
-
-
-def _reports(markers: MarkerTrajectories, rec: _Recording, spike_frames: tuple[np.ndarray, ...],
-             settings: Settings) -> _Recording:
-    """``rec`` with the spike and gap reports of ``markers`` (before removal and filling).
-
-    ``spike_frames``: the spikes the blocks removed, per marker (whole recording).
-    """
-    spikes = SpikeReport(markers.names, tuple(np.asarray(f, np.intp) for f in spike_frames),
-                         settings.gaps.max_spike_mm or None)
-    missing = markers.missing
-    for m, f in enumerate(spikes.frames):
-        missing[f, m] = True
-    gaps = report_gaps(missing, markers.names, rec.rate, config=settings.gaps, spikes=spikes)
-    return replace(rec, spikes=spikes, gaps=gaps)
-
-
 def _solve_sequential(markers: MarkerTrajectories, model, settings: Settings, flags: BlockFlags,
                       chunk: int, margin: int, *, own: bool
                       ) -> tuple[IKResult, dict[str, Any], dict[str, float]]:
@@ -387,7 +309,7 @@ def _solve_sequential(markers: MarkerTrajectories, model, settings: Settings, fl
     return stream.result(), filter_meta, {"palm_filter": t_palm, "ik": t_ik}
 
 
-def _assemble(ik: IKResult, flags: BlockFlags, filter_meta: dict[str, Any], rec: _Recording,
+def _assemble(ik: IKResult, flags: BlockFlags, filter_meta: dict[str, Any], rec: Recording,
               subject: Subject, settings: Settings, timing: dict[str, float]) -> TrialResult:
     """Angles relative to the reference pose, quality columns, meta and the summary."""
     model = subject.model
@@ -436,7 +358,7 @@ def _assemble(ik: IKResult, flags: BlockFlags, filter_meta: dict[str, Any], rec:
     return TrialResult(table, ik, rec.gaps, rec.extras, summary)
 
 
-def _table_meta(rec: _Recording, subject: Subject, settings: Settings,
+def _table_meta(rec: Recording, subject: Subject, settings: Settings,
                 filter_meta: dict[str, Any], posterior: dict[str, Any], flags: BlockFlags
                 ) -> dict[str, Any]:
     """The angle table's metadata (source, zero, filter, robust flags...)."""

@@ -21,18 +21,15 @@ import io
 import mmap
 import os
 import sys
-from collections import deque
-from collections.abc import Iterator
-from contextlib import contextmanager
-from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from mocap2joints.errors import FileFormatError
 from mocap2joints.io._common import NA_TOKENS, parse_numeric
+from mocap2joints.io._parse_threads import THREADS, parse_threads, parsed
 
 __all__ = ["BLOCK_BYTES", "NumericBody", "TextHead", "check_increasing", "parse_threads",
            "read_body", "release_rows", "releasable_empty", "token_decimals"]
@@ -543,11 +540,12 @@ def read_body(
     line0 = first_line
     skips: list[np.ndarray] = []
     exponent, decimals = False, 0
+
     def fast(chunk: bytes):
         return _fast_block(chunk, sep=sep, n_fields=n_fields, use=use, required_pos=required_pos,
                            na=na, decimals_col=decimals_col)
 
-    for chunk, res in _parsed(_blocks(path, offset, block_bytes), fast, _THREADS.get()):
+    for chunk, res in parsed(_blocks(path, offset, block_bytes), fast, THREADS.get()):
         if res is None:
             res = _precise_block(chunk, line0, encoding=encoding, split=split, comment=comment,
                                  n_fields=n_fields, path=path, names=names, na=na,
@@ -562,51 +560,6 @@ def read_body(
         line0 += n_lines
     kept_before = np.concatenate(skips) if skips else np.zeros(0, np.int64)
     return NumericBody(out.arrays(rows), rows, exponent, decimals, first_line, kept_before)
-
-
-#: Threads parsing blocks at once in :func:`read_body` (see :func:`parse_threads`).
-_THREADS: ContextVar[int] = ContextVar("parse_threads", default=1)
-
-
-@contextmanager
-def parse_threads(n: int) -> Iterator[None]:
-    """Parse the blocks of :func:`read_body` in ``n`` threads within this context.
-
-    The compiled parser releases the GIL, so a reader whose process has idle cores
-    (the parent of ``convert --jobs``, before its workers have data) reads faster;
-    the result is the same: blocks are parsed out of order but stored in order, and a
-    block the fast parser declines is parsed again cell by cell in its turn, as
-    with one thread.
-    """
-    token = _THREADS.set(max(1, int(n)))
-    try:
-        yield
-    finally:
-        _THREADS.reset(token)
-
-
-def _parsed(chunks: Iterator[bytes], fast, threads: int) -> Iterator[tuple[bytes, Any]]:
-    """``(chunk, fast(chunk))`` in order; ``threads`` > 1 parses a few blocks ahead."""
-    if threads <= 1:
-        for chunk in chunks:
-            yield chunk, fast(chunk)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    ahead: deque = deque()
-    with ThreadPoolExecutor(threads, thread_name_prefix="m2j-parse") as ex:
-        try:
-            for chunk in chunks:
-                ahead.append((chunk, ex.submit(fast, chunk)))
-                if len(ahead) > threads:  # bounded: the memory stays a few blocks
-                    c, fut = ahead.popleft()
-                    yield c, fut.result()
-            while ahead:
-                c, fut = ahead.popleft()
-                yield c, fut.result()
-        finally:
-            for _, fut in ahead:
-                fut.cancel()
 
 
 class _Output:

@@ -53,13 +53,17 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 
 from mocap2joints.config import GapConfig
+from mocap2joints.preprocess.gap_reports import (
+    GapReport,
+    MarkerGapStats,
+    SpikeReport,
+    _marker_stats,
+)
 from mocap2joints.trajectories import MarkerTrajectories
 
 __all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "fill_reach", "find_runs",
@@ -68,178 +72,6 @@ __all__ = ["MarkerGapStats", "GapReport", "SpikeReport", "fill_gaps", "fill_reac
 log = logging.getLogger(__name__)
 
 _DEFAULT = GapConfig()  # frozen: safe to share as a default
-
-
-@dataclass(frozen=True)
-class MarkerGapStats:
-    """Gap statistics of one marker.
-
-    Attributes
-    ----------
-    name : str
-        Marker name.
-    n_gaps : int
-        Runs of missing samples before filling (interior and at the ends).
-    n_filled_gaps : int
-        Runs that were filled.
-    samples_filled : int
-        Samples filled.
-    samples_unfilled : int
-        Samples still missing after filling.
-    longest_unfilled_gap_s : float
-        Longest run still missing after filling [s] (0 when none).
-    """
-
-    name: str
-    n_gaps: int
-    n_filled_gaps: int
-    samples_filled: int
-    samples_unfilled: int
-    longest_unfilled_gap_s: float
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON-serialisable), without the name."""
-        return {
-            "n_gaps": self.n_gaps,
-            "n_filled_gaps": self.n_filled_gaps,
-            "samples_filled": self.samples_filled,
-            "samples_unfilled": self.samples_unfilled,
-            "longest_unfilled_gap_s": self.longest_unfilled_gap_s,
-        }
-
-
-@dataclass(frozen=True, eq=False)
-class SpikeReport:
-    """What :func:`remove_spikes` did.
-
-    Attributes
-    ----------
-    names : tuple of str
-        Marker names, in the recording's order.
-    frames : tuple of ndarray of int
-        Per marker, the frames removed (increasing).
-    max_spike_mm : float or None
-        Threshold used [mm] (``None``: detection disabled).
-    """
-
-    names: tuple[str, ...]
-    frames: tuple[np.ndarray, ...]
-    max_spike_mm: float | None
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        """Frames removed from marker ``name``."""
-        try:
-            return self.frames[self.names.index(name)]
-        except ValueError:
-            raise KeyError(f"no marker {name!r} in spike report "
-                           f"(has: {', '.join(self.names)})") from None
-
-    @property
-    def counts(self) -> dict[str, int]:
-        """Spikes removed per marker."""
-        return {n: int(f.size) for n, f in zip(self.names, self.frames, strict=True)}
-
-    @property
-    def total(self) -> int:
-        """Spikes removed over all markers."""
-        return sum(int(f.size) for f in self.frames)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON-serialisable): threshold [mm], total and per-marker counts."""
-        return {"max_spike_mm": self.max_spike_mm, "spikes_removed": self.total,
-                "markers": self.counts}
-
-
-@dataclass(frozen=True)
-class GapReport:
-    """What :func:`fill_gaps` did.
-
-    Attributes
-    ----------
-    markers : tuple of MarkerGapStats
-        One entry per marker, in the recording's order.
-    method : str
-        Interpolation method used.
-    max_gap_samples : int
-        Longest gap filled [samples], ``floor(max_gap_s * rate_hz + 1e-9)``.
-    context_samples : int
-        Context used on each side of a gap [samples].
-    rate_hz : float
-        Sampling rate [Hz].
-    spikes : SpikeReport or None
-        Spikes removed before filling (``fill_gaps(..., spikes=)``), if any step did.
-    """
-
-    markers: tuple[MarkerGapStats, ...]
-    method: str
-    max_gap_samples: int
-    context_samples: int
-    rate_hz: float
-    spikes: SpikeReport | None = None
-
-    def __getitem__(self, name: str) -> MarkerGapStats:
-        """Statistics of marker ``name``."""
-        for m in self.markers:
-            if m.name == name:
-                return m
-        raise KeyError(f"no marker {name!r} in gap report "
-                       f"(has: {', '.join(m.name for m in self.markers)})")
-
-    @property
-    def n_gaps(self) -> int:
-        """Total runs of missing samples over all markers."""
-        return sum(m.n_gaps for m in self.markers)
-
-    @property
-    def n_filled_gaps(self) -> int:
-        """Total runs filled."""
-        return sum(m.n_filled_gaps for m in self.markers)
-
-    @property
-    def samples_filled(self) -> int:
-        """Total samples filled."""
-        return sum(m.samples_filled for m in self.markers)
-
-    @property
-    def samples_unfilled(self) -> int:
-        """Total samples still missing."""
-        return sum(m.samples_unfilled for m in self.markers)
-
-    @property
-    def longest_unfilled_gap_s(self) -> float:
-        """Longest run still missing over all markers [s]."""
-        return max((m.longest_unfilled_gap_s for m in self.markers), default=0.0)
-
-    @property
-    def spikes_removed(self) -> int:
-        """Spikes removed before filling (0 when none were looked for)."""
-        return self.spikes.total if self.spikes is not None else 0
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (JSON-serialisable): settings, per-marker stats, totals.
-
-        ``spikes_removed`` (per marker and in the totals) and ``max_spike_mm`` come
-        from :attr:`spikes` (0 and ``None`` without it).
-        """
-        counts = self.spikes.counts if self.spikes is not None else {}
-        return {
-            "method": self.method,
-            "max_gap_samples": self.max_gap_samples,
-            "max_gap_s": self.max_gap_samples / self.rate_hz,
-            "context_samples": self.context_samples,
-            "rate_hz": self.rate_hz,
-            "max_spike_mm": self.spikes.max_spike_mm if self.spikes is not None else None,
-            "markers": {m.name: {**m.to_dict(), "spikes_removed": counts.get(m.name, 0)}
-                        for m in self.markers},
-            "totals": {
-                "n_gaps": self.n_gaps,
-                "n_filled_gaps": self.n_filled_gaps,
-                "samples_filled": self.samples_filled,
-                "samples_unfilled": self.samples_unfilled,
-                "longest_unfilled_gap_s": self.longest_unfilled_gap_s,
-                "spikes_removed": self.spikes_removed,
-            },
-        }
 
 
 def find_runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -446,15 +278,11 @@ def fill_gaps(
         Per-marker counts (gaps, filled gaps, filled samples, longest unfilled gap).
     """
     rate = traj.rate_hz
-    max_n = _seconds_to_samples(config.max_gap_s, rate)
-    ctx = max(1, _seconds_to_samples(config.context_s, rate))
     cubic = config.method == "cubic"
     n_t, n_m = traj.n_frames, traj.n_markers
 
     missing = traj.missing
-    col, start, stop = find_runs(missing)
-    length = stop - start
-    fill = (start > 0) & (stop < n_t) & (length <= max_n)
+    max_n, ctx, col, start, stop, length, fill = _gap_runs(missing, rate, config)
 
     pos = traj.positions if inplace or not fill.any() else traj.positions.copy()
     filled_mask = traj.filled.copy()
@@ -482,6 +310,21 @@ def fill_gaps(
     return traj.replace(positions=pos, filled=filled_mask, meta=meta), report
 
 
+def clean_gaps(traj: MarkerTrajectories, /, *, config: GapConfig = _DEFAULT,
+               inplace: bool = False
+               ) -> tuple[MarkerTrajectories, SpikeReport, GapReport, bool]:
+    """:func:`remove_spikes`, then :func:`fill_gaps` (the pipeline's order).
+
+    ``inplace`` as for both.  Returns the cleaned trajectories, both reports and
+    whether the cleaned positions are the caller's to modify (``inplace``, or
+    :func:`remove_spikes` removed something and so made a copy).
+    """
+    cut, spikes = remove_spikes(traj, config=config, inplace=inplace)
+    own = inplace or spikes.total > 0  # (then remove_spikes made a copy)
+    filled, report = fill_gaps(cut, config=config, inplace=own, spikes=spikes)
+    return filled, spikes, report, own
+
+
 def report_gaps(missing: np.ndarray, names: tuple[str, ...], rate_hz: float, /, *,
                 config: GapConfig = _DEFAULT, spikes: SpikeReport | None = None) -> GapReport:
     """The :class:`GapReport` :func:`fill_gaps` gives, from the missing mask alone.
@@ -507,12 +350,28 @@ def report_gaps(missing: np.ndarray, names: tuple[str, ...], rate_hz: float, /, 
     -------
     GapReport
     """
-    max_n = _seconds_to_samples(config.max_gap_s, rate_hz)
-    ctx = max(1, _seconds_to_samples(config.context_s, rate_hz))
+    max_n, ctx, col, _, _, length, fill = _gap_runs(missing, rate_hz, config)
+    return _report(tuple(names), col, length, fill, rate_hz, config, max_n, ctx, spikes)
+
+
+def _gap_lengths(config: GapConfig, rate_hz: float) -> tuple[int, int]:
+    """Longest filled gap and the support each side [samples] (``fill_gaps``'s conversion)."""
+    return (_seconds_to_samples(config.max_gap_s, rate_hz),
+            max(1, _seconds_to_samples(config.context_s, rate_hz)))
+
+
+def _gap_runs(missing: np.ndarray, rate_hz: float, config: GapConfig) -> tuple[
+        int, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``max_n, ctx`` and the runs of ``missing``: ``col, start, stop, length, fill``.
+
+    ``fill``: the interior runs of at most ``max_n`` samples (those :func:`fill_gaps`
+    fills).
+    """
+    max_n, ctx = _gap_lengths(config, rate_hz)
     col, start, stop = find_runs(missing)
     length = stop - start
     fill = (start > 0) & (stop < missing.shape[0]) & (length <= max_n)
-    return _report(tuple(names), col, length, fill, rate_hz, config, max_n, ctx, spikes)
+    return max_n, ctx, col, start, stop, length, fill
 
 
 def _report(names: tuple[str, ...], col: np.ndarray, length: np.ndarray, fill: np.ndarray,
@@ -526,13 +385,13 @@ def _report(names: tuple[str, ...], col: np.ndarray, length: np.ndarray, fill: n
 def fill_reach(config: GapConfig, rate_hz: float) -> int:
     """Frames of context around a block that make its spikes and fills those of the whole.
 
-    A sample's spike test looks two samples each side; a filled gap is at most
-    ``max_gap_samples`` long and its support reaches ``context_samples`` further; a
-    gap that runs into the block's context edge is then longer than any filled gap,
-    so it is left unfilled there as in the whole recording.
+    A filled gap is at most ``max_gap_samples`` long and its support reaches
+    ``context_samples`` further; a sample's spike test reads two samples each side,
+    for which 4 samples are added (twice that reach: 24 + 24 + 4 = 52 frames at
+    480 Hz with the defaults); a gap that runs into the block's context edge is then
+    longer than any filled gap, so it is left unfilled there as in the whole recording.
     """
-    max_n = _seconds_to_samples(config.max_gap_s, rate_hz)
-    ctx = max(1, _seconds_to_samples(config.context_s, rate_hz))
+    max_n, ctx = _gap_lengths(config, rate_hz)
     return max_n + ctx + 4
 
 
@@ -582,21 +441,3 @@ def _fill_irregular(src: np.ndarray, pos: np.ndarray, filled_mask: np.ndarray,
         w = _weights(e - s, tuple(int(i) for i in idx - s), cubic)
         pos[s:e, m] = w @ src[idx, m]
         filled_mask[s:e, m] = True
-
-
-def _marker_stats(names: tuple[str, ...], col: np.ndarray, length: np.ndarray,
-                  fill: np.ndarray, rate: float) -> tuple[MarkerGapStats, ...]:
-    """Per-marker gap counts of the runs (``fill``: the runs filled)."""
-    stats = []
-    for m, name in enumerate(names):
-        here = col == m
-        unfilled = here & ~fill
-        stats.append(MarkerGapStats(
-            name=name,
-            n_gaps=int(here.sum()),
-            n_filled_gaps=int((here & fill).sum()),
-            samples_filled=int(length[here & fill].sum()),
-            samples_unfilled=int(length[unfilled].sum()),
-            longest_unfilled_gap_s=float(length[unfilled].max(initial=0) / rate),
-        ))
-    return tuple(stats)
