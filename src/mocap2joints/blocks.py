@@ -78,6 +78,12 @@ log = logging.getLogger("mocap2joints.pipeline")
 #: at most a few frames, so a seam rarely needs the re-solve.
 OVERLAP_FRAMES = 120
 #: Largest difference [rad] of the warm starts at a seam (see the module docstring).
+#: Both warm starts come out of the same deterministic solve of the same frames (the
+#: cold chain has caught up with the warm one), so their difference shrinks with each
+#: frame instead of adding up the two stops' distances to the optimum (up to the
+#: relative-cost stop's ~1e-8 rad, ~4e-8 rad with the joint palm's kernel): measured
+#: 1.3e-15 rad at most on the tests' trials and on 40 s noisy 16-block trials.  A seam
+#: over it costs a serial re-solve of that block, never a different result.
 SEAM_TOL_RAD = 1e-7
 #: Shortest block worth a worker process [frames]; a shorter trial is solved in one process.
 MIN_BLOCK_FRAMES = 1000
