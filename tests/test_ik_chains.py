@@ -135,9 +135,11 @@ def test_arrowhead_joint_palm_matches_the_whole_tree_on_noisy_frames(hand, seed)
     Kabsch registration from three noisy palm markers), so the six palm DoFs really move.
     Both run the same LM from the same start; the arrowhead solve arranges the linear
     algebra by the Schur complement and takes chord steps near the optimum (the
-    factorisation of an earlier point), so the two stop at different points of the
-    same optimum's tol_step neighbourhood (measured: angles ~4e-8 rad, palm pose ~3e-9),
-    far inside 1e-6 rad.
+    factorisation of an earlier point), so the iterates differ and the two stop at
+    different points where a full step meets the stopping tests (tol_cost = 1e-14 on
+    the predicted and actual decrease: at 0.5 mm that is ~3e-8 rad from the optimum for
+    the whole tree itself, measured against a tol_cost = 1e-22 solve; the two differ by
+    ~3e-8 rad in the angles and ~3e-9 in the palm pose), far inside 1e-6 rad.
     """
     from scipy.spatial.transform import Rotation
 
@@ -154,11 +156,11 @@ def test_arrowhead_joint_palm_matches_the_whole_tree_on_noisy_frames(hand, seed)
     b = _solve_ik_whole(hand, X, q0=Q[0], free_root=True)
     _compare(a, b)
     assert a.converged.all()
-    # the palm pose to the angles' tolerance (rotation entries [rad], translation [m])
-    np.testing.assert_allclose(a.root_pose, b.root_pose, rtol=0, atol=ANGLE_TOL_RAD)
-    # chord steps converge about as fast as full ones: iterations per frame within 0.5
-    # of the whole tree's on average (measured: +0.0 at 0.5 mm, +0.95 noise-free data)
-    assert a.iterations.mean() <= b.iterations.mean() + 0.5
+    # the palm pose (rotation entries, translation [m]): measured ~3e-9 apart
+    np.testing.assert_allclose(a.root_pose, b.root_pose, rtol=0, atol=1e-8)
+    # at 0.5 mm chord steps converge as fast as full ones: the mean iterations per frame
+    # within 0.25 of the whole tree's either way (measured: +0.03 to +0.05)
+    assert abs(a.iterations.mean() - b.iterations.mean()) <= 0.25
     # the kernel really took the arrowhead path: it settles every one of these frames,
     # and the palm correction it found undoes the rigid motion applied above
     pk = _packed(hand, True)

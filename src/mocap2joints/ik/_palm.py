@@ -23,12 +23,12 @@ from the point of that step (only the forward kinematics and the gradient are
 recomputed: no normal matrix, no factorisation).  Near the optimum the normal matrix
 barely moves, so the convergence rate is hardly changed (it is linear anyway with
 noisy markers: the Gauss-Newton matrix lacks the residual's curvature) while a step
-costs much less (measured on bench_ik's frames: 1.13x / 1.29x the frames/s of full
-steps only, noise-free / 0.5 mm, with 4.95 / 5.58 instead of 4.00 / 5.56 iterations).
-A chord step that does not descend, meets the box, or needs a held
-joint is replaced by the full step at the same point, so the stopping tests are those
-of the whole tree at a point as close to the optimum (tol_step = 1e-10 rad): the
-angles agree with the whole-tree LM's far inside 1e-6 rad.  As
+costs much less.  A chord step that does not descend, meets the box, or needs a held
+joint is replaced by the full step at the same point.  The stopping tests (step,
+predicted and actual decrease) are the whole tree's, but they are applied to chord
+steps too, so the iterates differ from the whole tree's and the two stop at different
+points of the region those tests allow: about 3e-8 rad from the optimum at 0.5 mm
+noise for both (angles 3e-8 rad apart, palm pose 3e-9), far inside 1e-6 rad.  As
 :mod:`mocap2joints.ik._chain`, a frame it cannot settle (a missing or zero-weight
 marker, a doubt about the determination of a variable at the warm start, no
 convergence, a fit that is not acceptable) stops the run: the caller solves it with
