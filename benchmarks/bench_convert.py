@@ -286,6 +286,9 @@ def main() -> None:
                     "(default one hour at 480 Hz)")
     ap.add_argument("--jobs-format", choices=("parquet", "csv"), default="parquet")
     args = ap.parse_args()
+    if args.baseline_src and not (Path(args.baseline_src) / "mocap2joints").is_dir():
+        ap.error(f"--baseline-src {args.baseline_src}: no mocap2joints package in it; pass "
+                 "the tree's src folder (git archive COMMIT | tar -x -C DIR; then DIR/src)")
     from mocap2joints.io import write_markers
 
     print(f"machine: {machine()}")

@@ -296,6 +296,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.worker:
         return worker(args.frames, args.out)
+    if args.baseline_src and not (Path(args.baseline_src) / "mocap2joints").is_dir():
+        ap.error(f"--baseline-src {args.baseline_src}: no mocap2joints package in it; pass "
+                 "the tree's src folder (git archive COMMIT | tar -x -C DIR; then DIR/src)")
     if not args.use_cache:
         os.environ["NUMBA_CACHE_DIR"] = tempfile.mkdtemp(prefix="m2j_numba_")
 
