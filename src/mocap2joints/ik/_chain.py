@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit
 
 from mocap2joints.ik._kinematics import acceptable, fk_joints, marker_at, sq_residual
-from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
+from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL, damp_after_accept, damp_harder
 
 __all__ = ["chain_frames", "ChainWork"]
 
@@ -274,7 +274,7 @@ def _next_trial(j0, n, q, qt, lo, hi, H, g, F, lam, nu, it, cfg, act, d, b, A):
     """
     while it < cfg.max_iter:
         if not _box_step(j0, n, q, lo, hi, H, g, lam, act, d, b, A):
-            lam, nu = max(lam * nu, 1e-3), nu * 2.0
+            lam, nu = damp_harder(lam, nu, 1e-3)
             if lam > LAMBDA_MAX:
                 return GAVE_UP, lam, nu, 0.0
             continue
@@ -282,7 +282,7 @@ def _next_trial(j0, n, q, qt, lo, hi, H, g, F, lam, nu, it, cfg, act, d, b, A):
         if smax <= cfg.tol_step or 0.0 < pred <= cfg.tol_cost * F:
             return CONVERGED, lam, nu, pred
         if not pred > 0.0:  # no model decrease (a clamped move): damp harder
-            lam, nu = max(lam * nu, 1e-3), nu * 2.0
+            lam, nu = damp_harder(lam, nu, 1e-3)
             if lam > LAMBDA_MAX:
                 return CONVERGED, lam, nu, pred
             continue
@@ -333,9 +333,7 @@ def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
                       Rw, ow, aw, Y)
         it += 1
         if Ft < F:  # accepted: Nielsen's damping update from the gain ratio
-            rho = (F - Ft) / pred
-            tt = 2.0 * rho - 1.0
-            lam *= max(1.0 / 3.0, 1.0 - tt * tt * tt)
+            lam = damp_after_accept(lam, F, Ft, pred)
             nu = 2.0
             dF = F - Ft
             Fold = F
@@ -345,7 +343,7 @@ def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
                 return True, it, hmax, hmin
             _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, H, g)
         else:
-            lam, nu = max(lam * nu, 1e-3 if lam == 0.0 else 0.0), nu * 2.0
+            lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
             if lam > LAMBDA_MAX:
                 return True, it, hmax, hmin  # no descent at any step length: stationary
 

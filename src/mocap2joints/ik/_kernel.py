@@ -52,7 +52,14 @@ from mocap2joints.ik._kinematics import (
     normal_arrays,
     workspace,
 )
-from mocap2joints.ik._linalg import ltl, ltl_solve, sym_mv, undetermined
+from mocap2joints.ik._linalg import (
+    damp_after_accept,
+    damp_harder,
+    ltl,
+    ltl_solve,
+    sym_mv,
+    undetermined,
+)
 from mocap2joints.ik._packing import PackedTree, pack_tree
 from mocap2joints.ik._palm import palm_frames
 
@@ -143,12 +150,6 @@ def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
     return True
 
 
-@njit(cache=True, inline="always")
-def _damp_harder(lam, nu, floor):
-    """Nielsen's damping increase: (max(lam nu, floor), 2 nu)."""
-    return max(lam * nu, floor), nu * 2.0
-
-
 @njit(cache=True)
 def _record(trace, i, F, q, accepted):
     """Entry ``i`` of the LM trace (the caller checks that it has room)."""
@@ -224,7 +225,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
         return F, it, True
     while it < cfg.max_iter:
         if not _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
-            lam, nu = _damp_harder(lam, nu, 1e-3)
+            lam, nu = damp_harder(lam, nu, 1e-3)
             if lam > LAMBDA_MAX:
                 break
             continue
@@ -233,7 +234,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
             converged = True  # the step, or the gain it promises, is negligible
             break
         if not pred > 0.0:  # no model decrease (a clamped move): damp harder
-            lam, nu = _damp_harder(lam, nu, 1e-3)
+            lam, nu = damp_harder(lam, nu, 1e-3)
             if lam > LAMBDA_MAX:
                 converged = True
                 break
@@ -247,9 +248,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
         if it < n_rec:
             _record(trace, it, Ft, qt, accept)
         if accept:
-            rho = (F - Ft) / pred if pred > 0.0 else 0.0
-            t = 2.0 * rho - 1.0
-            lam *= max(1.0 / 3.0, 1.0 - t * t * t)
+            lam = damp_after_accept(lam, F, Ft, pred)
             nu = 2.0
             dF = F - Ft
             Fold = F
@@ -264,7 +263,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
             normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
         else:
             stale = True
-            lam, nu = _damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
+            lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
             if lam > LAMBDA_MAX:
                 converged = True  # no descent from here at any step length: stationary
                 break

@@ -140,3 +140,22 @@ def undetermined(H, vparent, fixed, A, full_check):
             fixed[v] = True
             count += 1
     return count
+
+
+@njit(cache=True, inline="always")
+def damp_harder(lam, nu, floor):
+    """Nielsen's damping increase after a rejected step: ``(max(lam nu, floor), 2 nu)``."""
+    return max(lam * nu, floor), nu * 2.0
+
+
+@njit(cache=True, inline="always")
+def damp_after_accept(lam, F, Ft, pred):
+    """Nielsen's damping update after an accepted step from cost ``F`` to ``Ft``.
+
+    ``pred`` is the decrease the linear model predicted; the gain ratio
+    ``rho = (F - Ft) / pred`` scales ``lam`` by ``max(1/3, 1 - (2 rho - 1)^3)`` (a ratio
+    of 0 when nothing was predicted).  The caller resets ``nu`` to 2.
+    """
+    rho = (F - Ft) / pred if pred > 0.0 else 0.0
+    t = 2.0 * rho - 1.0
+    return lam * max(1.0 / 3.0, 1.0 - t * t * t)

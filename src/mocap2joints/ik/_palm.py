@@ -45,7 +45,7 @@ import numpy as np
 from numba import njit
 
 from mocap2joints.ik._kinematics import acceptable, exp_left, joint_frame_cs, sincos_step
-from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL
+from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL, damp_after_accept, damp_harder
 
 __all__ = ["palm_frames"]
 
@@ -583,7 +583,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
             if fresh:
                 if not _step(q, H, Hpj, Hpp, g, lam, lo, hi, cj, act, delta, rhs, tmp, A, X, S,
                              dg):
-                    lam, nu = max(lam * nu, 1e-3), nu * 2.0
+                    lam, nu = damp_harder(lam, nu, 1e-3)
                     if lam > LAMBDA_MAX:
                         break
                     continue
@@ -609,7 +609,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                     _normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx)
                     fresh = True
                     continue
-                lam, nu = max(lam * nu, 1e-3), nu * 2.0
+                lam, nu = damp_harder(lam, nu, 1e-3)
                 if lam > LAMBDA_MAX:
                     converged = True
                     break
@@ -625,9 +625,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                           Y)
             it += 1
             if Ft < F:
-                rho = (F - Ft) / pred
-                tr = 2.0 * rho - 1.0
-                lam *= max(1.0 / 3.0, 1.0 - tr * tr * tr)
+                lam = damp_after_accept(lam, F, Ft, pred)
                 nu = 2.0
                 dF = F - Ft
                 Fold = F
@@ -652,7 +650,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
                 else:
                     _gradient(Y, meas, w, ow, aw, jparent, mjoint, g)
             elif fresh:
-                lam, nu = max(lam * nu, 1e-3 if lam == 0.0 else 0.0), nu * 2.0
+                lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
                 if lam > LAMBDA_MAX:
                     converged = True  # no descent at any step length: stationary
                     break
