@@ -206,7 +206,10 @@ def _kernel_inputs(X: np.ndarray, w: np.ndarray):
     T, M = X.shape[:2]
     valid = np.isfinite(X).all(axis=2)
     if valid.all():  # no marker missing: no masking (the same arrays, fewer passes)
-        W = np.array(np.broadcast_to(w, (T, M)), dtype=float)
+        # a writeable C-ordered copy, as below: one kernel signature (order "K" made it
+        # F-ordered, ascontiguousarray a read-only view at T = 1: other compiled kernels,
+        # built mid-run when numba's cache holds only the first)
+        W = np.array(np.broadcast_to(w, (T, M)), dtype=float, order="C")
         Xz = np.ascontiguousarray(X, dtype=float)
     else:
         W = np.ascontiguousarray(np.where(valid, np.broadcast_to(w, (T, M)), 0.0))
