@@ -20,6 +20,11 @@ their ratio (target >= 1.7x on 2 cores for a one-hour trial), the serial stages
 (read, gaps) of each, and the load average before and after: the ratio only means
 something on an idle machine.
 
+``--palm-filter-frames N [N ...]``: the one-process path's ``palm_filter`` step (palm
+registration, robust pass, filter; blocks of 20,000 frames) on trials of those lengths in
+this process: CPU per 96k frames (must not grow with the length) and the number of IK
+kernel signatures seen (1: no numba compile in the middle of a trial).
+
 Side by side: ``--baseline-src DIR`` (e.g. another checkout's ``src``) runs the same
 conversions with that code too, interleaved (``--repeats`` rounds, medians), and prints
 ours / baseline ratios of the child's CPU time (user + sys) as well as wall times, the
@@ -274,6 +279,54 @@ def jobs_side_by_side(args, tmp: Path) -> None:
           f"parent + workers - dispatching - overlap solved twice): {own / proj:.2f}x")
 
 
+def palm_filter_scaling(sizes: list[int]) -> None:
+    """CPU of the one-process path's ``palm_filter`` step per 96k frames, at several lengths.
+
+    The step (palm registration, the robust pass's detection solve, refilling, filter)
+    runs on blocks of ``pipeline.CHUNK_FRAMES`` frames, so its cost per frame must not
+    grow with the recording; the IK kernel's argument signatures are counted too (each
+    new one is a numba compile, which used to land in the middle of a long trial).
+    """
+    import numba
+
+    import mocap2joints.ik.solver as solver
+    from mocap2joints.blocks import BlockFlags
+    from mocap2joints.calibration.subject import Subject
+    from mocap2joints.config import Settings
+    from mocap2joints.kinematics.model import load_model
+    from mocap2joints.pipeline import CHUNK_FRAMES, _block_margin, _solve_sequential
+    from mocap2joints.preprocess.recording import clean_recording
+
+    sigs: set = set()
+    announce = solver._announce_compile
+
+    def spy(args):
+        sigs.add(tuple(numba.typeof(a) for a in args))
+        announce(args)
+
+    solver._announce_compile = spy
+    model = load_model()
+    sub, settings = Subject.from_model(model), Settings()
+    print(f"palm_filter step of the one-process path (blocks of {CHUNK_FRAMES} frames), "
+          f"load average before {os.getloadavg()[0]:.1f}:")
+    for n in [2000, *sizes]:  # 2000: kernel load, not reported
+        markers, rec = clean_recording(motion(n, seed=n), sub, settings, owned=True)
+        flags = BlockFlags.empty(n, markers.n_markers, with_valid=False)
+        c0 = time.process_time()
+        _, _, steps = _solve_sequential(markers, model, settings, flags, CHUNK_FRAMES,
+                                        _block_margin(settings, rec.rate), own=False)
+        cpu = time.process_time() - c0
+        if n != 2000:
+            share = steps["palm_filter"] / (steps["palm_filter"] + steps["ik"])
+            print(f"  {n:>9,} frames: palm_filter wall {steps['palm_filter']:.2f} s, IK wall "
+                  f"{steps['ik']:.2f} s; CPU of both {cpu:.2f} s, palm_filter's share of it "
+                  f"{share * cpu / n * 96_000:.2f} s per 96k frames; kernel signatures so far "
+                  f"{len(sigs)}")
+        del markers
+    print(f"  load average after {os.getloadavg()[0]:.1f}  [per-frame cost ~constant; "
+          "1 kernel signature]")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=96_000)
@@ -285,6 +338,10 @@ def main() -> None:
                     help="compare --jobs 2 with --jobs 1 on a trial of this many frames "
                     "(default one hour at 480 Hz)")
     ap.add_argument("--jobs-format", choices=("parquet", "csv"), default="parquet")
+    ap.add_argument("--palm-filter-frames", type=int, nargs="+", default=None,
+                    help="in this process: the one-process path's palm_filter step on "
+                    "synthetic trials of these lengths (CPU per 96k frames; e.g. 96000 "
+                    "300000 1000000)")
     args = ap.parse_args()
     if args.baseline_src and not (Path(args.baseline_src) / "mocap2joints").is_dir():
         ap.error(f"--baseline-src {args.baseline_src}: no mocap2joints package in it; pass "
@@ -292,6 +349,9 @@ def main() -> None:
     from mocap2joints.io import write_markers
 
     print(f"machine: {machine()}")
+    if args.palm_filter_frames:
+        palm_filter_scaling(args.palm_filter_frames)
+        return
     if args.jobs_frames:
         with tempfile.TemporaryDirectory() as tmp:
             jobs_side_by_side(args, Path(tmp))
