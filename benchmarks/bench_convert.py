@@ -117,6 +117,10 @@ def run_convert(trial: Path, out: Path, src: str | None = None,
     for old in (out, out.with_suffix(".summary.json")):  # convert never overwrites
         old.unlink(missing_ok=True)
     env = dict(os.environ)
+    # the tree's bytecode cached like the kernel (as after any install): without
+    # PYTHONDONTWRITEBYTECODE, the warm-up run writes it; set, every start compiles
+    # the package's sources (~0.05 s)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     if src is not None:
         env["PYTHONPATH"] = src
         env["NUMBA_CACHE_DIR"] = _BASELINE_CACHE

@@ -54,8 +54,14 @@ def _available():
         yield name, mod
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every available subcommand.
+
+    ``only``: the options of that subcommand alone are added (the others are listed,
+    with their one-line help): what :func:`main` parses needs no more, and another
+    subcommand's options would cost start-up time (``estimate`` imports the
+    estimators for its ``--method`` choices).
+    """
     parser = argparse.ArgumentParser(
         prog="mocap2joints",
         description="Optical hand motion capture -> 15-DoF joint angles, synergy priors and "
@@ -68,11 +74,24 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="show tracebacks and debug logging")
+        if only is not None and name != only:
+            continue
         mod.add_arguments(p)
         if hasattr(mod, "io_paths") and "--force" not in p._option_string_actions:
             add_force_option(p)
         p.set_defaults(_run=mod.run, _io_paths=getattr(mod, "io_paths", None))
     return parser
+
+
+def _command(argv: list[str]) -> str | None:
+    """The subcommand ``argv`` names (its first argument not an option), if any.
+
+    The top-level options (``--debug``, ``--version``, ``--help``) take no value, so the
+    first other argument is the subcommand; ``None`` (every subcommand's options) when
+    it is not one.
+    """
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in COMMANDS else None
 
 
 def _message(exc: Exception) -> str:
@@ -92,7 +111,8 @@ def _message(exc: Exception) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
