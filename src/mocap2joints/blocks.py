@@ -353,14 +353,8 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     """
     n_t = markers.n_frames
     with_valid = flags.valid is not None
-    reach = fill_reach(settings.gaps, markers.rate_hz)
+    windows = _block_windows(bounds, n_t, margin, fill_reach(settings.gaps, markers.rate_hz))
     token, payload = uuid.uuid4().hex, pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
-    windows = []
-    for b, (s, e) in enumerate(bounds):
-        a = max(0, s - OVERLAP_FRAMES) if b else 0
-        lo, hi = max(0, a - margin), min(n_t, e + margin)
-        rlo, rhi = max(0, lo - reach), min(n_t, hi + reach)
-        windows.append((rlo, rhi, a - rlo, s - rlo, e - rlo, (lo - rlo, hi - rlo)))
 
     def task(b: int):
         rlo, rhi, a, s, e, clean = windows[b]
@@ -368,31 +362,96 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
                 (token, payload, settings, markers.slice_frames(rlo, rhi), a, s, e, with_valid,
                  clean, os.getpid()))
 
-    calls = deque(task(b) for b in range(len(bounds)))
     out = _IKOut(n_t)
-    states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    spikes: dict[int, tuple[np.ndarray, ...]] = {}
-    filter_meta: dict[str, Any] = {}
-    worker = {"palm_filter": 0.0, "ik": 0.0, "cpu": 0.0}
-    per_worker: dict[int, float] = {}
+    got = _Collected()
     try:
-        for (_, key), res in pool.run(calls):
+        for (_, key), res in pool.run(deque(task(b) for b in range(len(bounds)))):
             if isinstance(res, BaseException):
                 raise res
-            b = int(key)
-            flags.put(bounds[b][0], res["flags"])
-            out.put(bounds[b][0], res["ik"])
-            states[b] = res["seam_state"], res["end_state"]
-            spikes[b] = res["spikes"]
-            if b == 0:
-                filter_meta = res["filter_meta"]
-            worker["palm_filter"] += res["clean_s"]
-            worker["ik"] += res["ik_s"]
-            worker["cpu"] += res["cpu_s"]
-            per_worker[res["pid"]] = per_worker.get(res["pid"], 0.0) + res["cpu_s"]
+            got.put(int(key), res, bounds, flags, out)
     except KeyboardInterrupt:
         pool.abort()
         raise
+    again = _resolve_seams(model, settings, markers, windows, bounds, got.states, flags, out,
+                           with_valid=with_valid)
+    return out.result(), got.filter_meta, got.info(bounds, again, markers.n_markers)
+
+
+def _block_windows(bounds: list[tuple[int, int]], n_t: int, margin: int,
+                   reach: int) -> list[tuple[int, int, int, int, int, tuple[int, int]]]:
+    """Each block's frames to hand to a worker, and the offsets of its parts in them.
+
+    Returns
+    -------
+    list of (rlo, rhi, a, s, e, (clo, chi))
+        Per block: the frames ``rlo:rhi`` of the recording a worker receives (the
+        cleaned window ``lo:hi`` with ``reach`` frames of gap-filling context); in
+        them, the start of the solve ``a`` (the block's start less
+        :data:`OVERLAP_FRAMES`, except for the first block), of the block ``s``, its
+        end ``e`` and the cleaned window ``clo:chi`` (``margin`` frames of context).
+    """
+    windows = []
+    for b, (s, e) in enumerate(bounds):
+        a = max(0, s - OVERLAP_FRAMES) if b else 0
+        lo, hi = max(0, a - margin), min(n_t, e + margin)
+        rlo, rhi = max(0, lo - reach), min(n_t, hi + reach)
+        windows.append((rlo, rhi, a - rlo, s - rlo, e - rlo, (lo - rlo, hi - rlo)))
+    return windows
+
+
+class _Collected:
+    """What the blocks' workers returned, besides the flags and the IK result."""
+
+    def __init__(self) -> None:
+        self.states: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.spikes: dict[int, tuple[np.ndarray, ...]] = {}
+        self.filter_meta: dict[str, Any] = {}
+        self.worker = {"palm_filter": 0.0, "ik": 0.0, "cpu": 0.0}
+        self.per_worker: dict[int, float] = {}
+
+    def put(self, b: int, res: dict[str, Any], bounds: list[tuple[int, int]],
+            flags: BlockFlags, out: _IKOut) -> None:
+        """Store block ``b``'s result ``res``: flags and angles into ``flags`` and ``out``."""
+        flags.put(bounds[b][0], res["flags"])
+        out.put(bounds[b][0], res["ik"])
+        self.states[b] = res["seam_state"], res["end_state"]
+        self.spikes[b] = res["spikes"]
+        if b == 0:
+            self.filter_meta = res["filter_meta"]
+        self.worker["palm_filter"] += res["clean_s"]
+        self.worker["ik"] += res["ik_s"]
+        self.worker["cpu"] += res["cpu_s"]
+        self.per_worker[res["pid"]] = self.per_worker.get(res["pid"], 0.0) + res["cpu_s"]
+
+    def info(self, bounds: list[tuple[int, int]], again: list[int],
+             n_markers: int) -> dict[str, Any]:
+        """What the parallel solve did (the third item :func:`solve_parallel` returns)."""
+        return {"blocks": len(bounds), "block_frames": bounds[0][1] - bounds[0][0],
+                "overlap_frames": OVERLAP_FRAMES, "blocks_solved_again": again,
+                "worker_s": self.worker,
+                "worker_cpu_s": sorted(self.per_worker.values(), reverse=True),
+                "spike_frames": tuple(np.concatenate([bounds[b][0] + self.spikes[b][m]
+                                                      for b in range(len(bounds))])
+                                      for m in range(n_markers)),
+                "units": {"worker_s": "s, summed over blocks (wall of each stage; cpu: CPU "
+                          "time)",
+                          "worker_cpu_s": "s, CPU time of each worker process",
+                          "parent_cpu_s": "s, CPU time of this process while it read the file "
+                          "(all threads; the main thread's alone) and while the blocks were "
+                          "solved"}}
+
+
+def _resolve_seams(model, settings: Settings, markers: MarkerTrajectories, windows: list,
+                   bounds: list[tuple[int, int]],
+                   states: dict[int, tuple[np.ndarray, np.ndarray]], flags: BlockFlags,
+                   out: _IKOut, *, with_valid: bool) -> list[int]:
+    """Solve again, in this process, each block whose cold start missed the previous end.
+
+    A block is solved again from the previous block's end state when its state at
+    the seam differs from that end by more than :data:`SEAM_TOL_RAD`; its flags and
+    angles replace the worker's in ``flags`` and ``out``.  Returns the blocks solved
+    again.
+    """
     again = []
     end = states[0][1]
     for b in range(1, len(bounds)):
@@ -409,14 +468,4 @@ def solve_parallel(markers: MarkerTrajectories, model, settings: Settings, flags
     if again:
         log.info("convert --jobs: %d of %d block seams solved again from the previous block's "
                  "end (the cold start had not converged to it)", len(again), len(bounds))
-    info = {"blocks": len(bounds), "block_frames": bounds[0][1] - bounds[0][0],
-            "overlap_frames": OVERLAP_FRAMES, "blocks_solved_again": again,
-            "worker_s": worker, "worker_cpu_s": sorted(per_worker.values(), reverse=True),
-            "spike_frames": tuple(np.concatenate([bounds[b][0] + spikes[b][m]
-                                                  for b in range(len(bounds))])
-                                  for m in range(markers.n_markers)),
-            "units": {"worker_s": "s, summed over blocks (wall of each stage; cpu: CPU time)",
-                      "worker_cpu_s": "s, CPU time of each worker process",
-                      "parent_cpu_s": "s, CPU time of this process while it read the file "
-                      "(all threads; the main thread's alone) and while the blocks were solved"}}
-    return out.result(), filter_meta, info
+    return again

@@ -15,7 +15,34 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["warn_deprecated", "legacy_rows"]
+__all__ = ["ColumnAliases", "warn_deprecated", "legacy_rows"]
+
+
+class ColumnAliases:
+    """Deprecated ``X`` / ``Y`` properties of a container of ``postures`` and ``readings``.
+
+    ``X`` is ``postures.T`` (n, N) and ``Y`` is ``readings.T`` (m, N) (``None``
+    without readings), one posture per column; each read warns, naming the class.
+    """
+
+    postures: np.ndarray
+    readings: np.ndarray | None
+
+    @property
+    def X(self) -> np.ndarray:
+        """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
+        name = type(self).__name__
+        warn_deprecated(f"{name}.X (one posture per column)",
+                        f"{name}.postures (N, n), one posture per row", stacklevel=3)
+        return self.postures.T
+
+    @property
+    def Y(self) -> np.ndarray | None:
+        """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
+        name = type(self).__name__
+        warn_deprecated(f"{name}.Y (one posture per column)",
+                        f"{name}.readings (N, m), one posture per row", stacklevel=3)
+        return None if self.readings is None else self.readings.T
 
 
 def warn_deprecated(old: str, new: str, /, *, stacklevel: int = 3) -> None:

@@ -107,13 +107,8 @@ def hold_indices(time: np.ndarray, t_start: float, t_end: float, n: int) -> np.n
     return np.where(take_left, left, right)
 
 
-def static_posture(
-    table: JointAngleTable,
-    /,
-    *,
-    config: StaticConfig = _DEFAULT,
-    hold_end: float | None = None,
-) -> StaticPosture:
+def static_posture(table: JointAngleTable, /, *, config: StaticConfig = _DEFAULT,
+                   hold_end: float | None = None) -> StaticPosture:
     """Mean posture over the final ``window_s`` of a static hold.
 
     Parameters
@@ -139,21 +134,7 @@ def static_posture(
     src = table.meta.get("source")
     trial = f"trial {src}" if src else "trial (no source)"
     t = table.time
-    if t.size == 0:
-        raise StaticPostureError(f"{trial}: no frames, cannot take a static posture")
-    if t.size > 1 and not np.all(np.diff(t) > 0):
-        raise StaticPostureError(f"{trial}: frame times are not strictly increasing")
-    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    tol = 1e-9 * max(1.0, abs(float(t[-1])))
-    end = float(t[-1]) if hold_end is None else float(hold_end)
-    if not (np.isfinite(end) and t[0] - tol <= end <= t[-1] + tol):
-        raise StaticPostureError(f"{trial}: hold_end {hold_end} s outside the recording "
-                                 f"[{t[0]:g}, {t[-1]:g}] s")
-    start = end - config.window_s
-    if start < t[0] - tol:
-        raise StaticPostureError(
-            f"{trial}: recording up to the hold end ({end - t[0]:.3f} s) is shorter than the "
-            f"static window ({config.window_s:g} s); record longer or lower static.window_s")
+    start, end, dt = _hold_window(t, trial, config, hold_end)
     idx = hold_indices(t, start, end, config.n_samples)
     if np.unique(idx).size < idx.size:
         raise StaticPostureError(
@@ -171,17 +152,36 @@ def static_posture(
             f"[{start:.3f}, {end:.3f}] s are usable (NaN or not converged); check the IK "
             "quality of the hold or choose another hold_end")
     good = rows[used]
-    mean = good.mean(axis=0)
     sd = good.std(axis=0, ddof=1) if n_used > 1 else np.full(good.shape[1], np.nan)
-    return StaticPosture(
-        dof_names=table.dof_names,
-        mean=mean,
-        sd=sd,
-        n_used=n_used,
-        n_requested=config.n_samples,
-        t_start=start,
-        t_end=end,
-        indices=idx,
-        used=used,
-        source=None if src is None else str(src),
-    )
+    return StaticPosture(dof_names=table.dof_names, mean=good.mean(axis=0), sd=sd,
+                         n_used=n_used, n_requested=config.n_samples, t_start=start,
+                         t_end=end, indices=idx, used=used,
+                         source=None if src is None else str(src))
+
+
+def _hold_window(t: np.ndarray, trial: str, config: StaticConfig,
+                 hold_end: float | None) -> tuple[float, float, float]:
+    """Start and end [s] of the final ``window_s`` of the hold, and the median frame interval.
+
+    Raises
+    ------
+    StaticPostureError
+        No frames, times not strictly increasing, ``hold_end`` outside the recording
+        or a recording (up to ``hold_end``) shorter than the window; ``trial`` names it.
+    """
+    if t.size == 0:
+        raise StaticPostureError(f"{trial}: no frames, cannot take a static posture")
+    if t.size > 1 and not np.all(np.diff(t) > 0):
+        raise StaticPostureError(f"{trial}: frame times are not strictly increasing")
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    tol = 1e-9 * max(1.0, abs(float(t[-1])))
+    end = float(t[-1]) if hold_end is None else float(hold_end)
+    if not (np.isfinite(end) and t[0] - tol <= end <= t[-1] + tol):
+        raise StaticPostureError(f"{trial}: hold_end {hold_end} s outside the recording "
+                                 f"[{t[0]:g}, {t[-1]:g}] s")
+    start = end - config.window_s
+    if start < t[0] - tol:
+        raise StaticPostureError(
+            f"{trial}: recording up to the hold end ({end - t[0]:.3f} s) is shorter than the "
+            f"static window ({config.window_s:g} s); record longer or lower static.window_s")
+    return start, end, dt

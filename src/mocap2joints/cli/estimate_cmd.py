@@ -138,18 +138,31 @@ def io_paths(args: argparse.Namespace) -> tuple[list, list]:
 MAX_ABS = 1e12
 
 
+def check_bounded(M, name: str, unit: str, path) -> float:
+    """Refuse a matrix with non-finite entries or one above :data:`MAX_ABS`; its largest |entry|.
+
+    ``name`` and ``unit`` (of the entries) are for the messages.
+    """
+    import numpy as np
+
+    from mocap2joints.errors import EstimatorError
+
+    if not np.isfinite(M).all():
+        raise EstimatorError(f"{path}: {name} has non-finite entries")
+    scale = float(np.abs(M).max(initial=0.0))
+    if scale > MAX_ABS:
+        raise EstimatorError(f"{path}: {name} has an entry of magnitude {scale:.3g} (limit "
+                             f"{MAX_ABS:g} {unit}): a corrupted matrix?")
+    return scale
+
+
 def check_R(R, path) -> None:
     """Refuse a noise covariance that is not finite, symmetric PSD, or implausibly large."""
     import numpy as np
 
     from mocap2joints.errors import EstimatorError
 
-    if not np.isfinite(R).all():
-        raise EstimatorError(f"{path}: R has non-finite entries")
-    scale = float(np.abs(R).max(initial=0.0))
-    if scale > MAX_ABS:
-        raise EstimatorError(f"{path}: R has an entry of magnitude {scale:.3g} (limit "
-                             f"{MAX_ABS:g} readings^2): a corrupted matrix?")
+    scale = check_bounded(R, "R", "readings^2", path)
     if not np.allclose(R, R.T, rtol=0, atol=1e-9 * max(scale, 1e-300)):
         raise EstimatorError(f"{path}: R is not symmetric")
     if scale and float(np.linalg.eigvalsh(R).min()) < -1e-9 * scale:
@@ -182,12 +195,7 @@ def check_H(H, sensors, path, *, offset=None) -> None:
                                    and np.abs(offset).max(initial=0.0) <= MAX_ABS):
         raise EstimatorError(f"{path}: the offset column has non-finite or huge entries "
                              f"(limit {MAX_ABS:g})")
-    if not np.isfinite(H).all():
-        raise EstimatorError(f"{path}: H has non-finite entries")
-    big = float(np.abs(H).max(initial=0.0))
-    if big > MAX_ABS:
-        raise EstimatorError(f"{path}: H has an entry of magnitude {big:.3g} (limit "
-                             f"{MAX_ABS:g} readings per rad): a corrupted matrix?")
+    check_bounded(H, "H", "readings per rad", path)
     zero = [s for s, row in zip(sensors, H, strict=True) if not np.any(row)]
     if zero:
         raise EstimatorError(f"{path}: the H row(s) of sensor(s) {', '.join(zero)} are all "

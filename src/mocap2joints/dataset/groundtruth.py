@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from mocap2joints import __version__
-from mocap2joints.deprecation import legacy_rows, warn_deprecated
+from mocap2joints.deprecation import ColumnAliases, legacy_rows
 from mocap2joints.errors import DatasetError, FileFormatError
 from mocap2joints.io.files import sha256_file
 
@@ -53,7 +53,7 @@ _COLUMN_ALIASES = {"X": "postures", "Y": "readings"}
 
 
 @dataclass(frozen=True, eq=False, init=False)
-class GroundTruthSet:
+class GroundTruthSet(ColumnAliases):
     """Paired ground truth (see the module docstring), one posture per row.
 
     Construct with keywords (``postures=``, ``readings=``, ...).  The
@@ -111,20 +111,6 @@ class GroundTruthSet:
                             ("excluded", tuple(kw["excluded"] or ())),
                             ("meta", {} if kw["meta"] is None else kw["meta"])):
             object.__setattr__(self, name, value)
-
-    @property
-    def X(self) -> np.ndarray:
-        """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
-        warn_deprecated("GroundTruthSet.X (one posture per column)",
-                        "GroundTruthSet.postures (N, n), one posture per row", stacklevel=3)
-        return self.postures.T
-
-    @property
-    def Y(self) -> np.ndarray | None:
-        """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
-        warn_deprecated("GroundTruthSet.Y (one posture per column)",
-                        "GroundTruthSet.readings (N, m), one posture per row", stacklevel=3)
-        return None if self.readings is None else self.readings.T
 
 
 def build_ground_truth(batch_dir: str | Path, /, *, dofs: tuple[str, ...] | None = None,

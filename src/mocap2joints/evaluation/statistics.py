@@ -51,19 +51,8 @@ from mocap2joints.config import EvaluationConfig
 from mocap2joints.conventions import default_dofs
 from mocap2joints.errors import DimensionError
 
-__all__ = [
-    "pose_errors",
-    "dof_errors",
-    "mse",
-    "Comparison",
-    "compare",
-    "compare_paired",
-    "holm",
-    "bootstrap_ci",
-    "Evaluation",
-    "evaluate_methods",
-    "TEST_SYMBOLS",
-]
+__all__ = ["pose_errors", "dof_errors", "mse", "Comparison", "compare", "compare_paired",
+           "holm", "bootstrap_ci", "Evaluation", "evaluate_methods", "TEST_SYMBOLS"]
 
 log = logging.getLogger(__name__)
 
@@ -471,38 +460,45 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     X, est, ref, ids_arr = _checked_inputs(X_true, estimates, dofs, measured, reference, ids)
     methods = tuple(est)
     ok = _usable_poses(X, est)
-    n_excl = int(np.sum(~ok))
     Xd = np.rad2deg(X[ok])
     Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
     abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
     others = [m for m in methods if m != ref]
     tests = {"alpha": cfg.alpha, "p_floor": cfg.p_floor}
-
     per_dof, dof_tests = _per_dof_rows(abs_err, dofs, measured, ref, others, test_fn, tests)
     pose = {m: abs_err[m].mean(axis=1) for m in methods}
-    summary = [{"method": m, "mean_deg": pose[m].mean(), "sd_deg": pose[m].std(ddof=1),
-                "max_deg": pose[m].max(), "mse_deg2": mse(Xd, Ed[m]),
-                "n_poses": int(ok.sum())} for m in methods]
-    pose_tests = [{"method_a": ref, "method_b": o,
-                   **_test_row(test_fn(pose[ref], pose[o], **tests))} for o in others]
-    pe = pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id"))
+    summary, pose_tests = _pose_rows(pose, Xd, Ed, ref, others, test_fn, tests)
     dt = pd.DataFrame(dof_tests, columns=["dof", "measured", "method_a", "method_b",
                                           *_TEST_COLUMNS])
     if correction == "holm":
         _holm_adjust(dt, others, alpha=cfg.alpha, p_floor=cfg.p_floor)
     boot = bootstrap_ci(pose, reference=ref, n_boot=n_boot, level=level, seed=cfg.seed) \
         if paired else pd.DataFrame()
-    procedure = ("paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
-                 "signed-rank (W)" if paired else
-                 "Lilliefors + Levene(mean) -> T_eq / T_neq / U")
-    return Evaluation(per_dof=pd.DataFrame(per_dof), dof_tests=dt,
-        summary=pd.DataFrame(summary), pose_tests=pd.DataFrame(
-        pose_tests, columns=["method_a", "method_b", *_TEST_COLUMNS]),
-        pose_errors=pe, methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
-        n_excluded=n_excl, meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
-                                 "sd": "sample sd (ddof=1)", "tests": procedure,
-                                 "paired": paired, "correction": correction},
-        bootstrap=boot)
+    return Evaluation(
+        per_dof=pd.DataFrame(per_dof), dof_tests=dt, summary=summary, pose_tests=pose_tests,
+        pose_errors=pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id")),
+        methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
+        n_excluded=int(np.sum(~ok)), bootstrap=boot,
+        meta={"units": "deg", "alpha": cfg.alpha, "p_floor": cfg.p_floor,
+              "sd": "sample sd (ddof=1)", "tests": _PROCEDURES[paired], "paired": paired,
+              "correction": correction})
+
+
+_PROCEDURES = {True: "paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
+                     "signed-rank (W)",
+               False: "Lilliefors + Levene(mean) -> T_eq / T_neq / U"}
+
+
+def _pose_rows(pose: Mapping[str, np.ndarray], Xd: np.ndarray, Ed: Mapping[str, np.ndarray],
+               ref: str, others: Sequence[str], test_fn,
+               tests: Mapping[str, float]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The per-method summary of the pose errors [deg] and the reference-vs-other tests."""
+    summary = [{"method": m, "mean_deg": e.mean(), "sd_deg": e.std(ddof=1), "max_deg": e.max(),
+                "mse_deg2": mse(Xd, Ed[m]), "n_poses": len(Xd)} for m, e in pose.items()]
+    rows = [{"method_a": ref, "method_b": o, **_test_row(test_fn(pose[ref], pose[o], **tests))}
+            for o in others]
+    return (pd.DataFrame(summary),
+            pd.DataFrame(rows, columns=["method_a", "method_b", *_TEST_COLUMNS]))
 
 
 #: Columns of a test result row (:func:`_test_row`) in the test tables.

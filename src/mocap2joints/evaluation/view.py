@@ -96,7 +96,6 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     TrialView
     """
     from mocap2joints.io import read_markers
-    from mocap2joints.pipeline import process_markers
 
     settings = settings or Settings()
     model = subject.model
@@ -105,28 +104,11 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
     if raw.n_frames == 0:
         raise DimensionError(f"{trial}: the recording has no frames; there is nothing to view")
     sel = decimate(raw.n_frames, raw.rate_hz, fps)
-    if angles is not None:
-        check_angles(angles, raw, subject, trial)
-        result, table = None, angles
-    else:
-        result = process_markers(raw, subject, settings=settings)
-        if result.summary["status"] == "failed":  # as convert: nothing to draw
-            raise NoUsableFramesError(result.summary["quality"]["reasons"][0], path=trial)
-        table = result.table
+    result, table = _angles_of(trial, raw, subject, settings, angles)
     matched, _extras = match_labels(ms, raw)
     del raw
-    filled, spikes, state, rej_rows = sample_states(matched, settings)
-    n_t = filled.n_frames
-    # what robust IK did (recorded by the pipeline in the table, never re-run here):
-    # swapped labels exchanged back, as the IK saw them; rejected samples flagged
-    robust = robust_flags(table, tuple(model.marker_names), n_t)
-    pair = robust["pair"]
-    raw_pos = matched.positions
-    if (pair >= 0).any():
-        filled, state, rej_rows, raw_pos = unswap(filled, state, rej_rows, pair, raw_pos)
-    state[robust["rejected"]] = STATE_CODES["rejected"]
-    sel = shown_frames(sel, spikes, robust)
-    events = trial_events(filled, rej_rows, robust)
+    smp = _trial_samples(matched, table, tuple(model.marker_names), settings, sel)
+    filled, robust, sel = smp.filled, smp.robust, smp.sel
     T_lab_palm, palm_ok = _lab_from_palm(filled, sel, ms, settings)
     links, tips, bones, point_dofs, marker_dofs = skeleton(model)
     fit = (_solved_angles(result, sel) if result is not None
@@ -137,18 +119,72 @@ def build_view(trial: str | Path, subject: Subject, /, *, settings: Settings | N
         lambda mm: _table_palm_fit(filled, ms, robust, settings, table, sel, mm))
     conv_bin = np.minimum.reduceat(fit.converged.astype(np.int8), sel).astype(bool) \
         if sel.size else np.zeros(0, bool)
-    rejected_index, rejected_pos = rejected_at(rej_rows, sel, raw_pos)
-    info = _header(filled, fit, table, spikes, fps=fps, subject=subject, settings=settings,
+    rejected_index, rejected_pos = rejected_at(smp.rej_rows, sel, smp.raw_pos)
+    info = _header(filled, fit, table, smp.spikes, fps=fps, subject=subject, settings=settings,
                    palm_ok=palm_ok, status=trial_status(result, table, settings, robust))
     return TrialView(
         trial=str(trial), subject=subject.name, frames=sel, time=filled.time[sel],
-        measured=filled.positions[sel], state=state[sel], rejected_index=rejected_index,
+        measured=filled.positions[sel], state=smp.state[sel], rejected_index=rejected_index,
         rejected_pos=rejected_pos, T_lab_palm=T_lab_palm, model_markers=mm, model_points=pts,
         point_names=tuple(links) + tuple(f"{ln} tip" for ln, _x in tips), bones=tuple(bones),
         residual_mm=residual, angles=table.angles[sel],
         converged=conv_bin, dof_names=tuple(model.dof_names),
-        marker_names=tuple(model.marker_names), info=info, events=events,
-        swap_pair=pair[sel])
+        marker_names=tuple(model.marker_names), info=info, events=smp.events,
+        swap_pair=robust["pair"][sel])
+
+
+def _angles_of(trial: str | Path, raw: MarkerTrajectories, subject: Subject,
+               settings: Settings, angles: JointAngleTable | None) -> tuple[Any, JointAngleTable]:
+    """The pipeline's result (``None`` with given ``angles``) and the angle table to show.
+
+    Given ``angles`` are checked against the recording; otherwise the trial is solved
+    with :func:`~mocap2joints.pipeline.process_markers` and a failed trial raises
+    :class:`~mocap2joints.errors.NoUsableFramesError`, as ``convert`` would.
+    """
+    from mocap2joints.pipeline import process_markers
+
+    if angles is not None:
+        check_angles(angles, raw, subject, trial)
+        return None, angles
+    result = process_markers(raw, subject, settings=settings)
+    if result.summary["status"] == "failed":  # as convert: nothing to draw
+        raise NoUsableFramesError(result.summary["quality"]["reasons"][0], path=trial)
+    return result, result.table
+
+
+class _Samples(NamedTuple):
+    """The trial's samples as the IK saw them and what happened to each."""
+
+    filled: MarkerTrajectories  # gaps filled, spikes removed, swaps undone
+    spikes: Any  # the spikes removed (:func:`sample_states`)
+    state: np.ndarray  # (T, M) STATE_CODES of every sample
+    rej_rows: Any  # rejected samples (:func:`sample_states`)
+    robust: dict[str, Any]  # what robust IK recorded in the table (:func:`robust_flags`)
+    raw_pos: np.ndarray  # (T, M, 3) the matched measured positions [m], swaps undone
+    sel: np.ndarray  # the frames shown
+    events: Any  # :func:`trial_events`
+
+
+def _trial_samples(matched: MarkerTrajectories, table: JointAngleTable,
+                   marker_names: tuple[str, ...], settings: Settings,
+                   sel: np.ndarray) -> _Samples:
+    """Sample states of the matched markers, with what robust IK did applied to them.
+
+    What robust IK did is read from the table (recorded by the pipeline, never re-run
+    here): swapped labels are exchanged back, as the IK saw them, and rejected
+    samples flagged; the frames shown ``sel`` gain those where something happened
+    (:func:`shown_frames`).
+    """
+    filled, spikes, state, rej_rows = sample_states(matched, settings)
+    robust = robust_flags(table, marker_names, filled.n_frames)
+    pair = robust["pair"]
+    raw_pos = matched.positions
+    if (pair >= 0).any():
+        filled, state, rej_rows, raw_pos = unswap(filled, state, rej_rows, pair, raw_pos)
+    state[robust["rejected"]] = STATE_CODES["rejected"]
+    sel = shown_frames(sel, spikes, robust)
+    return _Samples(filled, spikes, state, rej_rows, robust, raw_pos, sel,
+                    trial_events(filled, rej_rows, robust))
 
 
 class _Angles(NamedTuple):

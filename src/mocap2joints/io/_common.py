@@ -17,6 +17,7 @@ import numpy as np
 
 from mocap2joints.conventions import LENGTH_UNITS, length_scale
 from mocap2joints.errors import ConfigError, DimensionError, FileFormatError, UnitsError
+from mocap2joints.io.files import read_bytes
 from mocap2joints.trajectories import MarkerTrajectories
 
 #: Tokens read as a missing value in text formats (compared after ``strip()``).
@@ -27,11 +28,7 @@ _VALID_UNITS = ", ".join(LENGTH_UNITS)
 
 def read_lines(path: str | Path) -> list[str]:
     """Text lines of ``path`` without line terminators (UTF-8, BOM tolerated, else Latin-1)."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read file: {exc.strerror}", path=path) from None
+    raw = read_bytes(path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError:

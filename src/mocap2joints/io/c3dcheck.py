@@ -27,6 +27,7 @@ import struct
 from pathlib import Path
 
 from mocap2joints.errors import FileFormatError
+from mocap2joints.io.files import read_bytes
 
 __all__ = ["check_c3d_structure", "C3DLayout"]
 
@@ -82,10 +83,7 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
         section that does not fit in the file (naming the byte offset).
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read file: {exc.strerror}", path=path) from None
+    data = read_bytes(path)
     size = len(data)
 
     def fail(what: str) -> FileFormatError:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mocap2joints.errors import DimensionError, FileFormatError, UnitsError
+from mocap2joints.io.files import read_bytes
 
 __all__ = ["ANGLE_UNITS", "ID_COLUMNS", "POSTURE_META_COLUMNS", "CommentTable", "angle_unit",
            "check_names", "csv_text", "format_number", "read_comment_table"]
@@ -72,10 +73,7 @@ class CommentTable:
 def read_comment_table(path: str | Path) -> CommentTable:
     """Parse a comment-CSV; empty lines are skipped, ``#`` lines before the header are metadata."""
     path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read: {exc.strerror}", path=path) from None
+    raw = read_bytes(path)
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:

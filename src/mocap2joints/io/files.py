@@ -14,9 +14,20 @@ from typing import Any
 
 import numpy as np
 
+from mocap2joints.errors import FileFormatError
 from mocap2joints.io.atomic import atomic_write_text
 
-__all__ = ["json_default", "read_json", "remove_file", "sha256_file", "write_json"]
+__all__ = ["json_default", "read_bytes", "read_json", "remove_file", "sha256_file",
+           "write_json"]
+
+
+def read_bytes(path: str | Path) -> bytes:
+    """The bytes of ``path``; a :class:`FileFormatError` naming the file when unreadable."""
+    path = Path(path)
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise FileFormatError(f"cannot read file: {exc.strerror}", path=path) from None
 
 
 def sha256_file(path: str | Path | None) -> str | None:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from mocap2joints.conventions import default_dofs, dofs_of_columns
-from mocap2joints.deprecation import legacy_rows, warn_deprecated
+from mocap2joints.deprecation import ColumnAliases, legacy_rows
 from mocap2joints.errors import DimensionError, FileFormatError, UnitsError
 from mocap2joints.io.atomic import atomic_write_text
 from mocap2joints.io.commentcsv import (
@@ -235,7 +235,7 @@ def _check_angles(X: np.ndarray, t, dofs, units: str) -> None:
 
 # ------------------------------------------------------------------------ ground truth
 @dataclass(frozen=True, eq=False, init=False)
-class GroundTruth:
+class GroundTruth(ColumnAliases):
     """Contents of ``GT.npz``, one posture per row.
 
     Construct with keywords: ``GroundTruth(postures=..., dofs=..., ids=...,
@@ -283,20 +283,6 @@ class GroundTruth:
         object.__setattr__(self, "dofs", tuple(kw["dofs"]))
         s = kw["sensors"]
         object.__setattr__(self, "sensors", None if s is None else tuple(s))
-
-    @property
-    def X(self) -> np.ndarray:
-        """Deprecated: ``postures.T``, shape (n, N), one posture per column."""
-        warn_deprecated("GroundTruth.X (one posture per column)",
-                        "GroundTruth.postures (N, n), one posture per row", stacklevel=3)
-        return self.postures.T
-
-    @property
-    def Y(self) -> np.ndarray | None:
-        """Deprecated: ``readings.T``, shape (m, N), one posture per column."""
-        warn_deprecated("GroundTruth.Y (one posture per column)",
-                        "GroundTruth.readings (N, m), one posture per row", stacklevel=3)
-        return None if self.readings is None else self.readings.T
 
 
 def write_ground_truth(path: str | Path, gt: GroundTruth) -> None:

@@ -458,45 +458,28 @@ def _precise_block(chunk: bytes, line0: int, *, encoding: str, split, comment: s
     return len(lines), len(rows), np.asarray(skipped, dtype=np.int64), vals, dec
 
 
-def read_body(
-    path: str | Path,
-    *,
-    offset: int,
-    first_line: int,
-    sep: str,
-    n_fields: int,
-    groups: dict[str, list[int]],
-    names: list[str] | None = None,
-    na: frozenset[str] = NA_TOKENS,
-    required: frozenset[int] = frozenset(),
-    check: tuple[int, ...] = (),
-    comment: str | None = None,
-    split=None,
-    encoding: str = "utf-8",
-    decimals_col: int | None = None,
-    block_bytes: int = BLOCK_BYTES,
-) -> NumericBody:
+def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fields: int,
+              groups: dict[str, list[int]], names: list[str] | None = None,
+              na: frozenset[str] = NA_TOKENS, required: frozenset[int] = frozenset(),
+              check: tuple[int, ...] = (), comment: str | None = None, split=None,
+              encoding: str = "utf-8", decimals_col: int | None = None,
+              block_bytes: int = BLOCK_BYTES) -> NumericBody:
     """Parse the numeric rows of a delimited text file into preallocated float64 arrays.
 
-    The file is read from byte ``offset`` on in blocks of about ``block_bytes``; each
-    block is parsed by a compiled parser of plain decimal cells, exact by construction
-    (:func:`mocap2joints.io._numparse.parse_block`; pandas' C parser for a block it
-    declines, or when numba is not loaded: see the module docstring), after a
-    vectorised check of its structure (cells per line, blank trailing cells,
-    characters), so no Python object is made per cell and the memory used is the
-    output plus about one block.  A block the check or the parsers reject -- or whose
-    values could differ from Python's ``float`` of the stripped cell -- is parsed again
-    cell by cell with :func:`parse_numeric`, which gives the same values and the same errors (naming
-    line and column) as reading the whole file line by line.
+    The file is read from byte ``offset`` on in blocks of about ``block_bytes``, each
+    parsed without a Python object per cell after a vectorised check of its structure
+    (see the module docstring), so the memory used is the output plus about one block.
+    A block the check or the parsers decline -- or whose values could differ from
+    Python's ``float`` of the stripped cell -- is parsed again cell by cell with
+    :func:`parse_numeric`, which gives the values and the errors (naming line and
+    column) of reading the whole file line by line.
 
     Parameters
     ----------
     path : str or Path
         The file.
-    offset : int
-        Byte offset of the first body line.
-    first_line : int
-        1-based line number of that line.
+    offset, first_line : int
+        Byte offset and 1-based line number of the first body line.
     sep : str
         One-character cell separator (not a space).
     n_fields : int
@@ -535,31 +518,46 @@ def read_body(
     split = split or (lambda line: line.split(sep))
     use = [c for cols in groups.values() for c in cols] + [c for c in check]
     required_pos = [k for k, c in enumerate(use) if c in required]
-    out = _Output(groups, _count_lines(path, offset))
-    rows = 0
-    line0 = first_line
-    skips: list[np.ndarray] = []
-    exponent, decimals = False, 0
 
     def fast(chunk: bytes):
         return _fast_block(chunk, sep=sep, n_fields=n_fields, use=use, required_pos=required_pos,
                            na=na, decimals_col=decimals_col)
 
+    out = _Output(groups, _count_lines(path, offset))
+    tally = _Tally(first_line)
     for chunk, res in parsed(_blocks(path, offset, block_bytes), fast, THREADS.get()):
         if res is None:
-            res = _precise_block(chunk, line0, encoding=encoding, split=split, comment=comment,
-                                 n_fields=n_fields, path=path, names=names, na=na,
-                                 required=required, use=use, decimals_col=decimals_col)
-        n_lines, n, skipped, vals, (ex, d) = res
+            res = _precise_block(chunk, tally.line0, encoding=encoding, split=split,
+                                 comment=comment, n_fields=n_fields, path=path, names=names,
+                                 na=na, required=required, use=use, decimals_col=decimals_col)
+        out.store(tally.rows, res[3])
+        tally.add(res)
+    return NumericBody(out.arrays(tally.rows), tally.rows, tally.exponent, tally.decimals,
+                       first_line, tally.kept_before())
+
+
+class _Tally:
+    """Rows, lines, skipped lines and decimals of the blocks :func:`read_body` has parsed."""
+
+    def __init__(self, first_line: int):
+        self.rows = 0
+        self.line0 = first_line  # 1-based line of the next block's first line
+        self.skips: list[np.ndarray] = []
+        self.exponent, self.decimals = False, 0
+
+    def add(self, res) -> None:
+        """Count one block's result tuple (:func:`_fast_block`)."""
+        n_lines, n, skipped, _vals, (ex, d) = res
         if skipped.size:
-            skips.append(rows + skipped - np.arange(skipped.size))
-        out.store(rows, vals)
-        exponent = exponent or ex
-        decimals = max(decimals, d)
-        rows += n
-        line0 += n_lines
-    kept_before = np.concatenate(skips) if skips else np.zeros(0, np.int64)
-    return NumericBody(out.arrays(rows), rows, exponent, decimals, first_line, kept_before)
+            self.skips.append(self.rows + skipped - np.arange(skipped.size))
+        self.exponent = self.exponent or ex
+        self.decimals = max(self.decimals, d)
+        self.rows += n
+        self.line0 += n_lines
+
+    def kept_before(self) -> np.ndarray:
+        """Per skipped line: the data rows before it (:class:`NumericBody`)."""
+        return np.concatenate(self.skips) if self.skips else np.zeros(0, np.int64)
 
 
 class _Output:

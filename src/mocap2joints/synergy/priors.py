@@ -208,6 +208,38 @@ def fit_prior(X, /, *, dofs: Sequence[str] | None = None,
     """
     config = config or PriorConfig()
     dofs = default_dofs(dofs)
+    X, n_excluded = _usable_postures(X, dofs)
+    N, n = X.shape
+    hint = "; collect more postures or use --shrinkage ledoit-wolf"
+    if config.shrinkage is None and N < n + 1:
+        raise EstimatorError(f"{N} usable postures for {n} DoFs: need at least {n + 1} for "
+                             f"a non-singular covariance{hint}")
+    if N < 2:
+        raise EstimatorError(f"{N} usable postures: need at least 2 to estimate a covariance")
+    mean = X.mean(axis=0)
+    cov, shrink, w, V = _covariance(X, dofs, config, hint)
+    d2 = mahalanobis_squared(X, mean=mean, covariance=cov)
+    ordered, q, r2 = normality_check(d2, n_dof=n)
+    qb = beta_quantiles(N, n)
+    mardia = None
+    if N >= n + 2:
+        try:
+            mardia = mardia_test(X)
+        except EstimatorError as exc:  # singular ML covariance: no test, say why
+            log.warning("prior: %s", exc)
+    return Prior(dofs=dofs, mean=mean, covariance=cov, n_postures=N, n_excluded=n_excluded,
+                 synergies=V, eigenvalues=w, explained_variance_ratio=w / w.sum(),
+                 shrinkage=shrink, mahalanobis=d2, chi2_quantiles=q, adjusted_r2=float(r2),
+                 beta_quantiles=qb, beta_adjusted_r2=_adjusted_r2(ordered, qb),
+                 mardia=mardia)
+
+
+def _usable_postures(X, dofs: tuple[str, ...]) -> tuple[np.ndarray, int]:
+    """The rows of ``X`` without NaN (N, n) [rad] and how many were excluded (logged).
+
+    Raises :class:`DimensionError` for a shape that does not fit ``dofs`` and
+    :class:`EstimatorError` for infinite values.
+    """
     X = np.asarray(X, float)
     if X.ndim != 2 or X.shape[1] != len(dofs):
         raise DimensionError(f"postures have shape {X.shape}, expected (N, {len(dofs)}) "
@@ -220,14 +252,16 @@ def fit_prior(X, /, *, dofs: Sequence[str] | None = None,
     X = X[keep]
     if not np.all(np.isfinite(X)):
         raise EstimatorError("postures contain infinite values; fix the input table")
-    N, n = X.shape
-    hint = "; collect more postures or use --shrinkage ledoit-wolf"
-    if config.shrinkage is None and N < n + 1:
-        raise EstimatorError(f"{N} usable postures for {n} DoFs: need at least {n + 1} for "
-                             f"a non-singular covariance{hint}")
-    if N < 2:
-        raise EstimatorError(f"{N} usable postures: need at least 2 to estimate a covariance")
-    mean = X.mean(axis=0)
+    return X, n_excluded
+
+
+def _covariance(X: np.ndarray, dofs: tuple[str, ...], config: PriorConfig, hint: str
+                ) -> tuple[np.ndarray, dict[str, Any] | None, np.ndarray, np.ndarray]:
+    """The symmetrised covariance [rad^2], its shrinkage, eigenvalues and synergies.
+
+    Raises :class:`EstimatorError` naming the DoFs that never vary when the
+    covariance is singular (``hint``: what to do, given without shrinkage).
+    """
     shrink: dict[str, Any] | None = None
     if config.shrinkage == "ledoit-wolf":
         cov, intensity = ledoit_wolf(X)
@@ -243,20 +277,7 @@ def fit_prior(X, /, *, dofs: Sequence[str] | None = None,
         raise EstimatorError(f"the posture covariance is singular: eigenvalue ratio "
                              f"{w[-1] / max(w[0], 1e-300):.2e} <= {SINGULAR_RCOND:g}"
                              f"{detail}{hint if shrink is None else ''}")
-    d2 = mahalanobis_squared(X, mean=mean, covariance=cov)
-    ordered, q, r2 = normality_check(d2, n_dof=n)
-    qb = beta_quantiles(N, n)
-    mardia = None
-    if N >= n + 2:
-        try:
-            mardia = mardia_test(X)
-        except EstimatorError as exc:  # singular ML covariance: no test, say why
-            log.warning("prior: %s", exc)
-    return Prior(dofs=dofs, mean=mean, covariance=cov, n_postures=N, n_excluded=n_excluded,
-                 synergies=V, eigenvalues=w, explained_variance_ratio=w / w.sum(),
-                 shrinkage=shrink, mahalanobis=d2, chi2_quantiles=q, adjusted_r2=float(r2),
-                 beta_quantiles=qb, beta_adjusted_r2=_adjusted_r2(ordered, qb),
-                 mardia=mardia)
+    return cov, shrink, w, V
 
 
 def sidecar_path(path: str | Path) -> Path:
@@ -287,6 +308,16 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
         The sidecar JSON path.
     """
     path = Path(path)
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, **_prior_arrays(prior))
+    side = sidecar_path(path)
+    atomic_write_text(side, json.dumps(_prior_meta(prior, path, provenance), indent=2,
+                                       default=str) + "\n")
+    return side
+
+
+def _prior_arrays(prior: Prior) -> dict[str, Any]:
+    """The arrays :func:`save_prior` writes to the ``.npz`` (its docstring lists the keys)."""
     shrink = prior.shrinkage or {}
     # Any, not ndarray: mypy would match **arrays against savez's `allow_pickle: bool`.
     arrays: dict[str, Any] = {
@@ -311,9 +342,12 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
             arrays[f"mardia_{k}"] = np.array(v)
     if prior.n_postures is not None:  # (unknown for a prior built elsewhere: omitted)
         arrays["n_postures"] = np.array(prior.n_postures)
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    meta = {
+    return arrays
+
+
+def _prior_meta(prior: Prior, path: Path, provenance: dict[str, Any] | None) -> dict[str, Any]:
+    """The JSON sidecar's record of ``prior`` saved at ``path``."""
+    return {
         "format": _FORMAT,
         "file": path.name,
         "dofs": list(prior.dofs),
@@ -333,9 +367,6 @@ def save_prior(path: str | Path, prior: Prior, provenance: dict[str, Any] | None
                   "mean_deg": "deg", "sd_deg": "deg"},
         "provenance": provenance or {},
     }
-    side = sidecar_path(path)
-    atomic_write_text(side, json.dumps(meta, indent=2, default=str) + "\n")
-    return side
 
 
 def load_prior(path: str | Path) -> Prior:
@@ -353,9 +384,8 @@ def load_prior(path: str | Path) -> Prior:
     Raises
     ------
     FileFormatError
-        Missing or corrupt file, missing keys (named), non-numeric arrays, shapes
-        that do not match the DoFs, or a covariance that is not symmetric positive
-        definite.
+        A file that :func:`~mocap2joints.io.priorfile.read_prior_arrays` refuses, or
+        optional arrays whose shapes do not match the DoFs.
     """
     from mocap2joints.io.npz import float_array
     from mocap2joints.io.priorfile import read_n_postures, read_prior_arrays

@@ -86,6 +86,11 @@ class _Placer:
             self.take((m,), s, length)
             yield m, s, length
 
+    def runs_within(self, finger: np.ndarray, most: int,
+                    frames: tuple[int, int]) -> Iterator[tuple[int, int, int]]:
+        """:meth:`runs` of ``frames[0]`` to ``frames[1]`` frames (inclusive, uniform)."""
+        return self.runs(finger, most, lambda: int(self.rng.integers(frames[0], frames[1] + 1)))
+
 
 def _free(busy: np.ndarray, s: int, e: int) -> bool:
     return not busy[max(s - 1, 0):e + 1].any()
@@ -154,8 +159,7 @@ def _ghosts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
     """1-3 multi-frame ghosts: a marker displaced by a constant vector."""
     rng = placer.rng
     out = []
-    for m, s, length in placer.runs(
-            finger, 3, lambda: int(rng.integers(GHOST_FRAMES[0], GHOST_FRAMES[1] + 1))):
+    for m, s, length in placer.runs_within(finger, 3, GHOST_FRAMES):
         d = rng.standard_normal(3)
         d *= rng.uniform(*GHOST_MM) * 1e-3 / np.linalg.norm(d)
         pos[s:s + length, m] += d
@@ -187,10 +191,8 @@ def _bursts(placer: _Placer, pos: np.ndarray, names: tuple[str, ...], finger: np
 def _zeros(placer: _Placer, pos: np.ndarray, names: tuple[str, ...],
            finger: np.ndarray) -> list[dict[str, Any]]:
     """1-3 runs of lost samples written as ``0,0,0``."""
-    rng = placer.rng
     out = []
-    for m, s, length in placer.runs(
-            finger, 3, lambda: int(rng.integers(ZERO_FRAMES[0], ZERO_FRAMES[1] + 1))):
+    for m, s, length in placer.runs_within(finger, 3, ZERO_FRAMES):
         pos[s:s + length, m] = 0.0
         out.append({"marker": names[m], "start_frame": s, "length_frames": length})
     return out
