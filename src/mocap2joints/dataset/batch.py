@@ -160,8 +160,7 @@ class BatchReport:
 # --------------------------------------------------------------- the batch
 def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Settings | None = None,
               jobs: int | None = None, scheduler: str | None = None, force: bool = False,
-              progress: bool = True, input_units: str | None = None,
-              accept_poor: bool = False,
+              progress: bool = True, input_units: str | None = None, accept_poor: bool = False,
               timeout: float | None = DEFAULT_TIMEOUT_S) -> BatchReport:
     """Convert a whole dataset (see the module docstring for the outputs).
 
@@ -214,6 +213,19 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     t0 = time.perf_counter()
     started = datetime.now(UTC).isoformat(timespec="seconds")
     settings = settings or Settings()
+    ds = _load_with_units(dataset_dir, input_units)
+    out = Path(out_dir).resolve()
+    check_output_folder(out, ds.root, _inputs(ds), force=force)
+    (out / "trials").mkdir(parents=True, exist_ok=True)
+    (out / "subjects").mkdir(parents=True, exist_ok=True)
+    with BatchLock(out, dataset=ds.root):
+        return _run_locked(ds, out, settings, jobs=jobs, scheduler=scheduler, force=force,
+                           progress=progress, input_units=input_units, t0=t0, started=started,
+                           timeout=timeout, accept_poor=accept_poor)
+
+
+def _load_with_units(dataset_dir: str | Path, input_units: str | None) -> Dataset:
+    """The dataset, with ``input_units`` (checked first) for trials whose units are blank."""
     if input_units is not None:
         try:
             length_scale(input_units)
@@ -223,14 +235,7 @@ def run_batch(dataset_dir: str | Path, out_dir: str | Path, /, *, settings: Sett
     ds = load_dataset(dataset_dir)
     if input_units is not None:  # the effective units of every trial, from here on
         ds = _with_default_units(ds, input_units)
-    out = Path(out_dir).resolve()
-    check_output_folder(out, ds.root, _inputs(ds), force=force)
-    (out / "trials").mkdir(parents=True, exist_ok=True)
-    (out / "subjects").mkdir(parents=True, exist_ok=True)
-    with BatchLock(out, dataset=ds.root):
-        return _run_locked(ds, out, settings, jobs=jobs, scheduler=scheduler, force=force,
-                           progress=progress, input_units=input_units, t0=t0, started=started,
-                           timeout=timeout, accept_poor=accept_poor)
+    return ds
 
 
 def _inputs(ds: Dataset) -> list[Path | None]:

@@ -84,11 +84,23 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
     """
     path = Path(path)
     data = read_bytes(path)
-    size = len(data)
 
     def fail(what: str) -> FileFormatError:
         return FileFormatError(f"not a valid C3D file: {what}; {_HOW}", path=path)
 
+    pblock, nblocks, proc = _parameter_section(data, fail)
+    poff = (pblock - 1) * _BLOCK
+    pend = poff + nblocks * _BLOCK
+    params = _walk_parameters(data, poff, pend, fail)
+    return _data_section(data, params, proc=proc, pblock=pblock, nblocks=nblocks, fail=fail)
+
+
+def _parameter_section(data: bytes, fail) -> tuple[int, int, int]:
+    """The parameter section's first block, its number of blocks and the processor type.
+
+    ``fail(what)`` makes the error for a header or section that is not valid.
+    """
+    size = len(data)
     if size < _BLOCK:
         raise fail(f"{size} bytes, shorter than the 512-byte header")
     if data[1] != 0x50:
@@ -107,7 +119,18 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
     if nblocks < 1 or pend > size:
         raise fail(f"the parameter section announces {nblocks} blocks (bytes {poff}-{pend}) "
                    f"but the file has {size} bytes")
-    params = _walk_parameters(data, poff, pend, fail)
+    return pblock, nblocks, proc
+
+
+def _data_section(data: bytes, params: dict[str, int], *, proc: int, pblock: int,
+                  nblocks: int, fail) -> C3DLayout:
+    """The data section the header announces, checked to lie inside the file.
+
+    It must start after the parameter section (blocks ``pblock`` to ``pblock +
+    nblocks - 1``) and hold its frames of points and analog samples before the end.
+    """
+    size = len(data)
+    pend = (pblock - 1 + nblocks) * _BLOCK
 
     def word(i: int) -> int:  # 1-based 16-bit header word
         return int(struct.unpack_from("<H", data, 2 * (i - 1))[0])

@@ -263,9 +263,28 @@ def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = 
         default none).
     """
     scale, dec = writer_units(path, units)
-    word = {v: k for k, v in _UNITS.items()}.get(units)
     t_n, m_n = traj.n_frames, traj.n_markers
+    pairs = _header_row(traj, units, version)
+    types, names, ids, qty, axes = _label_columns(traj, version, asset, rigid_body, unlabelled)
+    if version == "1.1":
+        label_rows = [",," + ",".join(r) for r in (types, names, ids)]
+    else:
+        label_rows = [f",{k}," + ",".join(r) for k, r in (("Type", types), ("Name", names),
+                                                          ("ID", ids))]
+    out = [",".join(f"{k},{v}" for k, v in pairs), "", *label_rows,
+           ",," + ",".join(qty), "Frame,Time (Seconds)," + ",".join(axes)]
+    cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep=",")
+    pre = ",,,,,,,," if rigid_body else ""
+    post = ",,," * unlabelled
+    out += [f"{i},{traj.time[i]:.6f},{pre}{c}{post}" for i, c in enumerate(cells)]
+    atomic_write_text(path, "\n".join(out) + "\n")
+
+
+def _header_row(traj: MarkerTrajectories, units: str, version: str) -> list[tuple[str, str]]:
+    """The ``key,value`` pairs of the first row :func:`write_motive` writes."""
+    word = {v: k for k, v in _UNITS.items()}.get(units)
     rate = f"{traj.rate_hz:.6f}"
+    t_n = traj.n_frames
     pairs = [("Format Version", version), ("Take Name", "synthetic"), ("Take Notes", ""),
              ("Capture Frame Rate", rate), ("Export Frame Rate", rate),
              ("Capture Start Time", "2026-01-01 09.00.00.000 AM"),
@@ -276,7 +295,17 @@ def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = 
         pairs += [("Total Frames in Take", str(t_n)), ("Total Exported Frames", str(t_n)),
                   ("Rotation Type", "Quaternion"), ("Length Units", word or units),
                   ("Coordinate Space", "Global")]
-    types, names, ids, qty, axes = [], [], [], [], []
+    return pairs
+
+
+def _label_columns(traj: MarkerTrajectories, version: str, asset: str, rigid_body: bool,
+                   unlabelled: int) -> tuple[list[str], ...]:
+    """The Type, Name, ID, quantity and axis cells of :func:`write_motive`'s columns."""
+    types: list[str] = []
+    names: list[str] = []
+    ids: list[str] = []
+    qty: list[str] = []
+    axes: list[str] = []
     if rigid_body:
         types += ["Rigid Body"] * 8
         names += [asset] * 8
@@ -295,15 +324,4 @@ def write_motive(path: str | Path, traj: MarkerTrajectories, /, *, units: str = 
         ids += [f"{1000 + u}"] * 3
         qty += ["Position"] * 3
         axes += ["X", "Y", "Z"]
-    if version == "1.1":
-        label_rows = [",," + ",".join(r) for r in (types, names, ids)]
-    else:
-        label_rows = [f",{k}," + ",".join(r) for k, r in (("Type", types), ("Name", names),
-                                                          ("ID", ids))]
-    out = [",".join(f"{k},{v}" for k, v in pairs), "", *label_rows,
-           ",," + ",".join(qty), "Frame,Time (Seconds)," + ",".join(axes)]
-    cells = format_rows(traj.positions.reshape(t_n, 3 * m_n) / scale, dec, sep=",")
-    pre = ",,,,,,,," if rigid_body else ""
-    post = ",,," * unlabelled
-    out += [f"{i},{traj.time[i]:.6f},{pre}{c}{post}" for i, c in enumerate(cells)]
-    atomic_write_text(path, "\n".join(out) + "\n")
+    return types, names, ids, qty, axes

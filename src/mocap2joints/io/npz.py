@@ -70,6 +70,25 @@ def read_npz(path: str | Path, /, *, what: str, max_bytes: int = MAX_MEMBER_BYTE
     def fail(msg: str) -> FileFormatError:
         return FileFormatError(f"cannot read {what}: {msg}", path=path)
 
+    out: dict[str, np.ndarray] = {}
+    with _open_archive(path, fail) as zf:
+        infos = zf.infolist()
+        if len(infos) > MAX_MEMBERS:
+            raise fail(f"{len(infos)} members (more than {MAX_MEMBERS})")
+        total = 0
+        for info in infos:
+            if info.is_dir():
+                continue
+            arr = _member_array(zf, info, max_bytes=max_bytes, fail=fail)
+            total += arr.nbytes
+            if total > total_limit:
+                raise fail(f"arrays add up to more than {total_limit} bytes")
+            out[info.filename[:-4]] = arr
+    return out
+
+
+def _open_archive(path: Path, fail) -> zipfile.ZipFile:
+    """The zip archive at ``path``; ``fail(message)`` for an unreadable file or a ``.npy``."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(len(_NPY_MAGIC))
@@ -79,36 +98,26 @@ def read_npz(path: str | Path, /, *, what: str, max_bytes: int = MAX_MEMBER_BYTE
         raise fail("this is a single .npy array, not an .npz archive (write it with "
                    "np.savez(path, name=array, ...))")
     try:
-        zf = zipfile.ZipFile(path)
+        return zipfile.ZipFile(path)
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise fail(f"not an .npz (zip) archive ({exc})") from None
-    out: dict[str, np.ndarray] = {}
-    with zf:
-        infos = zf.infolist()
-        if len(infos) > MAX_MEMBERS:
-            raise fail(f"{len(infos)} members (more than {MAX_MEMBERS})")
-        total = 0
-        for info in infos:
-            name = info.filename
-            if info.is_dir():
-                continue
-            if not name.endswith(".npy"):
-                raise fail(f"member {name!r} is not a .npy array")
-            key = name[:-4]
-            if info.file_size > max_bytes:
-                raise fail(f"member {name!r} declares {info.file_size} bytes uncompressed "
-                           f"(limit {max_bytes})")
-            try:
-                with zf.open(info) as member:
-                    arr = _read_member(member, name=name, max_bytes=max_bytes, fail=fail)
-            except (zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError,
-                    NotImplementedError, RuntimeError) as exc:  # CRC, truncation, method
-                raise fail(f"member {name!r} is corrupt ({type(exc).__name__}: {exc})") from None
-            total += arr.nbytes
-            if total > total_limit:
-                raise fail(f"arrays add up to more than {total_limit} bytes")
-            out[key] = arr
-    return out
+
+
+def _member_array(zf: zipfile.ZipFile, info: zipfile.ZipInfo, *, max_bytes: int,
+                  fail) -> np.ndarray:
+    """The array of one archive member: a ``.npy`` within ``max_bytes``, read whole."""
+    name = info.filename
+    if not name.endswith(".npy"):
+        raise fail(f"member {name!r} is not a .npy array")
+    if info.file_size > max_bytes:
+        raise fail(f"member {name!r} declares {info.file_size} bytes uncompressed "
+                   f"(limit {max_bytes})")
+    try:
+        with zf.open(info) as member:
+            return _read_member(member, name=name, max_bytes=max_bytes, fail=fail)
+    except (zipfile.BadZipFile, zlib.error, OSError, ValueError, EOFError,
+            NotImplementedError, RuntimeError) as exc:  # CRC, truncation, method
+        raise fail(f"member {name!r} is corrupt ({type(exc).__name__}: {exc})") from None
 
 
 def _read_member(member, *, name: str, max_bytes: int, fail) -> np.ndarray:

@@ -45,7 +45,7 @@ from mocap2joints.io._common import (
     writer_units,
 )
 from mocap2joints.io.atomic import atomic_write_text
-from mocap2joints.io.stream import TextHead, check_increasing, read_body
+from mocap2joints.io.stream import NumericBody, TextHead, check_increasing, read_body
 from mocap2joints.io.timecheck import check_time_matches_rate
 from mocap2joints.trajectories import MarkerTrajectories
 
@@ -87,38 +87,16 @@ def read_qualisys(
     n_frames_hdr = _check_header(hdr, path, names, needs_rate=rate_override is None)
     rate = stated_rate(rate_override, hdr.value("FREQUENCY"), path=path,
                        line=hdr.where.get("FREQUENCY", 0), column=2, what="FREQUENCY")
-    data_included = hdr.fields.get("DATA_INCLUDED", ["3D"])[0]
-    if data_included and data_included.upper() != "3D":
-        raise FileFormatError(f"DATA_INCLUDED is {data_included!r}; only 3D exports are "
-                              "marker trajectories", path=path, line=hdr.where["DATA_INCLUDED"],
-                              column=2)
+    _check_3d(hdr, path)
     unit, scale = resolve_units(path, "mm", units)
     lay = _layout(text, path, hdr.end, names)
-    groups = {"xyz": lay.cols}
-    if lay.frame_col is not None:
-        groups["frame"] = [lay.frame_col]
-    if lay.time_col is not None:
-        groups["time"] = [lay.time_col]
-    used = {c for g in groups.values() for c in g}
-    body = read_body(path, offset=text.offset(lay.data_start), first_line=lay.data_start + 1,
-                     sep="\t", n_fields=lay.n_fields, names=lay.names,
-                     required=frozenset(c for c in (lay.frame_col, lay.time_col) if c is not None),
-                     groups=groups, encoding=text.encoding,
-                     check=tuple(c for c in range(lay.n_fields) if c not in used))
-    n_rows = body.n_rows
-    check_frame_count(n_frames_hdr, n_rows, what="NO_OF_FRAMES", path=path,
+    body = _read_data(text, path, lay)
+    check_frame_count(n_frames_hdr, body.n_rows, what="NO_OF_FRAMES", path=path,
                       line=hdr.where["NO_OF_FRAMES"], column=2)
     # a 0, 0, 0 triple is QTM's missing sample: left to io.lost.mark_lost_samples, which
     # counts it (and keeps it as a position with --keep-zeros)
     xyz = scaled_xyz(body.arrays["xyz"], len(names), scale)
-    if lay.time_col is not None:
-        t = body.arrays["time"][:, 0]
-    else:
-        t = np.arange(n_rows) / rate
-    check_increasing(path, t, body, column=(lay.time_col or 0) + 1, what="Time")
-    if lay.time_col is not None and rate_override is None:
-        check_time_matches_rate(path, t, rate, body, column=lay.time_col + 1,
-                                what_rate="FREQUENCY")
+    t = _times(path, body, lay, rate, check_rate=rate_override is None)
     types = [c for c in hdr.fields.get("TRAJECTORY_TYPES", []) if c]
     return marker_recording(
         path, "qualisys", positions=xyz, names=names, rate_hz=rate, time=t, units_found="mm",
@@ -127,6 +105,51 @@ def read_qualisys(
         events=hdr.events,
         first_frame=body.first_int("frame") if lay.frame_col is not None else None,
         header={k: " ".join(v) for k, v in hdr.fields.items() if k != "MARKER_NAMES"})
+
+
+def _check_3d(hdr: _Header, path: Path) -> None:
+    """Refuse an export whose ``DATA_INCLUDED`` is not ``3D`` (no marker trajectories)."""
+    data_included = hdr.fields.get("DATA_INCLUDED", ["3D"])[0]
+    if data_included and data_included.upper() != "3D":
+        raise FileFormatError(f"DATA_INCLUDED is {data_included!r}; only 3D exports are "
+                              "marker trajectories", path=path, line=hdr.where["DATA_INCLUDED"],
+                              column=2)
+
+
+def _read_data(text: TextHead, path: Path, lay: _Layout) -> NumericBody:
+    """The data rows: ``xyz`` (and ``frame`` / ``time`` when there are such columns).
+
+    Every other column must hold numbers too (residuals, ...), but is not kept.
+    """
+    groups = {"xyz": lay.cols}
+    if lay.frame_col is not None:
+        groups["frame"] = [lay.frame_col]
+    if lay.time_col is not None:
+        groups["time"] = [lay.time_col]
+    used = {c for g in groups.values() for c in g}
+    return read_body(path, offset=text.offset(lay.data_start), first_line=lay.data_start + 1,
+                     sep="\t", n_fields=lay.n_fields, names=lay.names,
+                     required=frozenset(c for c in (lay.frame_col, lay.time_col) if c is not None),
+                     groups=groups, encoding=text.encoding,
+                     check=tuple(c for c in range(lay.n_fields) if c not in used))
+
+
+def _times(path: Path, body: NumericBody, lay: _Layout, rate: float, *,
+           check_rate: bool) -> np.ndarray:
+    """Frame times [s]: the ``Time`` column, else ``frame / rate``; increasing.
+
+    With ``check_rate`` (no ``rate_hz`` given) the ``Time`` column must match
+    ``FREQUENCY``.
+    """
+    if lay.time_col is not None:
+        t = body.arrays["time"][:, 0]
+    else:
+        t = np.arange(body.n_rows) / rate
+    check_increasing(path, t, body, column=(lay.time_col or 0) + 1, what="Time")
+    if lay.time_col is not None and check_rate:
+        check_time_matches_rate(path, t, rate, body, column=lay.time_col + 1,
+                                what_rate="FREQUENCY")
+    return t
 
 
 @dataclass(frozen=True)

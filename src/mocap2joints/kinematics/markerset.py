@@ -257,30 +257,7 @@ def match_labels(
     from mocap2joints.errors import MissingMarkersError
 
     names = tuple(traj.names)
-    used: set[str] = set()
-    chosen: dict[str, str] = {}
-    missing: list[str] = []
-    stages = (
-        lambda n, lab: n == lab,
-        lambda n, lab: n.lower() == lab.lower(),
-        lambda n, lab: _strip_subject(n) == _strip_subject(lab),
-        lambda n, lab: _strip_subject(n).lower() == _strip_subject(lab).lower(),
-    )
-    for spec in markerset.markers:
-        label = spec.file_label
-        for same in stages:
-            cands = [n for n in names if n not in used and same(n, label)]
-            if len(cands) > 1:
-                raise MarkerSetError(
-                    f"{traj.meta.get('source', 'recording')}: marker {spec.name} (label "
-                    f"{label!r}) matches several labels: {', '.join(cands)}; set an exact "
-                    "'label:' in the marker set", markers=(spec.name,))
-            if cands:
-                chosen[spec.name] = cands[0]
-                used.add(cands[0])
-                break
-        else:
-            missing.append(spec.name)
+    chosen, missing = _choose_labels(markerset, traj)
     src = traj.meta.get("source")
     if missing:
         listed = ", ".join(
@@ -294,5 +271,44 @@ def match_labels(
     order = [chosen[m.name] for m in markerset.markers]
     matched = traj.select(order, rename={chosen[m]: m for m in chosen})
     matched = matched.replace(meta={**matched.meta, "file_labels": dict(chosen)})
+    used = set(chosen.values())
     extras = tuple(n for n in names if n not in used)
     return matched, extras
+
+
+#: The label comparisons of :func:`match_labels`, tried in this order.
+_STAGES = (
+    lambda n, lab: n == lab,
+    lambda n, lab: n.lower() == lab.lower(),
+    lambda n, lab: _strip_subject(n) == _strip_subject(lab),
+    lambda n, lab: _strip_subject(n).lower() == _strip_subject(lab).lower(),
+)
+
+
+def _choose_labels(markerset: MarkerSet,
+                   traj: MarkerTrajectories) -> tuple[dict[str, str], list[str]]:
+    """The file label chosen for each marker found, and the markers not found.
+
+    Raises :class:`MarkerSetError` when a label matches several unused file labels
+    at the first level where it matches at all.
+    """
+    names = tuple(traj.names)
+    used: set[str] = set()
+    chosen: dict[str, str] = {}
+    missing: list[str] = []
+    for spec in markerset.markers:
+        label = spec.file_label
+        for same in _STAGES:
+            cands = [n for n in names if n not in used and same(n, label)]
+            if len(cands) > 1:
+                raise MarkerSetError(
+                    f"{traj.meta.get('source', 'recording')}: marker {spec.name} (label "
+                    f"{label!r}) matches several labels: {', '.join(cands)}; set an exact "
+                    "'label:' in the marker set", markers=(spec.name,))
+            if cands:
+                chosen[spec.name] = cands[0]
+                used.add(cands[0])
+                break
+        else:
+            missing.append(spec.name)
+    return chosen, missing

@@ -397,17 +397,7 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
     ConfigError
         For an unknown profile or invalid overrides.
     """
-    if isinstance(profile, str):
-        if profile not in PROFILES:
-            raise ConfigError(f"unknown synth profile {profile!r} (valid: {', '.join(PROFILES)})")
-        profile = PROFILES[profile]
-    if rate_hz is None and n_grasps is None and n_validation is None:
-        prof = profile
-    else:
-        prof = replace(profile,
-                       rate_hz=profile.rate_hz if rate_hz is None else rate_hz,
-                       n_grasps=profile.n_grasps if n_grasps is None else n_grasps,
-                       n_validation=profile.n_validation if n_validation is None else n_validation)
+    prof = _profile(profile, rate_hz, n_grasps, n_validation)
     latent = latent or default_latent_model()
     if prof.name == "subjects":
         return _synthesize_subjects(seed, prof, latent)
@@ -416,15 +406,9 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
     s1 = _make_subject(seed, "S1", nominal, ms, glove=False)
     s2 = _make_subject(seed, "S2", nominal, ms, glove=True)
     protos = _rng(seed, "objects").standard_normal((len(OBJECTS), len(latent.sd)))
-    exporters = prof.name in ARTEFACT_PROFILES
 
     def fmt_of(role: str, i: int) -> str:
-        if exporters:  # one trial in each exporter's format
-            special = EXPORTER_GRASPS if role == "grasp" else EXPORTER_VALIDATION
-            if i in special:
-                return special[i]
-        listed = TRC_GRASPS if role == "grasp" else TRC_VALIDATION
-        return "trc" if i in listed else "c3d"
+        return _trial_format(role, i, exporters=prof.name in ARTEFACT_PROFILES)
 
     trials = [_trial(seed, prof, s1, "S1_ref", "reference", "", "trc", latent, None)]
     for i in range(prof.n_grasps):
@@ -437,6 +421,35 @@ def synthesize(seed: int = 0, profile: str | SynthProfile = "full", *,
         trials.append(_trial(seed, prof, s2, f"S2_v{i + 1:03d}", "validation", OBJECTS[k],
                              fmt_of("validation", i + 1), latent, protos[k]))
     return SynthDataset(int(seed), prof, latent, {"S1": s1, "S2": s2}, tuple(trials), protos)
+
+
+def _profile(profile: str | SynthProfile, rate_hz: float | None, n_grasps: int | None,
+             n_validation: int | None) -> SynthProfile:
+    """The profile (by name or as given) with the overrides that are not ``None``."""
+    if isinstance(profile, str):
+        if profile not in PROFILES:
+            raise ConfigError(f"unknown synth profile {profile!r} (valid: {', '.join(PROFILES)})")
+        profile = PROFILES[profile]
+    if rate_hz is None and n_grasps is None and n_validation is None:
+        return profile
+    return replace(profile,
+                   rate_hz=profile.rate_hz if rate_hz is None else rate_hz,
+                   n_grasps=profile.n_grasps if n_grasps is None else n_grasps,
+                   n_validation=profile.n_validation if n_validation is None else n_validation)
+
+
+def _trial_format(role: str, i: int, *, exporters: bool) -> str:
+    """File format of grasp or validation trial ``i`` (1-based).
+
+    With ``exporters`` (the artefact profiles) one trial in each exporter's format;
+    the others are TRC or C3D as listed.
+    """
+    if exporters:  # one trial in each exporter's format
+        special = EXPORTER_GRASPS if role == "grasp" else EXPORTER_VALIDATION
+        if i in special:
+            return special[i]
+    listed = TRC_GRASPS if role == "grasp" else TRC_VALIDATION
+    return "trc" if i in listed else "c3d"
 
 
 def _make_realistic(seed: int, name: str, side: str) -> SynthSubject:
