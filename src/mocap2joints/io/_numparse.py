@@ -46,6 +46,47 @@ def _is_token(buf, a, b, tokens, offsets):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _exponent(buf, i, e, sep):  # pragma: no cover - compiled
+    """The signed exponent from ``i`` (after the ``e``): (exponent, digits, next index, byte).
+
+    Reading stops once the exponent exceeds 100000 (far beyond the exact path).
+    """
+    c = buf[i] if i < e else sep
+    neg = False
+    if c == 43 or c == 45:
+        neg = c == 45
+        i += 1
+        c = buf[i] if i < e else sep
+    ex = 0
+    n = 0
+    while 48 <= c <= 57 and ex < 100000:
+        ex = ex * 10 + (c - 48)
+        n += 1
+        i += 1
+        c = buf[i] if i < e else sep
+    return (-ex if neg else ex), n, i, c
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _not_plain(buf, a, i, e, sep, maybe_token, tokens, offsets):  # pragma: no cover
+    """(value, end, ok) of a cell that is not a plain number: NaN for a token, else decline.
+
+    ``maybe_token``: no digit was read, so the stripped cell may be a missing-value token.
+    """
+    j = i
+    while j < e and buf[j] != sep:
+        j += 1
+    lo, hi = a, j
+    while lo < hi and buf[lo] == 32:
+        lo += 1
+    while hi > lo and buf[hi - 1] == 32:
+        hi -= 1
+    if maybe_token and _is_token(buf, lo, hi, tokens, offsets):
+        return np.nan, j, True
+    return 0.0, j, False
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _cell(buf, a, e, sep, tokens, offsets, pow10):  # pragma: no cover - compiled
     """(value, end, ok) of the cell starting at ``a`` (line ends at ``e``), one pass.
 
@@ -79,37 +120,13 @@ def _cell(buf, a, e, sep, tokens, offsets, pow10):  # pragma: no cover - compile
             c = buf[i] if i < e else sep
     ex = 0
     if digits > 0 and (c == 101 or c == 69):  # e E
-        i += 1
-        c = buf[i] if i < e else sep
-        eneg = False
-        if c == 43 or c == 45:
-            eneg = c == 45
-            i += 1
-            c = buf[i] if i < e else sep
-        n_ex = 0
-        while 48 <= c <= 57 and ex < 100000:
-            ex = ex * 10 + (c - 48)
-            n_ex += 1
-            i += 1
-            c = buf[i] if i < e else sep
+        ex, n_ex, i, c = _exponent(buf, i + 1, e, sep)
         if n_ex == 0:
             digits = -1  # "1e": not a number
-        if eneg:
-            ex = -ex
     while i < e and buf[i] == 32:
         i += 1
     if i < e and buf[i] != sep or digits <= 0:  # not a plain number: a token, or decline
-        j = i
-        while j < e and buf[j] != sep:
-            j += 1
-        lo, hi = a, j
-        while lo < hi and buf[lo] == 32:
-            lo += 1
-        while hi > lo and buf[hi - 1] == 32:
-            hi -= 1
-        if digits == 0 and _is_token(buf, lo, hi, tokens, offsets):
-            return np.nan, j, True
-        return 0.0, j, False
+        return _not_plain(buf, a, i, e, sep, digits == 0, tokens, offsets)
     if digits > 18 or m > _MAX_EXACT:  # (19 digits may have wrapped around int64)
         return 0.0, i, False
     k = ex - frac
