@@ -6,7 +6,8 @@ and hands the body to :func:`read_body`, which fills preallocated arrays
 compiled exact parser of plain decimals (:mod:`._numparse`; pandas' C parser where it
 declines, and in a process that has not loaded numba: a read-only command such as
 ``inspect`` pays less for pandas' import than for numba's, a command that runs the IK
-has numba loaded already) after a vectorised structure check, and a block it cannot vouch for is
+has numba loaded already) after a vectorised structure check (:mod:`._blockparse`), and a
+block it cannot vouch for is
 re-parsed cell by cell by :func:`~mocap2joints.io._common.parse_numeric`, which
 gives the values and errors (exact line and column) of reading the whole file line
 by line.  Lines are those of ``str.splitlines`` on the decoded text, as when the
@@ -16,18 +17,17 @@ decided on the first 64 KiB of the file.
 
 from __future__ import annotations
 
-import csv
-import io
 import mmap
 import os
-import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
 from mocap2joints.errors import FileFormatError
+from mocap2joints.io._blockparse import fast_block as _fast_block
+from mocap2joints.io._blockparse import token_decimals
 from mocap2joints.io._common import NA_TOKENS, parse_numeric
 from mocap2joints.io._parse_threads import THREADS, parse_threads, parsed
 
@@ -187,21 +187,6 @@ class TextHead:
         return self._offsets[min(i, len(self._lines))]
 
 
-def token_decimals(tokens) -> tuple[bool, int]:
-    """Whether some token has an exponent, and the most decimals of the others.
-
-    Tokens are stripped first; scanning stops at the first token with an ``e``.
-    """
-    d = 0
-    for tok in tokens:
-        tok = tok.strip()
-        if "e" in tok.lower():
-            return True, d
-        if "." in tok:
-            d = max(d, len(tok) - tok.index(".") - 1)
-    return False, d
-
-
 @dataclass(frozen=True, eq=False)
 class NumericBody:
     """Numeric data rows parsed by :func:`read_body`.
@@ -274,168 +259,12 @@ def _blocks(path: Path, offset: int, size: int):
             rest = data[cut:]
 
 
-_NUMERIC_BYTES = b"0123456789+-.eE naNAulULifItyFTY\n"
-_TABLES: dict[str, tuple[bytes, np.ndarray]] = {}
-
-
-def _byte_classes(sep: str) -> tuple[bytes, np.ndarray]:
-    """The plain bytes and the class of every byte value for the fast parser.
-
-    0 = plain (digits, signs, point, exponent, NA/inf letters, space, separator,
-    line feed); 1 = other printable (fine outside the parsed columns); 2 = needs the
-    precise parser (quotes, comments, control characters, non-ASCII).
-    """
-    if sep not in _TABLES:
-        plain = _NUMERIC_BYTES + sep.encode("ascii")
-        cls = np.full(256, 2, np.uint8)
-        cls[0x20:0x7F] = 1
-        cls[np.frombuffer(plain, np.uint8)] = 0
-        cls[[ord('"'), ord("#")]] = 2
-        _TABLES[sep] = (plain, cls)
-    return _TABLES[sep]
-
-
-class _Lines(NamedTuple):
-    """Byte positions in a block: line feeds, line starts, separators, spaces.
-
-    ``s0[i]`` / ``s1[i]``: index in ``seps`` of the first separator at or after the
-    start / the end of line ``i``.
-    """
-
-    nl: np.ndarray
-    starts: np.ndarray
-    seps: np.ndarray
-    s0: np.ndarray
-    s1: np.ndarray
-    spaces: np.ndarray
-
-    @classmethod
-    def of(cls, buf: np.ndarray, sep: str) -> _Lines:
-        """Positions in ``buf`` (bytes ending with a line feed)."""
-        nl = np.flatnonzero(buf == 10)
-        starts = np.empty_like(nl)
-        starts[0] = 0
-        starts[1:] = nl[:-1] + 1
-        seps = np.flatnonzero(buf == ord(sep))
-        return cls(nl, starts, seps, np.searchsorted(seps, starts), np.searchsorted(seps, nl),
-                   np.flatnonzero(buf == 32))
-
-
-def _cells_fit(lines: _Lines, kept: np.ndarray, n_cells: np.ndarray, n_fields: int) -> bool:
-    """Whether every kept line has ``n_fields`` cells, extra trailing ones blank."""
-    if (n_cells < n_fields).any():
-        return False
-    long = n_cells > n_fields
-    if long.any():  # extra trailing cells must be blank
-        nl, seps, s0, s1, spaces = lines.nl, lines.seps, lines.s0, lines.s1, lines.spaces
-        li = kept[long]
-        p = seps[s0[li] + n_fields - 1]
-        tail_sep = s1[li] - (s0[li] + n_fields)
-        tail_space = np.searchsorted(spaces, nl[li]) - np.searchsorted(spaces, p)
-        if (nl[li] - p - 1 - tail_sep - tail_space > 0).any():
-            return False
-    return True
-
-
-def _fast_block(chunk: bytes, *, sep: str, n_fields: int, use: list[int], required_pos,
-                na: frozenset[str], decimals_col: int | None):
-    """Parse one block without Python objects per cell (``None``: use the precise parser).
-
-    ``None`` for any malformed, short or quoted row, odd characters, ...
-
-    Returns ``(n_lines, n_rows, skipped line indices, values (n_rows, len(use)),
-    (exponent, decimals))``.
-    """
-    if b"\r" in chunk:
-        if chunk.count(b"\r") != chunk.count(b"\r\n"):
-            return None  # lone carriage returns: line ends the precise parser handles
-        chunk = chunk.replace(b"\r\n", b"\n")
-    if not chunk.endswith(b"\n"):
-        chunk += b"\n"
-    buf = np.frombuffer(chunk, np.uint8)
-    plain, table = _byte_classes(sep)
-    cls = table[buf] if chunk.translate(None, plain) else None  # (usually all plain)
-    if cls is not None and (cls == 2).any():
-        return None
-    lines = _Lines.of(buf, sep)
-    nl, starts, seps, s0, s1, spaces = (lines.nl, lines.starts, lines.seps, lines.s0,
-                                        lines.s1, lines.spaces)
-    n_space = np.searchsorted(spaces, nl) - np.searchsorted(spaces, starts)
-    n_ws = n_space + (s1 - s0 if sep == "\t" else 0)
-    keep = nl - starts > n_ws  # not a blank line
-    kept = np.flatnonzero(keep)
-    n_cells = s1[kept] - s0[kept] + 1
-    if not _cells_fit(lines, kept, n_cells, n_fields):
-        return None
-    other = np.flatnonzero(cls == 1) if cls is not None else ()
-    if len(other):  # letters etc. are fine only in columns that are not parsed
-        line = np.searchsorted(nl, other)
-        cell = np.searchsorted(seps, other) - s0[line]
-        if np.isin(cell, use).any():
-            return None
-    skipped = np.flatnonzero(~keep)
-    if not kept.size:
-        return nl.size, 0, skipped, np.empty((0, len(use))), (False, 0)
-    ucols = sorted(set(use))
-    vals = None
-    if "numba" in sys.modules:  # a process that runs the IK: no pandas import (see above)
-        from mocap2joints.io._numparse import parse_block
-
-        vals = parse_block(buf, starts[kept], nl[kept], sep, ucols, na)  # exact cells
-    if vals is None:  # a cell off the exact path, or no numba loaded: pandas' C parser
-        import pandas as pd
-
-        data = chunk if skipped.size == 0 else buf[np.repeat(keep, nl - starts + 1)].tobytes()
-        try:
-            df = pd.read_csv(io.BytesIO(data), sep=sep, header=None,
-                             names=list(range(int(n_cells.max()))), usecols=ucols,
-                             dtype=np.float64, na_values=sorted(na), keep_default_na=False,
-                             quoting=csv.QUOTE_NONE, engine="c", skip_blank_lines=False)
-        except (ValueError, TypeError, OverflowError):
-            return None
-        if len(df) != kept.size:
-            return None
-        vals = df.to_numpy(dtype=np.float64)
-    if ucols != use:
-        vals = vals[:, [ucols.index(c) for c in use]]
-    if required_pos and np.isnan(vals[:, required_pos]).any():
-        return None
-    dec = (False, 0)
-    if decimals_col is not None:
-        dec = _column_decimals(chunk, buf, decimals_col, lines=lines, kept=kept,
-                               n_cells=n_cells)
-    return nl.size, int(kept.size), skipped, vals, dec
-
-
-def _column_decimals(chunk: bytes, buf: np.ndarray, c: int, *, lines: _Lines, kept: np.ndarray,
-                     n_cells: np.ndarray) -> tuple[bool, int]:
-    """:func:`token_decimals` of column ``c`` of the ``kept`` lines, from byte positions."""
-    starts, nl, seps, s0, spaces = lines.starts, lines.nl, lines.seps, lines.s0, lines.spaces
-    base = s0[kept]
-    cs = starts[kept] if c == 0 else seps[base + c - 1] + 1
-    last = n_cells - 1 == c
-    ce = nl[kept].copy()
-    if (~last).any():
-        ce[~last] = seps[base[~last] + c]
-    if spaces.size:
-        return token_decimals(chunk[a:b].decode("ascii") for a, b in zip(cs, ce, strict=True))
-    ex = np.flatnonzero((buf == ord("e")) | (buf == ord("E")))
-    if (np.searchsorted(ex, ce) > np.searchsorted(ex, cs)).any():
-        return True, 0
-    dots = np.flatnonzero(buf == ord("."))
-    i = np.searchsorted(dots, cs)
-    has = i < dots.size
-    dot = dots[np.minimum(i, max(dots.size - 1, 0))] if dots.size else cs
-    has &= dot < ce
-    return False, int((ce - dot - 1)[has].max(initial=0))
-
-
 def _precise_block(chunk: bytes, line0: int, *, encoding: str, split, comment: str | None,
                    n_fields: int, path: Path, names, na, required, use: list[int],
                    decimals_col: int | None):
     """Parse one block cell by cell with :func:`parse_numeric` (errors name line, column).
 
-    Same result tuple as :func:`_fast_block`.
+    Same result tuple as :func:`~mocap2joints.io._blockparse.fast_block`.
     """
     try:
         text = chunk.decode(encoding)
@@ -466,13 +295,9 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
               block_bytes: int = BLOCK_BYTES) -> NumericBody:
     """Parse the numeric rows of a delimited text file into preallocated float64 arrays.
 
-    The file is read from byte ``offset`` on in blocks of about ``block_bytes``, each
-    parsed without a Python object per cell after a vectorised check of its structure
-    (see the module docstring), so the memory used is the output plus about one block.
-    A block the check or the parsers decline -- or whose values could differ from
-    Python's ``float`` of the stripped cell -- is parsed again cell by cell with
-    :func:`parse_numeric`, which gives the values and the errors (naming line and
-    column) of reading the whole file line by line.
+    The file is read from byte ``offset`` on in blocks of about ``block_bytes``, so the
+    memory used is the output plus about one block; values and errors (naming line and
+    column) are those of reading the whole file line by line (module docstring).
 
     Parameters
     ----------
@@ -515,25 +340,50 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
         Naming the file, line and column of the first bad cell or short row.
     """
     path = Path(path)
-    split = split or (lambda line: line.split(sep))
     use = [c for cols in groups.values() for c in cols] + [c for c in check]
-    required_pos = [k for k, c in enumerate(use) if c in required]
-
-    def fast(chunk: bytes):
-        return _fast_block(chunk, sep=sep, n_fields=n_fields, use=use, required_pos=required_pos,
-                           na=na, decimals_col=decimals_col)
-
+    parse = _Parsers(path, sep, n_fields, use, [k for k, c in enumerate(use) if c in required],
+                     names, na, required, comment, split or (lambda line: line.split(sep)),
+                     encoding, decimals_col)
     out = _Output(groups, _count_lines(path, offset))
     tally = _Tally(first_line)
-    for chunk, res in parsed(_blocks(path, offset, block_bytes), fast, THREADS.get()):
+    for chunk, res in parsed(_blocks(path, offset, block_bytes), parse.fast, THREADS.get()):
         if res is None:
-            res = _precise_block(chunk, tally.line0, encoding=encoding, split=split,
-                                 comment=comment, n_fields=n_fields, path=path, names=names,
-                                 na=na, required=required, use=use, decimals_col=decimals_col)
+            res = parse.precise(chunk, tally.line0)
         out.store(tally.rows, res[3])
         tally.add(res)
     return NumericBody(out.arrays(tally.rows), tally.rows, tally.exponent, tally.decimals,
                        first_line, tally.kept_before())
+
+
+@dataclass(frozen=True)
+class _Parsers:
+    """The two parsers of one block, with :func:`read_body`'s options (see there)."""
+
+    path: Path
+    sep: str
+    n_fields: int
+    use: list[int]  # the file columns parsed: the groups' then the checked ones
+    required_pos: list[int]  # positions in ``use`` of the required columns
+    names: list[str] | None
+    na: frozenset[str]
+    required: frozenset[int]
+    comment: str | None
+    split: Callable[[str], list[str]]
+    encoding: str
+    decimals_col: int | None
+
+    def fast(self, chunk: bytes):
+        """:func:`~mocap2joints.io._blockparse.fast_block` (``None``: it declines)."""
+        return _fast_block(chunk, sep=self.sep, n_fields=self.n_fields, use=self.use,
+                           required_pos=self.required_pos, na=self.na,
+                           decimals_col=self.decimals_col)
+
+    def precise(self, chunk: bytes, line0: int):
+        """:func:`_precise_block` of a block whose first line is ``line0`` (1-based)."""
+        return _precise_block(chunk, line0, encoding=self.encoding, split=self.split,
+                              comment=self.comment, n_fields=self.n_fields, path=self.path,
+                              names=self.names, na=self.na, required=self.required,
+                              use=self.use, decimals_col=self.decimals_col)
 
 
 class _Tally:
@@ -546,7 +396,7 @@ class _Tally:
         self.exponent, self.decimals = False, 0
 
     def add(self, res) -> None:
-        """Count one block's result tuple (:func:`_fast_block`)."""
+        """Count one block's result tuple (:func:`~mocap2joints.io._blockparse.fast_block`)."""
         n_lines, n, skipped, _vals, (ex, d) = res
         if skipped.size:
             self.skips.append(self.rows + skipped - np.arange(skipped.size))
