@@ -409,11 +409,10 @@ def _test_row(c: Comparison) -> dict:
             "p_reported": c.p_reported, "p_text": c.p_text, "significant": c.significant}
 
 
-def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
-                     dofs: Sequence[str] | None = None, measured: Sequence[str] = (),
-                     reference: str | None = None, ids: Sequence | np.ndarray | None = None,
-                     config: EvaluationConfig | None = None, paired: bool = False,
-                     correction: str = "none", n_boot: int = 10_000,
+def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *, dofs: Sequence[str] | None = None,
+                     measured: Sequence[str] = (), reference: str | None = None,
+                     ids: Sequence | np.ndarray | None = None, config: EvaluationConfig | None = None,
+                     paired: bool = False, correction: str = "none", n_boot: int = 10_000,
                      level: float = 0.95) -> Evaluation:
     """Errors of several estimators against the truth, with the paper's tests.
 
@@ -460,22 +459,18 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
     X, est, ref, ids_arr = _checked_inputs(X_true, estimates, dofs, measured, reference, ids)
     methods = tuple(est)
     ok = _usable_poses(X, est)
-    Xd = np.rad2deg(X[ok])
-    Ed = {m: np.rad2deg(E[ok]) for m, E in est.items()}
+    Xd, Ed = np.rad2deg(X[ok]), {m: np.rad2deg(E[ok]) for m, E in est.items()}
     abs_err = {m: np.abs(Xd - E) for m, E in Ed.items()}
     others = [m for m in methods if m != ref]
     tests = {"alpha": cfg.alpha, "p_floor": cfg.p_floor}
-    per_dof, dof_tests = _per_dof_rows(abs_err, dofs, measured, ref, others, test_fn, tests)
+    per_dof, dt = _dof_tables(abs_err, dofs, measured, ref, others, test_fn, tests,
+                              holm_adjusted=correction == "holm")
     pose = {m: abs_err[m].mean(axis=1) for m in methods}
     summary, pose_tests = _pose_rows(pose, Xd, Ed, ref, others, test_fn, tests)
-    dt = pd.DataFrame(dof_tests, columns=["dof", "measured", "method_a", "method_b",
-                                          *_TEST_COLUMNS])
-    if correction == "holm":
-        _holm_adjust(dt, others, alpha=cfg.alpha, p_floor=cfg.p_floor)
     boot = bootstrap_ci(pose, reference=ref, n_boot=n_boot, level=level, seed=cfg.seed) \
         if paired else pd.DataFrame()
     return Evaluation(
-        per_dof=pd.DataFrame(per_dof), dof_tests=dt, summary=summary, pose_tests=pose_tests,
+        per_dof=per_dof, dof_tests=dt, summary=summary, pose_tests=pose_tests,
         pose_errors=pd.DataFrame(pose, index=pd.Index(ids_arr[ok], name="id")),
         methods=methods, dofs=dofs, measured=tuple(measured), reference=ref,
         n_excluded=int(np.sum(~ok)), bootstrap=boot,
@@ -487,6 +482,18 @@ def evaluate_methods(X_true, estimates: Mapping[str, np.ndarray], /, *,
 _PROCEDURES = {True: "paired: Lilliefors on the differences -> paired t (T_paired) / Wilcoxon "
                      "signed-rank (W)",
                False: "Lilliefors + Levene(mean) -> T_eq / T_neq / U"}
+
+
+def _dof_tables(abs_err: Mapping[str, np.ndarray], dofs: Sequence[str], measured: Sequence[str],
+                ref: str, others: Sequence[str], test_fn, tests: Mapping[str, float], *,
+                holm_adjusted: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The per-DoF error table and the per-DoF tests (Holm-adjusted if asked) [deg]."""
+    per_dof, dof_tests = _per_dof_rows(abs_err, dofs, measured, ref, others, test_fn, tests)
+    dt = pd.DataFrame(dof_tests, columns=["dof", "measured", "method_a", "method_b",
+                                          *_TEST_COLUMNS])
+    if holm_adjusted:
+        _holm_adjust(dt, others, alpha=tests["alpha"], p_floor=tests["p_floor"])
+    return pd.DataFrame(per_dof), dt
 
 
 def _pose_rows(pose: Mapping[str, np.ndarray], Xd: np.ndarray, Ed: Mapping[str, np.ndarray],
