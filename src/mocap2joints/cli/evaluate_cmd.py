@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from pathlib import Path
 
 HELP = "errors, statistical tests, tables and figures of estimates against ground truth"
 
@@ -39,23 +43,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Read truth and estimates -> evaluate_methods -> write tables, figures, report.md."""
-    import logging
     from pathlib import Path
 
     from mocap2joints.config import EvaluationConfig
-    from mocap2joints.errors import ConfigError, Mocap2JointsError
     from mocap2joints.evaluation.report import write_evaluation_report
     from mocap2joints.evaluation.statistics import evaluate_methods
     from mocap2joints.io.postures import read_evaluation_inputs
     from mocap2joints.synergy.priors import load_prior
 
+    named = _named_estimates(args.estimate)
+    measured = tuple(s.strip() for s in (args.measured or "").split(",") if s.strip())
+    n_boot, seed = _bootstrap_options(args)
+    X, estimates, ids, dofs = read_evaluation_inputs(args.truth, named)
+    ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
+                          config=EvaluationConfig(alpha=args.alpha, seed=seed),
+                          paired=args.paired, correction=args.correction,
+                          n_boot=n_boot)
+    prior = load_prior(args.prior) if args.prior else None
+    model, zero = _figure_model(args, dofs)
+    report = write_evaluation_report(Path(args.output), ev, X_true=X, estimates=estimates,
+                                     prior=prior, model=model, zero_offsets=zero,
+                                     figures=not args.no_figures,
+                                     sources={"truth": str(args.truth),
+                                              **{n: str(p) for n, p in named}})
+    print(f"wrote {report}: pose error {_summary(ev)}")
+    return 0
+
+
+def _named_estimates(items: list[str]) -> list[tuple[str, Path]]:
+    """``--estimate NAME=FILE`` items as (name, path), refusing any other spelling."""
+    from pathlib import Path
+
+    from mocap2joints.errors import ConfigError
+
     named = []
-    for item in args.estimate:
+    for item in items:
         name, sep, path = item.partition("=")
         if not sep or not name.strip() or not path.strip():
             raise ConfigError(f"--estimate {item!r} is not NAME=FILE (e.g. mve=mve.csv)")
         named.append((name.strip(), Path(path.strip())))
-    measured = tuple(s.strip() for s in (args.measured or "").split(",") if s.strip())
+    return named
+
+
+def _bootstrap_options(args: argparse.Namespace) -> tuple[int, int]:
+    """``--bootstrap`` resamples and ``--seed`` (defaults 10000, 0), with ``--alpha`` checked.
+
+    Both need ``--paired``; at least 100 resamples; ``0 < alpha < 1``.
+    """
+    from mocap2joints.errors import ConfigError
+
     given = [o for o, v in (("--bootstrap", args.bootstrap), ("--seed", args.seed))
              if v is not None]
     if given and not args.paired:
@@ -67,36 +103,45 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--bootstrap {args.bootstrap}: use at least 100 resamples")
     if not 0 < args.alpha < 1:
         raise ConfigError(f"--alpha {args.alpha}: must be in (0, 1)")
-    X, estimates, ids, dofs = read_evaluation_inputs(args.truth, named)
-    ev = evaluate_methods(X, estimates, dofs=dofs, measured=measured, ids=ids,
-                          config=EvaluationConfig(alpha=args.alpha, seed=seed),
-                          paired=args.paired, correction=args.correction,
-                          n_boot=n_boot)
-    prior = load_prior(args.prior) if args.prior else None
-    model, zero = None, None
+    return n_boot, seed
+
+
+def _figure_model(args: argparse.Namespace, dofs) -> tuple[Any, Any]:
+    """The model (and zero offsets) for the stick figures: ``--subject``'s, else the bundled one.
+
+    ``--subject`` must have the ground truth's DoFs; the bundled model is used only
+    when its DoFs match and it loads (else no figures, with a warning); ``(None,
+    None)`` with ``--no-figures``.
+    """
+    import logging
+    from pathlib import Path
+
+    from mocap2joints.errors import ConfigError, Mocap2JointsError
+
     if args.subject:
         from mocap2joints.calibration.subject import load_subject
 
         subject = load_subject(Path(args.subject))
-        model, zero = subject.model, subject.zero_offsets
+        model = subject.model
         if tuple(model.dof_names) != tuple(dofs):
             raise ConfigError(f"--subject {args.subject}: its DoFs {' '.join(model.dof_names)} "
                               f"differ from the ground truth's {' '.join(dofs)}")
-    elif not args.no_figures:
-        try:
-            from mocap2joints.kinematics.model import load_model
+        return model, subject.zero_offsets
+    if args.no_figures:
+        return None, None
+    try:
+        from mocap2joints.kinematics.model import load_model
 
-            model = load_model()
-            if tuple(model.dof_names) != tuple(dofs):
-                model = None
-        except (Mocap2JointsError, ImportError) as exc:
-            logging.getLogger(__name__).warning("no stick figures: bundled model not "
-                                                "loadable (%s)", exc)
-    report = write_evaluation_report(Path(args.output), ev, X_true=X, estimates=estimates,
-                                     prior=prior, model=model, zero_offsets=zero,
-                                     figures=not args.no_figures,
-                                     sources={"truth": str(args.truth),
-                                              **{n: str(p) for n, p in named}})
+        model = load_model()
+        return (model if tuple(model.dof_names) == tuple(dofs) else None), None
+    except (Mocap2JointsError, ImportError) as exc:
+        logging.getLogger(__name__).warning("no stick figures: bundled model not "
+                                            "loadable (%s)", exc)
+        return None, None
+
+
+def _summary(ev) -> str:
+    """The printed pose-error summary: mean±sd per method, and the paired CIs if any."""
     s = ev.summary.set_index("method")
     summary = "; ".join(f"{m} {s.at[m, 'mean_deg']:.2f}±{s.at[m, 'sd_deg']:.2f} deg"
                         for m in ev.methods)
@@ -104,8 +149,7 @@ def run(args: argparse.Namespace) -> int:
         b = ev.bootstrap[ev.bootstrap.quantity.str.contains(" - ")]
         summary += "".join(f"; {r.quantity} {r.estimate_deg:.2f} [{r.ci_low_deg:.2f}, "
                            f"{r.ci_high_deg:.2f}] deg (95% CI)" for r in b.itertuples())
-    print(f"wrote {report}: pose error {summary}")
-    return 0
+    return summary
 
 
 def io_paths(args: argparse.Namespace) -> tuple[list, list]:

@@ -102,14 +102,7 @@ def read_motive(
     unit_word = header.get("Length Units")
     found_units = _UNITS.get(unit_word.strip().lower(), unit_word) if unit_word else None
     unit, scale = resolve_units(path, found_units, units, line=1)
-    rate_key = next((k for k in ("Export Frame Rate", "Capture Frame Rate") if header.get(k)),
-                    None)
-    if rate_override is None and rate_key is None:
-        raise FileFormatError("Motive CSV header states no Export/Capture Frame Rate; pass "
-                              "rate_hz (--rate)", path=path, line=1)
-    rate = stated_rate(rate_override, header.get(rate_key or "", ""), path=path, line=1,
-                       column=cells.index(rate_key) + 2 if rate_key else 0,
-                       what=rate_key or "")
+    rate = _rate(path, cells, header, rate_override)
     names_row = keyed["name"][1]
     col_names = [f"{_cell(names_row, k) or axes[k]} {axes[k]}" for k in range(len(axes))]
     body = read_body(path, offset=head.offset(frame_line + 1), first_line=frame_line + 2,
@@ -128,6 +121,19 @@ def read_motive(
         units_given=units, format_version=header.get("Format Version", ""),
         take_name=header.get("Take Name"), header=header, ignored=ignored,
         first_frame=body.first_int("frame"))
+
+
+def _rate(path: Path, cells: list[str], header: dict[str, str],
+          rate_override: float | None) -> float:
+    """Sampling rate [Hz]: ``rate_hz``, else ``Export Frame Rate``, else ``Capture Frame Rate``."""
+    rate_key = next((k for k in ("Export Frame Rate", "Capture Frame Rate") if header.get(k)),
+                    None)
+    if rate_override is None and rate_key is None:
+        raise FileFormatError("Motive CSV header states no Export/Capture Frame Rate; pass "
+                              "rate_hz (--rate)", path=path, line=1)
+    return stated_rate(rate_override, header.get(rate_key or "", ""), path=path, line=1,
+                       column=cells.index(rate_key) + 2 if rate_key else 0,
+                       what=rate_key or "")
 
 
 def _cell(row: list[str], j: int) -> str:

@@ -130,6 +130,11 @@ def read_prior_arrays(path: str | Path, /) -> tuple[tuple[str, ...], np.ndarray,
         raise FileFormatError(f"duplicate DoF names in dofs: {' '.join(dofs)}", path=path)
     if not (np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
         raise FileFormatError("mean or covariance contains NaN/inf", path=path)
+    return dofs, mean, _positive_definite(cov, path), data
+
+
+def _positive_definite(cov: np.ndarray, path: Path) -> np.ndarray:
+    """``cov`` symmetrised [rad^2]; refused unless symmetric and positive definite."""
     scale = max(float(np.abs(cov).max()), 1e-300)
     if not np.allclose(cov, cov.T, rtol=0, atol=1e-9 * scale):
         raise FileFormatError("covariance is not symmetric", path=path)
@@ -139,8 +144,7 @@ def read_prior_arrays(path: str | Path, /) -> tuple[tuple[str, ...], np.ndarray,
         raise FileFormatError(f"covariance is not positive definite (eigenvalues "
                               f"{w[-1]:.3g} .. {w[0]:.3g} rad^2); refit it with shrinkage "
                               "(`mocap2joints prior --shrinkage ledoit-wolf`)", path=path)
-
-    return dofs, mean, cov, data
+    return cov
 
 
 def read_n_postures(data: dict[str, np.ndarray], path: str | Path) -> int | None:
