@@ -114,16 +114,10 @@ def parse_float(
     return v
 
 
-def parse_numeric(
-    rows: list[tuple[int, list[str]]],
-    *,
-    n_fields: int,
-    path: str | Path,
-    names: list[str] | None = None,
-    na: frozenset[str] = NA_TOKENS,
-    required: frozenset[int] = frozenset(),
-    usecols: list[int] | None = None,
-) -> np.ndarray:
+def parse_numeric(rows: list[tuple[int, list[str]]], *, n_fields: int, path: str | Path,
+                  names: list[str] | None = None, na: frozenset[str] = NA_TOKENS,
+                  required: frozenset[int] = frozenset(),
+                  usecols: list[int] | None = None) -> np.ndarray:
     """Convert rows of text cells into an array of shape (n_rows, len(usecols)).
 
     Parameters
@@ -150,16 +144,8 @@ def parse_numeric(
     use = list(range(n_fields)) if usecols is None else list(usecols)
     flat: list[str] = []
     for lineno, cells in rows:
-        if len(cells) < n_fields:
-            raise FileFormatError(
-                f"row has {len(cells)} cells, expected {n_fields} (truncated row or wrong "
-                "number of markers?)", path=path, line=lineno, column=len(cells) + 1)
-        if len(cells) > n_fields:
-            for j in range(n_fields, len(cells)):
-                if cells[j].strip():
-                    raise FileFormatError(
-                        f"unexpected value {cells[j].strip()!r} after the last column "
-                        f"(expected {n_fields} cells)", path=path, line=lineno, column=j + 1)
+        if len(cells) != n_fields:  # (the common case costs no call)
+            _check_cell_count(cells, n_fields, path, lineno)
         flat.extend(cells[j] for j in use)
     width = len(use)
     tokens = ["nan" if c.strip() in na else c for c in flat]
@@ -170,7 +156,29 @@ def parse_numeric(
     req = [k for k, j in enumerate(use) if j in required]
     if arr is not None and not (req and np.isnan(arr[:, req]).any()):
         return arr
-    # slow path: locate the first offending cell
+    _raise_first_bad_cell(rows, tokens, use, names=names, required=required, path=path)
+    raise FileFormatError("cannot parse the data rows", path=path)  # pragma: no cover
+
+
+def _check_cell_count(cells: list[str], n_fields: int, path: str | Path, lineno: int) -> None:
+    """Refuse a row with fewer than ``n_fields`` cells, or a value after the last one."""
+    if len(cells) < n_fields:
+        raise FileFormatError(
+            f"row has {len(cells)} cells, expected {n_fields} (truncated row or wrong "
+            "number of markers?)", path=path, line=lineno, column=len(cells) + 1)
+    if len(cells) > n_fields:
+        for j in range(n_fields, len(cells)):
+            if cells[j].strip():
+                raise FileFormatError(
+                    f"unexpected value {cells[j].strip()!r} after the last column "
+                    f"(expected {n_fields} cells)", path=path, line=lineno, column=j + 1)
+
+
+def _raise_first_bad_cell(rows: list[tuple[int, list[str]]], tokens: list[str], use: list[int],
+                          *, names: list[str] | None, required: frozenset[int],
+                          path: str | Path) -> None:
+    """Raise naming the first missing required value or non-number (row-major order)."""
+    width = len(use)
     for i, (lineno, _cells) in enumerate(rows):
         for k, j in enumerate(use):
             tok = tokens[i * width + k]
@@ -183,7 +191,6 @@ def parse_numeric(
             except ValueError:
                 raise FileFormatError(f"not a number: {tok.strip()!r}{label}",
                                       path=path, line=lineno, column=j + 1) from None
-    raise FileFormatError("cannot parse the data rows", path=path)  # pragma: no cover
 
 
 def make_trajectories(

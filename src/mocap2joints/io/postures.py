@@ -186,18 +186,7 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
     if path.is_dir():
         path = path / "postures.csv"
     t = read_comment_table(path)
-    declared = angle_unit(t.meta["units"], path=path) if "units" in t.meta else None
-    if units is not None:
-        u = angle_unit(units, path=path)
-    elif declared is not None:
-        u = declared
-    else:
-        raise UnitsError("no '# units: deg|rad' comment and no units given; angle units are "
-                         "never guessed: pass --units deg|rad (units=) or add the comment",
-                         path=path)
-    if declared is not None and declared != u:
-        raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
-                         path=path)
+    u = _table_units(t.meta, units, path)
     cols = [h for h in t.header if h not in POSTURE_META_COLUMNS]
     if dofs is None:
         if not cols:
@@ -211,9 +200,28 @@ def read_postures(path: str | Path, /, *, dofs: Sequence[str] | None = None,
     ids = next((t.text_column(c) for c in ID_COLUMNS if c in t.header), None)
     X = np.deg2rad(X) if u == "deg" else X
     _check_angles(X, t, dofs, u)
-    return X, ids, {**t.meta, "units": u,
-                                                        "path": str(path),
-                                                        "dofs": tuple(dofs)}
+    return X, ids, {**t.meta, "units": u, "path": str(path), "dofs": tuple(dofs)}
+
+
+def _table_units(meta: dict[str, str], units: str | None, path: Path) -> str:
+    """The angle unit of a postures table: ``units`` if given, else its ``# units:`` comment.
+
+    Raises :class:`UnitsError` without either, for an unknown unit, or when ``units``
+    contradicts the comment.
+    """
+    declared = angle_unit(meta["units"], path=path) if "units" in meta else None
+    if units is not None:
+        u = angle_unit(units, path=path)
+    elif declared is not None:
+        u = declared
+    else:
+        raise UnitsError("no '# units: deg|rad' comment and no units given; angle units are "
+                         "never guessed: pass --units deg|rad (units=) or add the comment",
+                         path=path)
+    if declared is not None and declared != u:
+        raise UnitsError(f"the file says '# units: {declared}' but --units {u} was given",
+                         path=path)
+    return u
 
 
 #: Largest joint angle magnitude accepted in a postures table [rad]: far beyond any joint
