@@ -341,72 +341,95 @@ def _read_yaml(path: Path, problems: list[str]) -> tuple[dict[str, int], list[tu
 
 def _rows_to_trials(rows, root: Path, problems: list[str], *, check_required: bool
                     ) -> Iterator[tuple[TrialSpec, bool]]:
+    """Each row as a trial, and whether it is valid; its problems are added to ``problems``."""
     seen: dict[str, int] = {}
     for lineno, row in rows:
-        bad = False
-        if check_required:
-            empty = [c for c in _REQUIRED if not row.get(c, "")]
-            if empty:
-                problems.append(f"line {lineno}: empty required field(s) {', '.join(empty)}")
-                bad = True
+        before = len(problems)
         trial, subject, role = row.get("trial", ""), row.get("subject", ""), row.get("role", "")
-        for what, value in (("trial", trial), ("subject", subject)):
-            if value and not _ID_RE.match(value):
-                problems.append(f"line {lineno}: {what} id {value!r} may only contain letters, "
-                                "digits, '.', '_' and '-' (it names output files)")
-                bad = True
-        if trial:
-            if trial in seen:
-                problems.append(f"line {lineno}: duplicate trial id {trial!r} "
-                                f"(first on line {seen[trial]})")
-                bad = True
-            else:
-                seen[trial] = lineno
-        if role and role not in ROLES:
-            problems.append(f"line {lineno}: unknown role {role!r} (valid: {', '.join(ROLES)})")
-            bad = True
-        units = row.get("units", "") or None
-        if units is not None:
-            try:
-                length_scale(units)
-            except KeyError:
-                problems.append(f"line {lineno}: unknown length units {units!r} "
-                                f"(valid: {', '.join(LENGTH_UNITS)}; blank = the file's)")
-                bad = True
-        window = None
-        wtext = row.get("window", "") or ""
-        if wtext:
-            if role and role != "reference":
-                problems.append(f"line {lineno}: window {wtext!r} is for reference rows only "
-                                f"(this row's role is {role!r})")
-                bad = True
-            else:
-                try:
-                    window = parse_window(wtext)
-                except ConfigError as exc:
-                    problems.append(f"line {lineno}: {exc}")
-                    bad = True
+        _check_ids(row, lineno, seen, problems, check_required=check_required)
+        units = _role_and_units(row, lineno, problems)
+        window = _row_window(row, lineno, problems)
         side = row.get("side", "") or None
         if side is not None and side not in SIDES:
             problems.append(f"line {lineno}: unknown side {side!r} (valid: {', '.join(SIDES)}; "
                             "blank = right)")
-            bad = True
-        paths: dict[str, Path | None] = {}
-        for col in _PATH_COLUMNS:
-            value = row.get(col, "")
-            if not value:
-                paths[col] = None
-                continue
-            p = (root / value) if not Path(value).is_absolute() else Path(value)
-            if not p.is_file():
-                problems.append(f"line {lineno}: {col} {value!r} not found "
-                                f"(paths are relative to {root})")
-                bad = True
-            paths[col] = p
-        ok = not bad and bool(trial and subject and role and paths["file"])
+        paths = _row_paths(row, root, lineno, problems)
+        ok = len(problems) == before and bool(trial and subject and role and paths["file"])
         yield TrialSpec(subject, trial, paths["file"] or Path(), role, row.get("object") or None,
                         paths["glove"], paths["markerset"], paths["model"], lineno, units,
                         window, side), ok
+
+
+def _check_ids(row: dict[str, str], lineno: int, seen: dict[str, int], problems: list[str], *,
+               check_required: bool) -> None:
+    """Required fields present, trial and subject ids usable in file names, trials unique.
+
+    ``seen``: the line of each trial id met so far (updated).
+    """
+    if check_required:
+        empty = [c for c in _REQUIRED if not row.get(c, "")]
+        if empty:
+            problems.append(f"line {lineno}: empty required field(s) {', '.join(empty)}")
+    trial, subject = row.get("trial", ""), row.get("subject", "")
+    for what, value in (("trial", trial), ("subject", subject)):
+        if value and not _ID_RE.match(value):
+            problems.append(f"line {lineno}: {what} id {value!r} may only contain letters, "
+                            "digits, '.', '_' and '-' (it names output files)")
+    if trial:
+        if trial in seen:
+            problems.append(f"line {lineno}: duplicate trial id {trial!r} "
+                            f"(first on line {seen[trial]})")
+        else:
+            seen[trial] = lineno
+
+
+def _role_and_units(row: dict[str, str], lineno: int, problems: list[str]) -> str | None:
+    """Check the row's role and length units; the units (``None``: blank, the file's)."""
+    role = row.get("role", "")
+    if role and role not in ROLES:
+        problems.append(f"line {lineno}: unknown role {role!r} (valid: {', '.join(ROLES)})")
+    units = row.get("units", "") or None
+    if units is not None:
+        try:
+            length_scale(units)
+        except KeyError:
+            problems.append(f"line {lineno}: unknown length units {units!r} "
+                            f"(valid: {', '.join(LENGTH_UNITS)}; blank = the file's)")
+    return units
+
+
+def _row_window(row: dict[str, str], lineno: int, problems: list[str]):
+    """The reference window of the row (``None`` when blank or invalid: a problem is added)."""
+    wtext = row.get("window", "") or ""
+    role = row.get("role", "")
+    if not wtext:
+        return None
+    if role and role != "reference":
+        problems.append(f"line {lineno}: window {wtext!r} is for reference rows only "
+                        f"(this row's role is {role!r})")
+        return None
+    try:
+        return parse_window(wtext)
+    except ConfigError as exc:
+        problems.append(f"line {lineno}: {exc}")
+        return None
+
+
+def _row_paths(row: dict[str, str], root: Path, lineno: int,
+               problems: list[str]) -> dict[str, Path | None]:
+    """The row's file columns as paths (relative ones under ``root``); missing files noted."""
+    paths: dict[str, Path | None] = {}
+    for col in _PATH_COLUMNS:
+        value = row.get(col, "")
+        if not value:
+            paths[col] = None
+            continue
+        p = (root / value) if not Path(value).is_absolute() else Path(value)
+        if not p.is_file():
+            problems.append(f"line {lineno}: {col} {value!r} not found "
+                            f"(paths are relative to {root})")
+        paths[col] = p
+    return paths
 
 
 def _subjects(trials: list[TrialSpec], problems: list[str]) -> list[SubjectSpec]:
