@@ -161,6 +161,33 @@ def _data_section(data: bytes, params: dict[str, int], *, proc: int, pblock: int
     return C3DLayout(points, analog, frames, float_data, doff, nbytes)
 
 
+def _parameter_data(data: bytes, p: int, end: int, fail, *, name: str,
+                    pos: int) -> tuple[int, int | None]:
+    """Check the type, dimensions and data of parameter ``name`` (entry at byte ``pos``).
+
+    ``p``: the byte after its next-entry offset.  Returns the byte after its data and
+    its value when it is an integer scalar (else ``None``).
+    """
+    if p + 2 > end:
+        raise fail(f"the parameter {name!r} at byte {pos} runs past the section")
+    kind, ndim = struct.unpack_from("<bb", data, p)
+    p += 2
+    if kind not in (-1, 1, 2, 4):
+        raise fail(f"the parameter {name!r} at byte {pos} has type {kind}")
+    if ndim < 0 or p + ndim > end:
+        raise fail(f"the parameter {name!r} at byte {pos} has {ndim} dimensions")
+    count = 1
+    for d in data[p:p + ndim]:
+        count *= d
+    p += ndim
+    nbytes = count * abs(kind)
+    if p + nbytes > end:
+        raise fail(f"the parameter {name!r} at byte {pos} holds {nbytes} bytes that "
+                   "run past the parameter section")
+    value = int(struct.unpack_from("<H", data, p)[0]) if ndim == 0 and kind == 2 else None
+    return p + nbytes, value
+
+
 def _walk_parameters(data: bytes, start: int, end: int, fail) -> dict[str, int]:
     """Walk the parameter entries between ``start`` and ``end`` (checked); a few values.
 
@@ -190,26 +217,9 @@ def _walk_parameters(data: bytes, start: int, end: int, fail) -> dict[str, int]:
         if gid < 0:  # a group: description only
             groups[-gid] = name
         else:
-            if p + 2 > end:
-                raise fail(f"the parameter {name!r} at byte {pos} runs past the section")
-            kind, ndim = struct.unpack_from("<bb", data, p)
-            p += 2
-            if kind not in (-1, 1, 2, 4):
-                raise fail(f"the parameter {name!r} at byte {pos} has type {kind}")
-            if ndim < 0 or p + ndim > end:
-                raise fail(f"the parameter {name!r} at byte {pos} has {ndim} dimensions")
-            count = 1
-            for d in data[p:p + ndim]:
-                count *= d
-            p += ndim
-            nbytes = count * abs(kind)
-            if p + nbytes > end:
-                raise fail(f"the parameter {name!r} at byte {pos} holds {nbytes} bytes that "
-                           "run past the parameter section")
-            if ndim == 0 and kind == 2:
-                found[f"{groups.get(gid, gid)}:{name}"] = int(
-                    struct.unpack_from("<H", data, p)[0])
-            p += nbytes
+            p, value = _parameter_data(data, p, end, fail, name=name, pos=pos)
+            if value is not None:
+                found[f"{groups.get(gid, gid)}:{name}"] = value
         if p + 1 > end:
             raise fail(f"the entry {name!r} at byte {pos} runs past the parameter section")
         ndesc = struct.unpack_from("<b", data, p)[0]
