@@ -27,6 +27,7 @@ import struct
 from pathlib import Path
 
 from mocap2joints.errors import FileFormatError
+from mocap2joints.io.files import read_bytes
 
 __all__ = ["check_c3d_structure", "C3DLayout"]
 
@@ -82,15 +83,24 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
         section that does not fit in the file (naming the byte offset).
     """
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise FileFormatError(f"cannot read file: {exc.strerror}", path=path) from None
-    size = len(data)
+    data = read_bytes(path)
 
     def fail(what: str) -> FileFormatError:
         return FileFormatError(f"not a valid C3D file: {what}; {_HOW}", path=path)
 
+    pblock, nblocks, proc = _parameter_section(data, fail)
+    poff = (pblock - 1) * _BLOCK
+    pend = poff + nblocks * _BLOCK
+    params = _walk_parameters(data, poff, pend, fail)
+    return _data_section(data, params, proc=proc, pblock=pblock, nblocks=nblocks, fail=fail)
+
+
+def _parameter_section(data: bytes, fail) -> tuple[int, int, int]:
+    """The parameter section's first block, its number of blocks and the processor type.
+
+    ``fail(what)`` makes the error for a header or section that is not valid.
+    """
+    size = len(data)
     if size < _BLOCK:
         raise fail(f"{size} bytes, shorter than the 512-byte header")
     if data[1] != 0x50:
@@ -109,7 +119,18 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
     if nblocks < 1 or pend > size:
         raise fail(f"the parameter section announces {nblocks} blocks (bytes {poff}-{pend}) "
                    f"but the file has {size} bytes")
-    params = _walk_parameters(data, poff, pend, fail)
+    return pblock, nblocks, proc
+
+
+def _data_section(data: bytes, params: dict[str, int], *, proc: int, pblock: int,
+                  nblocks: int, fail) -> C3DLayout:
+    """The data section the header announces, checked to lie inside the file.
+
+    It must start after the parameter section (blocks ``pblock`` to ``pblock +
+    nblocks - 1``) and hold its frames of points and analog samples before the end.
+    """
+    size = len(data)
+    pend = (pblock - 1 + nblocks) * _BLOCK
 
     def word(i: int) -> int:  # 1-based 16-bit header word
         return int(struct.unpack_from("<H", data, 2 * (i - 1))[0])
@@ -138,6 +159,33 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
                    f"analog samples ({nbytes} bytes from byte {doff}) but the file has "
                    f"{size} bytes")
     return C3DLayout(points, analog, frames, float_data, doff, nbytes)
+
+
+def _parameter_data(data: bytes, p: int, end: int, fail, *, name: str,
+                    pos: int) -> tuple[int, int | None]:
+    """Check the type, dimensions and data of parameter ``name`` (entry at byte ``pos``).
+
+    ``p``: the byte after its next-entry offset.  Returns the byte after its data and
+    its value when it is an integer scalar (else ``None``).
+    """
+    if p + 2 > end:
+        raise fail(f"the parameter {name!r} at byte {pos} runs past the section")
+    kind, ndim = struct.unpack_from("<bb", data, p)
+    p += 2
+    if kind not in (-1, 1, 2, 4):
+        raise fail(f"the parameter {name!r} at byte {pos} has type {kind}")
+    if ndim < 0 or p + ndim > end:
+        raise fail(f"the parameter {name!r} at byte {pos} has {ndim} dimensions")
+    count = 1
+    for d in data[p:p + ndim]:
+        count *= d
+    p += ndim
+    nbytes = count * abs(kind)
+    if p + nbytes > end:
+        raise fail(f"the parameter {name!r} at byte {pos} holds {nbytes} bytes that "
+                   "run past the parameter section")
+    value = int(struct.unpack_from("<H", data, p)[0]) if ndim == 0 and kind == 2 else None
+    return p + nbytes, value
 
 
 def _walk_parameters(data: bytes, start: int, end: int, fail) -> dict[str, int]:
@@ -169,26 +217,9 @@ def _walk_parameters(data: bytes, start: int, end: int, fail) -> dict[str, int]:
         if gid < 0:  # a group: description only
             groups[-gid] = name
         else:
-            if p + 2 > end:
-                raise fail(f"the parameter {name!r} at byte {pos} runs past the section")
-            kind, ndim = struct.unpack_from("<bb", data, p)
-            p += 2
-            if kind not in (-1, 1, 2, 4):
-                raise fail(f"the parameter {name!r} at byte {pos} has type {kind}")
-            if ndim < 0 or p + ndim > end:
-                raise fail(f"the parameter {name!r} at byte {pos} has {ndim} dimensions")
-            count = 1
-            for d in data[p:p + ndim]:
-                count *= d
-            p += ndim
-            nbytes = count * abs(kind)
-            if p + nbytes > end:
-                raise fail(f"the parameter {name!r} at byte {pos} holds {nbytes} bytes that "
-                           "run past the parameter section")
-            if ndim == 0 and kind == 2:
-                found[f"{groups.get(gid, gid)}:{name}"] = int(
-                    struct.unpack_from("<H", data, p)[0])
-            p += nbytes
+            p, value = _parameter_data(data, p, end, fail, name=name, pos=pos)
+            if value is not None:
+                found[f"{groups.get(gid, gid)}:{name}"] = value
         if p + 1 > end:
             raise fail(f"the entry {name!r} at byte {pos} runs past the parameter section")
         ndesc = struct.unpack_from("<b", data, p)[0]
