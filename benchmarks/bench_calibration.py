@@ -86,17 +86,18 @@ def coverage(res, subj, truth) -> float:
     return float(np.mean(inside))
 
 
-def one_seed(seed: int) -> dict:
+def one_seed(seed: int, rom_hz: float = 100.0, cfg: CalibrationConfig | None = None) -> dict:
+    cfg = cfg or CalibrationConfig()
     nominal = load_model()
     out: dict = {}
     rng = np.random.default_rng(seed)
     subj = realistic_subject(rng)
     ref = reference_trial(subj, rng)
-    rom = rom_trial(subj, rng, rate_hz=20.0)
+    rom = rom_trial(subj, rng, rate_hz=rom_hz)
     post, q_rel = posture_frames(subj, np.random.default_rng(10_000 + seed), 40)
     unc = rms_deg(angles(nominal, np.zeros(15), post), q_rel)
     t = time.process_time()
-    r_rom = calibrate(nominal, ref, rom=[rom])
+    r_rom = calibrate(nominal, ref, rom=[rom], config=cfg)
     out["rom_s"] = time.process_time() - t
     out["rom"] = rms_deg(angles(r_rom.model, r_rom.zero_offsets, post), q_rel)
     tv = true_parameters(subj)
@@ -111,13 +112,13 @@ def one_seed(seed: int) -> dict:
     out["unc"] = unc
     # left hand: the same subject recorded mirrored, calibrated with --side left
     left_ref, left_rom = mirror(ref), mirror(rom)  # a left hand's recording
-    r_left = calibrate(nominal, mirror(left_ref), rom=[mirror(left_rom)])
+    r_left = calibrate(nominal, mirror(left_ref), rom=[mirror(left_rom)], config=cfg)
     out["left"] = rms_deg(angles(r_left.model, r_left.zero_offsets, post), q_rel)
     # noise in the calibration trials
     rng_n = np.random.default_rng(20_000 + seed)
     noisy_ref = ref.replace(positions=ref.positions + rng_n.normal(0, 3e-4, ref.positions.shape))
     noisy_rom = rom.replace(positions=rom.positions + rng_n.normal(0, 3e-4, rom.positions.shape))
-    r_noise = calibrate(nominal, noisy_ref, rom=[noisy_rom])
+    r_noise = calibrate(nominal, noisy_ref, rom=[noisy_rom], config=cfg)
     out["noise"] = rms_deg(angles(r_noise.model, r_noise.zero_offsets, post), q_rel)
     out["coverage_noise"] = coverage(r_noise, subj, tv)
     # straight reference
@@ -138,15 +139,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--rom-hz", type=float, default=100.0,
+                    help="sampling rate of the synthetic 10 s ROM trial [Hz] (20: the old sweep)")
+    ap.add_argument("--rom-frames", type=int, default=None,
+                    help="ROM frames in the fit (default: CalibrationConfig's)")
     args = ap.parse_args(argv)
+    cfg = (CalibrationConfig() if args.rom_frames is None
+           else CalibrationConfig(rom_frames=args.rom_frames))
     logging.disable(logging.WARNING)
-    print(f"machine: {cpu_model()}, Python {platform.python_version()}, 1 thread")
+    print(f"machine: {cpu_model()}, Python {platform.python_version()}, 1 thread; ROM trial "
+          f"{args.rom_hz:g} Hz, {cfg.rom_frames} + {cfg.holdout_frames} ROM frames")
     rows = []
     hdr = ("seed", "rom", "ref", "unc", "ext03", "unc", "ext2", "unc", "left", "noise",
            "len_mm", "cover", "cov_n", "rom_s")
     print(" ".join(f"{h:>6}" for h in hdr))
     for seed in range(args.first, args.first + args.seeds):
-        r = one_seed(seed)
+        r = one_seed(seed, args.rom_hz, cfg)
         rows.append(r)
         vals = (seed, r["rom"], r["ref"], r["unc"], r["ext03"], r["ext03_unc"], r["ext2"],
                 r["ext2_unc"], r["left"], r["noise"], r["len_err_mm"], r["coverage"],

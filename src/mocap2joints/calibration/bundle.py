@@ -63,6 +63,17 @@ def rotvec_matrix(v: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
+def rotvec_matrices(V: np.ndarray) -> np.ndarray:
+    """Rotation matrices (F, 3, 3) of rotation vectors ``V`` (F, 3): :func:`rotvec_matrix` of each."""
+    th = np.linalg.norm(V, axis=1)
+    K = _skew(V)
+    small = th < 1e-12
+    Kn = K / np.where(small, 1.0, th)[:, None, None]
+    rot = (np.eye(3) + np.sin(th)[:, None, None] * Kn
+           + (1 - np.cos(th))[:, None, None] * (Kn @ Kn))
+    return np.where(small[:, None, None], np.eye(3) + K, rot)
+
+
 def _skew(P: np.ndarray) -> np.ndarray:
     """Skew matrices (M, 3, 3) of the rows of ``P`` (M, 3)."""
     S = np.zeros((len(P), 3, 3))
@@ -172,6 +183,31 @@ class Geometry:
         cols = self.p - 3 * self.n_palm + np.arange(3 * self.n_palm)
         Js[rows, cols] = 1.0
         return P, Jq.reshape(3 * M, -1), Js
+
+    def evaluate_many(self, s: np.ndarray, Q: np.ndarray, *, A: np.ndarray | None = None,
+                      jac: bool = False):
+        """Markers (F, M, 3) of frames with angles ``Q`` (F, n): vectorised :meth:`evaluate`.
+
+        With ``jac`` also ``dP/dq`` (F, 3M, n) and ``dP/dz`` (F, 3M, nz) for ``s = s_a + A
+        z`` (``A`` default the identity: ``dP/ds``).
+        """
+        Q = np.atleast_2d(np.asarray(Q, float))
+        out = self.view.evaluate_many(Q, self.G @ s, jac=jac)
+        P, J = out if jac else (out, None)
+        P[:, self.palm_idx] = self.palm_points(s)
+        if J is None:
+            return P
+        F, M = P.shape[:2]
+        A = np.eye(self.p) if A is None else A
+        Jq = J[:, :, :self.n]
+        Jz = J[:, :, self.n:] @ (self.G @ A) if A.shape[1] else np.zeros((F, 3 * M, 0))
+        rows = (3 * self.palm_idx[:, None] + np.arange(3)).ravel()
+        Jq[:, rows] = 0.0
+        Jz[:, rows] = 0.0
+        cols = self.p - 3 * self.n_palm + np.arange(3 * self.n_palm)
+        if A.shape[1]:
+            Jz[:, rows] = A[cols]
+        return P, Jq, Jz
 
     def offsets(self, s: np.ndarray) -> np.ndarray:
         """Marker offsets (M, 3) [m] in their link frames."""
@@ -306,30 +342,49 @@ class _Normal:
     gf: np.ndarray  # (F, ny)
 
 
+def _frames_terms(pb: _Problem, z: np.ndarray, fr: Frames):
+    """Whitened data residuals (F, 3M) and Jacobians wrt ``y_f`` (F, 3M, ny), ``z`` (F, 3M, nz).
+
+    All frames at once (:func:`frame_terms` of each, with the rows of unmeasured
+    markers kept at weight 0 instead of dropped).
+    """
+    geom = pb.geom
+    P, Jq, Jz = geom.evaluate_many(pb.shared(z), fr.q0, A=pb.A, jac=True)
+    F, M = P.shape[:2]
+    sw = np.sqrt(np.where(fr.weight > 0, fr.weight, 0.0))[:, :, None, None]  # (F, M, 1, 1)
+    X = P @ fr.R.transpose(0, 2, 1)
+    r = (X + fr.t[:, None] - np.nan_to_num(fr.target)) * sw[..., 0]
+    Jy = np.empty((F, M, 3, geom.n + N_POSE))
+    Jy[..., :geom.n] = fr.R[:, None] @ Jq.reshape(F, M, 3, -1)
+    Jy[..., geom.n:geom.n + 3] = -_skew(X.reshape(-1, 3)).reshape(F, M, 3, 3)
+    Jy[..., geom.n + 3:] = np.eye(3)
+    Jy *= sw
+    Jz = (fr.R[:, None] @ Jz.reshape(F, M, 3, -1)) * sw
+    return r.reshape(F, 3 * M), Jy.reshape(F, 3 * M, -1), Jz.reshape(F, 3 * M, -1)
+
+
 def _linearise(pb: _Problem, z: np.ndarray, fr: Frames) -> _Normal:
     """Cost and its Gauss-Newton blocks at ``(z, fr)`` (data, angle priors, shared prior)."""
     geom, A, nz = pb.geom, pb.A, pb.nz
-    F, n = fr.n_frames, geom.n
-    ny = n + N_POSE
+    n = geom.n
     s = pb.shared(z)
-    cost = 0.0
-    Hzz = np.zeros((nz, nz))
-    gz = np.zeros(nz)
-    Hff = np.zeros((F, ny, ny))
-    Hzf = np.zeros((F, nz, ny))
-    gf = np.zeros((F, ny))
-    for f in range(F):
-        r, Jy, Jz = frame_terms(geom, s, A, fr, f, fr.q0[f])
-        rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
-        cost += 0.5 * (r @ r + rp @ rp)
-        Hff[f] = Jy.T @ Jy
-        Hff[f, :n, :n] += np.diag(1.0 / fr.prior_sd[f] ** 2)
-        gf[f] = Jy.T @ r
-        gf[f, :n] += rp / fr.prior_sd[f]
-        if nz:
-            Hzf[f] = Jz.T @ Jy
-            Hzz += Jz.T @ Jz
-            gz += Jz.T @ r
+    r, Jy, Jz = _frames_terms(pb, z, fr)
+    rp = (fr.q0 - fr.prior_mean) / fr.prior_sd
+    cost = 0.5 * (float(np.sum(r * r)) + float(np.sum(rp * rp)))
+    JyT = Jy.transpose(0, 2, 1)
+    Hff = JyT @ Jy
+    d = np.arange(n)
+    Hff[:, d, d] += 1.0 / fr.prior_sd ** 2
+    gf = (JyT @ r[:, :, None])[..., 0]
+    gf[:, :n] += rp / fr.prior_sd
+    if nz:
+        Hzf = np.einsum("fri,frj->fij", Jz, Jy, optimize=True)
+        Jz2 = Jz.reshape(-1, nz)
+        Hzz = Jz2.T @ Jz2
+        gz = Jz2.T @ r.ravel()
+    else:
+        Hzf = np.zeros((fr.n_frames, 0, n + N_POSE))
+        Hzz, gz = np.zeros((0, 0)), np.zeros(0)
     if pb.z_prior is not None and nz:
         mu, sd = pb.z_prior
         rz = (s - mu) / sd
@@ -343,15 +398,12 @@ def _linearise(pb: _Problem, z: np.ndarray, fr: Frames) -> _Normal:
 def _cost(pb: _Problem, z: np.ndarray, fr: Frames) -> float:
     """The MAP objective at ``(z, fr)`` (without derivatives)."""
     s = pb.shared(z)
-    c = 0.0
-    for f in range(fr.n_frames):
-        P = pb.geom.evaluate(s, fr.q0[f])
-        w = fr.weight[f]
-        use = w > 0
-        d = (P @ fr.R[f].T + fr.t[f] - np.nan_to_num(fr.target[f]))[use]
-        c += 0.5 * float(np.sum(w[use, None] * d * d))
-        rp = (fr.q0[f] - fr.prior_mean[f]) / fr.prior_sd[f]
-        c += 0.5 * float(rp @ rp)
+    P = pb.geom.evaluate_many(s, fr.q0)
+    w = np.where(fr.weight > 0, fr.weight, 0.0)
+    d = P @ fr.R.transpose(0, 2, 1) + fr.t[:, None] - np.nan_to_num(fr.target)
+    c = 0.5 * float(np.sum(w[..., None] * d * d))
+    rp = (fr.q0 - fr.prior_mean) / fr.prior_sd
+    c += 0.5 * float(np.sum(rp * rp))
     if pb.z_prior is not None and pb.nz:
         rz = (s - pb.z_prior[0]) / pb.z_prior[1]
         c += 0.5 * float(rz @ rz)
@@ -370,18 +422,15 @@ def _trial_step(pb: _Problem, z: np.ndarray, fr: Frames, nm: _Normal,
     dz, dy = _schur_step(nm.Hzz, nm.gz, nm.Hff, nm.Hzf, nm.gf, lam, act_z, act_q)
     z_new = np.clip(z + dz, zlo, zhi)
     q_new = np.clip(fr.q0 + dy[:, :n], qlo, qhi)
-    R_new = np.stack([rotvec_matrix(dy[f, n:n + 3]) @ fr.R[f] for f in range(fr.n_frames)])
+    R_new = rotvec_matrices(dy[:, n:n + 3]) @ fr.R
     return z_new, Frames(fr.target, fr.weight, q_new, fr.prior_mean, fr.prior_sd, R_new,
                          fr.t + dy[:, n + 3:])
 
 
 def _residuals(pb: _Problem, z: np.ndarray, fr: Frames) -> np.ndarray:
     """Data residuals ``R P + t - m`` (F, M, 3) [m] (NaN where not measured)."""
-    s = pb.shared(z)
-    res = np.full(fr.target.shape, np.nan)
-    for f in range(fr.n_frames):
-        res[f] = pb.geom.evaluate(s, fr.q0[f]) @ fr.R[f].T + fr.t[f] - fr.target[f]
-    return res
+    P = pb.geom.evaluate_many(pb.shared(z), fr.q0)
+    return P @ fr.R.transpose(0, 2, 1) + fr.t[:, None] - fr.target
 
 
 def solve_bundle(geom: Geometry, frames: Frames, *, s_a: np.ndarray, A: np.ndarray,
@@ -456,48 +505,39 @@ def _schur_step(Hzz, gz, Hff, Hzf, gf, lam, act_z, act_q):
     S[:, act_z] = 0.0
     S[act_z, act_z] = 1.0
     rhs[act_z] = 0.0
-    Dinv = np.zeros_like(Hff)
-    g = gf.copy()
-    Hzf = Hzf.copy()
-    for f in range(F):
-        D = Hff[f] + lam * np.diag(np.diag(Hff[f]) + 1e-12)
-        a = np.zeros(ny, bool)
-        a[:n] = act_q[f]
-        if a.any():
-            D[a, :] = 0.0
-            D[:, a] = 0.0
-            D[a, a] = big
-            g[f, a] = 0.0
-            Hzf[f][:, a] = 0.0
-        if act_z.any():
-            Hzf[f][act_z, :] = 0.0
-        Dinv[f] = np.linalg.inv(D)
-        if nz:
-            HD = Hzf[f] @ Dinv[f]
-            S -= HD @ Hzf[f].T
-            rhs += HD @ g[f]
-    dz = np.linalg.solve(S, rhs) if nz else np.zeros(0)
-    dy = np.zeros((F, ny))
-    for f in range(F):
-        dy[f] = -Dinv[f] @ (g[f] + (Hzf[f].T @ dz if nz else 0.0))
+    d = np.arange(ny)
+    D = Hff.copy()
+    D[:, d, d] += lam * (Hff[:, d, d] + 1e-12)
+    a = np.zeros((F, ny), bool)
+    a[:, :n] = act_q
+    D = np.where(a[:, :, None] | a[:, None, :], 0.0, D)
+    D[:, d, d] = np.where(a, big, D[:, d, d])
+    g = np.where(a, 0.0, gf)
+    Hzf = np.where(a[:, None, :], 0.0, Hzf)
+    Hzf[:, act_z, :] = 0.0
+    Dinv = np.linalg.inv(D)
+    if nz:
+        HD = Hzf @ Dinv  # (F, nz, ny)
+        S -= HD.transpose(1, 0, 2).reshape(nz, -1) @ Hzf.transpose(1, 0, 2).reshape(nz, -1).T
+        rhs += (HD @ g[:, :, None]).sum(axis=0)[:, 0]
+        dz = np.linalg.solve(S, rhs)
+        dy = -(Dinv @ (g + (Hzf.transpose(0, 2, 1) @ dz))[:, :, None])[..., 0]
+    else:
+        dz = np.zeros(0)
+        dy = -(Dinv @ g[:, :, None])[..., 0]
     dz[act_z] = 0.0
     return dz, dy
 
 
 def _laplace(Hzz, Hff, Hzf, n):
     """Laplace covariance of ``z`` and marginal angle sds per frame."""
-    F = len(Hff)
     nz = Hzz.shape[0]
-    Dinv = np.array([np.linalg.pinv(D) for D in Hff])
-    S = Hzz.copy()
-    for f in range(F):
-        S -= Hzf[f] @ Dinv[f] @ Hzf[f].T
-    cov = np.linalg.pinv(S) if nz else np.zeros((0, 0))
-    sd_q = np.zeros((F, n))
-    for f in range(F):
-        C = Dinv[f]
-        if nz:
-            B = Hzf[f] @ Dinv[f]
-            C = C + B.T @ cov @ B
-        sd_q[f] = np.sqrt(np.clip(np.diag(C)[:n], 0, None))
-    return cov, sd_q
+    Dinv = np.linalg.pinv(Hff)
+    if not nz:
+        return np.zeros((0, 0)), np.sqrt(np.clip(np.diagonal(Dinv, axis1=1, axis2=2)[:, :n],
+                                                 0, None))
+    B = Hzf @ Dinv  # (F, nz, ny)
+    S = Hzz - B.transpose(1, 0, 2).reshape(nz, -1) @ Hzf.transpose(1, 0, 2).reshape(nz, -1).T
+    cov = np.linalg.pinv(S)
+    var = np.diagonal(Dinv, axis1=1, axis2=2) + np.sum(B * (cov @ B), axis=1)
+    return cov, np.sqrt(np.clip(var[:, :n], 0, None))

@@ -25,6 +25,8 @@ Pinocchio forward kinematics, lengths and bases as the rigid translations they a
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 from mocap2joints.kinematics.urdf import with_joint_translations
@@ -185,44 +187,141 @@ class ParametricView:
         return np.einsum("mij,mj->mi", self.basis, C)
 
     def evaluate(self, theta: np.ndarray, *, jac: bool = False):
-        """Marker positions (M, 3) [m] in the palm frame; with ``jac`` also (3M, size)."""
-        n, nL = self.n, self.nL
-        q, L = theta[:n], theta[n:n + nL]
-        T = self.model.link_transforms(q)
-        Tl = np.stack([T[k] for k in self.links])
-        R, o = Tl[:, :3, :3], Tl[:, :3, 3].copy()
-        step = np.einsum("lij,lj->li", R[self.len_parent], self.len_u) if nL else np.zeros((0, 3))
-        o += self.A_link_len.astype(float) @ (step * (L - self.L0)[:, None])
-        R0 = R[0]  # root link: a base translation moves its subtree by R0 db
-        o += self.A_link_base.astype(float) @ ((self.bases(theta) - self.B0) @ R0.T)
-        local = self.offsets(theta)
-        Rm = R[self.m_link]
-        P = o[self.m_link] + np.einsum("mij,mj->mi", Rm, local)
-        if not jac:
-            return P
-        return P, self._jacobian(theta, R, o, P, step)
+        """Marker positions (M, 3) [m] in the palm frame; with ``jac`` also (3M, size).
 
-    def _jacobian(self, theta, R, o, P, step) -> np.ndarray:
-        """Jacobian dP/dtheta (3M, size) from the link frames of :meth:`evaluate`."""
+        One frame, through the model's Pinocchio forward kinematics (the reference of
+        :meth:`evaluate_many`, which computes the same for many frames at once).
+        """
+        T = self.model.link_transforms(theta[:self.n])
+        Tl = np.stack([T[k] for k in self.links])[None]
+        out = self._markers(theta[self.n:], Tl[..., :3, :3], Tl[..., :3, 3], jac)
+        return (out[0][0], out[1][0]) if jac else out[0][0]
+
+    def evaluate_many(self, Q: np.ndarray, rest: np.ndarray, *, jac: bool = False):
+        """Markers of many frames sharing the geometry: vectorised :meth:`evaluate`.
+
+        Parameters
+        ----------
+        Q : ndarray (F, n_dof)
+            Angles [rad] of each frame.
+        rest : ndarray (size - n_dof,)
+            The non-angle part of ``theta`` (lengths, bases, marker coordinates).
+        jac : bool
+            Also return the Jacobians.
+
+        Returns
+        -------
+        P : ndarray (F, M, 3)
+            Marker positions [m] in the palm frame.
+        J : ndarray (F, 3M, size), only with ``jac``
+            ``dP/dtheta`` of each frame.
+        """
+        R, o = self.link_frames(Q)
+        P, J = self._markers(np.asarray(rest, float), R, o, jac)
+        return (P, J) if jac else P
+
+    @cached_property
+    def _masks(self) -> tuple[np.ndarray, ...]:
+        """Ancestor masks as floats: marker-DoF, marker-length, marker-base, link-length, link-base."""
+        return tuple(a.astype(float) for a in (self.A_m_dof, self.A_m_len, self.A_m_base,
+                                               self.A_link_len, self.A_link_base))
+
+    @cached_property
+    def _fk_plan(self):
+        """Joints in topological order with their parent / child links, origins and DoFs."""
+        tree = self.model.tree
+        depth = np.zeros(len(self.links), int)
+        order: list[int] = []
+        todo = list(range(len(tree.joint_names)))
+        done = {0}
+        while todo:  # parents before children (the file order need not be topological)
+            ready = [i for i in todo if int(tree.joint_parent[i]) in done]
+            if not ready:  # pragma: no cover - the URDF check rejects cycles and forests
+                raise ValueError("kinematic tree has a cycle")
+            for i in ready:
+                order.append(i)
+                done.add(int(tree.joint_child[i]))
+                depth[tree.joint_child[i]] = depth[tree.joint_parent[i]] + 1
+            todo = [i for i in todo if i not in ready]
+        dof = tree.joint_dof
+        axis = np.zeros((len(tree.joint_names), 3))
+        axis[dof >= 0] = self.dof_axis[dof[dof >= 0]]
+        return order, tree.joint_parent, tree.joint_child, tree.joint_origin, dof, axis
+
+    def link_frames(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Link rotations (F, n_links, 3, 3) and origins (F, n_links, 3) [m], root frame.
+
+        Forward kinematics of the joint table for angles ``Q`` (F, n_dof) [rad]: a
+        child link's frame is its parent's, times the joint origin, times the rotation
+        about the joint axis (Rodrigues); the root link is the identity.
+        """
+        Q = np.atleast_2d(np.asarray(Q, float))
+        F = len(Q)
+        order, jpar, jchild, origin, dof, axis = self._fk_plan
+        R = np.zeros((F, len(self.links), 3, 3))
+        o = np.zeros((F, len(self.links), 3))
+        R[:, 0] = np.eye(3)
+        for i in order:
+            p, c = int(jpar[i]), int(jchild[i])
+            Rp = R[:, p]
+            o[:, c] = o[:, p] + Rp @ origin[i, :3, 3]
+            Ro = Rp @ origin[i, :3, :3]
+            if dof[i] >= 0:
+                a = axis[i]
+                K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+                th = Q[:, dof[i]]
+                rot = (np.eye(3) + np.sin(th)[:, None, None] * K
+                       + (1 - np.cos(th))[:, None, None] * (K @ K))
+                Ro = Ro @ rot
+            R[:, c] = Ro
+        return R, o
+
+    def _markers(self, rest: np.ndarray, R: np.ndarray, o: np.ndarray, jac: bool):
+        """Markers (F, M, 3) and, with ``jac``, ``dP/dtheta`` (F, 3M, size) from link frames."""
         n, nL = self.n, self.nL
-        M = len(P)
-        Rm = R[self.m_link]
-        R0 = R[0]
-        J = np.zeros((M, 3, self.size))
-        w = np.einsum("dij,dj->di", R[self.dof_child], self.dof_axis)
-        jo = o[self.dof_child]
-        for i in range(n):
-            J[:, :, i] = self.A_m_dof[:, i, None] * np.cross(w[i], P - jo[i])
-        for k in range(nL):
-            J[:, :, n + k] = self.A_m_len[:, k, None] * step[k]
+        theta0 = np.concatenate([np.zeros(n), rest])
+        L = rest[:nL]
+        o = o.copy()
+        F = len(R)
+        step = (np.einsum("flij,lj->fli", R[:, self.len_parent], self.len_u) if nL
+                else np.zeros((F, 0, 3)))
+        o += np.einsum("kl,flj->fkj", self._masks[3], step * (L - self.L0)[:, None])
+        R0 = R[:, 0]  # root link: a base translation moves its subtree by R0 db
+        db = (self.bases(theta0) - self.B0)
+        o += np.einsum("kb,fja,ba->fkj", self._masks[4], R0, db)
+        local = self.offsets(theta0)
+        Rm = R[:, self.m_link]
+        P = o[:, self.m_link] + np.einsum("fmij,mj->fmi", Rm, local)
+        if not jac:
+            return P, None
+        return P, self._jacobian(R, o, P, step)
+
+    def _jacobian(self, R, o, P, step) -> np.ndarray:
+        """Jacobians dP/dtheta (F, 3M, size) from the link frames of :meth:`_markers`."""
+        n, nL = self.n, self.nL
+        F, M = P.shape[:2]
+        Rm = R[:, self.m_link]
+        R0 = R[:, 0]
+        J = np.zeros((F, M, 3, self.size))
+        w = np.einsum("fdij,dj->fdi", R[:, self.dof_child], self.dof_axis)  # (F, n, 3)
+        arm = P[:, :, None, :] - o[:, None, self.dof_child]  # (F, M, n, 3)
+        mask = self._masks[0][None]  # (1, M, n): the DoF moves the marker
+        for i, (j, k) in enumerate(((1, 2), (2, 0), (0, 1))):  # (w x arm)_i
+            J[:, :, i, :n] = mask * (w[:, None, :, j] * arm[..., k] - w[:, None, :, k] * arm[..., j])
+        if nL:
+            J[:, :, :, n:n + nL] = np.einsum("mk,fki->fmik", self._masks[1], step)
         for mt in np.flatnonzero(self.tie >= 0):
-            J[mt, :, n + self.tie[mt]] += self.frac[mt] * Rm[mt] @ self.basis[mt, :, 0]
-        for b in range(len(self.base_joint)):
-            for a in range(3):
-                J[:, :, n + nL + 3 * b + a] = self.A_m_base[:, b, None] * R0[:, a]
-        for c, (m, d) in enumerate(self.coef_index):
-            J[m, :, self.c0 + c] = Rm[m] @ self.basis[m, :, d]
-        return J.reshape(3 * M, -1)
+            J[:, mt, :, n + self.tie[mt]] += self.frac[mt] * (Rm[:, mt] @ self.basis[mt, :, 0])
+        nb = len(self.base_joint)
+        if nb:
+            Jb = np.einsum("mb,fia->fmiba", self._masks[2], R0)
+            J[:, :, :, n + nL:n + nL + 3 * nb] = Jb.reshape(F, M, 3, 3 * nb)
+        if self.nC:
+            mc = np.array([m for m, _ in self.coef_index], int)
+            dc = np.array([d for _, d in self.coef_index], int)
+            cols = np.einsum("fcij,cj->fci", Rm[:, mc], self.basis[mc, :, dc])  # (F, nC, 3)
+            J[:, mc, :, self.c0 + np.arange(self.nC)] = cols.transpose(1, 0, 2)
+        return J.reshape(F, 3 * M, -1)
 
     def urdf_text(self, L: np.ndarray, bases: np.ndarray | None = None) -> str:
         """The model's URDF with translations ``u_j L_j`` and ``bases``.
