@@ -11,7 +11,7 @@ uncalibrated bundled model (zero offsets 0).
 
 Scenarios (defaults unless stated):
 
-* ``rom``      reference (1.5 s still) + a 10 s ROM trial (20 Hz): RMS < 1 deg; every
+* ``rom``      reference (1.5 s still) + a 10 s ROM trial (100 Hz; ``--rom-hz``): RMS < 1 deg; every
                locatable segment length (not the distal phalanges) within 1 mm;
 * ``ref``      reference only: < 2 deg and never worse than uncalibrated;
 * ``ext03``    a near-straight reference (thumb +-10, flexions +-8, abductions +-5 deg),
@@ -121,6 +121,9 @@ def one_seed(seed: int, rom_hz: float = 100.0, cfg: CalibrationConfig | None = N
     r_noise = calibrate(nominal, noisy_ref, rom=[noisy_rom], config=cfg)
     out["noise"] = rms_deg(angles(r_noise.model, r_noise.zero_offsets, post), q_rel)
     out["coverage_noise"] = coverage(r_noise, subj, tv)
+    # posterior sd of the locatable lengths with noise (the proximal ones set the joint centres)
+    out["sd_len_noise_mm"] = max(p["sd"] * 1e3 for p in r_noise.parameters
+                                 if p["kind"] == "length" and "distal" not in p["name"])
     # straight reference
     rng = np.random.default_rng(30_000 + seed)
     for key, mis, cfg in (("ext03", 0.0, CalibrationConfig(reference="extended",
@@ -151,14 +154,14 @@ def main(argv=None) -> int:
           f"{args.rom_hz:g} Hz, {cfg.rom_frames} + {cfg.holdout_frames} ROM frames")
     rows = []
     hdr = ("seed", "rom", "ref", "unc", "ext03", "unc", "ext2", "unc", "left", "noise",
-           "len_mm", "cover", "cov_n", "rom_s")
+           "len_mm", "cover", "cov_n", "sdL_n", "rom_s")
     print(" ".join(f"{h:>6}" for h in hdr))
     for seed in range(args.first, args.first + args.seeds):
         r = one_seed(seed, args.rom_hz, cfg)
         rows.append(r)
         vals = (seed, r["rom"], r["ref"], r["unc"], r["ext03"], r["ext03_unc"], r["ext2"],
                 r["ext2_unc"], r["left"], r["noise"], r["len_err_mm"], r["coverage"],
-                r["coverage_noise"], r["rom_s"])
+                r["coverage_noise"], r["sd_len_noise_mm"], r["rom_s"])
         print(" ".join(f"{v:6.2f}" if isinstance(v, float) else f"{v:6d}" for v in vals),
               flush=True)
 
@@ -175,7 +178,10 @@ def main(argv=None) -> int:
         print(f"  uncalibrated / ours ({k}): min {ratio.min():.2f}, median "
               f"{np.median(ratio):.2f}   target >= {need:g}")
     print(f"  left - rom: max |diff| {np.max(np.abs(col('left') - col('rom'))):.2e} deg")
-    print(f"  noise - rom: max {np.max(col('noise') - col('rom')):.3f} deg   target < 0.3")
+    extra = col("noise") - col("rom")
+    print(f"  noise - rom: median {np.median(extra):.3f}, max {extra.max():.3f} deg   target < 0.3")
+    print(f"  posterior sd of the locatable lengths with 0.3 mm noise: median of the worst "
+          f"{np.median(col('sd_len_noise_mm')):.2f} mm, max {col('sd_len_noise_mm').max():.2f} mm")
     print(f"locatable segment lengths: max error {col('len_err_mm').max():.2f} mm (target 1)")
     cov = col("coverage")
     print(f"2-sd coverage: mean {cov.mean():.3f}, min {cov.min():.3f} (target 0.90-0.98)")

@@ -55,7 +55,12 @@ def test_calibrate_cli_writes_subject_with_rom_frames_and_summary(both, capsys):
     d, post, q_rel = both["right"]
     cal = json.loads((d / "subject" / "calibration.json").read_text())
     assert cal["side"] == "right" and cal["frames"]["rom_trials"] == [str(d / "rom.trc")]
-    assert len(cal["frames"]["used"]) == 30 and cal["held_out"]["n_frames"] == 10
+    # the default fits every usable frame (up to 500) but 10 held out; frames repeating
+    # one already picked (the ROM trial rests at the reference between motions) are skipped
+    used = {f["frame"] for f in cal["frames"]["used"]}
+    held = {f["frame"] for f in cal["frames"]["held_out"]}
+    assert len(used) == len(cal["frames"]["used"]) and not used & held
+    assert cal["held_out"]["n_frames"] == len(held) == 10 and 80 <= len(used) + 10 <= 100
     assert cal["frames"]["reference"]["t0_s"] >= 0.2 and cal["frames"]["reference"]["t1_s"] <= 1.2
     assert cal["settings"]["calibration"]["reference"] == "natural"
     sub = load_subject(d / "subject")

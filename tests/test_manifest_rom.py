@@ -34,7 +34,8 @@ def test_batch_calibrates_from_an_opening_window_and_a_rom_trial(tmp_path):
     rep = run_batch(tmp_path, tmp_path / "out", jobs=0, progress=False)
     assert rep.failed == 0 and rep.subjects_calibrated == 1
     cal = json.loads((tmp_path / "out" / "subjects" / "s01" / "calibration.json").read_text())
-    assert cal["frames"]["reference"]["t1_s"] <= 1.0 and len(cal["frames"]["used"]) == 30
+    # every usable frame of the 100-frame ROM trial but the 10 held out (repeats skipped)
+    assert cal["frames"]["reference"]["t1_s"] <= 1.0 and 70 <= len(cal["frames"]["used"]) <= 90
     assert cal["frames"]["rom_trials"] == [str(tmp_path / "s01" / "rom.trc")]
     q_ref = np.array([cal["zero_offsets"]["rad"][d] for d in cal["zero_offsets"]["dof_names"]])
     # measured: max 4.5 deg (MP; TI 3.9): a link with one marker trades the marker's

@@ -212,7 +212,10 @@ class CalibrationConfig:
         offset): 2 mm for markers stuck on by hand, 0.3 mm for markers placed where
         the marker set says.
     rom_frames : int
-        Range-of-motion frames used in the fit (chosen for diversity).
+        Range-of-motion frames used in the fit (chosen for diversity; every usable
+        frame when the trials have fewer): 500, about 5 s of a 100 Hz trial's frames,
+        4 s CPU (the fit is information-limited: 30 frames gave 0.3 mm marker noise
+        0.7-1.0 deg extra, 500 frames 0.26-0.58 deg).
     holdout_frames : int
         Further range-of-motion frames held out for cross-validated residuals.
     fit_lengths, fit_offsets, fit_markers : bool
@@ -226,7 +229,7 @@ class CalibrationConfig:
     max_flexion_deg: float = 25.0
     reference: str = "natural"
     marker_sd_mm: float = 2.0
-    rom_frames: int = 30
+    rom_frames: int = 500
     holdout_frames: int = 10
     fit_lengths: bool = True
     fit_offsets: bool = True

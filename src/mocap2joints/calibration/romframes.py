@@ -63,7 +63,7 @@ def rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: Calibratio
     starts = [np.nan_to_num(ref_target[g].ravel()) for g in groups]
     order = farthest_points(feats, starts, config.rom_frames + config.holdout_frames)
     R, H = config.rom_frames, config.holdout_frames
-    stride = max(2, (R + H) // max(H, 1))
+    stride = max(2, len(order) // max(H, 1))  # held-out frames spread over the whole order
     held_pos = set(range(1, len(order), stride)) if H else set()
     held_pos = set(sorted(held_pos)[:H])
     fit_idx = np.array([i for k, i in enumerate(order) if k not in held_pos][:R], int)

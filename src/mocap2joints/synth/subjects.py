@@ -119,9 +119,12 @@ def reference_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate
                               meta={"synthetic": True})
 
 
-def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: float = 50.0,
+def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: float = 100.0,
               duration_s: float = 10.0, noise_m: float = 0.0) -> MarkerTrajectories:
-    """A range-of-motion trial (:func:`~mocap2joints.synth.hands.rom_angles`) [m, S_MC]."""
+    """A range-of-motion trial (:func:`~mocap2joints.synth.hands.rom_angles`) [m, S_MC].
+
+    Sampled at 100 Hz by default, the low end of real ROM captures (100-240 Hz).
+    """
     from mocap2joints.synth.dataset import _limits
 
     n = int(round(duration_s * rate_hz))
@@ -134,7 +137,7 @@ def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: f
 
 
 def rest_then_rom_trial(subject: RealisticSubject, rng: np.random.Generator, *,
-                        rate_hz: float = 50.0, rest_s: float = 1.5, rom_s: float = 10.0,
+                        rate_hz: float = 100.0, rest_s: float = 1.5, rom_s: float = 10.0,
                         noise_m: float = 0.0) -> tuple[MarkerTrajectories, np.ndarray]:
     """A trial that opens with the hand at rest, then a range of motion (no static trial).
 
