@@ -45,7 +45,7 @@ from mocap2joints.synth.subjects import (
 from mocap2joints.trajectories import MarkerTrajectories
 
 EXT = CalibrationConfig(reference="extended")
-#: Small frame counts keep the tests fast (the defaults are 30 + 10).
+#: Small frame counts keep the tests fast (the defaults are 500 + 10).
 FAST = dict(rom_frames=20, holdout_frames=4)
 
 RATE = 480.0
