@@ -73,6 +73,15 @@ def test_positive_flexion_moves_fingertip_palmar(hand):
     assert hand.marker_positions(q)[tip, 2] < hand.marker_positions(q0)[tip, 2] - 0.01
 
 
+def test_parameter_limits_are_the_loaded_models(hand):
+    """``HandParams.limits`` (parameter file) equals Pinocchio's limits of the generated URDF."""
+    lo, hi = load_hand_params().limits(hand.dof_names[::-1])
+    np.testing.assert_allclose(lo[::-1], hand.lower, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(hi[::-1], hand.upper, rtol=0, atol=1e-12)
+    with pytest.raises(ModelError, match="no joint 'XX'"):
+        load_hand_params().limits(["XX"])
+
+
 def test_second_markerset_and_tiny_model():
     alt = load_model(None, model_path("markers_tipmid.yaml"))
     assert alt.n_markers == 13 and alt.dof_names == DOF_NAMES

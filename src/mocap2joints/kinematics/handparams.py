@@ -84,6 +84,15 @@ class HandParams:
         return replace(self, chains=tuple(chain if c.name == chain.name else c
                                           for c in self.chains))
 
+    def limits(self, dof_names) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper joint limits [rad] of the named joints, in that order."""
+        joints = {j.name: j for c in self.chains for j in c.joints}
+        missing = [d for d in dof_names if d not in joints]
+        if missing:
+            raise ModelError(f"no joint {', '.join(map(repr, missing))} in hand {self.name!r}")
+        return (np.array([joints[d].lower for d in dof_names]),
+                np.array([joints[d].upper for d in dof_names]))
+
     def to_dict(self) -> dict:
         """Plain dict in the parameter-file schema (angles in degrees)."""
         chains = {}

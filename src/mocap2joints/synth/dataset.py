@@ -173,18 +173,12 @@ class SynthSubject:
     @property
     def lower(self) -> np.ndarray:
         """Joint lower limits [rad], canonical order."""
-        return _limits(self.params)[0]
+        return self.params.limits(DOF_NAMES)[0]
 
     @property
     def upper(self) -> np.ndarray:
         """Joint upper limits [rad], canonical order."""
-        return _limits(self.params)[1]
-
-
-def _limits(params: HandParams) -> tuple[np.ndarray, np.ndarray]:
-    joints = {j.name: j for c in params.chains for j in c.joints}
-    return (np.array([joints[d].lower for d in DOF_NAMES]),
-            np.array([joints[d].upper for d in DOF_NAMES]))
+        return self.params.limits(DOF_NAMES)[1]
 
 
 @dataclass(frozen=True, eq=False)

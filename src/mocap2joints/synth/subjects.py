@@ -125,11 +125,9 @@ def rom_trial(subject: RealisticSubject, rng: np.random.Generator, *, rate_hz: f
 
     Sampled at 100 Hz by default, the low end of real ROM captures (100-240 Hz).
     """
-    from mocap2joints.synth.dataset import _limits
-
     n = int(round(duration_s * rate_hz))
     t = np.arange(n) / rate_hz
-    lo, hi = _limits(subject.params)
+    lo, hi = subject.params.limits(DOF_NAMES)
     Q = rom_angles(subject.q_ref, lo, hi, t)
     names = tuple(m.name for m in subject.markerset.markers)
     return MarkerTrajectories(_to_capture(subject, subject.markers_H(Q), rng, noise_m), names,
@@ -143,10 +141,8 @@ def rest_then_rom_trial(subject: RealisticSubject, rng: np.random.Generator, *,
 
     Returns the markers [m, S_MC] and the true absolute angles (T, n_dof) [rad].
     """
-    from mocap2joints.synth.dataset import _limits
-
     n_rest, n_rom = int(round(rest_s * rate_hz)), int(round(rom_s * rate_hz))
-    lo, hi = _limits(subject.params)
+    lo, hi = subject.params.limits(DOF_NAMES)
     Q = np.vstack([np.broadcast_to(subject.q_ref, (n_rest, len(lo))),
                    rom_angles(subject.q_ref, lo, hi, np.arange(n_rom) / rate_hz)])
     names = tuple(m.name for m in subject.markerset.markers)
@@ -160,9 +156,7 @@ def posture_frames(subject: RealisticSubject, rng: np.random.Generator, n: int, 
 
     Angles are uniform over the middle 80 % of each joint's range.
     """
-    from mocap2joints.synth.dataset import _limits
-
-    lo, hi = _limits(subject.params)
+    lo, hi = subject.params.limits(DOF_NAMES)
     Q = lo + (hi - lo) * rng.uniform(0.1, 0.9, (n, len(lo)))
     names = tuple(m.name for m in subject.markerset.markers)
     X = _to_capture(subject, subject.markers_H(Q), rng, noise_m)
