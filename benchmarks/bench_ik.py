@@ -19,6 +19,9 @@ noise.
 * per-chain / arrowhead vs whole tree: ``solve_ik`` against the whole-tree LM
             (``_solve_ik_whole``) of this tree on the same frames, interleaved, medians;
             the largest angle difference (target <= 1e-6 rad).
+* fixed palm, where the time goes: the compiled per-chain loop (``chain_frames``) alone
+            vs ``solve_ik`` on the same frames (the difference is the Python wrapper:
+            packing the block, the per-frame statistics), with the LM trials per frame.
 * scipy:    ``scipy.optimize.least_squares`` per frame (TRF with bounds, 2-point
             finite-difference Jacobian, warm start) on a Python residual built from
             ``HandModel.marker_positions`` (Pinocchio FK); only ``--scipy-frames``
@@ -221,6 +224,11 @@ def side_by_side(args):
           f" deg, fixed palm {acc['ours']['fixed']:.3f} deg; baseline joint palm "
           f"{acc['base']['joint']:.3f} deg, fixed palm {acc['base']['fixed']:.3f} deg")
     jp = min(ratio["joint palm, noise-free"], ratio["joint palm, 0.5 mm"])
+    f0 = T / np.median(rec["ours", 0])
+    f1 = T / np.median(rec["ours", 1])
+    print(f"  target: fixed palm >= 150k / >= 100k frames/s noise-free / 0.5 mm "
+          f"({'met' if f0 >= 150e3 and f1 >= 100e3 else 'NOT met'}: {f0:,.0f} / {f1:,.0f} at "
+          f"load {os.getloadavg()[0]:.1f})")
     print(f"  target: joint palm >= 2x the baseline ({'met' if jp >= 2.0 else 'NOT met'}: "
           f"{jp:.2f}x); same optimum <= 1e-6 rad "
           f"({'met' if max(diffs) <= 1e-6 else 'NOT met'}: {max(diffs):.1e})")
@@ -253,6 +261,45 @@ def oracle(args, hand, Q, P, X):
         fa, fb = T / np.median(ta), T / np.median(tb)
         print(f"  {label:24s} {fa:11,.0f} {fb:11,.0f} {fa / fb:5.2f}x {diff:15.1e}")
     print(f"  same optimum as the whole tree <= 1e-6 rad: {'met' if worst <= 1e-6 else 'NOT met'}")
+    wrapper_split(args, hand, Q, P, X)
+
+
+def wrapper_split(args, hand, Q, P, X):
+    """Fixed palm: the compiled per-chain loop alone vs ``solve_ik`` (its Python wrapper)."""
+    import numpy as np
+
+    from mocap2joints.config import IKConfig
+    from mocap2joints.ik import _kernel as K
+    from mocap2joints.ik._chain import chain_frames
+    from mocap2joints.ik.solver import _kernel_inputs, _packed, solve_ik
+
+    T = args.frames
+    pk = _packed(hand, False)
+    c = IKConfig()
+    cfg = K.KSettings(int(c.max_iter), float(c.tol_step), float(c.tol_cost), float(c.damping),
+                      int(c.restarts), c.max_rms_mm * 1e-3, c.max_marker_mm * 1e-3)
+    nj, M = pk.n_joints, hand.n_markers
+    print("  fixed palm, where the time goes (median CPU time of "
+          f"{args.repeats} interleaved runs): compiled per-chain loop (chain_frames) vs solve_ik")
+    for label, D in (("noise-free", P), ("0.5 mm", X)):
+        tk, ts = [], []
+        for _ in range(args.repeats):
+            Xz, W, valid, partial = _kernel_inputs(D, np.asarray(hand.markerset.weights, float))
+            out = K.KOut(np.empty((T, nj)), np.empty((T, 3, 4)), np.full((T, M), np.nan),
+                         np.zeros(T, np.int64), np.zeros(T, bool), np.zeros((T, nj), bool))
+            c1 = time.process_time()
+            done = chain_frames(0, K.KFrames(Xz, W, valid, partial), pk.to_joint(Q[0]),
+                                pk.kernel_tree, pk.kernel_markers, cfg, pk.split, out)
+            tk.append(time.process_time() - c1)
+            c0 = time.process_time()
+            res = solve_ik(hand, D, q0=Q[0])
+            ts.append(time.process_time() - c0)
+        fk, fs = T / np.median(tk), T / np.median(ts)
+        print(f"  {label:12s} chain_frames {fk:9,.0f} frames/s ({done} of {T} frames settled, "
+              f"{out.iters.mean():.2f} LM trials per frame over the {len(pk.split.cj) - 1} chains); "
+              f"solve_ik "
+              f"{fs:9,.0f} frames/s; wrapper {1e6 * (1 / fs - 1 / fk):.2f} us/frame; angles "
+              f"max |dq| {np.nanmax(np.abs(pk.to_dof(out.Q) - res.angles)):.1e} rad")
 
 
 def scipy_baseline(args, hand, Q, X):
