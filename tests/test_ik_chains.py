@@ -51,17 +51,48 @@ def test_chain_solve_matches_the_whole_tree_on_noisy_frames(hand):
     _compare(a, b)
     assert a.converged.all()
     # the kernel really took the chain path: it settles every one of these frames
+    done, angles = _chain_path(hand, X, Q[0])
+    assert done == T
+    np.testing.assert_allclose(angles, a.angles, rtol=0, atol=1e-12)
+
+
+def _chain_path(hand, X, q0):
+    """(frames the per-chain solve settles before it needs the whole tree, their angles)."""
+    from mocap2joints.ik._chain import chain_frames
+
+    T = X.shape[0]
     pk = _packed(hand, False)
     Xz, W, valid, partial = _kernel_inputs(X, np.asarray(hand.markerset.weights, float))
     nj, M = pk.n_joints, hand.n_markers
     out = K.KOut(np.empty((T, nj)), np.empty((T, 3, 4)), np.full((T, M), np.nan),
                  np.zeros(T, np.int64), np.zeros(T, bool), np.zeros((T, nj), bool))
     settings = K.KSettings(50, 1e-10, 1e-14, 1e-3, 3, 5e-3, 10e-3)
-    from mocap2joints.ik._chain import chain_frames
-    done = chain_frames(0, K.KFrames(Xz, W, valid, partial), pk.to_joint(Q[0]),
+    done = chain_frames(0, K.KFrames(Xz, W, valid, partial), pk.to_joint(q0),
                         pk.kernel_tree, pk.kernel_markers, settings, pk.split, out)
+    return done, pk.to_dof(out.Q)
+
+
+def test_chain_solve_matches_the_whole_tree_with_joints_held_on_their_limits(hand):
+    """Every other DoF's truth 0.03 rad beyond a limit: the optimum holds it on the bound.
+
+    Exercises the per-chain active set (held variables, clamped moves) on frames the
+    chain path settles itself; the whole-tree LM on the same frames is the oracle.
+    """
+    rng = np.random.default_rng(21)
+    T = 400
+    Q = _smooth_motion(hand, T, rng)
+    beyond = np.arange(hand.n_dof) % 2 == 0
+    Q[:, beyond] = np.where(rng.random(beyond.sum()) < 0.5, hand.lower[beyond] - 0.03,
+                            hand.upper[beyond] + 0.03)
+    X = hand.marker_positions_many(Q) + rng.normal(0, NOISE_M, (T, hand.n_markers, 3))
+    q0 = np.clip(Q[0], hand.lower, hand.upper)
+    a = solve_ik(hand, X, q0=q0)
+    b = _solve_ik_whole(hand, X, q0=q0)
+    _compare(a, b)
+    assert a.at_limits[:, beyond].mean() > 0.9  # the case asked for: joints held on a bound
+    done, angles = _chain_path(hand, X, q0)
     assert done == T
-    np.testing.assert_allclose(pk.to_dof(out.Q), a.angles, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(angles, a.angles, rtol=0, atol=1e-12)
 
 
 def test_hard_frames_go_to_the_whole_tree_and_match(hand):
