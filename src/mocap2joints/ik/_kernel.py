@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mocap2joints.ik._box import clamp_to_box, held_at_bound, onto_box
 from mocap2joints.ik._bundles import (
     KFrames,
     KMarkers,
@@ -67,7 +68,12 @@ __all__ = ["PackedTree", "pack_tree", "solve_batch", "KFrames", "KMarkers", "KOu
            "KSplit", "KTrace", "KTree", "empty_trace"]
 
 LAMBDA_MAX = 1e12      # damping this large without a descent step: stationary (stop)
-BOUND_EPS = 1e-12      # a joint this close to a bound [rad] is on it
+FTINY = 1e-30          # a cost this small [m^2] is an exact fit
+
+# outcome of _next_trial
+TRIAL = 0              # a trial pose is in ws.qt, ws.Rt, ws.tt
+CONVERGED = 1          # a stopping test is met
+GAVE_UP = 2            # no step (iteration limit, or no positive definite damping)
 
 
 # ---------------------------------------------------------------- LM pieces
@@ -79,16 +85,78 @@ def step(q, lam, fixed, tree, ws):
     damped system ``(H + lam diag(H)) delta = -g`` (``ws.H``, ``ws.g``) is solved for the
     others; any variable whose step would leave its box is moved exactly onto the
     bound, held, and the rest re-solved with that move accounted for, until the step
-    is feasible.  The step is left in ``ws.delta``, the held variables in ``ws.act``.
-    Returns False when the damped matrix is not positive definite.
+    is feasible.
+
+    Parameters
+    ----------
+    q : (nj,) ndarray
+        The joint angles [rad].
+    lam : float
+        The damping.
+    fixed : (nv,) bool ndarray
+        Variables not determined by the frame's markers (held at their value).
+    tree : KTree
+        The kinematic tree (variable tree and bounds).
+    ws : KWork
+        Reads the normal equations ``H``, ``g``; the step is left in ``ws.delta``, the
+        held variables in ``ws.act``.
+
+    Returns
+    -------
+    bool
+        False: the damped matrix is not positive definite.
     """
     return _step(q, ws.H, ws.g, lam, fixed, tree.lo, tree.hi, tree.r0, tree.vparent, ws.act,
                  ws.delta, ws.A, ws.rhs, ws.tmp)
 
 
+@njit(cache=True, inline="always")
+def _step_system(H, g, lam, floor, moved, vparent, act, delta, A, rhs, tmp):
+    """The damped system of a step on the free variables: matrix ``A`` and ``rhs``.
+
+    Parameters
+    ----------
+    H, g : (nv, nv), (nv,) ndarray
+        The normal equations (lower triangle of ``H`` along the variable tree).
+    lam, floor : float
+        The damping and the floor of the scaling ``max(diag H, floor)``.
+    moved : bool
+        Some variables were clamped onto a bound (their ``delta`` is the move, held).
+    vparent : (nv,) int ndarray
+        The variable tree.
+    act : (nv,) bool ndarray
+        Held variables (identity rows, no coupling, ``rhs`` 0).
+    delta : (nv,) ndarray
+        The step so far (its free part is zeroed).
+    A, rhs, tmp : ndarray
+        Receive the damped matrix (nv, nv), the right-hand side ``-g - H[:, held]
+        delta[held]`` (nv,); ``tmp`` is scratch.
+    """
+    n = vparent.shape[0]
+    if moved:
+        for v in range(n):
+            if not act[v]:
+                delta[v] = 0.0
+        sym_mv(H, vparent, delta, tmp)
+        for v in range(n):
+            rhs[v] = 0.0 if act[v] else -g[v] - tmp[v]
+    else:
+        for v in range(n):
+            rhs[v] = 0.0 if act[v] else -g[v]
+    for k in range(n):
+        if act[k]:
+            A[k, k] = 1.0
+        else:
+            A[k, k] = H[k, k] + lam * max(H[k, k], floor)
+        i = vparent[k]
+        while i >= 0:
+            A[k, i] = 0.0 if (act[k] or act[i]) else H[k, i]
+            i = vparent[i]
+
+
 @njit(cache=True)
 def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
-    """:func:`step` on the arrays."""
+    """:func:`step` on the arrays (``lo``, ``hi``, ``act``, ``delta`` per variable)."""
     n = vparent.shape[0]
     dmax = 0.0
     for v in range(n):
@@ -96,35 +164,9 @@ def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
     floor = 1e-12 * dmax if dmax > 0.0 else 1e-30
     for v in range(n):
         delta[v] = 0.0
-        act[v] = fixed[v]
-        if v >= r0 and not fixed[v]:
-            j = v - r0
-            if q[j] - lo[v] <= BOUND_EPS and g[v] > 0.0:
-                act[v] = True
-            elif hi[v] - q[j] <= BOUND_EPS and g[v] < 0.0:
-                act[v] = True
-    moved = False
+        act[v] = fixed[v] or (v >= r0 and held_at_bound(q[v - r0], lo[v], hi[v], g[v]))
     for _round in range(n + 1):
-        # rhs = -g - H[:, held] delta[held]  (only clamped variables have delta != 0)
-        if moved:
-            for v in range(n):
-                if not act[v]:
-                    delta[v] = 0.0
-            sym_mv(H, vparent, delta, tmp)
-            for v in range(n):
-                rhs[v] = 0.0 if act[v] else -g[v] - tmp[v]
-        else:
-            for v in range(n):
-                rhs[v] = 0.0 if act[v] else -g[v]
-        for k in range(n):
-            if act[k]:
-                A[k, k] = 1.0
-            else:
-                A[k, k] = H[k, k] + lam * max(H[k, k], floor)
-            i = vparent[k]
-            while i >= 0:
-                A[k, i] = 0.0 if (act[k] or act[i]) else H[k, i]
-                i = vparent[i]
+        _step_system(H, g, lam, floor, _round > 0, vparent, act, delta, A, rhs, tmp)
         if not ltl(A, vparent):
             return False
         ltl_solve(A, vparent, rhs)
@@ -134,25 +176,32 @@ def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
                 continue
             d = rhs[v]
             if v >= r0:
-                j = v - r0
-                if q[j] + d > hi[v]:
-                    d = hi[v] - q[j]
-                    act[v] = True
-                    new = True
-                elif q[j] + d < lo[v]:
-                    d = lo[v] - q[j]
-                    act[v] = True
-                    new = True
+                d, hit = clamp_to_box(q[v - r0], d, lo[v], hi[v])
+                act[v] = hit
+                new = new or hit
             delta[v] = d
         if not new:
             break
-        moved = True
     return True
 
 
 @njit(cache=True)
 def _record(trace, i, F, q, accepted):
-    """Entry ``i`` of the LM trace (the caller checks that it has room)."""
+    """Entry ``i`` of the LM trace (the caller checks that it has room).
+
+    Parameters
+    ----------
+    trace : KTrace
+        The trace, written in place.
+    i : int
+        The entry (0: the start, then the trials).
+    F : float
+        The cost [m^2].
+    q : (nj,) ndarray
+        The joint angles [rad].
+    accepted : bool
+        The trial was accepted.
+    """
     trace.cost[i] = F
     trace.q[i, :] = q
     trace.acc[i] = 1 if accepted else 0
@@ -160,13 +209,24 @@ def _record(trace, i, F, q, accepted):
 
 @njit(cache=True, inline="always")
 def _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S):
-    """Trial pose (qt, Rt, tt) of the step ``delta``, inside the box."""
+    """Trial pose (qt, Rt, tt) of the step ``delta``, inside the box.
+
+    Parameters
+    ----------
+    q, Rc, tc : ndarray
+        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
+    delta, act, lo, hi : (nv,) ndarray
+        The step, the held variables, the bounds.
+    r0 : int
+        The first joint variable (6 with a free root, else 0).
+    qt, Rt, tt : ndarray
+        Receive the trial pose.
+    S : (2, 3, 3) ndarray
+        Scratch.
+    """
     for j in range(q.shape[0]):
         v = r0 + j
-        x = q[j] + delta[v]
-        if act[v] and delta[v] != 0.0:  # clamped onto a bound: exactly there
-            x = hi[v] if delta[v] > 0.0 else lo[v]
-        qt[j] = min(max(x, lo[v]), hi[v])
+        qt[j] = onto_box(q[j], delta[v], act[v], lo[v], hi[v])
     if r0 > 0:
         exp_left(delta, Rc, tc, Rt, tt, S)
     else:
@@ -176,7 +236,24 @@ def _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S):
 
 @njit(cache=True, inline="always")
 def _predicted(H, g, delta, tmp, vparent):
-    """(largest |step|, decrease of the undamped model) of the step ``delta``."""
+    """(largest |step|, decrease of the undamped model) of the step ``delta``.
+
+    Parameters
+    ----------
+    H, g : (nv, nv), (nv,) ndarray
+        The normal equations.
+    delta : (nv,) ndarray
+        The step.
+    tmp : (nv,) ndarray
+        Scratch.
+    vparent : (nv,) int ndarray
+        The variable tree.
+
+    Returns
+    -------
+    tuple
+        (``max |delta|``, ``-(g.delta + delta.H.delta / 2)``).
+    """
     n = vparent.shape[0]
     dmax = 0.0
     for v in range(n):
@@ -189,88 +266,163 @@ def _predicted(H, g, delta, tmp, vparent):
 
 
 @njit(cache=True, inline="always")
+def _next_trial(q, Rc, tc, F, lam, nu, it, fixed, tree, cfg, ws):
+    """Damped steps from the pose until one is worth a trial, or a stopping test is met.
+
+    Parameters
+    ----------
+    q, Rc, tc : ndarray
+        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
+    F : float
+        The cost at the pose [m^2].
+    lam, nu : float
+        Damping and its growth factor.
+    it : int
+        Trials so far.
+    fixed : (nv,) bool ndarray
+        Variables held (not determined).
+    tree, cfg : KTree, KSettings
+        The kinematic tree and the solver settings.
+    ws : KWork
+        Reads the normal equations ``H``, ``g`` at the pose; the trial pose goes to
+        ``qt``, ``Rt``, ``tt``.
+
+    Returns
+    -------
+    tuple
+        (outcome, lam, nu, pred): ``TRIAL`` with the trial pose in ``ws`` and the model
+        decrease ``pred``; ``CONVERGED`` (negligible step or gain, or no descent at any
+        damping); ``GAVE_UP`` (iteration limit, or no damping makes the matrix
+        positive definite).
+    """
+    lo, hi, r0, vparent = tree.lo, tree.hi, tree.r0, tree.vparent
+    H, g, act, delta, tmp = ws.H, ws.g, ws.act, ws.delta, ws.tmp
+    while it < cfg.max_iter:
+        if not _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, ws.A, ws.rhs, tmp):
+            lam, nu = damp_harder(lam, nu, 1e-3)
+            if lam > LAMBDA_MAX:
+                return GAVE_UP, lam, nu, 0.0
+            continue
+        dmax, pred = _predicted(H, g, delta, tmp, vparent)
+        if dmax <= cfg.tol_step or 0.0 < pred <= cfg.tol_cost * F:
+            return CONVERGED, lam, nu, pred  # the step, or the gain it promises, is negligible
+        if not pred > 0.0:  # no model decrease (a clamped move): damp harder
+            lam, nu = damp_harder(lam, nu, 1e-3)
+            if lam > LAMBDA_MAX:
+                return CONVERGED, lam, nu, pred
+            continue
+        _trial_point(q, Rc, tc, delta, act, lo, hi, r0, ws.qt, ws.Rt, ws.tt, ws.S)
+        return TRIAL, lam, nu, pred
+    return GAVE_UP, lam, nu, 0.0
+
+
+@njit(cache=True, inline="always")
+def _pose_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y):
+    """Kinematics (``Rw``, ``ow``, ``aw``), markers ``Y`` and cost of the pose (q, Rc, tc).
+
+    Parameters
+    ----------
+    q, Rc, tc : ndarray
+        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
+    meas, w : (M, 3), (M,) ndarray
+        The frame's markers [m] and weights.
+    jparent, Rp, tp, ax : ndarray
+        The joints' tree, placements and axes (as :class:`KTree`).
+    mjoint, moff : ndarray
+        The markers' joints and offsets [m] (as :class:`KMarkers`).
+    Rw, ow, aw, Y : ndarray
+        Receive the joint frames and the markers [m].
+
+    Returns
+    -------
+    float
+        ``1/2 sum_k w_k ||Y_k - meas_k||^2`` [m^2].
+    """
+    fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
+    markers_arrays(Rw, ow, mjoint, moff, Y)
+    return cost(Y, meas, w)
+
+
+@njit(cache=True, inline="always")
 def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
     """Bounded LM on one frame from (q, Rc, tc), updated in place.
 
-    Returns (cost, iterations, converged).  The workspace holds the kinematics at the
-    returned point.  ``fresh``: the workspace already holds the kinematics and normal
-    equations at the start point.  When ``trace`` has room, trial costs, trial joint
-    angles and acceptance flags are recorded (entry 0 = start).
+    Parameters
+    ----------
+    q, Rc, tc : ndarray
+        The start pose, replaced by the solution: joint angles (nj,) [rad], palm
+        correction (3, 3) and (3,) [m].
+    meas, w : (M, 3), (M,) ndarray
+        The frame's markers [m] and weights.
+    fixed : (nv,) bool ndarray
+        Variables held (not determined).
+    tree, mk, cfg : KTree, KMarkers, KSettings
+        The kinematic tree, the marker set, the solver settings.
+    ws : KWork
+        The workspace; it holds the kinematics at the returned point.
+    trace : KTrace
+        When it has room, trial costs, trial joint angles and acceptance flags are
+        recorded (entry 0 = start).
+    fresh : bool
+        The workspace already holds the kinematics and normal equations at the start.
+
+    Returns
+    -------
+    tuple
+        (cost [m^2], iterations, converged).
 
     The bundles are unpacked once, here: the iterations call the array-level helpers
     (extracting arrays from a bundle inside the loop costs reference counting on every
     call, a third of the kernel's speed).
     """
-    jparent, Rp, tp, ax, r0, vparent, lo, hi = tree
+    jparent, Rp, tp, ax, r0, vparent = tree[:6]
     mjoint, moff, chain, chain_len = mk
     Rw, ow, aw, Y, Jc, H, g = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g
-    A, rhs, tmp, act, delta = ws.A, ws.rhs, ws.tmp, ws.act, ws.delta
-    qt, Rt, tt, S = ws.qt, ws.Rt, ws.tt, ws.S
+    qt, Rt, tt = ws.qt, ws.Rt, ws.tt
     n_rec = trace.cost.shape[0]
-    if not fresh:
-        fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
-        markers_arrays(Rw, ow, mjoint, moff, Y)
-    F = cost(Y, meas, w)
+    F = (cost(Y, meas, w) if fresh
+         else _pose_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y))
     if n_rec > 0:
         _record(trace, 0, F, q, True)
     if not fresh:
         normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
+    if F <= FTINY:
+        return F, 0, True
     lam = cfg.damping
     nu = 2.0
     it = 0
-    converged = False
-    stale = False
-    ftiny = 1e-30
-    if F <= ftiny:
-        return F, it, True
-    while it < cfg.max_iter:
-        if not _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
-            lam, nu = damp_harder(lam, nu, 1e-3)
-            if lam > LAMBDA_MAX:
-                break
-            continue
-        dmax, pred = _predicted(H, g, delta, tmp, vparent)
-        if dmax <= cfg.tol_step or 0.0 < pred <= cfg.tol_cost * F:
-            converged = True  # the step, or the gain it promises, is negligible
+    stale = False  # the workspace holds the kinematics of a rejected trial
+    while True:
+        outcome, lam, nu, pred = _next_trial(q, Rc, tc, F, lam, nu, it, fixed, tree, cfg, ws)
+        if outcome != TRIAL:
             break
-        if not pred > 0.0:  # no model decrease (a clamped move): damp harder
-            lam, nu = damp_harder(lam, nu, 1e-3)
-            if lam > LAMBDA_MAX:
-                converged = True
-                break
-            continue
-        _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S)
-        fk_arrays(qt, Rt, tt, jparent, Rp, tp, ax, Rw, ow, aw)
-        markers_arrays(Rw, ow, mjoint, moff, Y)
-        Ft = cost(Y, meas, w)
+        Ft = _pose_cost(qt, Rt, tt, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw, Y)
         it += 1
-        accept = Ft < F
         if it < n_rec:
-            _record(trace, it, Ft, qt, accept)
-        if accept:
-            lam = damp_after_accept(lam, F, Ft, pred)
-            nu = 2.0
-            dF = F - Ft
-            Fold = F
-            F = Ft
-            q[:] = qt
-            Rc[:, :] = Rt
-            tc[:] = tt
-            stale = False
-            if F <= ftiny or dF <= cfg.tol_cost * Fold:
-                converged = True
-                break
-            normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
-        else:
-            stale = True
+            _record(trace, it, Ft, qt, Ft < F)
+        stale = not Ft < F
+        if stale:
             lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
             if lam > LAMBDA_MAX:
-                converged = True  # no descent from here at any step length: stationary
+                outcome = CONVERGED  # no descent from here at any step length: stationary
                 break
+            continue
+        lam = damp_after_accept(lam, F, Ft, pred)
+        nu = 2.0
+        dF = F - Ft
+        Fold = F
+        F = Ft
+        q[:] = qt
+        Rc[:, :] = Rt
+        tc[:] = tt
+        if F <= FTINY or dF <= cfg.tol_cost * Fold:
+            outcome = CONVERGED
+            break
+        normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
     if stale:
         fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
         markers_arrays(Rw, ow, mjoint, moff, Y)
-    return F, it, converged
+    return F, it, outcome == CONVERGED
 
 
 # ---------------------------------------------------------------- frames
@@ -279,7 +431,27 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
     """Warm start, then cold restarts until an attempt converges; the pose (ws.q, Rc, tc) is the best.
 
     The first converged attempt is kept, else the one with the lowest cost; the
-    workspace holds the kinematics at the kept pose.  Returns (iterations, converged).
+    workspace holds the kinematics at the kept pose.
+
+    Parameters
+    ----------
+    meas, w : (M, 3), (M,) ndarray
+        The frame's markers [m] and weights.
+    q_warm : (nj,) ndarray
+        The warm start [rad].
+    starts : (S, nj) ndarray
+        Cold-restart poses [rad].
+    tree, mk, cfg : KTree, KMarkers, KSettings
+        The kinematic tree, the marker set, the solver settings.
+    ws : KWork
+        The workspace (``fixed``: the variables held).
+    trace, no_trace : KTrace
+        The trace of the first attempt, and an empty one for the others.
+
+    Returns
+    -------
+    tuple
+        (iterations over all attempts, converged).
     """
     q, Rc, tc, fixed, r0 = ws.q, ws.Rc, ws.tc, ws.fixed, tree.r0
     qbest, Rbest, tbest, Y = ws.qbest, ws.Rbest, ws.tbest, ws.Y
@@ -318,7 +490,23 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
 
 @njit(cache=True, inline="always")
 def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
-    """Frame ``t`` of the outputs: angles, correction, determination, residuals [m]."""
+    """Frame ``t`` of the outputs: angles, correction, determination, residuals [m].
+
+    Parameters
+    ----------
+    t : int
+        The frame.
+    Q, C, det, resid : ndarray
+        The outputs (as :class:`KOut`), written in place.
+    q, Rc, tc : ndarray
+        The solution: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
+    fixed : (nv,) bool ndarray
+        Variables not determined.
+    meas, valid : (M, 3), (M,) ndarray
+        The frame's markers [m] and which were measured.
+    Y : (M, 3) ndarray
+        The markers at the solution [m].
+    """
     for v in range(fixed.shape[0]):
         det[t, v] = not fixed[v]
     Q[t, :] = q
@@ -336,11 +524,74 @@ def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
 
 @njit(cache=True, inline="always")
 def _any_positive(w):
-    """Some marker of the frame has a positive weight."""
+    """Some marker of the frame has a positive weight (``w`` (M,) the weights)."""
     for k in range(w.shape[0]):
         if w[k] > 0.0:
             return True
     return False
+
+
+@njit(cache=True, inline="always")
+def _reset_frame(t, out):
+    """Frame ``t`` of ``out`` (:class:`KOut`) before its solve: nothing solved yet.
+
+    No iterations, not converged, nothing determined, residuals NaN.
+    """
+    out.iters[t] = 0
+    out.conv[t] = False
+    for v in range(out.det.shape[1]):
+        out.det[t, v] = False
+    for k in range(out.resid.shape[1]):
+        out.resid[t, k] = np.nan
+
+
+@njit(cache=True, inline="always")
+def _solve_frame(t, frames, q_warm, starts, tree, mk, cfg, out, ws, trace, no_trace):
+    """Frame ``t`` by the whole-tree attempts, from the warm start (then updated).
+
+    Variables the markers do not determine at the warm start are held at it (and, for
+    a frame with a missing marker, re-checked at the solution).  A frame without any
+    positive weight keeps the warm start and a NaN correction.
+
+    Parameters
+    ----------
+    t : int
+        The frame.
+    frames, q_warm, starts, tree, mk, cfg, out
+        As in :func:`solve_batch`.
+    ws : KWork
+        The workspace.
+    trace, no_trace : KTrace
+        The trace of the frame's first attempt, and an empty one.
+    """
+    jparent, Rp, tp, ax, r0, vparent = tree[:6]
+    mjoint, moff, chain, chain_len = mk
+    meas, w = frames.meas[t], frames.w[t]
+    Rw, ow, aw, Y, Jc, H, g, A = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g, ws.A
+    q, Rc, tc, fixed, fixed2 = ws.q, ws.Rc, ws.tc, ws.fixed, ws.fixed2
+    _reset_frame(t, out)
+    if not _any_positive(w):
+        out.Q[t, :] = q_warm
+        out.C[t, :, :] = np.nan
+        return
+    q[:] = q_warm  # determination at the warm start
+    eye(Rc)
+    tc[:] = 0.0
+    fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
+    markers_arrays(Rw, ow, mjoint, moff, Y)
+    normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
+    n = vparent.shape[0]
+    if undetermined(H, vparent, fixed, A, False) < n:
+        total, ok = _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace)
+        if frames.partial[t]:  # re-check at the solution
+            normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
+            undetermined(H, vparent, fixed2, A, True)
+            for v in range(n):
+                fixed[v] = fixed[v] or fixed2[v]
+        out.iters[t] = total
+        out.conv[t] = ok
+        q_warm[:] = q
+    _write_frame(t, out.Q, out.C, out.det, out.resid, q, Rc, tc, fixed, meas, frames.valid[t], Y)
 
 
 @njit(cache=True)
@@ -351,15 +602,19 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
     chain by chain (:func:`mocap2joints.ik._chain.chain_frames`), with a free root by the
     whole-tree LM on the arrowhead normal matrix (:func:`mocap2joints.ik._palm.palm_frames`,
     Schur complement on the palm).  A frame they cannot settle goes through the
-    whole-tree attempts (warm start, then cold restarts), as without them.
+    whole-tree attempts (:func:`_solve_frame`: warm start, then cold restarts), as
+    without them.
 
     Parameters
     ----------
     frames : KFrames
         The block's markers (zeros where missing) [m], weights, valid and partial masks.
-    q_warm : (nj,) first warm start (packed joint order) [rad], updated
-    starts : (S, nj) cold-restart poses
+    q_warm : (nj,) ndarray
+        First warm start (packed joint order) [rad], updated.
+    starts : (S, nj) ndarray
+        Cold-restart poses [rad].
     tree, mk, cfg : KTree, KMarkers, KSettings
+        The kinematic tree, the marker set, the solver settings.
     out : KOut
         Written in place: ``Q`` (warm value for undetermined joints), ``C`` root
         correction, ``resid`` [m] (NaN where missing), ``iters``, ``conv``, ``det``.
@@ -368,58 +623,19 @@ def solve_batch(frames, q_warm, starts, tree, mk, cfg, out, trace, split):
         solved by the whole tree).
     split : KSplit
         The chains of the tree.
-
-    The bundles are unpacked once per block (see :func:`_lm`).
     """
-    meas_all, w_all, valid, partial = frames
-    Q, C, resid, iters, conv, det = out
-    jparent, Rp, tp, ax, r0, vparent = tree[:6]
-    mjoint, moff, chain, chain_len = mk
-    T = meas_all.shape[0]
-    nj = q_warm.shape[0]
-    n = vparent.shape[0]
+    T = frames.meas.shape[0]
     ws = workspace(tree, mk)
-    Rw, ow, aw, Y, Jc, H, g, A = ws.Rw, ws.ow, ws.aw, ws.Y, ws.Jc, ws.H, ws.g, ws.A
-    q, Rc, tc, fixed, fixed2 = ws.q, ws.Rc, ws.tc, ws.fixed, ws.fixed2
-    no_trace = KTrace(np.zeros(0), np.zeros((0, nj)), np.zeros(0, np.int8))
+    no_trace = KTrace(np.zeros(0), np.zeros((0, q_warm.shape[0])), np.zeros(0, np.int8))
     t = 0
     while t < T:
-        if split.on and not partial[t] and not (t == 0 and trace.cost.shape[0] > 0):
-            if r0 == 0:
+        if split.on and not frames.partial[t] and not (t == 0 and trace.cost.shape[0] > 0):
+            if tree.r0 == 0:
                 t = chain_frames(t, frames, q_warm, tree, mk, cfg, split, out)
             else:
                 t = palm_frames(t, frames, q_warm, tree, mk, cfg, split, out)
             if t >= T:
                 break
-        meas, w = meas_all[t], w_all[t]
-        iters[t] = 0
-        conv[t] = False
-        for v in range(n):
-            det[t, v] = False
-        for k in range(resid.shape[1]):
-            resid[t, k] = np.nan
-        if not _any_positive(w):
-            Q[t, :] = q_warm
-            C[t, :, :] = np.nan
-            t += 1
-            continue
-        # determination at the warm start
-        q[:] = q_warm
-        eye(Rc)
-        tc[:] = 0.0
-        fk_arrays(q, Rc, tc, jparent, Rp, tp, ax, Rw, ow, aw)
-        markers_arrays(Rw, ow, mjoint, moff, Y)
-        normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
-        if undetermined(H, vparent, fixed, A, False) < n:
-            total, ok = _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws,
-                                  trace if t == 0 else no_trace, no_trace)
-            if partial[t]:  # re-check at the solution
-                normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
-                undetermined(H, vparent, fixed2, A, True)
-                for v in range(n):
-                    fixed[v] = fixed[v] or fixed2[v]
-            iters[t] = total
-            conv[t] = ok
-            q_warm[:] = q
-        _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid[t], Y)
+        _solve_frame(t, frames, q_warm, starts, tree, mk, cfg, out, ws,
+                     trace if t == 0 else no_trace, no_trace)
         t += 1
