@@ -34,6 +34,11 @@ variable first: the order of the tree factorisation of :mod:`mocap2joints.ik._li
 variable is determined are the same ones as the whole tree's.  The factorisation of
 :func:`eliminate_chains` (``A``, ``Z[0:6]``, ``S``) can be reused by
 :func:`solve_factored` for another right-hand side.
+
+:func:`arrow_normal` forms the blocks from the markers.  The palm columns of the
+Jacobian at a marker ``y`` are ``[I3, -[y]x]``, so ``Hpp`` comes from the weighted
+moments ``sum w``, ``sum w y``, ``sum w y y^T`` and the couplings from ``sum w J_j``
+and ``sum w y x J_j``, instead of pairs of columns.
 """
 
 from __future__ import annotations
@@ -41,17 +46,30 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["arrow_mv", "back_substitute", "eliminate_chains", "solve_factored"]
+__all__ = ["arrow_gradient", "arrow_mv", "arrow_normal", "back_substitute", "eliminate_chains",
+           "solve_factored"]
 
 
+# ------------------------------------------------------------ factorisation and solves
 @njit(cache=True, inline="always")
 def _udu(A, o, n, dg):
     """In place ``A[o:o+n, o:o+n] = U D U^T``, the last variable eliminated first.
 
-    Reads the lower triangle; ``U`` goes to the strict upper triangle, ``D`` to the
-    diagonal (``dg[o:o+n]`` keeps the diagonal it started from).  Returns the smallest
-    pivot over its starting diagonal entry, i.e. the smallest pivot of the
-    unit-diagonal matrix (<= 0: not positive definite; the factorisation stops there).
+    Parameters
+    ----------
+    A : (N, N) ndarray
+        Reads the block's lower triangle; ``U`` goes to its strict upper triangle, ``D``
+        to its diagonal.
+    o, n : int
+        The block's first row and size.
+    dg : (N,) ndarray
+        ``dg[o:o+n]`` receives the diagonal the block started from.
+
+    Returns
+    -------
+    float
+        The smallest pivot over its starting diagonal entry, i.e. the smallest pivot of
+        the unit-diagonal matrix (<= 0: not positive definite; the factorisation stops).
     """
     for k in range(n):
         dg[o + k] = A[o + k, o + k]
@@ -73,7 +91,19 @@ def _udu(A, o, n, dg):
 
 @njit(cache=True, inline="always")
 def _u_solve(A, o, n, B, r0, r1):
-    """``B[r, o:o+n] <- U^-1 B[r, o:o+n]`` for ``r0 <= r < r1`` (``U`` of :func:`_udu`)."""
+    """``B[r, o:o+n] <- U^-1 B[r, o:o+n]`` for ``r0 <= r < r1``.
+
+    Parameters
+    ----------
+    A : (N, N) ndarray
+        The factorisation of :func:`_udu` (block ``o``, ``n``).
+    o, n : int
+        The block's first row and size.
+    B : (R, N) ndarray
+        Rows ``r0 .. r1 - 1`` are solved in place.
+    r0, r1 : int
+        The rows.
+    """
     for i in range(n - 1, -1, -1):
         for k in range(i + 1, n):
             u = A[o + i, o + k]
@@ -83,7 +113,15 @@ def _u_solve(A, o, n, B, r0, r1):
 
 @njit(cache=True, inline="always")
 def _ut_solve(A, o, n, B, r):
-    """``B[r, o:o+n] <- U^-T B[r, o:o+n]`` (``U`` of :func:`_udu`; no row view is made)."""
+    """``B[r, o:o+n] <- U^-T B[r, o:o+n]`` (no row view is made).
+
+    Parameters
+    ----------
+    A, o, n, B
+        As in :func:`_u_solve`.
+    r : int
+        The one row of ``B`` solved in place.
+    """
     for i in range(n):
         s = B[r, o + i]
         for k in range(i):
@@ -91,10 +129,19 @@ def _ut_solve(A, o, n, B, r):
         B[r, o + i] = s
 
 
-
 @njit(cache=True, inline="always")
 def arrow_mv(H, Hpj, Hpp, cj, x, out):
-    """``out = H x`` for the arrowhead matrix (palm first, then the joints)."""
+    """``out = H x`` for the arrowhead matrix (palm first, then the joints).
+
+    Parameters
+    ----------
+    H, Hpj, Hpp, cj
+        The arrowhead blocks (nj, nj), (6, nj), (6, 6) and the chains (C+1,).
+    x : (6 + nj,) ndarray
+        The vector.
+    out : (6 + nj,) ndarray
+        Receives ``H x``.
+    """
     nj = Hpj.shape[1]
     for a in range(6):
         s = 0.0
@@ -113,7 +160,6 @@ def arrow_mv(H, Hpj, Hpp, cj, x, out):
             out[6 + i] = s
 
 
-
 @njit(cache=True, inline="always")
 def eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
     """Damped Schur complement on the palm: ``S`` (factorised) and its right-hand side.
@@ -124,8 +170,22 @@ def eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
     ``Z[7, :6] = bp - sum_c Hpc A_c^-1 bc``.  Held joints (``act``) are dropped
     (identity rows, no coupling); :func:`back_substitute` finishes the solve and
     :func:`solve_factored` solves again with the factorisation for another ``rhs``.
-    Returns the smallest pivot of the unit-diagonal matrix over the chains and the
-    palm (> 0: positive definite).
+
+    Parameters
+    ----------
+    H, Hpj, Hpp, cj, act
+        The arrowhead blocks (nj, nj), (6, nj), (6, 6), the chains (C+1,), held joints.
+    lam, floor, rhs
+        Damping ``lam max(diag H, floor)`` on the diagonal; the right-hand side ``b``.
+    A, Z, S, dg : ndarray
+        Receive the chains' factors ``A`` (nj, nj), ``Z`` (8, max(nj, 6)), the factorised
+        Schur complement ``S`` (6, 6); ``dg`` (max(nj, 6),) is scratch.
+
+    Returns
+    -------
+    float
+        The smallest pivot of the unit-diagonal matrix over the chains and the palm
+        (> 0: positive definite).
     """
     nj = Hpj.shape[1]
     for a in range(6):
@@ -166,6 +226,15 @@ def back_substitute(A, Z, S, cj, act, delta):
     """``delta`` (palm first) from the forward half in ``Z[6]``, ``Z[7, :6]`` (held joints: 0).
 
     ``dp = S^-1 Z[7, :6]``, then ``dc = U^-T D^-1 (U^-1 bc - U^-1 Hcp dp)`` chain by chain.
+
+    Parameters
+    ----------
+    A, Z, S
+        The factorisation of :func:`eliminate_chains` (``Z[6:8]`` overwritten).
+    cj, act
+        The chains (C+1,) and the held joints (nj,).
+    delta : (6 + nj,) ndarray
+        Receives the solution.
     """
     nj = act.shape[0]
     for i in range(5, -1, -1):  # the palm: dp = S^-1 Z[7, :6] (row 7 of Z)
@@ -198,6 +267,17 @@ def solve_factored(A, Z, S, cj, act, rhs, delta):
 
     The forward half of that function without the factorisation (``A``, ``Z[0:6]``,
     ``S`` are read, not changed), then :func:`back_substitute`.
+
+    Parameters
+    ----------
+    A, Z, S
+        The factorisation of :func:`eliminate_chains` (``Z[6:8]`` overwritten).
+    cj, act
+        The chains (C+1,) and the held joints (nj,) of that factorisation.
+    rhs : (6 + nj,) ndarray
+        The right-hand side.
+    delta : (6 + nj,) ndarray
+        Receives the solution.
     """
     nj = act.shape[0]
     for j in range(nj):
@@ -214,3 +294,225 @@ def solve_factored(A, Z, S, cj, act, rhs, delta):
             Z[7, a] -= Z[a, j] * x
     back_substitute(A, Z, S, cj, act, delta)
 
+
+# ------------------------------------------------------------ the normal equations
+@njit(cache=True, inline="always")
+def _clear_normal(cj, H, Hpj, g, mom):
+    """Zero the chains' blocks of ``H``, the couplings ``Hpj``, ``g`` and the moments ``mom``.
+
+    Parameters
+    ----------
+    cj : (C+1,) int ndarray
+        The chains.
+    H, Hpj, g, mom : ndarray
+        Blocks (nj, nj), (6, nj), gradient (6 + nj,), palm moments (10,).
+    """
+    for ch in range(cj.shape[0] - 1):
+        for j in range(cj[ch], cj[ch + 1]):
+            for i in range(cj[ch], cj[ch + 1]):
+                H[j, i] = 0.0
+            for a in range(6):
+                Hpj[a, j] = 0.0
+    for v in range(g.shape[0]):
+        g[v] = 0.0
+    for i in range(10):
+        mom[i] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _add_palm(wk, y0, y1, y2, r0, r1, r2, mom, g):
+    """Add a marker's share of the palm moments and of the palm's gradient ``g[0:6]``.
+
+    Parameters
+    ----------
+    wk, y0, y1, y2, r0, r1, r2 : float
+        The marker's weight, predicted position ``y`` [m], residual ``r = y - meas`` [m].
+    mom : (10,) ndarray
+        ``sum w``, ``sum w y`` (3), ``sum w y y^T`` (xx, xy, xz, yy, yz, zz), added to.
+    g : (6 + nj,) ndarray
+        The gradient, added to: ``J_v = I``, ``J_omega = -[y]x`` give ``g_v += w r``,
+        ``g_omega += w y x r``.
+    """
+    mom[0] += wk
+    mom[1] += wk * y0
+    mom[2] += wk * y1
+    mom[3] += wk * y2
+    mom[4] += wk * y0 * y0
+    mom[5] += wk * y0 * y1
+    mom[6] += wk * y0 * y2
+    mom[7] += wk * y1 * y1
+    mom[8] += wk * y1 * y2
+    mom[9] += wk * y2 * y2
+    g[0] += wk * r0
+    g[1] += wk * r1
+    g[2] += wk * r2
+    g[3] += wk * (y1 * r2 - y2 * r1)
+    g[4] += wk * (y2 * r0 - y0 * r2)
+    g[5] += wk * (y0 * r1 - y1 * r0)
+
+
+@njit(cache=True, inline="always")
+def _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g, Hpj, Jc,
+                       idx):
+    """Add marker ``k``'s share of the joints' gradient and couplings; its columns to ``Jc``.
+
+    Parameters
+    ----------
+    k : int
+        The marker.
+    wk, y0, y1, y2, r0, r1, r2 : float
+        Its weight, position [m] and residual [m] (as :func:`_add_palm`).
+    jparent, mjoint : int ndarray
+        Parent of each joint (nj,) (-1: the root), joint carrying each marker (M,).
+    ow, aw : ndarray
+        Joint origins (nj+1, 3) [m] and world axes (nj, 3).
+    g, Hpj : ndarray
+        Gradient (6 + nj,) and couplings (6, nj), added to.
+    Jc, idx : ndarray
+        Receive the marker's columns ``a_j x (y - o_j)`` (depth, 3) and joints (depth,).
+
+    Returns
+    -------
+    int
+        The number of columns (the joints from the marker's own up to the root).
+    """
+    nc = 0
+    j = mjoint[k]
+    while j >= 0:
+        e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
+        c0 = aw[j, 1] * e2 - aw[j, 2] * e1
+        c1 = aw[j, 2] * e0 - aw[j, 0] * e2
+        c2 = aw[j, 0] * e1 - aw[j, 1] * e0
+        Jc[nc, 0] = c0
+        Jc[nc, 1] = c1
+        Jc[nc, 2] = c2
+        idx[nc] = j
+        nc += 1
+        g[6 + j] += wk * (c0 * r0 + c1 * r1 + c2 * r2)
+        Hpj[0, j] += wk * c0
+        Hpj[1, j] += wk * c1
+        Hpj[2, j] += wk * c2
+        Hpj[3, j] += wk * (y1 * c2 - y2 * c1)
+        Hpj[4, j] += wk * (y2 * c0 - y0 * c2)
+        Hpj[5, j] += wk * (y0 * c1 - y1 * c0)
+        j = jparent[j]
+    return nc
+
+
+@njit(cache=True, inline="always")
+def _add_chain_block(wk, nc, Jc, idx, H):
+    """Add ``wk Jc^T Jc`` (a marker's ``nc`` columns) to its chain's block of ``H``.
+
+    Parameters
+    ----------
+    wk : float
+        The marker's weight.
+    nc : int
+        Its number of columns.
+    Jc, idx : ndarray
+        The columns (depth, 3) and their joints (depth,) (:func:`_add_joint_columns`).
+    H : (nj, nj) ndarray
+        The chains' blocks (both triangles), added to.
+    """
+    for a in range(nc):
+        ja = idx[a]
+        for c in range(a, nc):
+            h = wk * (Jc[a, 0] * Jc[c, 0] + Jc[a, 1] * Jc[c, 1] + Jc[a, 2] * Jc[c, 2])
+            jb = idx[c]
+            H[ja, jb] += h
+            if jb != ja:
+                H[jb, ja] += h
+
+
+@njit(cache=True, inline="always")
+def _palm_block(mom, Hpp):
+    """The palm block ``Hpp = [[s0 I, -[s1]x], [[s1]x, tr(S2) I - S2]]`` from the moments.
+
+    Parameters
+    ----------
+    mom : (10,) ndarray
+        ``s0 = sum w``, ``s1 = sum w y``, ``S2 = sum w y y^T`` (see :func:`_add_palm`).
+    Hpp : (6, 6) ndarray
+        Receives the block (translation first, then rotation).
+    """
+    s0, s1x, s1y, s1z = mom[0], mom[1], mom[2], mom[3]
+    sxx, sxy, sxz, syy, syz, szz = mom[4], mom[5], mom[6], mom[7], mom[8], mom[9]
+    tr = sxx + syy + szz
+    for a in range(6):
+        for c in range(6):
+            Hpp[a, c] = 0.0
+    Hpp[0, 0] = Hpp[1, 1] = Hpp[2, 2] = s0
+    Hpp[0, 4] = Hpp[4, 0] = s1z
+    Hpp[0, 5] = Hpp[5, 0] = -s1y
+    Hpp[1, 3] = Hpp[3, 1] = -s1z
+    Hpp[1, 5] = Hpp[5, 1] = s1x
+    Hpp[2, 3] = Hpp[3, 2] = s1y
+    Hpp[2, 4] = Hpp[4, 2] = -s1x
+    Hpp[3, 3] = tr - sxx
+    Hpp[4, 4] = tr - syy
+    Hpp[5, 5] = tr - szz
+    Hpp[3, 4] = Hpp[4, 3] = -sxy
+    Hpp[3, 5] = Hpp[5, 3] = -sxz
+    Hpp[4, 5] = Hpp[5, 4] = -syz
+
+
+@njit(cache=True, inline="always")
+def arrow_normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, idx, mom):
+    """Arrowhead normal equations ``J^T W J`` (``Hpp``, ``Hpj``, ``H``) and ``g = J^T W r``.
+
+    Parameters
+    ----------
+    Y, meas, w : ndarray
+        Predicted (M, 3) and measured (M, 3) markers [m], weights (M,).
+    ow, aw, jparent, mjoint
+        As in :func:`_add_joint_columns`.
+    cj : (C+1,) int ndarray
+        The chains.
+    H, Hpj, Hpp, g : ndarray
+        Receive the blocks (nj, nj: both triangles, entries across chains never
+        written), (6, nj), (6, 6) and the gradient (6 + nj,), palm first.
+    Jc, idx, mom : ndarray
+        Scratch (depth, 3), (depth,), (10,).
+    """
+    _clear_normal(cj, H, Hpj, g, mom)
+    for k in range(Y.shape[0]):
+        wk = w[k]
+        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
+        r0, r1, r2 = y0 - meas[k, 0], y1 - meas[k, 1], y2 - meas[k, 2]
+        _add_palm(wk, y0, y1, y2, r0, r1, r2, mom, g)
+        nc = _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g, Hpj,
+                                Jc, idx)
+        _add_chain_block(wk, nc, Jc, idx, H)
+    _palm_block(mom, Hpp)
+
+
+@njit(cache=True, inline="always")
+def arrow_gradient(Y, meas, w, ow, aw, jparent, mjoint, g):
+    """The gradient ``g = J^T W r`` (palm first) alone, as :func:`arrow_normal` computes it.
+
+    Parameters
+    ----------
+    Y, meas, w, ow, aw, jparent, mjoint
+        As in :func:`arrow_normal`.
+    g : (6 + nj,) ndarray
+        Receives the gradient.
+    """
+    for v in range(g.shape[0]):
+        g[v] = 0.0
+    for k in range(Y.shape[0]):
+        wk = w[k]
+        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
+        r0, r1, r2 = wk * (y0 - meas[k, 0]), wk * (y1 - meas[k, 1]), wk * (y2 - meas[k, 2])
+        g[0] += r0
+        g[1] += r1
+        g[2] += r2
+        g[3] += y1 * r2 - y2 * r1
+        g[4] += y2 * r0 - y0 * r2
+        g[5] += y0 * r1 - y1 * r0
+        j = mjoint[k]
+        while j >= 0:
+            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
+            g[6 + j] += ((aw[j, 1] * e2 - aw[j, 2] * e1) * r0
+                         + (aw[j, 2] * e0 - aw[j, 0] * e2) * r1
+                         + (aw[j, 0] * e1 - aw[j, 1] * e0) * r2)
+            j = jparent[j]

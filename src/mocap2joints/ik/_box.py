@@ -24,12 +24,9 @@ def held_at_bound(x, lo, hi, gx):
 
     Parameters
     ----------
-    x : float
-        The joint angle [rad].
-    lo, hi : float
-        Its limits [rad].
-    gx : float
-        Its gradient component (the step goes along ``-gx``).
+    x, lo, hi, gx : float
+        The joint angle, its limits [rad] and its gradient component (the step goes
+        along ``-gx``).
 
     Returns
     -------
@@ -45,12 +42,8 @@ def clamp_to_box(x, d, lo, hi):
 
     Parameters
     ----------
-    x : float
-        The joint angle [rad].
-    d : float
-        Its step [rad].
-    lo, hi : float
-        Its limits [rad].
+    x, d, lo, hi : float
+        The joint angle, its step and its limits [rad].
 
     Returns
     -------
@@ -72,14 +65,10 @@ def onto_box(x, d, held, lo, hi):
 
     Parameters
     ----------
-    x : float
-        The joint angle [rad].
-    d : float
-        Its step [rad].
+    x, d, lo, hi : float
+        As in :func:`clamp_to_box`.
     held : bool
         The joint is held (then a nonzero ``d`` was a clamped move onto a bound).
-    lo, hi : float
-        Its limits [rad].
 
     Returns
     -------

@@ -89,17 +89,13 @@ def step(q, lam, fixed, tree, ws):
 
     Parameters
     ----------
-    q : (nj,) ndarray
-        The joint angles [rad].
-    lam : float
-        The damping.
+    q, lam : ndarray, float
+        The joint angles (nj,) [rad]; the damping.
     fixed : (nv,) bool ndarray
-        Variables not determined by the frame's markers (held at their value).
-    tree : KTree
-        The kinematic tree (variable tree and bounds).
-    ws : KWork
-        Reads the normal equations ``H``, ``g``; the step is left in ``ws.delta``, the
-        held variables in ``ws.act``.
+        Variables not determined by the frame's markers (held).
+    tree, ws : KTree, KWork
+        The kinematic tree; the workspace (the step goes to ``ws.delta``, the held
+        variables to ``ws.act``).
 
     Returns
     -------
@@ -116,21 +112,15 @@ def _step_system(H, g, lam, floor, moved, vparent, act, delta, A, rhs, tmp):
 
     Parameters
     ----------
-    H, g : (nv, nv), (nv,) ndarray
-        The normal equations (lower triangle of ``H`` along the variable tree).
-    lam, floor : float
-        The damping and the floor of the scaling ``max(diag H, floor)``.
+    H, g, lam, floor
+        Normal equations (nv, nv), (nv,); damping ``lam max(diag H, floor)``.
     moved : bool
         Some variables were clamped onto a bound (their ``delta`` is the move, held).
-    vparent : (nv,) int ndarray
-        The variable tree.
-    act : (nv,) bool ndarray
-        Held variables (identity rows, no coupling, ``rhs`` 0).
-    delta : (nv,) ndarray
-        The step so far (its free part is zeroed).
+    vparent, act, delta : (nv,) ndarray
+        The variable tree, the held variables, the step (its free part is zeroed).
     A, rhs, tmp : ndarray
-        Receive the damped matrix (nv, nv), the right-hand side ``-g - H[:, held]
-        delta[held]`` (nv,); ``tmp`` is scratch.
+        Receive the damped matrix (held: identity rows, no coupling) and ``-g -
+        H[:, held] delta[held]`` (held: 0); ``tmp`` is scratch.
     """
     n = vparent.shape[0]
     if moved:
@@ -191,16 +181,10 @@ def _record(trace, i, F, q, accepted):
 
     Parameters
     ----------
-    trace : KTrace
-        The trace, written in place.
-    i : int
-        The entry (0: the start, then the trials).
-    F : float
-        The cost [m^2].
-    q : (nj,) ndarray
-        The joint angles [rad].
-    accepted : bool
-        The trial was accepted.
+    trace, i : KTrace, int
+        The trace (written in place) and the entry (0: the start, then the trials).
+    F, q, accepted : float, ndarray, bool
+        The cost [m^2], the joint angles (nj,) [rad], the trial was accepted.
     """
     trace.cost[i] = F
     trace.q[i, :] = q
@@ -213,16 +197,11 @@ def _trial_point(q, Rc, tc, delta, act, lo, hi, r0, qt, Rt, tt, S):
 
     Parameters
     ----------
-    q, Rc, tc : ndarray
-        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
-    delta, act, lo, hi : (nv,) ndarray
-        The step, the held variables, the bounds.
-    r0 : int
-        The first joint variable (6 with a free root, else 0).
-    qt, Rt, tt : ndarray
-        Receive the trial pose.
-    S : (2, 3, 3) ndarray
-        Scratch.
+    q, Rc, tc, delta, act, lo, hi, r0
+        The pose (see :func:`_lm`), the step, held variables and bounds (nv,), the
+        first joint variable.
+    qt, Rt, tt, S : ndarray
+        Receive the trial pose; ``S`` (2, 3, 3) is scratch.
     """
     for j in range(q.shape[0]):
         v = r0 + j
@@ -240,14 +219,8 @@ def _predicted(H, g, delta, tmp, vparent):
 
     Parameters
     ----------
-    H, g : (nv, nv), (nv,) ndarray
-        The normal equations.
-    delta : (nv,) ndarray
-        The step.
-    tmp : (nv,) ndarray
-        Scratch.
-    vparent : (nv,) int ndarray
-        The variable tree.
+    H, g, delta, tmp, vparent : ndarray
+        Normal equations, the step, scratch (nv,), the variable tree.
 
     Returns
     -------
@@ -271,29 +244,20 @@ def _next_trial(q, Rc, tc, F, lam, nu, it, fixed, tree, cfg, ws):
 
     Parameters
     ----------
-    q, Rc, tc : ndarray
-        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
-    F : float
-        The cost at the pose [m^2].
-    lam, nu : float
-        Damping and its growth factor.
-    it : int
-        Trials so far.
-    fixed : (nv,) bool ndarray
-        Variables held (not determined).
-    tree, cfg : KTree, KSettings
-        The kinematic tree and the solver settings.
-    ws : KWork
-        Reads the normal equations ``H``, ``g`` at the pose; the trial pose goes to
-        ``qt``, ``Rt``, ``tt``.
+    q, Rc, tc, F : ndarray, float
+        The pose (see :func:`_lm`) and its cost [m^2].
+    lam, nu, it : float, float, int
+        Damping, its growth factor, the trials so far.
+    fixed, tree, cfg, ws
+        As in :func:`_lm` (``ws`` holds ``H``, ``g`` at the pose; the trial pose goes
+        to ``qt``, ``Rt``, ``tt``).
 
     Returns
     -------
     tuple
-        (outcome, lam, nu, pred): ``TRIAL`` with the trial pose in ``ws`` and the model
-        decrease ``pred``; ``CONVERGED`` (negligible step or gain, or no descent at any
-        damping); ``GAVE_UP`` (iteration limit, or no damping makes the matrix
-        positive definite).
+        (outcome, lam, nu, pred): ``TRIAL`` (the trial pose in ``ws``, its model decrease
+        ``pred``), ``CONVERGED`` (negligible step or gain, or no descent at any damping),
+        ``GAVE_UP`` (iteration limit, or no damping makes the matrix positive definite).
     """
     lo, hi, r0, vparent = tree.lo, tree.hi, tree.r0, tree.vparent
     H, g, act, delta, tmp = ws.H, ws.g, ws.act, ws.delta, ws.tmp
@@ -322,14 +286,10 @@ def _pose_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw
 
     Parameters
     ----------
-    q, Rc, tc : ndarray
-        The pose: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    jparent, Rp, tp, ax : ndarray
-        The joints' tree, placements and axes (as :class:`KTree`).
-    mjoint, moff : ndarray
-        The markers' joints and offsets [m] (as :class:`KMarkers`).
+    q, Rc, tc, meas, w
+        The pose and the frame (see :func:`_lm`).
+    jparent, Rp, tp, ax, mjoint, moff
+        The fields of :class:`KTree` and :class:`KMarkers`.
     Rw, ow, aw, Y : ndarray
         Receive the joint frames and the markers [m].
 
@@ -345,35 +305,22 @@ def _pose_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw
 
 @njit(cache=True, inline="always")
 def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
-    """Bounded LM on one frame from (q, Rc, tc), updated in place.
+    """Bounded LM on one frame from the pose (q, Rc, tc), updated in place.
 
     Parameters
     ----------
-    q, Rc, tc : ndarray
-        The start pose, replaced by the solution: joint angles (nj,) [rad], palm
-        correction (3, 3) and (3,) [m].
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    fixed : (nv,) bool ndarray
-        Variables held (not determined).
-    tree, mk, cfg : KTree, KMarkers, KSettings
-        The kinematic tree, the marker set, the solver settings.
-    ws : KWork
-        The workspace; it holds the kinematics at the returned point.
-    trace : KTrace
-        When it has room, trial costs, trial joint angles and acceptance flags are
-        recorded (entry 0 = start).
-    fresh : bool
-        The workspace already holds the kinematics and normal equations at the start.
+    q, Rc, tc, meas, w, fixed : ndarray
+        The pose: joint angles (nj,) [rad], palm correction (3, 3), (3,) [m]; the frame's
+        markers (M, 3) [m] and weights (M,); the variables held (nv,).
+    tree, mk, cfg, ws, trace, fresh
+        The bundles; the workspace (it holds the kinematics at the returned point); a
+        trace recording trials while it has room (entry 0 = start); the workspace
+        already holds the kinematics and normal equations at the start.
 
     Returns
     -------
     tuple
         (cost [m^2], iterations, converged).
-
-    The bundles are unpacked once, here: the iterations call the array-level helpers
-    (extracting arrays from a bundle inside the loop costs reference counting on every
-    call, a third of the kernel's speed).
     """
     jparent, Rp, tp, ax, r0, vparent = tree[:6]
     mjoint, moff, chain, chain_len = mk
@@ -388,10 +335,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
         normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
     if F <= FTINY:
         return F, 0, True
-    lam = cfg.damping
-    nu = 2.0
-    it = 0
-    stale = False  # the workspace holds the kinematics of a rejected trial
+    lam, nu, it, stale = cfg.damping, 2.0, 0, False  # stale: ws at a rejected trial
     while True:
         outcome, lam, nu, pred = _next_trial(q, Rc, tc, F, lam, nu, it, fixed, tree, cfg, ws)
         if outcome != TRIAL:
@@ -407,15 +351,12 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
                 outcome = CONVERGED  # no descent from here at any step length: stationary
                 break
             continue
-        lam = damp_after_accept(lam, F, Ft, pred)
-        nu = 2.0
-        dF = F - Ft
-        Fold = F
-        F = Ft
+        small = F - Ft <= cfg.tol_cost * F  # the actual decrease is negligible
+        lam, nu, F = damp_after_accept(lam, F, Ft, pred), 2.0, Ft
         q[:] = qt
         Rc[:, :] = Rt
         tc[:] = tt
-        if F <= FTINY or dF <= cfg.tol_cost * Fold:
+        if F <= FTINY or small:
             outcome = CONVERGED
             break
         normal_arrays(Y, meas, w, ow, aw, chain, chain_len, r0, vparent, Jc, H, g)
@@ -435,16 +376,10 @@ def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
 
     Parameters
     ----------
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    q_warm : (nj,) ndarray
-        The warm start [rad].
-    starts : (S, nj) ndarray
-        Cold-restart poses [rad].
-    tree, mk, cfg : KTree, KMarkers, KSettings
-        The kinematic tree, the marker set, the solver settings.
-    ws : KWork
-        The workspace (``fixed``: the variables held).
+    meas, w, q_warm, starts
+        The frame (see :func:`_lm`), the warm start (nj,) [rad], cold starts (S, nj).
+    tree, mk, cfg, ws
+        As in :func:`_lm` (``ws.fixed``: the variables held).
     trace, no_trace : KTrace
         The trace of the first attempt, and an empty one for the others.
 
@@ -494,18 +429,12 @@ def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
 
     Parameters
     ----------
-    t : int
-        The frame.
-    Q, C, det, resid : ndarray
-        The outputs (as :class:`KOut`), written in place.
-    q, Rc, tc : ndarray
-        The solution: joint angles (nj,) [rad], palm correction (3, 3) and (3,) [m].
-    fixed : (nv,) bool ndarray
-        Variables not determined.
-    meas, valid : (M, 3), (M,) ndarray
-        The frame's markers [m] and which were measured.
-    Y : (M, 3) ndarray
-        The markers at the solution [m].
+    t, Q, C, det, resid
+        The frame and the outputs (:class:`KOut`), written in place.
+    q, Rc, tc, fixed
+        The solution (see :func:`_lm`) and the variables not determined.
+    meas, valid, Y : ndarray
+        The frame's markers (M, 3) [m], which were measured, the markers at the solution.
     """
     for v in range(fixed.shape[0]):
         det[t, v] = not fixed[v]

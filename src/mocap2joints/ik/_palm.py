@@ -5,10 +5,8 @@ marker of a finger depends on the palm and on its own chain only, so the normal 
 ``H = J^T W J`` is an *arrowhead*: a dense 6x6 palm block ``Hpp``, one small dense block
 ``Hcc`` per chain (2-4 joints) and the couplings ``Hpc`` of the palm with each chain;
 chains are not coupled with each other.  The damped system is solved by the Schur
-complement on the six palm DoFs (:mod:`mocap2joints.ik._arrowhead`).  The palm columns
-of the Jacobian at a marker ``y`` are ``[I3, -[y]x]``, so ``Hpp`` is formed from the
-weighted moments ``sum w``, ``sum w y``, ``sum w y y^T`` and the couplings from
-``sum w J_j`` and ``sum w y x J_j``, instead of pairs of columns.
+complement on the six palm DoFs (:mod:`mocap2joints.ik._arrowhead`, which also forms
+the blocks from the markers).
 
 The iteration is the whole-tree LM of :mod:`mocap2joints.ik._kernel` (Marquardt
 scaling ``H + lambda diag(H)``, Nielsen's damping update, the active-set box step, the
@@ -30,12 +28,9 @@ marker, a doubt about the determination of a variable at the warm start, no
 convergence, a fit that is not acceptable) stops the run: the caller solves it with
 the whole-tree attempts and resumes after it.
 
-The steps are small functions: :func:`_warm_start` (the frame's start),
-:func:`_clearly_determined` (the determination test), :func:`_lm` (the iteration),
-made of :func:`_next_trial` (steps until one is worth a trial: :func:`_step` the full
-box-constrained step, :func:`_chord_step` the chord step, :func:`_predicted` the
-model decrease, :func:`_trial_pose`), :func:`_fk_cost` (kinematics and cost),
-:func:`_normal` / :func:`_gradient` (the normal equations) and :func:`_accept`.  As in
+The steps are small functions: :func:`_warm_start`, :func:`_clearly_determined`,
+:func:`_lm` (made of :func:`_next_trial`, :func:`_fk_cost` and :func:`_accept`),
+:func:`_step` (the full box-constrained step) and :func:`_chord_step`.  As in
 :mod:`mocap2joints.ik._chain`, :func:`palm_frames` allocates the scratch arrays
 (:data:`PalmWork`) and hands them to :func:`_frames`, compiled without numba's reference
 counting (``_nrt=False``: it allocates nothing), into which every step is inlined.
@@ -48,7 +43,14 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from mocap2joints.ik._arrowhead import arrow_mv, back_substitute, eliminate_chains, solve_factored
+from mocap2joints.ik._arrowhead import (
+    arrow_gradient,
+    arrow_mv,
+    arrow_normal,
+    back_substitute,
+    eliminate_chains,
+    solve_factored,
+)
 from mocap2joints.ik._box import clamp_to_box, held_at_bound, onto_box
 from mocap2joints.ik._kinematics import acceptable, exp_left, joint_frame_cs, sincos_step
 from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL, damp_after_accept, damp_harder
@@ -82,21 +84,17 @@ CONVERGED = 1      # a stopping test is met
 GAVE_UP = 2        # no step (iteration limit, or no positive definite damping)
 
 
-# ------------------------------------------------------------ kinematics and cost
+# ------------------------------------------------------------ kinematics and normal equations
 @njit(cache=True, inline="always")
 def _fk_cost(cq, sq, Rc, tc, meas, w, tree, mk, ws):
     """Whole-tree FK (root = the palm correction ``C``), markers ``ws.Y`` and the cost.
 
     Parameters
     ----------
-    cq, sq : (nj,) ndarray
-        Cosines and sines of the joint angles.
-    Rc, tc : (3, 3), (3,) ndarray
-        The palm correction ``C`` (rotation, translation [m]).
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    tree, mk : KTree, KMarkers
-        The kinematic tree and the marker set.
+    cq, sq, Rc, tc : ndarray
+        The pose: cosines and sines of the joint angles (nj,), ``C`` (3, 3), (3,) [m].
+    meas, w, tree, mk
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.
     ws : PalmWork
         Receives the joint frames ``Rw``, ``ow``, ``aw`` and the markers ``Y``.
 
@@ -130,232 +128,17 @@ def _fk_cost(cq, sq, Rc, tc, meas, w, tree, mk, ws):
     return 0.5 * F
 
 
-# ------------------------------------------------------------ normal equations
-@njit(cache=True, inline="always")
-def _clear_normal(cj, H, Hpj, g, mom):
-    """Zero the chains' blocks of ``H``, the couplings ``Hpj``, ``g`` and the moments.
-
-    Parameters
-    ----------
-    cj : (C+1,) int ndarray
-        Chain ``c`` is joints ``cj[c] .. cj[c+1] - 1``.
-    H, Hpj, g, mom : ndarray
-        The arrowhead blocks (nj, nj), (6, nj), the gradient (6 + nj,), the palm moments (10,).
-    """
-    for ch in range(cj.shape[0] - 1):
-        for j in range(cj[ch], cj[ch + 1]):
-            for i in range(cj[ch], cj[ch + 1]):
-                H[j, i] = 0.0
-            for a in range(6):
-                Hpj[a, j] = 0.0
-    for v in range(g.shape[0]):
-        g[v] = 0.0
-    for i in range(10):
-        mom[i] = 0.0
-
-
-@njit(cache=True, inline="always")
-def _add_palm(wk, y0, y1, y2, r0, r1, r2, mom, g):
-    """Add a marker's share of the palm moments and of the palm's gradient ``g[0:6]``.
-
-    Parameters
-    ----------
-    wk : float
-        The marker's weight.
-    y0, y1, y2 : float
-        Its predicted position ``y`` [m].
-    r0, r1, r2 : float
-        Its residual ``r = y - meas`` [m].
-    mom : (10,) ndarray
-        ``sum w``, ``sum w y`` (3), ``sum w y y^T`` (xx, xy, xz, yy, yz, zz).
-    g : (6 + nj,) ndarray
-        The gradient: palm columns ``J_v = I``, ``J_omega = -[y]x``, so ``g_v += w r``,
-        ``g_omega += w y x r``.
-    """
-    mom[0] += wk
-    mom[1] += wk * y0
-    mom[2] += wk * y1
-    mom[3] += wk * y2
-    mom[4] += wk * y0 * y0
-    mom[5] += wk * y0 * y1
-    mom[6] += wk * y0 * y2
-    mom[7] += wk * y1 * y1
-    mom[8] += wk * y1 * y2
-    mom[9] += wk * y2 * y2
-    g[0] += wk * r0
-    g[1] += wk * r1
-    g[2] += wk * r2
-    g[3] += wk * (y1 * r2 - y2 * r1)
-    g[4] += wk * (y2 * r0 - y0 * r2)
-    g[5] += wk * (y0 * r1 - y1 * r0)
-
-
-@njit(cache=True, inline="always")
-def _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g, Hpj, Jc,
-                       idx):
-    """Add marker ``k``'s share of the joints' gradient and couplings; its columns to ``Jc``.
-
-    Parameters
-    ----------
-    k : int
-        The marker.
-    wk, y0, y1, y2, r0, r1, r2 : float
-        Its weight, predicted position [m] and residual [m] (as :func:`_add_palm`).
-    jparent, mjoint : (nj,), (M,) int ndarray
-        Parent of each joint (-1: the root), joint carrying each marker.
-    ow, aw : (nj+1, 3), (nj, 3) ndarray
-        Joint origins [m] and world axes.
-    g, Hpj : (6 + nj,), (6, nj) ndarray
-        The gradient and the palm-joint couplings, added to.
-    Jc, idx : (depth, 3) ndarray, (depth,) int ndarray
-        Receive the marker's columns ``a_j x (y - o_j)`` and their joints.
-
-    Returns
-    -------
-    int
-        The number of columns (the joints from the marker's own up to the root).
-    """
-    nc = 0
-    j = mjoint[k]
-    while j >= 0:
-        e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-        c0 = aw[j, 1] * e2 - aw[j, 2] * e1
-        c1 = aw[j, 2] * e0 - aw[j, 0] * e2
-        c2 = aw[j, 0] * e1 - aw[j, 1] * e0
-        Jc[nc, 0] = c0
-        Jc[nc, 1] = c1
-        Jc[nc, 2] = c2
-        idx[nc] = j
-        nc += 1
-        g[6 + j] += wk * (c0 * r0 + c1 * r1 + c2 * r2)
-        Hpj[0, j] += wk * c0
-        Hpj[1, j] += wk * c1
-        Hpj[2, j] += wk * c2
-        Hpj[3, j] += wk * (y1 * c2 - y2 * c1)
-        Hpj[4, j] += wk * (y2 * c0 - y0 * c2)
-        Hpj[5, j] += wk * (y0 * c1 - y1 * c0)
-        j = jparent[j]
-    return nc
-
-
-@njit(cache=True, inline="always")
-def _add_chain_block(wk, nc, Jc, idx, H):
-    """Add ``wk Jc^T Jc`` (a marker's ``nc`` columns) to its chain's block of ``H``.
-
-    Parameters
-    ----------
-    wk : float
-        The marker's weight.
-    nc : int
-        Its number of columns.
-    Jc, idx : (depth, 3) ndarray, (depth,) int ndarray
-        The columns and their joints (:func:`_add_joint_columns`).
-    H : (nj, nj) ndarray
-        The chains' blocks (both triangles), added to.
-    """
-    for a in range(nc):
-        ja = idx[a]
-        for c in range(a, nc):
-            h = wk * (Jc[a, 0] * Jc[c, 0] + Jc[a, 1] * Jc[c, 1] + Jc[a, 2] * Jc[c, 2])
-            jb = idx[c]
-            H[ja, jb] += h
-            if jb != ja:
-                H[jb, ja] += h
-
-
-@njit(cache=True, inline="always")
-def _palm_block(mom, Hpp):
-    """The palm block ``Hpp = [[s0 I, -[s1]x], [[s1]x, tr(S2) I - S2]]`` from the moments.
-
-    Parameters
-    ----------
-    mom : (10,) ndarray
-        ``s0 = sum w``, ``s1 = sum w y``, ``S2 = sum w y y^T`` (see :func:`_add_palm`).
-    Hpp : (6, 6) ndarray
-        Receives the block (translation first, then rotation).
-    """
-    s0, s1x, s1y, s1z = mom[0], mom[1], mom[2], mom[3]
-    sxx, sxy, sxz, syy, syz, szz = mom[4], mom[5], mom[6], mom[7], mom[8], mom[9]
-    tr = sxx + syy + szz
-    for a in range(6):
-        for c in range(6):
-            Hpp[a, c] = 0.0
-    Hpp[0, 0] = Hpp[1, 1] = Hpp[2, 2] = s0
-    Hpp[0, 4] = Hpp[4, 0] = s1z
-    Hpp[0, 5] = Hpp[5, 0] = -s1y
-    Hpp[1, 3] = Hpp[3, 1] = -s1z
-    Hpp[1, 5] = Hpp[5, 1] = s1x
-    Hpp[2, 3] = Hpp[3, 2] = s1y
-    Hpp[2, 4] = Hpp[4, 2] = -s1x
-    Hpp[3, 3] = tr - sxx
-    Hpp[4, 4] = tr - syy
-    Hpp[5, 5] = tr - szz
-    Hpp[3, 4] = Hpp[4, 3] = -sxy
-    Hpp[3, 5] = Hpp[5, 3] = -sxz
-    Hpp[4, 5] = Hpp[5, 4] = -syz
-
-
 @njit(cache=True, inline="always")
 def _normal(meas, w, tree, mk, split, ws):
-    """Arrowhead normal equations at the markers ``ws.Y``: ``Hpp``, ``Hpj``, ``H``, ``g``.
+    """Normal equations at ``ws.Y`` (:func:`mocap2joints.ik._arrowhead.arrow_normal`).
 
     Parameters
     ----------
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    tree, mk, split : KTree, KMarkers, KSplit
-        The kinematic tree, the marker set, the chains.
-    ws : PalmWork
-        Reads ``Y``, ``ow``, ``aw`` (from :func:`_fk_cost`); receives ``Hpp`` (6, 6),
-        ``Hpj`` (6, nj), ``H`` (nj, nj: the chains' blocks, both triangles; entries
-        across chains are never read) and ``g`` (6 + nj: ``J^T W r``, palm first).
+    meas, w, tree, mk, split, ws
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.
     """
-    Y, g, mom, Jc, idx = ws.Y, ws.g, ws.mom, ws.Jc, ws.idx
-    _clear_normal(split.cj, ws.H, ws.Hpj, g, mom)
-    for k in range(Y.shape[0]):
-        wk = w[k]
-        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
-        r0, r1, r2 = y0 - meas[k, 0], y1 - meas[k, 1], y2 - meas[k, 2]
-        _add_palm(wk, y0, y1, y2, r0, r1, r2, mom, g)
-        nc = _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, tree.jparent, mk.mjoint, ws.ow,
-                                ws.aw, g, ws.Hpj, Jc, idx)
-        _add_chain_block(wk, nc, Jc, idx, ws.H)
-    _palm_block(mom, ws.Hpp)
-
-
-@njit(cache=True, inline="always")
-def _gradient(meas, w, tree, mk, ws):
-    """The gradient ``ws.g = J^T W r`` (palm first) alone, as :func:`_normal` computes it.
-
-    Parameters
-    ----------
-    meas, w : (M, 3), (M,) ndarray
-        The frame's markers [m] and weights.
-    tree, mk : KTree, KMarkers
-        The kinematic tree and the marker set.
-    ws : PalmWork
-        Reads ``Y``, ``ow``, ``aw``; receives ``g``.
-    """
-    Y, ow, aw, g, jparent = ws.Y, ws.ow, ws.aw, ws.g, tree.jparent
-    for v in range(g.shape[0]):
-        g[v] = 0.0
-    for k in range(Y.shape[0]):
-        wk = w[k]
-        y0, y1, y2 = Y[k, 0], Y[k, 1], Y[k, 2]
-        r0, r1, r2 = wk * (y0 - meas[k, 0]), wk * (y1 - meas[k, 1]), wk * (y2 - meas[k, 2])
-        g[0] += r0
-        g[1] += r1
-        g[2] += r2
-        g[3] += y1 * r2 - y2 * r1
-        g[4] += y2 * r0 - y0 * r2
-        g[5] += y0 * r1 - y1 * r0
-        j = mk.mjoint[k]
-        while j >= 0:
-            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-            g[6 + j] += ((aw[j, 1] * e2 - aw[j, 2] * e1) * r0
-                         + (aw[j, 2] * e0 - aw[j, 0] * e2) * r1
-                         + (aw[j, 0] * e1 - aw[j, 1] * e0) * r2)
-            j = jparent[j]
+    arrow_normal(ws.Y, meas, w, ws.ow, ws.aw, tree.jparent, mk.mjoint, split.cj, ws.H, ws.Hpj,
+                 ws.Hpp, ws.g, ws.Jc, ws.idx, ws.mom)
 
 
 # ------------------------------------------------------------ the damped step
@@ -370,8 +153,7 @@ def _step_rhs(moved, cj, ws):
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        Reads ``g``, ``act``, the arrowhead blocks; writes ``rhs`` (0 for held joints),
-        zeros the free part of ``delta``; ``tmp`` is scratch.
+        Writes ``rhs`` (0 for held joints), zeros the free part of ``delta``.
     """
     g, act, delta, rhs, tmp = ws.g, ws.act, ws.delta, ws.rhs, ws.tmp
     nj = act.shape[0]
@@ -395,10 +177,9 @@ def _step_rhs(moved, cj, ws):
 def _step(lam, cj, ws):
     """Box-constrained damped Gauss-Newton step, as the whole-tree ``_kernel._step``.
 
-    Joints on a bound whose gradient points outwards are held; the damped system
-    ``(H + lam diag(H)) delta = -g`` is solved for the others by the Schur complement;
-    a joint whose step would leave its box is moved exactly onto the bound, held, and
-    the rest re-solved with that move accounted for.
+    Joints on a bound whose gradient points outwards are held; ``(H + lam diag(H))
+    delta = -g`` is solved for the others by the Schur complement; a joint whose step
+    would leave its box is moved exactly onto the bound, held, and the rest re-solved.
 
     Parameters
     ----------
@@ -407,9 +188,8 @@ def _step(lam, cj, ws):
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        Reads the angles ``q``, limits, arrowhead blocks and ``g``; the step is left in
-        ``delta`` (palm first), the held joints in ``act``, the factorisation of the last
-        solve in ``A``, ``X[0:6]``, ``S``.
+        The step goes to ``delta`` (palm first), the held joints to ``act``, the
+        factorisation of the last solve to ``A``, ``X[0:6]``, ``S``.
 
     Returns
     -------
@@ -459,15 +239,14 @@ def _chord_step(cj, ws):
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        ``A``, ``X[0:6]``, ``S`` hold the factorisation of a step with no joint held (see
-        :func:`_step`); reads ``q``, ``g``, the limits; the step goes to ``delta``.
+        ``A``, ``X[0:6]``, ``S``: the factorisation of a step with no joint held
+        (:func:`_step`); the step goes to ``delta``.
 
     Returns
     -------
     bool
-        False, ``delta`` undefined, when the box has a say here: a joint on a bound
-        whose gradient points outwards, or a step leaving the box (the caller then
-        takes the full :func:`_step`).
+        False (``delta`` undefined) when the box has a say: a joint on a bound whose
+        gradient points outwards, or a step leaving the box (then the full step).
     """
     q, lo, hi, g, rhs, delta = ws.q, ws.lo, ws.hi, ws.g, ws.rhs, ws.delta
     nj = q.shape[0]
@@ -490,21 +269,14 @@ def _clearly_determined(cj, ws):
 
     The whole tree's test (``_linalg.undetermined``): every diagonal of ``J^T W J`` >
     DIAG_TOL times the largest, and every pivot of the unit-diagonal matrix, in the
-    tree's order (last variable first: every chain's joints, then the palm's Schur
-    complement), >= RANK_TOL.
+    tree's order (every chain's joints, then the palm's Schur complement), >= RANK_TOL.
 
     Parameters
     ----------
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        Reads the arrowhead blocks (:func:`_normal`); ``act`` is cleared, the
-        factorisation arrays are scratch.
-
-    Returns
-    -------
-    bool
-        Both tests passed with the margin.
+        Reads the normal equations; clears ``act``; the factorisation is scratch.
     """
     H, Hpp, act = ws.H, ws.Hpp, ws.act
     nj = act.shape[0]
@@ -525,24 +297,15 @@ def _clearly_determined(cj, ws):
 
 # ------------------------------------------------------------ the iteration
 @njit(cache=True, inline="always")
-def _none_held(act):
-    """No joint is held (``act`` all False)."""
-    for j in range(act.shape[0]):
-        if act[j]:
-            return False
-    return True
-
-
-@njit(cache=True, inline="always")
 def _predicted(cj, ws):
-    """(largest |step|, decrease of the undamped model ``-(g.d + d.H.d / 2)``) of ``ws.delta``.
+    """(largest |step|, model decrease ``-(g.d + d.H.d / 2)``) of the step ``d = ws.delta``.
 
     Parameters
     ----------
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        Reads the arrowhead blocks, ``g`` and ``delta``; ``tmp`` is scratch.
+        Reads the normal equations and ``delta``; ``tmp`` is scratch.
     """
     delta, g, tmp = ws.delta, ws.g, ws.tmp
     n = delta.shape[0]
@@ -558,12 +321,12 @@ def _predicted(cj, ws):
 
 @njit(cache=True, inline="always")
 def _trial_pose(ws):
-    """The trial pose of the step ``ws.delta``: angles ``qt`` (in the box), ``ct``, ``st``, ``Rt``, ``tt``.
+    """The trial pose of the step ``ws.delta`` into ``qt`` (in the box), ``ct``, ``st``, ``Rt``, ``tt``.
 
     Parameters
     ----------
     ws : PalmWork
-        Reads ``q``, ``cq``, ``sq``, ``Rc``, ``tc``, ``delta``, ``act``, the limits.
+        Reads the pose ``q``, ``cq``, ``sq``, ``Rc``, ``tc``, the step and ``act``.
     """
     q, qt, delta, act, lo, hi = ws.q, ws.qt, ws.delta, ws.act, ws.lo, ws.hi
     ct, st, cq, sq = ws.ct, ws.st, ws.cq, ws.sq
@@ -597,29 +360,21 @@ def _next_trial(F, lam, nu, it, fresh, keep, meas, w, tree, mk, cfg, split, ws):
 
     Parameters
     ----------
-    F : float
-        The cost at ``q``.
-    lam, nu : float
-        Damping and its growth factor.
-    it : int
-        Trials so far.
-    fresh : bool
-        The arrowhead blocks are at ``q`` (else kept from an earlier point; ``g`` is
-        always at ``q``).
-    keep : bool
-        ``A``, ``X[0:6]``, ``S`` hold a factorisation with no joint held.
-    meas, w, tree, mk, cfg, split
-        As in :func:`palm_frames`.
-    ws : PalmWork
-        The scratch.
+    F, lam, nu, it : float, float, float, int
+        The cost at ``q`` [m^2], the damping and its growth factor, the trials so far.
+    fresh, keep : bool
+        The normal equations are at ``q`` (else kept from an earlier point; ``g`` is
+        always at ``q``); ``A``, ``X[0:6]``, ``S`` factorise a step with no joint held.
+    meas, w, tree, mk, cfg, split, ws
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.
 
     Returns
     -------
     tuple
-        (outcome, lam, nu, fresh, keep, smax, pred): ``TRIAL`` with the trial pose in
-        ``ws`` (:func:`_trial_pose`), its largest step ``smax`` and model decrease
-        ``pred``; ``CONVERGED`` (negligible step or gain, or no descent at any damping);
-        ``GAVE_UP`` (iteration limit, or no damping makes the matrix positive definite).
+        (outcome, lam, nu, fresh, keep, smax, pred): ``TRIAL`` (the trial pose in ``ws``,
+        its largest step and model decrease), ``CONVERGED`` (negligible step or gain, or
+        no descent at any damping), ``GAVE_UP`` (iteration limit, or no damping makes the
+        matrix positive definite).
     """
     cj = split.cj
     while it < cfg.max_iter:
@@ -629,7 +384,9 @@ def _next_trial(F, lam, nu, it, fresh, keep, meas, w, tree, mk, cfg, split, ws):
                 if lam > LAMBDA_MAX:
                     return GAVE_UP, lam, nu, fresh, keep, 0.0, 0.0
                 continue
-            keep = _none_held(ws.act)
+            keep = True
+            for j in range(ws.act.shape[0]):
+                keep = keep and not ws.act[j]
         elif not _chord_step(cj, ws):
             _normal(meas, w, tree, mk, split, ws)
             fresh = True  # the box has a say: the full step (Y, ow, aw are at q)
@@ -658,12 +415,10 @@ def _lm(F, meas, w, tree, mk, cfg, split, ws):
     Parameters
     ----------
     F : float
-        The cost at the warm start (:func:`_warm_start`).
-    meas, w, tree, mk, cfg, split
-        As in :func:`palm_frames`.
-    ws : PalmWork
-        The pose ``q``, ``cq``, ``sq``, ``Rc``, ``tc`` (updated in place) with its normal
-        equations; ``Ya`` receives the markers at the returned pose.
+        The cost at the warm start [m^2] (:func:`_warm_start`).
+    meas, w, tree, mk, cfg, split, ws
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.  The pose in
+        ``ws`` is updated in place, ``Ya`` receives its markers.
 
     Returns
     -------
@@ -697,7 +452,7 @@ def _lm(F, meas, w, tree, mk, cfg, split, ws):
             if fresh:
                 _normal(meas, w, tree, mk, split, ws)
             else:
-                _gradient(meas, w, tree, mk, ws)
+                arrow_gradient(ws.Y, meas, w, ws.ow, ws.aw, tree.jparent, mk.mjoint, ws.g)
         elif fresh:
             lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
             if lam > LAMBDA_MAX:
@@ -715,17 +470,13 @@ def _warm_start(q_warm, meas, w, tree, mk, split, ws):
 
     Parameters
     ----------
-    q_warm : (nj,) ndarray
-        The warm start [rad].
-    meas, w, tree, mk, split
-        As in :func:`palm_frames`.
-    ws : PalmWork
-        Receives the pose, its kinematics and its normal equations.
+    q_warm, meas, w, tree, mk, split, ws
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.
 
     Returns
     -------
     float
-        The cost at the warm start.
+        The cost at the warm start [m^2].
     """
     q, cq, sq, Rc, tc, Y, Ya = ws.q, ws.cq, ws.sq, ws.Rc, ws.tc, ws.Y, ws.Ya
     for j in range(q.shape[0]):
@@ -746,18 +497,14 @@ def _warm_start(q_warm, meas, w, tree, mk, split, ws):
 
 @njit(cache=True, inline="always")
 def _write_frame(t, it, meas, ws, out):
-    """Frame ``t`` of the outputs: angles, correction, all determined, residuals [m], converged.
+    """Frame ``t`` of ``out``: angles, correction, all determined, residuals [m], converged.
 
     Parameters
     ----------
     t, it : int
         The frame and its iterations.
-    meas : (M, 3) ndarray
-        The frame's markers [m].
-    ws : PalmWork
-        The solution ``q``, ``Rc``, ``tc`` and its markers ``Ya``.
-    out : KOut
-        Written in place.
+    meas, ws, out
+        The frame's markers [m], the scratch (holding the solution), the outputs.
     """
     q, Rc, tc, Ya = ws.q, ws.Rc, ws.tc, ws.Ya
     Q, Cout, resid, det = out.Q, out.C, out.resid, out.det
@@ -820,7 +567,7 @@ def palm_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
 @njit(cache=True, _nrt=False,  # type: ignore[call-overload]  # numba option, not in its stubs
       fastmath={"reassoc", "contract"})
 def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
-    """:func:`palm_frames` on the scratch arrays ``ws`` (compiled without reference counts).
+    """Run :func:`palm_frames` on the scratch arrays ``ws`` (compiled without reference counts).
 
     Parameters
     ----------
@@ -828,11 +575,6 @@ def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
         As in :func:`palm_frames`.
     ws : PalmWork
         The scratch arrays (belonging to the caller).
-
-    Returns
-    -------
-    int
-        The first frame not solved, as :func:`palm_frames`.
     """
     meas_all, w_all, partial = frames.meas, frames.w, frames.partial
     T = meas_all.shape[0]
