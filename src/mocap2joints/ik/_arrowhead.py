@@ -167,9 +167,7 @@ def eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
     Per chain ``c`` (damped block ``A_c = U D U^T``): rows ``Z[0:6]`` <- ``U^-1 Hcp``, row
     ``Z[6]`` <- ``U^-1 bc`` (``bc`` the chain's part of ``rhs``), so that ``Hpc A_c^-1 Hcp
     = Z^T D^-1 Z``; then ``S = App - sum_c Hpc A_c^-1 Hcp`` (factorised in place) and
-    ``Z[7, :6] = bp - sum_c Hpc A_c^-1 bc``.  Held joints (``act``) are dropped
-    (identity rows, no coupling); :func:`back_substitute` finishes the solve and
-    :func:`solve_factored` solves again with the factorisation for another ``rhs``.
+    ``Z[7, :6] = bp - sum_c Hpc A_c^-1 bc``; :func:`back_substitute` finishes the solve.
 
     Parameters
     ----------
@@ -184,8 +182,7 @@ def eliminate_chains(H, Hpj, Hpp, cj, act, lam, floor, rhs, A, Z, S, dg):
     Returns
     -------
     float
-        The smallest pivot of the unit-diagonal matrix over the chains and the palm
-        (> 0: positive definite).
+        The smallest pivot of the unit-diagonal matrix (> 0: positive definite).
     """
     nj = Hpj.shape[1]
     for a in range(6):

@@ -146,7 +146,23 @@ def _step_system(H, g, lam, floor, moved, vparent, act, delta, A, rhs, tmp):
 
 @njit(cache=True)
 def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
-    """:func:`step` on the arrays (``lo``, ``hi``, ``act``, ``delta`` per variable)."""
+    """:func:`step` on the arrays.
+
+    Parameters
+    ----------
+    q, H, g, lam, fixed
+        The joint angles (nj,) [rad], the normal equations (nv, nv), (nv,), the damping,
+        the variables held (nv,).
+    lo, hi, r0, vparent
+        The fields of :class:`KTree`: bounds per variable, first joint variable, tree.
+    act, delta, A, rhs, tmp : ndarray
+        Receive the held variables and the step (nv,); the factor and the rest scratch.
+
+    Returns
+    -------
+    bool
+        False: the damped matrix is not positive definite.
+    """
     n = vparent.shape[0]
     dmax = 0.0
     for v in range(n):
@@ -453,7 +469,13 @@ def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
 
 @njit(cache=True, inline="always")
 def _any_positive(w):
-    """Some marker of the frame has a positive weight (``w`` (M,) the weights)."""
+    """Some marker of the frame has a positive weight.
+
+    Parameters
+    ----------
+    w : (M,) ndarray
+        The frame's weights.
+    """
     for k in range(w.shape[0]):
         if w[k] > 0.0:
             return True
@@ -462,9 +484,12 @@ def _any_positive(w):
 
 @njit(cache=True, inline="always")
 def _reset_frame(t, out):
-    """Frame ``t`` of ``out`` (:class:`KOut`) before its solve: nothing solved yet.
+    """Frame ``t`` of ``out`` before its solve: no iterations, not converged, NaN residuals.
 
-    No iterations, not converged, nothing determined, residuals NaN.
+    Parameters
+    ----------
+    t, out : int, KOut
+        The frame and the outputs (nothing determined yet).
     """
     out.iters[t] = 0
     out.conv[t] = False

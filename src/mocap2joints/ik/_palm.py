@@ -28,12 +28,11 @@ marker, a doubt about the determination of a variable at the warm start, no
 convergence, a fit that is not acceptable) stops the run: the caller solves it with
 the whole-tree attempts and resumes after it.
 
-The steps are small functions: :func:`_warm_start`, :func:`_clearly_determined`,
-:func:`_lm` (made of :func:`_next_trial`, :func:`_fk_cost` and :func:`_accept`),
-:func:`_step` (the full box-constrained step) and :func:`_chord_step`.  As in
-:mod:`mocap2joints.ik._chain`, :func:`palm_frames` allocates the scratch arrays
-(:data:`PalmWork`) and hands them to :func:`_frames`, compiled without numba's reference
-counting (``_nrt=False``: it allocates nothing), into which every step is inlined.
+The steps are small functions (:func:`_warm_start`, :func:`_clearly_determined`,
+:func:`_lm`, :func:`_next_trial`, :func:`_step`, :func:`_chord_step`, ...).  As in
+:mod:`mocap2joints.ik._chain`, :func:`palm_frames` allocates the scratch (:data:`PalmWork`)
+for :func:`_frames`, compiled without numba's reference counting (``_nrt=False``: it
+allocates nothing), into which every step is inlined.
 """
 
 from __future__ import annotations
@@ -94,7 +93,7 @@ def _fk_cost(cq, sq, Rc, tc, meas, w, tree, mk, ws):
     cq, sq, Rc, tc : ndarray
         The pose: cosines and sines of the joint angles (nj,), ``C`` (3, 3), (3,) [m].
     meas, w, tree, mk
-        The frame's markers [m] and weights, the bundles of :func:`palm_frames`, the scratch.
+        The frame's markers [m] and weights, the bundles of :func:`palm_frames`.
     ws : PalmWork
         Receives the joint frames ``Rw``, ``ow``, ``aw`` and the markers ``Y``.
 
@@ -338,7 +337,12 @@ def _trial_pose(ws):
 
 @njit(cache=True, inline="always")
 def _accept(ws):
-    """Take the trial pose: ``q, cq, sq, Rc, tc <- qt, ct, st, Rt, tt`` and ``Ya <- Y``."""
+    """Take the trial pose in the scratch ``ws``: ``q, cq, sq, Rc, tc <- qt, ct, st, Rt, tt``, ``Ya <- Y``.
+
+    Parameters
+    ----------
+    ws : PalmWork
+    """
     q, cq, sq, qt, ct, st = ws.q, ws.cq, ws.sq, ws.qt, ws.ct, ws.st
     Rc, tc, Rt, tt, Y, Ya = ws.Rc, ws.tc, ws.Rt, ws.tt, ws.Y, ws.Ya
     for j in range(q.shape[0]):
