@@ -46,8 +46,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["arrow_gradient", "arrow_mv", "arrow_normal", "back_substitute", "eliminate_chains",
-           "solve_factored"]
+__all__ = ["add_chain_block", "arrow_gradient", "arrow_mv", "arrow_normal", "back_substitute",
+           "eliminate_chains", "solve_factored"]
 
 
 # ------------------------------------------------------------ factorisation and solves
@@ -397,7 +397,7 @@ def _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g
 
 
 @njit(cache=True, inline="always")
-def _add_chain_block(wk, nc, Jc, idx, H):
+def add_chain_block(wk, nc, Jc, idx, H):
     """Add ``wk Jc^T Jc`` (a marker's ``nc`` columns) to its chain's block of ``H``.
 
     Parameters
@@ -407,9 +407,10 @@ def _add_chain_block(wk, nc, Jc, idx, H):
     nc : int
         Its number of columns.
     Jc, idx : ndarray
-        The columns (depth, 3) and their joints (depth,) (:func:`_add_joint_columns`).
-    H : (nj, nj) ndarray
-        The chains' blocks (both triangles), added to.
+        The columns (depth, 3) and their rows of ``H`` (depth,) (:func:`_add_joint_columns`;
+        the per-chain solver indexes within its chain).
+    H : ndarray
+        The joints' normal matrix (both triangles), added to.
     """
     for a in range(nc):
         ja = idx[a]
@@ -479,7 +480,7 @@ def arrow_normal(Y, meas, w, ow, aw, jparent, mjoint, cj, H, Hpj, Hpp, g, Jc, id
         _add_palm(wk, y0, y1, y2, r0, r1, r2, mom, g)
         nc = _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g, Hpj,
                                 Jc, idx)
-        _add_chain_block(wk, nc, Jc, idx, H)
+        add_chain_block(wk, nc, Jc, idx, H)
     _palm_block(mom, Hpp)
 
 

@@ -47,8 +47,17 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
+from mocap2joints.ik._arrowhead import add_chain_block
+from mocap2joints.ik._box import clamp_to_box, held_at_bound
 from mocap2joints.ik._kinematics import acceptable, joint_frame_cs, marker_at, sincos_step, sq_residual
-from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL, damp_after_accept, damp_harder
+from mocap2joints.ik._linalg import (
+    DIAG_TOL,
+    RANK_TOL,
+    damp_after_accept,
+    damp_harder,
+    damping_floor,
+    diag_max,
+)
 
 __all__ = ["chain_frames", "ChainWork"]
 
@@ -61,7 +70,6 @@ __all__ = ["chain_frames", "ChainWork"]
 ChainWork = namedtuple("ChainWork", "Rw ow aw Y Ya q qt cq sq ct st Jc idx H A g b d act dinv")
 
 LAMBDA_MAX = 1e12  # as in the whole-tree kernel
-BOUND_EPS = 1e-12
 FTINY = 1e-30      # a cost this small is an exact fit
 
 # outcome of _next_trial
@@ -146,14 +154,8 @@ def _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, 
             nc += 1
             j = jparent[j]
         for a in range(nc):
-            va = idx[a]
-            g[va] += wk * (Jc[a, 0] * r0 + Jc[a, 1] * r1 + Jc[a, 2] * r2)
-            for c in range(a, nc):
-                h = wk * (Jc[a, 0] * Jc[c, 0] + Jc[a, 1] * Jc[c, 1] + Jc[a, 2] * Jc[c, 2])
-                vb = idx[c]
-                H[va, vb] += h
-                if vb != va:
-                    H[vb, va] += h
+            g[idx[a]] += wk * (Jc[a, 0] * r0 + Jc[a, 1] * r1 + Jc[a, 2] * r2)
+        add_chain_block(wk, nc, Jc, idx, H)
 
 
 @njit(cache=True, inline="always")
@@ -324,18 +326,10 @@ def _box_step(j0, n, q, lo, hi, H, g, lam, act, d, b, A, dinv):
     onto the bound, held, and the rest re-solved, until the step is feasible.  Returns
     False when the damped matrix is not positive definite.
     """
-    hd_max = 0.0
-    for v in range(n):
-        hd_max = max(hd_max, H[v, v])
-    floor = 1e-12 * hd_max if hd_max > 0.0 else 1e-30
+    floor = damping_floor(diag_max(H, n))
     for v in range(n):
         d[v] = 0.0
-        act[v] = False
-        qv = q[j0 + v]
-        if qv - lo[j0 + v] <= BOUND_EPS and g[v] > 0.0:
-            act[v] = True
-        elif hi[j0 + v] - qv <= BOUND_EPS and g[v] < 0.0:
-            act[v] = True
+        act[v] = held_at_bound(q[j0 + v], lo[j0 + v], hi[j0 + v], g[v])
     moved = False
     for _round in range(n + 1):
         for v in range(n):  # b = -g - H[:, held] d[held] (only clamped moves are nonzero)
@@ -356,14 +350,8 @@ def _box_step(j0, n, q, lo, hi, H, g, lam, act, d, b, A, dinv):
         for v in range(n):
             if act[v]:
                 continue
-            x = b[v]
-            qv = q[j0 + v]
-            if qv + x > hi[j0 + v]:
-                x = hi[j0 + v] - qv
-                act[v] = True
-                new = True
-            elif qv + x < lo[j0 + v]:
-                x = lo[j0 + v] - qv
+            x, hit = clamp_to_box(q[j0 + v], b[v], lo[j0 + v], hi[j0 + v])
+            if hit:
                 act[v] = True
                 new = True
             d[v] = x
@@ -489,10 +477,7 @@ def _write_frame(t, q, meas, Ya, out):
         for c in range(4):
             Cout[t, a, c] = 1.0 if a == c else 0.0
     for k in range(Ya.shape[0]):
-        e = 0.0
-        for a in range(3):
-            e += (Ya[k, a] - meas[k, a]) ** 2
-        resid[t, k] = np.sqrt(e)
+        resid[t, k] = np.sqrt(sq_residual(k, Ya, meas))
 
 
 @njit(cache=True)

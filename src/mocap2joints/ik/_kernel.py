@@ -51,11 +51,14 @@ from mocap2joints.ik._kinematics import (
     markers,
     markers_arrays,
     normal_arrays,
+    sq_residual,
     workspace,
 )
 from mocap2joints.ik._linalg import (
     damp_after_accept,
     damp_harder,
+    damping_floor,
+    diag_max,
     ltl,
     ltl_solve,
     sym_mv,
@@ -164,10 +167,7 @@ def _step(q, H, g, lam, fixed, lo, hi, r0, vparent, act, delta, A, rhs, tmp):
         False: the damped matrix is not positive definite.
     """
     n = vparent.shape[0]
-    dmax = 0.0
-    for v in range(n):
-        dmax = max(dmax, H[v, v])
-    floor = 1e-12 * dmax if dmax > 0.0 else 1e-30
+    floor = damping_floor(diag_max(H, n))
     for v in range(n):
         delta[v] = 0.0
         act[v] = fixed[v] or (v >= r0 and held_at_bound(q[v - r0], lo[v], hi[v], g[v]))
@@ -461,10 +461,7 @@ def _write_frame(t, Q, C, det, resid, q, Rc, tc, fixed, meas, valid, Y):
             C[t, a, b] = Rc[a, b]
     for k in range(Y.shape[0]):
         if valid[k]:
-            d = 0.0
-            for a in range(3):
-                d += (Y[k, a] - meas[k, a]) ** 2
-            resid[t, k] = np.sqrt(d)
+            resid[t, k] = np.sqrt(sq_residual(k, Y, meas))
 
 
 @njit(cache=True, inline="always")

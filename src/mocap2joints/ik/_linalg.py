@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["ltl", "ltl_solve", "sym_mv", "undetermined", "RANK_TOL", "NULL_ROW_TOL", "DIAG_TOL"]
+__all__ = ["ltl", "ltl_solve", "sym_mv", "undetermined", "diag_max", "damping_floor",
+           "damp_harder", "damp_after_accept", "RANK_TOL", "NULL_ROW_TOL", "DIAG_TOL"]
 
 RANK_TOL = 1e-8        # eigenvalue of the unit-diagonal normal matrix below this: null direction
 NULL_ROW_TOL = 1e-6    # squared share of a DoF in the null space above this: undetermined
@@ -140,6 +141,21 @@ def undetermined(H, vparent, fixed, A, full_check):
             fixed[v] = True
             count += 1
     return count
+
+
+@njit(cache=True, inline="always")
+def diag_max(H, n):
+    """The largest of ``H[v, v]`` for ``v < n`` (0 for ``n == 0``)."""
+    dmax = 0.0
+    for v in range(n):
+        dmax = max(dmax, H[v, v])
+    return dmax
+
+
+@njit(cache=True, inline="always")
+def damping_floor(dmax):
+    """The least damping added to a diagonal entry: ``1e-12`` of the largest, ``dmax``."""
+    return 1e-12 * dmax if dmax > 0.0 else 1e-30
 
 
 @njit(cache=True, inline="always")

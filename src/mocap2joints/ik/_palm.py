@@ -51,8 +51,21 @@ from mocap2joints.ik._arrowhead import (
     solve_factored,
 )
 from mocap2joints.ik._box import clamp_to_box, held_at_bound, onto_box
-from mocap2joints.ik._kinematics import acceptable, exp_left, joint_frame_cs, sincos_step
-from mocap2joints.ik._linalg import DIAG_TOL, RANK_TOL, damp_after_accept, damp_harder
+from mocap2joints.ik._kinematics import (
+    acceptable,
+    exp_left,
+    joint_frame_cs,
+    sincos_step,
+    sq_residual,
+)
+from mocap2joints.ik._linalg import (
+    DIAG_TOL,
+    RANK_TOL,
+    damp_after_accept,
+    damp_harder,
+    damping_floor,
+    diag_max,
+)
 
 __all__ = ["palm_frames", "PalmWork"]
 
@@ -198,12 +211,7 @@ def _step(lam, cj, ws):
     q, lo, hi, g, act, delta, tmp = ws.q, ws.lo, ws.hi, ws.g, ws.act, ws.delta, ws.tmp
     H, Hpp = ws.H, ws.Hpp
     nj = act.shape[0]
-    dmax = 0.0
-    for a in range(6):
-        dmax = max(dmax, Hpp[a, a])
-    for j in range(nj):
-        dmax = max(dmax, H[j, j])
-    floor = 1e-12 * dmax if dmax > 0.0 else 1e-30
+    floor = damping_floor(max(diag_max(Hpp, 6), diag_max(H, nj)))
     for a in range(6):
         delta[a] = 0.0
     for j in range(nj):
@@ -521,10 +529,7 @@ def _write_frame(t, it, meas, ws, out):
         for c in range(3):
             Cout[t, a, c] = Rc[a, c]
     for k in range(Ya.shape[0]):
-        e = 0.0
-        for a in range(3):
-            e += (Ya[k, a] - meas[k, a]) ** 2
-        resid[t, k] = np.sqrt(e)
+        resid[t, k] = np.sqrt(sq_residual(k, Ya, meas))
     out.iters[t] = it
     out.conv[t] = True
 
