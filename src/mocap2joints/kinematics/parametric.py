@@ -230,7 +230,6 @@ class ParametricView:
     def _fk_plan(self):
         """Joints in topological order with their parent / child links, origins and DoFs."""
         tree = self.model.tree
-        depth = np.zeros(len(self.links), int)
         order: list[int] = []
         todo = list(range(len(tree.joint_names)))
         done = {0}
@@ -241,7 +240,6 @@ class ParametricView:
             for i in ready:
                 order.append(i)
                 done.add(int(tree.joint_child[i]))
-                depth[tree.joint_child[i]] = depth[tree.joint_parent[i]] + 1
             todo = [i for i in todo if i not in ready]
         dof = tree.joint_dof
         axis = np.zeros((len(tree.joint_names), 3))
