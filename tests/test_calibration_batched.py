@@ -16,7 +16,8 @@ from mocap2joints.calibration.bundle import (
     _linearise,
     _Problem,
     _schur_step,
-    frame_terms,
+    _skew,
+    frames_terms,
     rotvec_matrices,
     rotvec_matrix,
 )
@@ -116,6 +117,45 @@ def _problem(hand, rng, F):
     pb = _Problem(g, np.zeros(g.p), np.eye(g.p), (g.nominal(), sd_s),
                   (np.full(g.p, -np.inf), np.full(g.p, np.inf)), (hand.lower, hand.upper))
     return g, pb, s, fr
+
+
+def frame_terms(geom, s, A, fr, f, q):
+    """Oracle: data residual (rows,), Jacobians wrt y_f (rows, n+6), z (rows, nz) of frame f.
+
+    One frame through the model's Pinocchio forward kinematics
+    (:meth:`Geometry.evaluate`), rows of unmeasured markers dropped.
+    """
+    P, Jq, Js = geom.evaluate(s, q, jac=True)
+    w = fr.weight[f]
+    use = w > 0
+    R, t = fr.R[f], fr.t[f]
+    X = P @ R.T
+    r = (X + t - np.nan_to_num(fr.target[f]))[use]
+    sw = np.sqrt(w[use])[:, None]
+    M = len(P)
+    Jq3 = np.einsum("ij,mjk->mik", R, Jq.reshape(M, 3, -1))[use]
+    Jz3 = np.einsum("ij,mjk->mik", R, (Js @ A).reshape(M, 3, -1))[use]
+    Jphi = -_skew(X[use])
+    Jt = np.broadcast_to(np.eye(3), Jphi.shape)
+    Jy = np.concatenate([Jq3, Jphi, Jt], axis=2) * sw[:, :, None]
+    Jz = (Jz3 * sw[:, :, None]).reshape(3 * len(Jz3), Jz3.shape[2])
+    return (r * sw).ravel(), Jy.reshape(-1, Jy.shape[2]), Jz
+
+
+def test_one_frame_batch_equals_the_per_frame_oracle(hand):
+    """A batch of one (as fit.py's leave-one-marker-out uses it): measured rows as the
+    oracle's, the unmeasured marker's rows zero."""
+    rng = np.random.default_rng(17)
+    g, pb, s, fr = _problem(hand, rng, 2)
+    one = Frames(fr.target[1:], fr.weight[1:], fr.q0[1:], fr.prior_mean[1:], fr.prior_sd[1:],
+                 fr.R[1:], fr.t[1:])
+    r, Jy, Jz = (a[0] for a in frames_terms(g, s, pb.A, one))
+    rows = np.repeat(one.weight[0] > 0, 3)
+    assert not rows.all()  # marker 3 is unmeasured in frame 1
+    r1, Jy1, Jz1 = frame_terms(g, s, pb.A, fr, 1, fr.q0[1])
+    for a, b in ((r, r1), (Jy, Jy1), (Jz, Jz1)):
+        assert np.array_equal(a[~rows], np.zeros_like(a[~rows]))
+        assert np.allclose(a[rows], b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
 
 
 def test_batched_normal_equations_equal_the_per_frame_sums(hand):

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Frames", "Geometry", "BundleResult", "solve_bundle", "frame_terms", "rotvec_matrix", "N_POSE"]
+__all__ = ["Frames", "Geometry", "BundleResult", "solve_bundle", "frames_terms", "rotvec_matrix", "N_POSE"]
 
 N_POSE = 6  #: per-frame palm correction: rotation increment (3) and translation (3)
 
@@ -289,26 +289,6 @@ class BundleResult:
     converged: bool
 
 
-def frame_terms(geom: Geometry, s, A, fr: Frames, f: int, q):
-    """Data residual (rows,), Jacobians wrt y_f (rows, n+6) and z (rows, nz) of frame f."""
-    P, Jq, Js = geom.evaluate(s, q, jac=True)
-    w = fr.weight[f]
-    use = w > 0
-    R, t = fr.R[f], fr.t[f]
-    X = P @ R.T
-    r = (X + t - np.nan_to_num(fr.target[f]))[use]
-    sw = np.sqrt(w[use])[:, None]
-    M = len(P)
-    Jq3 = np.einsum("ij,mjk->mik", R, Jq.reshape(M, 3, -1))[use]
-    Jz3 = np.einsum("ij,mjk->mik", R, (Js @ A).reshape(M, 3, -1))[use] if A.shape[1] else \
-        np.zeros((int(use.sum()), 3, 0))
-    Jphi = -_skew(X[use])
-    Jt = np.broadcast_to(np.eye(3), Jphi.shape)
-    Jy = np.concatenate([Jq3, Jphi, Jt], axis=2) * sw[:, :, None]
-    Jz = (Jz3 * sw[:, :, None]).reshape(3 * len(Jz3), Jz3.shape[2])
-    return (r * sw).ravel(), Jy.reshape(-1, Jy.shape[2]), Jz
-
-
 @dataclass(frozen=True, eq=False)
 class _Problem:
     """The fixed parts of one MAP problem: geometry, shared-variable map, priors, bounds."""
@@ -342,14 +322,15 @@ class _Normal:
     gf: np.ndarray  # (F, ny)
 
 
-def _frames_terms(pb: _Problem, z: np.ndarray, fr: Frames):
+def frames_terms(geom: Geometry, s: np.ndarray, A: np.ndarray, fr: Frames):
     """Whitened data residuals (F, 3M) and Jacobians wrt ``y_f`` (F, 3M, ny), ``z`` (F, 3M, nz).
 
-    All frames at once (:func:`frame_terms` of each, with the rows of unmeasured
-    markers kept at weight 0 instead of dropped).
+    All frames at once, for shared parameters ``s = s_a + A z``: rows ``3m:3m+3`` of
+    frame ``f`` are ``sqrt(w_fm) (R_f P_fm + t_f - m_fm)``, markers not measured
+    (weight 0) giving zero rows.  The MAP problem (:func:`solve_bundle`) and the
+    leave-one-marker-out check of ``calibration/fit.py`` (one frame) both use it.
     """
-    geom = pb.geom
-    P, Jq, Jz = geom.evaluate_many(pb.shared(z), fr.q0, A=pb.A, jac=True)
+    P, Jq, Jz = geom.evaluate_many(s, fr.q0, A=A, jac=True)
     F, M = P.shape[:2]
     sw = np.sqrt(np.where(fr.weight > 0, fr.weight, 0.0))[:, :, None, None]  # (F, M, 1, 1)
     X = P @ fr.R.transpose(0, 2, 1)
@@ -368,7 +349,7 @@ def _linearise(pb: _Problem, z: np.ndarray, fr: Frames) -> _Normal:
     geom, A, nz = pb.geom, pb.A, pb.nz
     n = geom.n
     s = pb.shared(z)
-    r, Jy, Jz = _frames_terms(pb, z, fr)
+    r, Jy, Jz = frames_terms(geom, s, A, fr)
     rp = (fr.q0 - fr.prior_mean) / fr.prior_sd
     cost = 0.5 * (float(np.sum(r * r)) + float(np.sum(rp * rp)))
     JyT = Jy.transpose(0, 2, 1)

@@ -410,23 +410,21 @@ def _leave_one_marker_out(pb: _Setup, res: BundleResult, sigma: np.ndarray,
     ``Lambda``) -- exact for a linear model (Sherman-Morrison-Woodbury), no refits.
     A marker the fit follows exactly (``H_kk`` near ``I``) is reported as ``None``.
     """
-    from mocap2joints.calibration.bundle import frame_terms
+    from mocap2joints.calibration.bundle import frames_terms
 
     geom = pb.geom
     M = pb.model.n_markers
-    q0 = res.q[0]
     fr = Frames(pb.targets[:1], _weights(pb.measured[:1], pb.w_marker, sigma[:1]), res.q[:1],
                 pb.mu_q[:1], pb.sd_q[:1], res.R[:1], res.t[:1])
-    r, Jy, Jz = frame_terms(geom, res.z, np.eye(geom.p), fr, 0, q0)
+    r, Jy, Jz = (a[0] for a in frames_terms(geom, res.z, np.eye(geom.p), fr))  # a batch of 1
     sd_z = _effective_sd(pb, prior[1])
     J = np.hstack([Jz, Jy])
     lam = np.concatenate([1.0 / sd_z ** 2, 1.0 / pb.sd_q[0] ** 2, np.zeros(N_POSE)])
     Hinv = np.linalg.pinv(J.T @ J + np.diag(lam))
-    used = np.flatnonzero(fr.weight[0] > 0)
     sw = np.sqrt(fr.weight[0])
     per = np.full(M, np.nan)
-    for row, k in enumerate(used):
-        sl = slice(3 * row, 3 * row + 3)
+    for k in np.flatnonzero(fr.weight[0] > 0):
+        sl = slice(3 * k, 3 * k + 3)
         Hkk = J[sl] @ Hinv @ J[sl].T
         A = np.eye(3) - Hkk
         if np.linalg.cond(A) < 1e8:
