@@ -88,15 +88,13 @@ def check_c3d_structure(path: str | Path, /) -> C3DLayout:
     def fail(what: str) -> FileFormatError:
         return FileFormatError(f"not a valid C3D file: {what}; {_HOW}", path=path)
 
-    pblock, nblocks, proc = _parameter_section(data, fail)
-    poff = (pblock - 1) * _BLOCK
-    pend = poff + nblocks * _BLOCK
+    poff, pend, proc = _parameter_section(data, fail)
     params = _walk_parameters(data, poff, pend, fail)
-    return _data_section(data, params, proc=proc, pblock=pblock, nblocks=nblocks, fail=fail)
+    return _data_section(data, params, proc=proc, poff=poff, pend=pend, fail=fail)
 
 
 def _parameter_section(data: bytes, fail) -> tuple[int, int, int]:
-    """The parameter section's first block, its number of blocks and the processor type.
+    """The parameter section's byte range ``[poff, pend)`` and the processor type.
 
     ``fail(what)`` makes the error for a header or section that is not valid.
     """
@@ -119,18 +117,17 @@ def _parameter_section(data: bytes, fail) -> tuple[int, int, int]:
     if nblocks < 1 or pend > size:
         raise fail(f"the parameter section announces {nblocks} blocks (bytes {poff}-{pend}) "
                    f"but the file has {size} bytes")
-    return pblock, nblocks, proc
+    return poff, pend, proc
 
 
-def _data_section(data: bytes, params: dict[str, int], *, proc: int, pblock: int,
-                  nblocks: int, fail) -> C3DLayout:
+def _data_section(data: bytes, params: dict[str, int], *, proc: int, poff: int, pend: int,
+                  fail) -> C3DLayout:
     """The data section the header announces, checked to lie inside the file.
 
-    It must start after the parameter section (blocks ``pblock`` to ``pblock +
-    nblocks - 1``) and hold its frames of points and analog samples before the end.
+    It must start after the parameter section (bytes ``poff`` to ``pend``, whole
+    blocks) and hold its frames of points and analog samples before the end.
     """
     size = len(data)
-    pend = (pblock - 1 + nblocks) * _BLOCK
 
     def word(i: int) -> int:  # 1-based 16-bit header word
         return int(struct.unpack_from("<H", data, 2 * (i - 1))[0])
@@ -151,7 +148,7 @@ def _data_section(data: bytes, params: dict[str, int], *, proc: int, pblock: int
     doff = (dblock - 1) * _BLOCK
     if doff < pend and frames and (points or analog):
         raise fail(f"the data section (block {dblock}) overlaps the parameter section "
-                   f"(blocks {pblock}-{pblock + nblocks - 1})")
+                   f"(blocks {poff // _BLOCK + 1}-{pend // _BLOCK})")
     float_data = not (scale > 0)
     nbytes = frames * (4 * points + analog) * (4 if float_data else 2)
     if doff + nbytes > size:
