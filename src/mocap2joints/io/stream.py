@@ -341,9 +341,11 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
     """
     path = Path(path)
     use = [c for cols in groups.values() for c in cols] + [c for c in check]
-    parse = _Parsers(path, sep, n_fields, use, [k for k, c in enumerate(use) if c in required],
-                     names, na, required, comment, split or (lambda line: line.split(sep)),
-                     encoding, decimals_col)
+    parse = _Parsers(path=path, sep=sep, n_fields=n_fields, use=use,
+                     required_pos=[k for k, c in enumerate(use) if c in required],
+                     names=names, na=na, required=required, comment=comment,
+                     split=split or (lambda line: line.split(sep)), encoding=encoding,
+                     decimals_col=decimals_col)
     out = _Output(groups, _count_lines(path, offset))
     tally = _Tally(first_line)
     for chunk, res in parsed(_blocks(path, offset, block_bytes), parse.fast, THREADS.get()):
@@ -355,9 +357,12 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
                        first_line, tally.kept_before())
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class _Parsers:
-    """The two parsers of one block, with :func:`read_body`'s options (see there)."""
+    """The two parsers of one block, with :func:`read_body`'s options (see there).
+
+    Keyword-only: twelve options of mixed types, none to be swapped by position.
+    """
 
     path: Path
     sep: str
