@@ -126,13 +126,13 @@ def one_seed(seed: int, rom_hz: float = 100.0, cfg: CalibrationConfig | None = N
                                  if p["kind"] == "length" and "distal" not in p["name"])
     # straight reference
     rng = np.random.default_rng(30_000 + seed)
-    for key, mis, cfg in (("ext03", 0.0, CalibrationConfig(reference="extended",
-                                                            marker_sd_mm=0.3)),
-                          ("ext2", 2e-3, CalibrationConfig(reference="extended"))):
+    for key, mis, ext_cfg in (("ext03", 0.0, CalibrationConfig(reference="extended",
+                                                                marker_sd_mm=0.3)),
+                              ("ext2", 2e-3, CalibrationConfig(reference="extended"))):
         s = realistic_subject(rng, misplacement_m=mis, natural=False)
         s = replace(s, q_ref=draw_reference_angles(rng))
         post_s, q_s = posture_frames(s, rng, 40)
-        r = calibrate(nominal, reference_trial(s, rng), config=cfg)
+        r = calibrate(nominal, reference_trial(s, rng), config=ext_cfg)
         out[key] = rms_deg(angles(r.model, r.zero_offsets, post_s), q_s)
         out[key + "_unc"] = rms_deg(angles(nominal, np.zeros(15), post_s), q_s)
     return out
