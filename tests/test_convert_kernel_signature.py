@@ -70,9 +70,12 @@ def test_kernel_inputs_are_writeable_c_arrays_with_or_without_missing_markers(ha
     w = rng.uniform(0.5, 2.0, hand.n_markers)
     Y = X.copy()
     Y[0, 3] = np.nan
-    full, partial = solver._kernel_inputs(X, w), solver._kernel_inputs(Y, w)
-    assert _signature(full) == _signature(partial)
-    for a in (*full, *partial):
+    R = X.copy()
+    R.flags.writeable = False  # e.g. np.load(..., mmap_mode="r")
+    full, partial, frozen = (solver._kernel_inputs(A, w) for A in (X, Y, R))
+    assert _signature(full) == _signature(partial) == _signature(frozen)
+    np.testing.assert_array_equal(frozen[0], X)
+    for a in (*full, *partial, *frozen):
         assert a.flags.c_contiguous and a.flags.writeable
     np.testing.assert_array_equal(full[1], np.broadcast_to(w, (n_frames, hand.n_markers)))
 

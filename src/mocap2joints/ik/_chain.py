@@ -61,8 +61,9 @@ from mocap2joints.ik._linalg import (
 
 __all__ = ["chain_frames", "ChainWork"]
 
-#: Scratch of :func:`chain_frames`: joint frames Rw (nj+1, 3, 3) / ow (nj+1, 3) (slot nj =
-#: the root, identity), world axes aw (nj, 3), markers Y (M, 3) at the trial and Ya at the
+#: Scratch of :func:`chain_frames`: joint frames Rw (nj, 3, 3) / ow (nj, 3) (the root is
+#: the identity and is never read: its markers sit where the model puts them), world axes
+#: aw (nj, 3), markers Y (M, 3) at the trial and Ya at the
 #: accepted angles q (nj,) with their cosines cq and sines sq, trial angles qt, ct, st (nj,), a
 #: marker's columns Jc (depth, 3) and their variables idx (depth,), normal matrix H and factor
 #: A (depth, depth), gradient g, right-hand side b, step d, held variables act, inverse pivots
@@ -504,7 +505,7 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
     nj = tree.jparent.shape[0]
     M = mk.mjoint.shape[0]
     D = split.depth
-    ws = ChainWork(np.zeros((nj + 1, 3, 3)), np.zeros((nj + 1, 3)), np.zeros((nj, 3)),
+    ws = ChainWork(np.zeros((nj, 3, 3)), np.zeros((nj, 3)), np.zeros((nj, 3)),
                    np.zeros((M, 3)), np.zeros((M, 3)), np.zeros(nj), np.zeros(nj),
                    np.zeros(nj), np.zeros(nj), np.zeros(nj), np.zeros(nj),
                    np.zeros((D, 3)), np.zeros(D, np.int64), np.zeros((D, D)), np.zeros((D, D)),
@@ -516,11 +517,9 @@ def chain_frames(t0, frames, q_warm, tree, mk, cfg, split, out):
 def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
     """:func:`chain_frames` on the scratch arrays ``ws`` (compiled without reference counts)."""
     meas_all, w_all, partial = frames.meas, frames.w, frames.partial
-    Rw, Ya, q, cq, sq = ws.Rw, ws.Ya, ws.q, ws.cq, ws.sq
+    Ya, q, cq, sq = ws.Ya, ws.q, ws.cq, ws.sq
     T = meas_all.shape[0]
     nj = q.shape[0]
-    for a in range(3):
-        Rw[nj, a, a] = 1.0
     for k in range(Ya.shape[0]):  # markers on the root: where the model puts them, every frame
         if mk.mjoint[k] < 0:
             for a in range(3):

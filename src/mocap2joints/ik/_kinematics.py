@@ -12,8 +12,9 @@ workspace); :func:`workspace` allocates the scratch arrays of one solve.  Each h
 twin ``*_arrays`` on the arrays themselves, for the LM loop, which unpacks its bundles
 once: extracting arrays from a bundle inside the loop costs reference counting on
 every call (a third of the kernel's speed).  The array twins that inline the small
-helpers (:func:`fk_joints`, :func:`marker_at`, :func:`sq_residual`, shared with the
-per-chain solver) are compiled without numba's reference counting (``_nrt=False``: they
+helpers (:func:`fk_joints`, :func:`marker_at`, :func:`sq_residual`; the last two are
+shared with the per-chain solver, which builds its chains' frames from cached cosines)
+are compiled without numba's reference counting (``_nrt=False``: they
 allocate nothing), so inlining binds no reference-counted names.
 """
 

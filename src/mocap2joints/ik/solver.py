@@ -206,11 +206,14 @@ def _kernel_inputs(X: np.ndarray, w: np.ndarray):
     T, M = X.shape[:2]
     valid = np.isfinite(X).all(axis=2)
     if valid.all():  # no marker missing: no masking (the same arrays, fewer passes)
-        # a writeable C-ordered copy, as below: one kernel signature (order "K" made it
-        # F-ordered, ascontiguousarray a read-only view at T = 1: other compiled kernels,
-        # built mid-run when numba's cache holds only the first)
+        # writeable C-ordered arrays, as below: one kernel signature (order "K" made W
+        # F-ordered, ascontiguousarray a read-only view at T = 1, and a caller's read-only
+        # X, e.g. a memory-mapped file, stayed read-only: other compiled kernels, built
+        # mid-run when numba's cache holds only the first)
         W = np.array(np.broadcast_to(w, (T, M)), dtype=float, order="C")
         Xz = np.ascontiguousarray(X, dtype=float)
+        if not Xz.flags.writeable:
+            Xz = Xz.copy()
     else:
         W = np.ascontiguousarray(np.where(valid, np.broadcast_to(w, (T, M)), 0.0))
         Xz = np.ascontiguousarray(np.where(valid[..., None], X, 0.0))
