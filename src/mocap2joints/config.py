@@ -214,8 +214,9 @@ class CalibrationConfig:
     rom_frames : int
         Range-of-motion frames used in the fit (chosen for diversity; every usable
         frame when the trials have fewer): 500, about 5 s of a 100 Hz trial's frames,
-        4 s CPU (the fit is information-limited: 30 frames gave 0.3 mm marker noise
-        0.7-1.0 deg extra, 500 frames 0.26-0.58 deg).
+        about 4 s CPU (the fit is information-limited: with 0.3 mm marker noise, 30
+        frames cost +0.73 deg median, up to +1.28 deg, over 20 synthetic subjects,
+        500 frames +0.33 deg, up to +0.60 deg).
     holdout_frames : int
         Further range-of-motion frames held out for cross-validated residuals.
     fit_lengths, fit_offsets, fit_markers : bool

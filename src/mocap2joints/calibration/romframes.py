@@ -17,7 +17,7 @@ from mocap2joints.config import CalibrationConfig, PalmConfig
 from mocap2joints.kinematics.model import HandModel
 from mocap2joints.preprocess.frames import register_palm
 
-__all__ = ["RomSelection", "rom_frames", "farthest_points", "CAL_PALM"]
+__all__ = ["RomSelection", "rom_frames", "farthest_points", "split_held_out", "CAL_PALM"]
 
 log = logging.getLogger("mocap2joints.calibration.fit")  # the messages of calibrate()
 
@@ -62,14 +62,29 @@ def rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: Calibratio
     feats = [X[:, g].reshape(len(X), -1) for g in groups]
     starts = [np.nan_to_num(ref_target[g].ravel()) for g in groups]
     order = farthest_points(feats, starts, config.rom_frames + config.holdout_frames)
-    R, H = config.rom_frames, config.holdout_frames
-    stride = max(2, len(order) // max(H, 1))  # held-out frames spread over the whole order
-    held_pos = set(range(1, len(order), stride)) if H else set()
-    held_pos = set(sorted(held_pos)[:H])
-    fit_idx = np.array([i for k, i in enumerate(order) if k not in held_pos][:R], int)
-    held_idx = np.array([i for k, i in enumerate(order) if k in held_pos], int)
+    fit_idx, held_idx = split_held_out(order, config.rom_frames, config.holdout_frames)
     return RomSelection(X[fit_idx], X[held_idx], [info[i] for i in fit_idx],
                          [info[i] for i in held_idx])
+
+
+def split_held_out(order: np.ndarray, n_fit: int, n_held: int) -> tuple[np.ndarray, np.ndarray]:
+    """Split a diversity order of frames into the fitted and the held-out ones.
+
+    The held-out frames are spread over the whole order (every ``len(order) // n_held``-th
+    from the second on), at most a quarter of the frames so that a short trial keeps
+    three quarters for the fit; the fit takes the first ``n_fit`` of the others.
+
+    Returns
+    -------
+    fit, held : int ndarray
+        Frame indices (entries of ``order``), disjoint, each in ``order``'s order.
+    """
+    H = min(n_held, len(order) // 4)
+    stride = max(2, len(order) // max(H, 1))
+    held_pos = set(sorted(range(1, len(order), stride))[:H]) if H else set()
+    fit = np.array([i for k, i in enumerate(order) if k not in held_pos][:n_fit], int)
+    held = np.array([i for k, i in enumerate(order) if k in held_pos], int)
+    return fit, held
 
 
 def farthest_points(feats: list[np.ndarray], starts: list[np.ndarray], k: int) -> np.ndarray:
