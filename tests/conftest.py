@@ -68,3 +68,22 @@ def one_line_exit(capsys):
         return err
 
     return run
+
+
+def distinct_rom_frames(path) -> int:
+    """Distinct frames of a noise-free synthetic ROM trial file, but its first one.
+
+    :func:`~mocap2joints.synth.subjects.rom_trial` starts at the subject's rest pose,
+    the reference pose of these tests, and calibration's frame pick skips frames at the
+    reference.  The palm never moves in the lab, so two frames register to the same
+    hand pose exactly when their rows in the file are equal, and distinct rows differ by
+    at least the file's rounding (1e-6 mm), far above the 1e-12 m below which the pick
+    treats two frames as one.  With fewer than the 500 + 10 frames the default asks
+    for, calibration uses (or holds out) every one of them.
+    """
+    from mocap2joints.io.markers import read_markers
+
+    X = read_markers(path).positions
+    assert np.isfinite(X).all()  # complete: every frame is usable
+    rows = X.reshape(len(X), -1)
+    return len(np.unique(rows[np.any(rows != rows[0], axis=1)], axis=0))

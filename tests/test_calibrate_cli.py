@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import distinct_rom_frames
 
 from mocap2joints.calibration.subject import load_subject
 from mocap2joints.cli import main
@@ -60,7 +61,8 @@ def test_calibrate_cli_writes_subject_with_rom_frames_and_summary(both, capsys):
     used = {f["frame"] for f in cal["frames"]["used"]}
     held = {f["frame"] for f in cal["frames"]["held_out"]}
     assert len(used) == len(cal["frames"]["used"]) and not used & held
-    assert cal["held_out"]["n_frames"] == len(held) == 10 and 80 <= len(used) + 10 <= 100
+    assert cal["held_out"]["n_frames"] == len(held) == 10
+    assert len(used) + len(held) == distinct_rom_frames(d / "rom.trc")
     assert cal["frames"]["reference"]["t0_s"] >= 0.2 and cal["frames"]["reference"]["t1_s"] <= 1.2
     assert cal["settings"]["calibration"]["reference"] == "natural"
     sub = load_subject(d / "subject")

@@ -8,6 +8,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import distinct_rom_frames
 
 from mocap2joints.dataset.batch import run_batch
 from mocap2joints.dataset.manifest import load_dataset
@@ -34,8 +35,11 @@ def test_batch_calibrates_from_an_opening_window_and_a_rom_trial(tmp_path):
     rep = run_batch(tmp_path, tmp_path / "out", jobs=0, progress=False)
     assert rep.failed == 0 and rep.subjects_calibrated == 1
     cal = json.loads((tmp_path / "out" / "subjects" / "s01" / "calibration.json").read_text())
-    # every usable frame of the 100-frame ROM trial but the 10 held out (repeats skipped)
-    assert cal["frames"]["reference"]["t1_s"] <= 1.0 and 70 <= len(cal["frames"]["used"]) <= 90
+    # every distinct frame of the 100-frame ROM trial off the rest pose, 10 held out
+    assert cal["frames"]["reference"]["t1_s"] <= 1.0 and cal["held_out"]["n_frames"] == 10
+    picked = [f["frame"] for f in cal["frames"]["used"] + cal["frames"]["held_out"]]
+    n_rom = distinct_rom_frames(tmp_path / "s01" / "rom.trc")
+    assert 0 not in picked and len(set(picked)) == len(picked) == n_rom
     assert cal["frames"]["rom_trials"] == [str(tmp_path / "s01" / "rom.trc")]
     q_ref = np.array([cal["zero_offsets"]["rad"][d] for d in cal["zero_offsets"]["dof_names"]])
     # measured: max 4.5 deg (MP; TI 3.9): a link with one marker trades the marker's
