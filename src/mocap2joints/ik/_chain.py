@@ -30,8 +30,12 @@ Numba reference-counts every array it binds to a name, hands to a function or re
 from a tuple (an atomic operation each, which would cost more than the arithmetic of a
 3-joint chain); so :func:`chain_frames` allocates the scratch arrays and hands them
 to :func:`_frames`, compiled without numba's reference counting (``_nrt=False``: it
-allocates nothing, the arrays belong to the caller), into which all the steps are
-inlined (``inline="always"``).
+allocates nothing, the arrays belong to the caller).  One chain's LM
+(:func:`_chain_lm`) is compiled on its own, also without reference counts, and its
+steps are inlined into it (``inline="always"``): numba inlines at the level of its
+own IR and types the result again, so inlining the whole LM into the frame loop
+made the first compile several times longer (53 s -> 12 s for this module on an idle
+core) for a few per cent of speed.
 
 A frame it cannot settle (a missing or zero-weight marker, a chain that does not
 converge, a fit that is not acceptable, a doubt about the determination of a joint at
@@ -413,7 +417,7 @@ def _next_trial(j0, n, q, qt, cq, sq, ct, st, lo, hi, H, g, F, lam, nu, it, cfg,
     return GAVE_UP, lam, nu, 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
     """Bounded LM of chain ``ch`` from the angles ``q`` (updated in place).
 

@@ -319,7 +319,7 @@ def _pose_cost(q, Rc, tc, meas, w, jparent, Rp, tp, ax, mjoint, moff, Rw, ow, aw
     return cost(Y, meas, w)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
     """Bounded LM on one frame from the pose (q, Rc, tc), updated in place.
 
@@ -383,7 +383,7 @@ def _lm(q, Rc, tc, meas, w, fixed, tree, mk, cfg, ws, trace, fresh):
 
 
 # ---------------------------------------------------------------- frames
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _attempts(meas, w, q_warm, starts, tree, mk, cfg, ws, trace, no_trace):
     """Warm start, then cold restarts until an attempt converges; the pose (ws.q, Rc, tc) is the best.
 
@@ -496,7 +496,7 @@ def _reset_frame(t, out):
         out.resid[t, k] = np.nan
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _solve_frame(t, frames, q_warm, starts, tree, mk, cfg, out, ws, trace, no_trace):
     """Frame ``t`` by the whole-tree attempts, from the warm start (then updated).
 

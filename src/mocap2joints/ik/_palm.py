@@ -32,7 +32,13 @@ The steps are small functions (:func:`_warm_start`, :func:`_clearly_determined`,
 :func:`_lm`, :func:`_next_trial`, :func:`_step`, :func:`_chord_step`, ...).  As in
 :mod:`mocap2joints.ik._chain`, :func:`palm_frames` allocates the scratch (:data:`PalmWork`)
 for :func:`_frames`, compiled without numba's reference counting (``_nrt=False``: it
-allocates nothing), into which every step is inlined.
+allocates nothing).  The steps a frame or an LM iteration calls once
+(:func:`_warm_start`, :func:`_clearly_determined`, :func:`_lm`, :func:`_write_frame`,
+:func:`_normal`, :func:`_fk_cost`, :func:`_step`, :func:`_chord_step`) are compiled on
+their own, without reference counts; the small ones inside them are inlined.  Numba
+inlines at the level of its own IR and types the result again, and inlining every
+step into the frame loop made the first compile 10x longer (205 s -> 20 s for this
+module on an idle core) for a few per cent of speed.
 """
 
 from __future__ import annotations
@@ -97,7 +103,7 @@ GAVE_UP = 2        # no step (iteration limit, or no positive definite damping)
 
 
 # ------------------------------------------------------------ kinematics and normal equations
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _fk_cost(cq, sq, Rc, tc, meas, w, tree, mk, ws):
     """Whole-tree FK (root = the palm correction ``C``), markers ``ws.Y`` and the cost.
 
@@ -140,7 +146,7 @@ def _fk_cost(cq, sq, Rc, tc, meas, w, tree, mk, ws):
     return 0.5 * F
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _normal(meas, w, tree, mk, split, ws):
     """Normal equations at ``ws.Y`` (:func:`mocap2joints.ik._arrowhead.arrow_normal`).
 
@@ -185,7 +191,7 @@ def _step_rhs(moved, cj, ws):
         rhs[6 + j] = 0.0 if act[j] else -g[6 + j] - tmp[6 + j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _step(lam, cj, ws):
     """Box-constrained damped Gauss-Newton step, as the whole-tree ``_kernel._step``.
 
@@ -237,7 +243,7 @@ def _step(lam, cj, ws):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _chord_step(cj, ws):
     """The step ``-(H0 + lam0 diag(H0))^-1 g`` with a factorisation kept from an earlier point.
 
@@ -270,7 +276,7 @@ def _chord_step(cj, ws):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _clearly_determined(cj, ws):
     """Every variable determined at the warm start, with a margin (see ``MARGIN``).
 
@@ -420,7 +426,7 @@ def _next_trial(F, lam, nu, it, fresh, keep, meas, w, tree, mk, cfg, split, ws):
     return GAVE_UP, lam, nu, fresh, keep, 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _lm(F, meas, w, tree, mk, cfg, split, ws):
     """The whole-tree LM (``_kernel._lm``) from the warm start, with chord steps.
 
@@ -476,7 +482,7 @@ def _lm(F, meas, w, tree, mk, cfg, split, ws):
 
 
 # ------------------------------------------------------------ frames
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _warm_start(q_warm, meas, w, tree, mk, split, ws):
     """Start a frame at ``q = q_warm``, ``C = I``: its markers (also ``Ya``), cost, normal equations.
 
@@ -507,7 +513,7 @@ def _warm_start(q_warm, meas, w, tree, mk, split, ws):
     return F
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
 def _write_frame(t, it, meas, ws, out):
     """Frame ``t`` of ``out``: angles, correction, all determined, residuals [m], converged.
 

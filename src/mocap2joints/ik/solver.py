@@ -269,8 +269,9 @@ def _kernel_cached(args, disp=None) -> bool:
 def _announce_compile(args) -> None:
     """One warning line (the CLI shows it on stderr) before numba compiles the kernel."""
     if not _kernel_cached(args):
-        log.warning("compiling the IK kernel with numba: once per installation (about "
-                    "15-60 s); later runs load it from numba's cache")
+        log.warning("compiling the IK kernel with numba: once per installation (about a "
+                    "minute on an idle core, longer on a busy machine); later runs load it "
+                    "from numba's cache")
 
 
 class IKStream:
