@@ -296,10 +296,10 @@ def wrapper_split(args, hand, Q, P, X):
             ts.append(time.process_time() - c0)
         fk, fs = T / np.median(tk), T / np.median(ts)
         print(f"  {label:12s} chain_frames {fk:9,.0f} frames/s ({done} of {T} frames settled, "
-              f"{out.iters.mean():.2f} LM trials per frame over the {len(pk.split.cj) - 1} chains); "
+              f"{out.iters[:done].mean():.2f} LM trials per frame over the {len(pk.split.cj) - 1} chains); "
               f"solve_ik "
               f"{fs:9,.0f} frames/s; wrapper {1e6 * (1 / fs - 1 / fk):.2f} us/frame; angles "
-              f"max |dq| {np.nanmax(np.abs(pk.to_dof(out.Q) - res.angles)):.1e} rad")
+              f"max |dq| {np.nanmax(np.abs(pk.to_dof(out.Q[:done]) - res.angles[:done])):.1e} rad")
 
 
 def scipy_baseline(args, hand, Q, X):
