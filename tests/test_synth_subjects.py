@@ -42,8 +42,8 @@ def test_subjects_profile_dataset_calibrates_every_subject(tmp_path):
     for r in rows:
         table = read_angle_table(tmp_path / "out" / "trials" / f"{r['trial']}.csv")
         err = np.rad2deg(table.angles) - _truth(ds / "truth" / f"{r['trial']}.csv")
-        # Measured (seed 0, 0.3 mm marker noise, 0.2-0.3 deg tremor): RMS 0.51-0.79 deg
-        # over the 9 trials (left subject P3: 0.53-0.79); the same dataset without noise
+        # Measured (seed 0, 0.3 mm marker noise, 0.2-0.3 deg tremor): RMS 0.51-0.75 deg
+        # over the 9 trials (left subject P3: 0.53-0.75); the same dataset without noise
         # gives 0.04-0.20 deg, so the figure is the noise's, and 1.5 deg leaves margin.
         # A left hand calibrated as a right one does not get near (mirror-image model).
         assert np.sqrt(np.nanmean(err ** 2)) < 1.5, r["trial"]
