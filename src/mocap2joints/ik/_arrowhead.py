@@ -46,6 +46,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mocap2joints.ik._kinematics import joint_column
+
 __all__ = ["add_chain_block", "arrow_gradient", "arrow_mv", "arrow_normal", "back_substitute",
            "eliminate_chains", "solve_factored"]
 
@@ -376,10 +378,7 @@ def _add_joint_columns(k, wk, y0, y1, y2, r0, r1, r2, jparent, mjoint, ow, aw, g
     nc = 0
     j = mjoint[k]
     while j >= 0:
-        e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-        c0 = aw[j, 1] * e2 - aw[j, 2] * e1
-        c1 = aw[j, 2] * e0 - aw[j, 0] * e2
-        c2 = aw[j, 0] * e1 - aw[j, 1] * e0
+        c0, c1, c2 = joint_column(j, y0, y1, y2, ow, aw)
         Jc[nc, 0] = c0
         Jc[nc, 1] = c1
         Jc[nc, 2] = c2
@@ -509,8 +508,6 @@ def arrow_gradient(Y, meas, w, ow, aw, jparent, mjoint, g):
         g[5] += y0 * r1 - y1 * r0
         j = mjoint[k]
         while j >= 0:
-            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-            g[6 + j] += ((aw[j, 1] * e2 - aw[j, 2] * e1) * r0
-                         + (aw[j, 2] * e0 - aw[j, 0] * e2) * r1
-                         + (aw[j, 0] * e1 - aw[j, 1] * e0) * r2)
+            c0, c1, c2 = joint_column(j, y0, y1, y2, ow, aw)
+            g[6 + j] += c0 * r0 + c1 * r1 + c2 * r2
             j = jparent[j]

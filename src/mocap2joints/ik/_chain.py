@@ -53,7 +53,14 @@ from numba import njit
 
 from mocap2joints.ik._arrowhead import add_chain_block
 from mocap2joints.ik._box import clamp_to_box, held_at_bound
-from mocap2joints.ik._kinematics import acceptable, joint_frame_cs, marker_at, sincos_step, sq_residual
+from mocap2joints.ik._kinematics import (
+    acceptable,
+    joint_column,
+    joint_frame_cs,
+    marker_at,
+    sincos_step,
+    sq_residual,
+)
 from mocap2joints.ik._linalg import (
     DIAG_TOL,
     RANK_TOL,
@@ -151,10 +158,7 @@ def _normal(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, Jc, idx, 
         nc = 0
         j = mjoint[k]
         while j >= 0:
-            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-            Jc[nc, 0] = aw[j, 1] * e2 - aw[j, 2] * e1
-            Jc[nc, 1] = aw[j, 2] * e0 - aw[j, 0] * e2
-            Jc[nc, 2] = aw[j, 0] * e1 - aw[j, 1] * e0
+            Jc[nc, 0], Jc[nc, 1], Jc[nc, 2] = joint_column(j, y0, y1, y2, ow, aw)
             idx[nc] = j - j0
             nc += 1
             j = jparent[j]
@@ -184,10 +188,7 @@ def _normal_small(j0, n, m0, m1, meas, w, jparent, mjoint, cmidx, Y, ow, aw, H, 
         a00 = a01 = a02 = a10 = a11 = a12 = a20 = a21 = a22 = a30 = a31 = a32 = 0.0
         j = mjoint[k]
         while j >= 0:
-            e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
-            c0 = aw[j, 1] * e2 - aw[j, 2] * e1
-            c1 = aw[j, 2] * e0 - aw[j, 0] * e2
-            c2 = aw[j, 0] * e1 - aw[j, 1] * e0
+            c0, c1, c2 = joint_column(j, y0, y1, y2, ow, aw)
             v = j - j0
             if v == 0:
                 a00, a01, a02 = c0, c1, c2

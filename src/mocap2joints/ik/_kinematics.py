@@ -187,15 +187,22 @@ def cost(Y, meas, w):
 
 
 @njit(cache=True, inline="always")
+def joint_column(j, y0, y1, y2, ow, aw):
+    """Jacobian column (3 floats) of revolute joint j at the point (y0, y1, y2).
+
+    ``aw[j] x (y - ow[j])``: the joint's world axis crossed with the lever arm from
+    its world origin [m / rad].
+    """
+    e0, e1, e2 = y0 - ow[j, 0], y1 - ow[j, 1], y2 - ow[j, 2]
+    return (aw[j, 1] * e2 - aw[j, 2] * e1, aw[j, 2] * e0 - aw[j, 0] * e2,
+            aw[j, 0] * e1 - aw[j, 1] * e0)
+
+
+@njit(cache=True, inline="always")
 def column(v, r0, y0, y1, y2, ow, aw):
     """Jacobian column (3 floats) of variable v at the marker position (y0, y1, y2)."""
     if v >= r0:
-        j = v - r0
-        d0 = y0 - ow[j, 0]
-        d1 = y1 - ow[j, 1]
-        d2 = y2 - ow[j, 2]
-        return (aw[j, 1] * d2 - aw[j, 2] * d1, aw[j, 2] * d0 - aw[j, 0] * d2,
-                aw[j, 0] * d1 - aw[j, 1] * d0)
+        return joint_column(v - r0, y0, y1, y2, ow, aw)
     if v == 0:
         return 1.0, 0.0, 0.0
     if v == 1:
