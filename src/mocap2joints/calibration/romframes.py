@@ -70,9 +70,10 @@ def rom_frames(model: HandModel, rom, ref_target: np.ndarray, config: Calibratio
 def split_held_out(order: np.ndarray, n_fit: int, n_held: int) -> tuple[np.ndarray, np.ndarray]:
     """Split a diversity order of frames into the fitted and the held-out ones.
 
-    The held-out frames are spread over the whole order (every ``len(order) // n_held``-th
-    from the second on), at most a quarter of the frames so that a short trial keeps
-    three quarters for the fit; the fit takes the first ``n_fit`` of the others.
+    ``H = min(n_held, len(order) // 4)`` frames are held out (at most a quarter, so that
+    a short trial keeps three quarters for the fit), spread over the whole order: every
+    ``max(2, len(order) // H)``-th from the second on.  The fit takes the first
+    ``n_fit`` of the others.
 
     Returns
     -------

@@ -34,8 +34,8 @@ allocates nothing, the arrays belong to the caller).  One chain's LM
 (:func:`_chain_lm`) is compiled on its own, also without reference counts, and its
 steps are inlined into it (``inline="always"``): numba inlines at the level of its
 own IR and types the result again, so inlining the whole LM into the frame loop
-made the first compile several times longer (53 s -> 12 s for this module on an idle
-core) for a few per cent of speed.
+made the first compile several times longer (53 s against 12 s for this module on an
+idle core) for 6-10 % of this loop's speed.
 
 A frame it cannot settle (a missing or zero-weight marker, a chain that does not
 converge, a fit that is not acceptable, a doubt about the determination of a joint at
