@@ -30,12 +30,12 @@ Numba reference-counts every array it binds to a name, hands to a function or re
 from a tuple (an atomic operation each, which would cost more than the arithmetic of a
 3-joint chain); so :func:`chain_frames` allocates the scratch arrays and hands them
 to :func:`_frames`, compiled without numba's reference counting (``_nrt=False``: it
-allocates nothing, the arrays belong to the caller).  One chain's LM
-(:func:`_chain_lm`) is compiled on its own, also without reference counts, and its
+allocates nothing, the arrays belong to the caller).  The chains' LM of one frame
+(:func:`_chains_lm`) is compiled on its own, also without reference counts, and the
 steps are inlined into it (``inline="always"``): numba inlines at the level of its
-own IR and types the result again, so inlining the whole LM into the frame loop
-made the first compile several times longer (53 s against 12 s for this module on an
-idle core) for 6-10 % of this loop's speed.
+own IR and types the result again, so inlining it into the frame loop made the first
+compile twice as long (53 s against 25 s for this module on an idle core).
+One call per frame, not one per chain: each call passes every array of its bundles.
 
 A frame it cannot settle (a missing or zero-weight marker, a chain that does not
 converge, a fit that is not acceptable, a doubt about the determination of a joint at
@@ -418,7 +418,7 @@ def _next_trial(j0, n, q, qt, cq, sq, ct, st, lo, hi, H, g, F, lam, nu, it, cfg,
     return GAVE_UP, lam, nu, 0.0
 
 
-@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
+@njit(cache=True, inline="always")
 def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
     """Bounded LM of chain ``ch`` from the angles ``q`` (updated in place).
 
@@ -469,6 +469,25 @@ def _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin):
             lam, nu = damp_harder(lam, nu, 1e-3 if lam == 0.0 else 0.0)
             if lam > LAMBDA_MAX:
                 return True, it, hmax, hmin  # no descent at any step length: stationary
+
+
+@njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs
+def _chains_lm(meas, w, tree, mk, cfg, split, ws):
+    """Every chain's LM (:func:`_chain_lm`) on one frame, from the angles ``ws.q``.
+
+    Returns (settled, iterations summed over the chains): ``settled`` is False as soon
+    as a chain is not, or when the smallest diagonal of ``J^T W J`` at the warm start
+    (all chains) is not clearly above the largest (:data:`DIAG_TOL`).
+    """
+    total = 0
+    hmax = 0.0
+    hmin = np.inf
+    for ch in range(split.cj.shape[0] - 1):
+        ok, it, hmax, hmin = _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin)
+        total += it
+        if not ok:
+            return False, total
+    return hmin > DIAG_TOL * hmax, total
 
 
 @njit(cache=True, inline="always")
@@ -538,15 +557,8 @@ def _frames(t0, frames, q_warm, tree, mk, cfg, split, out, ws):
             q[j] = q_warm[j]
             cq[j] = np.cos(q[j])
             sq[j] = np.sin(q[j])
-        total = 0
-        hmax = 0.0   # largest / smallest diagonal of J^T W J at the warm start (all chains)
-        hmin = np.inf
-        for ch in range(split.cj.shape[0] - 1):
-            ok, it, hmax, hmin = _chain_lm(ch, meas, w, tree, mk, cfg, split, ws, hmax, hmin)
-            total += it
-            if not ok:
-                return t
-        if not hmin > DIAG_TOL * hmax:
+        ok, total = _chains_lm(meas, w, tree, mk, cfg, split, ws)
+        if not ok:
             return t
         if not acceptable(Ya, meas, w, cfg.max_rms, cfg.max_marker):
             return t

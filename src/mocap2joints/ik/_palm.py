@@ -37,8 +37,8 @@ allocates nothing).  The steps a frame or an LM iteration calls once
 :func:`_normal`, :func:`_fk_cost`, :func:`_step`, :func:`_chord_step`) are compiled on
 their own, without reference counts; the small ones inside them are inlined.  Numba
 inlines at the level of its own IR and types the result again, and inlining every
-step into the frame loop made the first compile 10x longer (205 s against 19 s for
-this module on an idle core) for 8-9 % of this loop's speed.
+step into the frame loop made the first compile 10x longer (205 s against 21 s for
+this module on an idle core) for 4-8 % of this loop's speed.
 """
 
 from __future__ import annotations
