@@ -52,7 +52,7 @@ import numpy as np
 from numba import njit
 
 from mocap2joints.ik._arrowhead import add_chain_block
-from mocap2joints.ik._box import clamp_to_box, held_at_bound
+from mocap2joints.ik._box import clamp_to_box, held_at_bound, onto_box
 from mocap2joints.ik._kinematics import (
     acceptable,
     joint_column,
@@ -409,10 +409,7 @@ def _next_trial(j0, n, q, qt, cq, sq, ct, st, lo, hi, H, g, F, lam, nu, it, cfg,
             continue
         for v in range(n):
             j = j0 + v
-            x = q[j] + d[v]
-            if act[v] and d[v] != 0.0:  # clamped onto a bound: exactly there
-                x = hi[j] if d[v] > 0.0 else lo[j]
-            qt[j] = min(max(x, lo[j]), hi[j])
+            qt[j] = onto_box(q[j], d[v], act[v], lo[j], hi[j])
             ct[j], st[j] = sincos_step(cq[j], sq[j], qt[j] - q[j])
         return TRIAL, lam, nu, pred
     return GAVE_UP, lam, nu, 0.0

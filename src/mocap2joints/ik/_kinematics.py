@@ -49,9 +49,10 @@ def workspace(tree, mk):
 def joint_frame(j, p, qj, Rp, tp, ax, Rw, ow, aw):
     """Frame of joint ``j`` at angle ``qj`` from its parent's frame ``p`` (world axis too).
 
-    Writes ``Rw[j]``, ``ow[j]``, ``aw[j]`` (the one place the joint update is written: the
-    whole-tree FK and the split solvers all call it, or :func:`joint_frame_cs`; inlined by
-    numba).
+    Writes ``Rw[j]``, ``ow[j]``, ``aw[j]`` (the whole-tree FK and the split solvers call
+    it or :func:`joint_frame_cs`, inlined by numba; the per-chain solver's joints hung
+    on the root, whose parent frame is the identity, skip the parent product in
+    ``_chain._root_joint_frame``).
     """
     joint_frame_cs(j, p, np.cos(qj), np.sin(qj), Rp, tp, ax, Rw, ow, aw)
 

@@ -171,7 +171,8 @@ def _step_rhs(moved, cj, ws):
     cj : (C+1,) int ndarray
         The chains.
     ws : PalmWork
-        Writes ``rhs`` (0 for held joints), zeros the free part of ``delta``.
+        Writes ``rhs`` (after clamps 0 for held joints; without, ``-g`` everywhere, the
+        elimination masks held joints) and, after clamps, zeros the free part of ``delta``.
     """
     g, act, delta, rhs, tmp = ws.g, ws.act, ws.delta, ws.rhs, ws.tmp
     nj = act.shape[0]
