@@ -60,6 +60,7 @@ from mocap2joints.ik._kinematics import (
     marker_at,
     sincos_step,
     sq_residual,
+    write_solved,
 )
 from mocap2joints.ik._linalg import (
     DIAG_TOL,
@@ -490,16 +491,10 @@ def _chains_lm(meas, w, tree, mk, cfg, split, ws):
 @njit(cache=True, inline="always")
 def _write_frame(t, q, meas, Ya, out):
     """Frame ``t`` of the outputs: angles, identity correction, all determined, residuals [m]."""
-    Q, Cout, resid, det = out.Q, out.C, out.resid, out.det
-    for j in range(q.shape[0]):
-        Q[t, j] = q[j]
-    for v in range(det.shape[1]):
-        det[t, v] = True
+    write_solved(t, q, meas, Ya, out)
     for a in range(3):
         for c in range(4):
-            Cout[t, a, c] = 1.0 if a == c else 0.0
-    for k in range(Ya.shape[0]):
-        resid[t, k] = np.sqrt(sq_residual(k, Ya, meas))
+            out.C[t, a, c] = 1.0 if a == c else 0.0
 
 
 @njit(cache=True)

@@ -28,7 +28,7 @@ from mocap2joints.ik._bundles import KWork
 __all__ = ["acceptable", "workspace", "fk", "fk_arrays", "fk_joints", "markers", "markers_arrays",
            "marker_at", "sq_residual", "cost", "column",
            "dense_jacobian", "dense_jacobian_arrays", "normal", "normal_arrays", "eye", "exp_left",
-           "joint_frame", "joint_frame_cs", "sincos_step"]
+           "joint_frame", "joint_frame_cs", "sincos_step", "write_solved"]
 
 
 @njit(cache=True)
@@ -175,6 +175,21 @@ def sq_residual(k, Y, meas):
     d1 = Y[k, 1] - meas[k, 1]
     d2 = Y[k, 2] - meas[k, 2]
     return d0 * d0 + d1 * d1 + d2 * d2
+
+
+@njit(cache=True, inline="always")
+def write_solved(t, q, meas, Ya, out):
+    """Frame ``t`` of the outputs ``out`` (KOut), all but the root correction.
+
+    Angles ``q``, every variable determined, residuals [m] of the markers ``Ya`` at the
+    solution.
+    """
+    for j in range(q.shape[0]):
+        out.Q[t, j] = q[j]
+    for v in range(out.det.shape[1]):
+        out.det[t, v] = True
+    for k in range(Ya.shape[0]):
+        out.resid[t, k] = np.sqrt(sq_residual(k, Ya, meas))
 
 
 @njit(cache=True, _nrt=False)  # type: ignore[call-overload]  # numba option, not in its stubs

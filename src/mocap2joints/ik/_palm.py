@@ -62,7 +62,7 @@ from mocap2joints.ik._kinematics import (
     exp_left,
     joint_frame_cs,
     sincos_step,
-    sq_residual,
+    write_solved,
 )
 from mocap2joints.ik._linalg import (
     DIAG_TOL,
@@ -525,18 +525,12 @@ def _write_frame(t, it, meas, ws, out):
     meas, ws, out
         The frame's markers [m], the scratch (holding the solution), the outputs.
     """
-    q, Rc, tc, Ya = ws.q, ws.Rc, ws.tc, ws.Ya
-    Q, Cout, resid, det = out.Q, out.C, out.resid, out.det
-    for j in range(q.shape[0]):
-        Q[t, j] = q[j]
-    for v in range(det.shape[1]):
-        det[t, v] = True
+    Rc, tc = ws.Rc, ws.tc
+    write_solved(t, ws.q, meas, ws.Ya, out)
     for a in range(3):
-        Cout[t, a, 3] = tc[a]
+        out.C[t, a, 3] = tc[a]
         for c in range(3):
-            Cout[t, a, c] = Rc[a, c]
-    for k in range(Ya.shape[0]):
-        resid[t, k] = np.sqrt(sq_residual(k, Ya, meas))
+            out.C[t, a, c] = Rc[a, c]
     out.iters[t] = it
     out.conv[t] = True
 
