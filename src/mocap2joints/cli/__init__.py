@@ -18,6 +18,7 @@ import sys
 import warnings
 
 from mocap2joints import __version__
+from mocap2joints._threadenv import BLAS_VARS, one_thread, restore
 from mocap2joints.cli.common import add_force_option
 
 __all__ = ["main", "COMMANDS"]
@@ -112,6 +113,15 @@ def _message(exc: Exception) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    # one BLAS thread (a user's setting wins): numpy is not imported yet; restored on return
+    saved = one_thread(BLAS_VARS)
+    try:
+        return _main(argv)
+    finally:
+        restore(saved)
+
+
+def _main(argv: list[str]) -> int:
     parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

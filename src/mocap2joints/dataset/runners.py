@@ -24,6 +24,7 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any
 
+from mocap2joints._threadenv import WORKER_VARS, one_thread, restore
 from mocap2joints.dataset.tasks import one_line
 from mocap2joints.errors import ConfigError, TaskTimeout, WorkerCrashed
 
@@ -174,8 +175,6 @@ _PRELOAD = ("mocap2joints.dataset.tasks", "mocap2joints.pipeline", "mocap2joints
             "mocap2joints.io", "mocap2joints.io.tables", "mocap2joints.statics",
             "mocap2joints.calibration.subject", "mocap2joints.ik.warm",
             "yourdfpy", "ezc3d", "pandas")
-_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                "NUMBA_NUM_THREADS")
 _CRASH = "the worker process died while running this task (crash, os._exit or out of memory)"
 
 
@@ -194,9 +193,7 @@ class LocalPool:
         self.timeout = timeout or None
         # one BLAS/OpenMP thread per worker: the parallelism is across processes (a user's
         # explicit setting wins); restored in close()
-        self._saved_env = {k: os.environ.get(k) for k in _THREAD_VARS}
-        for k in _THREAD_VARS:
-            os.environ.setdefault(k, "1")
+        self._saved_env = one_thread(WORKER_VARS)
         if "forkserver" in mp.get_all_start_methods():
             # workers fork from a server that has imported the pipeline once
             self.ctx: BaseContext = mp.get_context("forkserver")
@@ -323,11 +320,7 @@ class LocalPool:
         if self.pool is not None:
             self.pool.shutdown(wait=True, cancel_futures=True)
             self.pool = None
-        for k, v in self._saved_env.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        restore(self._saved_env)
 
 
 class DaskRunner:
