@@ -50,7 +50,7 @@ like removed spikes and flags them).  Palm markers are never rejected or swapped
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -122,6 +122,12 @@ SWAP_MARGIN = 1.5
 #: residual is at least this many times the outlier threshold: the detection solve's
 #: noise (palm jitter levered to a fingertip) reaches the threshold, not twice it.
 GROSS_FACTOR = 2.0
+
+#: ``(tol_step [rad], tol_cost)`` at least, for the detection solves: their residuals are
+#: compared with thresholds of millimetres, and at these tolerances they are within
+#: ~1e-4 mm of the final solve's (1e-10 rad) optimum, at 1.3x the speed (0.5 mm noise)
+DETECT_TOL = (1e-6, 1e-8)
+
 
 @dataclass(frozen=True, eq=False)
 class _Hand:
@@ -555,7 +561,8 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
     config : RobustConfig, optional
         Thresholds and which repairs run.
     ik_config : IKConfig, optional
-        Solver settings of the detection solves.
+        Solver settings of the detection solves; their tolerances at least
+        :data:`DETECT_TOL`.
     filled : ndarray (T, M) bool, optional
         Samples filled by the gap step (already flagged, interpolated): never dropped
         (a swap may still exchange them).
@@ -581,7 +588,10 @@ def repair_markers(model, markers: np.ndarray, /, *, config: RobustConfig | None
         return X, report
     keep = np.zeros((T, M), bool) if filled is None else np.asarray(filled, bool)
     pose = None if T_H_MC is None else np.asarray(T_H_MC, float)
-    hand = _Hand(model, ik_config or IKConfig(), cfg, marker_fingers(model), keep, pose)
+    ik = ik_config or IKConfig()
+    ik = replace(ik, tol_step=max(ik.tol_step, DETECT_TOL[0]),
+                 tol_cost=max(ik.tol_cost, DETECT_TOL[1]))
+    hand = _Hand(model, ik, cfg, marker_fingers(model), keep, pose)
     seg, jumps = hand.segments(X)
     if cfg.reject_outliers:
         seg = _drop_lone_ghosts(hand, X, report, seg)
