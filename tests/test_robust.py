@@ -329,3 +329,28 @@ def test_thresholds_and_jumps_match_their_plain_definitions(rng):
         want[1:] = np.nan_to_num(d - v, nan=0.0)
         np.testing.assert_allclose(jumps(X, cols), want, rtol=0, atol=1e-18)
         assert np.isfinite(jumps(X, cols)).all()
+
+
+def test_detection_tolerance_changes_no_repair(monkeypatch):
+    """The detection solves stop at ``DETECT_TOL``: the same repairs, hence the same
+    angles bit for bit, as detection solved to the final solve's tolerance.
+
+    Oracle: the same trials converted with the detection at the final tolerance
+    (``DETECT_TOL = (0, 0)``); the realistic profile has swaps, ghosts and 0,0,0 runs.
+    """
+    import mocap2joints.ik.robust as robust
+
+    ds = synthesize(1, PROFILES["realistic"], rate_hz=RATE, n_grasps=2, n_validation=0)
+    n_repaired = 0
+    for t in ds.by_role("grasp"):
+        sub = subject_of(ds, t.subject)
+        loose = process_markers(_lost(t.markers), sub)
+        with monkeypatch.context() as m:
+            m.setattr(robust, "DETECT_TOL", (0.0, 0.0))
+            tight = process_markers(_lost(t.markers), sub)
+        for k in ("rejected", "swapped", "filled", "converged"):
+            assert np.array_equal(loose.table.quality[k], tight.table.quality[k]), k
+        assert np.array_equal(loose.table.angles, tight.table.angles, equal_nan=True)
+        n_repaired += int(loose.table.quality["swapped"].sum()
+                          + (loose.table.quality["rejected"] > 0).sum())
+    assert n_repaired > 0  # the trials do exercise the repairs
