@@ -1,15 +1,19 @@
-"""The compiled row formatter (io._csvformat).
+"""The compiled row formatter (io._csvformat) and the table writers that use it.
 
 Oracle: Python's own ``'%.9f' % x`` / ``'%.10g' % x`` (correctly rounded, ties to
 even on the exact binary value) on seeded random values of every kind that is hard to
 get right: half-way points and their neighbours, exact binary ties, carries into the
-next digit, every decade of the range, arbitrary bit patterns.
+next digit, every decade of the range, arbitrary bit patterns; and whole tables
+written with the compiled formatter against the Python one (the same bytes).
 """
 
 import numpy as np
 import pytest
 
+from mocap2joints.angles import JointAngleTable
 from mocap2joints.io import _csvformat as cf
+from mocap2joints.io import tables
+from mocap2joints.io.tables import write_angle_table
 
 FORMATS = [(cf.FIXED9, "%.9f"), (cf.SIG10, "%.10g")]
 
@@ -107,3 +111,47 @@ def test_rows_of_mixed_columns():
     assert tab == "".join(f"{_cell('%.9f', x, 'nan')}\t{_cell('%.9f', -x, 'nan')}\n"
                           for x in f.tolist())
     assert cf.format_rows([(cf.SIG10, np.empty(0))]) == ""
+
+
+# --------------------------------------------------------------- the table writers
+def _table(rng, n):
+    ang = rng.normal(0, 2, (n, 3))
+    ang[rng.random(ang.shape) < 0.05] = np.nan
+    ang[:5, 0] = np.deg2rad(rng.integers(-10**9, 10**9, 5) / 1e9 + 0.5e-9)  # half-way degrees
+    q = {"rms_mm": rng.gamma(2.0, 0.5, n), "max_mm": rng.gamma(2.0, 1.0, n) * 1e6,
+         "converged": rng.random(n) > 0.1, "filled": rng.integers(0, 4, n).astype(np.int32),
+         "worst_marker": rng.integers(-1, 19, n), "at_limit": rng.integers(0, 9, n).astype(np.uint8),
+         "sd_a": np.where(rng.random(n) < 0.2, np.nan, rng.normal(0, 1e-3, n)),
+         "pose_m": rng.normal(size=(n, 2, 2)).astype(np.float32)}
+    q["rms_mm"][:4] = [0.0, -0.0, np.inf, 1e-12]
+    return JointAngleTable(ang, ("a", "b", "c"), np.arange(n) / 480.0 + 3.0, q, {"source": "x"})
+
+
+@pytest.mark.parametrize(("ext", "units"), [(".csv", "deg"), (".csv", "rad"), (".mot", "deg")])
+def test_compiled_and_python_writers_give_the_same_bytes(tmp_path, rng, monkeypatch, ext, units):
+    tab = _table(rng, 1000)
+    tab.quality["max_mm"][700] = 1e300  # declines its chunk: Python and compiled chunks mixed
+    calls = []
+    real = cf.format_rows
+    monkeypatch.setattr(cf, "format_rows", lambda *a, **k: calls.append(r := real(*a, **k)) or r)
+    monkeypatch.setattr(tables, "CSV_ROWS", 256)
+    monkeypatch.setattr(tables, "WRITE_ROWS", 256)
+    (tmp_path / "c").mkdir()
+    (tmp_path / "p").mkdir()
+    monkeypatch.setattr(tables, "_compiled_rows", lambda: True)
+    write_angle_table(tmp_path / "c" / f"t{ext}", tab, units=units)
+    monkeypatch.setattr(tables, "_compiled_rows", lambda: False)
+    n_calls = len(calls)
+    write_angle_table(tmp_path / "p" / f"t{ext}", tab, units=units)
+    assert len(calls) == n_calls == 4
+    assert sum(c is None for c in calls) == (1 if ext == ".csv" else 0)
+    assert (tmp_path / "c" / f"t{ext}").read_bytes() == (tmp_path / "p" / f"t{ext}").read_bytes()
+
+
+def test_a_text_column_keeps_the_python_formatter(tmp_path, rng, monkeypatch):
+    tab = _table(rng, 50)
+    tab.quality["label"] = np.array(['a,"b"'] * 50)
+    monkeypatch.setattr(cf, "format_rows", lambda *a, **k: pytest.fail("compiled path used"))
+    monkeypatch.setattr(tables, "_compiled_rows", lambda: True)
+    write_angle_table(tmp_path / "t.csv", tab)
+    assert '"a,""b"""' in (tmp_path / "t.csv").read_text()

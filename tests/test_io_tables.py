@@ -241,3 +241,21 @@ def test_csv_rows_are_byte_identical_to_a_per_cell_writer(tmp_path, rng):
     body = path.read_text().split("\n", 8)  # 7 comment lines + header, then rows
     assert not body[7].startswith("#") and body[7].startswith("time,")
     assert body[8] == _per_cell_csv_rows(table)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_csv_rows_without_text_columns_equal_the_per_cell_writer(tmp_path, rng, monkeypatch,
+                                                                 compiled):
+    # the compiled formatter (a process that has loaded numba) and the Python one
+    from mocap2joints.io import tables
+
+    monkeypatch.setattr(tables, "_compiled_rows", lambda: compiled)
+    table = random_table(rng, n=300)
+    del table.quality["worst_label"]
+    table.angles[:, 4] = np.nan
+    table.quality["rms_mm"][:4] = [1e-17, 123456789012.5, -0.0, 0.0]
+    table.quality["sd_TR_mm"] = rng.normal(0, 1, 300)
+    path = tmp_path / "angles.csv"
+    write_angle_table(path, table)
+    body = path.read_text().split("\n", 8)
+    assert body[8] == _per_cell_csv_rows(table)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -205,8 +206,43 @@ def _csv_rows(columns: list[tuple[str, list]]) -> str:
     return "".join([fmt % row for row in zip(*(vals for _, vals in columns), strict=True)])
 
 
+def _compiled_rows() -> bool:
+    """Whether rows go through the compiled formatter (:mod:`._csvformat`).
+
+    Only in a process that has loaded numba already (a command that ran the IK): a
+    table written without it does not pay numba's import and set-up (~0.5 s) for the
+    ~4 us per row of 26 cells that the compiled formatter saves.
+    """
+    return "numba" in sys.modules
+
+
+def _csv_chunk(chunk: list[tuple[np.ndarray, str, str]]) -> str:
+    """Text of the rows of one chunk of columns, each (values, dtype, float format).
+
+    The compiled formatter where it answers (no text column, every float in its exact
+    range), else one ``%`` format per row; both give the same bytes.
+    """
+    if _compiled_rows() and all(dtype != "str" and fmt in ("%.9f", "%.10g")
+                                for _, dtype, fmt in chunk):
+        from mocap2joints.io import _csvformat as cf
+
+        cols = []
+        for values, dtype, fmt in chunk:
+            if dtype == "bool":
+                cols.append((cf.BOOL, np.asarray(values).astype(bool)))
+            elif dtype.startswith(("i", "u")):
+                cols.append((cf.INT, np.asarray(values).astype(np.int64)))
+            else:
+                cols.append((cf.FIXED9 if fmt == "%.9f" else cf.SIG10,
+                             np.asarray(values, dtype=float)))
+        text = cf.format_rows(cols)
+        if text is not None:
+            return text
+    return _csv_rows([_csv_column(v, dtype, fmt) for v, dtype, fmt in chunk])
+
+
 def _write_csv(path, table, schema, cols, scale) -> None:
-    """The CSV text: comment lines, header (:mod:`csv`), rows formatted a row at a time.
+    """The CSV text: comment lines, header (:mod:`csv`), rows formatted a chunk at a time.
 
     Cells are what :mod:`csv` writes for the ``%`` formatting of every value (angles and
     times ``%.9f``, other floats ``%.10g``, NaN empty, bools ``True``/``False``), so the
@@ -231,8 +267,8 @@ def _write_csv(path, table, schema, cols, scale) -> None:
             chunk = []
             for (name, values, _), fmt in zip(cols, fmts, strict=True):
                 v = values[s:s + CSV_ROWS]
-                chunk.append(_csv_column(v * scale if name in dofs else v, dtypes[name], fmt))
-            fh.write(_csv_rows(chunk))
+                chunk.append((v * scale if name in dofs else v, dtypes[name], fmt))
+            fh.write(_csv_chunk(chunk))
 
 
 def _col_dtypes(schema, cols) -> dict[str, str]:
@@ -294,10 +330,27 @@ def _write_mot(path: Path, table: JointAngleTable) -> None:
     with atomic_path(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
         fh.write("\n".join(head) + "\n")
         for s in range(0, n_rows, WRITE_ROWS):
-            t = np.char.mod("%.9f", table.time[s:s + WRITE_ROWS])
-            a = np.char.mod(f"%.{_ANGLE_DECIMALS}f",  # NaN -> "nan"
-                            np.rad2deg(table.angles[s:s + WRITE_ROWS]))
-            fh.write("".join("\t".join([t[i], *a[i]]) + "\n" for i in range(len(t))))
+            fh.write(_mot_rows(table.time[s:s + WRITE_ROWS],
+                               np.rad2deg(table.angles[s:s + WRITE_ROWS])))
+
+
+def _mot_rows(time: np.ndarray, deg: np.ndarray) -> str:
+    """Tab-separated rows of times [s] (n,) and angles [deg] (n, n_dof), ``%.9f``, NaN ``nan``.
+
+    The compiled formatter where it answers, else ``np.char.mod``; the same bytes.
+    """
+    fmt = f"%.{_ANGLE_DECIMALS}f"
+    if _compiled_rows() and fmt == "%.9f":
+        from mocap2joints.io import _csvformat as cf
+
+        cols = [(cf.FIXED9, np.asarray(time, dtype=float))]
+        cols += [(cf.FIXED9, np.asarray(deg[:, j], dtype=float)) for j in range(deg.shape[1])]
+        text = cf.format_rows(cols, sep="\t", nan="nan")
+        if text is not None:
+            return text
+    t = np.char.mod("%.9f", time)
+    a = np.char.mod(fmt, deg)  # NaN -> "nan"
+    return "".join("\t".join([t[i], *a[i]]) + "\n" for i in range(len(t)))
 
 
 # --------------------------------------------------------------------------- reading
