@@ -101,3 +101,39 @@ def test_cli_keep_zeros_and_inspect_counts(tmp_path, ds, capsys):
     assert json.loads(capsys.readouterr().out)["lost_samples"]["total"] == 0
     assert main(["inspect", str(path)]) == 0
     assert "4 (4 exact 0,0,0" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("keep_zeros", [False, True])
+def test_lost_samples_match_their_plain_definition(keep_zeros):
+    """Per coordinate, as the module docstring defines them: every coordinate exactly 0
+    (``-0.0`` too), or some coordinate beyond the bound; a coordinate *at* the bound, a
+    single zero coordinate, a tiny one and a missing sample are not lost.
+
+    Oracle: the definition written out on the whole array, over several blocks.
+    """
+    from mocap2joints.io.lost import MAX_COORDINATE_M, mark_lost_samples
+    from mocap2joints.trajectories import MarkerTrajectories
+
+    rng = np.random.default_rng(3)
+    T, M, bound = 5000, 7, MAX_COORDINATE_M
+    X = rng.normal(0.0, 0.5, (T, M, 3))
+    X[rng.random((T, M)) < 0.02] = 0.0
+    X[rng.random((T, M)) < 0.02] = np.nan
+    X[rng.random((T, M)) < 0.01] = (-0.0, 0.0, -0.0)
+    X[rng.random((T, M)) < 0.01, 1] = 0.0  # one zero coordinate: a position
+    X[rng.random((T, M)) < 0.01, 2] = bound * rng.choice([-1.5, 1.5, -1.0, 1.0])
+    X[rng.random((T, M)) < 0.005, 0] = np.inf  # the container makes it missing
+    X[11, 2] = (0.0, 0.0, 5e-324)
+    traj = MarkerTrajectories(X, [f"m{i}" for i in range(M)], 100.0)
+    P = traj.positions.copy()
+    zero = (P == 0.0).all(axis=2) if not keep_zeros else np.zeros((T, M), bool)
+    far = (np.abs(P) > bound).any(axis=2)
+    out = mark_lost_samples(traj.replace(positions=P.copy()), keep_zeros=keep_zeros)
+    want = P.copy()
+    want[zero | far] = np.nan
+    assert np.array_equal(out.positions, want, equal_nan=True)
+    rep = out.meta["lost_samples"]
+    assert rep["zero"] == {f"m{i}": int(n) for i, n in enumerate(zero.sum(axis=0)) if n}
+    assert rep["out_of_range"] == {f"m{i}": int(n) for i, n in enumerate((far & ~zero).sum(axis=0))
+                                   if n}
+    assert (zero.sum() > 100 or keep_zeros) and far.sum() > 20  # the cases occur

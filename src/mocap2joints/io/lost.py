@@ -65,9 +65,14 @@ def mark_lost_samples(traj: MarkerTrajectories, /, *, keep_zeros: bool = False,
         traj = traj.replace(positions=pos)
     for s in range(0, traj.n_frames, _BLOCK):
         blk = pos[s:s + _BLOCK]
-        big = ((blk > max_coordinate_m) | (blk < -max_coordinate_m)).any(axis=2)  # NaN: False
+        # a sample is all finite or all NaN (the container's rule), so its largest |coordinate|
+        # says both: beyond the bound, or exactly 0 (all three; -0.0 too); NaN: neither
+        a = np.abs(blk)
+        top = np.maximum(a[..., 0], a[..., 1])
+        np.maximum(top, a[..., 2], out=top)
+        big = top > max_coordinate_m
         if not keep_zeros:
-            z = (blk == 0.0).all(axis=2)
+            z = top == 0.0
             zero += z.sum(axis=0)
             big |= z
             far += (big & ~z).sum(axis=0)
