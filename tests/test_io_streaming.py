@@ -344,3 +344,24 @@ def test_more_rows_than_line_feeds_grows_the_output(tmp_path, counted):
     traj = read_markers(path)
     assert counted["precise"] >= 1
     np.testing.assert_array_equal(traj.positions.reshape(6, 6), oracle(tok) * 1e-3)
+
+
+@pytest.mark.parametrize("stated", [29_000, 31_000, 10**15, 0])
+def test_trc_allocated_for_its_numframes_still_checks_it(tmp_path, stated):
+    """The body is allocated for the header's ``NumFrames`` (no counting pass): a file
+    holding more rows (the array grows), fewer, or an absurd count (the allocation is
+    bounded by the file's size) is still the one-line ``NumFrames`` error, and the
+    correct count reads the values bit for bit.
+
+    Oracle: Python ``float`` of every token.
+    """
+    n, m = 30_000, 3
+    tok = np.char.mod("%.6f", np.random.default_rng(5).normal(0, 300, (n, 3 * m)))
+    path = tmp_path / "t.trc"
+    path.write_text("\n".join(trc_lines(tok, [f"M{j}" for j in range(m)], n_frames=stated))
+                    + "\n")
+    with pytest.raises(FileFormatError, match=f"NumFrames says {stated} but the file holds "
+                                              f"{n} data rows"):
+        read_markers(path)
+    path.write_text("\n".join(trc_lines(tok, [f"M{j}" for j in range(m)])) + "\n")
+    assert_bitwise(read_markers(path).positions, expected_positions(tok, m))

@@ -292,7 +292,7 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
               na: frozenset[str] = NA_TOKENS, required: frozenset[int] = frozenset(),
               check: tuple[int, ...] = (), comment: str | None = None, split=None,
               encoding: str = "utf-8", decimals_col: int | None = None,
-              block_bytes: int = BLOCK_BYTES) -> NumericBody:
+              block_bytes: int = BLOCK_BYTES, rows_stated: int | None = None) -> NumericBody:
     """Parse the numeric rows of a delimited text file into preallocated float64 arrays.
 
     The file is read from byte ``offset`` on in blocks of about ``block_bytes``, so the
@@ -329,6 +329,10 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
         Column whose tokens' decimals are reported (:class:`NumericBody`).
     block_bytes : int
         Block size [bytes].
+    rows_stated : int, optional
+        The data rows the file's header says it holds (TRC ``NumFrames``): the output
+        is allocated for them (at most one row per ``n_fields`` bytes) instead of after
+        a pass counting the file's lines (a 1 GB file: 0.6 s); more rows grow it.
 
     Returns
     -------
@@ -346,7 +350,11 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
                      names=names, na=na, required=required, comment=comment,
                      split=split or (lambda line: line.split(sep)), encoding=encoding,
                      decimals_col=decimals_col)
-    out = _Output(groups, _count_lines(path, offset))
+    if rows_stated is None:
+        capacity = _count_lines(path, offset)
+    else:  # a data row holds n_fields - 1 separators and a line end at least
+        capacity = min(max(0, int(rows_stated)), path.stat().st_size // n_fields + 1)
+    out = _Output(groups, capacity)
     tally = _Tally(first_line)
     for chunk, res in parsed(_blocks(path, offset, block_bytes), parse.fast, THREADS.get()):
         if res is None:

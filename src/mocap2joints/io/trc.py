@@ -116,7 +116,8 @@ def read_trc(
     body = read_body(path, offset=head.offset(f + 2), first_line=f + 3, sep=sep,
                      n_fields=n_fields, names=col_names, required=frozenset({0, 1}),
                      encoding=head.encoding,
-                     groups={"frame": [0], "time": [1], "xyz": list(range(2, n_fields))})
+                     groups={"frame": [0], "time": [1], "xyz": list(range(2, n_fields))},
+                     rows_stated=hdr.n_frames)
     check_frame_count(hdr.n_frames, body.n_rows, what="NumFrames", path=path,
                       line=hdr.line + 1, column=hdr.column("NumFrames"))
     t = body.arrays["time"][:, 0]
