@@ -67,3 +67,24 @@ def test_make_runner_choices():
         assert isinstance(pool, LocalPool) and pool.jobs == 3
     finally:
         pool.close()
+
+
+def test_the_forkserver_preload_loads_every_compiled_kernel():
+    """``ik.warm`` (in the pool's preload list) leaves the IK kernel, the marker parser
+    and the CSV row formatter compiled in the process, so forked workers inherit them.
+
+    Oracle: numba's own record of the compiled signatures, in a fresh interpreter.
+    """
+    import subprocess
+    import sys
+
+    code = ("import mocap2joints.ik.warm as w; from mocap2joints.io import _csvformat, "
+            "_numparse; from mocap2joints.ik import _kernel; "
+            "print(w.warm_kernel(), *(len(f.signatures) > 0 for f in "
+            "(_csvformat._rows, _numparse._parse, _kernel.solve_batch)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == ["True"] * 4
+    from mocap2joints.dataset.runners import _PRELOAD
+
+    assert "mocap2joints.ik.warm" in _PRELOAD
