@@ -280,3 +280,27 @@ def test_angles_at_outlier_frames_as_good_as_neighbours(profile, seeds, n_grasps
     assert len(at_on) >= 12
     assert rms(at_on) <= 1.5 * rms(near), (rms(at_on), rms(near))
     assert rms(at_off) >= 3.0 * rms(near), (rms(at_off), rms(near))
+
+
+def test_views_of_a_recording_keep_whole_samples_and_every_field():
+    """``slice_frames`` / ``select`` (views: their samples are not checked again) hold
+    what the checked constructor makes of the same arrays, and keep every other field.
+
+    Oracle: ``MarkerTrajectories`` built from the sliced arrays with the check.
+    """
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(50, 4, 3))
+    X[rng.random((50, 4)) < 0.2, rng.integers(0, 3)] = np.nan  # partial: made whole
+    t = MarkerTrajectories(X, ["a", "b", "c", "d"], 120.0, filled=rng.random((50, 4)) < 0.1,
+                           frame="S_H", meta={"source": "x"})
+    for v, (rows, cols) in ((t.slice_frames(7, 31), (slice(7, 31), slice(None))),
+                            (t.select(["c", "a"]), (slice(None), [2, 0])),
+                            (t.select(["b", "c"]), (slice(None), [1, 2]))):
+        ref = MarkerTrajectories(X[rows][:, cols], np.array(t.names)[cols], t.rate_hz,
+                                 time=t.time[rows], filled=t.filled[rows][:, cols],
+                                 frame=t.frame, meta=t.meta)
+        assert np.array_equal(v.positions, ref.positions, equal_nan=True)
+        assert np.isnan(v.positions).any(axis=2).sum() == np.isnan(v.positions).all(axis=2).sum()
+        assert (v.names, v.rate_hz, v.frame, v.meta) == (ref.names, ref.rate_hz, ref.frame,
+                                                         ref.meta)
+        assert np.array_equal(v.time, ref.time) and np.array_equal(v.filled, ref.filled)

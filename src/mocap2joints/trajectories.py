@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -71,6 +71,8 @@ class MarkerTrajectories:
         filled: ArrayLike | None = None,
         frame: str = "S_MC",
         meta: dict[str, Any] | None = None,
+        *,
+        _whole: bool = False,
     ):
         pos = np.asarray(positions, dtype=float)
         if pos.ndim != 3 or pos.shape[2] != 3:
@@ -86,7 +88,8 @@ class MarkerTrajectories:
         # A sample is missing as a whole: any NaN coordinate -> all NaN.  The input is
         # copied only if some sample needs that (checked block by block: no
         # full-size temporaries), so containers can share (never modify) arrays.
-        if _incomplete_samples(pos):
+        # ``_whole`` (select, slice_frames): a view of a container's samples, whole already.
+        if not _whole and _incomplete_samples(pos):
             pos = pos.copy()
             pos[~np.isfinite(pos).all(axis=2)] = np.nan
         t = (
@@ -175,18 +178,19 @@ class MarkerTrajectories:
             cols = slice(idx[0], idx[0] + len(idx))  # a view, not a copy (arrays are shared)
         else:
             cols = idx
-        return replace(
-            self,
-            positions=self.positions[:, cols, :],
-            names=new_names,
-            filled=self.filled[:, cols],
-        )
+        return self._view(positions=self.positions[:, cols, :], names=new_names,
+                          filled=self.filled[:, cols])
 
     def slice_frames(self, start: int, stop: int) -> MarkerTrajectories:
         """Samples ``start:stop``."""
-        return replace(
-            self,
-            positions=self.positions[start:stop],
-            time=self.time[start:stop],
-            filled=self.filled[start:stop],
-        )
+        return self._view(positions=self.positions[start:stop], time=self.time[start:stop],
+                          filled=self.filled[start:stop])
+
+    def _view(self, **changes) -> MarkerTrajectories:
+        """:meth:`replace` with positions that are a view of this container's.
+
+        Their samples are whole already, so they are not checked again (~0.5 s of CPU
+        per million frames: ``convert --jobs`` slices every block out of the recording).
+        """
+        kept = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in changes}
+        return MarkerTrajectories(**kept, **changes, _whole=True)
