@@ -56,13 +56,16 @@ _BLAS_PROBE = (
     "rc = main(['inspect', '--json', sys.argv[1]]); "
     "from threadpoolctl import threadpool_info; "
     "blas = [p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas']; "
-    "print(json.dumps({'rc': rc, 'blas': blas, 'env': os.environ.get('OPENBLAS_NUM_THREADS')}))")
+    "print(json.dumps({'rc': rc, 'blas': blas, "
+    "'env': [os.environ.get(k) for k in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS')]}))")
 
 
-@pytest.mark.parametrize("user, threads", [(None, 1), ("2", 2)])
-def test_a_command_runs_one_blas_thread_unless_the_user_says(user, threads):
+@pytest.mark.parametrize("var, user, threads", [(None, None, 1), ("OPENBLAS_NUM_THREADS", "2", 2),
+                                               ("OMP_NUM_THREADS", "2", 2)])
+def test_a_command_runs_one_blas_thread_unless_the_user_says(var, user, threads):
     """numpy's BLAS threads only spin on this package's small matrices; a user's
-    ``OPENBLAS_NUM_THREADS`` wins, and the environment is put back on return.
+    setting of any of the BLAS variables wins (OpenBLAS reads ``OMP_NUM_THREADS`` when
+    ``OPENBLAS_NUM_THREADS`` is unset), and the environment is put back on return.
 
     Oracle: threadpoolctl's reading of the loaded BLAS library; numpy's default is one
     thread per core (on a one-core machine the first case cannot tell).
@@ -75,11 +78,12 @@ def test_a_command_runs_one_blas_thread_unless_the_user_says(user, threads):
     pytest.importorskip("threadpoolctl")
     env = {k: v for k, v in os.environ.items()
            if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    if user is not None:
-        env["OPENBLAS_NUM_THREADS"] = user
+    if var is not None:
+        env[var] = user
     out = subprocess.run([sys.executable, "-c", _BLAS_PROBE,
                           str(sample_data_dir() / "trials" / "S1_g003.trc")],
                          capture_output=True, text=True, check=True, env=env)
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert got["rc"] == 0 and got["blas"] and set(got["blas"]) == {threads}
-    assert got["env"] == user  # restored after main()
+    assert got["env"] == [user if var == k else None  # restored after main()
+                          for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")]

@@ -193,7 +193,7 @@ class LocalPool:
         self.timeout = timeout or None
         # one BLAS/OpenMP thread per worker: the parallelism is across processes (a user's
         # explicit setting wins); restored in close()
-        self._saved_env = one_thread(WORKER_VARS)
+        self._saved_env = one_thread(*WORKER_VARS)
         if "forkserver" in mp.get_all_start_methods():
             # workers fork from a server that has imported the pipeline once
             self.ctx: BaseContext = mp.get_context("forkserver")
