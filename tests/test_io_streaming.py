@@ -346,15 +346,20 @@ def test_more_rows_than_line_feeds_grows_the_output(tmp_path, counted):
     np.testing.assert_array_equal(traj.positions.reshape(6, 6), oracle(tok) * 1e-3)
 
 
-@pytest.mark.parametrize("stated", [29_000, 31_000, 10**15, 0])
-def test_trc_allocated_for_its_numframes_still_checks_it(tmp_path, stated):
+@pytest.mark.parametrize("stated, counted", [(29_000, False), (31_000, False), (10**15, True),
+                                             (0, False)])
+def test_trc_allocated_for_its_numframes_still_checks_it(tmp_path, monkeypatch, stated,
+                                                          counted):
     """The body is allocated for the header's ``NumFrames`` (no counting pass): a file
-    holding more rows (the array grows), fewer, or an absurd count (the allocation is
-    bounded by the file's size) is still the one-line ``NumFrames`` error, and the
-    correct count reads the values bit for bit.
+    holding more rows (the array grows), fewer, or an absurd count (not trusted: the
+    lines are counted) is still the one-line ``NumFrames`` error, and the correct count
+    reads the values bit for bit without counting.
 
     Oracle: Python ``float`` of every token.
     """
+    passes = []
+    count = common._count_lines
+    monkeypatch.setattr(common, "_count_lines", lambda *a: passes.append(a) or count(*a))
     n, m = 30_000, 3
     tok = np.char.mod("%.6f", np.random.default_rng(5).normal(0, 300, (n, 3 * m)))
     path = tmp_path / "t.trc"
@@ -363,5 +368,8 @@ def test_trc_allocated_for_its_numframes_still_checks_it(tmp_path, stated):
     with pytest.raises(FileFormatError, match=f"NumFrames says {stated} but the file holds "
                                               f"{n} data rows"):
         read_markers(path)
+    assert bool(passes) == counted
+    passes.clear()
     path.write_text("\n".join(trc_lines(tok, [f"M{j}" for j in range(m)])) + "\n")
     assert_bitwise(read_markers(path).positions, expected_positions(tok, m))
+    assert not passes

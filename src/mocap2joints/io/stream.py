@@ -238,6 +238,24 @@ def _count_lines(path: Path, offset: int) -> int:
     return n + 1
 
 
+_SAMPLE_BYTES = 1 << 20
+
+
+def _rows_estimate(path: Path, offset: int) -> int:
+    """Lines from ``offset`` on, from the file's size and its first MiB's lines, x 1.25.
+
+    A stated row count above it is not trusted for allocating (a corrupted header could
+    ask for terabytes); 0 when the sample holds no line end.
+    """
+    with _open(path) as fh:
+        fh.seek(offset)
+        sample = fh.read(_SAMPLE_BYTES)
+    n = sample.count(b"\n")
+    if not n:
+        return 0
+    return int(1.25 * (path.stat().st_size - offset) * n / len(sample)) + 64
+
+
 def _blocks(path: Path, offset: int, size: int):
     """Successive pieces of the file from ``offset``, each ending after a line feed."""
     with _open(path) as fh:
@@ -330,9 +348,10 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
     block_bytes : int
         Block size [bytes].
     rows_stated : int, optional
-        The data rows the file's header says it holds (TRC ``NumFrames``): the output
-        is allocated for them (at most one row per ``n_fields`` bytes) instead of after
-        a pass counting the file's lines (a 1 GB file: 0.6 s); more rows grow it.
+        The data rows the file's header says it holds (TRC ``NumFrames``): unless they
+        exceed what the file's size plausibly holds (:func:`_rows_estimate`), the output
+        is allocated for them instead of after a pass counting the file's lines (a 1 GB
+        file: 0.6 s); more rows than stated grow it.
 
     Returns
     -------
@@ -350,10 +369,11 @@ def read_body(path: str | Path, *, offset: int, first_line: int, sep: str, n_fie
                      names=names, na=na, required=required, comment=comment,
                      split=split or (lambda line: line.split(sep)), encoding=encoding,
                      decimals_col=decimals_col)
-    if rows_stated is None:
+    stated = None if rows_stated is None else max(0, int(rows_stated))
+    if stated is not None and stated <= _rows_estimate(path, offset):
+        capacity = stated
+    else:  # not stated, or more than the file can plausibly hold: count
         capacity = _count_lines(path, offset)
-    else:  # a data row holds n_fields - 1 separators and a line end at least
-        capacity = min(max(0, int(rows_stated)), path.stat().st_size // n_fields + 1)
     out = _Output(groups, capacity)
     tally = _Tally(first_line)
     for chunk, res in parsed(_blocks(path, offset, block_bytes), parse.fast, THREADS.get()):
