@@ -249,7 +249,13 @@ def test_csv_rows_without_text_columns_equal_the_per_cell_writer(tmp_path, rng, 
     # the compiled formatter (a process that has loaded numba) and the Python one
     from mocap2joints.io import tables
 
+    from mocap2joints.io import _csvformat
+
     monkeypatch.setattr(tables, "_compiled_rows", lambda: compiled)
+    answered = []  # chunks the compiled formatter wrote (not declined)
+    fmt_rows = _csvformat.format_rows
+    monkeypatch.setattr(_csvformat, "format_rows",
+                        lambda *a, **k: answered.append(r := fmt_rows(*a, **k)) or r)
     table = random_table(rng, n=300)
     del table.quality["worst_label"]
     table.angles[:, 4] = np.nan
@@ -259,3 +265,4 @@ def test_csv_rows_without_text_columns_equal_the_per_cell_writer(tmp_path, rng, 
     write_angle_table(path, table)
     body = path.read_text().split("\n", 8)
     assert body[8] == _per_cell_csv_rows(table)
+    assert (len(answered) > 0 and all(r is not None for r in answered)) == compiled

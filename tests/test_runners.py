@@ -69,22 +69,40 @@ def test_make_runner_choices():
         pool.close()
 
 
-def test_the_forkserver_preload_loads_every_compiled_kernel():
-    """``ik.warm`` (in the pool's preload list) leaves the IK kernel, the marker parser
-    and the CSV row formatter compiled in the process, so forked workers inherit them.
+_PRELOAD_PROBE = """
+import sys
+import numpy as np
+import mocap2joints.ik.warm as w
+from mocap2joints.calibration.subject import Subject
+from mocap2joints.ik import _kernel
+from mocap2joints.io import _csvformat, _numparse, write_angle_table
+from mocap2joints.kinematics.model import load_model
+from mocap2joints.pipeline import process_trial
+
+kernels = (_csvformat._rows, _numparse._parse, _kernel.solve_batch)
+warm = [list(f.signatures) for f in kernels]
+res = process_trial(sys.argv[1], Subject(load_model(), np.zeros(15)))
+write_angle_table(sys.argv[2], res.table)
+print(w.warm_kernel(), all(warm), warm == [list(f.signatures) for f in kernels])
+"""
+
+
+def test_the_forkserver_preload_loads_every_compiled_kernel(tmp_path):
+    """``ik.warm`` (in the pool's preload list) compiles (or loads) the IK kernel, the
+    marker parser and the CSV row formatter for the signatures a trial uses, so forked
+    workers inherit them: converting a trial and writing its CSV adds none.
 
     Oracle: numba's own record of the compiled signatures, in a fresh interpreter.
     """
     import subprocess
     import sys
 
-    code = ("import mocap2joints.ik.warm as w; from mocap2joints.io import _csvformat, "
-            "_numparse; from mocap2joints.ik import _kernel; "
-            "print(w.warm_kernel(), *(len(f.signatures) > 0 for f in "
-            "(_csvformat._rows, _numparse._parse, _kernel.solve_batch)))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
-    assert out.stdout.split() == ["True"] * 4
+    from mocap2joints.resources import sample_data_dir
+
+    trial = sample_data_dir() / "trials" / "S1_g003.trc"
+    out = subprocess.run([sys.executable, "-c", _PRELOAD_PROBE, str(trial),
+                          str(tmp_path / "a.csv")], capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-3:] == ["True"] * 3
     from mocap2joints.dataset.runners import _PRELOAD
 
     assert "mocap2joints.ik.warm" in _PRELOAD

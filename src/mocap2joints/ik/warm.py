@@ -36,7 +36,7 @@ def warm_kernel() -> bool:
                                       (_csvformat.INT, np.array([1]))])
         return parsed is not None and row == "0.500000000,1\n"
     except Exception as exc:  # noqa: BLE001 - a warm-up must never break the importer
-        logging.getLogger(__name__).debug("IK kernel warm-up failed: %s", exc)
+        logging.getLogger(__name__).debug("warm-up of the compiled kernels failed: %s", exc)
         return False
 
 
