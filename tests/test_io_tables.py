@@ -247,9 +247,7 @@ def test_csv_rows_are_byte_identical_to_a_per_cell_writer(tmp_path, rng):
 def test_csv_rows_without_text_columns_equal_the_per_cell_writer(tmp_path, rng, monkeypatch,
                                                                  compiled):
     # the compiled formatter (a process that has loaded numba) and the Python one
-    from mocap2joints.io import tables
-
-    from mocap2joints.io import _csvformat
+    from mocap2joints.io import _csvformat, tables
 
     monkeypatch.setattr(tables, "_compiled_rows", lambda: compiled)
     answered = []  # chunks the compiled formatter wrote (not declined)
