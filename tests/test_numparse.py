@@ -52,10 +52,25 @@ def test_cells_equal_python_float_bit_for_bit():
 
 
 @pytest.mark.parametrize("cell", [
+    "-5.", "-.5", ".5", "5.", "-0", "-0.0", "0.000", "00012.50", "-00.001", "-123.456e2",
+    "-1.5e-3", "-1.5 ", " -1.5", "+1.5", "-9007199254740992", "900719925474099.2",
+    "-1234567890123456e-5",
+])
+def test_signs_and_edges_in_every_position(cell):
+    """The common cell ``[-]digits[.digits]`` is read by the hot loop, the others by the
+    full cell parser: both give Python's ``float`` bit for bit, first, middle or last in
+    a line (the last ends at the line feed)."""
+    for line, col in ((f"{cell},2.5,3", 0), (f"1,{cell},3", 1), (f"1,2.5,{cell}", 2)):
+        got = _parse([line], [0, 1, 2])
+        assert got is not None and _same(got[0, col], float(cell)), (line, got)
+
+
+@pytest.mark.parametrize("cell", [
     "9999999999999999999.5",  # 20 digits: wraps int64 if accumulated blindly
     "9.385935106431014807e-01",  # 19 digits
     "9007199254740993",  # > 2**53: not exactly representable, needs correct rounding
     "1e23", "1.5e-30", "inf", "-inf", "1e", ".", "-", "1.2.3", "0x10", "1_000", "abc",
+    "-999999999999999999", "123456789012345678.0e-10", "1.000000000000000000", "--1", "-.",
 ])
 def test_declines_what_it_cannot_answer_exactly(cell):
     assert _parse([f"1.0,{cell},2.0"], [0, 1, 2]) is None

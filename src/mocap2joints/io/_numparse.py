@@ -142,8 +142,19 @@ def _cell(buf, a, e, sep, tokens, offsets, pow10):  # pragma: no cover - compile
 
 
 @njit(cache=True, nogil=True)
+def _cell_call(buf, a, e, sep, tokens, offsets, pow10):  # pragma: no cover - compiled
+    """:func:`_cell`, compiled apart: the hot loop of :func:`_parse` calls it rarely."""
+    return _cell(buf, a, e, sep, tokens, offsets, pow10)
+
+
+@njit(cache=True, nogil=True)
 def _parse(buf, starts, ends, sep, col_of, out, tokens, offsets, pow10):  # pragma: no cover
-    """Fill ``out[r, col_of[cell]]``; -1 when every cell was exact, else the row declined."""
+    """Fill ``out[r, col_of[cell]]``; -1 when every cell was exact, else the row declined.
+
+    The common cell, ``[-]digits[.digits]`` up to the separator or the line end, is read
+    here; any other (spaces, ``+``, an exponent, a token, too many digits) by
+    :func:`_cell`, which gives the same value for the common one.
+    """
     n_need = col_of.size
     for r in range(starts.size):
         i = starts[r]
@@ -151,10 +162,40 @@ def _parse(buf, starts, ends, sep, col_of, out, tokens, offsets, pow10):  # prag
         cell = 0
         while True:
             if cell < n_need and col_of[cell] >= 0:
-                v, j, ok = _cell(buf, i, e, sep, tokens, offsets, pow10)
-                if not ok:
-                    return r
-                out[r, col_of[cell]] = v
+                a = i
+                c = buf[i]
+                neg = c == 45
+                if neg:
+                    i += 1
+                    c = buf[i]
+                m = 0
+                i0 = i
+                while 48 <= c <= 57:
+                    m = m * 10 + (c - 48)
+                    i += 1
+                    c = buf[i]
+                frac = 0
+                if c == 46:
+                    i += 1
+                    c = buf[i]
+                    f0 = i
+                    while 48 <= c <= 57:
+                        m = m * 10 + (c - 48)
+                        i += 1
+                        c = buf[i]
+                    frac = i - f0
+                    nd = i - i0 - 1
+                else:
+                    nd = i - i0
+                if (c == sep or i == e) and 0 < nd <= 18 and m <= _MAX_EXACT and frac <= 22:
+                    v = 0.0 if m == 0 else m / pow10[frac]
+                    j = i
+                else:
+                    v, j, ok = _cell_call(buf, a, e, sep, tokens, offsets, pow10)
+                    if not ok:
+                        return r
+                    neg = False  # (the sign is in v)
+                out[r, col_of[cell]] = -v if neg else v
             else:
                 j = i
                 while j < e and buf[j] != sep:
