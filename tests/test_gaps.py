@@ -67,6 +67,34 @@ def test_find_runs_matches_loop(rng):
     np.testing.assert_array_equal(rebuilt, mask)
 
 
+def _runs_by_loop(mask):
+    out = []
+    for c in range(mask.shape[1]):
+        t = 0
+        while t < mask.shape[0]:
+            if mask[t, c]:
+                s = t
+                while t < mask.shape[0] and mask[t, c]:
+                    t += 1
+                out.append((c, s, t))
+            else:
+                t += 1
+    return out
+
+
+@pytest.mark.parametrize("case", ["random", "strided", "fortran", "full", "empty", "no_frames",
+                                  "one_frame"])
+def test_find_runs_lists_runs_by_column_then_start(rng, case):
+    """Oracle: the runs found by a plain loop, in the documented order."""
+    mask = rng.random((300, 6)) < 0.4
+    mask = {"random": mask, "strided": mask[::2, ::2], "fortran": np.asfortranarray(mask),
+            "full": np.ones((50, 3), bool), "empty": np.zeros((50, 3), bool),
+            "no_frames": np.zeros((0, 3), bool), "one_frame": np.array([[True, False, True]])
+            }[case]
+    got = list(zip(*(a.tolist() for a in find_runs(mask)), strict=True))
+    assert got == _runs_by_loop(mask)
+
+
 @pytest.mark.parametrize("method", ["cubic", "linear"])
 def test_polynomial_reproduced_exactly(rng, method):
     # Not-a-knot cubic splines reproduce cubics, the linear fill reproduces lines.
