@@ -4,9 +4,10 @@ Importing this module runs a one-frame fixed-root and free-root solve on the bun
 hand, parses one text line and formats one table row, so numba loads (or, on a cache
 miss, compiles) the IK kernel, the marker parser and the CSV row formatter once in
 the process that imports it; workers forked from it then start with them in memory
-instead of each loading (or compiling) them before its first trial.  The kernel's argument types do not depend
-on the model, so the bundled hand warms it for every model.  Never raises: a failure
-here only means the workers load the kernel themselves.
+instead of each loading (or compiling) them before its first trial.  The kernel's
+argument types do not depend on the model, so the bundled hand warms it for every
+model.  Never raises: a failure here only means the workers load the kernels
+themselves.
 """
 
 from __future__ import annotations

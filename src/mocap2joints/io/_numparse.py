@@ -187,8 +187,8 @@ def _parse(buf, starts, ends, sep, col_of, out, tokens, offsets, pow10):  # prag
                     nd = i - i0 - 1
                 else:
                     nd = i - i0
-                if (c == sep or i == e) and 0 < nd <= 18 and m <= _MAX_EXACT and frac <= 22:
-                    v = 0.0 if m == 0 else m / pow10[frac]
+                if (c == sep or i == e) and 0 < nd <= 18 and m <= _MAX_EXACT:
+                    v = m / pow10[frac]  # (frac <= nd <= 18: an exact power of ten)
                     j = i
                 else:
                     v, j, ok = _cell_call(buf, a, e, sep, tokens, offsets, pow10)
